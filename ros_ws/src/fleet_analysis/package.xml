@@ -1,0 +1,22 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>fleet_analysis</name>
+  <version>0.1.0</version>
+  <description>Offline analysis of fleet runs from their bags: time series, invariant checks, figures, report. No rclpy.</description>
+  <maintainer email="fleet@example.com">fleet</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>fleet_core</exec_depend>
+  <exec_depend>fleet_bag</exec_depend>
+  <exec_depend>fleet_ros</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,20 @@
+"""fleet_bag: rosbag2 (Jazzy, MCAP) recording and fast reading, pure Python (no rclpy)."""
+
+from .errors import BagContentError, BagCorruptError, BagError, BagNotFoundError, BagWriteError
+from .qos import QosSpec
+from .reader import Bag, McapFileInfo, TopicInfo, open_bag
+from .writer import BagWriter
+
+__all__ = [
+    'Bag',
+    'BagContentError',
+    'BagCorruptError',
+    'BagError',
+    'BagNotFoundError',
+    'BagWriteError',
+    'BagWriter',
+    'McapFileInfo',
+    'QosSpec',
+    'TopicInfo',
+    'open_bag',
+]

@@ -1,0 +1,169 @@
+"""lockstep: the sim-time step master of a run.
+
+It publishes ``/lockstep/tick`` (reliable) and ``/clock`` (best effort, for
+use_sim_time) with t_k, and starts step k + 1 only when step k is complete:
+every plant has published its state at t_(k+1) (``vbar``, its last output),
+every controller its ``thetahat`` at t_k (its last output), and, when
+recording, the recorder holds every message up to step k - recorder_window
+(the recorder's lag is bounded, so no history buffer can overflow).
+
+``rate`` paces the run to a real-time factor (1.0: real time; 0: as fast as
+the graph goes) and may be changed while running with ``ros2 param set``.
+"""
+
+from __future__ import annotations
+
+import time
+
+from geometry_msgs.msg import TwistStamped, Vector3Stamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+
+from fleet_ros.convert import MessageError, clock_msg, step_of
+from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, declare, main_for
+from fleet_ros.qos import CLOCK_QOS, STEP_QOS
+from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC, TICK_TOPIC
+
+PARAMS = COMMON_PARAMS + (
+    ParamSpec("steps", 1, "number of control steps K of the run", 1, 2**62),
+    ParamSpec("followers", [""], "follower namespaces (each has vessel_sim and controller)"),
+    ParamSpec("rate", 0.0, "real-time factor to pace to (1.0 = real time, 0 = as fast as possible)",
+              0.0, 1e6, read_only=False),
+    ParamSpec("record", True, "wait for the recorder (bounded lag) before each step"),
+    ParamSpec("recorder_window", 50, "steps the recorder may lag behind", 1, 10**6),
+    ParamSpec("step_timeout", 30.0, "seconds without progress before the run is declared stuck", 0.1, 1e6,
+              read_only=False),
+)
+
+
+class LockstepNode(Node):
+    """Step master; see the module docstring."""
+
+    def __init__(self, *, node_name: str = "lockstep", namespace: str | None = None) -> None:
+        super().__init__(node_name, namespace=namespace)
+        values = declare(self, PARAMS)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.period = float(values["control_period"])
+        self.period_ns = round(self.period * 1e9)
+        self.steps = int(values["steps"])
+        self.followers = [f for f in values["followers"] if f]
+        self.record = bool(values["record"])
+        self.window = int(values["recorder_window"])
+        self.rate = float(values["rate"])
+        self.step_timeout = float(values["step_timeout"])
+        n = len(self.followers)
+        # last step index seen from each plant (state at t_j) and controller (thetahat at t_j)
+        self.plant_state = [-1] * n
+        self.controller_done = [-1] * n
+        self.recorded = -1
+        self.next_tick = 0
+        self.finished = False
+        self.exit_status = 0
+        self.failure: str | None = None
+        self.started_wall: float | None = None
+        self.last_progress_wall = time.monotonic()
+        self.pub_tick = self.create_publisher(Clock, TICK_TOPIC, STEP_QOS)
+        self.pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+        self.subs = []
+        for i, ns in enumerate(self.followers):
+            self.subs.append(self.create_subscription(
+                TwistStamped, f"/{ns}/vbar", lambda m, i=i: self._mark(self.plant_state, i, m.header.stamp), STEP_QOS))
+            self.subs.append(self.create_subscription(
+                Vector3Stamped, f"/{ns}/thetahat", lambda m, i=i: self._mark(self.controller_done, i, m.header.stamp),
+                STEP_QOS))
+        if self.record:
+            self.subs.append(self.create_subscription(Clock, RECORDER_PROGRESS_TOPIC, self._on_recorded, STEP_QOS))
+        self.timer = self.create_timer(0.005, self._on_timer)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "rate":
+                self.rate = float(p.value)
+                if self.started_wall is not None:
+                    # re-anchor pacing at the current step so a new rate applies from now on
+                    self.started_wall = time.monotonic() - (self.next_tick * self.period / self.rate if self.rate else 0)
+            elif p.name == "step_timeout":
+                self.step_timeout = float(p.value)
+        return SetParametersResult(successful=True)
+
+    def _mark(self, table: list[int], i: int, stamp: object) -> None:
+        try:
+            k = step_of(stamp, self.period_ns)  # type: ignore[arg-type]
+        except MessageError as exc:
+            self.get_logger().error(str(exc))
+            return
+        if k > table[i]:
+            table[i] = k
+        self.try_advance()
+
+    def _on_recorded(self, msg: Clock) -> None:
+        self._mark_recorded(msg)
+        self.try_advance()
+
+    def _mark_recorded(self, msg: Clock) -> None:
+        try:
+            self.recorded = max(self.recorded, step_of(msg.clock, self.period_ns))
+        except MessageError as exc:
+            self.get_logger().error(str(exc))
+
+    def _on_timer(self) -> None:
+        self.try_advance()
+        if not self.finished and time.monotonic() - self.last_progress_wall > self.step_timeout:
+            self.failure = f"no step progress for {self.step_timeout:g} s: {self.waiting_for()}"
+            self.get_logger().error(self.failure)
+            self.exit_status = 1
+            self.finished = True
+
+    def step_complete(self, k: int) -> bool:
+        """Has every plant and controller finished step k (k = -1: initial states)?"""
+        return min(self.plant_state, default=k + 1) >= k + 1 and min(self.controller_done, default=k) >= k
+
+    def waiting_for(self) -> str:
+        """Human-readable list of what step next_tick - 1 still waits for."""
+        k = self.next_tick - 1
+        missing = [f"/{ns}/vessel_sim (state at step {k + 1})" for ns, s in zip(self.followers, self.plant_state)
+                   if s < k + 1]
+        missing += [f"/{ns}/controller (step {k})" for ns, c in zip(self.followers, self.controller_done) if c < k]
+        if self.record and self.recorded < k - self.window:
+            missing.append(f"/recorder (holds step {self.recorded}, needs {k - self.window})")
+        return ", ".join(missing) or "nothing (pacing)"
+
+    def try_advance(self) -> None:
+        while not self.finished:
+            k = self.next_tick
+            if not self.step_complete(k - 1):
+                return
+            if self.record and self.recorded < k - 1 - self.window:
+                return
+            if k >= self.steps:
+                if self.record and self.recorded < self.steps - 1:
+                    return
+                self.finished = True
+                return
+            now = time.monotonic()
+            if self.started_wall is None:
+                self.started_wall = now
+            if self.rate > 0 and now < self.started_wall + k * self.period / self.rate:
+                return  # the 5 ms timer, or the next message, retries
+            msg = clock_msg(k, self.period_ns)
+            self.pub_clock.publish(msg)
+            self.pub_tick.publish(msg)
+            self.next_tick = k + 1
+            self.last_progress_wall = now
+
+    @property
+    def completed_steps(self) -> int:
+        """Steps fully done so far."""
+        done = self.next_tick
+        while done > 0 and not self.step_complete(done - 1):
+            done -= 1
+        return done
+
+
+main = main_for(LockstepNode)
+
+
+if __name__ == "__main__":
+    main()

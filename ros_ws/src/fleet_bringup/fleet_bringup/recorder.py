@@ -1,0 +1,163 @@
+"""recorder: writes every topic of a run into a rosbag2 (MCAP) directory.
+
+Subscriptions take serialized CDR (``raw=True``): nothing is deserialized on
+the way to disk. The log time of a message is its header stamp (sim time
+t_k), so the bag is ordered by sim time whatever the transport did; the
+offered QoS of each topic's publishers is recorded as ``ros2 bag record``
+does. For the per-step topics it checks the sequence as it records (each
+message the next step, none missing or repeated) and publishes, on
+``/lockstep/recorded``, the last step it holds completely, which lets the
+lockstep node bound the recorder's lag. On shutdown (SIGINT/SIGTERM) it
+closes the bag, so an interrupted run still leaves a complete, readable bag.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import struct
+from pathlib import Path
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from fleet_bag import BagWriter, QosSpec
+from fleet_ros.convert import clock_msg
+from fleet_ros.node_support import COMMON_PARAMS, ConfigError, ParamSpec, declare, main_for
+from fleet_ros.qos import CLOCK_QOS, RECORD_QOS, STEP_QOS
+from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC
+
+PARAMS = COMMON_PARAMS + (
+    ParamSpec("output", "", "bag directory to create (must not exist)"),
+    ParamSpec("topics", [""], "topics to record"),
+    ParamSpec("types", [""], "message type of each topic (pkg/msg/Name), in the order of topics"),
+    ParamSpec("per_step_topics", [""], "topics carrying one message per step (checked for gaps)"),
+    ParamSpec("metadata", [""], "key=value strings stored as MCAP metadata and in metadata.yaml custom_data"),
+    ParamSpec("attachments", [""], "files stored as MCAP attachments (scenario, parameters)"),
+)
+
+_STAMP = struct.Struct("<iI")
+
+_REL = {ReliabilityPolicy.RELIABLE: "reliable", ReliabilityPolicy.BEST_EFFORT: "best_effort"}
+_DUR = {DurabilityPolicy.TRANSIENT_LOCAL: "transient_local", DurabilityPolicy.VOLATILE: "volatile"}
+_HIST = {HistoryPolicy.KEEP_LAST: "keep_last", HistoryPolicy.KEEP_ALL: "keep_all"}
+
+
+def get_message(msgtype: str) -> Any:
+    """The Python class of ``pkg/msg/Name`` (rosidl_runtime_py is not in the PyPI wheels)."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def qos_spec(profile: QoSProfile) -> QosSpec:
+    return QosSpec(
+        reliability=_REL.get(profile.reliability, "reliable"),
+        durability=_DUR.get(profile.durability, "volatile"),
+        history=_HIST.get(profile.history, "keep_last"),
+        depth=int(profile.depth),
+    )
+
+
+class RecorderNode(Node):
+    """Recorder of a run; see the module docstring."""
+
+    def __init__(self, *, node_name: str = "recorder", namespace: str | None = None) -> None:
+        super().__init__(node_name, namespace=namespace)
+        values = declare(self, PARAMS)
+        self.period_ns = round(float(values["control_period"]) * 1e9)
+        topics = [t for t in values["topics"] if t]
+        types = [t for t in values["types"] if t]
+        if not topics or len(topics) != len(types):
+            raise ConfigError(f"{self.get_fully_qualified_name()}: topics and types must be non-empty and of equal length")
+        output = str(values["output"])
+        if not output:
+            raise ConfigError(f"{self.get_fully_qualified_name()}: parameter output is empty")
+        if Path(output).exists():
+            raise ConfigError(f"{self.get_fully_qualified_name()}: output {output} exists already")
+        metadata = {}
+        for item in values["metadata"]:
+            if item:
+                key, _, val = item.partition("=")
+                metadata[key] = val
+        attachments = {}
+        for path in values["attachments"]:
+            if path:
+                try:
+                    attachments[Path(path).name] = Path(path).read_bytes()
+                except OSError as exc:
+                    raise ConfigError(f"attachment {path}: {exc.strerror}") from exc
+        self.writer = BagWriter(Path(output), metadata=metadata, attachments=attachments)
+        self.writer.open()
+        self.types = dict(zip(topics, types))
+        self.added: set[str] = set()
+        per_step = [t for t in values["per_step_topics"] if t]
+        self.last_step: dict[str, int] = {t: -1 for t in per_step}
+        self.first_step: dict[str, int] = {}
+        self.anomalies: list[str] = []
+        self.complete = -1
+        self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
+        self.subs = []
+        for topic in topics:
+            qos = CLOCK_QOS if topic == CLOCK_TOPIC else RECORD_QOS
+            self.subs.append(self.create_subscription(
+                get_message(self.types[topic]), topic, self._callback(topic), qos, raw=True))
+
+    def _add_topic(self, topic: str) -> None:
+        infos = self.get_publishers_info_by_topic(topic)
+        offered = [qos_spec(info.qos_profile) for info in infos] or [QosSpec()]
+        self.writer.add_topic(topic, self.types[topic], offered)
+        self.added.add(topic)
+
+    def _callback(self, topic: str) -> Any:
+        write = self.writer.write
+        period_ns = self.period_ns
+        tracked = topic in self.last_step
+        last_step = self.last_step
+
+        def on_message(data: bytes) -> None:
+            if topic not in self.added:
+                self._add_topic(topic)
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            stamp = sec * 1_000_000_000 + nsec
+            write(topic, stamp, data)
+            if tracked:
+                k = stamp // period_ns
+                prev = last_step[topic]
+                if prev == -1 and topic not in self.first_step:
+                    self.first_step[topic] = k
+                elif k != prev + 1:
+                    self.anomalies.append(f"{topic}: step {k} after step {prev}")
+                last_step[topic] = k
+                if prev == self.complete:
+                    self._update_complete()
+
+        return on_message
+
+    def _update_complete(self) -> None:
+        complete = min(self.last_step.values(), default=-1)
+        if complete > self.complete:
+            self.complete = complete
+            self.pub_progress.publish(clock_msg(complete, self.period_ns))
+
+    def close(self) -> None:
+        """Finalize the bag (summary, metadata.yaml) with the recording report."""
+        report = {
+            "complete_steps": self.complete + 1,
+            "anomalies": self.anomalies[:100],
+            "anomaly_count": len(self.anomalies),
+            "first_step": self.first_step,
+        }
+        self.writer.set_metadata({"recording_report": json.dumps(report)})
+        self.writer.close()
+        self.get_logger().info(
+            f"bag closed: {self.writer.message_count} messages, {self.complete + 1} complete steps, "
+            f"{len(self.anomalies)} anomalies")
+
+
+main = main_for(RecorderNode)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+"""Start a prepared run on a full ROS 2 install.
+
+    python3 scripts/run.py scenarios/paper_example.yaml --prepare-only --run-dir /tmp/run1
+    ros2 launch fleet_bringup fleet.launch.py run_dir:=/tmp/run1
+
+Reads ``<run_dir>/nodes.yaml`` (written by ``scripts/run.py``) and starts every
+node, and the lockstep node, with its generated parameter file: the same
+graph, topics and parameters as ``scripts/run.py`` starts itself.
+"""
+
+from pathlib import Path
+
+import yaml
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def _nodes(context, *args, **kwargs):
+    run_dir = Path(LaunchConfiguration("run_dir").perform(context)).resolve()
+    doc = yaml.safe_load((run_dir / "nodes.yaml").read_text())
+    actions = []
+    for entry in [*doc["nodes"], doc["lockstep"]]:
+        actions.append(Node(
+            package=entry["package"], executable=entry["executable"],
+            namespace=entry["namespace"], name=entry["name"],
+            parameters=[str(run_dir / entry["params_file"])], output="screen",
+        ))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("run_dir", description="run directory prepared by scripts/run.py --prepare-only"),
+        OpaqueFunction(function=_nodes),
+    ])

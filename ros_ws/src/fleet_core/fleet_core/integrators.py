@@ -1,0 +1,112 @@
+"""Integration of eq. (1) over one control period under zero-order hold.
+
+Within a period tau is constant and xi(t) is evaluated continuously
+(INTERPRETATION section 6). The default is classical RK4 with a fixed number
+of substeps: deterministic, allocation-free and the same operations on every
+machine, which the bit-identity between in-process and distributed runs
+needs. ``dop853`` (scipy, adaptive, rtol 1e-10) is the reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import Vec3
+from .signals import SinusoidSignal
+from .vessel import State6, VesselModel, plant_rhs_kernel
+
+INTEGRATORS = ("rk4", "dop853")
+
+
+@dataclass(frozen=True)
+class IntegratorSpec:
+    """How the plant is integrated over one period.
+
+    Attributes:
+        method: ``"rk4"`` (fixed step) or ``"dop853"`` (scipy reference).
+        substeps: RK4 substeps per control period (>= 1).
+        rtol: relative tolerance of dop853; atol is ``rtol * 1e-2``.
+    """
+
+    method: str = "rk4"
+    substeps: int = 1
+    rtol: float = 1e-10
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Everything the plant of one follower needs: model, true theta, xi(t)."""
+
+    model: VesselModel
+    theta: float
+    disturbance: SinusoidSignal
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_minv", self.model.Minv)
+
+    def rhs(self, t: float, state: State6, tau: Vec3) -> State6:
+        return plant_rhs_kernel(
+            state, tau, self.disturbance.value(t), self.model,
+            self._minv, self.theta,  # type: ignore[attr-defined]
+        )
+
+
+def _rk4(plant: Plant, state: State6, tau: Vec3, t0: float, period: float, substeps: int) -> State6:
+    """Classical RK4, ``substeps`` equal steps over the period (unrolled: hot path)."""
+    h = period / substeps
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    # Plant.rhs spelled out: the kernel is called directly, and xi(t + h/2)
+    # is evaluated once for the two middle stages (same values, fewer calls).
+    f = plant_rhs_kernel
+    xi = plant.disturbance.value
+    model = plant.model
+    minv = plant._minv  # type: ignore[attr-defined]
+    theta = plant.theta
+    x0, x1, x2, x3, x4, x5 = state
+    for n in range(substeps):
+        t = t0 + n * h
+        xi_mid = xi(t + h2)
+        a0, a1, a2, a3, a4, a5 = f((x0, x1, x2, x3, x4, x5), tau, xi(t), model, minv, theta)
+        b0, b1, b2, b3, b4, b5 = f(
+            (x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, x5 + h2 * a5),
+            tau, xi_mid, model, minv, theta)
+        c0, c1, c2, c3, c4, c5 = f(
+            (x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, x5 + h2 * b5),
+            tau, xi_mid, model, minv, theta)
+        d0, d1, d2, d3, d4, d5 = f(
+            (x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5),
+            tau, xi(t + h), model, minv, theta)
+        x0 = x0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+        x1 = x1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+        x2 = x2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+        x3 = x3 + h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+        x4 = x4 + h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+        x5 = x5 + h6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+    return (x0, x1, x2, x3, x4, x5)
+
+
+def _dop853(plant: Plant, state: State6, tau: Vec3, t0: float, period: float, rtol: float) -> State6:
+    from scipy.integrate import solve_ivp  # imported lazily: only the reference path needs scipy
+
+    sol = solve_ivp(
+        lambda t, y: plant.rhs(t, tuple(y), tau), (t0, t0 + period), np.array(state),
+        method="DOP853", rtol=rtol, atol=rtol * 1e-2,
+    )
+    if not sol.success:  # pragma: no cover - DOP853 on this smooth ODE does not fail
+        raise RuntimeError(f"DOP853 failed over [{t0}, {t0 + period}]: {sol.message}")
+    y = sol.y[:, -1]
+    return (float(y[0]), float(y[1]), float(y[2]), float(y[3]), float(y[4]), float(y[5]))
+
+
+def integrate_period(
+    plant: Plant, state: State6, tau: Vec3, t0: float, period: float, spec: IntegratorSpec,
+) -> State6:
+    """State at ``t0 + period`` from ``state`` at ``t0`` with tau held (ZOH)."""
+    if spec.method == "rk4":
+        return _rk4(plant, state, tau, t0, period, spec.substeps)
+    if spec.method == "dop853":
+        return _dop853(plant, state, tau, t0, period, spec.rtol)
+    raise ValueError(f"integrator.method: unknown {spec.method!r}, expected one of {INTEGRATORS}")

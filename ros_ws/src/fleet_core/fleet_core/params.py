@@ -1,0 +1,257 @@
+"""Flat parameter sets of the ROS nodes, and the core objects they stand for.
+
+A ROS parameter is a scalar or a flat array of one type, so every node's
+configuration is written here as a ``dict[str, ParamValue]``: the
+orchestration generates each node's parameter file from a scenario with the
+``*_parameters`` functions, and each node rebuilds its core objects from its
+declared parameters with the matching ``*_from_parameters`` function. Both
+directions live in this one module, so they cannot drift apart, and a round
+trip is tested without ROS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Union
+
+from ._validate import Vec3
+from .controller import FollowerLaw, Gains
+from .integrators import IntegratorSpec, Plant
+from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
+from .quantizers import QuantizerSpec, StateQuantizer
+from .scenario import Scenario
+from .signals import SinusoidSignal, SinusoidTerm
+from .vessel import VesselModel
+
+ParamValue = Union[bool, int, float, str, list[float], list[int], list[str]]
+Params = dict[str, ParamValue]
+
+
+def _flat3x3(m: tuple[Vec3, Vec3, Vec3]) -> list[float]:
+    return [float(x) for row in m for x in row]
+
+
+def _signal_parameters(prefix: str, signal: SinusoidSignal) -> Params:
+    """A sum-of-sinusoids signal as parallel arrays (one entry per term)."""
+    comp, amp, freq, phase, func = [], [], [], [], []
+    for c, terms in enumerate(signal.components):
+        for term in terms:
+            comp.append(c)
+            amp.append(float(term.amplitude))
+            freq.append(float(term.frequency))
+            phase.append(float(term.phase))
+            func.append(term.function)
+    if not comp:
+        return {f"{prefix}.kind": "none"}
+    return {
+        f"{prefix}.kind": "sinusoid",
+        f"{prefix}.component": comp, f"{prefix}.amplitude": amp,
+        f"{prefix}.frequency": freq, f"{prefix}.phase": phase, f"{prefix}.function": func,
+    }
+
+
+def _signal_from_parameters(prefix: str, p: Mapping[str, ParamValue]) -> SinusoidSignal:
+    kind = p.get(f"{prefix}.kind", "none")
+    if kind == "none":
+        return SinusoidSignal.zero()
+    if kind != "sinusoid":
+        raise ValueError(f"{prefix}.kind: unknown {kind!r}, expected none or sinusoid")
+    comp = _seq(p, f"{prefix}.component")
+    cols = [_seq(p, f"{prefix}.{k}") for k in ("amplitude", "frequency", "phase", "function")]
+    if any(len(c) != len(comp) for c in cols):
+        raise ValueError(f"{prefix}: component, amplitude, frequency, phase and function must have equal lengths")
+    parts: list[list[SinusoidTerm]] = [[], [], []]
+    for c, a, f, ph, fn in zip(comp, *cols):
+        if int(c) not in (0, 1, 2):
+            raise ValueError(f"{prefix}.component: entries must be 0, 1 or 2, got {c}")
+        if fn not in ("sin", "cos"):
+            raise ValueError(f"{prefix}.function: entries must be sin or cos, got {fn!r}")
+        parts[int(c)].append(SinusoidTerm(float(a), float(f), float(ph), str(fn)))
+    return SinusoidSignal((tuple(parts[0]), tuple(parts[1]), tuple(parts[2])))
+
+
+def _seq(p: Mapping[str, ParamValue], key: str) -> Sequence[object]:
+    value = p.get(key)
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"{key}: expected an array, got {value!r}")
+    return value
+
+
+def _vec(p: Mapping[str, ParamValue], key: str, n: int = 3) -> tuple[float, ...]:
+    seq = _seq(p, key)
+    if len(seq) != n:
+        raise ValueError(f"{key}: expected {n} numbers, got {len(seq)}")
+    return tuple(float(x) for x in seq)  # type: ignore[arg-type]
+
+
+def _model_parameters(model: VesselModel) -> Params:
+    return {
+        "M": _flat3x3(model.M), "coriolis": list(model.coriolis),
+        "damping.d11": list(model.d11), "damping.d": list(model.d),
+    }
+
+
+def _model_from_parameters(p: Mapping[str, ParamValue]) -> VesselModel:
+    m = _vec(p, "M", 9)
+    return VesselModel.from_arrays(
+        [m[0:3], m[3:6], m[6:9]], _vec(p, "coriolis"), _vec(p, "damping.d11", 2), _vec(p, "damping.d"),
+    )
+
+
+# --- plant (vessel_sim) --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    plant: Plant
+    eta0: Vec3
+    v0: Vec3
+    integrator: IntegratorSpec
+    control_period: float
+
+
+def plant_parameters(scenario: Scenario, i: int) -> Params:
+    f = scenario.followers[i]
+    return {
+        "control_period": scenario.control_period,
+        **_model_parameters(f.model),
+        "theta": f.theta,
+        "initial.eta": list(f.eta0), "initial.v": list(f.v0),
+        "integrator.method": scenario.integrator.method,
+        "integrator.substeps": scenario.integrator.substeps,
+        "integrator.rtol": scenario.integrator.rtol,
+        **_signal_parameters("disturbance", f.disturbance),
+    }
+
+
+def plant_from_parameters(p: Mapping[str, ParamValue]) -> PlantConfig:
+    plant = Plant(_model_from_parameters(p), float(p["theta"]), _signal_from_parameters("disturbance", p))  # type: ignore[arg-type]
+    spec = IntegratorSpec(str(p["integrator.method"]), int(p["integrator.substeps"]), float(p["integrator.rtol"]))  # type: ignore[arg-type]
+    return PlantConfig(plant, _vec(p, "initial.eta"), _vec(p, "initial.v"), spec, float(p["control_period"]))  # type: ignore[arg-type]
+
+
+# --- quantizer (quantizer_node) -----------------------------------------------------
+
+
+def quantizer_parameters(scenario: Scenario, i: int) -> Params:
+    specs = scenario.followers[i].quantizer
+    kinds = {s.kind for s in specs}
+    if len(kinds) != 1:  # pragma: no cover - the scenario format has one kind per follower
+        raise ValueError("one quantizer kind per follower")
+    return {
+        "kind": specs[0].kind,
+        "step": [s.step for s in specs], "u_min": [s.u_min for s in specs],
+        "chi0": [s.chi0 for s in specs], "delta": [s.delta for s in specs],
+        "initial_memory": [0] * 6,
+    }
+
+
+def quantizer_from_parameters(p: Mapping[str, ParamValue]) -> StateQuantizer:
+    kind = str(p["kind"])
+    cols = {k: _vec(p, k, 6) for k in ("step", "u_min", "chi0", "delta")}
+    quant = StateQuantizer([
+        QuantizerSpec(kind=kind, step=cols["step"][c], u_min=cols["u_min"][c],
+                      chi0=cols["chi0"][c], delta=cols["delta"][c])
+        for c in range(6)
+    ])
+    memory = _seq(p, "initial_memory")
+    quant.restore([int(m) for m in memory])  # type: ignore[call-overload]
+    return quant
+
+
+# --- controller (vessel_controller) -------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: FollowerLaw
+    neighbours: tuple[str, ...]
+    receives_leader: bool
+    thetahat0: float
+    alpha_sweeps: int
+    control_period: float
+
+
+def controller_parameters(scenario: Scenario, i: int) -> Params:
+    f = scenario.followers[i]
+    g = scenario.graph
+    nbrs = g.in_neighbours(i)
+    out_w = [float(g.A[k, i]) for k in range(g.N) if g.A[k, i] > 0]
+    sweeps = 1 if g.is_acyclic else g.jacobi_sweeps()
+    return {
+        "control_period": scenario.control_period,
+        "followers": scenario.N,
+        "leader_weight": float(g.b[i]),
+        # ROS arrays cannot be empty in a parameter file: [""] / [0.0] mark "none"
+        "neighbours": [scenario.followers[k].name for k, _ in nbrs] or [""],
+        "neighbour_weights": [a for _, a in nbrs] or [0.0],
+        "out_neighbour_weights": out_w or [0.0],
+        **_model_parameters(f.model),
+        "gains.C1": list(f.gains.C1), "gains.C2": list(f.gains.C2),
+        "gains.d_K": f.gains.d_K, "gains.d_1": f.gains.d_1,
+        "gains.varsigma": f.gains.varsigma, "gains.gamma": f.gains.gamma,
+        "initial.thetahat": f.thetahat0,
+        "variant": scenario.variant,
+        "alpha_sweeps": sweeps,
+    }
+
+
+def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
+    names = tuple(str(n) for n in _seq(p, "neighbours") if n != "")
+    weights = [float(w) for w in _seq(p, "neighbour_weights")][: len(names)]  # type: ignore[arg-type]
+    if len(weights) != len(names):
+        raise ValueError("neighbour_weights: expected one weight per neighbour")
+    out_w = [float(w) for w in _seq(p, "out_neighbour_weights") if float(w) > 0]  # type: ignore[arg-type]
+    gains = Gains(
+        C1=_vec(p, "gains.C1"), C2=_vec(p, "gains.C2"), d_K=float(p["gains.d_K"]),  # type: ignore[arg-type]
+        d_1=float(p["gains.d_1"]), varsigma=float(p["gains.varsigma"]), gamma=float(p["gains.gamma"]),  # type: ignore[arg-type]
+    )
+    b = float(p["leader_weight"])  # type: ignore[arg-type]
+    law = FollowerLaw(
+        _model_from_parameters(p), gains, b=b, in_weights=weights,
+        out_weight_squares=float(sum(w * w for w in out_w)), N=int(p["followers"]),  # type: ignore[arg-type]
+        variant=str(p["variant"]),
+    )
+    return ControllerConfig(law, names, b > 0, float(p["initial.thetahat"]), int(p["alpha_sweeps"]),  # type: ignore[arg-type]
+                            float(p["control_period"]))  # type: ignore[arg-type]
+
+
+# --- leader (leader_node) -----------------------------------------------------------
+
+
+def leader_parameters(scenario: Scenario) -> Params:
+    tr = scenario.leader
+    base: Params = {"control_period": scenario.control_period}
+    if isinstance(tr, SinusoidTrajectory):
+        return {**base, **_signal_parameters("trajectory", tr.signal)}
+    if isinstance(tr, LineTrajectory):
+        return {**base, "trajectory.kind": "line", "trajectory.start": list(tr.start),
+                "trajectory.velocity": list(tr.velocity)}
+    if isinstance(tr, CircleTrajectory):
+        return {**base, "trajectory.kind": "circle", "trajectory.center": list(tr.center),
+                "trajectory.radius": tr.radius, "trajectory.rate": tr.rate, "trajectory.phase0": tr.phase}
+    if isinstance(tr, WaypointTrajectory):
+        return {**base, "trajectory.kind": "waypoints", "trajectory.times": list(tr.times),
+                "trajectory.points": [float(x) for p in tr.points for x in p]}
+    raise TypeError(f"unsupported trajectory {type(tr).__name__}")  # pragma: no cover
+
+
+def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
+    kind = p.get("trajectory.kind")
+    if kind in ("sinusoid", "none"):
+        return SinusoidTrajectory(_signal_from_parameters("trajectory", p))
+    if kind == "line":
+        return LineTrajectory(_vec(p, "trajectory.start"), _vec(p, "trajectory.velocity"))  # type: ignore[arg-type]
+    if kind == "circle":
+        c = _vec(p, "trajectory.center", 2)
+        return CircleTrajectory((c[0], c[1]), float(p["trajectory.radius"]), float(p["trajectory.rate"]),  # type: ignore[arg-type]
+                                float(p["trajectory.phase0"]))  # type: ignore[arg-type]
+    if kind == "waypoints":
+        times = tuple(float(t) for t in _seq(p, "trajectory.times"))  # type: ignore[arg-type]
+        flat = [float(x) for x in _seq(p, "trajectory.points")]  # type: ignore[arg-type]
+        if len(flat) != 3 * len(times):
+            raise ValueError("trajectory.points: expected 3 numbers per time")
+        pts = tuple((flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]) for j in range(len(times)))
+        return WaypointTrajectory(times, pts)
+    raise ValueError(f"trajectory.kind: unknown {kind!r}, expected sinusoid, line, circle or waypoints")

@@ -1,0 +1,355 @@
+"""State quantizers of Remark 2 and eq. (44), applied per component.
+
+Every quantizer maps one real component to its quantized value through
+``__call__``. The hysteresis quantizer has memory (its current output level);
+the others are memoryless. ``memory()`` / ``restore()`` save and restore that
+memory (an ``int`` level code; 0 for memoryless quantizers) so a quantizer
+node can be restarted where it stopped.
+
+Levels of the logarithmic and hysteresis quantizers: ``u_j = rho^(1-j) u_min``,
+``j = 1, 2, ...``, ``rho = (1 - delta) / (1 + delta)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+from .errors import QuantizerError
+
+QUANTIZER_KINDS = ("identity", "uniform", "logarithmic", "hysteresis")
+
+
+class ComponentQuantizer(Protocol):
+    """Quantizer of one scalar signal component."""
+
+    kind: str
+
+    def __call__(self, x: float) -> float: ...
+
+    def in_output_set(self, value: float) -> bool: ...
+
+    def memory(self) -> int: ...
+
+    def restore(self, memory: int) -> None: ...
+
+    def reset(self) -> None: ...
+
+
+class IdentityQuantizer:
+    """q(x) = x: quantization switched off."""
+
+    kind = "identity"
+
+    def __call__(self, x: float) -> float:
+        return x
+
+    def in_output_set(self, value: float) -> bool:
+        return math.isfinite(value)
+
+    def memory(self) -> int:
+        return 0
+
+    def restore(self, memory: int) -> None:
+        if memory != 0:
+            raise QuantizerError(f"identity quantizer has no memory, got {memory}")
+
+    def reset(self) -> None:
+        pass
+
+
+class UniformQuantizer:
+    """q(x) = Delta round(x / Delta), ``|q(x) - x| <= Delta / 2`` (Remark 2).
+
+    ``round`` is Python's round-half-to-even, identically everywhere.
+    """
+
+    kind = "uniform"
+
+    def __init__(self, step: float) -> None:
+        if not (math.isfinite(step) and step > 0.0):
+            raise QuantizerError(f"step: must be > 0, got {step}")
+        self.step = step
+
+    def __call__(self, x: float) -> float:
+        return self.step * round(x / self.step)
+
+    def in_output_set(self, value: float) -> bool:
+        n = value / self.step
+        return math.isfinite(n) and self.step * round(n) == value
+
+    def memory(self) -> int:
+        return 0
+
+    def restore(self, memory: int) -> None:
+        if memory != 0:
+            raise QuantizerError(f"uniform quantizer has no memory, got {memory}")
+
+    def reset(self) -> None:
+        pass
+
+
+def _check_log_params(u_min: float, delta: float, u_name: str) -> float:
+    if not (math.isfinite(u_min) and u_min > 0.0):
+        raise QuantizerError(f"{u_name}: must be > 0, got {u_min}")
+    if not (0.0 < delta < 1.0):
+        raise QuantizerError(f"delta: must lie in (0, 1), got {delta}")
+    return (1.0 - delta) / (1.0 + delta)
+
+
+class _Levels:
+    """Lazily extended table of u_j = rho^(1-j) u_min (index 0 holds u_1)."""
+
+    def __init__(self, u_min: float, rho: float) -> None:
+        self.u_min = u_min
+        self.rho = rho
+        self.values = [u_min]
+
+    def __getitem__(self, j: int) -> float:
+        """u_j for j >= 1."""
+        while j > len(self.values):
+            self.values.append(self.u_min * self.rho ** (-len(self.values)))
+        return self.values[j - 1]
+
+    def index_of(self, a: float) -> int:
+        """Smallest j >= 1 whose log interval (u_j/(1+d), u_j/(1-d)] holds a > u_1/(1+d)."""
+        j = max(1, int(math.log(a / self.u_min) / math.log(1.0 / self.rho)))
+        return j
+
+
+class LogarithmicQuantizer:
+    """Memoryless logarithmic quantizer (Remark 2, INTERPRETATION section 5).
+
+    ``q(x) = sign(x) u_j`` for ``u_j/(1+delta) < |x| <= u_j/(1-delta)``,
+    0 for ``|x| <= u_min/(1+delta)``; ``|q(x) - x| <= delta |x|``.
+    """
+
+    kind = "logarithmic"
+
+    def __init__(self, u_min: float, delta: float) -> None:
+        self.rho = _check_log_params(u_min, delta, "u_min")
+        self.u_min = u_min
+        self.delta = delta
+        self._levels = _Levels(u_min, self.rho)
+
+    def __call__(self, x: float) -> float:
+        a = abs(x)
+        levels, d = self._levels, self.delta
+        if not a > levels[1] / (1.0 + d):
+            return 0.0
+        j = levels.index_of(a)
+        # The estimate from logarithms can be off by one near a boundary; the
+        # exact interval comparisons below settle it.
+        while j > 1 and a <= levels[j] / (1.0 + d):
+            j -= 1
+        while a > levels[j] / (1.0 - d):
+            j += 1
+        return math.copysign(levels[j], x)
+
+    def in_output_set(self, value: float) -> bool:
+        if value == 0.0:
+            return True
+        return _is_level(self._levels, abs(value), with_upper=False, delta=self.delta)
+
+    def memory(self) -> int:
+        return 0
+
+    def restore(self, memory: int) -> None:
+        if memory != 0:
+            raise QuantizerError(f"logarithmic quantizer has no memory, got {memory}")
+
+    def reset(self) -> None:
+        pass
+
+
+def _is_level(levels: _Levels, a: float, *, with_upper: bool, delta: float) -> bool:
+    j = levels.index_of(max(a, levels.u_min))
+    for cand in range(max(1, j - 2), j + 3):
+        if levels[cand] == a or (with_upper and levels[cand] * (1.0 + delta) == a):
+            return True
+    return False
+
+
+class HysteresisQuantizer:
+    """Hysteresis quantizer with memory, eq. (44) (INTERPRETATION section 5).
+
+    Output set ``{0, +-u_j, +-u_j (1+delta)}`` with ``u_1 = chi0``. The memory
+    is a signed level code ``n``: 0 for output 0, ``sign * (2j - 1)`` for
+    ``sign * u_j`` and ``sign * 2j`` for ``sign * u_j (1+delta)``. On each sample
+    the transitions below are applied until none fires, so a large jump
+    crosses several levels; ``a = sign * x`` is the input seen from the
+    current side, so a sign change walks down through the dead zone:
+
+    * 0 -> u_1 when ``|x| > u_1`` (side chosen by the sign of x);
+    * u_1 -> 0 when ``a < u_1 / (1+delta)``;
+    * u_j -> u_j (1+delta) when ``a > u_j / (1-delta)``;
+    * u_j (1+delta) -> u_j when ``a <= u_j``;
+    * u_j (1+delta) -> u_(j+1) when ``a > u_(j+1)``;
+    * u_(j+1) -> u_j (1+delta) when ``a <= u_(j+1) / (1+delta)``.
+
+    For monotone inputs this is exactly the ``x_dot > 0`` / ``x_dot < 0``
+    branches of (44). A fresh quantizer starts at output 0, so its first
+    sample follows the rising branch from 0.
+    """
+
+    kind = "hysteresis"
+
+    def __init__(self, chi0: float, delta: float) -> None:
+        self.rho = _check_log_params(chi0, delta, "chi0")
+        self.chi0 = chi0
+        self.delta = delta
+        self._levels = _Levels(chi0, self.rho)
+        # Per level code m >= 1 (index m): output value, the threshold above
+        # which it moves up (a > up[m]) and the one at or below which it moves
+        # down (a <= down[m]; strictly below for m = 1). Index 0 is unused.
+        self._value: list[float] = [0.0]
+        self._upper: list[float] = [0.0]
+        self._lower: list[float] = [0.0]
+        self._grow(8)
+        self._n = 0
+
+    def _grow(self, m_max: int) -> None:
+        levels, d = self._levels, self.delta
+        for m in range(len(self._value), m_max + 1):
+            j = (m + 1) // 2
+            if m % 2 == 1:  # u_j
+                self._value.append(levels[j])
+                self._upper.append(levels[j] / (1.0 - d))
+                self._lower.append(levels[j] / (1.0 + d))
+            else:  # u_j (1 + delta)
+                self._value.append(levels[j] * (1.0 + d))
+                self._upper.append(levels[j + 1])
+                self._lower.append(levels[j])
+
+    def __call__(self, x: float) -> float:
+        n = self._n
+        upper, lower = self._upper, self._lower
+        # Fast path, the common case: no transition fires and the output stays.
+        # It is the loop below's stay condition, not(a > upper[m]) and
+        # not(a <= lower[m] and (m > 1 or a < lower[1])), written out.
+        if 0 < n < len(upper):
+            if x <= upper[n] and (x > lower[n] if n > 1 else x >= lower[1]):
+                return self._value[n]
+        elif 0 < -n < len(upper):
+            a = -x
+            if a <= upper[-n] and (a > lower[-n] if n < -1 else a >= lower[1]):
+                return -self._value[-n]
+        if n == 0:
+            if not abs(x) > self._value[1]:
+                return 0.0
+            n = 1 if x > 0 else -1
+        while True:
+            m = n if n > 0 else -n
+            a = x if n > 0 else -x
+            if m + 1 >= len(upper):
+                self._grow(2 * m + 2)
+                upper, lower = self._upper, self._lower
+            if a > upper[m]:
+                m += 1
+            elif a <= lower[m] and (m > 1 or a < lower[1]):
+                m -= 1
+            else:
+                break
+            if m == 0:
+                # back in the dead zone: decide afresh from 0 (a sign change
+                # walks through it to the other side)
+                if not abs(x) > self._value[1]:
+                    n = 0
+                    break
+                n = 1 if x > 0 else -1
+                continue
+            n = m if n > 0 else -m
+        self._n = n
+        return 0.0 if n == 0 else (self._value[n] if n > 0 else -self._value[-n])
+
+    def level_value(self, n: int) -> float:
+        """Output value of level code ``n``."""
+        if n == 0:
+            return 0.0
+        if abs(n) >= len(self._value):
+            self._grow(abs(n))
+        return self._value[n] if n > 0 else -self._value[-n]
+
+    def in_output_set(self, value: float) -> bool:
+        if value == 0.0:
+            return True
+        return _is_level(self._levels, abs(value), with_upper=True, delta=self.delta)
+
+    def memory(self) -> int:
+        return self._n
+
+    def restore(self, memory: int) -> None:
+        if isinstance(memory, bool) or not isinstance(memory, int):
+            raise QuantizerError(f"hysteresis memory must be an int level code, got {memory!r}")
+        self._n = memory
+
+    def reset(self) -> None:
+        self._n = 0
+
+
+@dataclass(frozen=True)
+class QuantizerSpec:
+    """Kind and parameters of one component quantizer.
+
+    Attributes:
+        kind: one of ``identity``, ``uniform``, ``logarithmic``, ``hysteresis``.
+        step: uniform step Delta (unit of the component).
+        u_min: smallest logarithmic level (unit of the component).
+        chi0: hysteresis dead-zone size = u_1 (unit of the component).
+        delta: logarithmic / hysteresis parameter in (0, 1).
+    """
+
+    kind: str
+    step: float = 0.0
+    u_min: float = 0.0
+    chi0: float = 0.0
+    delta: float = 0.0
+
+    def build(self) -> ComponentQuantizer:
+        if self.kind == "identity":
+            return IdentityQuantizer()
+        if self.kind == "uniform":
+            return UniformQuantizer(self.step)
+        if self.kind == "logarithmic":
+            return LogarithmicQuantizer(self.u_min, self.delta)
+        if self.kind == "hysteresis":
+            return HysteresisQuantizer(self.chi0, self.delta)
+        raise QuantizerError(f"kind: unknown {self.kind!r}, expected one of {QUANTIZER_KINDS}")
+
+
+#: Names of the six quantized components of one follower, in order.
+COMPONENTS = ("eta.x", "eta.y", "eta.psi", "vbar.x", "vbar.y", "vbar.r")
+
+
+class StateQuantizer:
+    """The six component quantizers of one follower: q(eta) and q(vbar)."""
+
+    def __init__(self, specs: Sequence[QuantizerSpec]) -> None:
+        if len(specs) != 6:
+            raise QuantizerError(f"expected 6 component specs, got {len(specs)}")
+        self.specs = tuple(specs)
+        self.parts = [spec.build() for spec in specs]
+
+    def __call__(
+        self, eta: tuple[float, float, float], vbar: tuple[float, float, float],
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        p = self.parts
+        return (
+            (p[0](eta[0]), p[1](eta[1]), p[2](eta[2])),
+            (p[3](vbar[0]), p[4](vbar[1]), p[5](vbar[2])),
+        )
+
+    def memory(self) -> list[int]:
+        return [part.memory() for part in self.parts]
+
+    def restore(self, memory: Sequence[int]) -> None:
+        if len(memory) != 6:
+            raise QuantizerError(f"memory: expected 6 level codes, got {len(memory)}")
+        for part, code in zip(self.parts, memory):
+            part.restore(int(code))
+
+    def reset(self) -> None:
+        for part in self.parts:
+            part.reset()

@@ -1,0 +1,190 @@
+"""In-process simulator of a whole scenario (INTERPRETATION section 6).
+
+At ``t_k = k T``: sample eta(t_k) and vbar(t_k); quantize (the hysteresis
+memory advances one sample); every controller computes e1, alpha, tau from
+quantized values only; ``thetahat_(k+1) = thetahat_k + T thetahat_dot_k``
+(explicit Euler); each plant integrates [t_k, t_(k+1)] with tau_k held.
+
+It is built from the very kernels the ROS nodes call, in the same order of
+floating-point operations, so a distributed lockstep run of a scenario
+reproduces this one bit for bit.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._validate import Vec3
+from .controller import ZERO3, FollowerLaw
+from .integrators import integrate_period
+from .quantizers import StateQuantizer
+from .scenario import Scenario, parse_scenario
+from .vessel import State6, earth_velocity_kernel
+
+#: Per-step, per-follower 3-vector series, in the order they are saved.
+VECTOR_SERIES = ("eta", "v", "vbar", "q_eta", "q_vbar", "e1", "alpha", "alpha_dot", "e2", "tau")
+#: Per-step, per-follower scalar series.
+SCALAR_SERIES = ("thetahat", "thetahat_dot")
+#: Per-step leader series.
+LEADER_SERIES = ("p0", "p0_dot")
+
+
+def sample_time(k: int, period: float) -> float:
+    """t_k = k T: the one expression every part of the system uses for t_k."""
+    return k * period
+
+
+def neighbour_alpha(
+    laws: list[FollowerLaw], neighbours: list[list[int]], order: list[int] | None, sweeps: int,
+    e1: list[Vec3], e1_dot: list[Vec3],
+) -> list[tuple[Vec3, Vec3]]:
+    """alpha_i and alpha_dot_i of every follower at one instant, eqs. (24), (26).
+
+    Acyclic graph (``order`` given): one pass in topological order. With
+    cycles: ``sweeps`` Jacobi sweeps of the neighbour iteration from zero,
+    each sweep using only the in-neighbours' previous values, exactly what
+    the distributed controllers do over topics.
+    """
+    n = len(laws)
+    if order is not None:
+        out: list[tuple[Vec3, Vec3]] = [(ZERO3, ZERO3)] * n
+        for i in order:
+            out[i] = laws[i].virtual_control(e1[i], e1_dot[i], [out[k] for k in neighbours[i]])
+        return out
+    cur: list[tuple[Vec3, Vec3]] = [(ZERO3, ZERO3)] * n
+    for _ in range(sweeps):
+        cur = [laws[i].virtual_control(e1[i], e1_dot[i], [cur[k] for k in neighbours[i]]) for i in range(n)]
+    return cur
+
+
+@dataclass
+class SimulationResult:
+    """Time series of a run, sampled at t_k, k = 0..K-1.
+
+    ``series[name]`` has shape (K, N, 3) for :data:`VECTOR_SERIES`, (K, N)
+    for :data:`SCALAR_SERIES` and (K, 3) for :data:`LEADER_SERIES`; ``t`` has
+    shape (K,). ``tau`` at row k is the input held over [t_k, t_(k+1)] and
+    ``thetahat`` the estimate used at t_k.
+    """
+
+    scenario: Scenario
+    t: NDArray[np.float64]
+    series: dict[str, NDArray[np.float64]]
+    final_state: NDArray[np.float64]
+    quantizer_memory: list[list[int]]
+
+    def __getitem__(self, name: str) -> NDArray[np.float64]:
+        return self.series[name]
+
+    def save(self, path: str | Path) -> Path:
+        """Write an ``.npz`` holding every series and the scenario YAML."""
+        p = Path(path)
+        np.savez_compressed(
+            p, t=self.t, final_state=self.final_state,
+            quantizer_memory=np.array(self.quantizer_memory, dtype=np.int64),
+            scenario_yaml=np.array(self.scenario.to_yaml()), **self.series,
+        )
+        return p
+
+    @staticmethod
+    def load(path: str | Path) -> "SimulationResult":
+        import yaml
+
+        with np.load(Path(path)) as data:
+            scenario = parse_scenario(yaml.safe_load(str(data["scenario_yaml"])), source=str(path))
+            names = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES
+            return SimulationResult(
+                scenario=scenario, t=data["t"], series={n: data[n] for n in names},
+                final_state=data["final_state"],
+                quantizer_memory=data["quantizer_memory"].tolist(),
+            )
+
+
+def simulate(
+    scenario: Scenario, *, steps: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulationResult:
+    """Run ``scenario`` in-process for ``steps`` control steps (default: its duration)."""
+    # The recorded series are millions of small tuples, none of them cyclic:
+    # the cyclic garbage collector would rescan them over and over.
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _simulate(scenario, steps, progress)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _simulate(
+    scenario: Scenario, steps: int | None, progress: Callable[[int, int], None] | None,
+) -> SimulationResult:
+    K = scenario.steps if steps is None else int(steps)
+    T = scenario.control_period
+    n = scenario.N
+    graph = scenario.graph
+    laws = [scenario.law(i) for i in range(n)]
+    plants = [f.plant for f in scenario.followers]
+    quants = [StateQuantizer(f.quantizer) for f in scenario.followers]
+    neighbours = [[k for k, _ in graph.in_neighbours(i)] for i in range(n)]
+    order = graph.topological_order()
+    sweeps = graph.jacobi_sweeps()
+    spec = scenario.integrator
+    leader = scenario.leader
+
+    states: list[State6] = [tuple(f.eta0) + tuple(f.v0) for f in scenario.followers]  # type: ignore[misc]
+    thetahat = [f.thetahat0 for f in scenario.followers]
+    rec: dict[str, list[object]] = {name: [] for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
+    every = max(1, K // 100)
+
+    for k in range(K):
+        t = sample_time(k, T)
+        p0 = leader.p0(t)
+        p0_dot = leader.p0_dot(t)
+        eta = [(s[0], s[1], s[2]) for s in states]
+        v = [(s[3], s[4], s[5]) for s in states]
+        vbar = [earth_velocity_kernel(s[2], (s[3], s[4], s[5])) for s in states]
+        q = [quants[i](eta[i], vbar[i]) for i in range(n)]
+        errs = [
+            laws[i].tracking_errors(q[i][0], q[i][1], [q[j] for j in neighbours[i]], p0, p0_dot)
+            for i in range(n)
+        ]
+        e1 = [e[0] for e in errs]
+        e1_dot = [e[1] for e in errs]
+        alphas = neighbour_alpha(laws, neighbours, order, sweeps, e1, e1_dot)
+        outs = [
+            laws[i].control(q[i][0], q[i][1], e1[i], alphas[i][0], alphas[i][1], thetahat[i])
+            for i in range(n)
+        ]
+        rec["eta"].append(eta)
+        rec["v"].append(v)
+        rec["vbar"].append(vbar)
+        rec["q_eta"].append([qi[0] for qi in q])
+        rec["q_vbar"].append([qi[1] for qi in q])
+        rec["e1"].append(e1)
+        rec["alpha"].append([a[0] for a in alphas])
+        rec["alpha_dot"].append([a[1] for a in alphas])
+        rec["e2"].append([o.e2 for o in outs])
+        rec["tau"].append([o.tau for o in outs])
+        rec["thetahat"].append(list(thetahat))
+        rec["thetahat_dot"].append([o.thetahat_dot for o in outs])
+        rec["p0"].append(p0)
+        rec["p0_dot"].append(p0_dot)
+        for i in range(n):
+            thetahat[i] = thetahat[i] + T * outs[i].thetahat_dot
+            states[i] = integrate_period(plants[i], states[i], outs[i].tau, t, T, spec)
+        if progress is not None and (k % every == 0 or k == K - 1):
+            progress(k + 1, K)
+
+    series = {name: np.asarray(values, dtype=np.float64) for name, values in rec.items()}
+    return SimulationResult(
+        scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=series,
+        final_state=np.asarray(states, dtype=np.float64),
+        quantizer_memory=[qz.memory() for qz in quants],
+    )

@@ -1,0 +1,107 @@
+"""Messages <-> the core's tuples of floats, and step index <-> stamp.
+
+Every value crosses a topic as a float64 field, so the conversion is exact:
+this is what makes the distributed run bit-identical to the in-process one.
+Stamps are integer nanoseconds ``k * period_ns`` (sim time t_k).
+"""
+
+from __future__ import annotations
+
+import math
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
+from rosgraph_msgs.msg import Clock
+
+Vec3 = tuple[float, float, float]
+
+WORLD_FRAME = "world"
+
+
+class MessageError(ValueError):
+    """A received message is malformed (non-finite values, bad stamp)."""
+
+
+def stamp_of(k: int, period_ns: int) -> Time:
+    ns = k * period_ns
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def step_of(stamp: Time, period_ns: int) -> int:
+    """Step index of a stamp; raises MessageError if it is not a multiple of T."""
+    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    k, rem = divmod(ns, period_ns)
+    if rem:
+        raise MessageError(f"stamp {stamp.sec}.{stamp.nanosec:09d} is not a multiple of the control period")
+    return k
+
+
+def _finite(values: Vec3, what: str) -> Vec3:
+    if not (math.isfinite(values[0]) and math.isfinite(values[1]) and math.isfinite(values[2])):
+        raise MessageError(f"{what}: non-finite value {values}")
+    return values
+
+
+def vector3_msg(k: int, period_ns: int, v: Vec3, frame: str = WORLD_FRAME) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = stamp_of(k, period_ns)
+    msg.header.frame_id = frame
+    msg.vector.x, msg.vector.y, msg.vector.z = v
+    return msg
+
+
+def from_vector3(msg: Vector3Stamped) -> Vec3:
+    return _finite((msg.vector.x, msg.vector.y, msg.vector.z), "Vector3Stamped")
+
+
+def twist_msg(k: int, period_ns: int, v: Vec3, frame: str = WORLD_FRAME) -> TwistStamped:
+    """(x_dot, y_dot, r) as linear.x, linear.y, angular.z."""
+    msg = TwistStamped()
+    msg.header.stamp = stamp_of(k, period_ns)
+    msg.header.frame_id = frame
+    msg.twist.linear.x = v[0]
+    msg.twist.linear.y = v[1]
+    msg.twist.angular.z = v[2]
+    return msg
+
+
+def from_twist(msg: TwistStamped) -> Vec3:
+    return _finite((msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z), "TwistStamped")
+
+
+def accel_msg(k: int, period_ns: int, v: Vec3, frame: str = WORLD_FRAME) -> AccelStamped:
+    msg = AccelStamped()
+    msg.header.stamp = stamp_of(k, period_ns)
+    msg.header.frame_id = frame
+    msg.accel.linear.x = v[0]
+    msg.accel.linear.y = v[1]
+    msg.accel.angular.z = v[2]
+    return msg
+
+
+def from_accel(msg: AccelStamped) -> Vec3:
+    return _finite((msg.accel.linear.x, msg.accel.linear.y, msg.accel.angular.z), "AccelStamped")
+
+
+def wrench_msg(k: int, period_ns: int, tau: Vec3, frame: str) -> WrenchStamped:
+    """tau = (surge force, sway force, yaw moment) as force.x, force.y, torque.z."""
+    msg = WrenchStamped()
+    msg.header.stamp = stamp_of(k, period_ns)
+    msg.header.frame_id = frame
+    msg.wrench.force.x = tau[0]
+    msg.wrench.force.y = tau[1]
+    msg.wrench.torque.z = tau[2]
+    return msg
+
+
+def from_wrench(msg: WrenchStamped) -> Vec3:
+    return _finite((msg.wrench.force.x, msg.wrench.force.y, msg.wrench.torque.z), "WrenchStamped")
+
+
+def clock_msg(k: int, period_ns: int) -> Clock:
+    return Clock(clock=stamp_of(k, period_ns))
+
+
+def yaw_quaternion(psi: float) -> tuple[float, float]:
+    """(z, w) of the unit quaternion of a rotation by psi about z (for PoseStamped)."""
+    return math.sin(0.5 * psi), math.cos(0.5 * psi)

@@ -1,0 +1,155 @@
+"""What every fleet node shares: declared parameters, spinning, the Jazzy main().
+
+Parameters are declared from a table of :class:`ParamSpec` (name, default,
+description, range, read-only), so ``ros2 param describe`` documents each one
+and ranges are enforced by rclpy. Cross-parameter checks (array lengths, a
+positive definite M) run once after declaration by rebuilding the node's core
+configuration; a failure raises :class:`ConfigError`, which ``main`` turns
+into a clear message and exit status 2 before the node joins the run.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+EXIT_CONFIG_ERROR = 2
+
+
+class ConfigError(ValueError):
+    """A node's parameters are inconsistent; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter.
+
+    ``low``/``high`` become a FloatingPointRange or IntegerRange (inclusive);
+    ``read_only`` parameters fix the physics of a run and cannot change once
+    the node is up (``ros2 param set`` is refused with a reason).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | int | None = None
+    high: float | int | None = None
+    read_only: bool = True
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.low is not None and self.high is not None:
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=0)]
+            elif isinstance(self.default, float):
+                d.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
+        return d
+
+
+#: Parameters every fleet node has besides use_sim_time.
+COMMON_PARAMS = (
+    ParamSpec("control_period", 0.01, "control period T [s]; stamps are k*T", 1e-6, 3600.0),
+)
+
+
+def declare(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare every spec on ``node`` and return the values (overrides applied)."""
+    specs = list(specs)
+    node.declare_parameters("", [(s.name, s.default, s.descriptor()) for s in specs])
+    return {s.name: node.get_parameter(s.name).value for s in specs}
+
+
+def build_config(node: Node, build: Callable[[dict[str, Any]], Any], values: dict[str, Any]) -> Any:
+    """Rebuild the core configuration from parameters; wrap failures in ConfigError."""
+    try:
+        return build(values)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ConfigError(f"{node.get_fully_qualified_name()}: invalid parameters: {exc}") from exc
+
+
+def reject_changes_of(names: Sequence[str]) -> Callable[[list[Parameter]], SetParametersResult]:
+    """On-set callback refusing changes of ``names`` (used for parameters whose
+    change would silently desynchronise a running lockstep)."""
+    frozen = set(names)
+
+    def callback(params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name in frozen:
+                return SetParametersResult(successful=False, reason=f"{p.name} cannot change while running")
+        return SetParametersResult(successful=True)
+
+    return callback
+
+
+def make_executor() -> Any:
+    """The executor the fleet spins on.
+
+    rclpy's EventsExecutor dispatches a cross-process message in about a
+    third of the SingleThreadedExecutor's time; its ``spin()`` hangs in
+    rclpy 7.1.6, so :func:`spin` drives it with ``spin_once``.
+    FLEET_EXECUTOR=single selects the SingleThreadedExecutor.
+    """
+    if os.environ.get("FLEET_EXECUTOR", "events") == "single":
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
+def spin(nodes: Sequence[Node], executor: Any = None, should_stop: Callable[[], bool] = lambda: False) -> None:
+    """Spin ``nodes`` until shutdown or ``should_stop()``."""
+    executor = executor or make_executor()
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        while rclpy.ok() and not should_stop():
+            executor.spin_once(timeout_sec=0.25)
+    finally:
+        for n in nodes:
+            executor.remove_node(n)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """main() of a process hosting one or more nodes, with the Jazzy shutdown pattern."""
+    rclpy.init(args=args)
+    nodes: list[Node] = []
+    status = 0
+    try:
+        for factory in factories:
+            nodes.append(factory())
+        spin(nodes, should_stop=lambda: any(getattr(n, "finished", False) for n in nodes))
+        status = max((int(getattr(n, "exit_status", 0)) for n in nodes), default=0)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        status = EXIT_CONFIG_ERROR
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            closer = getattr(n, "close", None)
+            if closer is not None:
+                closer()
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
+    """A console-script entry point running one node."""
+
+    def main(args: list[str] | None = None) -> None:
+        sys.exit(run_nodes([factory], args))
+
+    return main

@@ -1,0 +1,48 @@
+"""QoS profiles of the fleet, chosen explicitly and passed in by every node.
+
+``STEP_QOS`` carries the lockstep data: reliable so nothing is lost,
+transient-local with a bounded history so a subscriber that matches a moment
+after the first sample (DDS discovery is asynchronous) still receives it. The
+history depth bounds how far the recorder may lag (the lockstep node holds
+the run back to ``recorder_window`` steps, well inside the depth).
+``CLOCK_QOS`` is the ROS convention for ``/clock``: best effort, depth 1.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: History depth of every per-step topic. Must exceed the largest number of
+#: messages a publisher can emit on one topic before the slowest reader (the
+#: recorder) has taken them: recorder_window steps x neighbour sweeps per step.
+STEP_DEPTH = 1000
+
+STEP_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STEP_DEPTH,
+)
+
+#: Subscriptions that must never drop a sample (the recorder): keep_all on the
+#: reader side; the writer's history still bounds what can be resent.
+RECORD_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_ALL,
+)
+
+CLOCK_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+)
+
+#: Visualisation topics: reliable, latched last value, small history.
+VIS_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+)

@@ -1,0 +1,153 @@
+"""Topic names, message types and who publishes and subscribes: the product's interface.
+
+Pure Python, no rclpy import. One namespace per follower (``/<name>``, the
+scenario's follower name), ``/leader`` for the leader, ``/lockstep`` for the
+step handshake. ``TOPIC_TABLE`` is the single source of the README's topic
+table and of the tests that compare a live graph against it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+VECTOR3 = "geometry_msgs/msg/Vector3Stamped"
+TWIST = "geometry_msgs/msg/TwistStamped"
+ACCEL = "geometry_msgs/msg/AccelStamped"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+POSE = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
+CLOCK = "rosgraph_msgs/msg/Clock"
+
+LEADER_NS = "/leader"
+LOCKSTEP_NS = "/lockstep"
+CLOCK_TOPIC = "/clock"
+TICK_TOPIC = "/lockstep/tick"
+RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
+
+#: Node names inside a follower namespace, and of the singletons.
+PLANT_NODE = "vessel_sim"
+QUANTIZER_NODE = "quantizer"
+CONTROLLER_NODE = "controller"
+LEADER_NODE = "leader"
+LOCKSTEP_NODE = "lockstep"
+RECORDER_NODE = "recorder"
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One row of the topic table (``{ns}`` stands for a follower namespace)."""
+
+    name: str
+    type: str
+    publisher: str
+    subscribers: str
+    fields: str
+    per_step: bool = True
+
+
+TOPIC_TABLE: tuple[TopicInfo, ...] = (
+    TopicInfo("/{ns}/eta", VECTOR3, "vessel_sim", "quantizer, recorder",
+              "raw pose eta = (x [m], y [m], psi [rad], unwrapped) in vector.x/y/z; frame world"),
+    TopicInfo("/{ns}/vbar", TWIST, "vessel_sim", "quantizer, lockstep, recorder",
+              "raw Earth-frame velocity vbar = J(psi) v: twist.linear.x/y [m/s], twist.angular.z = r [rad/s]"),
+    TopicInfo("/{ns}/v", TWIST, "vessel_sim", "recorder",
+              "body velocity v: linear.x surge, linear.y sway [m/s], angular.z yaw rate [rad/s]; frame {ns}/base_link"),
+    TopicInfo("/{ns}/q_eta", VECTOR3, "quantizer", "own and out-neighbours' controller, recorder",
+              "q(eta), same layout as eta"),
+    TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, recorder",
+              "q(vbar), same layout as vbar"),
+    TopicInfo("/{ns}/alpha", TWIST, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
+              "stabilising function alpha (24), layout of vbar"),
+    TopicInfo("/{ns}/alpha_dot", ACCEL, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
+              "alpha_dot (26): accel.linear.x/y [m/s^2], accel.angular.z [rad/s^2]"),
+    TopicInfo("/{ns}/alpha_sweep", TWIST, "controller", "out-neighbours' controllers, recorder",
+              "graphs with cycles only: neighbour-iteration iterates 1..S-1 of alpha, in sweep order", per_step=False),
+    TopicInfo("/{ns}/alpha_dot_sweep", ACCEL, "controller", "out-neighbours' controllers, recorder",
+              "graphs with cycles only: iterates 1..S-1 of alpha_dot", per_step=False),
+    TopicInfo("/{ns}/tau", WRENCH, "controller", "vessel_sim, recorder",
+              "control input tau (20): wrench.force.x surge [N], force.y sway [N], torque.z yaw [N m]; held over [t_k, t_k+T)"),
+    TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta"),
+    TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar"),
+    TopicInfo("/{ns}/thetahat", VECTOR3, "controller", "lockstep, recorder",
+              "vector.x = thetahat used at t_k, vector.y = thetahat_dot (21), vector.z = kappa (25)"),
+    TopicInfo("/{ns}/pose", POSE, "vessel_sim", "RViz / Foxglove, recorder",
+              "visualisation: raw pose as PoseStamped (yaw quaternion), every visualization_period steps", per_step=False),
+    TopicInfo("/{ns}/path", PATH, "vessel_sim", "RViz / Foxglove, recorder",
+              "visualisation: trail of past poses, every visualization_period steps", per_step=False),
+    TopicInfo("/leader/p0", VECTOR3, "leader", "controllers with b_i > 0, recorder",
+              "leader output p0(t_k), layout of eta"),
+    TopicInfo("/leader/p0_dot", TWIST, "leader", "controllers with b_i > 0, recorder",
+              "exact p0_dot(t_k), layout of vbar"),
+    TopicInfo("/leader/pose", POSE, "leader", "RViz / Foxglove, recorder",
+              "visualisation: p0 as PoseStamped", per_step=False),
+    TopicInfo("/leader/path", PATH, "leader", "RViz / Foxglove, recorder",
+              "visualisation: trail of p0", per_step=False),
+    TopicInfo("/lockstep/tick", CLOCK, "lockstep", "leader, quantizers, recorder",
+              "start of step k: clock = t_k (reliable: the handshake does not rest on /clock)"),
+    TopicInfo("/lockstep/recorded", CLOCK, "recorder", "lockstep",
+              "last step the recorder holds completely: clock = t_k", per_step=False),
+    TopicInfo("/clock", CLOCK, "lockstep", "every node (use_sim_time), recorder",
+              "sim time t_k, best effort as by ROS convention", per_step=False),
+)
+
+
+def follower_topic(ns: str, leaf: str) -> str:
+    return f"/{ns}/{leaf}"
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Which topics a run has, from the follower names and the graph."""
+
+    followers: tuple[str, ...]
+    neighbours: tuple[tuple[str, ...], ...]
+    receives_leader: tuple[bool, ...]
+    cyclic: bool
+    visualization: bool
+
+    def topics(self) -> list[tuple[str, str]]:
+        """(name, type) of every topic of the run, in a stable order."""
+        out: list[tuple[str, str]] = []
+        for info in TOPIC_TABLE:
+            if info.name.endswith("_sweep") and not self.cyclic:
+                continue
+            if info.name.endswith(("/pose", "/path")) and not self.visualization:
+                continue
+            if "{ns}" in info.name:
+                out.extend((info.name.format(ns=ns), info.type) for ns in self.followers)
+            else:
+                out.append((info.name, info.type))
+        return out
+
+    def per_step_topics(self) -> list[str]:
+        """Topics carrying exactly one message per control step."""
+        names = []
+        for info in TOPIC_TABLE:
+            if not info.per_step:
+                continue
+            if "{ns}" in info.name:
+                names.extend(info.name.format(ns=ns) for ns in self.followers)
+            else:
+                names.append(info.name)
+        return names
+
+    def controller_inputs(self, i: int) -> list[str]:
+        """Every topic controller i subscribes to (what row i of A and b_i allow)."""
+        ns = self.followers[i]
+        out = [follower_topic(ns, "q_eta"), follower_topic(ns, "q_vbar")]
+        for k in self.neighbours[i]:
+            out += [follower_topic(k, "q_eta"), follower_topic(k, "q_vbar")]
+            if self.cyclic:
+                out += [follower_topic(k, "alpha_sweep"), follower_topic(k, "alpha_dot_sweep")]
+            else:
+                out += [follower_topic(k, "alpha"), follower_topic(k, "alpha_dot")]
+        if self.receives_leader[i]:
+            out += ["/leader/p0", "/leader/p0_dot"]
+        return out
+
+
+def topology_of(names: Sequence[str], neighbours: Sequence[Sequence[str]], receives_leader: Sequence[bool],
+                *, cyclic: bool, visualization: bool = False) -> Topology:
+    return Topology(tuple(names), tuple(tuple(n) for n in neighbours), tuple(receives_leader),
+                    cyclic, visualization)

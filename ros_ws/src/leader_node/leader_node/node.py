@@ -1,0 +1,90 @@
+"""leader_node: publishes p0(t_k) and p0_dot(t_k) at the start of each step.
+
+On ``/lockstep/tick`` for step k it publishes ``p0`` and ``p0_dot`` stamped
+t_k, exact values of the configured trajectory (INTERPRETATION section 6).
+"""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from fleet_core.params import leader_from_parameters
+from fleet_core.simulator import sample_time
+from fleet_ros.convert import MessageError, step_of, twist_msg, vector3_msg, yaw_quaternion
+from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
+from fleet_ros.qos import STEP_QOS, VIS_QOS
+from fleet_ros.topics import TICK_TOPIC
+
+PARAMS = COMMON_PARAMS + (
+    ParamSpec("trajectory.kind", "sinusoid", "sinusoid, line, circle or waypoints"),
+    ParamSpec("trajectory.component", [0], "sinusoid, per term: component 0 (x), 1 (y), 2 (psi)"),
+    ParamSpec("trajectory.amplitude", [0.0], "sinusoid, per term: amplitude [m or rad]"),
+    ParamSpec("trajectory.frequency", [0.0], "sinusoid, per term: angular frequency [rad/s]"),
+    ParamSpec("trajectory.phase", [0.0], "sinusoid, per term: phase [rad]"),
+    ParamSpec("trajectory.function", ["sin"], "sinusoid, per term: sin or cos"),
+    ParamSpec("trajectory.start", [0.0, 0.0, 0.0], "line: p0(0) = (x [m], y [m], psi [rad])"),
+    ParamSpec("trajectory.velocity", [0.0, 0.0, 0.0], "line: p0_dot (x_dot [m/s], y_dot [m/s], psi_dot [rad/s])"),
+    ParamSpec("trajectory.center", [0.0, 0.0], "circle: center (x, y) [m]"),
+    ParamSpec("trajectory.radius", 1.0, "circle: radius [m]", 1e-9, 1e9),
+    ParamSpec("trajectory.rate", 0.1, "circle: angular rate [rad/s] (non-zero)", -1e3, 1e3),
+    ParamSpec("trajectory.phase0", 0.0, "circle: phase at t = 0 [rad]"),
+    ParamSpec("trajectory.times", [0.0, 1.0], "waypoints: strictly increasing times [s]"),
+    ParamSpec("trajectory.points", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "waypoints: (x, y, psi) per time, flattened"),
+    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off)", 0, 1000000,
+              read_only=False),
+)
+
+
+class LeaderNode(Node):
+    """The leader: p0 and p0_dot on each tick."""
+
+    def __init__(self, *, node_name: str = "leader", namespace: str | None = None) -> None:
+        super().__init__(node_name, namespace=namespace)
+        values = declare(self, PARAMS)
+        self.trajectory = build_config(self, leader_from_parameters, values)
+        self.period = float(values["control_period"])
+        self.period_ns = round(self.period * 1e9)
+        self.pub_p0 = self.create_publisher(Vector3Stamped, "p0", STEP_QOS)
+        self.pub_p0_dot = self.create_publisher(TwistStamped, "p0_dot", STEP_QOS)
+        self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
+        self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
+        self.path = Path()
+        self.path.header.frame_id = "world"
+        self.next_k = 0
+        self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, STEP_QOS)
+
+    def on_tick(self, msg: Clock) -> None:
+        try:
+            k = step_of(msg.clock, self.period_ns)
+        except MessageError as exc:
+            self.get_logger().error(f"ignored tick: {exc}")
+            return
+        if k != self.next_k:
+            self.get_logger().error(f"ignored tick for step {k}: expected step {self.next_k}")
+            return
+        self.next_k += 1
+        t = sample_time(k, self.period)
+        p0 = self.trajectory.p0(t)
+        self.pub_p0.publish(vector3_msg(k, self.period_ns, p0))
+        self.pub_p0_dot.publish(twist_msg(k, self.period_ns, self.trajectory.p0_dot(t)))
+        vis = self.get_parameter("visualization_period").value
+        if vis and k % vis == 0:
+            pose = PoseStamped()
+            pose.header.stamp = msg.clock
+            pose.header.frame_id = "world"
+            pose.pose.position.x, pose.pose.position.y = p0[0], p0[1]
+            pose.pose.orientation.z, pose.pose.orientation.w = yaw_quaternion(p0[2])
+            self.pub_pose.publish(pose)
+            self.path.header.stamp = msg.clock
+            self.path.poses.append(pose)
+            self.pub_path.publish(self.path)
+
+
+main = main_for(LeaderNode)
+
+
+if __name__ == "__main__":
+    main()

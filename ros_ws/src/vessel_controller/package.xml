@@ -1,0 +1,20 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>vessel_controller</name>
+  <version>0.1.0</version>
+  <description>Controller node: cooperative adaptive tracking law (20)-(26) of one follower from quantized states.</description>
+  <maintainer email="fleet@example.com">fleet</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>fleet_core</exec_depend>
+  <exec_depend>fleet_ros</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

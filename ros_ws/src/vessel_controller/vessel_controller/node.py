@@ -1,0 +1,206 @@
+"""vessel_controller: the cooperative adaptive tracking law (20)-(26) of one follower.
+
+Subscribes to its own ``q_eta``, ``q_vbar``; to ``q_eta``, ``q_vbar``,
+``alpha``, ``alpha_dot`` of each in-neighbour (a_ik > 0); to ``/leader/p0``,
+``/leader/p0_dot`` when b_i > 0; nothing else that carries state. On a graph
+with cycles the neighbours' alpha comes from ``alpha_sweep`` /
+``alpha_dot_sweep``: ``alpha_sweeps`` Jacobi sweeps of the neighbour
+iteration per step, each using only the in-neighbours' previous iterate.
+
+Per step k, once its inputs stamped t_k are in, it publishes ``alpha``,
+``alpha_dot`` (the neighbours wait for them), ``tau`` (the plant waits),
+then ``e1``, ``e2`` and ``thetahat`` (the lockstep reads the last as
+"controller done"), and steps thetahat_(k+1) = thetahat_k + T thetahat_dot_k.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
+from rclpy.node import Node
+
+from fleet_core.controller import VARIANTS, ZERO3
+from fleet_core.params import ControllerConfig, controller_from_parameters
+from fleet_ros.convert import (
+    MessageError, accel_msg, from_accel, from_twist, from_vector3, step_of, twist_msg, vector3_msg, wrench_msg,
+)
+from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
+from fleet_ros.qos import STEP_QOS
+
+Vec3 = tuple[float, float, float]
+
+PARAMS = COMMON_PARAMS + (
+    ParamSpec("followers", 1, "number of followers N (enters Cbar1 through N/4)", 1, 100000),
+    ParamSpec("leader_weight", 0.0, "b_i: > 0 iff this follower receives p0 from the leader", 0.0, 1e9),
+    ParamSpec("neighbours", [""], "namespaces of the in-neighbours k (a_ik > 0); [''] for none"),
+    ParamSpec("neighbour_weights", [0.0], "a_ik of each in-neighbour, in the order of neighbours"),
+    ParamSpec("out_neighbour_weights", [0.0], "a_ki of the followers receiving from this one (Cbar2); [0.0] for none"),
+    ParamSpec("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "inertia matrix M row-major (Table 1)"),
+    ParamSpec("coriolis", [1.0, 0.0, 1.0], "(l1, l2, l3) of C(v)"),
+    ParamSpec("damping.d11", [0.0, 0.0], "(a0, a1): Gamma_11 = a0 + a1 v1"),
+    ParamSpec("damping.d", [0.0, 0.0, 0.0], "(b0, b1, b2): Gamma_22..33 = b0 + b1 v2 + b2 r"),
+    ParamSpec("gains.C1", [1.0, 1.0, 1.0], "diagonal of C_i1 (> 0)"),
+    ParamSpec("gains.C2", [1.0, 1.0, 1.0], "diagonal of C_i2 (> 0)"),
+    ParamSpec("gains.d_K", 0.05, "d_K of (5) (> 0)", 1e-12, 1e12),
+    ParamSpec("gains.d_1", 0.05, "d_1 of (10) (> 0)", 1e-12, 1e12),
+    ParamSpec("gains.varsigma", 1.0, "varsigma_i, c_theta = gamma varsigma (> 0)", 1e-12, 1e12),
+    ParamSpec("gains.gamma", 0.1, "adaptation gain gamma_i (> 0)", 1e-12, 1e12),
+    ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
+    ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
+    ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
+)
+
+
+class _Step:
+    """Inputs of one control step as they arrive."""
+
+    __slots__ = ("own_qe", "own_qv", "nq_e", "nq_v", "p0", "p0_dot", "alpha", "alpha_dot", "errors")
+
+    def __init__(self, n: int) -> None:
+        self.own_qe: Vec3 | None = None
+        self.own_qv: Vec3 | None = None
+        self.nq_e: list[Vec3 | None] = [None] * n
+        self.nq_v: list[Vec3 | None] = [None] * n
+        self.p0: Vec3 | None = None
+        self.p0_dot: Vec3 | None = None
+        # per neighbour: iterates received (final alpha on acyclic graphs)
+        self.alpha: list[list[Vec3]] = [[] for _ in range(n)]
+        self.alpha_dot: list[list[Vec3]] = [[] for _ in range(n)]
+        self.errors: tuple[Vec3, Vec3] | None = None
+
+
+class VesselControllerNode(Node):
+    """Controller of one follower; see the module docstring."""
+
+    def __init__(self, *, node_name: str = "controller", namespace: str | None = None) -> None:
+        super().__init__(node_name, namespace=namespace)
+        values = declare(self, PARAMS)
+        cfg: ControllerConfig = build_config(self, controller_from_parameters, values)
+        self.cfg = cfg
+        self.law = cfg.law
+        self.period = cfg.control_period
+        self.period_ns = round(self.period * 1e9)
+        self.thetahat = cfg.thetahat0
+        self.k = 0
+        self.sweep = 1  # next sweep of the neighbour iteration at step k
+        self.iterate: tuple[Vec3, Vec3] = (ZERO3, ZERO3)
+        self.steps: dict[int, _Step] = {}
+        n = len(cfg.neighbours)
+        ns = self.get_namespace().strip("/")
+        self.body_frame = f"{ns}/base_link" if ns else "base_link"
+
+        self.pub_alpha = self.create_publisher(TwistStamped, "alpha", STEP_QOS)
+        self.pub_alpha_dot = self.create_publisher(AccelStamped, "alpha_dot", STEP_QOS)
+        self.cyclic = cfg.alpha_sweeps > 1
+        if self.cyclic:
+            self.pub_alpha_sweep = self.create_publisher(TwistStamped, "alpha_sweep", STEP_QOS)
+            self.pub_alpha_dot_sweep = self.create_publisher(AccelStamped, "alpha_dot_sweep", STEP_QOS)
+        self.pub_tau = self.create_publisher(WrenchStamped, "tau", STEP_QOS)
+        self.pub_e1 = self.create_publisher(Vector3Stamped, "e1", STEP_QOS)
+        self.pub_e2 = self.create_publisher(Vector3Stamped, "e2", STEP_QOS)
+        self.pub_thetahat = self.create_publisher(Vector3Stamped, "thetahat", STEP_QOS)
+
+        self.subs: list[Any] = [
+            self._sub(Vector3Stamped, "q_eta", from_vector3, lambda s, v: setattr(s, "own_qe", v)),
+            self._sub(TwistStamped, "q_vbar", from_twist, lambda s, v: setattr(s, "own_qv", v)),
+        ]
+        suffix = "_sweep" if self.cyclic else ""
+        for j, nb in enumerate(cfg.neighbours):
+            self.subs += [
+                self._sub(Vector3Stamped, f"/{nb}/q_eta", from_vector3, lambda s, v, j=j: s.nq_e.__setitem__(j, v)),
+                self._sub(TwistStamped, f"/{nb}/q_vbar", from_twist, lambda s, v, j=j: s.nq_v.__setitem__(j, v)),
+                self._sub(TwistStamped, f"/{nb}/alpha{suffix}", from_twist, lambda s, v, j=j: s.alpha[j].append(v)),
+                self._sub(AccelStamped, f"/{nb}/alpha_dot{suffix}", from_accel,
+                          lambda s, v, j=j: s.alpha_dot[j].append(v)),
+            ]
+        if cfg.receives_leader:
+            self.subs += [
+                self._sub(Vector3Stamped, "/leader/p0", from_vector3, lambda s, v: setattr(s, "p0", v)),
+                self._sub(TwistStamped, "/leader/p0_dot", from_twist, lambda s, v: setattr(s, "p0_dot", v)),
+            ]
+        self._n = n
+
+    def _sub(self, msg_type: Any, topic: str, convert: Callable[[Any], Vec3],
+             store: Callable[[_Step, Vec3], None]) -> Any:
+        def callback(msg: Any) -> None:
+            try:
+                k = step_of(msg.header.stamp, self.period_ns)
+                value = convert(msg)
+            except MessageError as exc:
+                self.get_logger().error(f"ignored message on {topic}: {exc}")
+                return
+            if k < self.k:
+                self.get_logger().error(f"ignored message on {topic} for step {k}: step {self.k} is under way")
+                return
+            step = self.steps.get(k)
+            if step is None:
+                step = self.steps[k] = _Step(self._n)
+            store(step, value)
+            if k == self.k:
+                self.advance()
+
+        return self.create_subscription(msg_type, topic, callback, STEP_QOS)
+
+    def advance(self) -> None:
+        """Run as much of step k as the inputs received allow."""
+        while True:
+            step = self.steps.get(self.k)
+            if step is None:
+                return
+            law = self.law
+            if step.errors is None:
+                if step.own_qe is None or step.own_qv is None:
+                    return
+                if any(q is None for q in step.nq_e) or any(q is None for q in step.nq_v):
+                    return
+                if self.cfg.receives_leader and (step.p0 is None or step.p0_dot is None):
+                    return
+                step.errors = law.tracking_errors(
+                    step.own_qe, step.own_qv, list(zip(step.nq_e, step.nq_v)),  # type: ignore[arg-type]
+                    step.p0 or ZERO3, step.p0_dot or ZERO3)
+            e1, e1_dot = step.errors
+            sweeps = self.cfg.alpha_sweeps
+            while self.sweep <= sweeps:
+                s = self.sweep
+                if self.cyclic:
+                    # sweep s uses the neighbours' iterate s - 1 (zero for s = 1)
+                    if s > 1 and any(len(a) < s - 1 or len(d) < s - 1 for a, d in zip(step.alpha, step.alpha_dot)):
+                        return
+                    nbr = [(ZERO3, ZERO3) if s == 1 else (a[s - 2], d[s - 2])
+                           for a, d in zip(step.alpha, step.alpha_dot)]
+                else:
+                    if any(not a or not d for a, d in zip(step.alpha, step.alpha_dot)):
+                        return
+                    nbr = [(a[0], d[0]) for a, d in zip(step.alpha, step.alpha_dot)]
+                self.iterate = law.virtual_control(e1, e1_dot, nbr)
+                if self.cyclic and s < sweeps:
+                    self.pub_alpha_sweep.publish(twist_msg(self.k, self.period_ns, self.iterate[0]))
+                    self.pub_alpha_dot_sweep.publish(accel_msg(self.k, self.period_ns, self.iterate[1]))
+                self.sweep += 1
+            self.finish_step(step)
+
+    def finish_step(self, step: _Step) -> None:
+        k, pns = self.k, self.period_ns
+        alpha, alpha_dot = self.iterate
+        e1 = step.errors[0]  # type: ignore[index]
+        self.pub_alpha.publish(twist_msg(k, pns, alpha))
+        self.pub_alpha_dot.publish(accel_msg(k, pns, alpha_dot))
+        out = self.law.control(step.own_qe, step.own_qv, e1, alpha, alpha_dot, self.thetahat)  # type: ignore[arg-type]
+        self.pub_tau.publish(wrench_msg(k, pns, out.tau, self.body_frame))
+        self.pub_e1.publish(vector3_msg(k, pns, e1))
+        self.pub_e2.publish(vector3_msg(k, pns, out.e2))
+        self.pub_thetahat.publish(vector3_msg(k, pns, (self.thetahat, out.thetahat_dot, out.kappa)))
+        self.thetahat = self.thetahat + self.period * out.thetahat_dot
+        del self.steps[k]
+        self.k = k + 1
+        self.sweep = 1
+        self.iterate = (ZERO3, ZERO3)
+
+
+main = main_for(VesselControllerNode)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Plant node: integrates eq. (1) of one follower under the applied tau and publishes eta, vbar and v."""

@@ -1,0 +1,1 @@
+"""Orchestration of fleet runs: run directories, processes, the lockstep, verification."""

@@ -1,0 +1,171 @@
+"""The run directory: everything a run needs to be started, restarted by hand or relaunched.
+
+ROS-free: it only writes files. Layout::
+
+    <run>/scenario.yaml        the validated scenario (as parsed)
+    <run>/graph.yaml           A, b, follower names, derived topology
+    <run>/params/<ns>.<node>.yaml   one parameter file per node (``<fqn>: ros__parameters:``)
+    <run>/nodes.yaml           every node: package, executable, namespace, name, params file
+    <run>/logs/<process>.log   one log per process (written by the supervisor)
+    <run>/bag/                 the rosbag2 recording (metadata.yaml + bag_0.mcap)
+
+``nodes.yaml`` is what the launch file reads on a full ROS install, so
+``ros2 launch fleet_bringup fleet.launch.py run_dir:=<run>`` starts the same
+graph as ``scripts/run.py``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fleet_core import __version__
+from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
+from fleet_core.scenario import Scenario
+from fleet_ros.topics import (
+    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, Topology, topology_of,
+)
+
+
+@dataclass(frozen=True)
+class NodeEntry:
+    """One node of the run."""
+
+    package: str
+    executable: str
+    namespace: str
+    name: str
+    params_file: str
+    group: str  # the vessel it belongs to, or its own name for singletons
+
+    @property
+    def fqn(self) -> str:
+        return f"{self.namespace.rstrip('/')}/{self.name}"
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    run_dir: Path
+    scenario: Scenario
+    steps: int
+    topology: Topology
+    nodes: tuple[NodeEntry, ...]
+    lockstep: NodeEntry
+    bag_dir: Path | None
+    alpha_sweeps: int
+
+    def expected_counts(self, completed_steps: int) -> dict[str, int]:
+        """Messages each per-step topic must hold after ``completed_steps`` steps."""
+        k = completed_steps
+        out: dict[str, int] = {}
+        for name in self.topology.per_step_topics():
+            # plants publish the state at t_0 at start and t_(k+1) at the end of step k
+            out[name] = k + 1 if name.rsplit("/", 1)[-1] in ("eta", "vbar", "v") else k
+        if self.topology.cyclic:
+            for ns in self.topology.followers:
+                out[f"/{ns}/alpha_sweep"] = k * (self.alpha_sweeps - 1)
+                out[f"/{ns}/alpha_dot_sweep"] = k * (self.alpha_sweeps - 1)
+        return out
+
+
+def software_version() -> str:
+    """fleet_core version plus the git commit of the checkout, when there is one."""
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return f"{__version__}+{commit}" if commit else __version__
+
+
+def _nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """Dotted parameter names as nested YAML mappings (how ROS parameter files nest)."""
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def _write_params(path: Path, fqn: str, params: dict[str, Any]) -> None:
+    doc = {fqn: {"ros__parameters": _nest(params)}}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
+
+
+def prepare_run(
+    scenario: Scenario, run_dir: Path, *, steps: int | None = None, rate: float = 0.0, record: bool = True,
+    visualization_period: int = 0, step_timeout: float = 30.0, recorder_window: int = 50,
+) -> RunPlan:
+    """Write the run directory of ``scenario`` and return the plan."""
+    run_dir.mkdir(parents=True, exist_ok=False)
+    (run_dir / "params").mkdir()
+    (run_dir / "logs").mkdir()
+    K = scenario.steps if steps is None else int(steps)
+    names = [f.name for f in scenario.followers]
+    g = scenario.graph
+    neighbours = [[names[k] for k, _ in g.in_neighbours(i)] for i in range(g.N)]
+    cyclic = not g.is_acyclic
+    sweeps = g.jacobi_sweeps() if cyclic else 1
+    topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
+                       visualization=visualization_period > 0)
+    (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
+    graph_doc = {
+        "followers": names, "adjacency": g.A.tolist(), "leader_weights": g.b.tolist(),
+        "in_neighbours": dict(zip(names, neighbours)), "acyclic": not cyclic, "alpha_sweeps": sweeps,
+        "topological_order": [names[i] for i in (g.topological_order() or [])],
+    }
+    (run_dir / "graph.yaml").write_text(yaml.safe_dump(graph_doc, sort_keys=False), encoding="utf-8")
+    version = software_version()
+    (run_dir / "version.txt").write_text(version + "\n", encoding="utf-8")
+
+    common = {"use_sim_time": True}
+    nodes: list[NodeEntry] = []
+
+    def add(package: str, exe: str, ns: str, name: str, group: str, params: dict[str, Any]) -> NodeEntry:
+        fqn = f"{ns.rstrip('/')}/{name}"
+        fname = f"{ns.strip('/') or 'root'}.{name}.yaml"
+        _write_params(run_dir / "params" / fname, fqn, {**common, **params})
+        entry = NodeEntry(package, exe, ns, name, str(Path("params") / fname), group)
+        return entry
+
+    nodes.append(add("leader_node", "leader_node", "/leader", LEADER_NODE, "leader",
+                     {**leader_parameters(scenario), "visualization_period": visualization_period}))
+    for i, ns in enumerate(names):
+        nodes.append(add("vessel_sim", "vessel_sim", f"/{ns}", PLANT_NODE, ns,
+                         {**plant_parameters(scenario, i), "visualization_period": visualization_period}))
+        nodes.append(add("quantizer_node", "quantizer_node", f"/{ns}", QUANTIZER_NODE, ns,
+                         quantizer_parameters(scenario, i)))
+        nodes.append(add("vessel_controller", "vessel_controller", f"/{ns}", CONTROLLER_NODE, ns,
+                         controller_parameters(scenario, i)))
+    bag_dir = None
+    if record:
+        bag_dir = run_dir / "bag"
+        topics = topo.topics()
+        metadata = [f"scenario={scenario.name}", f"software_version={version}",
+                    f"graph={yaml.safe_dump(graph_doc, default_flow_style=True).strip()}",
+                    f"steps={K}", f"control_period={scenario.control_period!r}"]
+        nodes.append(add("fleet_bringup", "recorder", "/", RECORDER_NODE, "recorder", {
+            "control_period": scenario.control_period,
+            "output": str(bag_dir.resolve()),
+            "topics": [t for t, _ in topics], "types": [ty for _, ty in topics],
+            "per_step_topics": topo.per_step_topics(),
+            "metadata": metadata,
+            "attachments": [str((run_dir / "scenario.yaml").resolve()), str((run_dir / "graph.yaml").resolve())],
+        }))
+    lockstep = add("fleet_bringup", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
+        "use_sim_time": False, "control_period": scenario.control_period, "steps": K, "followers": names,
+        "rate": float(rate), "record": record, "recorder_window": recorder_window, "step_timeout": float(step_timeout),
+    })
+    doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version},
+           "nodes": [asdict(n) for n in nodes], "lockstep": asdict(lockstep)}
+    (run_dir / "nodes.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), lockstep, bag_dir, sweeps)

@@ -1,0 +1,288 @@
+"""The supervisor of a run: starts the node processes, drives the lockstep, stops cleanly.
+
+It hosts the lockstep node itself (so it always knows the step), starts every
+other node as a child process in its own process group (grouped one node, one
+vessel or everything per process), and watches them. It ends the run
+
+* normally, once the lockstep has finished and the recorder holds every step;
+* on SIGINT/SIGTERM, after the recorder has caught up with the completed steps;
+* with a failure, when a node process dies or no step progresses within the
+  timeout, naming the node and showing the tail of its log.
+
+In every case it stops all children (SIGINT, then SIGKILL after a grace
+period), so the recorder closes its bag and no process is left behind, and it
+then checks the bag: every message of every completed step must be there.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from .rundir import NodeEntry, RunPlan
+
+#: How each node kind is started alone: python -m <module>.
+NODE_MODULES = {
+    "vessel_sim": "vessel_sim.node",
+    "quantizer_node": "quantizer_node.node",
+    "vessel_controller": "vessel_controller.node",
+    "leader_node": "leader_node.node",
+    "recorder": "fleet_bringup.recorder",
+    "lockstep": "fleet_bringup.lockstep",
+}
+GROUPINGS = ("node", "vessel", "all")
+GRACE_S = 10.0
+DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
+
+
+class RunError(RuntimeError):
+    """The run failed; the message says which node and why."""
+
+
+@dataclass
+class Child:
+    name: str
+    nodes: tuple[NodeEntry, ...]
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return "(no log)"
+        return "\n".join(text.splitlines()[-lines:]) or "(empty log)"
+
+
+@dataclass
+class RunOutcome:
+    status: int
+    completed_steps: int
+    wall_s: float
+    message: str
+    interrupted: bool = False
+    bag_report: list[str] = field(default_factory=list)
+
+
+class DomainLock:
+    """Holds an flock on a ROS_DOMAIN_ID so concurrent runs on one machine never share one."""
+
+    def __init__(self, domain: int | None) -> None:
+        DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        candidates = [domain] if domain is not None else list(range(120, 200))
+        for d in candidates:
+            f = open(DOMAIN_LOCK_DIR / f"{d}.lock", "w")  # noqa: SIM115 - held for the run
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                if domain is not None:
+                    # an explicitly chosen domain is the user's call, even if busy here
+                    self.domain, self._file = domain, None
+                    return
+                continue
+            self.domain, self._file = d, f
+            return
+        raise RunError("no free ROS_DOMAIN_ID in 120..199 on this machine")
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
+    """The processes of a run for a grouping mode."""
+    if grouping not in GROUPINGS:
+        raise ValueError(f"grouping: expected one of {GROUPINGS}, got {grouping!r}")
+    py = sys.executable
+    logs = plan.run_dir / "logs"
+
+    def single(n: NodeEntry) -> Child:
+        argv = [py, "-m", NODE_MODULES[n.executable], "--ros-args", "-r", f"__ns:={n.namespace}",
+                "-r", f"__node:={n.name}", "--params-file", str(plan.run_dir / n.params_file)]
+        label = n.fqn.strip("/").replace("/", ".")
+        return Child(label, (n,), argv, logs / f"{label}.log")
+
+    def container(label: str, nodes: list[NodeEntry]) -> Child:
+        argv = [py, "-m", "fleet_bringup.container"]
+        for n in nodes:
+            argv += ["--node", f"{n.executable}@{n.fqn}"]
+        argv.append("--ros-args")
+        for n in nodes:
+            argv += ["--params-file", str(plan.run_dir / n.params_file)]
+        return Child(label, tuple(nodes), argv, logs / f"{label}.log")
+
+    if grouping == "node":
+        return [single(n) for n in plan.nodes]
+    if grouping == "all":
+        return [container("all", list(plan.nodes))]
+    groups: dict[str, list[NodeEntry]] = {}
+    for n in plan.nodes:
+        groups.setdefault(n.group, []).append(n)
+    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()]
+
+
+class Supervisor:
+    """Runs one plan; see the module docstring."""
+
+    def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
+                 progress: Callable[[str], None] | None = None, startup_timeout: float = 60.0) -> None:
+        self.plan = plan
+        self.children = plan_children(plan, grouping)
+        self.env = env
+        self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.startup_timeout = startup_timeout
+        self.stop_signal: int | None = None
+
+    # --- processes ----------------------------------------------------------------
+
+    def _start_children(self) -> None:
+        for c in self.children:
+            c.log = open(c.log_path, "wb")  # noqa: SIM115 - closed in _stop_children
+            c.proc = subprocess.Popen(
+                c.argv, stdin=subprocess.DEVNULL, stdout=c.log, stderr=subprocess.STDOUT,
+                env=self.env, start_new_session=True, cwd=self.plan.run_dir,
+            )
+
+    def _dead_child(self) -> Child | None:
+        for c in self.children:
+            if c.proc is not None and c.proc.poll() is not None:
+                return c
+        return None
+
+    def _stop_children(self) -> list[str]:
+        """SIGINT every child (the recorder last), SIGKILL what outlives the grace period."""
+        notes: list[str] = []
+        order = sorted(self.children, key=lambda c: any(n.executable == "recorder" for n in c.nodes))
+        for c in order:
+            if c.proc is not None and c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + GRACE_S
+        for c in order:
+            if c.proc is None:
+                continue
+            try:
+                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                notes.append(f"{c.name} did not stop within {GRACE_S:g} s of SIGINT: killed")
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                c.proc.wait(timeout=10)
+            if c.log is not None:
+                c.log.close()
+        return notes
+
+    # --- the run ------------------------------------------------------------------
+
+    def run(self) -> RunOutcome:
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        from fleet_bringup.lockstep import LockstepNode
+        from fleet_ros.node_support import make_executor
+
+        old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            self.stop_signal = signum
+
+        for s in old_handlers:
+            signal.signal(s, on_signal)
+        lock_params = str(self.plan.run_dir / self.plan.lockstep.params_file)
+        rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
+                   signal_handler_options=SignalHandlerOptions.NO)
+        start = time.monotonic()
+        lockstep = None
+        executor = None
+        failure: str | None = None
+        try:
+            lockstep = LockstepNode(node_name="lockstep", namespace="/")
+            executor = make_executor()
+            executor.add_node(lockstep)
+            self._start_children()
+            failure = self._drive(lockstep, executor, start)
+            completed = lockstep.completed_steps
+            recorded = lockstep.recorded + 1
+            if self.stop_signal is not None and self.plan.bag_dir is not None and failure is None:
+                # let the recorder catch up with the steps that did complete
+                deadline = time.monotonic() + 10.0
+                while lockstep.recorded + 1 < completed and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.05)
+                recorded = lockstep.recorded + 1
+        finally:
+            notes = self._stop_children()
+            if executor is not None and lockstep is not None:
+                executor.remove_node(lockstep)
+                lockstep.destroy_node()
+            rclpy.try_shutdown()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+        wall = time.monotonic() - start
+        interrupted = self.stop_signal is not None and failure is None
+        if failure is not None:
+            status = 1
+            message = failure
+        elif interrupted:
+            status = 128 + int(self.stop_signal or 0)
+            message = f"interrupted by {signal.Signals(self.stop_signal).name} after {completed} complete steps"  # type: ignore[arg-type]
+        else:
+            status = 0
+            message = f"finished {completed} steps in {wall:.1f} s"
+        outcome = RunOutcome(status, completed, wall, message, interrupted)
+        outcome.bag_report = notes
+        self.recorded_steps = recorded
+        return outcome
+
+    def _drive(self, lockstep: Any, executor: Any, start: float) -> str | None:
+        """Spin until the lockstep finishes, a child dies, or a signal arrives."""
+        last_print = 0.0
+        K = self.plan.steps
+        T = self.plan.scenario.control_period
+        while not lockstep.finished:
+            executor.spin_once(timeout_sec=0.05)
+            if self.stop_signal is not None:
+                lockstep.finished = True
+                return None
+            dead = self._dead_child()
+            if dead is not None:
+                lockstep.finished = True
+                code = dead.proc.returncode if dead.proc else None
+                nodes = ", ".join(n.fqn for n in dead.nodes)
+                return (f"node process {dead.name} ({nodes}) exited with status {code} at step "
+                        f"{lockstep.next_tick}; last lines of {dead.log_path}:\n{dead.tail()}")
+            now = time.monotonic()
+            if lockstep.next_tick == 0 and now - start > self.startup_timeout:
+                lockstep.finished = True
+                return f"the run did not start within {self.startup_timeout:g} s: waiting for {lockstep.waiting_for()}"
+            if now - last_print >= 1.0:
+                last_print = now
+                done = lockstep.next_tick
+                elapsed = now - start
+                rtf = done * T / elapsed if elapsed > 0 else 0.0
+                left = (K - done) * T / rtf if rtf > 0 else float("inf")
+                self.progress(f"sim t = {done * T:9.2f} / {K * T:.2f} s   step {done:6d} / {K}   "
+                              f"{rtf:6.1f}x real time   about {left:5.0f} s left")
+        if lockstep.failure:
+            stuck = lockstep.failure
+            hint = []
+            for c in self.children:
+                if any(n.fqn in stuck for n in c.nodes):
+                    hint.append(f"last lines of {c.log_path}:\n{c.tail()}")
+            return "\n".join([stuck, *hint])
+        return None

@@ -1,0 +1,48 @@
+"""Checks that a run's bag holds every message of every completed step."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fleet_bag import BagError, open_bag
+
+from .rundir import RunPlan
+
+
+def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path) -> tuple[bool, list[str]]:
+    """(ok, report lines): per-step topics must hold steps 0..completed_steps-1, in order, once each."""
+    lines: list[str] = []
+    try:
+        bag = open_bag(bag_dir)
+    except BagError as exc:
+        return False, [f"bag {bag_dir}: {exc}"]
+    ok = True
+    period_ns = plan.scenario.period_ns
+    expected = plan.expected_counts(completed_steps)
+    for topic, want in expected.items():
+        info = bag.topics.get(topic)
+        if want == 0:
+            continue
+        if info is None:
+            ok = False
+            lines.append(f"missing topic {topic}")
+            continue
+        stamps = bag.read_arrays(topic, ["stamp_ns"])["stamp_ns"][:want] if info.count else np.zeros(0)
+        steps = stamps // period_ns
+        if topic.endswith("_sweep"):
+            sweeps = max(1, plan.alpha_sweeps - 1)
+            ref = np.repeat(np.arange(completed_steps), sweeps)
+        else:
+            ref = np.arange(want)
+        if info.count < want or len(steps) != len(ref) or not np.array_equal(steps, ref):
+            ok = False
+            lines.append(f"{topic}: {info.count} messages, expected {want} for steps 0..{completed_steps - 1}")
+    total = sum(t.count for t in bag.topics.values())
+    summary = (f"bag {bag_dir}: {total} messages on {len(bag.topics)} topics; "
+               + ("every message of every completed step is present"
+                  if ok else f"{len(lines)} topic(s) incomplete"))
+    if bag.truncated:
+        summary += " (the MCAP file is truncated: it was not closed)"
+    return ok, [summary, *lines]

@@ -1,0 +1,136 @@
+#!/usr/bin/env python3
+"""run SCENARIO: the distributed fleet on ROS 2, in lockstep sim time, recorded to MCAP.
+
+Every node is its own process by default (--group vessel: one process per
+vessel; --group all: one process). Each run gets a run directory with the
+generated parameter files, one log per process and the bag. Exit status: 0
+done, 1 a node failed or got stuck, 2 bad input (nothing was started),
+130/143 interrupted (the bag holds every completed step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import os
+import sys
+from pathlib import Path
+
+import _paths  # noqa: F401  (source checkout on sys.path)
+
+EXIT_BAD_INPUT = 2
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="run", description=__doc__.split("\n")[0])
+    p.add_argument("scenario", type=Path, help="scenario YAML file")
+    p.add_argument("--group", choices=("node", "vessel", "all"), default="node",
+                   help="processes: one per node (default), one per vessel, or one for all nodes")
+    p.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    p.add_argument("--steps", type=int, help="override the number of control steps")
+    p.add_argument("--rate", type=float, default=0.0,
+                   help="pace to this real-time factor (1.0 = real time; default 0 = as fast as possible)")
+    p.add_argument("--run-dir", type=Path, help="run directory to create (default runs/<scenario>-<time>)")
+    p.add_argument("--domain", type=int, help="ROS_DOMAIN_ID (default: a free one on this machine)")
+    p.add_argument("--discovery", choices=("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"), default="LOCALHOST",
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
+    p.add_argument("--static-peers", default="", help="ROS_STATIC_PEERS, for runs across machines")
+    p.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--visualize", type=int, default=0, metavar="N",
+                   help="publish pose and path topics every N steps (for RViz / Foxglove)")
+    p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
+    p.add_argument("--prepare-only", action="store_true",
+                   help="write the run directory (parameter files, nodes.yaml) and exit, to start it by hand "
+                        "or with the launch file")
+    p.add_argument("--no-report", action="store_true", help="skip the offline check and figures after the run")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import load_scenario, steps_for
+
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            if not args.duration > 0:
+                raise ScenarioError(str(args.scenario), [("--duration", f"must be > 0, got {args.duration}")])
+            scenario = scenario.with_duration(args.duration)
+        steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
+        if steps < 1:
+            raise ScenarioError(str(args.scenario), [("--steps", f"must be >= 1, got {steps}")])
+        if args.rate < 0:
+            raise ScenarioError(str(args.scenario), [("--rate", f"must be >= 0, got {args.rate}")])
+        if args.domain is not None and not 0 <= args.domain <= 232:
+            raise ScenarioError(str(args.scenario), [("--domain", f"must lie in 0..232, got {args.domain}")])
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    from orchestration.rundir import prepare_run
+    from orchestration.supervisor import DomainLock, RunError, Supervisor
+    from orchestration.verify import verify_bag
+
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
+    if run_dir.exists():
+        print(f"error: run directory {run_dir} exists already", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
+                       visualization_period=args.visualize, step_timeout=args.step_timeout)
+    print(f"run directory: {run_dir}", file=sys.stderr)
+    if args.prepare_only:
+        print(f"prepared {len(plan.nodes)} nodes; start them with\n"
+              f"  ros2 launch fleet_bringup fleet.launch.py run_dir:={run_dir.resolve()}", file=sys.stderr)
+        return 0
+
+    try:
+        lock = DomainLock(args.domain)
+    except RunError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    env = dict(os.environ)
+    env.update({"ROS_DOMAIN_ID": str(lock.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": args.discovery,
+                "PYTHONUNBUFFERED": "1"})
+    if args.static_peers:
+        env["ROS_STATIC_PEERS"] = args.static_peers
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; it would override the discovery range
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    if args.static_peers:
+        os.environ["ROS_STATIC_PEERS"] = args.static_peers
+    print(f"to watch it from another terminal:\n  export ROS_DOMAIN_ID={lock.domain} "
+          f"ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
+          + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
+          + "\n  ros2 topic list", file=sys.stderr, flush=True)
+    sup = Supervisor(plan, grouping=args.group, env=env,
+                     progress=(lambda line: None) if args.quiet else None)
+    try:
+        outcome = sup.run()
+    finally:
+        lock.release()
+    for note in outcome.bag_report:
+        print(f"warning: {note}", file=sys.stderr)
+    print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)
+    ok = True
+    if plan.bag_dir is not None:
+        steps_in_bag = min(outcome.completed_steps, getattr(sup, "recorded_steps", outcome.completed_steps))
+        ok, lines = verify_bag(plan, steps_in_bag, plan.bag_dir)
+        for line in lines:
+            print(line, file=sys.stderr)
+        if outcome.status == 0 and not args.no_report:
+            try:
+                from report import write_report  # issue 4: offline check and figures
+            except ImportError:
+                pass
+            else:
+                write_report(plan.run_dir)
+    if outcome.status == 0 and not ok:
+        return 1
+    return outcome.status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
