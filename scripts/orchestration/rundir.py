@@ -158,6 +158,7 @@ def prepare_run(
             "output": str(bag_dir.resolve()),
             "topics": [t for t, _ in topics], "types": [ty for _, ty in topics],
             "per_step_topics": topo.per_step_topics(),
+            "result_topics": [t for t in topo.per_step_topics() if t.rsplit("/", 1)[-1] in ("eta", "vbar", "v")],
             "metadata": metadata,
             "attachments": [str((run_dir / "scenario.yaml").resolve()), str((run_dir / "graph.yaml").resolve())],
         }))

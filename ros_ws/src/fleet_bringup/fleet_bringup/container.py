@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 from rclpy.node import Node
 
-from fleet_ros.node_support import run_nodes
+from fleet_ros.node_support import profiled, run_nodes
 
 #: Node kinds: the executable name of each node, and its class.
 NODE_CLASSES = {
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
         factories = [node_factory(s) for s in args.node]
     except ValueError as exc:
         parser.error(str(exc))
-    sys.exit(run_nodes(factories, [argv[0], *ros_args]))
+    sys.exit(profiled(lambda: run_nodes(factories, [argv[0], *ros_args])))
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("topics", [""], "topics to record"),
     ParamSpec("types", [""], "message type of each topic (pkg/msg/Name), in the order of topics"),
     ParamSpec("per_step_topics", [""], "topics carrying one message per step (checked for gaps)"),
+    ParamSpec("result_topics", [""], "per-step topics whose message stamped t_(k+1) closes step k (plant states)"),
     ParamSpec("metadata", [""], "key=value strings stored as MCAP metadata and in metadata.yaml custom_data"),
     ParamSpec("attachments", [""], "files stored as MCAP attachments (scenario, parameters)"),
 )
@@ -93,7 +94,10 @@ class RecorderNode(Node):
         self.types = dict(zip(topics, types))
         self.added: set[str] = set()
         per_step = [t for t in values["per_step_topics"] if t]
-        self.last_step: dict[str, int] = {t: -1 for t in per_step}
+        result = {t for t in values["result_topics"] if t}
+        # a plant publishes the state at t_0 before step 0 and t_(k+1) as the result of step k
+        self.offset: dict[str, int] = {t: (1 if t in result else 0) for t in per_step}
+        self.last_step: dict[str, int] = {t: -1 - self.offset[t] for t in per_step}
         self.first_step: dict[str, int] = {}
         self.anomalies: list[str] = []
         self.complete = -1
@@ -115,6 +119,7 @@ class RecorderNode(Node):
         period_ns = self.period_ns
         tracked = topic in self.last_step
         last_step = self.last_step
+        offset = self.offset.get(topic, 0)
 
         def on_message(data: bytes) -> None:
             if topic not in self.added:
@@ -123,10 +128,12 @@ class RecorderNode(Node):
             stamp = sec * 1_000_000_000 + nsec
             write(topic, stamp, data)
             if tracked:
-                k = stamp // period_ns
+                k = stamp // period_ns - offset
                 prev = last_step[topic]
-                if prev == -1 and topic not in self.first_step:
+                if topic not in self.first_step:
                     self.first_step[topic] = k
+                    if k != -offset:
+                        self.anomalies.append(f"{topic}: first message is step {k}")
                 elif k != prev + 1:
                     self.anomalies.append(f"{topic}: step {k} after step {prev}")
                 last_step[topic] = k

@@ -111,6 +111,13 @@ class FollowerLaw:
         extra2 = float(out_weight_squares)
         self.cbar2: Vec3 = (gains.C2[0] + extra2, gains.C2[1] + extra2, gains.C2[2] + extra2)
         self.minv = model.Minv
+        # Everything control() reads, unpacked once (the hot path then does no
+        # attribute look-ups); the values are the ones above, bit for bit.
+        self._consts = (
+            model.M, self.minv, self.cbar2, self.h, 1.0 / (4.0 * gains.d_1),
+            model.coriolis, model.d11, model.d, gains.varsigma, gains.gamma,
+            self.frame_consistent,
+        )
 
     # --- step 1: (22) ----------------------------------------------------------
 
@@ -182,48 +189,46 @@ class FollowerLaw:
         gamma varsigma.) The frame-consistent variant uses ``M Jq^T e2/(4 d_1)``
         in sigma and ``(Jq^T e2)^T M^-1 Gamma vb`` in kappa.
         """
-        M = self.model.M
-        minv = self.minv
-        g = self.gains
+        M, minv, cb, h, k4, (l1, l2, l3), (a0, a1), (b0, b1, b2), varsigma, gamma, fc = self._consts
+        qv0, qv1, qv2 = qv
+        e10, e11, e12 = e1
         c = math.cos(qe[2])
         s = math.sin(qe[2])
-        e2 = (qv[0] - alpha[0], qv[1] - alpha[1], qv[2] - alpha[2])
+        e20 = qv0 - alpha[0]
+        e21 = qv1 - alpha[1]
+        e22 = qv2 - alpha[2]
         # quantized body velocity vb = Jq^T qv, w = q(r)
-        vb0 = c * qv[0] + s * qv[1]
-        vb1 = -s * qv[0] + c * qv[1]
-        vb2 = qv[2]
-        w = qv[2]
+        vb0 = c * qv0 + s * qv1
+        vb1 = -s * qv0 + c * qv1
+        vb2 = qv2
+        w = qv2
         # u = -Cbar2 e2 - h e1 + alpha_dot (Earth frame), then Jq^T u
-        h = self.h
-        cb = self.cbar2
-        k4 = 1.0 / (4.0 * g.d_1)
-        u0 = -cb[0] * e2[0] - h * e1[0] + alpha_dot[0]
-        u1 = -cb[1] * e2[1] - h * e1[1] + alpha_dot[1]
-        u2 = -cb[2] * e2[2] - h * e1[2] + alpha_dot[2]
-        if self.frame_consistent:
-            u0 -= k4 * e2[0]
-            u1 -= k4 * e2[1]
-            u2 -= k4 * e2[2]
+        u0 = -cb[0] * e20 - h * e10 + alpha_dot[0]
+        u1 = -cb[1] * e21 - h * e11 + alpha_dot[1]
+        u2 = -cb[2] * e22 - h * e12 + alpha_dot[2]
+        if fc:
+            u0 -= k4 * e20
+            u1 -= k4 * e21
+            u2 -= k4 * e22
         y0 = c * u0 + s * u1
         y1 = -s * u0 + c * u1
         y2 = u2
-        if not self.frame_consistent:
+        if not fc:
             # printed (20): -M e2 / (4 d_1) without Jq^T
-            y0 -= k4 * e2[0]
-            y1 -= k4 * e2[1]
-            y2 -= k4 * e2[2]
+            y0 -= k4 * e20
+            y1 -= k4 * e21
+            y2 -= k4 * e22
         # add w S^T vb = w (vb1, -vb0, 0): M (y + w S^T vb) = sigma + w M S^T vb
         y0 += w * vb1
         y1 -= w * vb0
         # C(vb) vb, Gamma(vb) vb
-        l1, l2, l3 = self.model.coriolis
         c1 = l1 * vb1 + l2 * vb2
         c2 = l3 * vb0
         cv0 = -c1 * vb2
         cv1 = c2 * vb2
         cv2 = c1 * vb0 - c2 * vb1
-        d11 = self.model.d11[0] + self.model.d11[1] * vb0
-        dd = self.model.d[0] + self.model.d[1] * vb1 + self.model.d[2] * vb2
+        d11 = a0 + a1 * vb0
+        dd = b0 + b1 * vb1 + b2 * vb2
         gv0 = d11 * vb0
         gv1 = dd * (vb1 + vb2)
         gv2 = gv1
@@ -238,13 +243,13 @@ class FollowerLaw:
         z0 = n0[0] * gv0 + n0[1] * gv1 + n0[2] * gv2
         z1 = n1[0] * gv0 + n1[1] * gv1 + n1[2] * gv2
         z2 = n2[0] * gv0 + n2[1] * gv1 + n2[2] * gv2
-        if self.frame_consistent:
-            f0 = c * e2[0] + s * e2[1]
-            f1 = -s * e2[0] + c * e2[1]
-            kappa = f0 * z0 + f1 * z1 + e2[2] * z2 + g.varsigma * thetahat
+        if fc:
+            f0 = c * e20 + s * e21
+            f1 = -s * e20 + c * e21
+            kappa = f0 * z0 + f1 * z1 + e22 * z2 + varsigma * thetahat
         else:
-            kappa = e2[0] * z0 + e2[1] * z1 + e2[2] * z2 + g.varsigma * thetahat
-        return ControlOutput(tau=tau, e2=e2, kappa=kappa, thetahat_dot=-g.gamma * kappa)
+            kappa = e20 * z0 + e21 * z1 + e22 * z2 + varsigma * thetahat
+        return ControlOutput(tau=tau, e2=(e20, e21, e22), kappa=kappa, thetahat_dot=-gamma * kappa)
 
 
 @dataclass(frozen=True)

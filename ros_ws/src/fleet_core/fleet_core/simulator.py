@@ -13,6 +13,7 @@ reproduces this one bit for bit.
 from __future__ import annotations
 
 import gc
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -140,49 +141,72 @@ def _simulate(
 
     states: list[State6] = [tuple(f.eta0) + tuple(f.v0) for f in scenario.followers]  # type: ignore[misc]
     thetahat = [f.thetahat0 for f in scenario.followers]
-    rec: dict[str, list[object]] = {name: [] for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
+    # Every series is recorded as flat float64 in an array.array (one C
+    # double per value): keeping millions of small tuples alive instead cost
+    # about as much as the simulation itself (allocation, then freeing them).
+    rec = {name: array("d") for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
+    put_eta, put_v, put_vbar = rec["eta"].extend, rec["v"].extend, rec["vbar"].extend
+    put_qe, put_qv, put_e1 = rec["q_eta"].extend, rec["q_vbar"].extend, rec["e1"].extend
+    put_al, put_ald = rec["alpha"].extend, rec["alpha_dot"].extend
+    put_e2, put_tau = rec["e2"].extend, rec["tau"].extend
+    put_th, put_thd = rec["thetahat"].extend, rec["thetahat_dot"].extend
+    put_p0, put_p0d = rec["p0"].extend, rec["p0_dot"].extend
+    followers = range(n)
     every = max(1, K // 100)
 
     for k in range(K):
         t = sample_time(k, T)
         p0 = leader.p0(t)
         p0_dot = leader.p0_dot(t)
-        eta = [(s[0], s[1], s[2]) for s in states]
-        v = [(s[3], s[4], s[5]) for s in states]
-        vbar = [earth_velocity_kernel(s[2], (s[3], s[4], s[5])) for s in states]
-        q = [quants[i](eta[i], vbar[i]) for i in range(n)]
+        q = []
+        for i in followers:
+            s = states[i]
+            eta = (s[0], s[1], s[2])
+            v = (s[3], s[4], s[5])
+            vbar = earth_velocity_kernel(s[2], v)
+            qi = quants[i](eta, vbar)
+            q.append(qi)
+            put_eta(eta)
+            put_v(v)
+            put_vbar(vbar)
+            put_qe(qi[0])
+            put_qv(qi[1])
         errs = [
             laws[i].tracking_errors(q[i][0], q[i][1], [q[j] for j in neighbours[i]], p0, p0_dot)
-            for i in range(n)
+            for i in followers
         ]
         e1 = [e[0] for e in errs]
-        e1_dot = [e[1] for e in errs]
-        alphas = neighbour_alpha(laws, neighbours, order, sweeps, e1, e1_dot)
-        outs = [
-            laws[i].control(q[i][0], q[i][1], e1[i], alphas[i][0], alphas[i][1], thetahat[i])
-            for i in range(n)
-        ]
-        rec["eta"].append(eta)
-        rec["v"].append(v)
-        rec["vbar"].append(vbar)
-        rec["q_eta"].append([qi[0] for qi in q])
-        rec["q_vbar"].append([qi[1] for qi in q])
-        rec["e1"].append(e1)
-        rec["alpha"].append([a[0] for a in alphas])
-        rec["alpha_dot"].append([a[1] for a in alphas])
-        rec["e2"].append([o.e2 for o in outs])
-        rec["tau"].append([o.tau for o in outs])
-        rec["thetahat"].append(list(thetahat))
-        rec["thetahat_dot"].append([o.thetahat_dot for o in outs])
-        rec["p0"].append(p0)
-        rec["p0_dot"].append(p0_dot)
-        for i in range(n):
-            thetahat[i] = thetahat[i] + T * outs[i].thetahat_dot
-            states[i] = integrate_period(plants[i], states[i], outs[i].tau, t, T, spec)
+        alphas = neighbour_alpha(laws, neighbours, order, sweeps, e1, [e[1] for e in errs])
+        put_th(thetahat)
+        put_p0(p0)
+        put_p0d(p0_dot)
+        # Each follower's control uses values of t_k only, so controlling and
+        # integrating follower by follower computes what "all controls, then
+        # all plants" would, bit for bit.
+        for i in followers:
+            qi = q[i]
+            al = alphas[i]
+            out = laws[i].control(qi[0], qi[1], e1[i], al[0], al[1], thetahat[i])
+            put_e1(e1[i])
+            put_al(al[0])
+            put_ald(al[1])
+            put_e2(out.e2)
+            put_tau(out.tau)
+            put_thd((out.thetahat_dot,))
+            thetahat[i] = thetahat[i] + T * out.thetahat_dot
+            states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
         if progress is not None and (k % every == 0 or k == K - 1):
             progress(k + 1, K)
 
-    series = {name: np.asarray(values, dtype=np.float64) for name, values in rec.items()}
+    series = {}
+    for name, values in rec.items():
+        flat = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
+        if name in VECTOR_SERIES:
+            series[name] = flat.reshape(K, n, 3)
+        elif name in SCALAR_SERIES:
+            series[name] = flat.reshape(K, n)
+        else:
+            series[name] = flat.reshape(K, 3)
     return SimulationResult(
         scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=series,
         final_state=np.asarray(states, dtype=np.float64),

@@ -11,6 +11,7 @@ into a clear message and exit status 2 before the node joins the run.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 EXIT_CONFIG_ERROR = 2
 
@@ -115,21 +117,34 @@ def spin(nodes: Sequence[Node], executor: Any = None, should_stop: Callable[[], 
         executor.add_node(n)
     try:
         while rclpy.ok() and not should_stop():
-            executor.spin_once(timeout_sec=0.25)
+            executor.spin_once(timeout_sec=0.1)
     finally:
         for n in nodes:
             executor.remove_node(n)
+        if hasattr(executor, "shutdown"):
+            executor.shutdown()
 
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """main() of a process hosting one or more nodes, with the Jazzy shutdown pattern."""
-    rclpy.init(args=args)
+    """main() of a process hosting one or more nodes, with the Jazzy shutdown pattern.
+
+    SIGINT and SIGTERM only set a flag that the spin loop checks between
+    callbacks: rclpy's own handler raises KeyboardInterrupt wherever the
+    interpreter happens to be, which could cut a bag write in half.
+    """
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signum)
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Node] = []
     status = 0
     try:
         for factory in factories:
             nodes.append(factory())
-        spin(nodes, should_stop=lambda: any(getattr(n, "finished", False) for n in nodes))
+        spin(nodes, should_stop=lambda: bool(stop) or any(getattr(n, "finished", False) for n in nodes))
         status = max((int(getattr(n, "exit_status", 0)) for n in nodes), default=0)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -143,13 +158,29 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
                 closer()
             n.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return status
+
+
+def profiled(run: Callable[[], int]) -> int:
+    """Run under cProfile when FLEET_PROFILE names a directory (stats per process there)."""
+    out = os.environ.get("FLEET_PROFILE")
+    if not out:
+        return run()
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        return int(prof.runcall(run))
+    finally:
+        prof.dump_stats(os.path.join(out, f"{os.getpid()}.prof"))
 
 
 def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
     """A console-script entry point running one node."""
 
     def main(args: list[str] | None = None) -> None:
-        sys.exit(run_nodes([factory], args))
+        sys.exit(profiled(lambda: run_nodes([factory], args)))
 
     return main
