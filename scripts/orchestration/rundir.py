@@ -27,7 +27,8 @@ from fleet_core import __version__
 from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
 from fleet_core.scenario import Scenario
 from fleet_ros.topics import (
-    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, Topology, topology_of,
+    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, STEP_DEPTH, Topology,
+    topology_of,
 )
 
 
@@ -115,6 +116,8 @@ def prepare_run(
     neighbours = [[names[k] for k, _ in g.in_neighbours(i)] for i in range(g.N)]
     cyclic = not g.is_acyclic
     sweeps = g.jacobi_sweeps() if cyclic else 1
+    # the recorder's lag must stay inside every publisher's history depth
+    recorder_window = max(1, min(recorder_window, STEP_DEPTH // (2 * sweeps) - 2))
     topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
                        visualization=visualization_period > 0)
     (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
@@ -157,6 +160,8 @@ def prepare_run(
             "control_period": scenario.control_period,
             "output": str(bag_dir.resolve()),
             "topics": [t for t, _ in topics], "types": [ty for _, ty in topics],
+            "steps": K,
+            "progress_every": max(1, min(10, recorder_window // 2)),
             "per_step_topics": topo.per_step_topics(),
             "result_topics": [t for t in topo.per_step_topics() if t.rsplit("/", 1)[-1] in ("eta", "vbar", "v")],
             "metadata": metadata,

@@ -71,6 +71,7 @@ class RunOutcome:
     wall_s: float
     message: str
     interrupted: bool = False
+    stepping_s: float = 0.0
     bag_report: list[str] = field(default_factory=list)
 
 
@@ -137,13 +138,16 @@ class Supervisor:
     """Runs one plan; see the module docstring."""
 
     def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
-                 progress: Callable[[str], None] | None = None, startup_timeout: float = 60.0) -> None:
+                 progress: Callable[[str], None] | None = None, startup_timeout: float = 60.0,
+                 monitor: Callable[["Supervisor"], None] | None = None) -> None:
         self.plan = plan
         self.children = plan_children(plan, grouping)
         self.env = env
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
         self.startup_timeout = startup_timeout
         self.stop_signal: int | None = None
+        self.monitor = monitor
+        self.recorded_steps = 0
 
     # --- processes ----------------------------------------------------------------
 
@@ -154,6 +158,10 @@ class Supervisor:
                 c.argv, stdin=subprocess.DEVNULL, stdout=c.log, stderr=subprocess.STDOUT,
                 env=self.env, start_new_session=True, cwd=self.plan.run_dir,
             )
+
+    def pids(self) -> dict[str, int]:
+        """PIDs of the running child processes by process name."""
+        return {c.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
 
     def _dead_child(self) -> Child | None:
         for c in self.children:
@@ -195,7 +203,7 @@ class Supervisor:
         from rclpy.signals import SignalHandlerOptions
 
         from fleet_bringup.lockstep import LockstepNode
-        from fleet_ros.node_support import make_executor
+        from fleet_ros.node_support import make_executor, spin_for
 
         old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -211,19 +219,22 @@ class Supervisor:
         lockstep = None
         executor = None
         failure: str | None = None
+        stepping = 0.0
+        completed = 0
         try:
             lockstep = LockstepNode(node_name="lockstep", namespace="/")
             executor = make_executor()
             executor.add_node(lockstep)
             self._start_children()
-            failure = self._drive(lockstep, executor, start)
+            failure = self._drive(lockstep, executor, start, spin_for)
             completed = lockstep.completed_steps
             recorded = lockstep.recorded + 1
+            stepping = (time.monotonic() - lockstep.started_wall) if lockstep.started_wall else 0.0
             if self.stop_signal is not None and self.plan.bag_dir is not None and failure is None:
                 # let the recorder catch up with the steps that did complete
                 deadline = time.monotonic() + 10.0
                 while lockstep.recorded + 1 < completed and time.monotonic() < deadline:
-                    executor.spin_once(timeout_sec=0.05)
+                    spin_for(executor, 0.05)
                 recorded = lockstep.recorded + 1
         finally:
             notes = self._stop_children()
@@ -243,19 +254,22 @@ class Supervisor:
             message = f"interrupted by {signal.Signals(self.stop_signal).name} after {completed} complete steps"  # type: ignore[arg-type]
         else:
             status = 0
-            message = f"finished {completed} steps in {wall:.1f} s"
-        outcome = RunOutcome(status, completed, wall, message, interrupted)
+            sim = completed * self.plan.scenario.control_period
+            message = (f"finished {completed} steps in {wall:.1f} s ({stepping:.2f} s stepping after start-up: "
+                       f"{completed / stepping if stepping else 0:.0f} steps/s, "
+                       f"{sim / stepping if stepping else 0:.1f}x real time)")
+        outcome = RunOutcome(status, completed, wall, message, interrupted, stepping_s=stepping)
         outcome.bag_report = notes
         self.recorded_steps = recorded
         return outcome
 
-    def _drive(self, lockstep: Any, executor: Any, start: float) -> str | None:
+    def _drive(self, lockstep: Any, executor: Any, start: float, spin_for: Callable[[Any, float], None]) -> str | None:
         """Spin until the lockstep finishes, a child dies, or a signal arrives."""
         last_print = 0.0
         K = self.plan.steps
         T = self.plan.scenario.control_period
         while not lockstep.finished:
-            executor.spin_once(timeout_sec=0.05)
+            spin_for(executor, 0.05)
             if self.stop_signal is not None:
                 lockstep.finished = True
                 return None
@@ -272,6 +286,8 @@ class Supervisor:
                 return f"the run did not start within {self.startup_timeout:g} s: waiting for {lockstep.waiting_for()}"
             if now - last_print >= 1.0:
                 last_print = now
+                if self.monitor is not None:
+                    self.monitor(self)
                 done = lockstep.next_tick
                 elapsed = now - start
                 rtf = done * T / elapsed if elapsed > 0 else 0.0

@@ -33,6 +33,8 @@ PARAMS = COMMON_PARAMS + (
               0.0, 1e6, read_only=False),
     ParamSpec("record", True, "wait for the recorder (bounded lag) before each step"),
     ParamSpec("recorder_window", 50, "steps the recorder may lag behind", 1, 10**6),
+    ParamSpec("clock_every", 0, "publish /clock every this many steps (0: every step when paced, else every 10)",
+              0, 10**6, read_only=False),
     ParamSpec("step_timeout", 30.0, "seconds without progress before the run is declared stuck", 0.1, 1e6,
               read_only=False),
 )
@@ -53,6 +55,7 @@ class LockstepNode(Node):
         self.window = int(values["recorder_window"])
         self.rate = float(values["rate"])
         self.step_timeout = float(values["step_timeout"])
+        self.clock_every = int(values["clock_every"])
         n = len(self.followers)
         # last step index seen from each plant (state at t_j) and controller (thetahat at t_j)
         self.plant_state = [-1] * n
@@ -86,6 +89,8 @@ class LockstepNode(Node):
                     self.started_wall = time.monotonic() - (self.next_tick * self.period / self.rate if self.rate else 0)
             elif p.name == "step_timeout":
                 self.step_timeout = float(p.value)
+            elif p.name == "clock_every":
+                self.clock_every = int(p.value)
         return SetParametersResult(successful=True)
 
     def _mark(self, table: list[int], i: int, stamp: object) -> None:
@@ -148,7 +153,12 @@ class LockstepNode(Node):
             if self.rate > 0 and now < self.started_wall + k * self.period / self.rate:
                 return  # the 5 ms timer, or the next message, retries
             msg = clock_msg(k, self.period_ns)
-            self.pub_clock.publish(msg)
+            # /clock serves use_sim_time clocks and tools, not the handshake: in a
+            # fast unpaced run every 10th step keeps sim time fresh at a fraction
+            # of the cost (each node's TimeSource takes every /clock message)
+            every = self.clock_every or (1 if self.rate > 0 else 10)
+            if k % every == 0:
+                self.pub_clock.publish(msg)
             self.pub_tick.publish(msg)
             self.next_tick = k + 1
             self.last_progress_wall = now

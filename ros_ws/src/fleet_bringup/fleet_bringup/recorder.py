@@ -35,6 +35,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("types", [""], "message type of each topic (pkg/msg/Name), in the order of topics"),
     ParamSpec("per_step_topics", [""], "topics carrying one message per step (checked for gaps)"),
     ParamSpec("result_topics", [""], "per-step topics whose message stamped t_(k+1) closes step k (plant states)"),
+    ParamSpec("steps", 0, "steps of the run (0: unknown); the last one is always reported", 0, 2**62),
+    ParamSpec("progress_every", 10, "publish /lockstep/recorded every this many complete steps", 1, 10**6),
     ParamSpec("metadata", [""], "key=value strings stored as MCAP metadata and in metadata.yaml custom_data"),
     ParamSpec("attachments", [""], "files stored as MCAP attachments (scenario, parameters)"),
 )
@@ -101,6 +103,8 @@ class RecorderNode(Node):
         self.first_step: dict[str, int] = {}
         self.anomalies: list[str] = []
         self.complete = -1
+        self.steps = int(values["steps"])
+        self.progress_every = int(values["progress_every"])
         self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
         self.subs = []
         for topic in topics:
@@ -145,8 +149,10 @@ class RecorderNode(Node):
     def _update_complete(self) -> None:
         complete = min(self.last_step.values(), default=-1)
         if complete > self.complete:
-            self.complete = complete
-            self.pub_progress.publish(clock_msg(complete, self.period_ns))
+            old, self.complete = self.complete, complete
+            if (complete // self.progress_every != old // self.progress_every
+                    or complete >= self.steps - 1):
+                self.pub_progress.publish(clock_msg(complete, self.period_ns))
 
     def close(self) -> None:
         """Finalize the bag (summary, metadata.yaml) with the recording report."""

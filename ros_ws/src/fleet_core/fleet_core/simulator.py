@@ -112,8 +112,8 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulationResult:
     """Run ``scenario`` in-process for ``steps`` control steps (default: its duration)."""
-    # The recorded series are millions of small tuples, none of them cyclic:
-    # the cyclic garbage collector would rescan them over and over.
+    # The kernels allocate millions of short-lived tuples, none of them
+    # cyclic: the cyclic garbage collector would only spend time on them.
     was_enabled = gc.isenabled()
     gc.disable()
     try:

@@ -20,11 +20,14 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.task import Future
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 EXIT_CONFIG_ERROR = 2
+#: A future nobody completes: bounds spin_until_future_complete by its timeout.
+_NEVER = Future()
 
 
 class ConfigError(ValueError):
@@ -110,14 +113,27 @@ def make_executor() -> Any:
     return EventsExecutor()
 
 
+def spin_for(executor: Any, timeout_sec: float) -> None:
+    """Process events for up to ``timeout_sec``.
+
+    With the EventsExecutor this stays inside its C++ event loop for the
+    whole slice (a future that never completes bounds it), instead of
+    returning to Python after every single message as ``spin_once`` does.
+    """
+    if hasattr(executor, "spin_until_future_complete") and not isinstance(executor, SingleThreadedExecutor):
+        executor.spin_until_future_complete(_NEVER, timeout_sec=timeout_sec)
+    else:
+        executor.spin_once(timeout_sec=timeout_sec)
+
+
 def spin(nodes: Sequence[Node], executor: Any = None, should_stop: Callable[[], bool] = lambda: False) -> None:
-    """Spin ``nodes`` until shutdown or ``should_stop()``."""
+    """Spin ``nodes`` until shutdown or ``should_stop()`` (checked every 0.1 s)."""
     executor = executor or make_executor()
     for n in nodes:
         executor.add_node(n)
     try:
         while rclpy.ok() and not should_stop():
-            executor.spin_once(timeout_sec=0.1)
+            spin_for(executor, 0.1)
     finally:
         for n in nodes:
             executor.remove_node(n)

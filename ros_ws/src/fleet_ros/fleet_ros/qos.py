@@ -12,10 +12,7 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-#: History depth of every per-step topic. Must exceed the largest number of
-#: messages a publisher can emit on one topic before the slowest reader (the
-#: recorder) has taken them: recorder_window steps x neighbour sweeps per step.
-STEP_DEPTH = 1000
+from .topics import STEP_DEPTH
 
 STEP_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,

@@ -25,6 +25,12 @@ CLOCK_TOPIC = "/clock"
 TICK_TOPIC = "/lockstep/tick"
 RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
 
+#: History depth of every per-step topic (see fleet_ros.qos). Must exceed the
+#: largest number of messages a publisher can emit on one topic before the
+#: slowest reader (the recorder) has taken them: recorder_window steps x
+#: neighbour sweeps per step.
+STEP_DEPTH = 1000
+
 #: Node names inside a follower namespace, and of the singletons.
 PLANT_NODE = "vessel_sim"
 QUANTIZER_NODE = "quantizer"

@@ -13,7 +13,8 @@ from rosgraph_msgs.msg import Clock
 
 from fleet_core.params import leader_from_parameters
 from fleet_core.simulator import sample_time
-from fleet_ros.convert import MessageError, step_of, twist_msg, vector3_msg, yaw_quaternion
+from fleet_ros.convert import MessageError, step_of, yaw_quaternion
+from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import STEP_QOS, VIS_QOS
 from fleet_ros.topics import TICK_TOPIC
@@ -47,8 +48,8 @@ class LeaderNode(Node):
         self.trajectory = build_config(self, leader_from_parameters, values)
         self.period = float(values["control_period"])
         self.period_ns = round(self.period * 1e9)
-        self.pub_p0 = self.create_publisher(Vector3Stamped, "p0", STEP_QOS)
-        self.pub_p0_dot = self.create_publisher(TwistStamped, "p0_dot", STEP_QOS)
+        self.out_p0 = StampedOut(self, Vector3Stamped, "p0", STEP_QOS, self.period_ns)
+        self.out_p0_dot = StampedOut(self, TwistStamped, "p0_dot", STEP_QOS, self.period_ns)
         self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
         self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
         self.path = Path()
@@ -68,8 +69,8 @@ class LeaderNode(Node):
         self.next_k += 1
         t = sample_time(k, self.period)
         p0 = self.trajectory.p0(t)
-        self.pub_p0.publish(vector3_msg(k, self.period_ns, p0))
-        self.pub_p0_dot.publish(twist_msg(k, self.period_ns, self.trajectory.p0_dot(t)))
+        self.out_p0.publish(k, p0)
+        self.out_p0_dot.publish(k, self.trajectory.p0_dot(t))
         vis = self.get_parameter("visualization_period").value
         if vis and k % vis == 0:
             pose = PoseStamped()

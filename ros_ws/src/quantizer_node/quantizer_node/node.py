@@ -14,7 +14,8 @@ from rosgraph_msgs.msg import Clock
 
 from fleet_core.params import quantizer_from_parameters
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
-from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of, twist_msg, vector3_msg
+from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of
+from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import STEP_QOS
 from fleet_ros.topics import TICK_TOPIC
@@ -41,8 +42,8 @@ class QuantizerNode(Node):
         self.eta: dict[int, tuple[float, float, float]] = {}
         self.vbar: dict[int, tuple[float, float, float]] = {}
         self.ticks: set[int] = set()
-        self.pub_q_eta = self.create_publisher(Vector3Stamped, "q_eta", STEP_QOS)
-        self.pub_q_vbar = self.create_publisher(TwistStamped, "q_vbar", STEP_QOS)
+        self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", STEP_QOS, self.period_ns)
+        self.out_q_vbar = StampedOut(self, TwistStamped, "q_vbar", STEP_QOS, self.period_ns)
         self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, STEP_QOS)
         self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, STEP_QOS)
         self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, STEP_QOS)
@@ -87,8 +88,8 @@ class QuantizerNode(Node):
         while k in self.ticks and k in self.eta and k in self.vbar:
             q_eta, q_vbar = self.quantizer(self.eta.pop(k), self.vbar.pop(k))
             self.ticks.discard(k)
-            self.pub_q_eta.publish(vector3_msg(k, self.period_ns, q_eta))
-            self.pub_q_vbar.publish(twist_msg(k, self.period_ns, q_vbar))
+            self.out_q_eta.publish(k, q_eta)
+            self.out_q_vbar.publish(k, q_vbar)
             k += 1
         self.k = k
 

@@ -23,9 +23,8 @@ from rclpy.node import Node
 
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
-from fleet_ros.convert import (
-    MessageError, accel_msg, from_accel, from_twist, from_vector3, step_of, twist_msg, vector3_msg, wrench_msg,
-)
+from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
+from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import STEP_QOS
 
@@ -91,16 +90,17 @@ class VesselControllerNode(Node):
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
 
-        self.pub_alpha = self.create_publisher(TwistStamped, "alpha", STEP_QOS)
-        self.pub_alpha_dot = self.create_publisher(AccelStamped, "alpha_dot", STEP_QOS)
+        pns = self.period_ns
+        self.out_alpha = StampedOut(self, TwistStamped, "alpha", STEP_QOS, pns)
+        self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", STEP_QOS, pns)
         self.cyclic = cfg.alpha_sweeps > 1
         if self.cyclic:
-            self.pub_alpha_sweep = self.create_publisher(TwistStamped, "alpha_sweep", STEP_QOS)
-            self.pub_alpha_dot_sweep = self.create_publisher(AccelStamped, "alpha_dot_sweep", STEP_QOS)
-        self.pub_tau = self.create_publisher(WrenchStamped, "tau", STEP_QOS)
-        self.pub_e1 = self.create_publisher(Vector3Stamped, "e1", STEP_QOS)
-        self.pub_e2 = self.create_publisher(Vector3Stamped, "e2", STEP_QOS)
-        self.pub_thetahat = self.create_publisher(Vector3Stamped, "thetahat", STEP_QOS)
+            self.out_alpha_sweep = StampedOut(self, TwistStamped, "alpha_sweep", STEP_QOS, pns)
+            self.out_alpha_dot_sweep = StampedOut(self, AccelStamped, "alpha_dot_sweep", STEP_QOS, pns)
+        self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
+        self.out_e1 = StampedOut(self, Vector3Stamped, "e1", STEP_QOS, pns)
+        self.out_e2 = StampedOut(self, Vector3Stamped, "e2", STEP_QOS, pns)
+        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", STEP_QOS, pns)
 
         self.subs: list[Any] = [
             self._sub(Vector3Stamped, "q_eta", from_vector3, lambda s, v: setattr(s, "own_qe", v)),
@@ -176,22 +176,22 @@ class VesselControllerNode(Node):
                     nbr = [(a[0], d[0]) for a, d in zip(step.alpha, step.alpha_dot)]
                 self.iterate = law.virtual_control(e1, e1_dot, nbr)
                 if self.cyclic and s < sweeps:
-                    self.pub_alpha_sweep.publish(twist_msg(self.k, self.period_ns, self.iterate[0]))
-                    self.pub_alpha_dot_sweep.publish(accel_msg(self.k, self.period_ns, self.iterate[1]))
+                    self.out_alpha_sweep.publish(self.k, self.iterate[0])
+                    self.out_alpha_dot_sweep.publish(self.k, self.iterate[1])
                 self.sweep += 1
             self.finish_step(step)
 
     def finish_step(self, step: _Step) -> None:
-        k, pns = self.k, self.period_ns
+        k = self.k
         alpha, alpha_dot = self.iterate
         e1 = step.errors[0]  # type: ignore[index]
-        self.pub_alpha.publish(twist_msg(k, pns, alpha))
-        self.pub_alpha_dot.publish(accel_msg(k, pns, alpha_dot))
+        self.out_alpha.publish(k, alpha)
+        self.out_alpha_dot.publish(k, alpha_dot)
         out = self.law.control(step.own_qe, step.own_qv, e1, alpha, alpha_dot, self.thetahat)  # type: ignore[arg-type]
-        self.pub_tau.publish(wrench_msg(k, pns, out.tau, self.body_frame))
-        self.pub_e1.publish(vector3_msg(k, pns, e1))
-        self.pub_e2.publish(vector3_msg(k, pns, out.e2))
-        self.pub_thetahat.publish(vector3_msg(k, pns, (self.thetahat, out.thetahat_dot, out.kappa)))
+        self.out_tau.publish(k, out.tau)
+        self.out_e1.publish(k, e1)
+        self.out_e2.publish(k, out.e2)
+        self.out_thetahat.publish(k, (self.thetahat, out.thetahat_dot, out.kappa))
         self.thetahat = self.thetahat + self.period * out.thetahat_dot
         del self.steps[k]
         self.k = k + 1

@@ -16,7 +16,8 @@ from fleet_core.integrators import integrate_period
 from fleet_core.params import PlantConfig, plant_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.vessel import earth_velocity_kernel
-from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, twist_msg, vector3_msg, yaw_quaternion
+from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, yaw_quaternion
+from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import STEP_QOS, VIS_QOS
 
@@ -57,9 +58,10 @@ class VesselSimNode(Node):
         self.k = 0  # the state held is at t_k
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
-        self.pub_eta = self.create_publisher(Vector3Stamped, "eta", STEP_QOS)
-        self.pub_vbar = self.create_publisher(TwistStamped, "vbar", STEP_QOS)
-        self.pub_v = self.create_publisher(TwistStamped, "v", STEP_QOS)
+        pns = self.period_ns
+        self.out_eta = StampedOut(self, Vector3Stamped, "eta", STEP_QOS, pns)
+        self.out_vbar = StampedOut(self, TwistStamped, "vbar", STEP_QOS, pns)
+        self.out_v = StampedOut(self, TwistStamped, "v", STEP_QOS, pns, self.body_frame)
         self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
         self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
         self.path = Path()
@@ -87,11 +89,11 @@ class VesselSimNode(Node):
         s = self.state
         eta = (s[0], s[1], s[2])
         v = (s[3], s[4], s[5])
-        k, pns = self.k, self.period_ns
-        self.pub_v.publish(twist_msg(k, pns, v, self.body_frame))
-        self.pub_eta.publish(vector3_msg(k, pns, eta))
+        k = self.k
+        self.out_v.publish(k, v)
+        self.out_eta.publish(k, eta)
         # vbar last: the lockstep node reads it as "this plant finished the step"
-        self.pub_vbar.publish(twist_msg(k, pns, earth_velocity_kernel(s[2], v)))
+        self.out_vbar.publish(k, earth_velocity_kernel(s[2], v))
         vis = self.get_parameter("visualization_period").value
         if vis and k % vis == 0:
             self.publish_visualization(eta)

@@ -1,0 +1,437 @@
+"""Invariants of a recorded fleet run, each a pass/fail with a reason.
+
+Pure NumPy + fleet_core, no rclpy. The inputs are the arrays of a recorded run
+(:class:`fleet_analysis.check.RecordedRun`), step k at index k:
+
+(a) ``output_set``: every recorded q(eta), q(vbar) component lies in its
+    quantizer's output set (Remark 2, eq. 44);
+(b) ``quantizer_replay``: the recorded q sequence equals a fresh
+    :class:`~fleet_core.quantizers.StateQuantizer` (with its memory) applied to
+    the recorded raw eta / vbar sequence;
+(c) ``step_sequence``: no step is missing or duplicated on any per-step topic
+    (stamps t_0..t_(K-1) once each; plant state topics t_0..t_K);
+(d) ``control_law``: each controller's alpha, alpha_dot, e1, e2, tau,
+    thetahat_dot, kappa equal eqs. (20)-(26) recomputed offline from the
+    recorded inputs that controller was allowed to see (its own q, its
+    in-neighbours' q and alpha / alpha_dot, p0 / p0_dot if b_i > 0, its
+    recorded thetahat_k), and ``thetahat_(k+1) = thetahat_k + T thetahat_dot_k``.
+
+Comparisons are bit-exact (the float64 bit patterns): the system is
+deterministic and the nodes and this check call the very same kernels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet_core.controller import ZERO3
+from fleet_core.quantizers import COMPONENTS, StateQuantizer
+from fleet_core.scenario import Scenario
+
+#: Names of the invariants, in report order.
+INVARIANTS = ("output_set", "quantizer_replay", "step_sequence", "control_law")
+TITLES = {
+    "output_set": "(a) every q message lies in its quantizer's output set",
+    "quantizer_replay": "(b) recorded q = quantizer (fresh memory) applied to recorded eta, vbar",
+    "step_sequence": "(c) no step missing or duplicated on any per-step topic",
+    "control_law": "(d) controller outputs = law (20)-(26) recomputed from the inputs it may see",
+}
+
+ETA_COMPONENTS = COMPONENTS[:3]
+VBAR_COMPONENTS = COMPONENTS[3:]
+
+
+@dataclass
+class InvariantResult:
+    """Outcome of one invariant."""
+
+    name: str
+    passed: bool
+    reason: str
+    #: at most a handful of concrete violations (step, follower, what, values)
+    violations: list[str] = field(default_factory=list)
+    #: figures of the check (counts compared, ...)
+    details: dict[str, Any] = field(default_factory=dict)
+    checked: bool = True
+
+    @property
+    def title(self) -> str:
+        return TITLES.get(self.name, self.name)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "title": self.title, "passed": self.passed, "checked": self.checked,
+                "reason": self.reason, "violations": list(self.violations), "details": dict(self.details)}
+
+
+MAX_VIOLATIONS = 5
+
+
+def bits_differ(recorded: NDArray[np.float64], expected: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Element-wise "not the same float64 bit pattern" (so -0.0 != 0.0 and NaN == NaN of the same bits)."""
+    a = np.ascontiguousarray(recorded, dtype=np.float64)
+    b = np.ascontiguousarray(expected, dtype=np.float64)
+    return np.asarray(a.view(np.uint64) != b.view(np.uint64))
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+# --------------------------------------------------------------------- (a)
+
+def check_output_set(scenario: Scenario, q_eta: NDArray[np.float64], q_vbar: NDArray[np.float64]) -> InvariantResult:
+    """(a) Every recorded quantized component is a value its quantizer can output.
+
+    Quantized signals take few distinct values, so each distinct value is tested once.
+    """
+    K = q_eta.shape[0]
+    bad: list[str] = []
+    n_bad = 0
+    distinct = 0
+    for i, f in enumerate(scenario.followers):
+        for c in range(6):
+            spec = f.quantizer[c]
+            quant = spec.build()
+            col = (q_eta if c < 3 else q_vbar)[:, i, c % 3]
+            values, first = np.unique(col, return_index=True)
+            distinct += len(values)
+            for v, k in zip(values.tolist(), first.tolist()):
+                if not quant.in_output_set(v):
+                    count = int(np.count_nonzero(col == v))
+                    n_bad += count
+                    if len(bad) < MAX_VIOLATIONS:
+                        topic = "q_eta" if c < 3 else "q_vbar"
+                        bad.append(f"{f.name} {topic} {COMPONENTS[c]} = {_fmt(v)} (first at step {k}, "
+                                   f"{count} sample(s)) is not an output of the {spec.kind} quantizer")
+    details = {"samples": int(K * len(scenario.followers) * 6), "distinct_values": distinct, "violating_samples": n_bad}
+    if n_bad:
+        return InvariantResult("output_set", False, f"{n_bad} quantized sample(s) outside the output set", bad, details)
+    return InvariantResult("output_set", True,
+                           f"all {details['samples']} quantized samples ({distinct} distinct values per "
+                           "follower and component, summed) are quantizer outputs", [], details)
+
+
+# --------------------------------------------------------------------- (b)
+
+def replay_quantizer(scenario: Scenario, eta: NDArray[np.float64], vbar: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """q(eta), q(vbar) of every follower from fresh quantizers, sample by sample: (K, N, 3) each."""
+    K, N = eta.shape[:2]
+    qe = np.empty((K, N, 3))
+    qv = np.empty((K, N, 3))
+    for i, f in enumerate(scenario.followers):
+        sq = StateQuantizer(f.quantizer)
+        e_l = eta[:, i, :].tolist()
+        v_l = vbar[:, i, :].tolist()
+        oe: list[tuple[float, float, float]] = []
+        ov: list[tuple[float, float, float]] = []
+        put_e, put_v = oe.append, ov.append
+        for e, v in zip(e_l, v_l):
+            a, b = sq(e, v)
+            put_e(a)
+            put_v(b)
+        if K:
+            qe[:, i, :] = oe
+            qv[:, i, :] = ov
+    return qe, qv
+
+
+def check_quantizer_replay(scenario: Scenario, eta: NDArray[np.float64], vbar: NDArray[np.float64],
+                           q_eta: NDArray[np.float64], q_vbar: NDArray[np.float64]) -> InvariantResult:
+    """(b) The recorded q sequence is the quantizer with memory applied to the recorded raw states."""
+    ref_e, ref_v = replay_quantizer(scenario, eta, vbar)
+    names = [f.name for f in scenario.followers]
+    viol: list[str] = []
+    total = 0
+    first: tuple[int, str] | None = None
+    for topic, rec, ref, comps in (("q_eta", q_eta, ref_e, ETA_COMPONENTS), ("q_vbar", q_vbar, ref_v, VBAR_COMPONENTS)):
+        diff = bits_differ(rec, ref)
+        total += int(diff.sum())
+        for k, i, c in np.argwhere(diff)[:MAX_VIOLATIONS].tolist():
+            if first is None or k < first[0]:
+                first = (k, f"{names[i]} {topic}")
+            if len(viol) < MAX_VIOLATIONS:
+                viol.append(f"step {k}: {names[i]} {topic} {comps[c]} recorded {_fmt(rec[k, i, c])}, "
+                            f"quantizer gives {_fmt(ref[k, i, c])} (from {comps[c].split('.')[0]} = "
+                            f"{_fmt((eta if topic == 'q_eta' else vbar)[k, i, c])})")
+    details = {"samples": int(q_eta.size + q_vbar.size), "mismatches": total}
+    if total:
+        assert first is not None
+        return InvariantResult("quantizer_replay", False,
+                               f"{total} quantized sample(s) differ from the replayed quantizer, the first at "
+                               f"step {first[0]} ({first[1]})", viol, details)
+    return InvariantResult("quantizer_replay", True,
+                           f"all {details['samples']} quantized samples equal the replay bit for bit "
+                           f"({q_eta.shape[0]} steps, memory from a fresh quantizer)", [], details)
+
+
+# --------------------------------------------------------------------- (c)
+
+@dataclass(frozen=True)
+class TopicSteps:
+    """Step indices of one per-step topic as recorded, and what it should hold."""
+
+    topic: str
+    steps: NDArray[np.int64]     #: stamp // T of every message, in bag order
+    off_grid: int                #: messages whose stamp is not a multiple of T
+    per_step: int = 1            #: messages per step (S - 1 on sweep topics)
+    plant: bool = False          #: plant state topic: holds t_0..t_K (K + 1 messages)
+
+    def expected(self, steps: int) -> NDArray[np.int64]:
+        n = steps + 1 if self.plant else steps
+        return np.repeat(np.arange(n, dtype=np.int64), self.per_step)
+
+    def valid_prefix(self) -> int:
+        """Number of leading messages that follow the expected pattern 0, 1, 2, ..."""
+        n = len(self.steps)
+        ref = np.repeat(np.arange(n // self.per_step + 1, dtype=np.int64), self.per_step)[:n]
+        bad = np.flatnonzero(self.steps != ref)
+        return int(bad[0]) if len(bad) else n
+
+    def complete_steps(self) -> int:
+        """Steps this topic closes completely (a plant's state t_(k+1) closes step k)."""
+        full = self.valid_prefix() // self.per_step
+        return max(0, full - 1) if self.plant else full
+
+
+def describe_sequence_problem(ts: TopicSteps) -> str:
+    """What is wrong with a topic's stamp sequence, at its first defect."""
+    n = ts.valid_prefix()
+    steps = ts.steps
+    if n >= len(steps):
+        return ""
+    got = int(steps[n])
+    want = n // ts.per_step
+    seen_before = bool(n and got <= int(steps[n - 1]))
+    if seen_before:
+        uniq, counts = np.unique(steps, return_counts=True)
+        dup = uniq[counts > ts.per_step]
+        what = f"duplicated step(s) {', '.join(str(int(d)) for d in dup[:5])}" if len(dup) else \
+            f"step {got} out of order"
+        return f"{ts.topic}: message {n} is step {got} after step {int(steps[n - 1])} ({what})"
+    missing = list(range(want, min(got, want + 5)))
+    return (f"{ts.topic}: message {n} is step {got}, expected step {want} "
+            f"(missing step(s) {', '.join(map(str, missing))}{'...' if got > want + 5 else ''})")
+
+
+def check_step_sequence(topics: Sequence[TopicSteps], steps: int, *, partial_last_step_ok: bool,
+                        recorder_complete: int | None = None) -> InvariantResult:
+    """(c) Stamps 0..K-1 once each on every per-step topic (plant state topics 0..K).
+
+    ``steps`` is K, the number of steps every topic holds completely. A topic
+    may hold one step more (the partial step K of a run cut short) only when
+    ``partial_last_step_ok`` (truncated bag, or a run that ended before its
+    planned steps); anything else beyond K is a step missing elsewhere.
+    """
+    viol: list[str] = []
+    n_bad = 0
+    for ts in topics:
+        problem = ""
+        if ts.off_grid:
+            problem = f"{ts.topic}: {ts.off_grid} message(s) stamped off the step grid"
+        elif (p := describe_sequence_problem(ts)):
+            problem = p
+        else:
+            held = ts.complete_steps()
+            n = len(ts.steps)
+            full = len(ts.expected(steps))
+            extra = n - full
+            if extra > 0 and not (partial_last_step_ok and extra <= ts.per_step):
+                problem = (f"{ts.topic}: holds {n} messages, steps 0..{held - 1 + (1 if ts.plant else 0)}; "
+                           f"other per-step topics end at step {steps - 1}: steps "
+                           f"{steps}..{held - 1} are missing there")
+            elif extra < 0:  # cannot happen: steps is the minimum
+                problem = f"{ts.topic}: holds {n} messages, expected {full}"
+        if problem:
+            n_bad += 1
+            if len(viol) < MAX_VIOLATIONS:
+                viol.append(problem)
+    details: dict[str, Any] = {"topics": len(topics), "steps": steps, "bad_topics": n_bad}
+    if recorder_complete is not None:
+        details["recorder_complete_steps"] = recorder_complete
+        if recorder_complete > steps:
+            n_bad += 1
+            viol.append(f"the recorder reported {recorder_complete} complete steps, the bag holds {steps}")
+    if n_bad:
+        return InvariantResult("step_sequence", False,
+                               f"{n_bad} per-step topic(s) with missing, duplicated or extra steps", viol, details)
+    return InvariantResult("step_sequence", True,
+                           f"all {len(topics)} per-step topics hold steps 0..{steps - 1} once each "
+                           f"(plant state topics 0..{steps})", [], details)
+
+
+# --------------------------------------------------------------------- (d)
+
+def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float64]], *, sweeps: int = 1,
+                      alpha_sweep: Mapping[int, NDArray[np.float64]] | None = None,
+                      alpha_dot_sweep: Mapping[int, NDArray[np.float64]] | None = None,
+                      ) -> dict[str, NDArray[np.float64]]:
+    """Each controller's outputs from the recorded inputs it was allowed to see.
+
+    Controller i gets: its own q(eta_i), q(vbar_i); for each in-neighbour k
+    their q(eta_k), q(vbar_k) and the alpha_k, alpha_dot_k they published
+    (the final ones on an acyclic graph; on a graph with cycles, for sweep s
+    the neighbours' recorded iterate s - 1, zero for s = 1); p0, p0_dot only
+    when b_i > 0; its recorded thetahat_k. Returns e1, alpha, alpha_dot, e2,
+    tau (K, N, 3), thetahat_dot, kappa (K, N) and, with sweeps > 1,
+    ``alpha_sweep`` / ``alpha_dot_sweep`` (K, N, S-1, 3).
+    """
+    qe = series["q_eta"]
+    K, N = qe.shape[:2]
+    graph = scenario.graph
+    laws = [scenario.law(i) for i in range(N)]
+    nbrs = [[k for k, _ in graph.in_neighbours(i)] for i in range(N)]
+    leader = [float(graph.b[i]) > 0.0 for i in range(N)]
+    qe_l = qe.tolist()
+    qv_l = series["q_vbar"].tolist()
+    al_l = series["alpha"].tolist()
+    ald_l = series["alpha_dot"].tolist()
+    th_l = series["thetahat"].tolist()
+    p0_l = series["p0"].tolist()
+    p0d_l = series["p0_dot"].tolist()
+    cyclic = sweeps > 1
+    if cyclic:
+        assert alpha_sweep is not None and alpha_dot_sweep is not None
+        sw_l = {i: alpha_sweep[i].tolist() for i in range(N)}
+        swd_l = {i: alpha_dot_sweep[i].tolist() for i in range(N)}
+    out_e1: list[Any] = []
+    out_al: list[Any] = []
+    out_ald: list[Any] = []
+    out_e2: list[Any] = []
+    out_tau: list[Any] = []
+    out_thd: list[float] = []
+    out_kap: list[float] = []
+    out_sw: list[Any] = []
+    out_swd: list[Any] = []
+    followers = range(N)
+    for k in range(K):
+        qk = qe_l[k]
+        vk = qv_l[k]
+        alk = al_l[k]
+        aldk = ald_l[k]
+        thk = th_l[k]
+        for i in followers:
+            law = laws[i]
+            nb = nbrs[i]
+            qe_i = qk[i]
+            qv_i = vk[i]
+            if leader[i]:
+                e1, e1d = law.tracking_errors(qe_i, qv_i, [(qk[j], vk[j]) for j in nb], p0_l[k], p0d_l[k])
+            else:
+                e1, e1d = law.tracking_errors(qe_i, qv_i, [(qk[j], vk[j]) for j in nb], ZERO3, ZERO3)
+            if cyclic:
+                its, itds = [], []
+                for s in range(1, sweeps + 1):
+                    if s == 1:
+                        nbr = [(ZERO3, ZERO3) for _ in nb]
+                    else:
+                        nbr = [(sw_l[j][k][s - 2], swd_l[j][k][s - 2]) for j in nb]
+                    alpha, alpha_dot = law.virtual_control(e1, e1d, nbr)
+                    if s < sweeps:
+                        its.append(alpha)
+                        itds.append(alpha_dot)
+                out_sw.append(its)
+                out_swd.append(itds)
+            else:
+                alpha, alpha_dot = law.virtual_control(e1, e1d, [(alk[j], aldk[j]) for j in nb])
+            out = law.control(qe_i, qv_i, e1, alpha, alpha_dot, thk[i])
+            out_e1.append(e1)
+            out_al.append(alpha)
+            out_ald.append(alpha_dot)
+            out_e2.append(out.e2)
+            out_tau.append(out.tau)
+            out_thd.append(out.thetahat_dot)
+            out_kap.append(out.kappa)
+
+    def vec(x: list[Any]) -> NDArray[np.float64]:
+        return np.array(x, dtype=np.float64).reshape(K, N, 3)
+
+    res = {"e1": vec(out_e1), "alpha": vec(out_al), "alpha_dot": vec(out_ald), "e2": vec(out_e2),
+           "tau": vec(out_tau), "thetahat_dot": np.array(out_thd, dtype=np.float64).reshape(K, N),
+           "kappa": np.array(out_kap, dtype=np.float64).reshape(K, N)}
+    if cyclic:
+        res["alpha_sweep"] = np.array(out_sw, dtype=np.float64).reshape(K, N, sweeps - 1, 3)
+        res["alpha_dot_sweep"] = np.array(out_swd, dtype=np.float64).reshape(K, N, sweeps - 1, 3)
+    return res
+
+
+#: recomputed output -> recorded topic leaf it is compared with
+CONTROL_OUTPUTS = (("e1", "e1"), ("alpha", "alpha"), ("alpha_dot", "alpha_dot"), ("e2", "e2"), ("tau", "tau"),
+                   ("thetahat_dot", "thetahat.y"), ("kappa", "thetahat.z"))
+
+
+def check_control_law(scenario: Scenario, series: Mapping[str, NDArray[np.float64]], *, sweeps: int = 1,
+                      alpha_sweep: Mapping[int, NDArray[np.float64]] | None = None,
+                      alpha_dot_sweep: Mapping[int, NDArray[np.float64]] | None = None) -> InvariantResult:
+    """(d) Controller outputs equal the law recomputed offline, and thetahat follows explicit Euler."""
+    names = [f.name for f in scenario.followers]
+    K, N = series["q_eta"].shape[:2]
+    ref = recompute_control(scenario, series, sweeps=sweeps, alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep)
+    viol: list[str] = []
+    counts: dict[str, int] = {}
+    firsts: list[tuple[int, str]] = []
+
+    def compare(label: str, topic: str, rec: NDArray[np.float64], exp: NDArray[np.float64]) -> None:
+        diff = bits_differ(rec, exp)
+        n = int(diff.sum())
+        counts[label] = n
+        if not n:
+            return
+        idx = np.argwhere(diff)
+        k, i = int(idx[0][0]), int(idx[0][1])
+        firsts.append((k, f"{names[i]} {label}"))
+        maxdiff = float(np.max(np.abs(rec[diff] - exp[diff])))
+        for row in idx[:2].tolist():
+            kk, ii = row[0], row[1]
+            rest = tuple(row[2:])
+            sub = f"[{','.join(map(str, rest))}]" if rest else ""
+            if len(viol) < MAX_VIOLATIONS:
+                viol.append(f"step {kk}: {names[ii]} {topic}{sub} recorded {_fmt(rec[tuple(row)])}, "
+                            f"law gives {_fmt(exp[tuple(row)])} ({n} sample(s) differ, max |diff| {maxdiff:.3g})")
+
+    for key, leaf in CONTROL_OUTPUTS:
+        compare(key, leaf, series[key], ref[key])
+    if sweeps > 1:
+        assert alpha_sweep is not None and alpha_dot_sweep is not None
+        compare("alpha_sweep", "alpha_sweep", np.stack([alpha_sweep[i] for i in range(N)], axis=1), ref["alpha_sweep"])
+        compare("alpha_dot_sweep", "alpha_dot_sweep", np.stack([alpha_dot_sweep[i] for i in range(N)], axis=1),
+                ref["alpha_dot_sweep"])
+    # thetahat: initial value, then thetahat_(k+1) = thetahat_k + T thetahat_dot_k (explicit Euler)
+    th = series["thetahat"]
+    thd = series["thetahat_dot"]
+    T = scenario.control_period
+    th0 = np.array([f.thetahat0 for f in scenario.followers], dtype=np.float64)
+    if K:
+        compare("thetahat(0)", "thetahat.x", th[:1], th0[None, :])
+    if K > 1:
+        diff = bits_differ(th[1:], th[:-1] + T * thd[:-1])
+        n = int(diff.sum())
+        counts["thetahat_update"] = n
+        if n:
+            k, i = (int(x) for x in np.argwhere(diff)[0])
+            firsts.append((k + 1, f"{names[i]} thetahat"))
+            if len(viol) < MAX_VIOLATIONS:
+                viol.append(f"step {k + 1}: {names[i]} thetahat recorded {_fmt(th[k + 1, i])}, thetahat_k + T "
+                            f"thetahat_dot_k = {_fmt(th[k, i] + T * thd[k, i])} ({n} step(s) differ)")
+    total = sum(counts.values())
+    details = {"steps": K, "followers": N, "mismatches": counts, "sweeps": sweeps}
+    if total:
+        firsts.sort()
+        what = sorted({label.split(" ", 1)[1] for _, label in firsts})
+        return InvariantResult("control_law", False,
+                               f"{total} recorded value(s) differ from the recomputed law ({', '.join(what)}); "
+                               f"first at step {firsts[0][0]} ({firsts[0][1]})", viol, details)
+    return InvariantResult("control_law", True,
+                           f"tau, alpha, alpha_dot, e1, e2, thetahat_dot, kappa of {N} controllers over {K} steps "
+                           "equal the recomputed law bit for bit; thetahat follows thetahat_0 and the Euler update",
+                           [], details)
+
+
+def not_checked(name: str, reason: str) -> InvariantResult:
+    """An invariant that could not be evaluated (counts as a failure)."""
+    return InvariantResult(name, False, reason, [], {}, checked=False)

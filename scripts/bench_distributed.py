@@ -1,0 +1,166 @@
+#!/usr/bin/env python3
+"""Benchmark of the distributed system (issue figures; not a test).
+
+For each grouping it runs the paper example with recording on, and prints
+steps per second, stepping wall time (after start-up), real-time factor and
+the largest resident memory of any node process. It also measures the one-way
+topic latency between two processes (ping-pong, reliable QoS, EventsExecutor)
+and prints the ratio of the time per step to (critical-path hops x latency).
+
+    python scripts/bench_distributed.py                 # full horizon, node and vessel grouping
+    python scripts/bench_distributed.py --steps 3000 --groups node vessel all
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import _paths  # noqa: F401
+
+ECHO = r"""
+import sys, rclpy
+from geometry_msgs.msg import Vector3Stamped
+from fleet_ros.qos import STEP_QOS
+from fleet_ros.node_support import make_executor, spin_for
+rclpy.init()
+node = rclpy.create_node("bench_echo")
+pub = node.create_publisher(Vector3Stamped, "/bench/pong", STEP_QOS)
+sub = node.create_subscription(Vector3Stamped, "/bench/ping", pub.publish, STEP_QOS)
+ex = make_executor(); ex.add_node(node)
+print("ready", flush=True)
+while rclpy.ok():
+    spin_for(ex, 0.1)
+"""
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def measure_latency(domain: int, rounds: int) -> float:
+    """Median one-way latency [s] between two processes (round trip / 2)."""
+    import rclpy
+    from geometry_msgs.msg import Vector3Stamped
+
+    from fleet_ros.node_support import make_executor, spin_for
+    from fleet_ros.qos import STEP_QOS
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    echo = subprocess.Popen([sys.executable, "-c", ECHO], env=env, stdout=subprocess.PIPE, start_new_session=True)
+    try:
+        assert echo.stdout is not None
+        echo.stdout.readline()
+        rclpy.init()
+        node = rclpy.create_node("bench_ping")
+        got: list[int] = []
+        pub = node.create_publisher(Vector3Stamped, "/bench/ping", STEP_QOS)
+        node.create_subscription(Vector3Stamped, "/bench/pong", lambda m: got.append(m.header.stamp.sec), STEP_QOS)
+        ex = make_executor()
+        ex.add_node(node)
+        deadline = time.monotonic() + 30
+        while (pub.get_subscription_count() < 1 or node.count_publishers("/bench/pong") < 1) and time.monotonic() < deadline:
+            spin_for(ex, 0.05)
+        samples = []
+        msg = Vector3Stamped()
+        for i in range(rounds + 50):
+            msg.header.stamp.sec = i
+            t0 = time.perf_counter()
+            pub.publish(msg)
+            while not got or got[-1] != i:
+                ex.spin_once(timeout_sec=1.0)
+                if time.perf_counter() - t0 > 5:
+                    raise RuntimeError("latency probe: no echo within 5 s")
+            if i >= 50:
+                samples.append((time.perf_counter() - t0) / 2)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return statistics.median(samples)
+    finally:
+        os.killpg(echo.pid, 9)
+        echo.wait(timeout=10)
+
+
+def critical_path_hops(scenario) -> int:  # type: ignore[no-untyped-def]
+    """tick -> leader/quantizer -> controllers along the longest in-neighbour chain -> plant -> lockstep."""
+    g = scenario.graph
+    order = g.topological_order()
+    if order is None:
+        depth = g.jacobi_sweeps() + 1
+    else:
+        level = [1] * g.N
+        for i in order:
+            for k, _ in g.in_neighbours(i):
+                level[i] = max(level[i], level[k] + 1)
+        depth = max(level)
+    return 1 + depth + 1 + 1
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenario", type=Path, default=Path(__file__).parent.parent / "scenarios" / "paper_example.yaml")
+    ap.add_argument("--steps", type=int, help="control steps (default: the whole horizon, 31,416)")
+    ap.add_argument("--groups", nargs="+", default=["node", "vessel"], choices=("node", "vessel", "all"))
+    ap.add_argument("--domain", type=int, default=231)
+    ap.add_argument("--latency-rounds", type=int, default=2000)
+    args = ap.parse_args()
+
+    from fleet_core.scenario import load_scenario
+    from orchestration.rundir import prepare_run
+    from orchestration.supervisor import Supervisor
+    from orchestration.verify import verify_bag
+
+    scenario = load_scenario(args.scenario)
+    steps = args.steps or scenario.steps
+    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
+        for group in args.groups:
+            plan = prepare_run(scenario, Path(tmp) / group, steps=steps, record=True)
+            peak: dict[str, float] = {}
+
+            def monitor(sup: Supervisor) -> None:
+                for name, pid in sup.pids().items():
+                    peak[name] = max(peak.get(name, 0.0), rss_mb(pid))
+
+            sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
+            outcome = sup.run()
+            ok, lines = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
+            if outcome.status != 0 or not ok:
+                print(f"{group}: run failed: {outcome.message}\n" + "\n".join(lines))
+                return 1
+            results[group] = (outcome.stepping_s, peak)
+    latency = measure_latency(args.domain, args.latency_rounds)
+    hops = critical_path_hops(scenario)
+    T = scenario.control_period
+    print(f"scenario {scenario.name}: {steps} steps, recording on, {os.cpu_count()} cores")
+    print(f"one-way latency between two processes: {latency * 1e6:.0f} us (median of {args.latency_rounds})")
+    print(f"critical path: {hops} hops per step -> {hops * latency * 1e6:.0f} us")
+    for group, (stepping, peak) in results.items():
+        per_step = stepping / steps
+        top = max(peak.items(), key=lambda kv: kv[1]) if peak else ("-", 0.0)
+        print(f"group {group:6s}: {stepping:7.1f} s wall, {steps / stepping:6.0f} steps/s, "
+              f"{steps * T / stepping:5.1f}x real time, {per_step * 1e6:6.0f} us/step, "
+              f"ratio to hops x latency {per_step / (hops * latency):4.1f}, "
+              f"peak RSS {top[1]:.0f} MB ({top[0]}), all: "
+              + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peak.items())))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

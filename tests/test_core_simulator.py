@@ -1,0 +1,243 @@
+"""In-process sampled-data simulator (INTERPRETATION section 6) on the paper example.
+
+Reference figures, from one full run of the paper example (31,416 steps,
+t in [0, 100 pi], RK4, hysteresis chi0 = 0.02, delta = 0.05;
+``python3 scripts/bench_core.py --figures --repeat 1``):
+
+* RMS |p_i - p0| over t in [50, 100 pi]: 0.0219, 0.0219, 0.0222 (followers 1-3);
+  every 10 s window after t = 50 s has an RMS between 0.017 and 0.028; the
+  window [50, 60] has 0.0209, 0.0246, 0.0215.
+* max |p_i - p0| over [50, 100 pi]: 0.054, 0.049, 0.053; over [0, 60] it is the
+  initial error (0.27, 0.67, 0.48).
+* peak |tau| over [0, 60]: 483, 949, 238 (the initial transient); after 50 s
+  below 128.
+* the same scenario with identity quantizers has an RMS over [50, 60] of about
+  0.0023: the 0.02 level above is the quantization's doing.
+
+The thresholds below sit well outside those figures but far inside what a
+broken controller, quantizer or integrator would give. They are not tight:
+the hysteresis quantizer switches discontinuously, so an ulp-level difference
+in sin/cos between platforms may change a switching instant and move the
+trajectory by chi0-sized amounts.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from numpy.testing import assert_allclose, assert_array_equal
+
+from fleet_core.integrators import integrate_period
+from fleet_core.metrics import quantizer_changes, run_metrics, tracking_error
+from fleet_core.quantizers import StateQuantizer
+from fleet_core.scenario import load_scenario, parse_scenario
+from fleet_core.simulator import (
+    LEADER_SERIES,
+    SCALAR_SERIES,
+    VECTOR_SERIES,
+    SimulationResult,
+    neighbour_alpha,
+    simulate,
+)
+from fleet_core.vessel import rotation
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.yaml"
+STEPS = 6001          # t_0 .. t_6000 = 60 s
+
+#: RMS |p_i - p0| over t in [50, 60] must stay below this (full-run steady
+#: state 0.022, worst 10 s window 0.028) and above this (identity quantizers
+#: give 0.0023).
+RMS_MAX = 0.04
+RMS_MIN = 0.01
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    return simulate(load_scenario(PAPER), steps=STEPS)
+
+
+def _doc():
+    with open(PAPER, encoding="utf-8") as fh:
+        return yaml.safe_load(fh)
+
+
+def test_series_shapes(paper_run):
+    r = paper_run
+    assert_allclose(r.t, np.arange(STEPS) * 0.01, rtol=0, atol=0)
+    for name in VECTOR_SERIES:
+        assert r[name].shape == (STEPS, 3, 3) and r[name].dtype == np.float64
+    for name in SCALAR_SERIES:
+        assert r[name].shape == (STEPS, 3)
+    for name in LEADER_SERIES:
+        assert r[name].shape == (STEPS, 3)
+    assert r.final_state.shape == (3, 6)
+    assert len(r.quantizer_memory) == 3 and all(len(m) == 6 for m in r.quantizer_memory)
+
+
+def test_paper_example_60s_bounded_and_tracking(paper_run):
+    r = paper_run
+    for name, values in r.series.items():
+        assert np.all(np.isfinite(values)), name
+    err = tracking_error(r["eta"], r["p0"])
+    assert_allclose(err[0], [0.2648, 0.6687, 0.4836], atol=1e-4)       # initial errors
+    assert err.max() <= 1.0
+    assert np.abs(r["v"]).max() < 5.0
+    assert np.abs(r["tau"]).max() < 2000.0
+    assert np.abs(r["tau"][r.t >= 50]).max() < 300.0
+    assert np.all((r["thetahat"] > -2.5) & (r["thetahat"] < 1.0))
+    window = (r.t >= 50) & (r.t <= 60)
+    rms = np.sqrt(np.mean(err[window] ** 2, axis=0))
+    assert np.all(rms < RMS_MAX), rms
+    assert np.all(rms > RMS_MIN), rms
+    assert err[window].max() < 0.1
+    # the same through the metrics module
+    ms = run_metrics([f.name for f in r.scenario.followers], r.t, r["eta"], r["p0"], r["thetahat"],
+                     r["tau"], r["q_eta"], r["q_vbar"], 0.01, window_start=50.0)
+    assert_allclose([m.rms_tracking_error for m in ms], np.sqrt(np.mean(err[r.t >= 50] ** 2, axis=0)))
+    changes = quantizer_changes(r["q_vbar"])
+    assert changes.shape == (3, 3) and np.all(changes > 100)
+
+
+def test_recorded_series_are_consistent(paper_run):
+    """Each row is what the kernels give from the row's own inputs."""
+    r = paper_run
+    sc = r.scenario
+    laws = [sc.law(i) for i in range(sc.N)]
+    neighbours = [[k for k, _ in sc.graph.in_neighbours(i)] for i in range(sc.N)]
+    order = sc.graph.topological_order()
+    plants = [f.plant for f in sc.followers]
+    T = sc.control_period
+    # thetahat_(k+1) = thetahat_k + T thetahat_dot_k, exactly
+    assert_array_equal(r["thetahat"][1:], r["thetahat"][:-1] + T * r["thetahat_dot"][:-1])
+    assert_array_equal(r["thetahat"][0], [-1.9, 0.6, -0.8])
+    assert_array_equal(r["eta"][0], [f.eta0 for f in sc.followers])
+    assert_array_equal(r["e2"], r["q_vbar"] - r["alpha"])
+    for k in (0, 1, 777, 3000, STEPS - 1):
+        t = k * T
+        assert r["p0"][k].tolist() == list(sc.leader.p0(t))
+        assert r["p0_dot"][k].tolist() == list(sc.leader.p0_dot(t))
+        q = [(tuple(r["q_eta"][k, i]), tuple(r["q_vbar"][k, i])) for i in range(sc.N)]
+        errs = [laws[i].tracking_errors(q[i][0], q[i][1], [q[j] for j in neighbours[i]],
+                                        tuple(r["p0"][k]), tuple(r["p0_dot"][k])) for i in range(sc.N)]
+        alphas = neighbour_alpha(laws, neighbours, order, 0, [e[0] for e in errs], [e[1] for e in errs])
+        for i in range(sc.N):
+            assert_allclose(r["vbar"][k, i], rotation(r["eta"][k, i, 2]) @ r["v"][k, i], rtol=1e-14, atol=1e-15)
+            assert r["e1"][k, i].tolist() == list(errs[i][0])
+            assert r["alpha"][k, i].tolist() == list(alphas[i][0])
+            assert r["alpha_dot"][k, i].tolist() == list(alphas[i][1])
+            out = laws[i].control(q[i][0], q[i][1], errs[i][0], alphas[i][0], alphas[i][1],
+                                  float(r["thetahat"][k, i]))
+            assert r["tau"][k, i].tolist() == list(out.tau)
+            assert r["thetahat_dot"][k, i] == out.thetahat_dot
+            # the plant integrates [t_k, t_(k+1)] from the recorded state with tau_k held
+            state = tuple(r["eta"][k, i]) + tuple(r["v"][k, i])
+            nxt = integrate_period(plants[i], state, out.tau, t, T, sc.integrator)
+            expect = r.final_state[i] if k == STEPS - 1 else np.concatenate([r["eta"][k + 1, i], r["v"][k + 1, i]])
+            assert list(nxt) == expect.tolist()
+
+
+def test_quantized_series_replay(paper_run):
+    """q(eta), q(vbar) are the hysteresis quantizer fed eta(t_k), vbar(t_k) in order."""
+    r = paper_run
+    for i, f in enumerate(r.scenario.followers):
+        sq = StateQuantizer(f.quantizer)
+        got = [sq(tuple(e), tuple(v)) for e, v in zip(r["eta"][:, i], r["vbar"][:, i])]
+        assert_array_equal(np.array([g[0] for g in got]), r["q_eta"][:, i])
+        assert_array_equal(np.array([g[1] for g in got]), r["q_vbar"][:, i])
+        assert sq.memory() == r.quantizer_memory[i]
+        assert all(sq.parts[0].in_output_set(x) for x in np.unique(r["q_eta"][:, i]))
+
+
+def test_deterministic(paper_scenario):
+    a = simulate(paper_scenario, steps=300)
+    b = simulate(load_scenario(PAPER), steps=300)
+    for name in a.series:
+        assert_array_equal(a[name], b[name])
+    assert_array_equal(a.final_state, b.final_state)
+    assert a.quantizer_memory == b.quantizer_memory
+
+
+def test_progress_callback(paper_scenario):
+    calls = []
+    simulate(paper_scenario, steps=250, progress=lambda k, K: calls.append((k, K)))
+    assert calls[0] == (1, 250) and calls[-1] == (250, 250)
+    assert [c[0] for c in calls] == sorted(c[0] for c in calls)
+
+
+def test_save_load_round_trip(paper_scenario, tmp_path):
+    r = simulate(paper_scenario, steps=50)
+    path = r.save(tmp_path / "run.npz")
+    assert path.exists()
+    back = SimulationResult.load(path)
+    assert back.scenario.name == "paper_example" and back.scenario.steps == 31416
+    assert back.scenario.followers == paper_scenario.followers
+    assert_array_equal(back.t, r.t)
+    assert_array_equal(back.final_state, r.final_state)
+    assert back.quantizer_memory == r.quantizer_memory
+    assert set(back.series) == set(r.series)
+    for name in r.series:
+        assert back[name].dtype == np.float64
+        assert_array_equal(back[name], r[name])
+
+
+def _unquantized(steps, integrator):
+    doc = _doc()
+    doc["quantizer"] = {"kind": "identity"}
+    doc["integrator"] = integrator
+    doc["duration"] = steps * 0.01
+    return parse_scenario(doc)
+
+
+def test_rk4_agrees_with_dop853_identity_quantizers():
+    """Over the first 2 s (the stiffest part: the initial transient), RK4 with
+    one step per period stays within 1.3e-8 (eta) and 1.6e-7 (v) of DOP853 at
+    rtol 1e-10; four substeps cut that by about 4^4."""
+    steps = 200
+    ref = simulate(_unquantized(steps, {"method": "dop853", "rtol": 1e-10}))
+    rk1 = simulate(_unquantized(steps, {"method": "rk4", "substeps": 1}))
+    rk4 = simulate(_unquantized(steps, {"method": "rk4", "substeps": 4}))
+    assert ref.scenario.integrator.method == "dop853"
+    d_eta = np.abs(rk1["eta"] - ref["eta"]).max()
+    d_v = np.abs(rk1["v"] - ref["v"]).max()
+    assert 0.0 < d_eta < 1e-7
+    assert 0.0 < d_v < 1e-6
+    assert np.abs(rk1.final_state - ref.final_state).max() < 1e-7
+    assert np.abs(rk4["eta"] - ref["eta"]).max() < d_eta / 100
+    assert np.abs(rk4["v"] - ref["v"]).max() < d_v / 100
+    # with identity quantizers the recorded quantized values are the states
+    assert_array_equal(rk1["q_eta"], rk1["eta"])
+    assert_array_equal(rk1["q_vbar"], rk1["vbar"])
+
+
+def test_cyclic_graph_runs_and_tracks():
+    """The Jacobi path of the simulator (a follower cycle) on the paper vessels."""
+    doc = _doc()
+    doc["graph"] = {"adjacency": [[0, 0, 1], [1, 0, 0], [0, 1, 0]], "leader_weights": [1, 0, 0]}
+    doc["duration"] = 5.0
+    sc = parse_scenario(doc)
+    assert sc.graph.topological_order() is None
+    assert sc.graph.jacobi_sweeps() == 150      # loop gain 1/2 per cycle: (1/2)^50 < 1e-15
+    r = simulate(sc)
+    assert np.all(np.isfinite(r["eta"]))
+    err = tracking_error(r["eta"], r["p0"])
+    assert err[0].max() > 0.6
+    assert err[100:].max() < 0.1
+    # alpha solves (H kron I3) alpha = -Cbar1 e1 at every recorded step
+    laws = [sc.law(i) for i in range(3)]
+    cb = np.array([law.cbar1 for law in laws])
+    for k in (0, 250, 499):
+        assert_allclose(sc.graph.H @ r["alpha"][k], -cb * r["e1"][k], atol=1e-10)
+
+
+def test_with_duration_and_steps(paper_scenario):
+    short = paper_scenario.with_duration(0.05)
+    r = simulate(short)
+    assert r.t.shape == (5,) and r["eta"].shape == (5, 3, 3)
+    assert math.isclose(r.t[-1], 0.04)
+    r2 = simulate(copy.deepcopy(short), steps=3)
+    assert_array_equal(r2["tau"], r["tau"][:3])
