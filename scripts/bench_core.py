@@ -27,6 +27,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 for _pkg in sorted((REPO / "ros_ws" / "src").glob("*")):
@@ -38,15 +39,16 @@ import yaml  # noqa: E402
 
 from fleet_core.metrics import metrics_table, run_metrics  # noqa: E402
 from fleet_core.scenario import Scenario, parse_scenario  # noqa: E402
-from fleet_core.simulator import simulate  # noqa: E402
+from fleet_core.simulator import SimulationResult, simulate  # noqa: E402
 
 
-def _load_document(path: Path) -> dict:
+def _load_document(path: Path) -> dict[str, Any]:
     with open(path, encoding="utf-8") as fh:
-        return yaml.safe_load(fh)
+        document: dict[str, Any] = yaml.safe_load(fh)
+    return document
 
 
-def _unquantized(document: dict, integrator: dict) -> Scenario:
+def _unquantized(document: dict[str, Any], integrator: dict[str, Any]) -> Scenario:
     """The scenario with every quantizer ``identity`` and the given integrator."""
     doc = copy.deepcopy(document)
     doc["quantizer"] = {"kind": "identity"}
@@ -56,23 +58,23 @@ def _unquantized(document: dict, integrator: dict) -> Scenario:
     return parse_scenario(doc, source=f"{doc.get('name')} (identity quantizers, {integrator})")
 
 
-def _timed(scenario: Scenario, steps: int | None) -> tuple[float, float, object]:
+def _timed(scenario: Scenario, steps: int | None) -> tuple[float, float, SimulationResult]:
     t0, c0 = time.perf_counter(), time.process_time()
     result = simulate(scenario, steps=steps)
     return time.perf_counter() - t0, time.process_time() - c0, result
 
 
-def figures(result: object, window_start: float) -> None:
+def figures(result: SimulationResult, window_start: float) -> None:
     """Per follower over t >= window_start: RMS and max |p_i - p0|, final thetahat,
     quantizer output changes per second (changes / (K T)) per component."""
     r = result
-    sc = r.scenario  # type: ignore[attr-defined]
+    sc = r.scenario
     ms = run_metrics(
-        [f.name for f in sc.followers], r.t, r["eta"], r["p0"], r["thetahat"], r["tau"],  # type: ignore
-        r["q_eta"], r["q_vbar"], sc.control_period,  # type: ignore[index]
+        [f.name for f in sc.followers], r.t, r["eta"], r["p0"], r["thetahat"], r["tau"],
+        r["q_eta"], r["q_vbar"], sc.control_period,
         theta=[f.theta for f in sc.followers], window_start=window_start,
     )
-    t = r.t  # type: ignore[attr-defined]
+    t = r.t
     print(f"\nfigures of the run, window t in [{window_start:g}, {t[-1]:.2f}] s "
           f"({int(np.count_nonzero(t >= window_start))} samples):")
     for m in ms:
@@ -85,14 +87,15 @@ def figures(result: object, window_start: float) -> None:
     print(metrics_table(ms, window_start))
 
 
-def bench(scenario: Scenario, steps: int | None, repeat: int) -> object:
+def bench(scenario: Scenario, steps: int | None, repeat: int) -> SimulationResult:
     K = scenario.steps if steps is None else steps
     simulated = K * scenario.control_period
     print(f"scenario {scenario.name}: {K} steps, T = {scenario.control_period} s, "
           f"{simulated:.2f} simulated s, integrator {scenario.integrator.method} "
           f"(substeps {scenario.integrator.substeps}), python {sys.version.split()[0]}")
-    walls, cpus = [], []
-    result = None
+    walls: list[float] = []
+    cpus: list[float] = []
+    result: SimulationResult | None = None
     for r in range(repeat):
         wall, cpu, result = _timed(scenario, steps)
         walls.append(wall)
@@ -103,10 +106,11 @@ def bench(scenario: Scenario, steps: int | None, repeat: int) -> object:
     print(f"best:   wall {best:.3f} s, {K / best:,.0f} steps/s, real-time factor {simulated / best:,.1f}")
     print(f"median: wall {statistics.median(walls):.3f} s, cpu {statistics.median(cpus):.3f} s "
           f"(min cpu {min(cpus):.3f} s)")
+    assert result is not None
     return result
 
 
-def compare_dop853(document: dict, steps: int | None, substeps: int, rtol: float) -> None:
+def compare_dop853(document: dict[str, Any], steps: int | None, substeps: int, rtol: float) -> None:
     rk4 = _unquantized(document, {"method": "rk4", "substeps": substeps})
     ref = _unquantized(document, {"method": "dop853", "rtol": rtol})
     K = rk4.steps if steps is None else steps
@@ -116,13 +120,11 @@ def compare_dop853(document: dict, steps: int | None, substeps: int, rtol: float
     print(f"  rk4 run:    {wall_a:.2f} s wall")
     wall_b, _, b = _timed(ref, steps)
     print(f"  dop853 run: {wall_b:.2f} s wall")
-    t = a.t  # type: ignore[attr-defined]
-    for name in ("eta", "v"):
+    t = a.t
+    for name, cols in (("eta", slice(0, 3)), ("v", slice(3, 6))):
         # the K recorded samples t_0..t_(K-1), plus the state at t_K
-        x = np.concatenate([a[name], a.final_state[None, :, :3] if name == "eta"  # type: ignore[index]
-                            else a.final_state[None, :, 3:]])
-        y = np.concatenate([b[name], b.final_state[None, :, :3] if name == "eta"  # type: ignore[index]
-                            else b.final_state[None, :, 3:]])
+        x = np.concatenate([a[name], a.final_state[None, :, cols]])
+        y = np.concatenate([b[name], b.final_state[None, :, cols]])
         diff = np.abs(x - y)
         k, i, c = np.unravel_index(int(np.argmax(diff)), diff.shape)
         at = t[k] if k < len(t) else len(t) * rk4.control_period

@@ -430,3 +430,31 @@ def test_spec_build_kinds():
     # QuantizerError is also a ValueError
     with pytest.raises(ValueError):
         UniformQuantizer(-1.0)
+
+
+def test_out_of_range_inputs_raise_quantizer_error_and_keep_state():
+    """inf, or a magnitude whose next level would overflow a float: a clear
+    QuantizerError (it used to be a bare OverflowError), and the quantizer
+    keeps working afterwards."""
+    h = HysteresisQuantizer(0.02, 0.05)
+    before = h(0.5)
+    code = h.memory()
+    for x in (math.inf, -math.inf, 1e308):
+        with pytest.raises(QuantizerError, match="input out of range"):
+            h(x)
+        assert h.memory() == code
+    assert len(h._value) == len(h._upper) == len(h._lower)   # tables still aligned
+    assert h(0.5) == before
+    assert_allclose(h(1e300), 1e300, rtol=0.05)               # huge but representable: fine
+    log = LogarithmicQuantizer(0.02, 0.05)
+    for x in (math.inf, -1e308):
+        with pytest.raises(QuantizerError, match="input out of range"):
+            log(x)
+    assert_allclose(log(1e300), 1e300, rtol=0.05)
+    # NaN: memoryless gives 0, hysteresis holds its output
+    assert log(math.nan) == 0.0
+    assert h(math.nan) == h(1e300)
+    for q in (h, log):
+        assert not q.in_output_set(math.inf)
+        assert not q.in_output_set(math.nan)
+        assert not q.in_output_set(1e308)

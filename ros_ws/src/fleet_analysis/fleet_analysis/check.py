@@ -33,11 +33,11 @@ from numpy.typing import NDArray
 from fleet_bag import Bag, BagError, open_bag
 from fleet_core.errors import ScenarioError
 from fleet_core.metrics import DEFAULT_WINDOW_START, FollowerMetrics, run_metrics, tracking_error
-from fleet_core.scenario import Scenario, load_scenario
+from fleet_core.scenario import Scenario, load_scenario, parse_scenario
 from fleet_ros.topics import TOPIC_TABLE, topology_of
 
 from . import invariants as inv
-from .series import LEADER_TOPICS, VECTOR_TOPICS, bag_path_of, scenario_of
+from .series import LEADER_TOPICS, VECTOR_TOPICS, bag_path_of
 
 EXIT_OK = 0
 EXIT_INVARIANT = 1
@@ -163,6 +163,18 @@ def compare_scenario(recorded: Scenario, file: Path, bag_path: Path) -> list[str
     return notes
 
 
+def recorded_scenario(bag: Bag, bag_path: Path) -> Scenario:
+    """The scenario a bag was recorded from (its ``scenario.yaml`` attachment)."""
+    raw = bag.attachments.get("scenario.yaml")
+    if raw is None:
+        where = f" ({_truncation(bag)})" if bag.truncated else ""
+        raise CheckInputError(f"{bag_path}: no scenario.yaml attachment: not a bag recorded by scripts/run.py{where}")
+    try:
+        return parse_scenario(yaml.safe_load(raw.decode("utf-8")), source=f"{bag_path} (recorded scenario)")
+    except (yaml.YAMLError, UnicodeDecodeError, ScenarioError) as exc:
+        raise CheckInputError(f"{bag_path}: recorded scenario is unreadable: {exc}") from exc
+
+
 def _graph_sweeps(bag: Bag, scenario: Scenario, bag_path: Path) -> int:
     g = scenario.graph
     computed = 1 if g.is_acyclic else g.jacobi_sweeps()
@@ -187,9 +199,9 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
     bag_path = bag_path_of(given)
     try:
         bag = open_bag(bag_path)
-        scenario = scenario_of(bag, bag_path)
     except BagError as exc:
         raise CheckInputError(str(exc)) from exc
+    scenario = recorded_scenario(bag, bag_path)
     notes: list[str] = []
     if scenario_file is not None:
         notes += compare_scenario(scenario, Path(scenario_file), bag_path)

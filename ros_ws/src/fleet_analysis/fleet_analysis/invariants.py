@@ -22,6 +22,7 @@ deterministic and the nodes and this check call the very same kernels.
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -112,32 +113,27 @@ def check_output_set(scenario: Scenario, q_eta: NDArray[np.float64], q_vbar: NDA
     if n_bad:
         return InvariantResult("output_set", False, f"{n_bad} quantized sample(s) outside the output set", bad, details)
     return InvariantResult("output_set", True,
-                           f"all {details['samples']} quantized samples ({distinct} distinct values per "
-                           "follower and component, summed) are quantizer outputs", [], details)
+                           f"all {details['samples']} quantized samples are quantizer outputs "
+                           f"({distinct} distinct values over the followers' components)", [], details)
 
 
 # --------------------------------------------------------------------- (b)
 
 def replay_quantizer(scenario: Scenario, eta: NDArray[np.float64], vbar: NDArray[np.float64]
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """q(eta), q(vbar) of every follower from fresh quantizers, sample by sample: (K, N, 3) each."""
+    """q(eta), q(vbar) of every follower from fresh quantizers, sample by sample: (K, N, 3) each.
+
+    The six component quantizers of a :class:`StateQuantizer` are independent
+    (each with its own memory), so each runs over its whole column at once.
+    """
     K, N = eta.shape[:2]
     qe = np.empty((K, N, 3))
     qv = np.empty((K, N, 3))
     for i, f in enumerate(scenario.followers):
-        sq = StateQuantizer(f.quantizer)
-        e_l = eta[:, i, :].tolist()
-        v_l = vbar[:, i, :].tolist()
-        oe: list[tuple[float, float, float]] = []
-        ov: list[tuple[float, float, float]] = []
-        put_e, put_v = oe.append, ov.append
-        for e, v in zip(e_l, v_l):
-            a, b = sq(e, v)
-            put_e(a)
-            put_v(b)
-        if K:
-            qe[:, i, :] = oe
-            qv[:, i, :] = ov
+        parts = StateQuantizer(f.quantizer).parts
+        for c in range(6):
+            src, dst = (eta, qe) if c < 3 else (vbar, qv)
+            dst[:, i, c % 3] = np.fromiter(map(parts[c], src[:, i, c % 3].tolist()), dtype=np.float64, count=K)
     return qe, qv
 
 
@@ -299,64 +295,56 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
         assert alpha_sweep is not None and alpha_dot_sweep is not None
         sw_l = {i: alpha_sweep[i].tolist() for i in range(N)}
         swd_l = {i: alpha_dot_sweep[i].tolist() for i in range(N)}
-    out_e1: list[Any] = []
-    out_al: list[Any] = []
-    out_ald: list[Any] = []
-    out_e2: list[Any] = []
-    out_tau: list[Any] = []
-    out_thd: list[float] = []
-    out_kap: list[float] = []
-    out_sw: list[Any] = []
-    out_swd: list[Any] = []
-    followers = range(N)
+    # outputs as flat float64 buffers (one C double per value), as the simulator records them
+    out_e1, out_al, out_ald, out_e2, out_tau = (array("d") for _ in range(5))
+    out_thk = array("d")  # thetahat_dot, kappa
+    out_sw, out_swd = array("d"), array("d")
+    put_e1, put_al, put_ald, put_e2, put_tau = (a.extend for a in (out_e1, out_al, out_ald, out_e2, out_tau))
+    put_thk = out_thk.extend
+    no_nbrs: list[Any] = []
+    zero_nbrs = [[(ZERO3, ZERO3)] * len(nb) for nb in nbrs]
+    plan = [(i, laws[i], nbrs[i], leader[i], zero_nbrs[i]) for i in range(N)]
     for k in range(K):
         qk = qe_l[k]
         vk = qv_l[k]
         alk = al_l[k]
         aldk = ald_l[k]
         thk = th_l[k]
-        for i in followers:
-            law = laws[i]
-            nb = nbrs[i]
+        for i, law, nb, lead, znb in plan:
             qe_i = qk[i]
             qv_i = vk[i]
-            if leader[i]:
-                e1, e1d = law.tracking_errors(qe_i, qv_i, [(qk[j], vk[j]) for j in nb], p0_l[k], p0d_l[k])
+            nq = [(qk[j], vk[j]) for j in nb] if nb else no_nbrs
+            if lead:
+                e1, e1d = law.tracking_errors(qe_i, qv_i, nq, p0_l[k], p0d_l[k])
             else:
-                e1, e1d = law.tracking_errors(qe_i, qv_i, [(qk[j], vk[j]) for j in nb], ZERO3, ZERO3)
+                e1, e1d = law.tracking_errors(qe_i, qv_i, nq, ZERO3, ZERO3)
             if cyclic:
-                its, itds = [], []
                 for s in range(1, sweeps + 1):
-                    if s == 1:
-                        nbr = [(ZERO3, ZERO3) for _ in nb]
-                    else:
-                        nbr = [(sw_l[j][k][s - 2], swd_l[j][k][s - 2]) for j in nb]
+                    nbr = znb if s == 1 else [(sw_l[j][k][s - 2], swd_l[j][k][s - 2]) for j in nb]
                     alpha, alpha_dot = law.virtual_control(e1, e1d, nbr)
                     if s < sweeps:
-                        its.append(alpha)
-                        itds.append(alpha_dot)
-                out_sw.append(its)
-                out_swd.append(itds)
+                        out_sw.extend(alpha)
+                        out_swd.extend(alpha_dot)
             else:
-                alpha, alpha_dot = law.virtual_control(e1, e1d, [(alk[j], aldk[j]) for j in nb])
+                alpha, alpha_dot = law.virtual_control(e1, e1d, [(alk[j], aldk[j]) for j in nb] if nb else no_nbrs)
             out = law.control(qe_i, qv_i, e1, alpha, alpha_dot, thk[i])
-            out_e1.append(e1)
-            out_al.append(alpha)
-            out_ald.append(alpha_dot)
-            out_e2.append(out.e2)
-            out_tau.append(out.tau)
-            out_thd.append(out.thetahat_dot)
-            out_kap.append(out.kappa)
+            put_e1(e1)
+            put_al(alpha)
+            put_ald(alpha_dot)
+            put_e2(out.e2)
+            put_tau(out.tau)
+            put_thk((out.thetahat_dot, out.kappa))
 
-    def vec(x: list[Any]) -> NDArray[np.float64]:
-        return np.array(x, dtype=np.float64).reshape(K, N, 3)
+    def vec(x: array[float], *shape: int) -> NDArray[np.float64]:
+        return np.frombuffer(x, dtype=np.float64).reshape(*shape) if len(x) else np.zeros(shape)
 
-    res = {"e1": vec(out_e1), "alpha": vec(out_al), "alpha_dot": vec(out_ald), "e2": vec(out_e2),
-           "tau": vec(out_tau), "thetahat_dot": np.array(out_thd, dtype=np.float64).reshape(K, N),
-           "kappa": np.array(out_kap, dtype=np.float64).reshape(K, N)}
+    thk_arr = vec(out_thk, K, N, 2)
+    res = {"e1": vec(out_e1, K, N, 3), "alpha": vec(out_al, K, N, 3), "alpha_dot": vec(out_ald, K, N, 3),
+           "e2": vec(out_e2, K, N, 3), "tau": vec(out_tau, K, N, 3),
+           "thetahat_dot": np.ascontiguousarray(thk_arr[:, :, 0]), "kappa": np.ascontiguousarray(thk_arr[:, :, 1])}
     if cyclic:
-        res["alpha_sweep"] = np.array(out_sw, dtype=np.float64).reshape(K, N, sweeps - 1, 3)
-        res["alpha_dot_sweep"] = np.array(out_swd, dtype=np.float64).reshape(K, N, sweeps - 1, 3)
+        res["alpha_sweep"] = vec(out_sw, K, N, sweeps - 1, 3)
+        res["alpha_dot_sweep"] = vec(out_swd, K, N, sweeps - 1, 3)
     return res
 
 

@@ -192,6 +192,18 @@ def _recorded_policies(offered: Sequence[Any]) -> tuple[str, str]:
     return rel, dur
 
 
+def _check_topic_name(name: str, what: str) -> None:
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_topic_name import validate_topic_name
+
+    try:
+        validate_topic_name(name)
+        if not name.startswith(("~", "{")):
+            validate_full_topic_name(name if name.startswith("/") else "/" + name)
+    except Exception as exc:  # rclpy's InvalidTopicNameException
+        raise PlaybackError(f"{what} is not a valid topic name: {str(exc).splitlines()[0]}") from exc
+
+
 def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
     """Check the options against the bag and work out every publisher; raises PlaybackError."""
     if options.rate < 0:
@@ -242,17 +254,12 @@ def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
                 return dst + name[len(src):]
         return name
 
-    from rclpy.validate_topic_name import validate_topic_name
-
     planned: list[PlannedTopic] = []
     by_target: dict[str, str] = {}
     for name in selected:
         info = known[name]
         dst = target(name)
-        try:
-            validate_topic_name(dst)
-        except Exception as exc:  # InvalidTopicNameException
-            raise PlaybackError(f"--remap: {dst!r} (for {name}) is not a valid topic name: {exc}") from exc
+        _check_topic_name(dst, f"--remap: {dst!r} (for {name})")
         if dst in by_target:
             raise PlaybackError(f"--remap: {by_target[dst]} and {name} would both be published on {dst}")
         if options.clock and dst == CLOCK_TOPIC:
@@ -271,10 +278,7 @@ def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
     sync_type: str | None = None
     sync_qos = ("reliable", "transient_local")
     if options.sync_topic is not None:
-        try:
-            validate_topic_name(options.sync_topic)
-        except Exception as exc:
-            raise PlaybackError(f"--sync {options.sync_topic!r} is not a valid topic name: {exc}") from exc
+        _check_topic_name(options.sync_topic, f"--sync {options.sync_topic!r}")
         if options.sync_topic in by_target:
             raise PlaybackError(f"--sync {options.sync_topic}: the player itself publishes that topic")
         if options.sync_type:
@@ -435,7 +439,6 @@ class PlayerNode(Node):
         self.exit_status = EXIT_FAILED
         self.finished = True
         self.state = self.DONE
-        self.get_logger().error(message)
 
     def missing_subscribers(self) -> list[str]:
         n = self.options.wait_subscribers

@@ -85,7 +85,7 @@ class CommunicationGraph:
     @property
     def h(self) -> NDArray[np.float64]:
         """h_i = b_i + sum_k a_ik (eq. 5)."""
-        return self.b + self.A.sum(axis=1)
+        return np.asarray(self.b + self.A.sum(axis=1), dtype=np.float64)
 
     def in_neighbours(self, i: int) -> list[tuple[int, float]]:
         """[(k, a_ik)] for a_ik > 0, k ascending: whom follower i receives from."""

@@ -110,12 +110,19 @@ class _Levels:
     def __getitem__(self, j: int) -> float:
         """u_j for j >= 1."""
         while j > len(self.values):
-            self.values.append(self.u_min * self.rho ** (-len(self.values)))
+            try:
+                self.values.append(self.u_min * self.rho ** (-len(self.values)))
+            except OverflowError:
+                raise QuantizerError(
+                    f"input out of range: level u_{len(self.values) + 1} overflows a float") from None
         return self.values[j - 1]
 
     def index_of(self, a: float) -> int:
         """Smallest j >= 1 whose log interval (u_j/(1+d), u_j/(1-d)] holds a > u_1/(1+d)."""
-        j = max(1, int(math.log(a / self.u_min) / math.log(1.0 / self.rho)))
+        ratio = a / self.u_min
+        if not math.isfinite(ratio):
+            raise QuantizerError(f"input out of range: {a}")
+        j = max(1, int(math.log(ratio) / math.log(1.0 / self.rho)))
         return j
 
 
@@ -151,6 +158,8 @@ class LogarithmicQuantizer:
     def in_output_set(self, value: float) -> bool:
         if value == 0.0:
             return True
+        if not math.isfinite(value):
+            return False
         return _is_level(self._levels, abs(value), with_upper=False, delta=self.delta)
 
     def memory(self) -> int:
@@ -165,10 +174,13 @@ class LogarithmicQuantizer:
 
 
 def _is_level(levels: _Levels, a: float, *, with_upper: bool, delta: float) -> bool:
-    j = levels.index_of(max(a, levels.u_min))
-    for cand in range(max(1, j - 2), j + 3):
-        if levels[cand] == a or (with_upper and levels[cand] * (1.0 + delta) == a):
-            return True
+    try:
+        j = levels.index_of(max(a, levels.u_min))
+        for cand in range(max(1, j - 2), j + 3):
+            if levels[cand] == a or (with_upper and levels[cand] * (1.0 + delta) == a):
+                return True
+    except QuantizerError:  # beyond the largest level a float can hold
+        return False
     return False
 
 
@@ -214,14 +226,15 @@ class HysteresisQuantizer:
         levels, d = self._levels, self.delta
         for m in range(len(self._value), m_max + 1):
             j = (m + 1) // 2
+            # all three computed before any is stored, so a level overflow
+            # (QuantizerError) cannot leave the three tables misaligned
             if m % 2 == 1:  # u_j
-                self._value.append(levels[j])
-                self._upper.append(levels[j] / (1.0 - d))
-                self._lower.append(levels[j] / (1.0 + d))
+                entry = (levels[j], levels[j] / (1.0 - d), levels[j] / (1.0 + d))
             else:  # u_j (1 + delta)
-                self._value.append(levels[j] * (1.0 + d))
-                self._upper.append(levels[j + 1])
-                self._lower.append(levels[j])
+                entry = (levels[j] * (1.0 + d), levels[j + 1], levels[j])
+            self._value.append(entry[0])
+            self._upper.append(entry[1])
+            self._lower.append(entry[2])
 
     def __call__(self, x: float) -> float:
         n = self._n
@@ -275,6 +288,8 @@ class HysteresisQuantizer:
     def in_output_set(self, value: float) -> bool:
         if value == 0.0:
             return True
+        if not math.isfinite(value):
+            return False
         return _is_level(self._levels, abs(value), with_upper=True, delta=self.delta)
 
     def memory(self) -> int:

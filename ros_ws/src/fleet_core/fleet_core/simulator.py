@@ -17,6 +17,7 @@ from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,13 +85,19 @@ class SimulationResult:
         return self.series[name]
 
     def save(self, path: str | Path) -> Path:
-        """Write an ``.npz`` holding every series and the scenario YAML."""
+        """Write an ``.npz`` holding every series and the scenario YAML.
+
+        Returns the path written: NumPy appends ``.npz`` to a name without it.
+        """
         p = Path(path)
-        np.savez_compressed(
-            p, t=self.t, final_state=self.final_state,
+        if not p.name.endswith(".npz"):
+            p = p.with_name(p.name + ".npz")
+        arrays: dict[str, Any] = dict(
+            t=self.t, final_state=self.final_state,
             quantizer_memory=np.array(self.quantizer_memory, dtype=np.int64),
             scenario_yaml=np.array(self.scenario.to_yaml()), **self.series,
         )
+        np.savez_compressed(p, **arrays)
         return p
 
     @staticmethod
@@ -198,7 +205,7 @@ def _simulate(
         if progress is not None and (k % every == 0 or k == K - 1):
             progress(k + 1, K)
 
-    series = {}
+    series: dict[str, NDArray[np.float64]] = {}
     for name, values in rec.items():
         flat = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
         if name in VECTOR_SERIES:

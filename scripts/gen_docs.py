@@ -1,0 +1,91 @@
+#!/usr/bin/env python3
+"""Regenerate the README sections that mirror the code: topic table and node parameters.
+
+    python scripts/gen_docs.py --write    # update README.md in place
+    python scripts/gen_docs.py --check    # exit 1 if README.md is out of date (a test runs this)
+
+Sections sit between ``<!-- BEGIN GENERATED: name -->`` and
+``<!-- END GENERATED: name -->`` markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import sys
+from pathlib import Path
+
+import _paths  # noqa: F401
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+NODE_MODULES = [
+    ("vessel_sim", "/<vessel>/vessel_sim", "vessel_sim.node"),
+    ("quantizer_node", "/<vessel>/quantizer", "quantizer_node.node"),
+    ("vessel_controller", "/<vessel>/controller", "vessel_controller.node"),
+    ("leader_node", "/leader/leader", "leader_node.node"),
+    ("lockstep (fleet_bringup)", "/lockstep", "fleet_bringup.lockstep"),
+    ("recorder (fleet_bringup)", "/recorder", "fleet_bringup.recorder"),
+]
+
+
+def topics_section() -> str:
+    from fleet_ros.topics import TOPIC_TABLE
+
+    lines = ["| topic | type | publisher | subscribers | fields |", "|---|---|---|---|---|"]
+    for t in TOPIC_TABLE:
+        lines.append(f"| `{t.name}` | `{t.type}` | {t.publisher} | {t.subscribers} | {t.fields} |")
+    return "\n".join(lines)
+
+
+def _fmt(value: object) -> str:
+    return f"`{value!r}`".replace("|", "\\|")
+
+
+def params_section() -> str:
+    out = []
+    for package, fqn, module in NODE_MODULES:
+        mod = importlib.import_module(module)
+        out.append(f"**{package}** — node `{fqn}`\n")
+        out.append("| parameter | default | range | changeable | description |")
+        out.append("|---|---|---|---|---|")
+        for spec in mod.PARAMS:
+            rng = f"[{spec.low:g}, {spec.high:g}]" if spec.low is not None and spec.high is not None else ""
+            out.append(f"| `{spec.name}` | {_fmt(spec.default)} | {rng} | {'no' if spec.read_only else 'yes'} "
+                       f"| {spec.description} |")
+        out.append("")
+    return "\n".join(out).rstrip()
+
+
+SECTIONS = {"topics": topics_section, "parameters": params_section}
+
+
+def render(text: str) -> str:
+    for name, make in SECTIONS.items():
+        pattern = re.compile(rf"(<!-- BEGIN GENERATED: {name} -->).*?(<!-- END GENERATED: {name} -->)", re.S)
+        if not pattern.search(text):
+            raise SystemExit(f"README.md has no GENERATED: {name} markers")
+        text = pattern.sub(lambda m: m.group(1) + "\n" + make() + "\n" + m.group(2), text)
+    return text
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--write", action="store_true")
+    ap.add_argument("--check", action="store_true")
+    args = ap.parse_args()
+    text = README.read_text(encoding="utf-8")
+    new = render(text)
+    if args.write:
+        README.write_text(new, encoding="utf-8")
+        return 0
+    if new != text:
+        print("README.md is out of date: run python scripts/gen_docs.py --write", file=sys.stderr)
+        return 1
+    print("README.md generated sections are up to date")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
