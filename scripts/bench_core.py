@@ -110,7 +110,8 @@ def bench(scenario: Scenario, steps: int | None, repeat: int) -> SimulationResul
     return result
 
 
-def compare_dop853(document: dict[str, Any], steps: int | None, substeps: int, rtol: float) -> None:
+def compare_dop853(document: dict[str, Any], steps: int | None, substeps: int, rtol: float,
+                   window_start: float = 50.0) -> None:
     rk4 = _unquantized(document, {"method": "rk4", "substeps": substeps})
     ref = _unquantized(document, {"method": "dop853", "rtol": rtol})
     K = rk4.steps if steps is None else steps
@@ -131,6 +132,9 @@ def compare_dop853(document: dict[str, Any], steps: int | None, substeps: int, r
         per_follower = ", ".join(f"{diff[:, j, :].max():.3e}" for j in range(diff.shape[1]))
         print(f"  max |{name}_rk4 - {name}_dop853| = {diff.max():.3e} "
               f"(follower {i + 1}, component {c}, t = {at:.2f} s); per follower: {per_follower}")
+        late = np.concatenate([t, [len(t) * rk4.control_period]]) >= window_start
+        if np.any(late):
+            print(f"    over t >= {window_start:g} s: {diff[late].max():.3e}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--figures", action="store_true",
                         help="print the figures of merit of the (last) timed run")
     parser.add_argument("--window-start", type=float, default=50.0,
-                        help="start of the steady-state window of --figures [s] (default 50)")
+                        help="start of the steady-state window of --figures and --compare-dop853 [s] "
+                             "(default 50)")
     parser.add_argument("--substeps", type=int, default=1, help="RK4 substeps for --compare-dop853")
     parser.add_argument("--rtol", type=float, default=1e-10, help="DOP853 rtol for --compare-dop853")
     args = parser.parse_args(argv)
@@ -154,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.figures:
             figures(result, args.window_start)
     if args.compare_dop853:
-        compare_dop853(document, args.steps, args.substeps, args.rtol)
+        compare_dop853(document, args.steps, args.substeps, args.rtol, args.window_start)
     return 0
 
 

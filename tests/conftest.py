@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from fleet_core.scenario import Scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PAPER_SCENARIO = REPO_ROOT / "scenarios" / "paper_example.yaml"
@@ -22,7 +26,7 @@ for _pkg in sorted((REPO_ROOT / "ros_ws" / "src").glob("*")):
 
 
 @pytest.fixture
-def paper_scenario():
+def paper_scenario() -> Scenario:
     """The Section V scenario, parsed and validated (a fresh object per test)."""
     from fleet_core.scenario import load_scenario
 

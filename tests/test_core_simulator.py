@@ -183,6 +183,10 @@ def test_save_load_round_trip(paper_scenario, tmp_path):
     for name in r.series:
         assert back[name].dtype == np.float64
         assert_array_equal(back[name], r[name])
+    # NumPy appends .npz to a bare name; save() returns the path it wrote
+    bare = r.save(tmp_path / "bare")
+    assert bare == tmp_path / "bare.npz" and bare.exists()
+    assert_array_equal(SimulationResult.load(bare)["tau"], r["tau"])
 
 
 def _unquantized(steps, integrator):

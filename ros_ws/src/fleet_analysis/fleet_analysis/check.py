@@ -77,6 +77,8 @@ class RecordedRun:
     alpha_sweep: dict[int, NDArray[np.float64]] = field(repr=False)
     alpha_dot_sweep: dict[int, NDArray[np.float64]] = field(repr=False)
     topic_steps: list[inv.TopicSteps] = field(repr=False)
+    #: steps the most advanced per-step topic reaches (> steps when a topic has a gap)
+    reached_steps: int
     #: serialized size of every message of every topic, in bag order
     sizes: dict[str, NDArray[np.int64]] = field(repr=False)
     truncated: bool
@@ -90,6 +92,11 @@ class RecordedRun:
     @property
     def period(self) -> float:
         return self.scenario.control_period
+
+    @property
+    def partial_last_step_ok(self) -> bool:
+        """A cut bag or a run stopped early may leave its last step partial on some topics."""
+        return self.truncated or (self.expected_steps is not None and self.reached_steps < self.expected_steps)
 
     @property
     def duration(self) -> float:
@@ -290,7 +297,8 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         path=given, bag_path=bag_path, bag=bag, scenario=scenario, names=names, steps=K,
         expected_steps=int(expected) if expected and str(expected).isdigit() else None,
         t=np.arange(K, dtype=np.float64) * scenario.control_period, series=series, sweeps=sweeps,
-        alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep, topic_steps=topic_steps, sizes=sizes,
+        alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep, topic_steps=topic_steps,
+        reached_steps=inv.reached_steps(topic_steps), sizes=sizes,
         truncated=bag.truncated, truncation=truncation, recorder_report=report, notes=notes,
     )
 
@@ -397,14 +405,17 @@ class CheckReport:
         """Where the checked data ends, in words."""
         r = self.run
         T = r.period
-        last = f"step {r.steps - 1} (t = {(r.steps - 1) * T:.2f} s)" if r.steps else "before step 0"
         planned = r.expected_steps
-        s = f"checked steps 0..{r.steps - 1}, ends at {last}"
+        s = (f"checked steps 0..{r.steps - 1} (t = 0..{(r.steps - 1) * T:.2f} s)" if r.steps
+             else "no complete step to check")
         if planned is not None:
             s += f", {r.steps} of {planned} planned steps"
+        if r.reached_steps - r.steps > (1 if r.partial_last_step_ok else 0):
+            s += (f"; the recording reaches step {r.reached_steps - 1} but a per-step topic breaks off at "
+                  f"step {r.steps} (see (c))")
         if r.truncated:
             s += f"; the bag is cut short: {r.truncation}"
-        elif planned is not None and r.steps < planned:
+        elif planned is not None and r.reached_steps < planned:
             s += "; the run ended before its planned steps"
         return s
 
@@ -434,7 +445,7 @@ def tracking_summary(run: RecordedRun, window_start: float) -> tuple[list[Tracki
     used = f"t >= {window_start:g} s"
     if not np.any(mask):
         mask = np.ones_like(run.t, dtype=bool)
-        used = f"whole run (it ends before {window_start:g} s)"
+        used = f"whole run, which ends before {window_start:g} s"
     out = []
     for i, f in enumerate(run.scenario.followers):
         e = err[:, i]
@@ -461,12 +472,12 @@ def evaluate(run: RecordedRun) -> tuple[list[inv.InvariantResult], dict[str, flo
     """The four invariants, with the wall time each took."""
     s = run.series
     timings: dict[str, float] = {}
-    partial_ok = run.truncated or (run.expected_steps is not None and run.steps < run.expected_steps)
+    partial_ok = run.partial_last_step_ok
     complete = run.recorder_report.get("complete_steps") if run.recorder_report else None
     results: dict[str, inv.InvariantResult] = {}
     t0 = time.perf_counter()
     results["step_sequence"] = inv.check_step_sequence(
-        run.topic_steps, run.steps, partial_last_step_ok=partial_ok,
+        run.topic_steps, partial_last_step_ok=partial_ok,
         recorder_complete=int(complete) if isinstance(complete, int) and not run.truncated else None)
     timings["step_sequence"] = time.perf_counter() - t0
     if run.steps == 0:

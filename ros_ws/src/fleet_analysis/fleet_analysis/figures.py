@@ -47,6 +47,8 @@ ETA_LABELS = ("x [m]", "y [m]", r"$\psi$ [rad]")
 VBAR_LABELS = (r"$\bar v_1$ = $\dot x$ [m/s]", r"$\bar v_2$ = $\dot y$ [m/s]", "r [rad/s]")
 ERR_LABELS = (r"$x_i - p_{0,1}$", r"$y_i - p_{0,2}$", r"$\psi_i - p_{0,3}$")
 TAU_LABELS = ("surge force [N]", "sway force [N]", "yaw moment [N m]")
+#: clip the initial transient out of the y range only for runs at least this long (samples)
+CLIP_MIN_SAMPLES = 5000
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
@@ -66,31 +68,50 @@ def _zoom_window(t: NDArray[np.float64]) -> tuple[float, float]:
     if len(t) < 2:
         return (0.0, 1.0)
     span = float(t[-1] - t[0])
-    width = max(min(span * 0.02, 5.0), min(span, 10 * (t[1] - t[0])))
+    width = min(5.0, span / 5.0)
     start = t[0] + 0.5 * span - 0.5 * width
     return (float(start), float(start + width))
 
 
+def _clip_transient(ax: Any, values: NDArray[np.float64]) -> None:
+    """Clip the y range to the steady part when the initial transient would flatten it, and say so."""
+    n = len(values)
+    if n < CLIP_MIN_SAMPLES:  # short runs are mostly transient: show everything
+        return
+    steady = values[n // 10:]
+    lo, hi = float(np.min(steady)), float(np.max(steady))
+    flo, fhi = float(np.min(values)), float(np.max(values))
+    span = max(hi - lo, 1e-12)
+    if (fhi - flo) > 3 * span:
+        pad = 0.15 * span
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.text(0.01, 0.02, f"y clipped; initial transient spans {flo:.3g}..{fhi:.3g}", transform=ax.transAxes,
+                fontsize=7, color="0.3")
+
+
 def _state_figure(plt: Any, t: NDArray[np.float64], raw: NDArray[np.float64], q: NDArray[np.float64],
                   labels: tuple[str, ...], raw_name: str, q_name: str, title: str, path: Path) -> None:
-    """Three rows (components) of a raw state and its quantized value, with a zoomed inset each."""
-    fig, axes = plt.subplots(3, 1, figsize=(8.5, 7.5), sharex=True, constrained_layout=True)
+    """Three rows (components) of a raw state and its quantized value; right column: a zoom on each."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 7.5), squeeze=False, constrained_layout=True,
+                             gridspec_kw={"width_ratios": (3, 1)})
     z0, z1 = _zoom_window(t)
     zmask = (t >= z0) & (t <= z1)
-    for c, ax in enumerate(axes):
+    for c in range(3):
+        ax = axes[c][0]
         ax.plot(t, raw[:, c], color="tab:blue", lw=1.0, label=raw_name)
         ax.plot(t, q[:, c], color="tab:red", lw=0.9, ls="--", drawstyle="steps-post", label=q_name)
         ax.set_ylabel(labels[c])
-        if np.count_nonzero(zmask) > 2:
-            ins = ax.inset_axes((0.70, 0.56, 0.28, 0.40))
-            ins.plot(t[zmask], raw[zmask, c], color="tab:blue", lw=1.0)
-            ins.plot(t[zmask], q[zmask, c], color="tab:red", lw=1.0, drawstyle="steps-post")
-            ins.set_title(f"zoom t = {z0:.4g}..{z1:.4g} s", fontsize=7, pad=2)
-            ins.tick_params(labelsize=6)
-            ins.grid(True, alpha=0.3)
+        _clip_transient(ax, raw[:, c])
         if c == 0:
-            ax.legend(loc="upper left")
-    axes[-1].set_xlabel("t [s]")
+            ax.legend(loc="upper right", ncol=2)
+        zx = axes[c][1]
+        if np.count_nonzero(zmask) > 2:
+            zx.plot(t[zmask], raw[zmask, c], color="tab:blue", lw=1.2)
+            zx.plot(t[zmask], q[zmask, c], color="tab:red", lw=1.2, drawstyle="steps-post")
+        if c == 0:
+            zx.set_title(f"zoom: t = {z0:.4g}..{z1:.4g} s", fontsize=8)
+    axes[-1][0].set_xlabel("t [s]")
+    axes[-1][1].set_xlabel("t [s]")
     fig.suptitle(title)
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
@@ -120,7 +141,7 @@ def make_figures(run: RunLike, out_dir: Path | str) -> list[FigureInfo]:
             ax.plot(t, err[:, i, c], color=COLORS[c], label=ERR_LABELS[c].replace("_i", f"_{i + 1}"))
         ax.set_ylabel(f"{name}\n$p_i - p_0$")
         ax.legend(loc="upper right", ncol=3)
-        lim = float(np.max(np.abs(err[len(t) // 10:, i, :]))) if len(t) >= 10 else 0.0
+        lim = float(np.max(np.abs(err[len(t) // 10:, i, :]))) if len(t) >= CLIP_MIN_SAMPLES else 0.0
         if lim > 0:  # the transient would flatten the steady state: clip, say so
             full = float(np.max(np.abs(err[:, i, :])))
             if full > 4 * lim:
@@ -148,6 +169,7 @@ def make_figures(run: RunLike, out_dir: Path | str) -> list[FigureInfo]:
         for c in range(3):
             ax = axes[i][c]
             ax.plot(t, tau[:, i, c], color=COLORS[i % len(COLORS)], lw=0.8)
+            _clip_transient(ax, tau[:, i, c])
             if i == 0:
                 ax.set_title(TAU_LABELS[c])
             if c == 0:

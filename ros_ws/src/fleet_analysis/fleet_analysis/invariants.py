@@ -190,9 +190,21 @@ class TopicSteps:
         return int(bad[0]) if len(bad) else n
 
     def complete_steps(self) -> int:
-        """Steps this topic closes completely (a plant's state t_(k+1) closes step k)."""
+        """Steps this topic closes completely, up to its first defect (a plant's state t_(k+1) closes step k)."""
         full = self.valid_prefix() // self.per_step
         return max(0, full - 1) if self.plant else full
+
+    def reached_steps(self) -> int:
+        """Steps this topic reaches: its highest step + 1 (a plant's state t_(k+1) closes step k)."""
+        if not len(self.steps):
+            return 0
+        top = int(self.steps.max()) + 1
+        return max(0, top - 1) if self.plant else top
+
+
+def reached_steps(topics: Sequence[TopicSteps]) -> int:
+    """Steps the recording reaches on its most advanced per-step topic."""
+    return max((ts.reached_steps() for ts in topics), default=0)
 
 
 def describe_sequence_problem(ts: TopicSteps) -> str:
@@ -215,15 +227,18 @@ def describe_sequence_problem(ts: TopicSteps) -> str:
             f"(missing step(s) {', '.join(map(str, missing))}{'...' if got > want + 5 else ''})")
 
 
-def check_step_sequence(topics: Sequence[TopicSteps], steps: int, *, partial_last_step_ok: bool,
+def check_step_sequence(topics: Sequence[TopicSteps], *, partial_last_step_ok: bool,
                         recorder_complete: int | None = None) -> InvariantResult:
     """(c) Stamps 0..K-1 once each on every per-step topic (plant state topics 0..K).
 
-    ``steps`` is K, the number of steps every topic holds completely. A topic
-    may hold one step more (the partial step K of a run cut short) only when
-    ``partial_last_step_ok`` (truncated bag, or a run that ended before its
-    planned steps); anything else beyond K is a step missing elsewhere.
+    K is the number of steps the recording reaches (its most advanced
+    topic). Every topic must hold exactly those steps, in order, once each
+    (S - 1 iterates per step on the alpha sweep topics); when
+    ``partial_last_step_ok`` (a truncated bag, or a run that ended before
+    its planned steps) a topic may lack the last step, which the cut or the
+    stop left partial.
     """
+    reached = reached_steps(topics)
     viol: list[str] = []
     n_bad = 0
     for ts in topics:
@@ -234,31 +249,34 @@ def check_step_sequence(topics: Sequence[TopicSteps], steps: int, *, partial_las
             problem = p
         else:
             held = ts.complete_steps()
-            n = len(ts.steps)
-            full = len(ts.expected(steps))
-            extra = n - full
-            if extra > 0 and not (partial_last_step_ok and extra <= ts.per_step):
-                problem = (f"{ts.topic}: holds {n} messages, steps 0..{held - 1 + (1 if ts.plant else 0)}; "
-                           f"other per-step topics end at step {steps - 1}: steps "
-                           f"{steps}..{held - 1} are missing there")
-            elif extra < 0:  # cannot happen: steps is the minimum
-                problem = f"{ts.topic}: holds {n} messages, expected {full}"
+            short = reached - held
+            if short > 0 and not (partial_last_step_ok and short == 1):
+                last = held - 1 + (1 if ts.plant else 0)
+                problem = (f"{ts.topic}: ends at step {last}, other per-step topics reach step "
+                           f"{reached - 1 + (1 if ts.plant else 0)}: step(s) {last + 1}.."
+                           f"{reached - 1 + (1 if ts.plant else 0)} missing")
         if problem:
             n_bad += 1
             if len(viol) < MAX_VIOLATIONS:
                 viol.append(problem)
-    details: dict[str, Any] = {"topics": len(topics), "steps": steps, "bad_topics": n_bad}
+    steps = min((ts.complete_steps() for ts in topics), default=0)
+    details: dict[str, Any] = {"topics": len(topics), "steps": steps, "reached_steps": reached, "bad_topics": n_bad}
     if recorder_complete is not None:
         details["recorder_complete_steps"] = recorder_complete
         if recorder_complete > steps:
             n_bad += 1
-            viol.append(f"the recorder reported {recorder_complete} complete steps, the bag holds {steps}")
+            viol.append(f"the recorder reported {recorder_complete} complete steps, the bag holds {steps} "
+                        "complete steps")
     if n_bad:
         return InvariantResult("step_sequence", False,
-                               f"{n_bad} per-step topic(s) with missing, duplicated or extra steps", viol, details)
+                               f"{n_bad} problem(s): per-step topics with missing, duplicated or out-of-order steps",
+                               viol, details)
+    sweep = [ts for ts in topics if ts.per_step > 1]
+    sweep_note = (f"; {len(sweep)} alpha sweep topics {sweep[0].per_step} iterates per step" if sweep else "")
+    partial = f"; the partial step {steps} is left out" if reached > steps else ""
     return InvariantResult("step_sequence", True,
                            f"all {len(topics)} per-step topics hold steps 0..{steps - 1} once each "
-                           f"(plant state topics 0..{steps})", [], details)
+                           f"(plant state topics 0..{steps}{sweep_note}){partial}", [], details)
 
 
 # --------------------------------------------------------------------- (d)
@@ -414,10 +432,11 @@ def check_control_law(scenario: Scenario, series: Mapping[str, NDArray[np.float6
         return InvariantResult("control_law", False,
                                f"{total} recorded value(s) differ from the recomputed law ({', '.join(what)}); "
                                f"first at step {firsts[0][0]} ({firsts[0][1]})", viol, details)
+    sweep_note = f" and the {sweeps - 1} alpha sweep iterates per step" if sweeps > 1 else ""
     return InvariantResult("control_law", True,
-                           f"tau, alpha, alpha_dot, e1, e2, thetahat_dot, kappa of {N} controllers over {K} steps "
-                           "equal the recomputed law bit for bit; thetahat follows thetahat_0 and the Euler update",
-                           [], details)
+                           f"tau, alpha, alpha_dot, e1, e2, thetahat_dot, kappa{sweep_note} of {N} controllers over "
+                           f"{K} steps equal the recomputed law bit for bit; thetahat follows thetahat_0 and the "
+                           "Euler update", [], details)
 
 
 def not_checked(name: str, reason: str) -> InvariantResult:

@@ -1,0 +1,429 @@
+"""scripts/check.py / fleet_analysis.check: figures and invariants of a recorded run (issue 4, items 1, 6).
+
+One bag is recorded per module by ``scripts/run.py`` (ROS_DOMAIN_ID 171,
+LOCALHOST discovery, bounded by a timeout); tampered copies are built from it
+with fleet_bag.BagWriter, message by message, so each invariant is shown to
+catch what it is about. Bad input must exit 2 with a message naming the file.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from collections import Counter
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from fleet_bag import BagWriter, QosSpec, open_bag
+from fleet_analysis import check as chk
+from fleet_analysis.series import load_run
+from fleet_core.metrics import run_metrics, tracking_error
+from fleet_core.quantizers import StateQuantizer
+from fleet_core.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPTS = REPO / "scripts"
+SCENARIO = REPO / "scenarios" / "paper_example.yaml"
+STEPS = 300
+DOMAIN = 171
+RUN_TIMEOUT_S = 300
+CLI_TIMEOUT_S = 120
+NAMES = ("vessel_1", "vessel_2", "vessel_3")
+
+
+def record_run(run_dir: Path, domain: int, steps: int = STEPS, *, extra: Iterable[str] = ("--no-report",)) -> Path:
+    """Record the paper example with scripts/run.py into ``run_dir`` (bounded by RUN_TIMEOUT_S)."""
+    if importlib.util.find_spec("rclpy") is None:
+        pytest.skip("rclpy not importable: run scripts/bootstrap.sh and source scripts/env.sh")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPTS / "run.py"), str(SCENARIO), "--steps", str(steps), "--domain", str(domain),
+         "--group", "all", "--run-dir", str(run_dir), "--quiet", *extra],
+        capture_output=True, text=True, timeout=RUN_TIMEOUT_S, env=env, cwd=REPO)
+    assert proc.returncode == 0, f"run.py failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
+    assert (run_dir / "bag" / "metadata.yaml").is_file()
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return record_run(tmp_path_factory.mktemp("check") / "run", DOMAIN)
+
+
+# ---------------------------------------------------------------- helpers
+
+Edit = Callable[[str, int, bytes], list[bytes]]
+
+
+def rewrite_bag(src: Path, dst: Path, edit: Edit | None = None, *, drop_topics: Iterable[str] = ()) -> Path:
+    """Copy the bag at ``src`` to a new bag ``dst`` message by message.
+
+    ``edit(topic, index_on_topic, cdr)`` returns the messages to write instead
+    (``[]`` drops it, two entries duplicate it).
+    """
+    bag = open_bag(src)
+    drop = set(drop_topics)
+    with BagWriter(dst, metadata=dict(bag.metadata), attachments=dict(bag.attachments)) as w:
+        for name, info in bag.topics.items():
+            if name not in drop:
+                w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
+                            type_hash=info.type_hash)
+        seen: Counter[str] = Counter()
+        for topic, t, raw in bag.raw_messages():
+            if topic in drop:
+                continue
+            n = seen[topic]
+            seen[topic] += 1
+            for data in (edit(topic, n, raw) if edit else [raw]):
+                w.write(topic, t, data)
+    return dst
+
+
+def set_field(bag_path: Path, topic: str, index: int, path: str, value: float | Callable[[float], float]) -> Edit:
+    """An edit that sets ``path`` (e.g. ``wrench.force.y``) of message ``index`` on ``topic``."""
+    bag = open_bag(bag_path)
+    store = bag.typestore
+    msgtype = bag.topics[topic].msgtype
+
+    def edit(t: str, n: int, raw: bytes) -> list[bytes]:
+        if t != topic or n != index:
+            return [raw]
+        msg = store.deserialize_cdr(raw, msgtype)
+        *parents, leaf = path.split(".")
+        obj: Any = msg
+        for p in parents:
+            obj = getattr(obj, p)
+        old = getattr(obj, leaf)
+        setattr(obj, leaf, value(old) if callable(value) else value)
+        return [bytes(store.serialize_cdr(msg, msgtype))]
+
+    return edit
+
+
+def run_cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(SCRIPTS / "check.py"), *map(str, args)], capture_output=True,
+                          text=True, timeout=CLI_TIMEOUT_S, cwd=REPO)
+
+
+def check_json(path: Path, *args: str) -> tuple[int, dict[str, Any]]:
+    proc = run_cli(path, "--json", *args)
+    assert proc.returncode in (0, 1, 2), proc.stderr
+    return proc.returncode, json.loads(proc.stdout)
+
+
+def verdicts(doc: dict[str, Any]) -> dict[str, bool]:
+    return {name: res["passed"] for name, res in doc["invariants"].items()}
+
+
+# ---------------------------------------------------------------- a good bag
+
+def test_good_bag_passes_with_real_figures(run_dir: Path) -> None:
+    code, doc = check_json(run_dir)
+    assert code == 0
+    assert verdicts(doc) == {"output_set": True, "quantizer_replay": True, "step_sequence": True, "control_law": True}
+    assert doc["steps"] == STEPS and doc["expected_steps"] == STEPS and not doc["truncated"]
+    assert doc["followers"] == list(NAMES)
+    assert doc["invariants"]["quantizer_replay"]["details"]["samples"] == STEPS * 3 * 6
+    assert doc["invariants"]["quantizer_replay"]["details"]["mismatches"] == 0
+    assert all(v == 0 for v in doc["invariants"]["control_law"]["details"]["mismatches"].values())
+
+    # messages and bytes per topic: counts equal steps (plant state topics steps + 1), bytes = the CDR sizes
+    bag = open_bag(run_dir / "bag")
+    sizes: Counter[str] = Counter()
+    for topic, _, raw in bag.raw_messages():
+        sizes[topic] += len(raw)
+    topics = doc["topics"]
+    assert set(topics) == set(bag.topics)
+    for ns in NAMES:
+        for leaf in ("q_eta", "q_vbar", "alpha", "alpha_dot", "tau", "e1", "e2", "thetahat"):
+            assert topics[f"/{ns}/{leaf}"]["messages"] == STEPS
+        for leaf in ("eta", "vbar", "v"):
+            assert topics[f"/{ns}/{leaf}"]["messages"] == STEPS + 1
+    assert topics["/leader/p0"]["messages"] == STEPS and topics["/lockstep/tick"]["messages"] == STEPS
+    for name, info in topics.items():
+        assert info["bytes"] == sizes[name], name
+    # a Vector3Stamped with frame "world": 4 (encapsulation) + 8 (stamp) + 4 + 6 ("world\0") + 2 pad + 24
+    assert topics["/vessel_1/q_eta"]["bytes_per_message"] == 52
+    assert topics["/vessel_1/q_eta"]["messages_per_s"] == pytest.approx(100.0)
+
+    # the figures equal an independent computation from series.load_run
+    rs = load_run(run_dir)
+    s = rs.series
+    assert rs.steps == STEPS
+    ref = run_metrics(rs.names, rs.t, s["eta"], s["p0"], s["thetahat"], s["tau"], s["q_eta"], s["q_vbar"], 0.01,
+                      theta=[-2.0, 0.5, -1.0], window_start=1.0)
+    code, doc1 = check_json(run_dir, "--window-start", "1")
+    assert code == 0
+    err = tracking_error(s["eta"], s["p0"])
+    for i, (m, tr) in enumerate(zip(doc1["metrics"], doc1["tracking"])):
+        assert m["rms_tracking_error"] == ref[i].rms_tracking_error
+        assert tr["rms_window"] == pytest.approx(float(np.sqrt(np.mean(err[100:, i] ** 2))), rel=1e-12)
+        assert tr["initial"] == float(err[0, i]) and tr["final"] == float(err[-1, i])
+        assert m["peak_abs_tau"] == [float(x) for x in np.abs(s["tau"][:, i, :]).max(axis=0)]
+        assert m["q_eta_changes"] == [int(x) for x in np.count_nonzero(np.diff(s["q_eta"][:, i, :], axis=0), axis=0)]
+        assert tr["theta"] == [-2.0, 0.5, -1.0][i]
+        assert tr["thetahat_error_final"] == float(s["thetahat"][-1, i] - tr["theta"])
+    # the paper's initial errors: |eta_i(0) - p0(0)|
+    p00 = np.array([np.sin(0.25 * np.pi), np.cos(np.pi / 6), 0.5 * np.sin(0.125 * np.pi)])
+    for tr, eta0 in zip(doc1["tracking"], ([0.8, 1, 0.4], [0.8, 1.5, 0], [0.9, 1.3, 0.1])):
+        assert tr["initial"] == pytest.approx(float(np.linalg.norm(np.array(eta0) - p00)), rel=1e-12)
+
+    # quantization cost: transmissions if q were published only on change, vs one raw message per step
+    cost = {(c["name"], c["signal"]): c for c in doc["quantization_cost"]}
+    for i, ns in enumerate(NAMES):
+        for sig in ("eta", "vbar"):
+            q = s[f"q_{sig}"][:, i, :]
+            n_change = 1 + int(np.count_nonzero(np.any(q[1:] != q[:-1], axis=1)))
+            c = cost[(ns, sig)]
+            assert c["on_change_messages"] == n_change
+            assert c["raw_messages"] == STEPS
+            assert c["on_change_bytes"] == n_change * (52 if sig == "eta" else 76)
+            assert c["raw_bytes"] == STEPS * (52 if sig == "eta" else 76)
+            assert c["on_change_per_s"] == pytest.approx(n_change / (STEPS * 0.01))
+            assert 0 < n_change < STEPS
+    # the hysteresis quantizer changes q(eta) far less often than every step
+    assert all(cost[(ns, "eta")]["fraction"] < 0.5 for ns in NAMES)
+
+
+def test_check_series_equal_load_run_and_a_fresh_quantizer(run_dir: Path) -> None:
+    run = chk.load_recorded(run_dir)
+    rs = load_run(run_dir)
+    for name, arr in rs.series.items():
+        assert np.array_equal(run.series[name], arr), name
+    # (b) from first principles on one follower: a fresh StateQuantizer over the recorded eta, vbar
+    sc = run.scenario
+    sq = StateQuantizer(sc.followers[1].quantizer)
+    q = [sq(tuple(e), tuple(v)) for e, v in zip(run["eta"][:, 1, :].tolist(), run["vbar"][:, 1, :].tolist())]
+    assert np.array_equal(np.array([a for a, _ in q]), run["q_eta"][:, 1, :])
+    assert np.array_equal(np.array([b for _, b in q]), run["q_vbar"][:, 1, :])
+    # thetahat_(k+1) = thetahat_k + T thetahat_dot_k, thetahat_0 from the scenario
+    th, thd = run["thetahat"], run["thetahat_dot"]
+    assert np.array_equal(th[1:], th[:-1] + 0.01 * thd[:-1])
+    assert th[0].tolist() == [-1.9, 0.6, -0.8]
+
+
+def test_text_output_and_no_rclpy(run_dir: Path) -> None:
+    proc = run_cli(run_dir)
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    assert out.count("PASS") == 4 and "FAIL" not in out
+    assert "checked steps 0..299" in out and "300 of 300 planned steps" in out
+    assert "result: every invariant holds" in out
+    for ns in NAMES:
+        assert f"/{ns}/tau" in out
+    probe = subprocess.run(
+        [sys.executable, "-c", "import sys; run, scripts = sys.argv[1:3]; sys.argv = ['check', run]; sys.path.insert(0, scripts);"
+         "import _paths; from fleet_analysis.check import main; rc = main();"
+         "assert 'rclpy' not in sys.modules, 'rclpy imported'; raise SystemExit(rc)", str(run_dir), str(SCRIPTS)],
+        capture_output=True, text=True, timeout=CLI_TIMEOUT_S, cwd=REPO)
+    assert probe.returncode == 0, probe.stderr
+
+
+def test_bag_dir_and_mcap_file_inputs(run_dir: Path) -> None:
+    for path in (run_dir / "bag", run_dir / "bag" / "bag_0.mcap"):
+        code, doc = check_json(path)
+        assert code == 0 and doc["steps"] == STEPS, path
+
+
+def test_matching_scenario_file_passes(run_dir: Path) -> None:
+    code, doc = check_json(run_dir, "--scenario", str(SCENARIO))
+    assert code == 0 and doc["passed"]
+
+
+# ---------------------------------------------------------------- tampered bags
+
+def test_tampered_tau_fails_control_law_only(run_dir: Path, tmp_path: Path) -> None:
+    bag = run_dir / "bag"
+    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_2/tau", 123, "wrench.force.y",
+                                                       lambda x: x + 1e-9))
+    code, doc = check_json(out)
+    assert code == 1
+    assert verdicts(doc) == {"output_set": True, "quantizer_replay": True, "step_sequence": True,
+                             "control_law": False}
+    res = doc["invariants"]["control_law"]
+    assert res["details"]["mismatches"]["tau"] == 1
+    assert sum(res["details"]["mismatches"].values()) == 1
+    assert "step 123" in res["reason"] and "vessel_2" in res["reason"]
+    assert any("step 123: vessel_2 tau" in v for v in res["violations"])
+    proc = run_cli(out)
+    assert proc.returncode == 1 and "FAIL  (d)" in proc.stdout and "result: FAILED: control_law" in proc.stdout
+
+
+def test_tampered_q_with_another_level_fails_replay_and_law(run_dir: Path, tmp_path: Path) -> None:
+    bag = run_dir / "bag"
+    run = chk.load_recorded(run_dir)
+    q = run["q_eta"][:, 0, 0]
+    k = int(np.flatnonzero(q != q[0])[0]) + 5  # a step whose value differs from the first one's
+    other = float(q[0]) if q[k] != q[0] else float(q[np.flatnonzero(q != q[k])[0]])
+    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_1/q_eta", k, "vector.x", other))
+    code, doc = check_json(out)
+    assert code == 1
+    v = verdicts(doc)
+    assert v["output_set"] and v["step_sequence"]          # still a quantizer output, no step lost
+    assert not v["quantizer_replay"] and not v["control_law"]
+    rep = doc["invariants"]["quantizer_replay"]
+    assert f"step {k}" in rep["reason"] and "vessel_1 q_eta" in rep["reason"]
+    # the controllers of vessel_1 and of its out-neighbour vessel_2 both saw the forged value
+    law = doc["invariants"]["control_law"]
+    assert law["details"]["mismatches"]["e1"] >= 2 and f"step {k}" in law["reason"]
+
+
+def test_q_outside_the_output_set_fails_output_set(run_dir: Path, tmp_path: Path) -> None:
+    bag = run_dir / "bag"
+    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_3/q_vbar", 200, "twist.angular.z", 0.0123456))
+    code, doc = check_json(out)
+    assert code == 1
+    res = doc["invariants"]["output_set"]
+    assert not res["passed"] and res["details"]["violating_samples"] == 1
+    assert "vessel_3 q_vbar vbar.r = 0.0123456 (first at step 200" in res["violations"][0]
+
+
+def test_tampered_raw_eta_fails_quantizer_replay_only(run_dir: Path, tmp_path: Path) -> None:
+    bag = run_dir / "bag"
+    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_1/eta", 150, "vector.y", lambda y: y + 0.5))
+    code, doc = check_json(out)
+    assert code == 1
+    assert verdicts(doc) == {"output_set": True, "quantizer_replay": False, "step_sequence": True,
+                             "control_law": True}
+    assert "first at step 150 (vessel_1 q_eta)" in doc["invariants"]["quantizer_replay"]["reason"]
+
+
+def test_tampered_thetahat_fails_the_euler_update(run_dir: Path, tmp_path: Path) -> None:
+    bag = run_dir / "bag"
+    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_3/thetahat", 77, "vector.x", lambda x: x + 1e-6))
+    code, doc = check_json(out)
+    assert code == 1
+    res = doc["invariants"]["control_law"]
+    assert not res["passed"]
+    mism = res["details"]["mismatches"]
+    assert mism["thetahat_update"] == 2          # thetahat_77 != thetahat_76 + T .. and thetahat_78 != thetahat_77 + T ..
+    assert mism["tau"] >= 1                       # tau_77 was computed with the true thetahat_77
+    assert "first at step 77 (vessel_3" in res["reason"]
+
+
+def test_dropped_message_fails_step_sequence(run_dir: Path, tmp_path: Path) -> None:
+    out = rewrite_bag(run_dir / "bag", tmp_path / "bag",
+                      lambda t, n, raw: [] if (t == "/vessel_2/e2" and n == 100) else [raw])
+    code, doc = check_json(out)
+    assert code == 1
+    res = doc["invariants"]["step_sequence"]
+    assert not res["passed"]
+    assert any("/vessel_2/e2: message 100 is step 101, expected step 100 (missing step(s) 100)" in v
+               for v in res["violations"])
+    assert any("recorder reported 300 complete steps" in v for v in res["violations"])
+    assert len(res["violations"]) == 2  # only the broken topic, and the recorder's count
+    assert doc["steps"] == 100  # the rest is checked up to the gap
+    assert "breaks off at step 100" in doc["ends"]
+    assert all(doc["invariants"][n]["passed"] for n in ("output_set", "quantizer_replay", "control_law"))
+
+
+def test_duplicated_message_fails_step_sequence(run_dir: Path, tmp_path: Path) -> None:
+    out = rewrite_bag(run_dir / "bag", tmp_path / "bag",
+                      lambda t, n, raw: [raw, raw] if (t == "/vessel_1/vbar" and n == 42) else [raw])
+    code, doc = check_json(out)
+    assert code == 1
+    res = doc["invariants"]["step_sequence"]
+    assert any("/vessel_1/vbar: message 43 is step 42 after step 42 (duplicated step(s) 42)" in v
+               for v in res["violations"])
+
+
+def test_truncated_bag_is_checked_up_to_its_last_complete_step(run_dir: Path, tmp_path: Path) -> None:
+    data = (run_dir / "bag" / "bag_0.mcap").read_bytes()
+    (tmp_path / "bag").mkdir()
+    cut = tmp_path / "bag" / "bag_0.mcap"  # a killed recorder: no metadata.yaml, no summary, a cut chunk
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    code, doc = check_json(tmp_path / "bag")
+    assert code == 0, doc
+    assert doc["truncated"] and 0 < doc["steps"] < STEPS
+    assert doc["passed"]
+    assert f"checked steps 0..{doc['steps'] - 1}" in doc["ends"] and "cut short" in doc["ends"]
+    assert "bag_0.mcap is truncated" in doc["truncation"]
+    proc = run_cli(tmp_path / "bag")
+    assert proc.returncode == 0 and "the bag is cut short" in proc.stdout
+
+
+# ---------------------------------------------------------------- bad input: exit 2
+
+def test_missing_path(tmp_path: Path) -> None:
+    missing = tmp_path / "no_such_run"
+    proc = run_cli(missing)
+    assert proc.returncode == 2
+    assert str(missing) in proc.stderr and "no such file" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_garbage_file(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"this is not an MCAP file at all\n" * 10)
+    proc = run_cli(junk)
+    assert proc.returncode == 2
+    assert str(junk) in proc.stderr and "not an MCAP file" in proc.stderr
+    code, doc = check_json(junk)
+    assert code == 2 and str(junk) in doc["error"]
+
+
+def test_file_truncated_to_nothing_usable(run_dir: Path, tmp_path: Path) -> None:
+    data = (run_dir / "bag" / "bag_0.mcap").read_bytes()
+    for n in (5, 300, 20000):
+        path = tmp_path / f"cut{n}.mcap"
+        path.write_bytes(data[:n])
+        proc = run_cli(path)
+        assert proc.returncode == 2, (n, proc.stdout, proc.stderr)
+        assert str(path) in proc.stderr and "Traceback" not in proc.stderr
+    assert "truncated" in run_cli(tmp_path / "cut20000.mcap").stderr
+
+
+def test_bag_without_the_expected_topics(run_dir: Path, tmp_path: Path) -> None:
+    out = rewrite_bag(run_dir / "bag", tmp_path / "bag", drop_topics=["/vessel_1/tau", "/leader/p0_dot"])
+    proc = run_cli(out)
+    assert proc.returncode == 2
+    assert str(out) in proc.stderr and "/vessel_1/tau" in proc.stderr and "/leader/p0_dot" in proc.stderr
+    assert "missing" in proc.stderr
+
+
+def test_bag_without_recorded_scenario(run_dir: Path, tmp_path: Path) -> None:
+    bag = open_bag(run_dir / "bag")
+    out = tmp_path / "bag"
+    with BagWriter(out, metadata=dict(bag.metadata)) as w:  # no attachments
+        for name, info in bag.topics.items():
+            w.add_topic(name, info.msgtype, info.offered_qos or QosSpec())
+        for topic, t, raw in bag.raw_messages(["/vessel_1/tau"]):
+            w.write(topic, t, raw)
+    proc = run_cli(out)
+    assert proc.returncode == 2 and str(out) in proc.stderr and "scenario.yaml" in proc.stderr
+
+
+def test_scenario_mismatch(run_dir: Path, tmp_path: Path) -> None:
+    doc = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
+    doc["followers"][1]["theta"] = 0.7
+    doc["followers"][0]["gains"]["gamma"] = 0.35
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    load_scenario(other)  # valid on its own
+    proc = run_cli(run_dir, "--scenario", other)
+    assert proc.returncode == 2
+    err = proc.stderr
+    assert str(other) in err and str(run_dir / "bag") in err and "does not match" in err
+    assert "followers[1].theta: recorded 0.5, file 0.7" in err
+    assert "followers[0].gains.gamma: recorded 0.3, file 0.35" in err
+    missing = tmp_path / "nope.yaml"
+    proc = run_cli(run_dir, "--scenario", missing)
+    assert proc.returncode == 2 and str(missing) in proc.stderr
+
+
+def test_shorter_duration_override_is_a_note_not_a_mismatch(run_dir: Path, tmp_path: Path) -> None:
+    doc = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
+    doc["duration"] = 3.0  # as with run.py --duration; the recorded one is the file's
+    other = tmp_path / "short.yaml"
+    other.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    code, out = check_json(run_dir, "--scenario", str(other))
+    assert code == 0
+    assert any("duration" in n for n in out["notes"])

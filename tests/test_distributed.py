@@ -1,0 +1,277 @@
+"""The distributed fleet (scripts/run.py on ROS 2) against the in-process simulator.
+
+* A lockstep run reproduces ``fleet_core.simulator.simulate`` bit for bit, in
+  every process grouping, on the acyclic paper example and on the cyclic one.
+* The bag holds every message of every step, is a rosbag2 v9 MCAP bag and
+  carries the scenario as an attachment.
+* SIGINT / SIGTERM mid-run leave a readable bag whose completed steps are all
+  complete (exit 130 / 143); a killed node fails the run (exit 1) with a
+  message naming it and its log tail, and leaves no process behind; a bad
+  scenario is refused (exit 2) before anything starts.
+
+Every test has its own ROS_DOMAIN_ID (190..229, see ros_harness.claim_domain).
+Needs the project venv (``scripts/bootstrap.sh && . scripts/env.sh``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
+
+from fleet_analysis.series import load_run  # noqa: E402
+from fleet_bag import open_bag  # noqa: E402
+from fleet_core.scenario import load_scenario  # noqa: E402
+from fleet_core.simulator import LEADER_SERIES, SCALAR_SERIES, VECTOR_SERIES, simulate  # noqa: E402
+
+from ros_harness import (  # noqa: E402
+    CYCLIC_SCENARIO, EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, EXIT_SIGINT, EXIT_SIGTERM, PAPER_SCENARIO, LiveRun,
+    RosProbe, alive, claim_domain, processes_mentioning, run_cli, topology_of_scenario,
+)
+
+pytestmark = pytest.mark.timeout(600)
+
+ALL_SERIES = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES
+PLANT_STATE_LEAVES = ("eta", "vbar", "v")
+#: A complete run: generous for a loaded 2-core machine (about 15 s each when idle).
+RUN_TIMEOUT_S = 240.0
+
+
+# --- checks ------------------------------------------------------------------------------
+
+
+def assert_bit_identical(run: Any, reference: Any, steps: int) -> None:
+    """Every series of the recorded run equals the in-process simulation element by element."""
+    assert run.steps == steps
+    missing = set(ALL_SERIES) - set(run.series)
+    assert not missing, f"series missing from the recorded run: {sorted(missing)}"
+    differ = []
+    for name in ALL_SERIES:
+        got, want = run.series[name], reference.series[name]
+        assert got.shape == want.shape, f"{name}: shape {got.shape}, simulator {want.shape}"
+        if not np.array_equal(got, want):
+            bad = np.argwhere(got != want)
+            differ.append(f"{name}: {len(bad)} elements differ, first at {tuple(bad[0])}: "
+                          f"{got[tuple(bad[0])]!r} vs {want[tuple(bad[0])]!r}")
+    assert not differ, "recorded run differs from simulate():\n" + "\n".join(differ)
+
+
+def step_topic_counts(scenario: Any, steps: int) -> dict[str, int]:
+    """Messages every per-step topic holds after ``steps`` complete steps."""
+    topo = topology_of_scenario(scenario)
+    counts = {t: steps + 1 if t.rsplit("/", 1)[-1] in PLANT_STATE_LEAVES else steps
+              for t in topo.per_step_topics()}
+    if topo.cyclic:
+        sweeps = scenario.graph.jacobi_sweeps()
+        for ns in topo.followers:
+            counts[f"/{ns}/alpha_sweep"] = counts[f"/{ns}/alpha_dot_sweep"] = steps * (sweeps - 1)
+    return counts
+
+
+def assert_steps_complete(bag: Any, scenario: Any, steps: int, *, exact: bool) -> None:
+    """Each per-step topic holds steps 0..steps-1 in order, once each (plant states: 0..steps).
+
+    ``exact``: nothing beyond (a finished run); else later, incomplete steps may follow.
+    """
+    period_ns = scenario.period_ns
+    sweeps = scenario.graph.jacobi_sweeps()
+    problems = []
+    for topic, want in step_topic_counts(scenario, steps).items():
+        info = bag.topics.get(topic)
+        if info is None:
+            problems.append(f"{topic}: missing")
+            continue
+        if info.count < want or (exact and info.count != want):
+            problems.append(f"{topic}: {info.count} messages, expected {'' if exact else '>= '}{want}")
+            continue
+        k = bag.read_arrays(topic, ["stamp_ns"])["stamp_ns"][:want] // period_ns
+        if topic.endswith("_sweep"):
+            ref = np.repeat(np.arange(steps), sweeps - 1)
+        else:
+            ref = np.arange(want)
+        if not np.array_equal(k, ref):
+            first = int(np.flatnonzero(k != ref)[0])
+            problems.append(f"{topic}: message {first} is step {int(k[first])}, expected {int(ref[first])}")
+    assert not problems, "bag incomplete:\n" + "\n".join(problems)
+
+
+def assert_complete_bag(run_dir: Path, scenario: Any, steps: int) -> None:
+    """The bag of a finished run: every message of every step, rosbag2 metadata, attachments."""
+    bag_dir = run_dir / "bag"
+    bag = open_bag(bag_dir)
+    assert not bag.truncated, "the MCAP file of a finished run was not closed"
+    topo = topology_of_scenario(scenario)
+    types = dict(topo.topics())
+    # every recorded topic is a topic of the run, with the type of the topic table
+    assert set(bag.topics) <= set(types), f"unexpected topics: {sorted(set(bag.topics) - set(types))}"
+    for name, info in bag.topics.items():
+        assert info.msgtype == types[name], f"{name}: recorded as {info.msgtype}, topic table says {types[name]}"
+    assert_steps_complete(bag, scenario, steps, exact=True)
+    # not per step: /clock is best effort, /lockstep/recorded reports the recorder's progress
+    for topic in ("/clock", "/lockstep/recorded"):
+        if topic in bag.topics:
+            assert bag.topics[topic].count <= steps, f"{topic}: {bag.topics[topic].count} messages > {steps} steps"
+
+    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9
+    assert meta["storage_identifier"] == "mcap"
+    assert meta["message_count"] == sum(t.count for t in bag.topics.values())
+    listed = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert listed == {name: info.count for name, info in bag.topics.items()}
+    for rel in meta["relative_file_paths"]:
+        assert (bag_dir / rel).is_file(), f"metadata.yaml lists {rel}, which does not exist"
+
+    assert "scenario.yaml" in bag.attachments, f"attachments: {sorted(bag.attachments)}"
+    recorded = load_scenario_text(bag.attachments["scenario.yaml"].decode("utf-8"), run_dir)
+    assert recorded.to_yaml() == scenario.to_yaml()
+
+
+def load_scenario_text(text: str, where: Path) -> Any:
+    path = where.with_name(where.name + ".recorded-scenario.yaml")
+    path.write_text(text, encoding="utf-8")
+    return load_scenario(path)
+
+
+def assert_nothing_left(run_dir: Path) -> None:
+    left = processes_mentioning(str(run_dir))
+    assert not left, "processes left behind:\n" + "\n".join(f"  {p.pid}: {p.cmdline}" for p in left)
+
+
+# --- runs to the end ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("group", "domain"), [("node", 190), ("vessel", 191), ("all", 192)])
+def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp_path: Path,
+                                                    request: pytest.FixtureRequest) -> None:
+    claim_domain(domain, request.node.nodeid)
+    scenario = load_scenario(PAPER_SCENARIO).with_duration(10)
+    steps = scenario.steps
+    assert steps == 1000
+    run_dir = tmp_path / "run"
+    result = run_cli(PAPER_SCENARIO, ["--duration", "10", "--group", group, "--domain", str(domain),
+                                      "--run-dir", str(run_dir), "--no-report"],
+                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert_nothing_left(run_dir)
+
+    reference = simulate(scenario)
+    run = load_run(run_dir)
+    assert run.expected_steps == steps
+    assert not run.truncated
+    assert_bit_identical(run, reference, steps)
+    assert_complete_bag(run_dir, scenario, steps)
+
+
+def test_cyclic_example_distributed_is_bit_identical(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    domain = claim_domain(193, request.node.nodeid)
+    scenario = load_scenario(CYCLIC_SCENARIO)
+    assert not scenario.graph.is_acyclic and scenario.graph.jacobi_sweeps() > 1
+    steps = 100
+    run_dir = tmp_path / "run"
+    result = run_cli(CYCLIC_SCENARIO, ["--steps", str(steps), "--group", "vessel", "--domain", str(domain),
+                                       "--run-dir", str(run_dir), "--no-report"],
+                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert_nothing_left(run_dir)
+
+    run = load_run(run_dir)
+    assert_bit_identical(run, simulate(scenario, steps=steps), steps)
+    # the recorded scenario is the full one; the bag says how many steps were asked for
+    assert run.expected_steps == steps
+    bag = open_bag(run_dir / "bag")
+    assert not bag.truncated
+    assert_steps_complete(bag, scenario, steps, exact=True)
+    assert "scenario.yaml" in bag.attachments
+
+
+# --- interrupted and failing runs ----------------------------------------------------------
+
+
+@pytest.mark.parametrize(("sig", "group", "domain"), [
+    (signal.SIGINT, "node", 194),
+    (signal.SIGTERM, "vessel", 195),
+], ids=["SIGINT-node", "SIGTERM-vessel"])
+def test_interrupted_run_leaves_a_complete_bag(sig: int, group: str, domain: int, tmp_path: Path,
+                                               request: pytest.FixtureRequest) -> None:
+    claim_domain(domain, request.node.nodeid)
+    scenario = load_scenario(PAPER_SCENARIO)
+    run_dir = tmp_path / "run"
+    # paced (2x real time) and far longer than the test: it only ends by the signal
+    args = ["--steps", "100000", "--rate", "2", "--group", group, "--no-report"]
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
+        recorded = probe.latest_step("/lockstep/recorded", scenario.period_ns)
+        probe.spin_until(lambda: recorded() >= 50 or not live.running(), 120.0,
+                         what=lambda: f"the recorder to hold 50 steps\n{live.describe()}")
+        assert live.running(), live.describe()
+        live.send_signal(sig)
+        status = live.wait(timeout=60.0)
+    assert status == (EXIT_SIGINT if sig == signal.SIGINT else EXIT_SIGTERM), live.describe()
+    stderr = live.stderr()
+    assert signal.Signals(sig).name in stderr, stderr
+    assert_nothing_left(run_dir)
+
+    run = load_run(run_dir)
+    assert not run.truncated, "the recorder did not close the bag"
+    assert (run_dir / "bag" / "metadata.yaml").is_file()
+    assert run.steps >= 50
+    m = re.search(r"after (\d+) complete steps", stderr)
+    if m:  # the CLI's count of completed steps, when it states one
+        assert run.steps >= int(m.group(1)) > 0, stderr
+    assert_steps_complete(run.bag, scenario, run.steps, exact=False)
+    assert_bit_identical(run, simulate(scenario, steps=run.steps), run.steps)
+
+
+def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    domain = claim_domain(196, request.node.nodeid)
+    scenario = load_scenario(PAPER_SCENARIO)
+    run_dir = tmp_path / "run"
+    args = ["--steps", "100000", "--rate", "2", "--group", "node", "--no-report"]
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
+        tick = probe.latest_step("/lockstep/tick", scenario.period_ns)
+        probe.spin_until(lambda: tick() >= 20 or not live.running(), 120.0,
+                         what=lambda: f"step 20\n{live.describe()}")
+        assert live.running(), live.describe()
+        children = live.children()
+        # one process per node: leader, 3 x (vessel_sim, quantizer, controller), recorder
+        assert len(children) == 11, [c.cmdline for c in children]
+        victim = live.node_process("vessel_controller", "__ns:=/vessel_2")
+        os.kill(victim.pid, signal.SIGKILL)
+        status = live.wait(timeout=60.0)
+    stderr = live.stderr()
+    assert status == EXIT_FAILURE, live.describe()
+    assert "/vessel_2/controller" in stderr, stderr
+    log = live.run_dir / "logs" / "vessel_2.controller.log"
+    assert f"last lines of {log}" in stderr, stderr
+    # no node process survives the failed run
+    left = [c for c in children if alive(c)]
+    assert not left, "left behind:\n" + "\n".join(f"  {c.pid}: {c.cmdline}" for c in left)
+    assert_nothing_left(run_dir)
+    # the others were stopped cleanly: the recorder closed a readable bag
+    bag = open_bag(run_dir / "bag")
+    assert not bag.truncated
+    assert bag.topics["/lockstep/tick"].count >= 20
+
+
+def test_bad_scenario_is_refused_before_anything_starts(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    domain = claim_domain(197, request.node.nodeid)
+    doc = yaml.safe_load(PAPER_SCENARIO.read_text())
+    doc["quantizer"]["delta"] = 1.5
+    bad = tmp_path / "bad_delta.yaml"
+    bad.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    run_dir = tmp_path / "run"
+    result = run_cli(bad, ["--run-dir", str(run_dir), "--domain", str(domain), "--no-report"],
+                     domain=domain, timeout=60.0, cwd=tmp_path)
+    assert result.returncode == EXIT_BAD_INPUT, result.describe()
+    assert "delta" in result.stderr, result.describe()
+    # nothing was started: no run directory (so no logs, no parameter files, no bag)
+    assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad_delta.yaml"]
+    assert_nothing_left(run_dir)
