@@ -50,6 +50,16 @@ def rss_mb(pid: int) -> float:
     return 0.0
 
 
+def cpu_s(pid: int) -> float:
+    """utime + stime of a process and its reaped children [s]."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    ticks = os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / ticks
+
+
 def measure_latency(domain: int, rounds: int) -> float:
     """Median one-way latency [s] between two processes (round trip / 2)."""
     import rclpy
@@ -133,10 +143,12 @@ def main() -> int:
         for group in args.groups:
             plan = prepare_run(scenario, Path(tmp) / group, steps=steps, record=True)
             peak: dict[str, float] = {}
+            cpu: dict[str, float] = {}
 
             def monitor(sup: Supervisor) -> None:
                 for name, pid in sup.pids().items():
                     peak[name] = max(peak.get(name, 0.0), rss_mb(pid))
+                    cpu[name] = cpu_s(pid)
 
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()
@@ -144,14 +156,14 @@ def main() -> int:
             if outcome.status != 0 or not ok:
                 print(f"{group}: run failed: {outcome.message}\n" + "\n".join(lines))
                 return 1
-            results[group] = (outcome.stepping_s, peak)
+            results[group] = (outcome.stepping_s, peak, cpu)
     latency = measure_latency(args.domain, args.latency_rounds)
     hops = critical_path_hops(scenario)
     T = scenario.control_period
     print(f"scenario {scenario.name}: {steps} steps, recording on, {os.cpu_count()} cores")
     print(f"one-way latency between two processes: {latency * 1e6:.0f} us (median of {args.latency_rounds})")
     print(f"critical path: {hops} hops per step -> {hops * latency * 1e6:.0f} us")
-    for group, (stepping, peak) in results.items():
+    for group, (stepping, peak, cpu) in results.items():
         per_step = stepping / steps
         top = max(peak.items(), key=lambda kv: kv[1]) if peak else ("-", 0.0)
         print(f"group {group:6s}: {stepping:7.1f} s wall, {steps / stepping:6.0f} steps/s, "
@@ -159,6 +171,8 @@ def main() -> int:
               f"ratio to hops x latency {per_step / (hops * latency):4.1f}, "
               f"peak RSS {top[1]:.0f} MB ({top[0]}), all: "
               + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peak.items())))
+        print(f"    CPU seconds per process (sampled once a second): "
+              + ", ".join(f"{k} {v:.1f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1])))
     return 0
 
 

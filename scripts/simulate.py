@@ -35,8 +35,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
-            if not args.duration > 0:
-                raise ScenarioError(str(args.scenario), [("--duration", f"must be > 0, got {args.duration}")])
             scenario = scenario.with_duration(args.duration)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)

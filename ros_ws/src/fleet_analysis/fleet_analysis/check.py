@@ -94,6 +94,11 @@ class RecordedRun:
         return self.scenario.control_period
 
     @property
+    def recorded_duration(self) -> float:
+        """Run time the recording reaches (its most advanced per-step topic) [s]: the base of per-topic rates."""
+        return self.reached_steps * self.scenario.control_period
+
+    @property
     def partial_last_step_ok(self) -> bool:
         """A cut bag or a run stopped early may leave its last step partial on some topics."""
         return self.truncated or (self.expected_steps is not None and self.reached_steps < self.expected_steps)
@@ -577,14 +582,15 @@ def format_text(rep: CheckReport) -> str:
             [[m.name, *(f"{c} ({c_s:.3g}/s)" for c, c_s in zip(m.q_eta_changes, m.q_eta_changes_per_s)),
               *(f"{c} ({c_s:.3g}/s)" for c, c_s in zip(m.q_vbar_changes, m.q_vbar_changes_per_s))]
              for m in rep.metrics])
-    lines += ["", "Messages and bytes per topic (serialized CDR sizes):"]
-    dur = r.duration
+    dur = r.recorded_duration
+    lines += ["", f"Messages and bytes per topic (serialized CDR sizes; rates over the {dur:g} s recorded):"]
     lines += _table(
         ["topic", "messages", "bytes", "B/msg", "msg/s", "B/s"],
         [[t.topic, str(t.messages), str(t.bytes), f"{t.bytes_per_message:.0f}",
           f"{t.messages / dur:.4g}" if dur else "-", f"{t.bytes / dur:.4g}" if dur else "-"] for t in rep.topics])
+    dur = r.duration
     lines += ["", "Quantization cost: q published only when a component changes vs the raw state every step "
-              f"(over {r.steps} steps, {dur:g} s):"]
+              f"(over the {r.steps} steps checked, {dur:g} s):"]
     lines += _table(
         ["follower", "signal", "raw msg/s", "raw B/s", "q-on-change msg/s", "q-on-change B/s", "messages", "fraction"],
         [[c.name, c.signal, f"{c.raw_per_s:.4g}", f"{c.raw_bytes_per_s:.4g}", f"{c.on_change_per_s:.4g}",
@@ -603,7 +609,7 @@ def format_text(rep: CheckReport) -> str:
 
 def to_dict(rep: CheckReport) -> dict[str, Any]:
     r = rep.run
-    dur = r.duration
+    dur = r.recorded_duration
     return {
         "bag": str(r.bag_path),
         "scenario": r.scenario.name,
@@ -611,7 +617,8 @@ def to_dict(rep: CheckReport) -> dict[str, Any]:
         "control_period": r.period,
         "steps": r.steps,
         "expected_steps": r.expected_steps,
-        "duration": dur,
+        "duration": r.duration,
+        "reached_steps": r.reached_steps,
         "truncated": r.truncated,
         "truncation": r.truncation,
         "ends": rep.ends(),

@@ -3,9 +3,11 @@
 It publishes ``/lockstep/tick`` (reliable) and ``/clock`` (best effort, for
 use_sim_time) with t_k, and starts step k + 1 only when step k is complete:
 every plant has published its state at t_(k+1) (``vbar``, its last output),
-every controller its ``thetahat`` at t_k (its last output), and, when
-recording, the recorder holds every message up to step k - recorder_window
-(the recorder's lag is bounded, so no history buffer can overflow).
+which it does only after its controller's last output of step k (``tau``;
+every other controller output precedes it), and, when recording, the
+recorder holds every message up to step k - recorder_window (the recorder's
+lag is bounded, so no history buffer can overflow). It also follows each
+controller's ``thetahat`` to name a stuck controller precisely.
 
 ``rate`` paces the run to a real-time factor (1.0: real time; 0: as fast as
 the graph goes) and may be changed while running with ``ros2 param set``.
@@ -78,12 +80,14 @@ class LockstepNode(Node):
                 STEP_QOS))
         if self.record:
             self.subs.append(self.create_subscription(Clock, RECORDER_PROGRESS_TOPIC, self._on_recorded, STEP_QOS))
-        self.timer = self.create_timer(0.005, self._on_timer)
+        # pacing needs a fine timer; otherwise it only watches for a stuck run
+        self.timer = self.create_timer(0.005 if self.rate > 0 else 0.1, self._on_timer)
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
             if p.name == "rate":
                 self.rate = float(p.value)
+                self.timer.timer_period_ns = int((0.005 if self.rate > 0 else 0.1) * 1e9)
                 if self.started_wall is not None:
                     # re-anchor pacing at the current step so a new rate applies from now on
                     self.started_wall = time.monotonic() - (self.next_tick * self.period / self.rate if self.rate else 0)
@@ -122,15 +126,23 @@ class LockstepNode(Node):
             self.finished = True
 
     def step_complete(self, k: int) -> bool:
-        """Has every plant and controller finished step k (k = -1: initial states)?"""
-        return min(self.plant_state, default=k + 1) >= k + 1 and min(self.controller_done, default=k) >= k
+        """Has every node finished step k (k = -1: initial states)?
+
+        A plant publishes its state at t_(k+1) only after its controller's
+        last output of step k, and a controller starts step k only after the
+        quantizers and the leader published theirs.
+        """
+        return min(self.plant_state, default=k + 1) >= k + 1
 
     def waiting_for(self) -> str:
         """Human-readable list of what step next_tick - 1 still waits for."""
         k = self.next_tick - 1
-        missing = [f"/{ns}/vessel_sim (state at step {k + 1})" for ns, s in zip(self.followers, self.plant_state)
-                   if s < k + 1]
-        missing += [f"/{ns}/controller (step {k})" for ns, c in zip(self.followers, self.controller_done) if c < k]
+        missing = []
+        for ns, s, c in zip(self.followers, self.plant_state, self.controller_done):
+            if c < k:
+                missing.append(f"/{ns}/controller (step {k}; its inputs: /{ns}/quantizer, in-neighbours, /leader)")
+            elif s < k + 1:
+                missing.append(f"/{ns}/vessel_sim (state at step {k + 1})")
         if self.record and self.recorded < k - self.window:
             missing.append(f"/recorder (holds step {self.recorded}, needs {k - self.window})")
         return ", ".join(missing) or "nothing (pacing)"

@@ -42,56 +42,24 @@ def _finite(values: Vec3, what: str) -> Vec3:
     return values
 
 
-def vector3_msg(k: int, period_ns: int, v: Vec3, frame: str = WORLD_FRAME) -> Vector3Stamped:
-    msg = Vector3Stamped()
-    msg.header.stamp = stamp_of(k, period_ns)
-    msg.header.frame_id = frame
-    msg.vector.x, msg.vector.y, msg.vector.z = v
-    return msg
 
 
 def from_vector3(msg: Vector3Stamped) -> Vec3:
     return _finite((msg.vector.x, msg.vector.y, msg.vector.z), "Vector3Stamped")
 
 
-def twist_msg(k: int, period_ns: int, v: Vec3, frame: str = WORLD_FRAME) -> TwistStamped:
-    """(x_dot, y_dot, r) as linear.x, linear.y, angular.z."""
-    msg = TwistStamped()
-    msg.header.stamp = stamp_of(k, period_ns)
-    msg.header.frame_id = frame
-    msg.twist.linear.x = v[0]
-    msg.twist.linear.y = v[1]
-    msg.twist.angular.z = v[2]
-    return msg
 
 
 def from_twist(msg: TwistStamped) -> Vec3:
     return _finite((msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z), "TwistStamped")
 
 
-def accel_msg(k: int, period_ns: int, v: Vec3, frame: str = WORLD_FRAME) -> AccelStamped:
-    msg = AccelStamped()
-    msg.header.stamp = stamp_of(k, period_ns)
-    msg.header.frame_id = frame
-    msg.accel.linear.x = v[0]
-    msg.accel.linear.y = v[1]
-    msg.accel.angular.z = v[2]
-    return msg
 
 
 def from_accel(msg: AccelStamped) -> Vec3:
     return _finite((msg.accel.linear.x, msg.accel.linear.y, msg.accel.angular.z), "AccelStamped")
 
 
-def wrench_msg(k: int, period_ns: int, tau: Vec3, frame: str) -> WrenchStamped:
-    """tau = (surge force, sway force, yaw moment) as force.x, force.y, torque.z."""
-    msg = WrenchStamped()
-    msg.header.stamp = stamp_of(k, period_ns)
-    msg.header.frame_id = frame
-    msg.wrench.force.x = tau[0]
-    msg.wrench.force.y = tau[1]
-    msg.wrench.torque.z = tau[2]
-    return msg
 
 
 def from_wrench(msg: WrenchStamped) -> Vec3:

@@ -8,9 +8,9 @@ with cycles the neighbours' alpha comes from ``alpha_sweep`` /
 iteration per step, each using only the in-neighbours' previous iterate.
 
 Per step k, once its inputs stamped t_k are in, it publishes ``alpha``,
-``alpha_dot`` (the neighbours wait for them), ``tau`` (the plant waits),
-then ``e1``, ``e2`` and ``thetahat`` (the lockstep reads the last as
-"controller done"), and steps thetahat_(k+1) = thetahat_k + T thetahat_dot_k.
+``alpha_dot`` (the neighbours wait for them), ``e1``, ``e2``, ``thetahat``
+and last ``tau`` (so the plant's next state implies this controller is done
+with the step), and steps thetahat_(k+1) = thetahat_k + T thetahat_dot_k.
 """
 
 from __future__ import annotations
@@ -188,10 +188,12 @@ class VesselControllerNode(Node):
         self.out_alpha.publish(k, alpha)
         self.out_alpha_dot.publish(k, alpha_dot)
         out = self.law.control(step.own_qe, step.own_qv, e1, alpha, alpha_dot, self.thetahat)  # type: ignore[arg-type]
-        self.out_tau.publish(k, out.tau)
         self.out_e1.publish(k, e1)
         self.out_e2.publish(k, out.e2)
         self.out_thetahat.publish(k, (self.thetahat, out.thetahat_dot, out.kappa))
+        # tau last: once the plant has it, every output of this step is out,
+        # so the plant's next state tells the lockstep that this controller is done
+        self.out_tau.publish(k, out.tau)
         self.thetahat = self.thetahat + self.period * out.thetahat_dot
         del self.steps[k]
         self.k = k + 1
