@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -47,7 +48,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+#: A signal that arrives before the supervisor takes over (during imports and
+#: preparation) is remembered here and ends the run before any node starts.
+EARLY_SIGNAL: list[int] = []
+
+
+def _early_signal(signum: int, _frame: object) -> None:
+    EARLY_SIGNAL.append(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _early_signal)
     args = parse_args(argv)
     from fleet_core.errors import ScenarioError
     from fleet_core.scenario import load_scenario, steps_for
@@ -104,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
     sup = Supervisor(plan, grouping=args.group, env=env,
-                     progress=(lambda line: None) if args.quiet else None)
+                     progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL)
     try:
         outcome = sup.run()
     finally:
@@ -113,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: {note}", file=sys.stderr)
     print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)
     ok = True
-    if plan.bag_dir is not None:
+    if plan.bag_dir is not None and (plan.bag_dir.exists() or not outcome.interrupted):
         steps_in_bag = min(outcome.completed_steps, getattr(sup, "recorded_steps", outcome.completed_steps))
         ok, lines = verify_bag(plan, steps_in_bag, plan.bag_dir)
         for line in lines:

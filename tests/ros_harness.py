@@ -67,7 +67,7 @@ def claim_domain(domain: int, owner: str) -> int:
     return domain
 
 
-def wait_until(predicate: Callable[[], T], timeout: float, *, interval: float = 0.05,
+def wait_until(predicate: Callable[[], T | None], timeout: float, *, interval: float = 0.05,
                what: str | Callable[[], str] = "condition") -> T:
     """Poll ``predicate`` until it returns something truthy (returned) or ``timeout`` s pass."""
     deadline = time.monotonic() + timeout
@@ -451,7 +451,7 @@ class RosProbe:
             if self.executor is not None:
                 self.executor.shutdown(timeout_sec=5.0)
         finally:
-            rclpy.try_shutdown(context=self.context)
+            rclpy.try_shutdown(context=self.context)  # type: ignore[attr-defined]
 
     def create_node(self, name: str, **kwargs: Any) -> Any:
         """Another node on the probe's context (destroyed on exit)."""
@@ -468,10 +468,10 @@ class RosProbe:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
-    def spin_until(self, predicate: Callable[[], T], timeout: float, *, what: str | Callable[[], str] = "condition",
+    def spin_until(self, predicate: Callable[[], T | None], timeout: float, *, what: str | Callable[[], str] = "condition",
                    interval: float = 0.05) -> T:
         """Spin the probe while polling ``predicate`` (callbacks run between polls)."""
-        def poll() -> T:
+        def poll() -> T | None:
             self.executor.spin_once(timeout_sec=interval)
             return predicate()
         return wait_until(poll, timeout, interval=0.0, what=what)
@@ -542,8 +542,9 @@ class RosProbe:
             ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
             last[0] = max(last[0], round(ns / period_ns))
 
-        qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-                         history=HistoryPolicy.KEEP_LAST, depth=10)
+        qos = QoSProfile(  # type: ignore[no-untyped-call]
+            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+            history=HistoryPolicy.KEEP_LAST, depth=10)
         self.node.create_subscription(Clock, topic, on_msg, qos)
         return lambda: last[0]
 

@@ -177,10 +177,12 @@ class Collector:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.rows: dict[str, list[Row]] = {t: [] for t in topics}
+        # keep_last with a depth far above any message count here: nothing is dropped, and
+        # no KEEP_ALL resource limit (max_samples) applies
         reliable = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                              history=HistoryPolicy.KEEP_ALL)
+                              history=HistoryPolicy.KEEP_LAST, depth=100_000)
         besteffort = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
-                                history=HistoryPolicy.KEEP_ALL)
+                                history=HistoryPolicy.KEEP_LAST, depth=100_000)
         self.subs = []
         for topic, (msgtype, fields) in topics.items():
             getters = [operator.attrgetter(f) for f in fields]

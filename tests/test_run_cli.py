@@ -48,7 +48,7 @@ def test_prepare_only_writes_loadable_parameter_files(tmp_path: Path, request: p
     assert result.returncode == EXIT_OK, result.describe()
     # nothing ran: no process, no log, no bag
     assert not processes_mentioning(str(run_dir))
-    assert not list((run_dir / "logs").glob("*")) if (run_dir / "logs").exists() else True
+    assert not (run_dir / "logs").exists() or not list((run_dir / "logs").iterdir())
     assert not (run_dir / "bag").exists()
 
     nodes_doc = yaml.safe_load((run_dir / "nodes.yaml").read_text())
@@ -96,7 +96,7 @@ def test_prepare_only_writes_loadable_parameter_files(tmp_path: Path, request: p
     (["--domain", "233"], 216, "--domain"),
     (["--domain=-1"], 217, "--domain"),
     (["--steps", "0"], 218, "--steps"),
-    (["--duration", "0"], 219, "--duration"),
+    (["--duration", "0"], 219, "duration"),
     (["--rate", "-1"], 220, "--rate"),
 ], ids=["domain-233", "domain-minus-1", "steps-0", "duration-0", "rate-negative"])
 def test_bad_input_exits_2_before_anything_starts(args: list[str], domain: int, mentions: str, tmp_path: Path,

@@ -139,7 +139,8 @@ class Supervisor:
 
     def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
                  progress: Callable[[str], None] | None = None, startup_timeout: float = 60.0,
-                 monitor: Callable[["Supervisor"], None] | None = None) -> None:
+                 monitor: Callable[["Supervisor"], None] | None = None,
+                 early_signals: list[int] | None = None) -> None:
         self.plan = plan
         self.children = plan_children(plan, grouping)
         self.env = env
@@ -147,6 +148,8 @@ class Supervisor:
         self.startup_timeout = startup_timeout
         self.stop_signal: int | None = None
         self.monitor = monitor
+        # signals caught by the caller before run() installed its own handlers
+        self.early_signals = early_signals if early_signals is not None else []
         self.recorded_steps = 0
 
     # --- processes ----------------------------------------------------------------
@@ -212,6 +215,8 @@ class Supervisor:
 
         for s in old_handlers:
             signal.signal(s, on_signal)
+        if self.early_signals:
+            self.stop_signal = self.early_signals[0]
         lock_params = str(self.plan.run_dir / self.plan.lockstep.params_file)
         rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -225,7 +230,8 @@ class Supervisor:
             lockstep = LockstepNode(node_name="lockstep", namespace="/")
             executor = make_executor()
             executor.add_node(lockstep)
-            self._start_children()
+            if self.stop_signal is None:  # interrupted before anything started: start nothing
+                self._start_children()
             failure = self._drive(lockstep, executor, start, spin_for)
             completed = lockstep.completed_steps
             recorded = lockstep.recorded + 1

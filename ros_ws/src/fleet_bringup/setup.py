@@ -22,7 +22,8 @@ setup(
         'console_scripts': [
             'lockstep = fleet_bringup.lockstep:main',
             'recorder = fleet_bringup.recorder:main',
-            'container = fleet_bringup.container:main'
+            'container = fleet_bringup.container:main',
+            'play = fleet_bringup.player:main',
         ],
     },
 )

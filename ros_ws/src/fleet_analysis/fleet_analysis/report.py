@@ -92,7 +92,7 @@ def render_markdown(rep: CheckReport, figs: Sequence[FigureInfo], run_dir: Path)
     if raw_b and r.duration:
         lines.append(f"\nAll followers: {raw_b / r.duration / 1e3:.2f} kB/s raw state against "
                      f"{q_b / r.duration / 1e3:.2f} kB/s quantized on change ({q_b / raw_b:.1%} of the bytes). "
-                     f"Whole bag: {total_bytes / r.duration / 1e3:.1f} kB/s over {len(rep.topics)} topics "
+                     f"Whole bag: {total_bytes / r.recorded_duration / 1e3:.1f} kB/s over {len(rep.topics)} topics "
                      "(per-topic counts and sizes in `check.json`).")
     lines += ["", "## Figures", ""]
     lines += [f"- [Fig. {f.number}: {f.title}]({f.name})" for f in figs]

@@ -13,12 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
-from fleet_bag import Bag, BagContentError, BagError, open_bag
-from fleet_core.errors import ScenarioError
-from fleet_core.scenario import Scenario, parse_scenario
+from fleet_bag import Bag, BagError
+from fleet_core.scenario import Scenario
 
 #: series name -> (topic leaf, fields) for per-follower 3-vectors
 VECTOR_TOPICS: dict[str, tuple[str, tuple[str, str, str]]] = {
@@ -69,70 +67,23 @@ def bag_path_of(path: Path) -> Path:
     return p
 
 
-def scenario_of(bag: Bag, path: Path) -> Scenario:
-    raw = bag.attachments.get("scenario.yaml")
-    if raw is None:
-        raise RunLoadError(f"{path}: no scenario.yaml attachment: not a bag recorded by scripts/run.py")
-    try:
-        return parse_scenario(yaml.safe_load(raw.decode("utf-8")), source=f"{path} (recorded scenario)")
-    except (yaml.YAMLError, UnicodeDecodeError, ScenarioError) as exc:
-        raise RunLoadError(f"{path}: recorded scenario is unreadable: {exc}") from exc
-
-
-def _vec(bag: Bag, topic: str, fields: tuple[str, str, str], path: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    if topic not in bag.topics:
-        raise BagContentError(f"{path}: topic {topic} is missing")
-    arr = bag.read_arrays(topic, ["stamp_ns", *fields])
-    return arr["stamp_ns"], np.stack([arr[f] for f in fields], axis=1).astype(np.float64)
-
-
 def load_run(path: Path) -> RunSeries:
-    """Read a fleet run's bag into series; truncated bags up to their last complete step."""
-    bag_path = bag_path_of(Path(path))
-    bag = open_bag(bag_path)
-    scenario = scenario_of(bag, bag_path)
-    names = tuple(f.name for f in scenario.followers)
-    period_ns = scenario.period_ns
-    raw: dict[str, list[NDArray[np.float64]]] = {name: [] for name in VECTOR_TOPICS}
-    raw["thetahat"] = []
-    raw["thetahat_dot"] = []
-    lengths = []
-    for ns in names:
-        for name, (leaf, fields) in VECTOR_TOPICS.items():
-            stamps, values = _vec(bag, f"/{ns}/{leaf}", fields, bag_path)
-            raw[name].append(_by_step(stamps, values, period_ns, f"/{ns}/{leaf}", bag_path))
-            lengths.append(len(raw[name][-1]))
-        stamps, th = _vec(bag, f"/{ns}/thetahat", ("vector.x", "vector.y", "vector.z"), bag_path)
-        th = _by_step(stamps, th, period_ns, f"/{ns}/thetahat", bag_path)
-        raw["thetahat"].append(th[:, 0])
-        raw["thetahat_dot"].append(th[:, 1])
-        lengths.append(len(th))
-    leader: dict[str, NDArray[np.float64]] = {}
-    for name, (topic, fields) in LEADER_TOPICS.items():
-        stamps, values = _vec(bag, topic, fields, bag_path)
-        leader[name] = _by_step(stamps, values, period_ns, topic, bag_path)
-        lengths.append(len(leader[name]))
-    K = min(lengths)
-    series: dict[str, NDArray[np.float64]] = {}
-    for name, parts in raw.items():
-        series[name] = np.stack([p[:K] for p in parts], axis=1)
-    for name, values in leader.items():
-        series[name] = values[:K]
-    expected = bag.metadata.get("steps")
+    """Read a fleet run's bag into series, up to its last complete step.
+
+    The loading and validation are the checker's (:func:`fleet_analysis.check.load_recorded`);
+    this keeps only the simulator-shaped series.
+
+    Raises:
+        RunLoadError: the path is missing, not a readable bag, or not a fleet run.
+    """
+    from .check import CheckInputError, load_recorded  # check imports this module's tables
+
+    try:
+        rec = load_recorded(path)
+    except CheckInputError as exc:
+        raise RunLoadError(path, str(exc)) from exc
     return RunSeries(
-        bag_path=bag_path, scenario=scenario, names=names, steps=K,
-        t=np.arange(K, dtype=np.float64) * scenario.control_period, series=series, bag=bag,
-        truncated=bag.truncated, expected_steps=int(expected) if expected and expected.isdigit() else None,
+        bag_path=rec.bag_path, scenario=rec.scenario, names=rec.names, steps=rec.steps, t=rec.t,
+        series={k: v for k, v in rec.series.items() if k != "kappa"}, bag=rec.bag,
+        truncated=rec.truncated, expected_steps=rec.expected_steps,
     )
-
-
-def _by_step(stamps: NDArray[np.int64], values: NDArray[np.float64], period_ns: int, topic: str,
-             path: Path) -> NDArray[np.float64]:
-    """Values of steps 0, 1, ... in order, up to the first gap (a gap ends the usable run)."""
-    steps = stamps // period_ns
-    n = len(steps)
-    ok = np.flatnonzero(steps != np.arange(n))
-    end = int(ok[0]) if len(ok) else n
-    if end == 0 and n:
-        raise BagContentError(f"{path}: {topic} does not start at step 0 (first stamp {int(stamps[0])} ns)")
-    return values[:end]

@@ -42,12 +42,17 @@ No-loss playback (the design)
         ``--sync TOPIC`` is lockstep flow control: the player subscribes to
         an output the consumer publishes once per step, stamped with the step
         it completes (e.g. ``/vessel_2/thetahat`` for a controller), and
-        starts a new group only while fewer than ``--window`` (default 100)
-        groups are published but not yet answered, so at most W messages per
-        topic wait in any reader. It then also ends only when the consumer
-        has answered the last group. Without ``--sync`` (2) holds as long as
-        no played topic has more messages than the consumer's reader depth
-        (a warning says so otherwise).
+        starts a new group only while fewer than ``--window`` W (default 10)
+        groups are published but not yet answered, so at most W groups'
+        messages wait in any reader (W must stay below the consumer's reader
+        depth, 1000 for the fleet's nodes). It then also ends only when the
+        consumer has answered the last group. W = 1 is strict lockstep;
+        a few groups of pipelining are fastest (3000 steps of one controller:
+        about 1.6 s at W = 4..10, 2.2 s at W = 1, 4 s at W = 100).
+        Without ``--sync`` (2) holds only while no played topic has more
+        messages than the consumer's reader depth: a longer topic is pushed
+        into the reader faster than it is taken and its oldest messages are
+        dropped (a warning says so).
 
     Best-effort topics (a recorded ``/clock``, the player's own ``/clock``) carry
     no such guarantee.
@@ -117,7 +122,7 @@ class PlayOptions:
     wait_subscribers: int = 0
     sync_topic: str | None = None
     sync_type: str | None = None
-    window: int = 100
+    window: int = 10
     timeout: float = 30.0
     depth: int | None = None
 
@@ -210,6 +215,10 @@ def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
         raise PlaybackError(f"--rate must be >= 0 (0 = as fast as possible), got {options.rate:g}")
     if options.window < 1:
         raise PlaybackError(f"--window must be >= 1, got {options.window}")
+    notes: list[str] = []
+    if options.sync_topic is not None and options.window > STEP_DEPTH:
+        notes.append(f"--window {options.window} exceeds the reader depth of the fleet's nodes ({STEP_DEPTH}): "
+                     "a fleet consumer may lose messages")
     if not options.timeout > 0:
         raise PlaybackError(f"--timeout must be > 0 s, got {options.timeout:g}")
     if options.wait_subscribers < 0:
@@ -223,7 +232,6 @@ def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
             raise PlaybackError(f"topic {name!r} is not in the bag {where} (topics: {', '.join(sorted(known))})")
     selected = list(dict.fromkeys(options.topics)) if options.topics else list(known)
     selected = [t for t in selected if t not in set(options.exclude)]
-    notes: list[str] = []
     if options.clock and CLOCK_TOPIC in selected:
         if options.topics and CLOCK_TOPIC in options.topics:
             raise PlaybackError("--clock publishes /clock itself: do not also select the recorded /clock")
@@ -271,8 +279,9 @@ def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
         rel, dur = _recorded_policies(info.offered_qos)
         depth = options.depth if options.depth is not None else max(1, info.count)
         if options.sync_topic is None and info.count > STEP_DEPTH and rel == "reliable":
-            notes.append(f"{name} has {info.count} messages, more than a fleet reader keeps ({STEP_DEPTH}): "
-                         "a slow consumer may lose some; use --sync for lockstep flow control")
+            notes.append(f"{name} has {info.count} messages, more than a fleet node's reader keeps ({STEP_DEPTH}): "
+                         "without --sync a consumer that cannot take them as fast as they come loses the oldest; "
+                         "use --sync TOPIC (lockstep flow control) or pace with --rate")
         planned.append(PlannedTopic(name, dst, info.msgtype, info.count, rel, dur, depth))
 
     sync_type: str | None = None
@@ -569,8 +578,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sync", metavar="TOPIC", dest="sync_topic",
                    help="lockstep flow control: a consumer output stamped with the step it completed")
     p.add_argument("--sync-type", metavar="pkg/msg/Name", help="type of --sync TOPIC if it is not in the bag")
-    p.add_argument("--window", type=int, default=100, metavar="W",
-                   help="with --sync: groups (log times) that may be unanswered at once (default 100)")
+    p.add_argument("--window", type=int, default=10, metavar="W",
+                   help="with --sync: groups (log times) that may be unanswered at once (default 10)")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S",
                    help="bound of every wait: subscribers, sync progress, acknowledgements (default 30 s)")
     p.add_argument("--depth", type=int, help="history depth of the publishers (default: the topic's message count)")

@@ -106,6 +106,8 @@ class RecorderNode(Node):
         self.steps = int(values["steps"])
         self.progress_every = int(values["progress_every"])
         self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
+        self.reported = -1
+        self.progress_timer = self.create_timer(0.05, self._on_timer)
         self.subs = []
         for topic in topics:
             qos = CLOCK_QOS if topic == CLOCK_TOPIC else RECORD_QOS
@@ -152,7 +154,16 @@ class RecorderNode(Node):
             old, self.complete = self.complete, complete
             if (complete // self.progress_every != old // self.progress_every
                     or complete >= self.steps - 1):
-                self.pub_progress.publish(clock_msg(complete, self.period_ns))
+                self._report_progress()
+
+    def _report_progress(self) -> None:
+        self.reported = self.complete
+        self.pub_progress.publish(clock_msg(self.complete, self.period_ns))
+
+    def _on_timer(self) -> None:
+        # a run that stops between two reports (Ctrl-C) still learns the last complete step
+        if self.complete > self.reported:
+            self._report_progress()
 
     def close(self) -> None:
         """Finalize the bag (summary, metadata.yaml) with the recording report."""

@@ -34,8 +34,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("trajectory.phase0", 0.0, "circle: phase at t = 0 [rad]"),
     ParamSpec("trajectory.times", [0.0, 1.0], "waypoints: strictly increasing times [s]"),
     ParamSpec("trajectory.points", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "waypoints: (x, y, psi) per time, flattened"),
-    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off)", 0, 1000000,
-              read_only=False),
+    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
+              0, 1000000),
 )
 
 
@@ -50,8 +50,10 @@ class LeaderNode(Node):
         self.period_ns = round(self.period * 1e9)
         self.out_p0 = StampedOut(self, Vector3Stamped, "p0", STEP_QOS, self.period_ns)
         self.out_p0_dot = StampedOut(self, TwistStamped, "p0_dot", STEP_QOS, self.period_ns)
-        self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
-        self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
+        self.visualization_period = int(values["visualization_period"])
+        if self.visualization_period:
+            self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
+            self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
         self.next_k = 0
@@ -71,7 +73,7 @@ class LeaderNode(Node):
         p0 = self.trajectory.p0(t)
         self.out_p0.publish(k, p0)
         self.out_p0_dot.publish(k, self.trajectory.p0_dot(t))
-        vis = self.get_parameter("visualization_period").value
+        vis = self.visualization_period
         if vis and k % vis == 0:
             pose = PoseStamped()
             pose.header.stamp = msg.clock

@@ -39,8 +39,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("disturbance.frequency", [0.0], "per term: angular frequency [rad/s]"),
     ParamSpec("disturbance.phase", [0.0], "per term: phase [rad]"),
     ParamSpec("disturbance.function", ["sin"], "per term: sin or cos"),
-    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off)", 0, 1000000,
-              read_only=False),
+    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
+              0, 1000000),
     ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
 )
 
@@ -62,8 +62,10 @@ class VesselSimNode(Node):
         self.out_eta = StampedOut(self, Vector3Stamped, "eta", STEP_QOS, pns)
         self.out_vbar = StampedOut(self, TwistStamped, "vbar", STEP_QOS, pns)
         self.out_v = StampedOut(self, TwistStamped, "v", STEP_QOS, pns, self.body_frame)
-        self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
-        self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
+        self.visualization_period = int(values["visualization_period"])
+        if self.visualization_period:
+            self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
+            self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
         self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, STEP_QOS)
@@ -94,7 +96,7 @@ class VesselSimNode(Node):
         self.out_eta.publish(k, eta)
         # vbar last: the lockstep node reads it as "this plant finished the step"
         self.out_vbar.publish(k, earth_velocity_kernel(s[2], v))
-        vis = self.get_parameter("visualization_period").value
+        vis = self.visualization_period
         if vis and k % vis == 0:
             self.publish_visualization(eta)
 
