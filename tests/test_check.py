@@ -143,16 +143,16 @@ def test_good_bag_passes_with_real_figures(run_dir: Path) -> None:
     topics = doc["topics"]
     assert set(topics) == set(bag.topics)
     for ns in NAMES:
-        for leaf in ("q_eta", "q_vbar", "alpha", "alpha_dot", "tau", "e1", "e2", "thetahat"):
+        for leaf in ("alpha", "alpha_dot", "tau", "e1", "e2", "thetahat"):
             assert topics[f"/{ns}/{leaf}"]["messages"] == STEPS
-        for leaf in ("eta", "vbar", "v"):
+        for leaf in ("eta", "vbar", "v", "q_eta", "q_vbar"):  # the samples t_0 .. t_K
             assert topics[f"/{ns}/{leaf}"]["messages"] == STEPS + 1
     assert topics["/leader/p0"]["messages"] == STEPS and topics["/lockstep/tick"]["messages"] == STEPS
     for name, info in topics.items():
         assert info["bytes"] == sizes[name], name
     # a Vector3Stamped with frame "world": 4 (encapsulation) + 8 (stamp) + 4 + 6 ("world\0") + 2 pad + 24
     assert topics["/vessel_1/q_eta"]["bytes_per_message"] == 52
-    assert topics["/vessel_1/q_eta"]["messages_per_s"] == pytest.approx(100.0)
+    assert topics["/vessel_1/q_eta"]["messages_per_s"] == pytest.approx((STEPS + 1) / (STEPS * 0.01))
 
     # the figures equal an independent computation from series.load_run
     rs = load_run(run_dir)

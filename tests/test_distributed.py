@@ -40,7 +40,7 @@ from ros_harness import (  # noqa: E402
 pytestmark = pytest.mark.timeout(600)
 
 ALL_SERIES = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES
-PLANT_STATE_LEAVES = ("eta", "vbar", "v")
+from fleet_ros.topics import SAMPLE_LEAVES as PLANT_STATE_LEAVES  # noqa: E402  (K + 1 messages each)
 #: A complete run: generous for a loaded 2-core machine (about 15 s each when idle).
 RUN_TIMEOUT_S = 240.0
 

@@ -188,7 +188,7 @@ class Collector:
             getters = [operator.attrgetter(f) for f in fields]
             rows = self.rows[topic]
 
-            def callback(msg: Any, rows: list[Row] = rows, getters: list[Callable[[Any], Any]] = getters) -> None:
+            def callback(msg: Any, rows: list[Row] = rows, getters: Sequence[Callable[[Any], Any]] = getters) -> None:
                 t = msg.header.stamp if hasattr(msg, "header") else msg.clock
                 rows.append((t.sec * 1_000_000_000 + t.nanosec, *(float(g(msg)) for g in getters)))
 
@@ -317,9 +317,13 @@ def test_fresh_controller_reproduces_recorded_outputs(request: pytest.FixtureReq
     try:
         procs.start("controller", controller_argv(f"/{vessel}", run_dir / "params" / f"{vessel}.controller.yaml"),
                     env)
+        # both no-loss paths of the player: lockstep flow control on the recorded bag;
+        # on the fixture (300 steps, below the controller's reader depth) none, only
+        # --wait-subscribers + whole-topic transient_local history + acknowledgement before exit
+        flow = ["--sync", f"/{vessel}/thetahat"] if source == "recorded" else []
         player = procs.start("player", play_argv(
-            bag, "--topics", *INPUTS[vessel], "--rate", "0", "--wait-subscribers", "1",
-            "--sync", f"/{vessel}/thetahat", "--window", "20", "--timeout", "60"), env)
+            bag, "--topics", *INPUTS[vessel], "--rate", "0", "--wait-subscribers", "1", *flow, "--timeout", "60"),
+            env)
         collector.spin_until(lambda: all(len(r) >= steps for r in collector.rows.values()),
                              f"{steps} messages on each output of /{vessel}/controller", procs,
                              ["controller", "player"])
@@ -334,8 +338,8 @@ def test_fresh_controller_reproduces_recorded_outputs(request: pytest.FixtureReq
 def test_replay_with_remap_into_other_namespaces(recorded_run: Path, procs: Processes, tmp_path: Path) -> None:
     """vessel_2's inputs remapped: its own into /replay, vessel_1's into /ghost; a controller
     /replay/controller with in-neighbour ghost must reproduce /vessel_2's recorded outputs.
-    No --sync here: the no-loss path of --wait-subscribers + whole-topic transient_local
-    history + acknowledgement before exit."""
+    The player syncs on /replay/thetahat, whose type and recorded answers it finds by
+    undoing the namespace rule (/vessel_2/thetahat)."""
     bag = recorded_run / "bag"
     env = ros_env(DOMAIN_REMAP)
     steps = open_bag(bag).topics["/vessel_2/tau"].count
@@ -350,7 +354,8 @@ def test_replay_with_remap_into_other_namespaces(recorded_run: Path, procs: Proc
         player = procs.start("player", play_argv(
             bag, "--topics", *INPUTS["vessel_2"], "--remap", "/vessel_2/:=/replay/",
             "/vessel_1/q_eta:=/ghost/q_eta", "/vessel_1/q_vbar:=/ghost/q_vbar", "/vessel_1/:=/ghost/",
-            "--rate", "0", "--wait-subscribers", "1", "--timeout", "60"), env)
+            "--rate", "0", "--wait-subscribers", "1", "--sync", "/replay/thetahat", "--window", "1",
+            "--timeout", "60"), env)
         collector.spin_until(lambda: all(len(r) >= steps for r in collector.rows.values()),
                              f"{steps} messages on each output of /replay/controller", procs, ["controller", "player"])
         assert player.wait(timeout=WAIT_S) == 0, f"player failed:\n{procs.log('player')}"

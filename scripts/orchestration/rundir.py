@@ -27,7 +27,7 @@ from fleet_core import __version__
 from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
 from fleet_core.scenario import Scenario
 from fleet_ros.topics import (
-    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, STEP_DEPTH, Topology,
+    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, SAMPLE_LEAVES, STEP_DEPTH, Topology,
     topology_of,
 )
 
@@ -64,8 +64,8 @@ class RunPlan:
         k = completed_steps
         out: dict[str, int] = {}
         for name in self.topology.per_step_topics():
-            # plants publish the state at t_0 at start and t_(k+1) at the end of step k
-            out[name] = k + 1 if name.rsplit("/", 1)[-1] in ("eta", "vbar", "v") else k
+            # samples (state, q) at t_0 come before step 0, t_(k+1) at the end of step k
+            out[name] = k + 1 if name.rsplit("/", 1)[-1] in SAMPLE_LEAVES else k
         if self.topology.cyclic:
             for ns in self.topology.followers:
                 out[f"/{ns}/alpha_sweep"] = k * (self.alpha_sweeps - 1)
@@ -148,7 +148,7 @@ def prepare_run(
         nodes.append(add("quantizer_node", "quantizer_node", f"/{ns}", QUANTIZER_NODE, ns,
                          quantizer_parameters(scenario, i)))
         nodes.append(add("vessel_controller", "vessel_controller", f"/{ns}", CONTROLLER_NODE, ns,
-                         controller_parameters(scenario, i)))
+                         {**controller_parameters(scenario, i), "steps": K}))
     bag_dir = None
     if record:
         bag_dir = run_dir / "bag"
@@ -163,7 +163,7 @@ def prepare_run(
             "steps": K,
             "progress_every": max(1, min(10, recorder_window // 2)),
             "per_step_topics": topo.per_step_topics(),
-            "result_topics": [t for t in topo.per_step_topics() if t.rsplit("/", 1)[-1] in ("eta", "vbar", "v")],
+            "result_topics": [t for t in topo.per_step_topics() if t.rsplit("/", 1)[-1] in SAMPLE_LEAVES],
             "metadata": metadata,
             "attachments": [str((run_dir / "scenario.yaml").resolve()), str((run_dir / "graph.yaml").resolve())],
         }))

@@ -34,7 +34,7 @@ from fleet_bag import Bag, BagError, open_bag
 from fleet_core.errors import ScenarioError
 from fleet_core.metrics import DEFAULT_WINDOW_START, FollowerMetrics, run_metrics, tracking_error
 from fleet_core.scenario import Scenario, load_scenario, parse_scenario
-from fleet_ros.topics import TOPIC_TABLE, topology_of
+from fleet_ros.topics import SAMPLE_LEAVES, TOPIC_TABLE, topology_of
 
 from . import invariants as inv
 from .series import LEADER_TOPICS, VECTOR_TOPICS, bag_path_of
@@ -43,7 +43,7 @@ EXIT_OK = 0
 EXIT_INVARIANT = 1
 EXIT_BAD_INPUT = 2
 
-PLANT_LEAVES = ("eta", "vbar", "v")
+PLANT_LEAVES = SAMPLE_LEAVES  # per-step topics with K + 1 messages
 THETAHAT_FIELDS = ("vector.x", "vector.y", "vector.z")
 SWEEP_FIELDS = {
     "alpha_sweep": ("twist.linear.x", "twist.linear.y", "twist.angular.z"),

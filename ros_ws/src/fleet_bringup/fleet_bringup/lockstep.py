@@ -1,13 +1,14 @@
 """lockstep: the sim-time step master of a run.
 
 It publishes ``/lockstep/tick`` (reliable) and ``/clock`` (best effort, for
-use_sim_time) with t_k, and starts step k + 1 only when step k is complete:
-every plant has published its state at t_(k+1) (``vbar``, its last output),
-which it does only after its controller's last output of step k (``tau``;
-every other controller output precedes it), and, when recording, the
-recorder holds every message up to step k - recorder_window (the recorder's
-lag is bounded, so no history buffer can overflow). It also follows each
-controller's ``thetahat`` to name a stuck controller precisely.
+use_sim_time) with t_k, and starts step k + 1 only when step k is complete,
+which it reads from one message per follower: the quantizer's ``q_vbar``
+stamped t_(k+1). That is the last act of step k of the whole vessel: the
+controller publishes ``tau`` after all its other outputs, the plant
+integrates under tau and publishes the state at t_(k+1), the quantizer
+samples and quantizes it. When recording, the recorder must also hold every
+message up to step k - recorder_window (the recorder's lag is bounded, so no
+history buffer can overflow).
 
 ``rate`` paces the run to a real-time factor (1.0: real time; 0: as fast as
 the graph goes) and may be changed while running with ``ros2 param set``.
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import time
 
-from geometry_msgs.msg import TwistStamped, Vector3Stamped
+from geometry_msgs.msg import TwistStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -59,9 +60,8 @@ class LockstepNode(Node):
         self.step_timeout = float(values["step_timeout"])
         self.clock_every = int(values["clock_every"])
         n = len(self.followers)
-        # last step index seen from each plant (state at t_j) and controller (thetahat at t_j)
-        self.plant_state = [-1] * n
-        self.controller_done = [-1] * n
+        # last sample index quantized by each follower's quantizer (q_vbar at t_j)
+        self.sampled = [-1] * n
         self.recorded = -1
         self.next_tick = 0
         self.finished = False
@@ -74,10 +74,7 @@ class LockstepNode(Node):
         self.subs = []
         for i, ns in enumerate(self.followers):
             self.subs.append(self.create_subscription(
-                TwistStamped, f"/{ns}/vbar", lambda m, i=i: self._mark(self.plant_state, i, m.header.stamp), STEP_QOS))
-            self.subs.append(self.create_subscription(
-                Vector3Stamped, f"/{ns}/thetahat", lambda m, i=i: self._mark(self.controller_done, i, m.header.stamp),
-                STEP_QOS))
+                TwistStamped, f"/{ns}/q_vbar", lambda m, i=i: self._mark(self.sampled, i, m.header.stamp), STEP_QOS))
         if self.record:
             self.subs.append(self.create_subscription(Clock, RECORDER_PROGRESS_TOPIC, self._on_recorded, STEP_QOS))
         # pacing needs a fine timer; otherwise it only watches for a stuck run
@@ -126,23 +123,16 @@ class LockstepNode(Node):
             self.finished = True
 
     def step_complete(self, k: int) -> bool:
-        """Has every node finished step k (k = -1: initial states)?
-
-        A plant publishes its state at t_(k+1) only after its controller's
-        last output of step k, and a controller starts step k only after the
-        quantizers and the leader published theirs.
-        """
-        return min(self.plant_state, default=k + 1) >= k + 1
+        """Has every node finished step k (k = -1: the initial samples are out)?"""
+        return min(self.sampled, default=k + 1) >= k + 1
 
     def waiting_for(self) -> str:
         """Human-readable list of what step next_tick - 1 still waits for."""
         k = self.next_tick - 1
-        missing = []
-        for ns, s, c in zip(self.followers, self.plant_state, self.controller_done):
-            if c < k:
-                missing.append(f"/{ns}/controller (step {k}; its inputs: /{ns}/quantizer, in-neighbours, /leader)")
-            elif s < k + 1:
-                missing.append(f"/{ns}/vessel_sim (state at step {k + 1})")
+        missing = [
+            f"/{ns} (controller, vessel_sim or quantizer: q_vbar at step {k + 1} not out)"
+            for ns, s in zip(self.followers, self.sampled) if s < k + 1
+        ]
         if self.record and self.recorded < k - self.window:
             missing.append(f"/recorder (holds step {self.recorded}, needs {k - self.window})")
         return ", ".join(missing) or "nothing (pacing)"

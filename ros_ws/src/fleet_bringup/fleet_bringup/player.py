@@ -1,8 +1,9 @@
 """player: publishes a recorded bag's messages in log-time order, like ``ros2 bag play --clock``.
 
     python -m fleet_bringup.player BAG [--topics T ...] [--exclude T ...] [--remap FROM:=TO ...]
-        [--rate R] [--clock] [--start-paused] [--wait-subscribers N] [--sync TOPIC [--window W]]
-        [--timeout S] [--ros-args ...]
+        [--rate R] [--clock] [--start-paused] [--wait-subscribers N]
+        [--sync TOPIC [--window W] [--sync-recorded TOPIC] [--sync-type pkg/msg/Name]]
+        [--timeout S] [--depth N] [--ros-args ...]
 
 What is published
     Every selected topic's recorded CDR bytes, unchanged (``publish(bytes)``:
@@ -30,10 +31,10 @@ No-loss playback (the design)
     A consumer loses nothing if (1) every message reaches its reader cache
     and (2) the cache never overflows before the consumer takes it.
 
-    (1) Publishers are reliable and transient_local and keep every message
-        of their topic, so a reader that matches late (DDS discovery is
-        asynchronous) is sent the whole history, and nothing is ever
-        overwritten in the writer. ``--wait-subscribers N`` additionally holds
+    (1) The fleet's per-step topics are played reliable + transient_local,
+        and every publisher keeps every message of its topic, so a reader
+        that matches late (DDS discovery is asynchronous) is sent the whole
+        history, and nothing is ever overwritten in the writer. ``--wait-subscribers N`` additionally holds
         playback until each played topic has N matched subscriptions (bounded
         by ``--timeout``; on timeout the player exits 1 naming the topics).
         At the end the player waits (bounded) until every reliable reader has
@@ -41,12 +42,19 @@ No-loss playback (the design)
     (2) A reader's history is bounded (keep_last 1000 for the fleet's nodes).
         ``--sync TOPIC`` is lockstep flow control: the player subscribes to
         an output the consumer publishes once per step, stamped with the step
-        it completes (e.g. ``/vessel_2/thetahat`` for a controller), and
+        it completes (e.g. ``/vessel_2/thetahat`` for a controller; in the
+        fleet's bags that stamp is the log time of the step's inputs), and
         starts a new group only while fewer than ``--window`` W (default 10)
         groups are published but not yet answered, so at most W groups'
         messages wait in any reader (W must stay below the consumer's reader
         depth, 1000 for the fleet's nodes). It then also ends only when the
-        consumer has answered the last group. W = 1 is strict lockstep;
+        consumer has answered the last group. Which groups get an answer is
+        read from the recording of the consumer's output (``--sync-recorded``,
+        by default the sync topic itself, or the bag topic the namespace
+        ``--remap`` rules map onto it): a group at a log time without a
+        recorded answer, such as the quantized final state at t_K that no
+        step uses, is published without waiting for one. Without such a
+        recording every group is expected to be answered. W = 1 is strict lockstep;
         a few groups of pipelining are fastest (3000 steps of one controller:
         about 1.6 s at W = 4..10, 2.2 s at W = 1, 4 s at W = 100).
         Without ``--sync`` (2) holds only while no played topic has more
@@ -89,8 +97,8 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from fleet_bag import Bag, BagError, open_bag
-from fleet_ros.qos import CLOCK_QOS, STEP_DEPTH
-from fleet_ros.topics import CLOCK_TOPIC
+from fleet_ros.qos import CLOCK_QOS
+from fleet_ros.topics import CLOCK_TOPIC, STEP_DEPTH
 
 __all__ = [
     "PlayOptions", "PlaybackError", "PlaybackPlan", "PlannedTopic", "PlayerNode", "build_parser", "main",
@@ -122,6 +130,7 @@ class PlayOptions:
     wait_subscribers: int = 0
     sync_topic: str | None = None
     sync_type: str | None = None
+    sync_recorded: str | None = None
     window: int = 10
     timeout: float = 30.0
     depth: int | None = None
@@ -155,6 +164,8 @@ class PlaybackPlan:
     topics: tuple[PlannedTopic, ...]
     sync_type: str | None
     sync_qos: tuple[str, str]  # (reliability, durability) of the sync subscription
+    #: bag topic holding the consumer's recorded answers (None: every group is answered)
+    sync_recorded: str | None = None
     notes: tuple[str, ...] = field(default=())
 
 
@@ -286,25 +297,37 @@ def plan_playback(bag: Bag, options: PlayOptions) -> PlaybackPlan:
 
     sync_type: str | None = None
     sync_qos = ("reliable", "transient_local")
+    recorded: str | None = None
+    if options.sync_recorded is not None and options.sync_topic is None:
+        raise PlaybackError("--sync-recorded needs --sync")
     if options.sync_topic is not None:
         _check_topic_name(options.sync_topic, f"--sync {options.sync_topic!r}")
         if options.sync_topic in by_target:
             raise PlaybackError(f"--sync {options.sync_topic}: the player itself publishes that topic")
-        if options.sync_type:
-            sync_type = options.sync_type
+        if options.sync_recorded is not None:
+            if options.sync_recorded not in known:
+                raise PlaybackError(f"--sync-recorded {options.sync_recorded!r} is not in the bag {where}")
+            recorded = options.sync_recorded
         elif options.sync_topic in known:
-            info = known[options.sync_topic]
+            recorded = options.sync_topic
+        else:  # the consumer may be remapped like its inputs: undo the namespace rules
+            back = [t for t in known if t not in selected and target(t) == options.sync_topic]
+            recorded = back[0] if len(back) == 1 else None
+        if recorded is not None:
+            info = known[recorded]
             sync_type = info.msgtype
             sync_qos = _recorded_policies(info.offered_qos)
-        else:
-            raise PlaybackError(f"--sync {options.sync_topic}: not in the bag, so its type is unknown; "
-                                "give --sync-type pkg/msg/Name")
+        if options.sync_type:
+            sync_type = options.sync_type
+        if sync_type is None:
+            raise PlaybackError(f"--sync {options.sync_topic}: no recording of it in the bag, so its type is "
+                                "unknown; give --sync-type pkg/msg/Name (or --sync-recorded TOPIC)")
         cls = get_message(sync_type)
         fields = cls.get_fields_and_field_types()
         if fields.get("header") != "std_msgs/Header" and fields.get("clock") != "builtin_interfaces/Time":
             raise PlaybackError(f"--sync {options.sync_topic}: type {sync_type} has neither a header stamp nor a "
                                 "clock field")
-    return PlaybackPlan(tuple(planned), sync_type, sync_qos, tuple(notes))
+    return PlaybackPlan(tuple(planned), sync_type, sync_qos, recorded, tuple(notes))
 
 
 def open_for_playback(path: str | Path) -> Bag:
@@ -359,11 +382,21 @@ class PlayerNode(Node):
 
         self._messages: Iterator[tuple[str, int, bytes]] = self.bag.raw_messages([t.source for t in self.plan.topics])
         self._pending: tuple[str, int, bytes] | None = next(self._messages, None)
-        self.last_time_ns: int | None = None  # last log time among the played topics
-        if self._pending is not None:
-            self.last_time_ns = max(
-                int(self.bag.read_arrays(t.source, ["log_time_ns"])["log_time_ns"][-1])
-                for t in self.plan.topics if t.count)
+        times = [self.bag.read_arrays(t.source, ["log_time_ns"])["log_time_ns"] for t in self.plan.topics if t.count]
+        group_times = sorted(set().union(*(a.tolist() for a in times))) if times else []
+        #: log times the consumer is expected to answer (None: every group); see the module docstring
+        self.expected: set[int] | None = None
+        self.last_time_ns: int | None = group_times[-1] if group_times else None
+        self.final_answer_ns: int | None = self.last_time_ns  # the answer that ends a --sync playback
+        if self.sync_sub is not None and self.plan.sync_recorded is not None:
+            answers = self.bag.read_arrays(self.plan.sync_recorded, ["stamp_ns"])["stamp_ns"].tolist()
+            self.expected = set(answers) & set(group_times)
+            self.final_answer_ns = max(self.expected) if self.expected else None
+            skipped = len(group_times) - len(self.expected)
+            if skipped:
+                self.get_logger().info(
+                    f"{skipped} of {len(group_times)} log times have no recorded answer on "
+                    f"{self.plan.sync_recorded}: they are played without waiting for one")
         self.group_ns: int | None = None  # log time of the group being published
         self.unanswered: collections.deque[int] = collections.deque()
         self.paused = self.options.start_paused
@@ -461,7 +494,7 @@ class PlayerNode(Node):
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=_time_msg(t)))
         self.group_ns = t
-        if self.sync_sub is not None:
+        if self.sync_sub is not None and (self.expected is None or t in self.expected):
             self.unanswered.append(t)
             if self.acked_ns is not None and t <= self.acked_ns:
                 self.unanswered.pop()
@@ -521,17 +554,18 @@ class PlayerNode(Node):
                 return 0.0
         if self.state == self.DRAINING:
             end = time.monotonic() + self.options.timeout
-            for t in self.plan.topics:
-                pub = self.publishers_[t.source]
+            for topic in self.plan.topics:
+                pub = self.publishers_[topic.source]
                 left = max(0.0, end - time.monotonic())
-                if t.reliability == "reliable" and not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                if topic.reliability == "reliable" and not pub.wait_for_all_acked(
+                        Duration(nanoseconds=int(left * 1e9))):
                     self._fail(f"timed out after {self.options.timeout:g} s waiting for the subscribers of "
-                               f"{t.target} to acknowledge every message")
+                               f"{topic.target} to acknowledge every message")
                     return 0.0
             self.state = self.SYNC_END if self.sync_sub is not None else self.DONE
             self.last_progress = time.monotonic()
         if self.state == self.SYNC_END:
-            if self.last_time_ns is None or (self.acked_ns is not None and self.acked_ns >= self.last_time_ns):
+            if self.final_answer_ns is None or (self.acked_ns is not None and self.acked_ns >= self.final_answer_ns):
                 self.state = self.DONE
             elif now - self.last_progress > self.options.timeout:
                 self._fail(self._stall_message())
@@ -577,7 +611,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="before publishing, wait until every played topic has N matched subscriptions")
     p.add_argument("--sync", metavar="TOPIC", dest="sync_topic",
                    help="lockstep flow control: a consumer output stamped with the step it completed")
-    p.add_argument("--sync-type", metavar="pkg/msg/Name", help="type of --sync TOPIC if it is not in the bag")
+    p.add_argument("--sync-type", metavar="pkg/msg/Name",
+                   help="type of --sync TOPIC (default: that of its recording in the bag)")
+    p.add_argument("--sync-recorded", metavar="TOPIC",
+                   help="bag topic with the consumer's recorded answers (default: --sync TOPIC itself, or what "
+                        "the namespace --remap rules map onto it); its stamps say which log times get an answer")
     p.add_argument("--window", type=int, default=10, metavar="W",
                    help="with --sync: groups (log times) that may be unanswered at once (default 10)")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S",
@@ -591,7 +629,8 @@ def options_from_args(args: argparse.Namespace) -> PlayOptions:
     return PlayOptions(
         topics=args.topics, exclude=tuple(args.exclude), remap=tuple(parse_remap(r) for r in args.remap),
         rate=args.rate, clock=args.clock, start_paused=args.start_paused, wait_subscribers=args.wait_subscribers,
-        sync_topic=args.sync_topic, sync_type=args.sync_type, window=args.window, timeout=args.timeout,
+        sync_topic=args.sync_topic, sync_type=args.sync_type, sync_recorded=args.sync_recorded, window=args.window,
+        timeout=args.timeout,
         depth=args.depth)
 
 

@@ -31,6 +31,11 @@ RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
 #: neighbour sweeps per step.
 STEP_DEPTH = 1000
 
+#: Per-step topics that carry the samples t_0 .. t_K (K + 1 messages in a run
+#: of K steps): the plant's state and its quantized value at t_(k+1) are the
+#: last acts of step k, and the ones at t_0 come out before step 0.
+SAMPLE_LEAVES = ("eta", "vbar", "v", "q_eta", "q_vbar")
+
 #: Node names inside a follower namespace, and of the singletons.
 PLANT_NODE = "vessel_sim"
 QUANTIZER_NODE = "quantizer"
@@ -55,13 +60,13 @@ class TopicInfo:
 TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/{ns}/eta", VECTOR3, "vessel_sim", "quantizer, recorder",
               "raw pose eta = (x [m], y [m], psi [rad], unwrapped) in vector.x/y/z; frame world"),
-    TopicInfo("/{ns}/vbar", TWIST, "vessel_sim", "quantizer, lockstep, recorder",
+    TopicInfo("/{ns}/vbar", TWIST, "vessel_sim", "quantizer, recorder",
               "raw Earth-frame velocity vbar = J(psi) v: twist.linear.x/y [m/s], twist.angular.z = r [rad/s]"),
     TopicInfo("/{ns}/v", TWIST, "vessel_sim", "recorder",
               "body velocity v: linear.x surge, linear.y sway [m/s], angular.z yaw rate [rad/s]; frame {ns}/base_link"),
     TopicInfo("/{ns}/q_eta", VECTOR3, "quantizer", "own and out-neighbours' controller, recorder",
               "q(eta), same layout as eta"),
-    TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, recorder",
+    TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, lockstep, recorder",
               "q(vbar), same layout as vbar"),
     TopicInfo("/{ns}/alpha", TWIST, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
               "stabilising function alpha (24), layout of vbar"),
@@ -75,7 +80,7 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "control input tau (20): wrench.force.x surge [N], force.y sway [N], torque.z yaw [N m]; held over [t_k, t_k+T)"),
     TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta"),
     TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar"),
-    TopicInfo("/{ns}/thetahat", VECTOR3, "controller", "lockstep, recorder",
+    TopicInfo("/{ns}/thetahat", VECTOR3, "controller", "recorder",
               "vector.x = thetahat used at t_k, vector.y = thetahat_dot (21), vector.z = kappa (25)"),
     TopicInfo("/{ns}/pose", POSE, "vessel_sim", "RViz / Foxglove, recorder",
               "visualisation: raw pose as PoseStamped (yaw quaternion), every visualization_period steps", per_step=False),
@@ -89,7 +94,7 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "visualisation: p0 as PoseStamped", per_step=False),
     TopicInfo("/leader/path", PATH, "leader", "RViz / Foxglove, recorder",
               "visualisation: trail of p0", per_step=False),
-    TopicInfo("/lockstep/tick", CLOCK, "lockstep", "leader, quantizers, recorder",
+    TopicInfo("/lockstep/tick", CLOCK, "lockstep", "leader, recorder",
               "start of step k: clock = t_k (reliable: the handshake does not rest on /clock)"),
     TopicInfo("/lockstep/recorded", CLOCK, "recorder", "lockstep",
               "last step the recorder holds completely: clock = t_k", per_step=False),

@@ -1,16 +1,17 @@
 """quantizer_node: q(eta) and q(vbar) of one follower (Remark 2, eq. 44).
 
-It sits on the follower's raw state topics ``eta`` and ``vbar`` and, at the
-start of step k (``/lockstep/tick``), publishes ``q_eta`` and ``q_vbar``
-stamped t_k. It owns the quantizer memory (the hysteresis level of each of
-the six components), which advances exactly one sample per step.
+It sits on the follower's raw state topics ``eta`` and ``vbar`` and, as soon
+as both samples stamped t_k are in, publishes ``q_eta`` and then ``q_vbar``
+stamped t_k: sampling and quantizing t_(k+1) is the last act of step k, and
+the lockstep starts step k + 1 only once every ``q_vbar`` at t_(k+1) is out.
+It owns the quantizer memory (the hysteresis level of each of the six
+components), which advances exactly one sample per step.
 """
 
 from __future__ import annotations
 
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 
 from fleet_core.params import quantizer_from_parameters
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
@@ -18,7 +19,6 @@ from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import STEP_QOS
-from fleet_ros.topics import TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("kind", "hysteresis", f"quantizer kind: {', '.join(QUANTIZER_KINDS)} (all six components)"),
@@ -41,12 +41,10 @@ class QuantizerNode(Node):
         self.k = 0
         self.eta: dict[int, tuple[float, float, float]] = {}
         self.vbar: dict[int, tuple[float, float, float]] = {}
-        self.ticks: set[int] = set()
         self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", STEP_QOS, self.period_ns)
         self.out_q_vbar = StampedOut(self, TwistStamped, "q_vbar", STEP_QOS, self.period_ns)
         self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, STEP_QOS)
         self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, STEP_QOS)
-        self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, STEP_QOS)
 
     def _step(self, stamp: object, what: str) -> int | None:
         try:
@@ -77,19 +75,12 @@ class QuantizerNode(Node):
                 self.get_logger().error(f"ignored vbar: {exc}")
             self.advance()
 
-    def on_tick(self, msg: Clock) -> None:
-        k = self._step(msg.clock, "tick")
-        if k is not None:
-            self.ticks.add(k)
-            self.advance()
-
     def advance(self) -> None:
         k = self.k
-        while k in self.ticks and k in self.eta and k in self.vbar:
+        while k in self.eta and k in self.vbar:
             q_eta, q_vbar = self.quantizer(self.eta.pop(k), self.vbar.pop(k))
-            self.ticks.discard(k)
             self.out_q_eta.publish(k, q_eta)
-            self.out_q_vbar.publish(k, q_vbar)
+            self.out_q_vbar.publish(k, q_vbar)  # last: the lockstep reads it as "sample k is out"
             k += 1
         self.k = k
 

@@ -48,6 +48,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("gains.gamma", 0.1, "adaptation gain gamma_i (> 0)", 1e-12, 1e12),
     ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
+    ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
 )
 
@@ -82,10 +83,11 @@ class VesselControllerNode(Node):
         self.period = cfg.control_period
         self.period_ns = round(self.period * 1e9)
         self.thetahat = cfg.thetahat0
+        self.steps = int(values["steps"])
         self.k = 0
         self.sweep = 1  # next sweep of the neighbour iteration at step k
         self.iterate: tuple[Vec3, Vec3] = (ZERO3, ZERO3)
-        self.steps: dict[int, _Step] = {}
+        self.pending: dict[int, _Step] = {}
         n = len(cfg.neighbours)
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
@@ -134,9 +136,9 @@ class VesselControllerNode(Node):
             if k < self.k:
                 self.get_logger().error(f"ignored message on {topic} for step {k}: step {self.k} is under way")
                 return
-            step = self.steps.get(k)
+            step = self.pending.get(k)
             if step is None:
-                step = self.steps[k] = _Step(self._n)
+                step = self.pending[k] = _Step(self._n)
             store(step, value)
             if k == self.k:
                 self.advance()
@@ -146,8 +148,8 @@ class VesselControllerNode(Node):
     def advance(self) -> None:
         """Run as much of step k as the inputs received allow."""
         while True:
-            step = self.steps.get(self.k)
-            if step is None:
+            step = self.pending.get(self.k)
+            if step is None or (self.steps and self.k >= self.steps):
                 return
             law = self.law
             if step.errors is None:
@@ -195,7 +197,7 @@ class VesselControllerNode(Node):
         # so the plant's next state tells the lockstep that this controller is done
         self.out_tau.publish(k, out.tau)
         self.thetahat = self.thetahat + self.period * out.thetahat_dot
-        del self.steps[k]
+        del self.pending[k]
         self.k = k + 1
         self.sweep = 1
         self.iterate = (ZERO3, ZERO3)

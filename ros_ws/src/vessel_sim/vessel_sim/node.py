@@ -94,7 +94,6 @@ class VesselSimNode(Node):
         k = self.k
         self.out_v.publish(k, v)
         self.out_eta.publish(k, eta)
-        # vbar last: the lockstep node reads it as "this plant finished the step"
         self.out_vbar.publish(k, earth_velocity_kernel(s[2], v))
         vis = self.visualization_period
         if vis and k % vis == 0:
