@@ -80,7 +80,7 @@ def figures(result: SimulationResult, window_start: float) -> None:
     for m in ms:
         print(f"  {m.name}: RMS |p-p0| {m.rms_tracking_error:.6g}, max |p-p0| {m.max_tracking_error:.6g}, "
               f"final thetahat {m.final_thetahat:.6f} (theta {m.theta:g})")
-        print(f"    q(eta) changes/s (x, y, psi): " + ", ".join(f"{x:.4g}" for x in m.q_eta_changes_per_s)
+        print("    q(eta) changes/s (x, y, psi): " + ", ".join(f"{x:.4g}" for x in m.q_eta_changes_per_s)
               + "   q(vbar) changes/s (x, y, r): " + ", ".join(f"{x:.4g}" for x in m.q_vbar_changes_per_s))
         print(f"    q(eta) changes (total): {m.q_eta_changes}   q(vbar) changes (total): {m.q_vbar_changes}")
     print()

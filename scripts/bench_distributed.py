@@ -171,7 +171,7 @@ def main() -> int:
               f"ratio to hops x latency {per_step / (hops * latency):4.1f}, "
               f"peak RSS {top[1]:.0f} MB ({top[0]}), all: "
               + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peak.items())))
-        print(f"    CPU seconds per process (sampled once a second): "
+        print("    CPU seconds per process (sampled once a second): "
               + ", ".join(f"{k} {v:.1f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1])))
     return 0
 

@@ -9,14 +9,18 @@ collects every output the controller publishes (a subscriber in this
 process) and compares the decoded float values and stamps with the recorded
 ones using ``==`` (not the CDR bytes: padding bytes differ).
 
-Isolation: every test has its own ROS_DOMAIN_ID (180..189), discovery is
-LOCALHOST, each process runs in its own process group and is killed by its
-pgid in a ``finally``; every wait is bounded (deadlines, ``timeout=``), no
-sleeps.
+Isolation: every test has its own ROS_DOMAIN_ID (180..189), held with an
+flock on ``/tmp/fleet_domains/<id>.lock`` (the lock ``scripts/run.py`` uses)
+while it runs, so two concurrent runs of this file take turns instead of
+talking to each other's nodes; discovery is LOCALHOST; each process runs in
+its own process group and is killed by its pgid in a ``finally``; every wait
+is bounded (deadlines, ``timeout=``); nothing sleeps to synchronise.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import importlib
 import importlib.util
 import operator
@@ -52,6 +56,8 @@ DOMAIN_REMAP = 188
 DOMAIN_PAUSE = 189
 
 WAIT_S = 120.0  # bound of every wait for a process or for messages
+LOCK_WAIT_S = 600.0  # bound of the wait for a domain another run of these tests holds
+DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
 
 VECTOR3 = ("geometry_msgs/msg/Vector3Stamped", ("vector.x", "vector.y", "vector.z"))
 TWIST = ("geometry_msgs/msg/TwistStamped", tuple(f"twist.{a}.{c}" for a in ("linear", "angular") for c in "xyz"))
@@ -73,6 +79,26 @@ Row = tuple[Any, ...]  # (stamp_ns, float fields ...)
 
 
 # ------------------------------------------------------------------------------ processes
+@contextlib.contextmanager
+def domain_lock(domain: int) -> Iterator[int]:
+    """Hold the machine-wide lock of ``domain`` (as scripts/run.py's DomainLock) for a test."""
+    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    with open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w") as f:
+        deadline = time.monotonic() + LOCK_WAIT_S
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    pytest.fail(f"ROS_DOMAIN_ID {domain} stayed locked by another process for {LOCK_WAIT_S:g} s")
+                time.sleep(0.2)  # polling interval of a lock held by another run, not synchronisation
+        try:
+            yield domain
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def ros_env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
     env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -280,7 +306,8 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run_dir = tmp_path_factory.mktemp("replay") / "run"
     argv = [sys.executable, str(SCRIPTS / "run.py"), str(SCENARIO), "--steps", str(RECORD_STEPS),
             "--run-dir", str(run_dir), "--domain", str(DOMAIN_RECORD), "--group", "all", "--no-report", "--quiet"]
-    res = run_bounded(argv, ros_env(DOMAIN_RECORD), timeout=300)
+    with domain_lock(DOMAIN_RECORD):
+        res = run_bounded(argv, ros_env(DOMAIN_RECORD), timeout=300)
     assert res.returncode == 0, f"run.py failed ({res.returncode}):\n{res.stdout}\n{res.stderr}"
     return run_dir
 
@@ -292,8 +319,30 @@ def _source(request: pytest.FixtureRequest, source: str) -> Path:
     return FIXTURE
 
 
+#: The domain of each test that is not parametrized over DOMAIN_REPLAY.
+TEST_DOMAINS = {
+    "test_replay_with_remap_into_other_namespaces": DOMAIN_REMAP,
+    "test_start_paused_play_next_resume_and_clock": DOMAIN_PAUSE,
+    "test_bad_input": DOMAIN_BAD_INPUT,
+}
+
+
 @pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Processes]:
+def ros_domain(request: pytest.FixtureRequest) -> Iterator[int]:
+    """This test's ROS_DOMAIN_ID, locked machine-wide until its processes are gone."""
+    name = request.node.originalname
+    if name in TEST_DOMAINS:
+        domain = TEST_DOMAINS[name]
+    else:
+        params = request.node.callspec.params
+        domain = DOMAIN_REPLAY[(params["source"], params["vessel"])]
+    with domain_lock(domain):
+        yield domain
+
+
+@pytest.fixture
+def procs(ros_domain: int, tmp_path: Path) -> Iterator[Processes]:
+    """The test's child processes; all stopped (by pgid) before the domain is unlocked."""
     p = Processes(tmp_path)
     try:
         yield p
@@ -305,11 +354,11 @@ def procs(tmp_path: Path) -> Iterator[Processes]:
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("source", ["recorded", "fixture"])
 @pytest.mark.parametrize("vessel", ["vessel_1", "vessel_2", "vessel_3"])
-def test_fresh_controller_reproduces_recorded_outputs(request: pytest.FixtureRequest, procs: Processes,
-                                                      source: str, vessel: str) -> None:
+def test_fresh_controller_reproduces_recorded_outputs(request: pytest.FixtureRequest, ros_domain: int,
+                                                      procs: Processes, source: str, vessel: str) -> None:
     run_dir = _source(request, source)
     bag = run_dir / "bag"
-    domain = DOMAIN_REPLAY[(source, vessel)]
+    domain = ros_domain
     env = ros_env(domain)
     steps = open_bag(bag).topics[f"/{vessel}/tau"].count
     assert steps > 0
@@ -335,20 +384,21 @@ def test_fresh_controller_reproduces_recorded_outputs(request: pytest.FixtureReq
 
 
 @pytest.mark.timeout(400)
-def test_replay_with_remap_into_other_namespaces(recorded_run: Path, procs: Processes, tmp_path: Path) -> None:
+def test_replay_with_remap_into_other_namespaces(recorded_run: Path, ros_domain: int, procs: Processes,
+                                                 tmp_path: Path) -> None:
     """vessel_2's inputs remapped: its own into /replay, vessel_1's into /ghost; a controller
     /replay/controller with in-neighbour ghost must reproduce /vessel_2's recorded outputs.
     The player syncs on /replay/thetahat, whose type and recorded answers it finds by
     undoing the namespace rule (/vessel_2/thetahat)."""
     bag = recorded_run / "bag"
-    env = ros_env(DOMAIN_REMAP)
+    env = ros_env(ros_domain)
     steps = open_bag(bag).topics["/vessel_2/tau"].count
     doc = yaml.safe_load((recorded_run / "params" / "vessel_2.controller.yaml").read_text(encoding="utf-8"))
     params = doc["/vessel_2/controller"]["ros__parameters"]
     params["neighbours"] = ["ghost"]
     params_file = tmp_path / "replay.controller.yaml"
     params_file.write_text(yaml.safe_dump({"/replay/controller": {"ros__parameters": params}}), encoding="utf-8")
-    collector = Collector(DOMAIN_REMAP, {f"/replay/{leaf}": spec for leaf, spec in OUTPUTS.items()})
+    collector = Collector(ros_domain, {f"/replay/{leaf}": spec for leaf, spec in OUTPUTS.items()})
     try:
         procs.start("controller", controller_argv("/replay", params_file), env)
         player = procs.start("player", play_argv(
@@ -365,18 +415,18 @@ def test_replay_with_remap_into_other_namespaces(recorded_run: Path, procs: Proc
 
 
 @pytest.mark.timeout(300)
-def test_start_paused_play_next_resume_and_clock(procs: Processes) -> None:
+def test_start_paused_play_next_resume_and_clock(ros_domain: int, procs: Processes) -> None:
     bag = FIXTURE / "bag"
     assert (bag / "metadata.yaml").is_file(), f"fixture {FIXTURE} is missing: run `{REGENERATE}`"
     topic = "/vessel_2/q_eta"
     want = recorded_rows(bag, topic, VECTOR3[1])
     log_times = set(open_bag(bag).read_arrays(topic, ["log_time_ns"])["log_time_ns"].tolist())
-    collector = Collector(DOMAIN_PAUSE, {topic: VECTOR3, "/clock": ("rosgraph_msgs/msg/Clock", ())},
+    collector = Collector(ros_domain, {topic: VECTOR3, "/clock": ("rosgraph_msgs/msg/Clock", ())},
                           best_effort=["/clock"])
     try:
         player = procs.start("player", play_argv(
             bag, "--topics", topic, "--rate", "0", "--clock", "--start-paused", "--wait-subscribers", "1",
-            "--timeout", "60"), ros_env(DOMAIN_PAUSE))
+            "--timeout", "60"), ros_env(ros_domain))
         assert collector.call("/player/is_paused").success
         res = collector.call("/player/play_next")
         assert res.success, res.message
@@ -398,8 +448,8 @@ def test_start_paused_play_next_resume_and_clock(procs: Processes) -> None:
 
 
 @pytest.mark.timeout(200)
-def test_bad_input(tmp_path: Path) -> None:
-    env = ros_env(DOMAIN_BAD_INPUT)
+def test_bad_input(ros_domain: int, tmp_path: Path) -> None:
+    env = ros_env(ros_domain)
     bag = FIXTURE / "bag"
 
     def play(*args: str) -> subprocess.CompletedProcess[str]:

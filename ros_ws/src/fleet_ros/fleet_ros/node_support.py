@@ -18,11 +18,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.task import Future
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 EXIT_CONFIG_ERROR = 2
@@ -84,18 +83,6 @@ def build_config(node: Node, build: Callable[[dict[str, Any]], Any], values: dic
         raise ConfigError(f"{node.get_fully_qualified_name()}: invalid parameters: {exc}") from exc
 
 
-def reject_changes_of(names: Sequence[str]) -> Callable[[list[Parameter]], SetParametersResult]:
-    """On-set callback refusing changes of ``names`` (used for parameters whose
-    change would silently desynchronise a running lockstep)."""
-    frozen = set(names)
-
-    def callback(params: list[Parameter]) -> SetParametersResult:
-        for p in params:
-            if p.name in frozen:
-                return SetParametersResult(successful=False, reason=f"{p.name} cannot change while running")
-        return SetParametersResult(successful=True)
-
-    return callback
 
 
 def make_executor() -> Any:
