@@ -26,8 +26,12 @@ def _fake_launch_modules(run_dir: Path) -> dict[str, types.ModuleType]:
     launch = types.ModuleType("launch")
     launch.LaunchDescription = _Recorder  # type: ignore[attr-defined]
     actions = types.ModuleType("launch.actions")
-    actions.DeclareLaunchArgument = _Recorder  # type: ignore[attr-defined]
-    actions.OpaqueFunction = _Recorder  # type: ignore[attr-defined]
+    for name in ("DeclareLaunchArgument", "OpaqueFunction", "EmitEvent", "RegisterEventHandler"):
+        setattr(actions, name, type(name, (_Recorder,), {}))
+    handlers = types.ModuleType("launch.event_handlers")
+    handlers.OnProcessExit = type("OnProcessExit", (_Recorder,), {})  # type: ignore[attr-defined]
+    events = types.ModuleType("launch.events")
+    events.Shutdown = type("Shutdown", (_Recorder,), {})  # type: ignore[attr-defined]
     subs = types.ModuleType("launch.substitutions")
 
     class LaunchConfiguration:
@@ -42,6 +46,7 @@ def _fake_launch_modules(run_dir: Path) -> dict[str, types.ModuleType]:
     ros_actions = types.ModuleType("launch_ros.actions")
     ros_actions.Node = _Recorder  # type: ignore[attr-defined]
     return {"launch": launch, "launch.actions": actions, "launch.substitutions": subs,
+            "launch.event_handlers": handlers, "launch.events": events,
             "launch_ros": launch_ros, "launch_ros.actions": ros_actions}
 
 
@@ -59,7 +64,14 @@ def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, monkeypat
     spec.loader.exec_module(module)
     desc = module.generate_launch_description()
     opaque = desc.args[0][1]
-    nodes = opaque.kwargs["function"](context=None)
+    built = opaque.kwargs["function"](context=None)
+    nodes = [a for a in built if type(a).__name__ == "_Recorder"]
+    # the last action shuts the launch down when the lockstep node exits
+    handler = built[-1]
+    assert type(handler).__name__ == "RegisterEventHandler"
+    on_exit = handler.args[0]
+    assert on_exit.kwargs["target_action"] is nodes[-1]
+    assert type(on_exit.kwargs["on_exit"][0].kwargs["event"]).__name__ == "Shutdown"
     doc = yaml.safe_load((plan.run_dir / "nodes.yaml").read_text())
     expected = [*doc["nodes"], doc["lockstep"]]
     assert [(n.kwargs["namespace"], n.kwargs["name"]) for n in nodes] == \

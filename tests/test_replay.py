@@ -428,8 +428,11 @@ def test_start_paused_play_next_resume_and_clock(ros_domain: int, procs: Process
             bag, "--topics", topic, "--rate", "0", "--clock", "--start-paused", "--wait-subscribers", "1",
             "--timeout", "60"), ros_env(ros_domain))
         assert collector.call("/player/is_paused").success
-        res = collector.call("/player/play_next")
-        assert res.success, res.message
+        deadline = time.monotonic() + WAIT_S
+        while not (res := collector.call("/player/play_next")).success:
+            # refused only while the player still waits for this subscriber to match
+            assert res.message.startswith("not playing (waiting"), res.message
+            assert time.monotonic() < deadline, f"play_next refused for {WAIT_S:g} s: {res.message}"
         collector.spin_until(lambda: len(collector.rows[topic]) >= 1, f"the first message on {topic}", procs,
                              ["player"])
         assert collector.call("/player/is_paused").success  # still paused after play_next

@@ -27,7 +27,7 @@ from fleet_core import __version__
 from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
 from fleet_core.scenario import Scenario
 from fleet_ros.topics import (
-    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, SAMPLE_LEAVES, STEP_DEPTH, Topology,
+    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, SAMPLE_LEAVES, STEP_DEPTH, SWEEP_DEPTH, Topology,
     topology_of,
 )
 
@@ -117,7 +117,7 @@ def prepare_run(
     cyclic = not g.is_acyclic
     sweeps = g.jacobi_sweeps() if cyclic else 1
     # the recorder's lag must stay inside every publisher's history depth
-    recorder_window = max(1, min(recorder_window, STEP_DEPTH // (2 * sweeps) - 2))
+    recorder_window = max(1, min(recorder_window, STEP_DEPTH // 2 - 2, SWEEP_DEPTH // (2 * sweeps) - 2))
     topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
                        visualization=visualization_period > 0)
     (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")

@@ -272,6 +272,7 @@ class Supervisor:
     def _drive(self, lockstep: Any, executor: Any, start: float, spin_for: Callable[[Any, float], None]) -> str | None:
         """Spin until the lockstep finishes, a child dies, or a signal arrives."""
         last_print = 0.0
+        window: list[tuple[float, int]] = [(start, 0)]
         K = self.plan.steps
         T = self.plan.scenario.control_period
         while not lockstep.finished:
@@ -295,8 +296,12 @@ class Supervisor:
                 if self.monitor is not None:
                     self.monitor(self)
                 done = lockstep.next_tick
-                elapsed = now - start
-                rtf = done * T / elapsed if elapsed > 0 else 0.0
+                # real-time factor over the last few seconds, so a new --rate shows at once
+                window.append((now, done))
+                while len(window) > 2 and now - window[0][0] > 5.0:
+                    window.pop(0)
+                (t_old, k_old) = window[0]
+                rtf = (done - k_old) * T / (now - t_old) if now > t_old else 0.0
                 left = (K - done) * T / rtf if rtf > 0 else float("inf")
                 self.progress(f"sim t = {done * T:9.2f} / {K * T:.2f} s   step {done:6d} / {K}   "
                               f"{rtf:6.1f}x real time   about {left:5.0f} s left")

@@ -16,6 +16,9 @@
   <exec_depend>quantizer_node</exec_depend>
   <exec_depend>vessel_controller</exec_depend>
   <exec_depend>leader_node</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -26,7 +26,7 @@ from rosgraph_msgs.msg import Clock
 
 from fleet_ros.convert import MessageError, clock_msg, step_of
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, declare, main_for
-from fleet_ros.qos import CLOCK_QOS, STEP_QOS
+from fleet_ros.qos import CLOCK_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC, TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
@@ -74,9 +74,9 @@ class LockstepNode(Node):
         self.subs = []
         for i, ns in enumerate(self.followers):
             self.subs.append(self.create_subscription(
-                TwistStamped, f"/{ns}/q_vbar", lambda m, i=i: self._mark(self.sampled, i, m.header.stamp), STEP_QOS))
+                TwistStamped, f"/{ns}/q_vbar", lambda m, i=i: self._mark(self.sampled, i, m.header.stamp), INPUT_QOS))
         if self.record:
-            self.subs.append(self.create_subscription(Clock, RECORDER_PROGRESS_TOPIC, self._on_recorded, STEP_QOS))
+            self.subs.append(self.create_subscription(Clock, RECORDER_PROGRESS_TOPIC, self._on_recorded, INPUT_QOS))
         # pacing needs a fine timer; otherwise it only watches for a stuck run
         self.timer = self.create_timer(0.005 if self.rate > 0 else 0.1, self._on_timer)
 
@@ -148,6 +148,7 @@ class LockstepNode(Node):
                 if self.record and self.recorded < self.steps - 1:
                     return
                 self.finished = True
+                self.get_logger().info(f"finished {self.steps} steps (t = {self.steps * self.period:g} s)")
                 return
             now = time.monotonic()
             if self.started_wall is None:

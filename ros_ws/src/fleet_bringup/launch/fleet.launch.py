@@ -5,14 +5,20 @@
 
 Reads ``<run_dir>/nodes.yaml`` (written by ``scripts/run.py``) and starts every
 node, and the lockstep node, with its generated parameter file: the same
-graph, topics and parameters as ``scripts/run.py`` starts itself.
+graph, topics and parameters as ``scripts/run.py`` starts itself. When the
+lockstep node exits (all steps done and, if recording, the recorder holds
+them all) the launch shuts down, which stops every node and closes the bag.
+Needs a full ROS 2 install and a colcon build (launch_ros looks executables
+up in ``<prefix>/lib/<package>``).
 """
 
 from pathlib import Path
 
 import yaml
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -27,6 +33,9 @@ def _nodes(context, *args, **kwargs):
             namespace=entry["namespace"], name=entry["name"],
             parameters=[str(run_dir / entry["params_file"])], output="screen",
         ))
+    lockstep = actions[-1]
+    actions.append(RegisterEventHandler(OnProcessExit(
+        target_action=lockstep, on_exit=[EmitEvent(event=Shutdown(reason="lockstep finished"))])))
     return actions
 
 

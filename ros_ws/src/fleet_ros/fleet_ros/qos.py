@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .topics import STEP_DEPTH
+from .topics import STEP_DEPTH, SWEEP_DEPTH
 
 STEP_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
@@ -21,13 +21,24 @@ STEP_QOS = QoSProfile(
     depth=STEP_DEPTH,
 )
 
-#: Subscriptions that must never drop a sample (the recorder): keep_all on the
-#: reader side; the writer's history still bounds what can be resent.
-RECORD_QOS = QoSProfile(
+#: The neighbour-iteration topics: as STEP_QOS with room for the sweeps.
+SWEEP_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=SWEEP_DEPTH,
+)
+
+#: Every subscription of the fleet's nodes: reliable, transient-local and
+#: keep_all on the reader side, so a burst (a bag played without flow
+#: control, a recorder that lags) is queued, never overwritten; the writers'
+#: bounded histories still bound what a late subscriber is resent.
+INPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
     history=HistoryPolicy.KEEP_ALL,
 )
+RECORD_QOS = INPUT_QOS
 
 CLOCK_QOS = QoSProfile(
     reliability=ReliabilityPolicy.BEST_EFFORT,

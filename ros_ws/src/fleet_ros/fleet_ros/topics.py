@@ -25,11 +25,15 @@ CLOCK_TOPIC = "/clock"
 TICK_TOPIC = "/lockstep/tick"
 RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
 
-#: History depth of every per-step topic (see fleet_ros.qos). Must exceed the
-#: largest number of messages a publisher can emit on one topic before the
-#: slowest reader (the recorder) has taken them: recorder_window steps x
-#: neighbour sweeps per step.
+#: History depth of the per-step topics (see fleet_ros.qos). It must exceed the
+#: number of messages a publisher can emit on one topic before the slowest
+#: reader has taken them: recorder_window steps' worth for the recorder, and
+#: a whole burst for a consumer without flow control (a replayed bag, a slow
+#: ``ros2 topic echo``). A transient-local subscriber first replays up to this
+#: many past samples (10 s of a run at T = 0.01 s).
 STEP_DEPTH = 1000
+#: History depth of the neighbour-iteration topics (alpha_sweeps - 1 messages a step).
+SWEEP_DEPTH = 2000
 
 #: Per-step topics that carry the samples t_0 .. t_K (K + 1 messages in a run
 #: of K steps): the plant's state and its quantized value at t_(k+1) are the

@@ -16,7 +16,7 @@ from fleet_core.simulator import sample_time
 from fleet_ros.convert import MessageError, step_of, yaw_quaternion
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
-from fleet_ros.qos import STEP_QOS, VIS_QOS
+from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
 from fleet_ros.topics import TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
@@ -57,7 +57,7 @@ class LeaderNode(Node):
         self.path = Path()
         self.path.header.frame_id = "world"
         self.next_k = 0
-        self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, STEP_QOS)
+        self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, INPUT_QOS)
 
     def on_tick(self, msg: Clock) -> None:
         try:

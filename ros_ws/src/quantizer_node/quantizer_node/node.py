@@ -18,7 +18,7 @@ from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
 from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
-from fleet_ros.qos import STEP_QOS
+from fleet_ros.qos import INPUT_QOS, STEP_QOS
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("kind", "hysteresis", f"quantizer kind: {', '.join(QUANTIZER_KINDS)} (all six components)"),
@@ -43,8 +43,8 @@ class QuantizerNode(Node):
         self.vbar: dict[int, tuple[float, float, float]] = {}
         self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", STEP_QOS, self.period_ns)
         self.out_q_vbar = StampedOut(self, TwistStamped, "q_vbar", STEP_QOS, self.period_ns)
-        self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, STEP_QOS)
-        self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, STEP_QOS)
+        self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, INPUT_QOS)
+        self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, INPUT_QOS)
 
     def _step(self, stamp: object, what: str) -> int | None:
         try:

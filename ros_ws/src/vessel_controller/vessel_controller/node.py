@@ -26,7 +26,7 @@ from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
-from fleet_ros.qos import STEP_QOS
+from fleet_ros.qos import INPUT_QOS, STEP_QOS, SWEEP_QOS
 
 Vec3 = tuple[float, float, float]
 
@@ -97,8 +97,8 @@ class VesselControllerNode(Node):
         self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", STEP_QOS, pns)
         self.cyclic = cfg.alpha_sweeps > 1
         if self.cyclic:
-            self.out_alpha_sweep = StampedOut(self, TwistStamped, "alpha_sweep", STEP_QOS, pns)
-            self.out_alpha_dot_sweep = StampedOut(self, AccelStamped, "alpha_dot_sweep", STEP_QOS, pns)
+            self.out_alpha_sweep = StampedOut(self, TwistStamped, "alpha_sweep", SWEEP_QOS, pns)
+            self.out_alpha_dot_sweep = StampedOut(self, AccelStamped, "alpha_dot_sweep", SWEEP_QOS, pns)
         self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", STEP_QOS, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", STEP_QOS, pns)
@@ -143,7 +143,7 @@ class VesselControllerNode(Node):
             if k == self.k:
                 self.advance()
 
-        return self.create_subscription(msg_type, topic, callback, STEP_QOS)
+        return self.create_subscription(msg_type, topic, callback, INPUT_QOS)
 
     def advance(self) -> None:
         """Run as much of step k as the inputs received allow."""

@@ -19,7 +19,7 @@ from fleet_core.vessel import earth_velocity_kernel
 from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, yaw_quaternion
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
-from fleet_ros.qos import STEP_QOS, VIS_QOS
+from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
@@ -68,7 +68,7 @@ class VesselSimNode(Node):
             self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
-        self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, STEP_QOS)
+        self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, INPUT_QOS)
         self.publish_state()
 
     def on_tau(self, msg: WrenchStamped) -> None:
