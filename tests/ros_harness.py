@@ -587,3 +587,22 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[name] = value
     return out
+
+
+def record_paper_run(run_dir: Path, domain: int, steps: int, *extra: str,
+                     timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+    """Record ``steps`` steps of the paper example with scripts/run.py (all nodes in one
+    process) into ``run_dir``; fails the test unless it exits 0 within ``timeout``."""
+    import importlib.util
+
+    import pytest
+
+    if importlib.util.find_spec("rclpy") is None:
+        pytest.skip("rclpy not importable: run scripts/bootstrap.sh and source scripts/env.sh")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run(
+        [sys.executable, str(RUN_PY), str(PAPER_SCENARIO), "--steps", str(steps), "--domain", str(domain),
+         "--group", "all", "--run-dir", str(run_dir), "--quiet", *extra],
+        capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO_ROOT)
+    assert proc.returncode == 0, f"run.py failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
+    return proc

@@ -28,6 +28,7 @@ from fleet_analysis.series import load_run
 from fleet_core.metrics import run_metrics, tracking_error
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.scenario import load_scenario
+from ros_harness import record_paper_run
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
@@ -41,14 +42,7 @@ NAMES = ("vessel_1", "vessel_2", "vessel_3")
 
 def record_run(run_dir: Path, domain: int, steps: int = STEPS, *, extra: Iterable[str] = ("--no-report",)) -> Path:
     """Record the paper example with scripts/run.py into ``run_dir`` (bounded by RUN_TIMEOUT_S)."""
-    if importlib.util.find_spec("rclpy") is None:
-        pytest.skip("rclpy not importable: run scripts/bootstrap.sh and source scripts/env.sh")
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    proc = subprocess.run(
-        [sys.executable, str(SCRIPTS / "run.py"), str(SCENARIO), "--steps", str(steps), "--domain", str(domain),
-         "--group", "all", "--run-dir", str(run_dir), "--quiet", *extra],
-        capture_output=True, text=True, timeout=RUN_TIMEOUT_S, env=env, cwd=REPO)
-    assert proc.returncode == 0, f"run.py failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
+    record_paper_run(run_dir, domain, steps, *extra, timeout=RUN_TIMEOUT_S)
     assert (run_dir / "bag" / "metadata.yaml").is_file()
     return run_dir
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from fleet_bag import BagWriter, QosSpec, open_bag
+from ros_harness import record_paper_run
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
@@ -36,15 +37,7 @@ FIGURES = ["fig05_tracking_error.png", "fig06_tau.png",
 
 
 def record_run(run_dir: Path, domain: int, steps: int, *extra: str) -> subprocess.CompletedProcess[str]:
-    if importlib.util.find_spec("rclpy") is None:
-        pytest.skip("rclpy not importable: run scripts/bootstrap.sh and source scripts/env.sh")
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    proc = subprocess.run(
-        [sys.executable, str(SCRIPTS / "run.py"), str(SCENARIO), "--steps", str(steps), "--domain", str(domain),
-         "--group", "all", "--run-dir", str(run_dir), "--quiet", *extra],
-        capture_output=True, text=True, timeout=RUN_TIMEOUT_S, env=env, cwd=REPO)
-    assert proc.returncode == 0, f"run.py failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
-    return proc
+    return record_paper_run(run_dir, domain, steps, *extra, timeout=RUN_TIMEOUT_S)
 
 
 @pytest.fixture(scope="module")

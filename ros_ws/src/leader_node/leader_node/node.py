@@ -15,17 +15,13 @@ from fleet_core.params import leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_ros.convert import MessageError, step_of, yaw_quaternion
 from fleet_ros.outputs import StampedOut
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
+from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
 from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
 from fleet_ros.topics import TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("trajectory.kind", "sinusoid", "sinusoid, line, circle or waypoints"),
-    ParamSpec("trajectory.component", [0], "sinusoid, per term: component 0 (x), 1 (y), 2 (psi)"),
-    ParamSpec("trajectory.amplitude", [0.0], "sinusoid, per term: amplitude [m or rad]"),
-    ParamSpec("trajectory.frequency", [0.0], "sinusoid, per term: angular frequency [rad/s]"),
-    ParamSpec("trajectory.phase", [0.0], "sinusoid, per term: phase [rad]"),
-    ParamSpec("trajectory.function", ["sin"], "sinusoid, per term: sin or cos"),
+    *sinusoid_params("trajectory", "m or rad"),
     ParamSpec("trajectory.start", [0.0, 0.0, 0.0], "line: p0(0) = (x [m], y [m], psi [rad])"),
     ParamSpec("trajectory.velocity", [0.0, 0.0, 0.0], "line: p0_dot (x_dot [m/s], y_dot [m/s], psi_dot [rad/s])"),
     ParamSpec("trajectory.center", [0.0, 0.0], "circle: center (x, y) [m]"),

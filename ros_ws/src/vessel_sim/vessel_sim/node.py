@@ -18,7 +18,7 @@ from fleet_core.simulator import sample_time
 from fleet_core.vessel import earth_velocity_kernel
 from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, yaw_quaternion
 from fleet_ros.outputs import StampedOut
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
+from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
 from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
 
 PARAMS = COMMON_PARAMS + (
@@ -34,11 +34,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("integrator.substeps", 1, "RK4 substeps per control period", 1, 100000),
     ParamSpec("integrator.rtol", 1e-10, "DOP853 relative tolerance", 1e-14, 1e-2),
     ParamSpec("disturbance.kind", "none", "none or sinusoid: xi(t) as a sum of sinusoids per component"),
-    ParamSpec("disturbance.component", [0], "per term: component 0 (x), 1 (y) or 2 (psi) of xi [m/s^2, rad/s^2]"),
-    ParamSpec("disturbance.amplitude", [0.0], "per term: amplitude"),
-    ParamSpec("disturbance.frequency", [0.0], "per term: angular frequency [rad/s]"),
-    ParamSpec("disturbance.phase", [0.0], "per term: phase [rad]"),
-    ParamSpec("disturbance.function", ["sin"], "per term: sin or cos"),
+    *sinusoid_params("disturbance", "m/s^2 or rad/s^2"),
     ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
               0, 1000000),
     ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
