@@ -120,3 +120,16 @@ def test_existing_run_directory_is_refused(tmp_path: Path, request: pytest.Fixtu
                      domain=domain, timeout=CLI_TIMEOUT_S, cwd=tmp_path)
     assert result.returncode == EXIT_BAD_INPUT, result.describe()
     assert [p.name for p in run_dir.iterdir()] == ["keep.txt"]
+
+
+def test_default_run_directory_is_relative_to_the_working_directory(tmp_path: Path,
+                                                                    request: pytest.FixtureRequest) -> None:
+    """Without --run-dir the run goes to ./runs/<scenario>-<time>; nodes still find their files."""
+    domain = claim_domain(222, request.node.nodeid)
+    result = run_cli(PAPER_SCENARIO, ["--steps", "20", "--group", "all", "--no-report", "--quiet"],
+                     domain=domain, timeout=180, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 1 and runs[0].name.startswith("paper_example-")
+    assert "every message of every completed step is present" in result.stderr
+    assert (runs[0] / "bag" / "metadata.yaml").is_file()

@@ -106,7 +106,12 @@ def prepare_run(
     scenario: Scenario, run_dir: Path, *, steps: int | None = None, rate: float = 0.0, record: bool = True,
     visualization_period: int = 0, step_timeout: float = 30.0, recorder_window: int = 50,
 ) -> RunPlan:
-    """Write the run directory of ``scenario`` and return the plan."""
+    """Write the run directory of ``scenario`` and return the plan.
+
+    ``run_dir`` is made absolute: node processes run with the run directory as
+    their working directory, and parameter files are named by absolute paths.
+    """
+    run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=False)
     (run_dir / "params").mkdir()
     (run_dir / "logs").mkdir()
