@@ -12,7 +12,7 @@ from fleet_core.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", ["paper_example", "cyclic_example"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "scenarios").glob("*.yaml")))
 def test_round_trip_of_every_node_configuration(name: str) -> None:
     sc = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
     assert P.leader_from_parameters(P.leader_parameters(sc)) == sc.leader
