@@ -57,10 +57,31 @@ def _early_signal(signum: int, _frame: object) -> None:
     EARLY_SIGNAL.append(signum)
 
 
+def check_options(args: argparse.Namespace) -> list[str]:
+    """Problems with option values, checked before anything is written or started."""
+    problems = []
+    if args.steps is not None and args.steps < 1:
+        problems.append(f"--steps: must be >= 1, got {args.steps}")
+    if not 0 <= args.rate <= 1e6:
+        problems.append(f"--rate: must lie in [0, 1e6], got {args.rate}")
+    if args.domain is not None and not 0 <= args.domain <= 232:
+        problems.append(f"--domain: must lie in 0..232 (Fast DDS port range), got {args.domain}")
+    if not 0.1 <= args.step_timeout <= 1e6:
+        problems.append(f"--step-timeout: must lie in [0.1, 1e6] s, got {args.step_timeout}")
+    if not 0 <= args.visualize <= 1_000_000:
+        problems.append(f"--visualize: must lie in 0..1000000, got {args.visualize}")
+    return problems
+
+
 def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _early_signal)
     args = parse_args(argv)
+    problems = check_options(args)
+    if problems:
+        for problem in problems:
+            print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     from fleet_core.errors import ScenarioError
     from fleet_core.scenario import load_scenario, steps_for
 
@@ -69,12 +90,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             scenario = scenario.with_duration(args.duration)
         steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
-        if steps < 1:
-            raise ScenarioError(str(args.scenario), [("--steps", f"must be >= 1, got {steps}")])
-        if args.rate < 0:
-            raise ScenarioError(str(args.scenario), [("--rate", f"must be >= 0, got {args.rate}")])
-        if args.domain is not None and not 0 <= args.domain <= 232:
-            raise ScenarioError(str(args.scenario), [("--domain", f"must lie in 0..232, got {args.domain}")])
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -127,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     if plan.bag_dir is not None and (plan.bag_dir.exists() or not outcome.interrupted):
         steps_in_bag = min(outcome.completed_steps, getattr(sup, "recorded_steps", outcome.completed_steps))
-        ok, lines = verify_bag(plan, steps_in_bag, plan.bag_dir)
+        ok, lines = verify_bag(plan, steps_in_bag, plan.bag_dir, exact=outcome.status == 0)
         for line in lines:
             print(line, file=sys.stderr)
         if outcome.status == 0 and not args.no_report:

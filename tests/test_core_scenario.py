@@ -263,7 +263,7 @@ def test_integrator_and_controller_fields(doc):
     doc["controller"] = {"variant": "fancy"}
     probs = problems_of(doc)
     assert_problem(probs, "integrator.method", "unknown 'euler', expected one of: rk4, dop853")
-    assert_problem(probs, "integrator.substeps", "must be an integer >= 1, got 0")
+    assert_problem(probs, "integrator.substeps", "must be an integer in 1..100000, got 0")
     assert_problem(probs, "controller.variant", "unknown 'fancy', expected one of: paper, frame_consistent")
 
 
@@ -312,3 +312,23 @@ def test_problem_paths_with_identity_quantizer(doc):
     doc["quantizer"] = {"kind": "identity", "chi0": 0.02}
     assert_problem(problems_of(doc), "quantizer.chi0", "unknown key")
     assert np.isfinite(sc.duration)
+
+
+@pytest.mark.parametrize("value, reason", [
+    ("(-8)**0.5", "not a real number"),
+    (10**400, "too large for a float"),
+    ("2**5000", "cannot read"),
+])
+def test_numbers_that_are_not_real_floats_are_errors(value, reason) -> None:  # type: ignore[no-untyped-def]
+    import copy
+
+    import yaml as _yaml
+
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import parse_scenario
+
+    doc = _yaml.safe_load((Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.yaml").read_text())
+    doc = copy.deepcopy(doc)
+    doc["followers"][0]["theta"] = value
+    with pytest.raises(ScenarioError, match=rf"followers\[0\]\.theta: .*{reason}"):
+        parse_scenario(doc)

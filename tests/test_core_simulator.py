@@ -245,3 +245,22 @@ def test_with_duration_and_steps(paper_scenario):
     assert math.isclose(r.t[-1], 0.04)
     r2 = simulate(copy.deepcopy(short), steps=3)
     assert_array_equal(r2["tau"], r["tau"][:3])
+
+
+def test_paper_example_full_leader_period_bounded_and_tracking(paper_scenario):
+    """Issue figures: one leader period (100 pi s, 31,416 steps) stays bounded and tracks."""
+    r = simulate(paper_scenario)
+    assert len(r.t) == 31416
+    for name, values in r.series.items():
+        assert np.all(np.isfinite(values)), name
+    err = tracking_error(r["eta"], r["p0"])
+    after = r.t >= 50
+    rms = np.sqrt(np.mean(err[after] ** 2, axis=0))
+    # measured 0.02195, 0.02187, 0.02224 (README): small, and clearly above the
+    # unquantized 0.002, so quantization is doing something
+    assert np.all(rms < RMS_MAX) and np.all(rms > RMS_MIN), rms
+    assert err[after].max() < 0.1
+    assert np.abs(r["tau"][after]).max() < 300.0
+    assert np.abs(r["v"]).max() < 5.0
+    # the printed adaptive law's leakage drives thetahat to about 0 (README "Figures")
+    assert np.all(np.abs(r["thetahat"][-1]) < 0.01)

@@ -275,3 +275,33 @@ def test_bad_scenario_is_refused_before_anything_starts(tmp_path: Path, request:
     assert not run_dir.exists(), sorted(p.name for p in run_dir.rglob("*"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad_delta.yaml"]
     assert_nothing_left(run_dir)
+
+
+def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    """A node that stops making progress (SIGSTOP) ends the run after --step-timeout, naming it."""
+    domain = claim_domain(198, request.node.nodeid)
+    scenario = load_scenario(PAPER_SCENARIO)
+    run_dir = tmp_path / "run"
+    args = ["--steps", "100000", "--group", "node", "--no-report", "--step-timeout", "3"]
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
+        tick = probe.latest_step("/lockstep/tick", scenario.period_ns)
+        probe.spin_until(lambda: tick() >= 20 or not live.running(), 120.0,
+                         what=lambda: f"step 20\n{live.describe()}")
+        assert live.running(), live.describe()
+        children = live.children()
+        victim = live.node_process("quantizer_node", "__ns:=/vessel_3")
+        os.kill(victim.pid, signal.SIGSTOP)
+        try:
+            status = live.wait(timeout=60.0)
+        finally:
+            if alive(victim):
+                os.kill(victim.pid, signal.SIGCONT)
+    stderr = live.stderr()
+    assert status == EXIT_FAILURE, live.describe()
+    assert "no step progress for 3 s" in stderr, stderr
+    assert "/vessel_3/quantizer" in stderr, stderr
+    log = live.run_dir / "logs" / "vessel_3.quantizer.log"
+    assert f"last lines of {log}" in stderr, stderr
+    left = [c for c in children if alive(c)]
+    assert not left, "left behind:\n" + "\n".join(f"  {c.pid}: {c.cmdline}" for c in left)
+    assert_nothing_left(run_dir)

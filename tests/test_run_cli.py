@@ -133,3 +133,46 @@ def test_default_run_directory_is_relative_to_the_working_directory(tmp_path: Pa
     assert len(runs) == 1 and runs[0].name.startswith("paper_example-")
     assert "every message of every completed step is present" in result.stderr
     assert (runs[0] / "bag" / "metadata.yaml").is_file()
+
+
+@pytest.mark.parametrize("args, mentions, domain", [
+    (["--step-timeout", "0.01"], "--step-timeout", 223),
+    (["--rate", "2e6"], "--rate", 225),
+    (["--visualize", "-1"], "--visualize", 226),
+])
+def test_option_values_out_of_range_exit_2(args: list[str], mentions: str, domain: int, tmp_path: Path,
+                                           request: pytest.FixtureRequest) -> None:
+    claim_domain(domain, request.node.nodeid)
+    run_dir = tmp_path / "run"
+    result = run_cli(PAPER_SCENARIO, [*args, "--run-dir", str(run_dir)], domain=domain, timeout=60, cwd=tmp_path)
+    assert result.returncode == EXIT_BAD_INPUT, result.describe()
+    assert f"error: {mentions}:" in result.stderr
+    assert not run_dir.exists()
+
+
+def test_node_with_a_bad_parameter_file_exits_2_naming_the_parameter(tmp_path: Path,
+                                                                   request: pytest.FixtureRequest) -> None:
+    """A hand-edited parameter file with a wrong type or an out-of-range value: exit 2, no traceback."""
+    import subprocess
+    import sys
+
+    from ros_harness import cli_env
+
+    domain = claim_domain(224, request.node.nodeid)
+    run_dir = tmp_path / "run"
+    prep = run_cli(PAPER_SCENARIO, ["--prepare-only", "--run-dir", str(run_dir), "--steps", "10"],
+                   domain=domain, timeout=60, cwd=tmp_path)
+    assert prep.returncode == EXIT_OK, prep.describe()
+    params = run_dir / "params" / "vessel_1.vessel_sim.yaml"
+    for key, value, mentions in (("theta", -2, "theta"), ("integrator", {"substeps": 0}, "integrator.substeps")):
+        doc = yaml.safe_load(params.read_text())
+        doc["/vessel_1/vessel_sim"]["ros__parameters"][key] = value
+        bad = tmp_path / f"bad_{key}.yaml"
+        bad.write_text(yaml.safe_dump(doc), encoding="utf-8")
+        proc = subprocess.run(
+            [sys.executable, "-m", "vessel_sim.node", "--ros-args", "-r", "__ns:=/vessel_1",
+             "-r", "__node:=vessel_sim", "--params-file", str(bad)],
+            capture_output=True, text=True, timeout=60, env=cli_env(domain), start_new_session=True)
+        assert proc.returncode == EXIT_BAD_INPUT, proc.stderr
+        assert "error: /vessel_1/vessel_sim: invalid parameter" in proc.stderr, proc.stderr
+        assert mentions in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

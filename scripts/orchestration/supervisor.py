@@ -43,6 +43,21 @@ GRACE_S = 10.0
 DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
 
 
+def _die_with_parent() -> None:
+    """In the child: get SIGINT when the supervisor dies, even by SIGKILL (Linux prctl).
+
+    SIGINT, not SIGKILL, so a recorder still closes its bag.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, int(signal.SIGINT), 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the supervisor's own cleanup still applies
+        pass
+
+
 class RunError(RuntimeError):
     """The run failed; the message says which node and why."""
 
@@ -138,14 +153,13 @@ class Supervisor:
     """Runs one plan; see the module docstring."""
 
     def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
-                 progress: Callable[[str], None] | None = None, startup_timeout: float = 60.0,
+                 progress: Callable[[str], None] | None = None,
                  monitor: Callable[["Supervisor"], None] | None = None,
                  early_signals: list[int] | None = None) -> None:
         self.plan = plan
         self.children = plan_children(plan, grouping)
         self.env = env
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
-        self.startup_timeout = startup_timeout
         self.stop_signal: int | None = None
         self.monitor = monitor
         # signals caught by the caller before run() installed its own handlers
@@ -159,7 +173,7 @@ class Supervisor:
             c.log = open(c.log_path, "wb")  # noqa: SIM115 - closed in _stop_children
             c.proc = subprocess.Popen(
                 c.argv, stdin=subprocess.DEVNULL, stdout=c.log, stderr=subprocess.STDOUT,
-                env=self.env, start_new_session=True, cwd=self.plan.run_dir,
+                env=self.env, start_new_session=True, cwd=self.plan.run_dir, preexec_fn=_die_with_parent,
             )
 
     def pids(self) -> dict[str, int]:
@@ -288,9 +302,6 @@ class Supervisor:
                 return (f"node process {dead.name} ({nodes}) exited with status {code} at step "
                         f"{lockstep.next_tick}; last lines of {dead.log_path}:\n{dead.tail()}")
             now = time.monotonic()
-            if lockstep.next_tick == 0 and now - start > self.startup_timeout:
-                lockstep.finished = True
-                return f"the run did not start within {self.startup_timeout:g} s: waiting for {lockstep.waiting_for()}"
             if now - last_print >= 1.0:
                 last_print = now
                 if self.monitor is not None:
@@ -307,9 +318,8 @@ class Supervisor:
                               f"{rtf:6.1f}x real time   about {left:5.0f} s left")
         if lockstep.failure:
             stuck = lockstep.failure
-            hint = []
-            for c in self.children:
-                if any(n.fqn in stuck for n in c.nodes):
-                    hint.append(f"last lines of {c.log_path}:\n{c.tail()}")
+            named = stuck.partition("waiting for")[2]
+            hint = [f"last lines of {c.log_path}:\n{c.tail()}" for c in self.children
+                    if any(n.fqn in named for n in c.nodes)]
             return "\n".join([stuck, *hint])
         return None

@@ -11,8 +11,12 @@ from fleet_bag import BagError, open_bag
 from .rundir import RunPlan
 
 
-def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path) -> tuple[bool, list[str]]:
-    """(ok, report lines): per-step topics must hold steps 0..completed_steps-1, in order, once each."""
+def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: bool = True) -> tuple[bool, list[str]]:
+    """(ok, report lines): per-step topics must hold steps 0..completed_steps-1, in order, once each.
+
+    ``exact``: nothing beyond them either (a finished run); an interrupted run
+    may hold the beginnings of the step it was in.
+    """
     lines: list[str] = []
     try:
         bag = open_bag(bag_dir)
@@ -36,7 +40,8 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path) -> tuple[bool
             ref = np.repeat(np.arange(completed_steps), sweeps)
         else:
             ref = np.arange(want)
-        if info.count < want or len(steps) != len(ref) or not np.array_equal(steps, ref):
+        if (info.count < want or (exact and info.count != want) or len(steps) != len(ref)
+                or not np.array_equal(steps, ref)):
             ok = False
             lines.append(f"{topic}: {info.count} messages, expected {want} for steps 0..{completed_steps - 1}")
     total = sum(t.count for t in bag.topics.values())

@@ -38,8 +38,9 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("recorder_window", 50, "steps the recorder may lag behind", 1, 10**6),
     ParamSpec("clock_every", 0, "publish /clock every this many steps (0: every step when paced, else every 10)",
               0, 10**6, read_only=False),
-    ParamSpec("step_timeout", 30.0, "seconds without progress before the run is declared stuck", 0.1, 1e6,
-              read_only=False),
+    ParamSpec("step_timeout", 30.0, "seconds a step may take (pacing waits excluded) before the run is declared stuck",
+              0.1, 1e6, read_only=False),
+    ParamSpec("startup_timeout", 60.0, "seconds for every node to come up and publish its first sample", 0.1, 1e6),
 )
 
 
@@ -58,6 +59,7 @@ class LockstepNode(Node):
         self.window = int(values["recorder_window"])
         self.rate = float(values["rate"])
         self.step_timeout = float(values["step_timeout"])
+        self.startup_timeout = float(values["startup_timeout"])
         self.clock_every = int(values["clock_every"])
         n = len(self.followers)
         # last sample index quantized by each follower's quantizer (q_vbar at t_j)
@@ -68,7 +70,8 @@ class LockstepNode(Node):
         self.exit_status = 0
         self.failure: str | None = None
         self.started_wall: float | None = None
-        self.last_progress_wall = time.monotonic()
+        self.created_wall = time.monotonic()
+        self.last_progress_wall = self.created_wall
         self.pub_tick = self.create_publisher(Clock, TICK_TOPIC, STEP_QOS)
         self.pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
         self.subs = []
@@ -116,11 +119,20 @@ class LockstepNode(Node):
 
     def _on_timer(self) -> None:
         self.try_advance()
-        if not self.finished and time.monotonic() - self.last_progress_wall > self.step_timeout:
-            self.failure = f"no step progress for {self.step_timeout:g} s: {self.waiting_for()}"
-            self.get_logger().error(self.failure)
-            self.exit_status = 1
-            self.finished = True
+        if self.finished:
+            return
+        now = time.monotonic()
+        if self.next_tick == 0:
+            if now - self.created_wall > self.startup_timeout:
+                self._fail(f"the run did not start within {self.startup_timeout:g} s: waiting for {self.waiting_for()}")
+        elif now - self.last_progress_wall > self.step_timeout:
+            self._fail(f"no step progress for {self.step_timeout:g} s: waiting for {self.waiting_for()}")
+
+    def _fail(self, reason: str) -> None:
+        self.failure = reason
+        self.get_logger().error(reason)
+        self.exit_status = 1
+        self.finished = True
 
     def step_complete(self, k: int) -> bool:
         """Has every node finished step k (k = -1: the initial samples are out)?"""
@@ -130,7 +142,7 @@ class LockstepNode(Node):
         """Human-readable list of what step next_tick - 1 still waits for."""
         k = self.next_tick - 1
         missing = [
-            f"/{ns} (controller, vessel_sim or quantizer: q_vbar at step {k + 1} not out)"
+            f"/{ns}/controller, /{ns}/vessel_sim or /{ns}/quantizer (q_vbar at step {k + 1} not out)"
             for ns, s in zip(self.followers, self.sampled) if s < k + 1
         ]
         if self.record and self.recorded < k - self.window:
@@ -154,6 +166,7 @@ class LockstepNode(Node):
             if self.started_wall is None:
                 self.started_wall = now
             if self.rate > 0 and now < self.started_wall + k * self.period / self.rate:
+                self.last_progress_wall = now  # waiting for the pace is not being stuck
                 return  # the 5 ms timer, or the next message, retries
             msg = clock_msg(k, self.period_ns)
             # /clock serves use_sim_time clocks and tools, not the handshake: in a

@@ -19,6 +19,8 @@ import struct
 from pathlib import Path
 from typing import Any
 
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -91,9 +93,13 @@ class RecorderNode(Node):
                     attachments[Path(path).name] = Path(path).read_bytes()
                 except OSError as exc:
                     raise ConfigError(f"attachment {path}: {exc.strerror}") from exc
+        self.types = dict(zip(topics, types))
+        try:  # resolve every type before the bag exists, so a bad one leaves nothing behind
+            classes = {topic: get_message(t) for topic, t in self.types.items()}
+        except (ValueError, ImportError, AttributeError) as exc:
+            raise ConfigError(f"{self.get_fully_qualified_name()}: unknown message type in types: {exc}") from exc
         self.writer = BagWriter(Path(output), metadata=metadata, attachments=attachments)
         self.writer.open()
-        self.types = dict(zip(topics, types))
         self.added: set[str] = set()
         per_step = [t for t in values["per_step_topics"] if t]
         result = {t for t in values["result_topics"] if t}
@@ -107,12 +113,13 @@ class RecorderNode(Node):
         self.progress_every = int(values["progress_every"])
         self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
         self.reported = -1
-        self.progress_timer = self.create_timer(0.05, self._on_timer)
+        # wall-clock timer: after the last tick no /clock arrives to drive a sim-time one
+        self.progress_timer = self.create_timer(0.05, self._on_timer, clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.subs = []
         for topic in topics:
             qos = CLOCK_QOS if topic == CLOCK_TOPIC else RECORD_QOS
             self.subs.append(self.create_subscription(
-                get_message(self.types[topic]), topic, self._callback(topic), qos, raw=True))
+                classes[topic], topic, self._callback(topic), qos, raw=True))
 
     def _add_topic(self, topic: str) -> None:
         infos = self.get_publishers_info_by_topic(topic)

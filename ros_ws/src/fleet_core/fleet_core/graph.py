@@ -54,8 +54,7 @@ class CommunicationGraph:
         if unreachable:
             listed = ", ".join(names[i] for i in unreachable)
             raise GraphError(f"no path from the leader to: {listed}")
-        if abs(float(np.linalg.det(self.H))) < 1e-12:  # pragma: no cover - implied by reachability
-            raise GraphError("H = B + D - A is singular")
+        # every follower reachable from the leader makes H a nonsingular M-matrix (Section II)
 
     # --- matrices of Section II ------------------------------------------------
 
@@ -136,14 +135,16 @@ class CommunicationGraph:
         from ``alpha^(0) = 0`` has error ``G^s alpha*`` with ``G = diag(h)^-1 A``.
         H is a nonsingular M-matrix, so rho(G) < 1 and the error vanishes. On an
         acyclic graph G is nilpotent and the count is the longest path (in
-        nodes); otherwise it is the smallest s with ||G^s||_inf <= 1e-15.
+        nodes); otherwise it is the smallest s with ||G^s||_inf <= 1e-15, and
+        at least 2 (a graph with a cycle always runs the iteration over topics).
         """
         G = self.A / self.h[:, None]
         P = np.eye(self.N)
+        floor = 1 if self.is_acyclic else 2
         for s in range(1, MAX_JACOBI_SWEEPS + 1):
             P = P @ G
             norm = float(np.abs(P).sum(axis=1).max())
-            if norm == 0.0 or norm <= JACOBI_CONTRACTION:
+            if s >= floor and (norm == 0.0 or norm <= JACOBI_CONTRACTION):
                 return s
         raise GraphError(  # pragma: no cover - needs rho(G) extremely close to 1
             f"the neighbour iteration needs more than {MAX_JACOBI_SWEEPS} sweeps")

@@ -79,7 +79,7 @@ def run_metrics(
 def metrics_table(metrics: Sequence[FollowerMetrics], window_start: float = DEFAULT_WINDOW_START) -> str:
     """A Markdown table of the figures, one row per follower."""
     lines = [
-        f"| follower | RMS |p-p0| (t>={window_start:g} s) | max |p-p0| | final thetahat (theta) "
+        f"| follower | RMS \\|p-p0\\| (t>={window_start:g} s) | max \\|p-p0\\| | final thetahat (theta) "
         "| peak abs tau | q(eta) changes/s (x, y, psi) | q(vbar) changes/s (x, y, r) |",
         "|---|---|---|---|---|---|---|",
     ]

@@ -36,6 +36,7 @@ T = TypeVar("T")
 LEADER_KINDS = ("sinusoid", "line", "circle", "waypoints")
 DISTURBANCE_KINDS = ("none", "sinusoid")
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+MAX_SUBSTEPS = 100_000
 #: Stamps are integer nanoseconds k * T, so T must be a whole number of ns.
 NS = 1_000_000_000
 
@@ -161,13 +162,21 @@ class _Checker:
             self.fail(path, f"expected a number, got {value!r}")
             return None
         if isinstance(value, (int, float)):
-            out = float(value)
+            try:
+                out = float(value)
+            except OverflowError:
+                self.fail(path, "number too large for a float")
+                return None
         elif isinstance(value, str):
             try:
-                out = _eval_expr(ast.parse(value, mode="eval"))
-            except (SyntaxError, ValueError, ZeroDivisionError, OverflowError) as exc:
+                result = _eval_expr(ast.parse(value, mode="eval"))
+            except (SyntaxError, ValueError, ZeroDivisionError, OverflowError, TypeError, RecursionError) as exc:
                 self.fail(path, f"cannot read {value!r} as a number: {exc}")
                 return None
+            if not isinstance(result, float):  # e.g. (-8)**0.5 is complex
+                self.fail(path, f"cannot read {value!r} as a number: not a real number")
+                return None
+            out = result
         else:
             self.fail(path, f"expected a number, got {type(value).__name__}")
             return None
@@ -447,10 +456,13 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
         if idoc and "method" in idoc:
             method = ck.choice(idoc["method"], "integrator.method", INTEGRATORS)
             substeps = idoc.get("substeps", 1)
-            if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-                ck.fail("integrator.substeps", f"must be an integer >= 1, got {substeps!r}")
+            if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= MAX_SUBSTEPS:
+                ck.fail("integrator.substeps", f"must be an integer in 1..{MAX_SUBSTEPS}, got {substeps!r}")
                 substeps = 1
             rtol = ck.number(idoc.get("rtol", 1e-10), "integrator.rtol", positive=True)
+            if rtol is not None and not 1e-14 <= rtol <= 1e-2:
+                ck.fail("integrator.rtol", f"must lie in [1e-14, 1e-2], got {rtol}")
+                rtol = None
             if method and rtol:
                 integ = IntegratorSpec(method, substeps, rtol)
     variant = "paper"

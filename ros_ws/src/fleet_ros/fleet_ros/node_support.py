@@ -21,6 +21,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.task import Future
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -80,9 +81,17 @@ def sinusoid_params(prefix: str, unit: str) -> tuple[ParamSpec, ...]:
 
 
 def declare(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
-    """Declare every spec on ``node`` and return the values (overrides applied)."""
+    """Declare every spec on ``node`` and return the values (overrides applied).
+
+    Raises:
+        ConfigError: an override (parameter file, --ros-args -p) has the wrong
+            type or lies outside the declared range; the message names it.
+    """
     specs = list(specs)
-    node.declare_parameters("", [(s.name, s.default, s.descriptor()) for s in specs])
+    try:
+        node.declare_parameters("", [(s.name, s.default, s.descriptor()) for s in specs])
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        raise ConfigError(f"{node.get_fully_qualified_name()}: invalid parameter: {exc}") from exc
     return {s.name: node.get_parameter(s.name).value for s in specs}
 
 

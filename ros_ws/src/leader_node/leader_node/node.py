@@ -25,13 +25,14 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("trajectory.start", [0.0, 0.0, 0.0], "line: p0(0) = (x [m], y [m], psi [rad])"),
     ParamSpec("trajectory.velocity", [0.0, 0.0, 0.0], "line: p0_dot (x_dot [m/s], y_dot [m/s], psi_dot [rad/s])"),
     ParamSpec("trajectory.center", [0.0, 0.0], "circle: center (x, y) [m]"),
-    ParamSpec("trajectory.radius", 1.0, "circle: radius [m]", 1e-9, 1e9),
-    ParamSpec("trajectory.rate", 0.1, "circle: angular rate [rad/s] (non-zero)", -1e3, 1e3),
+    ParamSpec("trajectory.radius", 1.0, "circle: radius [m]", 1e-12, 1e12),
+    ParamSpec("trajectory.rate", 0.1, "circle: angular rate [rad/s] (non-zero)", -1e6, 1e6),
     ParamSpec("trajectory.phase0", 0.0, "circle: phase at t = 0 [rad]"),
     ParamSpec("trajectory.times", [0.0, 1.0], "waypoints: strictly increasing times [s]"),
     ParamSpec("trajectory.points", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "waypoints: (x, y, psi) per time, flattened"),
     ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
               0, 1000000),
+    ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
 )
 
 
@@ -79,6 +80,9 @@ class LeaderNode(Node):
             self.pub_pose.publish(pose)
             self.path.header.stamp = msg.clock
             self.path.poses.append(pose)
+            keep = int(self.get_parameter("path_length").value)
+            if len(self.path.poses) > keep:
+                del self.path.poses[: len(self.path.poses) - keep]
             self.pub_path.publish(self.path)
 
 

@@ -32,7 +32,7 @@ Vec3 = tuple[float, float, float]
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("followers", 1, "number of followers N (enters Cbar1 through N/4)", 1, 100000),
-    ParamSpec("leader_weight", 0.0, "b_i: > 0 iff this follower receives p0 from the leader", 0.0, 1e9),
+    ParamSpec("leader_weight", 0.0, "b_i: > 0 iff this follower receives p0 from the leader", 0.0, 1e12),
     ParamSpec("neighbours", [""], "namespaces of the in-neighbours k (a_ik > 0); [''] for none"),
     ParamSpec("neighbour_weights", [0.0], "a_ik of each in-neighbour, in the order of neighbours"),
     ParamSpec("out_neighbour_weights", [0.0], "a_ki of the followers receiving from this one (Cbar2); [0.0] for none"),
@@ -95,6 +95,7 @@ class VesselControllerNode(Node):
         pns = self.period_ns
         self.out_alpha = StampedOut(self, TwistStamped, "alpha", STEP_QOS, pns)
         self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", STEP_QOS, pns)
+        # a graph with a cycle has alpha_sweeps >= 2 (CommunicationGraph.jacobi_sweeps)
         self.cyclic = cfg.alpha_sweeps > 1
         if self.cyclic:
             self.out_alpha_sweep = StampedOut(self, TwistStamped, "alpha_sweep", SWEEP_QOS, pns)
@@ -136,6 +137,8 @@ class VesselControllerNode(Node):
             if k < self.k:
                 self.get_logger().error(f"ignored message on {topic} for step {k}: step {self.k} is under way")
                 return
+            if self.steps and k >= self.steps:
+                return  # a sample beyond the horizon (the plant's last state): no step follows
             step = self.pending.get(k)
             if step is None:
                 step = self.pending[k] = _Step(self._n)

@@ -27,7 +27,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("coriolis", [1.0, 0.0, 1.0], "(l1, l2, l3) of C(v): c1 = l1 v2 + l2 r, c2 = l3 v1"),
     ParamSpec("damping.d11", [0.0, 0.0], "(a0, a1): Gamma_11 = a0 + a1 v1 (Table 2)"),
     ParamSpec("damping.d", [0.0, 0.0, 0.0], "(b0, b1, b2): Gamma_22..33 = b0 + b1 v2 + b2 r (Table 2)"),
-    ParamSpec("theta", 0.0, "true damping scale theta, D(v) = theta Gamma(v) (unknown to the controller)", -1e6, 1e6),
+    ParamSpec("theta", 0.0, "true damping scale theta, D(v) = theta Gamma(v) (unknown to the controller)", -1e12, 1e12),
     ParamSpec("initial.eta", [0.0, 0.0, 0.0], "eta(0) = (x [m], y [m], psi [rad])"),
     ParamSpec("initial.v", [0.0, 0.0, 0.0], "v(0) body velocity (surge [m/s], sway [m/s], yaw rate [rad/s])"),
     ParamSpec("integrator.method", "rk4", "rk4 (fixed step, default) or dop853 (scipy reference)"),
