@@ -229,17 +229,22 @@ def test_interrupted_run_leaves_a_complete_bag(sig: int, group: str, domain: int
     assert_bit_identical(run, simulate(scenario, steps=run.steps), run.steps)
 
 
+def _wait_for_step(live: LiveRun, probe: RosProbe, scenario: object, step: int) -> list:  # type: ignore[type-arg]
+    """Wait (bounded) until the live run has ticked ``step``; return its child processes."""
+    tick = probe.latest_step("/lockstep/tick", scenario.period_ns)  # type: ignore[attr-defined]
+    probe.spin_until(lambda: tick() >= step or not live.running(), 120.0,
+                     what=lambda: f"step {step}\n{live.describe()}")
+    assert live.running(), live.describe()
+    return live.children()
+
+
 def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     domain = claim_domain(196, request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--rate", "2", "--group", "node", "--no-report"]
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
-        tick = probe.latest_step("/lockstep/tick", scenario.period_ns)
-        probe.spin_until(lambda: tick() >= 20 or not live.running(), 120.0,
-                         what=lambda: f"step 20\n{live.describe()}")
-        assert live.running(), live.describe()
-        children = live.children()
+        children = _wait_for_step(live, probe, scenario, 20)
         # one process per node: leader, 3 x (vessel_sim, quantizer, controller), recorder
         assert len(children) == 11, [c.cmdline for c in children]
         victim = live.node_process("vessel_controller", "__ns:=/vessel_2")
@@ -284,11 +289,7 @@ def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.Fixt
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--group", "node", "--no-report", "--step-timeout", "3"]
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
-        tick = probe.latest_step("/lockstep/tick", scenario.period_ns)
-        probe.spin_until(lambda: tick() >= 20 or not live.running(), 120.0,
-                         what=lambda: f"step 20\n{live.describe()}")
-        assert live.running(), live.describe()
-        children = live.children()
+        children = _wait_for_step(live, probe, scenario, 20)
         victim = live.node_process("quantizer_node", "__ns:=/vessel_3")
         os.kill(victim.pid, signal.SIGSTOP)
         try:

@@ -31,6 +31,10 @@ class TrajectoryError(FleetError, ValueError):
     """A leader trajectory was given invalid parameters."""
 
 
+class ParameterError(FleetError, ValueError):
+    """A flat ROS parameter set (fleet_core.params) is inconsistent; names the parameter."""
+
+
 class ScenarioError(FleetError, ValueError):
     """A scenario file is invalid.
 

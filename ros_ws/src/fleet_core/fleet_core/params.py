@@ -6,7 +6,8 @@ orchestration generates each node's parameter file from a scenario with the
 ``*_parameters`` functions, and each node rebuilds its core objects from its
 declared parameters with the matching ``*_from_parameters`` function. Both
 directions live in this one module, so they cannot drift apart, and a round
-trip is tested without ROS.
+trip is tested without ROS. Inconsistent parameters raise
+:class:`~fleet_core.errors.ParameterError` naming the parameter.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from typing import Union
 
 from ._validate import Vec3
+from .errors import ParameterError
 from .controller import FollowerLaw, Gains
 from .integrators import IntegratorSpec, Plant
 from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
@@ -56,17 +58,17 @@ def _signal_from_parameters(prefix: str, p: Mapping[str, ParamValue]) -> Sinusoi
     if kind == "none":
         return SinusoidSignal.zero()
     if kind != "sinusoid":
-        raise ValueError(f"{prefix}.kind: unknown {kind!r}, expected none or sinusoid")
+        raise ParameterError(f"{prefix}.kind: unknown {kind!r}, expected none or sinusoid")
     comp = _seq(p, f"{prefix}.component")
     cols = [_seq(p, f"{prefix}.{k}") for k in ("amplitude", "frequency", "phase", "function")]
     if any(len(c) != len(comp) for c in cols):
-        raise ValueError(f"{prefix}: component, amplitude, frequency, phase and function must have equal lengths")
+        raise ParameterError(f"{prefix}: component, amplitude, frequency, phase and function must have equal lengths")
     parts: list[list[SinusoidTerm]] = [[], [], []]
     for c, a, f, ph, fn in zip(comp, *cols):
         if int(c) not in (0, 1, 2):
-            raise ValueError(f"{prefix}.component: entries must be 0, 1 or 2, got {c}")
+            raise ParameterError(f"{prefix}.component: entries must be 0, 1 or 2, got {c}")
         if fn not in ("sin", "cos"):
-            raise ValueError(f"{prefix}.function: entries must be sin or cos, got {fn!r}")
+            raise ParameterError(f"{prefix}.function: entries must be sin or cos, got {fn!r}")
         parts[int(c)].append(SinusoidTerm(float(a), float(f), float(ph), str(fn)))
     return SinusoidSignal((tuple(parts[0]), tuple(parts[1]), tuple(parts[2])))
 
@@ -74,14 +76,14 @@ def _signal_from_parameters(prefix: str, p: Mapping[str, ParamValue]) -> Sinusoi
 def _seq(p: Mapping[str, ParamValue], key: str) -> Sequence[object]:
     value = p.get(key)
     if not isinstance(value, (list, tuple)):
-        raise ValueError(f"{key}: expected an array, got {value!r}")
+        raise ParameterError(f"{key}: expected an array, got {value!r}")
     return value
 
 
 def _vec(p: Mapping[str, ParamValue], key: str, n: int = 3) -> tuple[float, ...]:
     seq = _seq(p, key)
     if len(seq) != n:
-        raise ValueError(f"{key}: expected {n} numbers, got {len(seq)}")
+        raise ParameterError(f"{key}: expected {n} numbers, got {len(seq)}")
     return tuple(float(x) for x in seq)  # type: ignore[arg-type]
 
 
@@ -138,7 +140,7 @@ def quantizer_parameters(scenario: Scenario, i: int) -> Params:
     specs = scenario.followers[i].quantizer
     kinds = {s.kind for s in specs}
     if len(kinds) != 1:  # pragma: no cover - the scenario format has one kind per follower
-        raise ValueError("one quantizer kind per follower")
+        raise ParameterError("one quantizer kind per follower")
     return {
         "kind": specs[0].kind,
         "step": [s.step for s in specs], "u_min": [s.u_min for s in specs],
@@ -201,7 +203,7 @@ def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
     names = tuple(str(n) for n in _seq(p, "neighbours") if n != "")
     weights = [float(w) for w in _seq(p, "neighbour_weights")][: len(names)]  # type: ignore[arg-type]
     if len(weights) != len(names):
-        raise ValueError("neighbour_weights: expected one weight per neighbour")
+        raise ParameterError("neighbour_weights: expected one weight per neighbour")
     out_w = [float(w) for w in _seq(p, "out_neighbour_weights") if float(w) > 0]  # type: ignore[arg-type]
     gains = Gains(
         C1=_vec(p, "gains.C1"), C2=_vec(p, "gains.C2"), d_K=float(p["gains.d_K"]),  # type: ignore[arg-type]
@@ -251,7 +253,7 @@ def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
         times = tuple(float(t) for t in _seq(p, "trajectory.times"))  # type: ignore[arg-type]
         flat = [float(x) for x in _seq(p, "trajectory.points")]  # type: ignore[arg-type]
         if len(flat) != 3 * len(times):
-            raise ValueError("trajectory.points: expected 3 numbers per time")
+            raise ParameterError("trajectory.points: expected 3 numbers per time")
         pts = tuple((flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]) for j in range(len(times)))
         return WaypointTrajectory(times, pts)
-    raise ValueError(f"trajectory.kind: unknown {kind!r}, expected sinusoid, line, circle or waypoints")
+    raise ParameterError(f"trajectory.kind: unknown {kind!r}, expected sinusoid, line, circle or waypoints")

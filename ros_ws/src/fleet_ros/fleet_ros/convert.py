@@ -13,12 +13,14 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 
+from fleet_core.errors import FleetError
+
 Vec3 = tuple[float, float, float]
 
 WORLD_FRAME = "world"
 
 
-class MessageError(ValueError):
+class MessageError(FleetError, ValueError):
     """A received message is malformed (non-finite values, bad stamp)."""
 
 
@@ -42,24 +44,16 @@ def _finite(values: Vec3, what: str) -> Vec3:
     return values
 
 
-
-
 def from_vector3(msg: Vector3Stamped) -> Vec3:
     return _finite((msg.vector.x, msg.vector.y, msg.vector.z), "Vector3Stamped")
-
-
 
 
 def from_twist(msg: TwistStamped) -> Vec3:
     return _finite((msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z), "TwistStamped")
 
 
-
-
 def from_accel(msg: AccelStamped) -> Vec3:
     return _finite((msg.accel.linear.x, msg.accel.linear.y, msg.accel.angular.z), "AccelStamped")
-
-
 
 
 def from_wrench(msg: WrenchStamped) -> Vec3:

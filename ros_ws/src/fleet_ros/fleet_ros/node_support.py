@@ -19,18 +19,20 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.task import Future
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+from fleet_core.errors import FleetError
 
 EXIT_CONFIG_ERROR = 2
 #: A future nobody completes: bounds spin_until_future_complete by its timeout.
 _NEVER = Future()
 
 
-class ConfigError(ValueError):
+class ConfigError(FleetError, ValueError):
     """A node's parameters are inconsistent; the message names the parameter."""
 
 
