@@ -9,7 +9,7 @@ Pure NumPy + fleet_core, no rclpy. The inputs are the arrays of a recorded run
     :class:`~fleet_core.quantizers.StateQuantizer` (with its memory) applied to
     the recorded raw eta / vbar sequence;
 (c) ``step_sequence``: no step is missing or duplicated on any per-step topic
-    (stamps t_0..t_(K-1) once each; plant state topics t_0..t_K);
+    (stamps t_0..t_(K-1) once each; sample topics (states and q) t_0..t_K);
 (d) ``control_law``: each controller's alpha, alpha_dot, e1, e2, tau,
     thetahat_dot, kappa equal eqs. (20)-(26) recomputed offline from the
     recorded inputs that controller was allowed to see (its own q, its
@@ -229,7 +229,7 @@ def describe_sequence_problem(ts: TopicSteps) -> str:
 
 def check_step_sequence(topics: Sequence[TopicSteps], *, partial_last_step_ok: bool,
                         recorder_complete: int | None = None) -> InvariantResult:
-    """(c) Stamps 0..K-1 once each on every per-step topic (plant state topics 0..K).
+    """(c) Stamps 0..K-1 once each on every per-step topic (sample topics: states and q, 0..K).
 
     K is the number of steps the recording reaches (its most advanced
     topic). Every topic must hold exactly those steps, in order, once each
@@ -276,7 +276,7 @@ def check_step_sequence(topics: Sequence[TopicSteps], *, partial_last_step_ok: b
     partial = f"; the partial step {steps} is left out" if reached > steps else ""
     return InvariantResult("step_sequence", True,
                            f"all {len(topics)} per-step topics hold steps 0..{steps - 1} once each "
-                           f"(plant state topics 0..{steps}{sweep_note}){partial}", [], details)
+                           f"(the samples eta, vbar, v, q_eta, q_vbar 0..{steps}{sweep_note}){partial}", [], details)
 
 
 # --------------------------------------------------------------------- (d)
