@@ -105,7 +105,12 @@ def measure_latency(domain: int, rounds: int) -> float:
 
 
 def critical_path_hops(scenario) -> int:  # type: ignore[no-untyped-def]
-    """tick -> leader/quantizer -> controllers along the longest in-neighbour chain -> plant -> lockstep."""
+    """Topic hops on the longest causal chain of one step.
+
+    tick -> leader -> the controllers along the longest in-neighbour chain ->
+    plant -> quantizer -> lockstep (the quantizer's q_vbar at t_(k+1) closes the
+    step). On a graph with cycles the chain runs through the sweeps.
+    """
     g = scenario.graph
     order = g.topological_order()
     if order is None:
@@ -116,7 +121,7 @@ def critical_path_hops(scenario) -> int:  # type: ignore[no-untyped-def]
             for k, _ in g.in_neighbours(i):
                 level[i] = max(level[i], level[k] + 1)
         depth = max(level)
-    return 1 + depth + 1 + 1
+    return 1 + depth + 3
 
 
 def main() -> int:
