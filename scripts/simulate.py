@@ -4,7 +4,7 @@
 Runs the same kernels as the distributed system, in one process, and prints
 per follower the RMS and max of |p_i - p0| over t >= --window-start, the
 final thetahat, peak |tau| and the quantizer output changes per second.
-Exit status 2 on a bad scenario (nothing runs).
+Exit status 2 on a bad scenario (nothing runs), 1 if the closed loop diverges.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
 
-    from fleet_core.errors import ScenarioError
+    from fleet_core.errors import DivergenceError, ScenarioError
     from fleet_core.metrics import metrics_dict, metrics_table, run_metrics
     from fleet_core.scenario import load_scenario
     from fleet_core.simulator import simulate
@@ -40,7 +40,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    result = simulate(scenario)
+    try:
+        result = simulate(scenario)
+    except DivergenceError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     wall = time.perf_counter() - t0
     metrics = run_metrics(
         [f.name for f in scenario.followers], result.t, result["eta"], result["p0"], result["thetahat"],

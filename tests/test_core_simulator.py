@@ -264,3 +264,22 @@ def test_paper_example_full_leader_period_bounded_and_tracking(paper_scenario):
     assert np.abs(r["v"]).max() < 5.0
     # the printed adaptive law's leakage drives thetahat to about 0 (README "Figures")
     assert np.all(np.abs(r["thetahat"][-1]) < 0.01)
+
+
+def test_a_diverging_loop_raises_divergence_error_naming_the_follower():
+    """The printed law on a circle (headings far from 0) diverges; the simulator says where."""
+    from fleet_core.errors import DivergenceError
+    from fleet_core.scenario import parse_scenario
+
+    doc = yaml.safe_load((PAPER.parent / "five_vessels_circle.yaml").read_text(encoding="utf-8"))
+    assert doc["controller"]["variant"] == "frame_consistent"
+    doc["controller"]["variant"] = "paper"
+    with pytest.raises(DivergenceError, match=r"^vessel_\d: .*step \d+ \(t = [\d.]+ s\)"):
+        simulate(parse_scenario(doc))
+
+
+def test_five_vessel_template_tracks_with_the_frame_consistent_law():
+    r = simulate(load_scenario(PAPER.parent / "five_vessels_circle.yaml"))
+    err = tracking_error(r["eta"], r["p0"])
+    rms = np.sqrt(np.mean(err[r.t >= 50] ** 2, axis=0))
+    assert rms.shape == (5,) and np.all(rms < 0.1), rms

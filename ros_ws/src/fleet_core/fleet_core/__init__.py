@@ -15,11 +15,11 @@ Modules, one concept each:
 * :mod:`fleet_core.metrics`: figures of merit of a run.
 """
 
-from .errors import FleetError, GraphError, ParameterError, QuantizerError, ScenarioError, ShapeError, TrajectoryError
+from .errors import DivergenceError, FleetError, GraphError, ParameterError, QuantizerError, ScenarioError, ShapeError, TrajectoryError
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "FleetError", "GraphError", "ParameterError", "QuantizerError", "ScenarioError", "ShapeError", "TrajectoryError",
+    "DivergenceError", "FleetError", "GraphError", "ParameterError", "QuantizerError", "ScenarioError", "ShapeError", "TrajectoryError",
     "__version__",
 ]

@@ -35,6 +35,10 @@ class ParameterError(FleetError, ValueError):
     """A flat ROS parameter set (fleet_core.params) is inconsistent; names the parameter."""
 
 
+class DivergenceError(FleetError, ArithmeticError):
+    """The closed loop diverged: a state left the floats, or a quantizer's levels ran out."""
+
+
 class ScenarioError(FleetError, ValueError):
     """A scenario file is invalid.
 

@@ -24,10 +24,11 @@ from numpy.typing import NDArray
 
 from ._validate import Vec3
 from .controller import ZERO3, FollowerLaw
+from .errors import DivergenceError, QuantizerError
 from .integrators import integrate_period
 from .quantizers import StateQuantizer
 from .scenario import Scenario, parse_scenario
-from .vessel import State6, earth_velocity_kernel
+from .vessel import State6, earth_velocity_kernel, require_finite_state
 
 #: Per-step, per-follower 3-vector series, in the order they are saved.
 VECTOR_SERIES = ("eta", "v", "vbar", "q_eta", "q_vbar", "e1", "alpha", "alpha_dot", "e2", "tau")
@@ -159,6 +160,7 @@ def _simulate(
     put_th, put_thd = rec["thetahat"].extend, rec["thetahat_dot"].extend
     put_p0, put_p0d = rec["p0"].extend, rec["p0_dot"].extend
     followers = range(n)
+    names = [f.name for f in scenario.followers]
     every = max(1, K // 100)
 
     for k in range(K):
@@ -171,7 +173,10 @@ def _simulate(
             eta = (s[0], s[1], s[2])
             v = (s[3], s[4], s[5])
             vbar = earth_velocity_kernel(s[2], v)
-            qi = quants[i](eta, vbar)
+            try:
+                qi = quants[i](eta, vbar)
+            except QuantizerError as exc:
+                raise DivergenceError(f"{names[i]}: quantizer at step {k} (t = {t:g} s): {exc}") from exc
             q.append(qi)
             put_eta(eta)
             put_v(v)
@@ -202,6 +207,7 @@ def _simulate(
             put_thd((out.thetahat_dot,))
             thetahat[i] = thetahat[i] + T * out.thetahat_dot
             states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
+            require_finite_state(states[i], names[i], k, t)
         if progress is not None and (k % every == 0 or k == K - 1):
             progress(k + 1, K)
 

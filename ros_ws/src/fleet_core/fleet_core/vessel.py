@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._validate import Vec3, as_finite, as_matrix, as_vec3, as_vector
-from .errors import ShapeError
+from .errors import DivergenceError, ShapeError
 
 State6 = tuple[float, float, float, float, float, float]
 
@@ -169,3 +169,15 @@ def plant_rhs(
         as_vec3(tau, "tau"), as_vec3(xi, "xi"), model, model.Minv, as_finite(theta, "theta"),
     )
     return np.array(out)
+
+
+def require_finite_state(state: State6, who: str, k: int, t: float) -> None:
+    """Raise DivergenceError if the plant state after step k is not finite.
+
+    One sum and one check per step: a non-finite entry (or an overflow of the
+    sum, which only very large entries cause) makes it non-finite.
+    """
+    if not math.isfinite(state[0] + state[1] + state[2] + state[3] + state[4] + state[5]):
+        raise DivergenceError(
+            f"{who}: the state left the floats after step {k} (t = {t:g} s): the closed loop diverged "
+            f"(eta, v = {tuple(state)})")

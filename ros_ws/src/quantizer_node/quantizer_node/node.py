@@ -14,6 +14,7 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
 from fleet_core.params import quantizer_from_parameters
+from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
 from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of
 from fleet_ros.outputs import StampedOut
@@ -39,6 +40,8 @@ class QuantizerNode(Node):
         self.quantizer: StateQuantizer = build_config(self, quantizer_from_parameters, values)
         self.period_ns = round(float(values["control_period"]) * 1e9)
         self.k = 0
+        self.finished = False  # set when the quantizer cannot go on; the process exits with exit_status
+        self.exit_status = 0
         self.eta: dict[int, tuple[float, float, float]] = {}
         self.vbar: dict[int, tuple[float, float, float]] = {}
         self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", STEP_QOS, self.period_ns)
@@ -77,8 +80,14 @@ class QuantizerNode(Node):
 
     def advance(self) -> None:
         k = self.k
-        while k in self.eta and k in self.vbar:
-            q_eta, q_vbar = self.quantizer(self.eta.pop(k), self.vbar.pop(k))
+        while k in self.eta and k in self.vbar and not self.finished:
+            try:
+                q_eta, q_vbar = self.quantizer(self.eta.pop(k), self.vbar.pop(k))
+            except QuantizerError as exc:  # levels ran out: the loop diverged
+                self.get_logger().fatal(f"{self.get_fully_qualified_name()}: sample {k}: {exc}")
+                self.exit_status = 1
+                self.finished = True
+                return
             self.out_q_eta.publish(k, q_eta)
             self.out_q_vbar.publish(k, q_vbar)  # last: the lockstep reads it as "sample k is out"
             k += 1

@@ -15,7 +15,8 @@ from rclpy.node import Node
 from fleet_core.integrators import integrate_period
 from fleet_core.params import PlantConfig, plant_from_parameters
 from fleet_core.simulator import sample_time
-from fleet_core.vessel import earth_velocity_kernel
+from fleet_core.errors import DivergenceError
+from fleet_core.vessel import earth_velocity_kernel, require_finite_state
 from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, yaw_quaternion
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
@@ -52,6 +53,8 @@ class VesselSimNode(Node):
         self.period_ns = round(self.period * 1e9)
         self.state = tuple(self.config.eta0) + tuple(self.config.v0)
         self.k = 0  # the state held is at t_k
+        self.finished = False  # set on divergence: the process then exits with exit_status
+        self.exit_status = 0
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
         pns = self.period_ns
@@ -78,8 +81,15 @@ class VesselSimNode(Node):
             self.get_logger().error(f"ignored tau for step {k}: holding the state of step {self.k}")
             return
         c = self.config
-        self.state = integrate_period(c.plant, self.state, tau, sample_time(k, self.period),  # type: ignore[arg-type]
-                                      self.period, c.integrator)
+        t = sample_time(k, self.period)
+        self.state = integrate_period(c.plant, self.state, tau, t, self.period, c.integrator)  # type: ignore[arg-type]
+        try:
+            require_finite_state(self.state, self.get_fully_qualified_name(), k, t)  # type: ignore[arg-type]
+        except DivergenceError as exc:
+            self.get_logger().fatal(str(exc))
+            self.exit_status = 1
+            self.finished = True
+            return
         self.k += 1
         self.publish_state()
 
