@@ -28,11 +28,11 @@ from fleet_analysis.series import load_run
 from fleet_core.metrics import run_metrics, tracking_error
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.scenario import load_scenario
+from ros_harness import PAPER_SCENARIO as SCENARIO
+from ros_harness import REPO_ROOT as REPO
 from ros_harness import record_paper_run
 
-REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
-SCENARIO = REPO / "scenarios" / "paper_example.yaml"
 STEPS = 300
 DOMAIN = 171
 RUN_TIMEOUT_S = 300

@@ -238,6 +238,19 @@ def _wait_for_step(live: LiveRun, probe: RosProbe, scenario: object, step: int) 
     return live.children()
 
 
+def _assert_failed_naming(live: LiveRun, status: int, children: list, fqn: str,  # type: ignore[type-arg]
+                          run_dir: Path) -> None:
+    """Exit 1, the node named with the tail of its log, and no process left behind."""
+    stderr = live.stderr()
+    assert status == EXIT_FAILURE, live.describe()
+    assert fqn in stderr, stderr
+    log = live.run_dir / "logs" / (fqn.strip("/").replace("/", ".") + ".log")
+    assert f"last lines of {log}" in stderr, stderr
+    left = [c for c in children if alive(c)]
+    assert not left, "left behind:\n" + "\n".join(f"  {c.pid}: {c.cmdline}" for c in left)
+    assert_nothing_left(run_dir)
+
+
 def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     domain = claim_domain(196, request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
@@ -250,15 +263,7 @@ def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureReques
         victim = live.node_process("vessel_controller", "__ns:=/vessel_2")
         os.kill(victim.pid, signal.SIGKILL)
         status = live.wait(timeout=60.0)
-    stderr = live.stderr()
-    assert status == EXIT_FAILURE, live.describe()
-    assert "/vessel_2/controller" in stderr, stderr
-    log = live.run_dir / "logs" / "vessel_2.controller.log"
-    assert f"last lines of {log}" in stderr, stderr
-    # no node process survives the failed run
-    left = [c for c in children if alive(c)]
-    assert not left, "left behind:\n" + "\n".join(f"  {c.pid}: {c.cmdline}" for c in left)
-    assert_nothing_left(run_dir)
+    _assert_failed_naming(live, status, children, "/vessel_2/controller", run_dir)
     # the others were stopped cleanly: the recorder closed a readable bag
     bag = open_bag(run_dir / "bag")
     assert not bag.truncated
@@ -297,12 +302,5 @@ def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.Fixt
         finally:
             if alive(victim):
                 os.kill(victim.pid, signal.SIGCONT)
-    stderr = live.stderr()
-    assert status == EXIT_FAILURE, live.describe()
-    assert "no step progress for 3 s" in stderr, stderr
-    assert "/vessel_3/quantizer" in stderr, stderr
-    log = live.run_dir / "logs" / "vessel_3.quantizer.log"
-    assert f"last lines of {log}" in stderr, stderr
-    left = [c for c in children if alive(c)]
-    assert not left, "left behind:\n" + "\n".join(f"  {c.pid}: {c.cmdline}" for c in left)
-    assert_nothing_left(run_dir)
+    assert "no step progress for 3 s" in live.stderr(), live.stderr()
+    _assert_failed_naming(live, status, children, "/vessel_3/quantizer", run_dir)

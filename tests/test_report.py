@@ -19,11 +19,11 @@ from pathlib import Path
 import pytest
 
 from fleet_bag import BagWriter, QosSpec, open_bag
+from ros_harness import PAPER_SCENARIO as SCENARIO
+from ros_harness import REPO_ROOT as REPO
 from ros_harness import record_paper_run
 
-REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
-SCENARIO = REPO / "scenarios" / "paper_example.yaml"
 STEPS = 300
 DOMAIN = 172
 DOMAIN_RUN_WITH_REPORT = 173

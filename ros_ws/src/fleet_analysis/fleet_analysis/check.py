@@ -364,21 +364,24 @@ class QuantCost:
     on_change_messages: int     #: first sample + every sample where a component changed
     on_change_bytes: int
 
+    def _per_s(self, count: int) -> float:
+        return count / self.duration if self.duration else 0.0
+
     @property
     def raw_per_s(self) -> float:
-        return self.raw_messages / self.duration if self.duration else 0.0
+        return self._per_s(self.raw_messages)
 
     @property
     def raw_bytes_per_s(self) -> float:
-        return self.raw_bytes / self.duration if self.duration else 0.0
+        return self._per_s(self.raw_bytes)
 
     @property
     def on_change_per_s(self) -> float:
-        return self.on_change_messages / self.duration if self.duration else 0.0
+        return self._per_s(self.on_change_messages)
 
     @property
     def on_change_bytes_per_s(self) -> float:
-        return self.on_change_bytes / self.duration if self.duration else 0.0
+        return self._per_s(self.on_change_bytes)
 
     @property
     def ratio(self) -> float:
