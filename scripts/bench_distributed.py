@@ -20,7 +20,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import _paths  # noqa: F401
 
@@ -58,6 +60,19 @@ def cpu_s(pid: int) -> float:
         return 0.0
     ticks = os.sysconf("SC_CLK_TCK")
     return (int(fields[11]) + int(fields[12])) / ticks
+
+
+def process_monitor() -> tuple[dict[str, float], dict[str, float], Callable[[Any], None]]:
+    """(peak RSS [MB], CPU [s], monitor): the supervisor calls monitor once a second; it fills both per process."""
+    peak: dict[str, float] = {}
+    cpu: dict[str, float] = {}
+
+    def monitor(sup: Any) -> None:
+        for name, pid in sup.pids().items():
+            peak[name] = max(peak.get(name, 0.0), rss_mb(pid))
+            cpu[name] = cpu_s(pid)
+
+    return peak, cpu, monitor
 
 
 def measure_latency(domain: int, rounds: int) -> float:
@@ -147,14 +162,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for group in args.groups:
             plan = prepare_run(scenario, Path(tmp) / group, steps=steps, record=True)
-            peak: dict[str, float] = {}
-            cpu: dict[str, float] = {}
-
-            def monitor(sup: Supervisor) -> None:
-                for name, pid in sup.pids().items():
-                    peak[name] = max(peak.get(name, 0.0), rss_mb(pid))
-                    cpu[name] = cpu_s(pid)
-
+            peak, cpu, monitor = process_monitor()
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()
             ok, lines = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]

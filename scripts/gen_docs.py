@@ -27,6 +27,7 @@ NODE_MODULES = [
     ("leader_node", "/leader/leader", "leader_node.node"),
     ("lockstep (fleet_bringup)", "/lockstep", "fleet_bringup.lockstep"),
     ("recorder (fleet_bringup)", "/recorder", "fleet_bringup.recorder"),
+    ("fleet_clock (fleet_bringup, free-running mode)", "/fleet_clock", "fleet_bringup.fleet_clock"),
 ]
 
 

@@ -1,8 +1,11 @@
 #!/usr/bin/env python3
-"""run SCENARIO: the distributed fleet on ROS 2, in lockstep sim time, recorded to MCAP.
+"""run SCENARIO: the distributed fleet on ROS 2, in lockstep sim time or free-running, recorded to MCAP.
 
-Every node is its own process by default (--group vessel: one process per
-vessel; --group all: one process). Each run gets a run directory with the
+--mode lockstep (default): sim time, a step barrier, bit-identical to the
+in-process simulator. --mode free: every node on its own clock in fleet
+time, quantized states sent only when they change (README, "Free-running
+mode"). Every node is its own process by default (--group vessel: one
+process per vessel; --group all: one process). Each run gets a run directory with the
 generated parameter files, one log per process and the bag. Exit status: 0
 done, 1 a node failed or got stuck, 2 bad input (nothing was started),
 130/143 interrupted (the bag holds every completed step).
@@ -27,6 +30,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("scenario", type=Path, help="scenario YAML file")
     p.add_argument("--group", choices=("node", "vessel", "all"), default="node",
                    help="processes: one per node (default), one per vessel, or one for all nodes")
+    p.add_argument("--mode", choices=("lockstep", "free"), default="lockstep",
+                   help="lockstep (sim time, step barrier; default) or free (own clocks, publish on change)")
+    p.add_argument("--publish", choices=("on_change", "every_step"),
+                   help="free mode: how quantizers publish (default: the scenario's free_running.publish, on_change)")
+    p.add_argument("--heartbeat", type=float, metavar="S",
+                   help="free mode: seconds between re-publications of an unchanged q (free_running.heartbeat_period)")
+    p.add_argument("--max-input-age", type=float, metavar="S",
+                   help="free mode: inputs older than this at use are reported stale (free_running.max_input_age)")
     p.add_argument("--duration", type=float, help="override the scenario duration [s]")
     p.add_argument("--steps", type=int, help="override the number of control steps")
     p.add_argument("--rate", type=float, default=0.0,
@@ -70,6 +81,13 @@ def check_options(args: argparse.Namespace) -> list[str]:
         problems.append(f"--step-timeout: must lie in [0.1, 1e6] s, got {args.step_timeout}")
     if not 0 <= args.visualize <= 1_000_000:
         problems.append(f"--visualize: must lie in 0..1000000, got {args.visualize}")
+    if args.mode != "free":
+        for flag, value in (("--publish", args.publish), ("--heartbeat", args.heartbeat),
+                            ("--max-input-age", args.max_input_age)):
+            if value is not None:
+                problems.append(f"{flag}: only with --mode free")
+    elif args.rate:
+        problems.append("--rate: the free-running mode runs in real time (fleet time is wall-clock time)")
     return problems
 
 
@@ -82,7 +100,6 @@ def main(argv: list[str] | None = None) -> int:
         for problem in problems:
             print(f"error: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from fleet_core.errors import ScenarioError
     from fleet_core.scenario import load_scenario, steps_for
 
     try:
@@ -90,7 +107,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             scenario = scenario.with_duration(args.duration)
         steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
-    except ScenarioError as exc:
+        if args.mode == "free":
+            fr = scenario.free_running.with_overrides(
+                publish=args.publish, heartbeat_period=args.heartbeat, max_input_age=args.max_input_age)
+            scenario = scenario.with_free_running(fr)
+    except ValueError as exc:  # ScenarioError, or free_running overrides that do not fit together
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
@@ -104,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: run directory {run_dir} exists already", file=sys.stderr)
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
-                       visualization_period=args.visualize, step_timeout=args.step_timeout)
+                       visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
     print(f"run directory: {run_dir}", file=sys.stderr)
     if args.prepare_only:
         print(f"prepared {len(plan.nodes)} nodes; start them with\n"

@@ -19,6 +19,8 @@ Each test starts its own run on its own ROS_DOMAIN_ID (190..229).
 
 from __future__ import annotations
 
+import signal
+
 from pathlib import Path
 from typing import Any
 
@@ -58,10 +60,12 @@ def row_of(topic: str, followers: tuple[str, ...]) -> Any:
     return None
 
 
-def controller_outputs(ns: str, cyclic: bool) -> set[str]:
-    """What the topic table says a controller publishes in namespace ``ns``."""
+def controller_outputs(ns: str, cyclic: bool, mode: str = "lockstep") -> set[str]:
+    """What the topic table says a controller publishes in namespace ``ns`` in a run mode."""
     out = set()
     for info in TOPIC_TABLE:
+        if mode not in info.modes:
+            continue
         if info.publisher == "controller" and (cyclic or not info.name.endswith("_sweep")):
             out.add(info.name.format(ns=ns))
     return out
@@ -119,6 +123,37 @@ def test_controllers_subscribe_exactly_to_their_inputs(scenario_path: Path, grou
             for topic in outputs:
                 assert pubs[topic] == [row_of(topic, topo.followers).type], f"{node} {topic}: {pubs[topic]}"
     assert live.running(), live.describe()
+
+
+def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Path, request: Any) -> None:
+    """Free-running mode on the graph with a cycle: the same inputs, the neighbours' alpha (not the sweep
+    topics), the fleet clock's start and stop, no /clock; outputs as the topic table says for that mode."""
+    from fleet_ros.topics import START_TOPIC, STOP_TOPIC
+
+    domain = claim_domain(203, request.node.nodeid)
+    scenario = load_scenario(CYCLIC_SCENARIO)
+    g = scenario.graph
+    names = [f.name for f in scenario.followers]
+    from fleet_ros.topics import topology_of
+
+    topo = topology_of(names, [[names[k] for k, _ in g.in_neighbours(i)] for i in range(g.N)],
+                       [bool(b > 0) for b in g.b], cyclic=True, mode="free")
+    args = ["--mode", "free", "--duration", "600", "--group", "vessel", "--no-report", "--quiet"]
+    with LiveRun(CYCLIC_SCENARIO, tmp_path / "free", domain=domain, args=args) as live, RosProbe(domain) as probe:
+        probe.wait_for_nodes(expected_node_fqns(scenario) | {"/fleet_clock"}, DISCOVERY_TIMEOUT_S)
+        for i, ns in enumerate(topo.followers):
+            node = f"/{ns}/controller"
+            inputs = set(topo.controller_inputs(i))
+            assert not any(t.endswith("_sweep") for t in inputs)
+            clock_topics = {START_TOPIC, STOP_TOPIC}
+            subs = probe.wait_for_endpoints("sub", node, inputs | clock_topics, DISCOVERY_TIMEOUT_S)
+            assert set(subs) - {"/parameter_events"} == inputs | clock_topics, f"{node} subscribes to {sorted(subs)}"
+            outputs = controller_outputs(ns, topo.cyclic, "free")
+            assert f"/{ns}/input_stamps" in outputs and not any(t.endswith("_sweep") for t in outputs)
+            pubs = probe.wait_for_endpoints("pub", node, outputs | {"/diagnostics"}, DISCOVERY_TIMEOUT_S)
+            assert set(pubs) - INFRA_PUBLISHED == outputs | {"/diagnostics"}, f"{node} publishes {sorted(pubs)}"
+        assert live.running(), live.describe()
+        assert live.stop(signal.SIGINT) == EXIT_SIGINT, live.describe()
 
 
 def test_topics_and_types_match_the_topic_table(live_run: Any) -> None:

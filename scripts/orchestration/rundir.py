@@ -26,9 +26,10 @@ import yaml
 from fleet_core import __version__
 from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
 from fleet_core.scenario import Scenario
+from fleet_core.timing import RUN_MODES, graph_levels
 from fleet_ros.topics import (
-    CONTROLLER_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE, SAMPLE_LEAVES, STEP_DEPTH, SWEEP_DEPTH, Topology,
-    topology_of,
+    CONTROLLER_NODE, FLEET_CLOCK_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE,
+    SAMPLE_LEAVES, STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
 )
 
 
@@ -55,12 +56,14 @@ class RunPlan:
     steps: int
     topology: Topology
     nodes: tuple[NodeEntry, ...]
+    #: the node the supervisor hosts: the step master (lockstep) or the fleet clock (free mode)
     lockstep: NodeEntry
     bag_dir: Path | None
     alpha_sweeps: int
+    mode: str = "lockstep"
 
     def expected_counts(self, completed_steps: int) -> dict[str, int]:
-        """Messages each per-step topic must hold after ``completed_steps`` steps."""
+        """Messages each per-step topic must hold after ``completed_steps`` steps (none in free mode)."""
         k = completed_steps
         out: dict[str, int] = {}
         for name in self.topology.per_step_topics():
@@ -102,15 +105,25 @@ def _write_params(path: Path, fqn: str, params: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
 
 
+def _nonempty(values: list[str]) -> list[str]:
+    """A ROS string-array parameter cannot be empty in a parameter file: [''] stands for none."""
+    return values or [""]
+
+
 def prepare_run(
     scenario: Scenario, run_dir: Path, *, steps: int | None = None, rate: float = 0.0, record: bool = True,
-    visualization_period: int = 0, step_timeout: float = 30.0, recorder_window: int = 50,
+    visualization_period: int = 0, step_timeout: float = 30.0, recorder_window: int = 50, mode: str = "lockstep",
 ) -> RunPlan:
     """Write the run directory of ``scenario`` and return the plan.
 
     ``run_dir`` is made absolute: node processes run with the run directory as
     their working directory, and parameter files are named by absolute paths.
+    ``mode`` is ``lockstep`` (sim time, the step handshake) or ``free`` (every
+    node on its own clock; the settings are ``scenario.free_running``).
     """
+    if mode not in RUN_MODES:
+        raise ValueError(f"mode: expected one of {RUN_MODES}, got {mode!r}")
+    free = mode == "free"
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=False)
     (run_dir / "params").mkdir()
@@ -124,19 +137,33 @@ def prepare_run(
     # the recorder's lag must stay inside every publisher's history depth
     recorder_window = max(1, min(recorder_window, STEP_DEPTH // 2 - 2, SWEEP_DEPTH // (2 * sweeps) - 2))
     topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
-                       visualization=visualization_period > 0)
+                       visualization=visualization_period > 0, mode=mode)
     (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
     graph_doc = {
         "followers": names, "adjacency": g.A.tolist(), "leader_weights": g.b.tolist(),
         "in_neighbours": dict(zip(names, neighbours)), "acyclic": not cyclic, "alpha_sweeps": sweeps,
         "topological_order": [names[i] for i in (g.topological_order() or [])],
+        "mode": mode,
     }
     (run_dir / "graph.yaml").write_text(yaml.safe_dump(graph_doc, sort_keys=False), encoding="utf-8")
     version = software_version()
     (run_dir / "version.txt").write_text(version + "\n", encoding="utf-8")
 
-    common = {"use_sim_time": True}
+    common = {"use_sim_time": not free}
     nodes: list[NodeEntry] = []
+    fr = scenario.free_running
+    T = scenario.control_period
+    levels = graph_levels([[k for k, _ in g.in_neighbours(i)] for i in range(g.N)], g.topological_order())
+
+    def timing(node: str | None, level: int = 0) -> dict[str, Any]:
+        """The timing.* parameters of a node (node: its clock's name in free_running.clocks)."""
+        if not free:
+            return {}
+        out: dict[str, Any] = {"timing.mode": "free", "timing.duration": K * T}
+        if node is not None:
+            clock = fr.clock_of(node, T, level)
+            out.update({"timing.period": clock.period_ns / 1e9, "timing.phase": clock.phase_ns / 1e9})
+        return out
 
     def add(package: str, exe: str, ns: str, name: str, group: str, params: dict[str, Any]) -> NodeEntry:
         fqn = f"{ns.rstrip('/')}/{name}"
@@ -146,37 +173,55 @@ def prepare_run(
         return entry
 
     nodes.append(add("leader_node", "leader_node", "/leader", LEADER_NODE, "leader",
-                     {**leader_parameters(scenario), "visualization_period": visualization_period}))
+                     {**leader_parameters(scenario), "visualization_period": visualization_period,
+                      **timing("leader")}))
     for i, ns in enumerate(names):
         nodes.append(add("vessel_sim", "vessel_sim", f"/{ns}", PLANT_NODE, ns,
-                         {**plant_parameters(scenario, i), "visualization_period": visualization_period}))
-        nodes.append(add("quantizer_node", "quantizer_node", f"/{ns}", QUANTIZER_NODE, ns,
-                         quantizer_parameters(scenario, i)))
-        nodes.append(add("vessel_controller", "vessel_controller", f"/{ns}", CONTROLLER_NODE, ns,
-                         {**controller_parameters(scenario, i), "steps": K}))
+                         {**plant_parameters(scenario, i), "visualization_period": visualization_period,
+                          **timing(f"{ns}/{PLANT_NODE}")}))
+        qparams = quantizer_parameters(scenario, i)
+        if free:
+            qparams.update({"publish": fr.publish, "heartbeat_period": fr.heartbeat_period, **timing(None)})
+        nodes.append(add("quantizer_node", "quantizer_node", f"/{ns}", QUANTIZER_NODE, ns, qparams))
+        cparams = {**controller_parameters(scenario, i), "steps": K}
+        if free:
+            cparams.update({"max_input_age": fr.max_input_age, **timing(f"{ns}/{CONTROLLER_NODE}", levels[i])})
+        nodes.append(add("vessel_controller", "vessel_controller", f"/{ns}", CONTROLLER_NODE, ns, cparams))
     bag_dir = None
     if record:
         bag_dir = run_dir / "bag"
         topics = topo.topics()
         metadata = [f"scenario={scenario.name}", f"software_version={version}",
                     f"graph={yaml.safe_dump(graph_doc, default_flow_style=True).strip()}",
-                    f"steps={K}", f"control_period={scenario.control_period!r}"]
+                    f"steps={K}", f"control_period={scenario.control_period!r}", f"mode={mode}"]
+        ready = ([t for t, _ in topics if t.rsplit("/", 1)[-1] in SAMPLE_LEAVES + ("p0", "p0_dot")]
+                 if free else [])
         nodes.append(add("fleet_bringup", "recorder", "/", RECORDER_NODE, "recorder", {
             "control_period": scenario.control_period,
             "output": str(bag_dir.resolve()),
             "topics": [t for t, _ in topics], "types": [ty for _, ty in topics],
             "steps": K,
             "progress_every": max(1, min(10, recorder_window // 2)),
-            "per_step_topics": topo.per_step_topics(),
-            "result_topics": [t for t in topo.per_step_topics() if t.rsplit("/", 1)[-1] in SAMPLE_LEAVES],
+            "per_step_topics": _nonempty(topo.per_step_topics()),
+            "result_topics": _nonempty([t for t in topo.per_step_topics() if t.rsplit("/", 1)[-1] in SAMPLE_LEAVES]),
             "metadata": metadata,
             "attachments": [str((run_dir / "scenario.yaml").resolve()), str((run_dir / "graph.yaml").resolve())],
+            "ready_topics": _nonempty(ready),
         }))
-    lockstep = add("fleet_bringup", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
-        "use_sim_time": False, "control_period": scenario.control_period, "steps": K, "followers": names,
-        "rate": float(rate), "record": record, "recorder_window": recorder_window, "step_timeout": float(step_timeout),
-    })
-    doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version},
+    if free:
+        lockstep = add("fleet_bringup", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {
+            "use_sim_time": False, "control_period": scenario.control_period, "duration": K * T,
+            "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
+            "recorder": f"/{RECORDER_NODE}" if record else "", "start_lead": fr.start_lead,
+            "drain": max(0.5, 2 * fr.controller_offset * T),
+        })
+    else:
+        lockstep = add("fleet_bringup", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
+            "use_sim_time": False, "control_period": scenario.control_period, "steps": K, "followers": names,
+            "rate": float(rate), "record": record, "recorder_window": recorder_window,
+            "step_timeout": float(step_timeout),
+        })
+    doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version, "mode": mode},
            "nodes": [asdict(n) for n in nodes], "lockstep": asdict(lockstep)}
     (run_dir / "nodes.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), lockstep, bag_dir, sweeps)
+    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), lockstep, bag_dir, sweeps, mode)

@@ -37,6 +37,7 @@ NODE_MODULES = {
     "leader_node": "leader_node.node",
     "recorder": "fleet_bringup.recorder",
     "lockstep": "fleet_bringup.lockstep",
+    "fleet_clock": "fleet_bringup.fleet_clock",
 }
 GROUPINGS = ("node", "vessel", "all")
 GRACE_S = 10.0
@@ -187,16 +188,25 @@ class Supervisor:
         return None
 
     def _stop_children(self) -> list[str]:
-        """SIGINT every child (the recorder last), SIGKILL what outlives the grace period."""
+        """SIGINT every child, the recorder once the others are gone; SIGKILL what outlives the grace period.
+
+        The recorder goes last so that it receives whatever the other nodes
+        published up to their exit.
+        """
         notes: list[str] = []
         order = sorted(self.children, key=lambda c: any(n.executable == "recorder" for n in c.nodes))
-        for c in order:
-            if c.proc is not None and c.proc.poll() is None:
-                try:
-                    os.killpg(c.proc.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
         deadline = time.monotonic() + GRACE_S
+        recorders = [c for c in order if any(n.executable == "recorder" for n in c.nodes)]
+        others = [c for c in order if c not in recorders]
+        for group in (others, recorders):
+            self._signal_all(group, signal.SIGINT)
+            if group is others:
+                for c in others:
+                    if c.proc is not None:
+                        try:
+                            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                        except subprocess.TimeoutExpired:
+                            pass
         for c in order:
             if c.proc is None:
                 continue
@@ -213,14 +223,27 @@ class Supervisor:
                 c.log.close()
         return notes
 
+    @staticmethod
+    def _signal_all(children: list[Child], sig: int) -> None:
+        for c in children:
+            if c.proc is not None and c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+
     # --- the run ------------------------------------------------------------------
 
     def run(self) -> RunOutcome:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
-        from fleet_bringup.lockstep import LockstepNode
         from fleet_ros.node_support import make_executor, spin_for
+
+        if self.plan.mode == "free":
+            from fleet_bringup.fleet_clock import FleetClockNode as MasterNode
+        else:
+            from fleet_bringup.lockstep import LockstepNode as MasterNode
 
         old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -241,16 +264,23 @@ class Supervisor:
         stepping = 0.0
         completed = 0
         try:
-            lockstep = LockstepNode(node_name="lockstep", namespace="/")
+            lockstep = MasterNode(node_name=self.plan.lockstep.name, namespace="/")
             executor = make_executor()
             executor.add_node(lockstep)
             if self.stop_signal is None:  # interrupted before anything started: start nothing
                 self._start_children()
-            failure = self._drive(lockstep, executor, start, spin_for)
-            completed = lockstep.completed_steps
-            recorded = lockstep.recorded + 1
-            stepping = (time.monotonic() - lockstep.started_wall) if lockstep.started_wall else 0.0
-            if self.stop_signal is not None and self.plan.bag_dir is not None and failure is None:
+            if self.plan.mode == "free":
+                failure = self._drive_free(lockstep, executor, start, spin_for)
+                stop_ns = lockstep.stop_ns or 0
+                completed = recorded = stop_ns // self.plan.scenario.period_ns
+                stepping = (time.monotonic() - lockstep.started_wall) if lockstep.started_wall else 0.0
+            else:
+                failure = self._drive(lockstep, executor, start, spin_for)
+                completed = lockstep.completed_steps
+                recorded = lockstep.recorded + 1
+                stepping = (time.monotonic() - lockstep.started_wall) if lockstep.started_wall else 0.0
+            if (self.plan.mode != "free" and self.stop_signal is not None and self.plan.bag_dir is not None
+                    and failure is None):
                 # let the recorder catch up with the steps that did complete
                 deadline = time.monotonic() + 10.0
                 while lockstep.recorded + 1 < completed and time.monotonic() < deadline:
@@ -272,6 +302,10 @@ class Supervisor:
         elif interrupted:
             status = 128 + int(self.stop_signal or 0)
             message = f"interrupted by {signal.Signals(self.stop_signal).name} after {completed} complete steps"  # type: ignore[arg-type]
+        elif self.plan.mode == "free":
+            status = 0
+            message = (f"finished: free-running for {completed * self.plan.scenario.control_period:.2f} s of fleet "
+                       f"time in {wall:.1f} s wall ({stepping:.2f} s after the start)")
         else:
             status = 0
             sim = completed * self.plan.scenario.control_period
@@ -282,6 +316,48 @@ class Supervisor:
         outcome.bag_report = notes
         self.recorded_steps = recorded
         return outcome
+
+    def _dead_child_failure(self, when: str) -> str | None:
+        dead = self._dead_child()
+        if dead is None:
+            return None
+        code = dead.proc.returncode if dead.proc else None
+        nodes = ", ".join(n.fqn for n in dead.nodes)
+        return (f"node process {dead.name} ({nodes}) exited with status {code} {when}; "
+                f"last lines of {dead.log_path}:\n{dead.tail()}")
+
+    def _drive_free(self, clock: Any, executor: Any, start: float,
+                    spin_for: Callable[[Any, float], None]) -> str | None:
+        """Spin until the fleet clock has ended the run, a child dies, or a signal arrives."""
+        last_print = 0.0
+        horizon = self.plan.steps * self.plan.scenario.control_period
+        while not clock.finished:
+            spin_for(executor, 0.05)
+            if self.stop_signal is not None and clock.stop_ns is None:
+                clock.request_stop()  # the nodes stop ticking; the drain delivers the rest
+            failure = self._dead_child_failure(
+                f"at fleet time {clock.fleet_now() / 1e9:.2f} s" if clock.started else "before the start")
+            if failure is not None:
+                clock.finished = True
+                return failure
+            now = time.monotonic()
+            if now - last_print >= 1.0:
+                last_print = now
+                if self.monitor is not None:
+                    self.monitor(self)
+                if clock.started and clock.fleet_now() >= 0:
+                    t = clock.fleet_now() / 1e9
+                    stale = "; ".join(f"{k}: {v}" for k, v in sorted(clock.stale.items()))
+                    self.progress(f"fleet t = {t:9.2f} / {horizon:.2f} s   free-running"
+                                  + (f"   STALE {stale}" if stale else ""))
+                elif not clock.started:
+                    self.progress(f"waiting for the nodes: {clock.waiting_for()}")
+        if clock.failure:
+            named = clock.failure.partition("waiting for")[2]
+            hint = [f"last lines of {c.log_path}:\n{c.tail()}" for c in self.children
+                    if any(n.fqn in named for n in c.nodes)]
+            return "\n".join([clock.failure, *hint])
+        return None
 
     def _drive(self, lockstep: Any, executor: Any, start: float, spin_for: Callable[[Any, float], None]) -> str | None:
         """Spin until the lockstep finishes, a child dies, or a signal arrives."""

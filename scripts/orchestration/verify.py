@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +23,8 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
         bag = open_bag(bag_dir)
     except BagError as exc:
         return False, [f"bag {bag_dir}: {exc}"]
+    if plan.mode == "free":
+        return _verify_free(plan, bag, bag_dir)
     ok = True
     period_ns = plan.scenario.period_ns
     expected = plan.expected_counts(completed_steps)
@@ -51,3 +54,14 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
     if bag.truncated:
         summary += " (the MCAP file is truncated: it was not closed)"
     return ok, [summary, *lines]
+
+
+def _verify_free(plan: RunPlan, bag: Any, bag_dir: Path) -> tuple[bool, list[str]]:
+    """Free-running run: every topic of the run recorded (the offline check does the rest)."""
+    missing = [t for t, _ in plan.topology.topics() if t not in bag.topics or not bag.topics[t].count]
+    total = sum(t.count for t in bag.topics.values())
+    summary = (f"bag {bag_dir}: {total} messages on {len(bag.topics)} topics; "
+               + ("every topic of the run is recorded" if not missing else f"{len(missing)} topic(s) without messages"))
+    if bag.truncated:
+        summary += " (the MCAP file is truncated: it was not closed)"
+    return not missing, [summary, *(f"no message on {t}" for t in missing)]

@@ -21,6 +21,7 @@ setup(
     entry_points={
         'console_scripts': [
             'lockstep = fleet_bringup.lockstep:main',
+            'fleet_clock = fleet_bringup.fleet_clock:main',
             'recorder = fleet_bringup.recorder:main',
             'container = fleet_bringup.container:main',
             'play = fleet_bringup.player:main',

@@ -203,16 +203,21 @@ def _graph_sweeps(bag: Bag, scenario: Scenario, bag_path: Path) -> int:
     return computed
 
 
-def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> RecordedRun:
-    """Read a run directory or bag for checking; raises CheckInputError on bad input."""
+def open_run_bag(path: Path | str) -> tuple[Path, Path, Bag]:
+    """(the path given, the bag's path, the open bag) of a run directory or bag; CheckInputError if unreadable."""
     given = Path(path)
     if not given.exists():
         raise CheckInputError(f"{given}: no such file or directory")
     bag_path = bag_path_of(given)
     try:
-        bag = open_bag(bag_path)
+        return given, bag_path, open_bag(bag_path)
     except BagError as exc:
         raise CheckInputError(str(exc)) from exc
+
+
+def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> RecordedRun:
+    """Read a run directory or bag for checking; raises CheckInputError on bad input."""
+    given, bag_path, bag = open_run_bag(path)
     scenario = recorded_scenario(bag, bag_path)
     notes: list[str] = []
     if scenario_file is not None:
@@ -657,9 +662,34 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def analyse_free_run(path: Path | str, *, scenario_file: Path | None = None,
+                     window_start: float = DEFAULT_WINDOW_START) -> Any:
+    """The free-running check of a run or bag, or None when it was not recorded free-running."""
+    from . import free_run
+
+    given, bag_path, bag = open_run_bag(path)
+    if not free_run.is_free_bag(bag):
+        return None
+    scenario = recorded_scenario(bag, bag_path)
+    notes = compare_scenario(scenario, Path(scenario_file), bag_path) if scenario_file is not None else []
+    try:
+        rep = free_run.analyse_free(given, bag_path, bag, scenario,
+                                    {t: serialized_sizes(bag, t) for t in bag.topics}, window_start=window_start)
+    except (free_run.FreeRunError, BagError) as exc:
+        raise CheckInputError(str(exc)) from exc
+    rep.run.notes.extend(notes)
+    return rep
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
+        free = analyse_free_run(args.path, scenario_file=args.scenario, window_start=args.window_start)
+        if free is not None:
+            from .free_run import format_free, to_dict_free
+
+            print(json.dumps(to_dict_free(free), indent=1) if args.json else format_free(free))
+            return int(free.exit_code)
         rep = analyse(args.path, scenario_file=args.scenario, window_start=args.window_start)
     except CheckInputError as exc:
         print(f"check: error: {exc}", file=sys.stderr)

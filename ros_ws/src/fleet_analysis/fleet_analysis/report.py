@@ -19,7 +19,7 @@ from pathlib import Path
 
 from fleet_core.metrics import DEFAULT_WINDOW_START
 
-from .check import EXIT_BAD_INPUT, CheckInputError, CheckReport, analyse, to_dict
+from .check import EXIT_BAD_INPUT, CheckInputError, CheckReport, analyse, analyse_free_run, to_dict
 from .figures import FigureInfo, make_figures
 
 REPORT_DIR = "report"
@@ -107,9 +107,19 @@ def _error_markdown(run_dir: Path, message: str) -> str:
 def build_report(path: Path | str, *, out_dir: Path | None = None,
                  window_start: float = DEFAULT_WINDOW_START) -> tuple[Path, CheckReport]:
     """Check the run, write figures, check.json and report.md; raises CheckInputError on bad input."""
-    rep = analyse(path, window_start=window_start)
     run_dir = run_dir_of(Path(path))
     out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
+    free = analyse_free_run(path, window_start=window_start)
+    if free is not None:  # a free-running bag: its own figures and report
+        from .free_run import free_report_markdown, make_free_figures, to_dict_free
+
+        out.mkdir(parents=True, exist_ok=True)
+        free_figs = make_free_figures(free, out)
+        (out / "check.json").write_text(json.dumps(to_dict_free(free), indent=1) + "\n", encoding="utf-8")
+        md = out / REPORT_NAME
+        md.write_text(free_report_markdown(free, free_figs), encoding="utf-8")
+        return md, free
+    rep = analyse(path, window_start=window_start)
     out.mkdir(parents=True, exist_ok=True)
     figs = make_figures(rep.run, out) if rep.run.steps else []
     (out / "check.json").write_text(json.dumps(to_dict(rep), indent=1) + "\n", encoding="utf-8")

@@ -28,6 +28,7 @@ NODE_CLASSES = {
     "leader_node": "leader_node.node:LeaderNode",
     "recorder": "fleet_bringup.recorder:RecorderNode",
     "lockstep": "fleet_bringup.lockstep:LockstepNode",
+    "fleet_clock": "fleet_bringup.fleet_clock:FleetClockNode",
 }
 
 

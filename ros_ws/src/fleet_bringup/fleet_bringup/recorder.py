@@ -22,14 +22,15 @@ from typing import Any
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from fleet_bag import BagWriter, QosSpec
 from fleet_ros.convert import clock_msg
 from fleet_ros.node_support import COMMON_PARAMS, ConfigError, ParamSpec, declare, main_for
-from fleet_ros.qos import CLOCK_QOS, RECORD_QOS, STEP_QOS
-from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC
+from fleet_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, DIAGNOSTICS_READ_QOS, RECORD_QOS, STEP_QOS
+from fleet_ros.topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, RECORDER_PROGRESS_TOPIC
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("output", "", "bag directory to create (must not exist)"),
@@ -41,6 +42,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("progress_every", 10, "publish /lockstep/recorded every this many complete steps", 1, 10**6),
     ParamSpec("metadata", [""], "key=value strings stored as MCAP metadata and in metadata.yaml custom_data"),
     ParamSpec("attachments", [""], "files stored as MCAP attachments (scenario, parameters)"),
+    ParamSpec("ready_topics", [""], "free mode: topics whose first message must be in before the recorder "
+              "reports ready on /diagnostics (the run starts then)"),
 )
 
 _STAMP = struct.Struct("<iI")
@@ -115,9 +118,14 @@ class RecorderNode(Node):
         self.reported = -1
         # wall-clock timer: after the last tick no /clock arrives to drive a sim-time one
         self.progress_timer = self.create_timer(0.05, self._on_timer, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.awaiting = {t for t in values["ready_topics"] if t}
+        if self.awaiting:
+            self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+            self.diag_timer = self.create_timer(0.5, self._report_ready)
         self.subs = []
         for topic in topics:
-            qos = CLOCK_QOS if topic == CLOCK_TOPIC else RECORD_QOS
+            # a transient-local reader does not match the volatile writers of these two
+            qos = {CLOCK_TOPIC: CLOCK_QOS, DIAGNOSTICS_TOPIC: DIAGNOSTICS_READ_QOS}.get(topic, RECORD_QOS)
             self.subs.append(self.create_subscription(
                 classes[topic], topic, self._callback(topic), qos, raw=True))
 
@@ -137,6 +145,10 @@ class RecorderNode(Node):
         def on_message(data: bytes) -> None:
             if topic not in self.added:
                 self._add_topic(topic)
+                if topic in self.awaiting:
+                    self.awaiting.discard(topic)
+                    if not self.awaiting:
+                        self._report_ready()
             sec, nsec = _STAMP.unpack_from(data, 4)
             stamp = sec * 1_000_000_000 + nsec
             write(topic, stamp, data)
@@ -166,6 +178,15 @@ class RecorderNode(Node):
     def _report_progress(self) -> None:
         self.reported = self.complete
         self.pub_progress.publish(clock_msg(self.complete, self.period_ns))
+
+    def _report_ready(self) -> None:
+        """/diagnostics: ready once the first message of every ready topic is in."""
+        waiting = sorted(self.awaiting)
+        status = DiagnosticStatus(
+            name=self.get_fully_qualified_name(), level=DiagnosticStatus.WARN if waiting else DiagnosticStatus.OK,
+            message=("waiting for: " + ", ".join(waiting[:5]) + (" ..." if len(waiting) > 5 else "")) if waiting
+            else "ready", values=[KeyValue(key="ready", value=str(not waiting).lower())])
+        self.pub_diag.publish(DiagnosticArray(status=[status]))
 
     def _on_timer(self) -> None:
         # a run that stops between two reports (Ctrl-C) still learns the last complete step

@@ -29,6 +29,7 @@ from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
 from .quantizers import COMPONENTS, QUANTIZER_KINDS, QuantizerSpec
 from .signals import SinusoidSignal, SinusoidTerm
+from .timing import FreeRunning, parse_free_running
 from .vessel import VesselModel
 
 T = TypeVar("T")
@@ -74,6 +75,8 @@ class Scenario:
     integrator: IntegratorSpec
     variant: str
     document: Mapping[str, Any] = field(repr=False)
+    #: settings of the free-running mode (section ``free_running:``; defaults when absent)
+    free_running: FreeRunning = field(default_factory=FreeRunning)
 
     @property
     def N(self) -> int:
@@ -105,6 +108,12 @@ class Scenario:
         doc = dict(self.document)
         doc["duration"] = float(duration)
         return parse_scenario(doc, source=f"{self.name} (duration {duration})")
+
+    def with_free_running(self, free_running: FreeRunning) -> "Scenario":
+        """The same scenario with other free-running settings (command-line overrides)."""
+        doc = dict(self.document)
+        doc["free_running"] = free_running.to_document()
+        return parse_scenario(doc, source=f"{self.name} (free_running overrides)")
 
 
 def steps_for(duration: float, period: float) -> int:
@@ -424,7 +433,7 @@ def _follower(ck: _Checker, value: Any, path: str, quant: tuple[QuantizerSpec, .
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running")
 
 
 def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
@@ -504,14 +513,20 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
                 except GraphError as exc:
                     ck.fail("graph", str(exc))
 
+    free_running, free_problems = parse_free_running(
+        doc.get("free_running"), [f.name for f in followers if f is not None])
+    for fpath, reason in free_problems:
+        ck.fail(fpath, reason)
+
     if ck.problems:
         raise ScenarioError(source, ck.problems)
     assert period is not None and duration is not None and graph is not None and leader is not None
+    assert free_running is not None
     return Scenario(
         name=str(name), description=str(description),
         followers=tuple(f for f in followers if f is not None), graph=graph, leader=leader,
         control_period=period, duration=duration, integrator=integ, variant=variant,
-        document=dict(doc),
+        document=dict(doc), free_running=free_running,
     )
 
 

@@ -45,7 +45,11 @@ class StampedOut:
             raise TypeError(f"unsupported message type {msg_type}")
 
     def publish(self, k: int, value: Vec3) -> None:
-        ns = k * self.period_ns
+        """Publish ``value`` stamped t_k (lockstep: stamps are whole periods)."""
+        self.publish_at(k * self.period_ns, value)
+
+    def publish_at(self, ns: int, value: Vec3) -> None:
+        """Publish ``value`` stamped ``ns`` nanoseconds (free-running mode: fleet time)."""
         stamp = self._stamp
         stamp.sec = ns // 1_000_000_000
         stamp.nanosec = ns % 1_000_000_000

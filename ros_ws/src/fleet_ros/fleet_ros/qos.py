@@ -14,43 +14,45 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .topics import STEP_DEPTH, SWEEP_DEPTH
 
-STEP_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=STEP_DEPTH,
-)
+
+def _profile(durability: DurabilityPolicy, depth: int | None, *,
+             reliability: ReliabilityPolicy = ReliabilityPolicy.RELIABLE) -> QoSProfile:
+    """A profile of the fleet: keep_last ``depth``, or keep_all when depth is None."""
+    if depth is None:
+        return QoSProfile(reliability=reliability, durability=durability, history=HistoryPolicy.KEEP_ALL)
+    return QoSProfile(reliability=reliability, durability=durability, history=HistoryPolicy.KEEP_LAST, depth=depth)
+
+
+_LATCH = DurabilityPolicy.TRANSIENT_LOCAL
+_VOLATILE = DurabilityPolicy.VOLATILE
+
+STEP_QOS = _profile(_LATCH, STEP_DEPTH)
 
 #: The neighbour-iteration topics: as STEP_QOS with room for the sweeps.
-SWEEP_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=SWEEP_DEPTH,
-)
+SWEEP_QOS = _profile(_LATCH, SWEEP_DEPTH)
 
 #: Every subscription of the fleet's nodes: reliable, transient-local and
 #: keep_all on the reader side, so a burst (a bag played without flow
 #: control, a recorder that lags) is queued, never overwritten; the writers'
 #: bounded histories still bound what a late subscriber is resent.
-INPUT_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_ALL,
-)
+INPUT_QOS = _profile(_LATCH, None)
 RECORD_QOS = INPUT_QOS
 
-CLOCK_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-)
+CLOCK_QOS = _profile(_VOLATILE, 1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 #: Visualisation topics: reliable, latched last value, small history.
-VIS_QOS = QoSProfile(
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-)
+VIS_QOS = _profile(_LATCH, 10)
+
+#: Free-running mode, quantized states published on change: the current value,
+#: latched (a late subscriber gets it at once), nothing older.
+LATCHED_QOS = _profile(_LATCH, 1)
+
+#: Free-running mode, every other stream (states, outputs, leader): reliable,
+#: transient-local, a short history; consumers keep only the newest value.
+FREE_QOS = _profile(_LATCH, 100)
+
+#: /diagnostics as diagnostic_updater publishes it: reliable, volatile, depth 10.
+DIAGNOSTICS_QOS = _profile(_VOLATILE, 10)
+
+#: Reading /diagnostics without losing a message: reliable, volatile (as its writers), keep_all.
+DIAGNOSTICS_READ_QOS = _profile(_VOLATILE, None)

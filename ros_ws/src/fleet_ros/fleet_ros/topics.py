@@ -18,12 +18,18 @@ WRENCH = "geometry_msgs/msg/WrenchStamped"
 POSE = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
 CLOCK = "rosgraph_msgs/msg/Clock"
+DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
 
 LEADER_NS = "/leader"
 LOCKSTEP_NS = "/lockstep"
 CLOCK_TOPIC = "/clock"
 TICK_TOPIC = "/lockstep/tick"
 RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
+#: Free-running mode: fleet time 0 (the start instant) and the fleet time at which every node stops ticking.
+START_TOPIC = "/fleet/start"
+STOP_TOPIC = "/fleet/stop"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+FLEET_CLOCK_NODE = "fleet_clock"
 
 #: History depth of the per-step topics (see fleet_ros.qos). It must exceed the
 #: number of messages a publisher can emit on one topic before the slowest
@@ -59,6 +65,8 @@ class TopicInfo:
     subscribers: str
     fields: str
     per_step: bool = True
+    #: run modes in which the topic exists (see fleet_core.timing.RUN_MODES)
+    modes: tuple[str, ...] = ("lockstep", "free")
 
 
 TOPIC_TABLE: tuple[TopicInfo, ...] = (
@@ -77,15 +85,20 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/{ns}/alpha_dot", ACCEL, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
               "alpha_dot (26): accel.linear.x/y [m/s^2], accel.angular.z [rad/s^2]"),
     TopicInfo("/{ns}/alpha_sweep", TWIST, "controller", "out-neighbours' controllers, recorder",
-              "graphs with cycles only: neighbour-iteration iterates 1..S-1 of alpha, in sweep order", per_step=False),
+              "graphs with cycles only: neighbour-iteration iterates 1..S-1 of alpha, in sweep order", per_step=False,
+              modes=("lockstep",)),
     TopicInfo("/{ns}/alpha_dot_sweep", ACCEL, "controller", "out-neighbours' controllers, recorder",
-              "graphs with cycles only: iterates 1..S-1 of alpha_dot", per_step=False),
+              "graphs with cycles only: iterates 1..S-1 of alpha_dot", per_step=False, modes=("lockstep",)),
     TopicInfo("/{ns}/tau", WRENCH, "controller", "vessel_sim, recorder",
               "control input tau (20): wrench.force.x surge [N], force.y sway [N], torque.z yaw [N m]; held over [t_k, t_k+T)"),
     TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta"),
     TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar"),
     TopicInfo("/{ns}/thetahat", VECTOR3, "controller", "recorder",
               "vector.x = thetahat used at t_k, vector.y = thetahat_dot (21), vector.z = kappa (25)"),
+    TopicInfo("/{ns}/input_stamps", DIAGNOSTICS, "controller", "recorder, check",
+              "free-running mode: per tick, the stamp [ns of fleet time] of every input the controller used "
+              "(status.values: key = input topic, value = stamp; level WARN and message naming stale inputs); "
+              "header.stamp = the tick (= the stamp of its tau)", per_step=False, modes=("free",)),
     TopicInfo("/{ns}/pose", POSE, "vessel_sim", "RViz / Foxglove, recorder",
               "visualisation: raw pose as PoseStamped (yaw quaternion), every visualization_period steps", per_step=False),
     TopicInfo("/{ns}/path", PATH, "vessel_sim", "RViz / Foxglove, recorder",
@@ -99,11 +112,20 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/leader/path", PATH, "leader", "RViz / Foxglove, recorder",
               "visualisation: trail of p0", per_step=False),
     TopicInfo("/lockstep/tick", CLOCK, "lockstep", "leader, recorder",
-              "start of step k: clock = t_k (reliable: the handshake does not rest on /clock)"),
+              "start of step k: clock = t_k (reliable: the handshake does not rest on /clock)", modes=("lockstep",)),
     TopicInfo("/lockstep/recorded", CLOCK, "recorder", "lockstep",
-              "last step the recorder holds completely: clock = t_k", per_step=False),
+              "last step the recorder holds completely: clock = t_k", per_step=False, modes=("lockstep",)),
     TopicInfo("/clock", CLOCK, "lockstep", "every node (use_sim_time), recorder",
-              "sim time t_k, best effort as by ROS convention", per_step=False),
+              "sim time t_k, best effort as by ROS convention", per_step=False, modes=("lockstep",)),
+    TopicInfo("/fleet/start", CLOCK, "fleet_clock", "every node, recorder",
+              "free-running mode: clock = the system time (ns since the epoch) of fleet time 0; every stamp of the "
+              "run is fleet time since that instant", per_step=False, modes=("free",)),
+    TopicInfo("/fleet/stop", CLOCK, "fleet_clock", "every node, recorder",
+              "free-running mode: clock = the fleet time after which no node ticks (end of run or Ctrl-C)",
+              per_step=False, modes=("free",)),
+    TopicInfo("/diagnostics", DIAGNOSTICS, "controllers, recorder", "fleet_clock, recorder, rqt_robot_monitor",
+              "free-running mode: node status (inputs held, stale inputs with their age), 1 Hz and on change",
+              per_step=False, modes=("free",)),
 )
 
 
@@ -120,11 +142,14 @@ class Topology:
     receives_leader: tuple[bool, ...]
     cyclic: bool
     visualization: bool
+    mode: str = "lockstep"
 
     def topics(self) -> list[tuple[str, str]]:
         """(name, type) of every topic of the run, in a stable order."""
         out: list[tuple[str, str]] = []
         for info in TOPIC_TABLE:
+            if self.mode not in info.modes:
+                continue
             if info.name.endswith("_sweep") and not self.cyclic:
                 continue
             if info.name.endswith(("/pose", "/path")) and not self.visualization:
@@ -136,10 +161,12 @@ class Topology:
         return out
 
     def per_step_topics(self) -> list[str]:
-        """Topics carrying exactly one message per control step."""
-        names = []
+        """Topics carrying exactly one message per control step (none in the free-running mode)."""
+        names: list[str] = []
+        if self.mode != "lockstep":
+            return names
         for info in TOPIC_TABLE:
-            if not info.per_step:
+            if not info.per_step or self.mode not in info.modes:
                 continue
             if "{ns}" in info.name:
                 names.extend(info.name.format(ns=ns) for ns in self.followers)
@@ -153,7 +180,7 @@ class Topology:
         out = [follower_topic(ns, "q_eta"), follower_topic(ns, "q_vbar")]
         for k in self.neighbours[i]:
             out += [follower_topic(k, "q_eta"), follower_topic(k, "q_vbar")]
-            if self.cyclic:
+            if self.cyclic and self.mode == "lockstep":
                 out += [follower_topic(k, "alpha_sweep"), follower_topic(k, "alpha_dot_sweep")]
             else:
                 out += [follower_topic(k, "alpha"), follower_topic(k, "alpha_dot")]
@@ -163,6 +190,6 @@ class Topology:
 
 
 def topology_of(names: Sequence[str], neighbours: Sequence[Sequence[str]], receives_leader: Sequence[bool],
-                *, cyclic: bool, visualization: bool = False) -> Topology:
+                *, cyclic: bool, visualization: bool = False, mode: str = "lockstep") -> Topology:
     return Topology(tuple(names), tuple(tuple(n) for n in neighbours), tuple(receives_leader),
-                    cyclic, visualization)
+                    cyclic, visualization, mode)

@@ -1,7 +1,14 @@
 """leader_node: publishes p0(t_k) and p0_dot(t_k) at the start of each step.
 
-On ``/lockstep/tick`` for step k it publishes ``p0`` and ``p0_dot`` stamped
-t_k, exact values of the configured trajectory (INTERPRETATION section 6).
+Lockstep mode: on ``/lockstep/tick`` for step k it publishes ``p0`` and
+``p0_dot`` stamped t_k, exact values of the configured trajectory
+(INTERPRETATION section 6).
+
+Free-running mode (``timing.mode: free``): on each tick of its own timer it
+publishes p0(t), p0_dot(t) at the tick's fleet time t, stamped t; p0(0) is
+published before the start. While the parameter ``silent`` is true it
+publishes nothing (a leader that goes quiet, for fault studies:
+``ros2 param set /leader/leader silent true``).
 """
 
 from __future__ import annotations
@@ -13,10 +20,12 @@ from rosgraph_msgs.msg import Clock
 
 from fleet_core.params import leader_from_parameters
 from fleet_core.simulator import sample_time
+from fleet_core.timing import ns_to_seconds
 from fleet_ros.convert import MessageError, step_of, yaw_quaternion
+from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
-from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
+from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, VIS_QOS
 from fleet_ros.topics import TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
@@ -33,6 +42,9 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
               0, 1000000),
     ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
+    ParamSpec("silent", False, "free mode: publish nothing while true (fault injection: a leader that goes quiet)",
+              read_only=False),
+    *timing_params(),
 )
 
 
@@ -45,8 +57,10 @@ class LeaderNode(Node):
         self.trajectory = build_config(self, leader_from_parameters, values)
         self.period = float(values["control_period"])
         self.period_ns = round(self.period * 1e9)
-        self.out_p0 = StampedOut(self, Vector3Stamped, "p0", STEP_QOS, self.period_ns)
-        self.out_p0_dot = StampedOut(self, TwistStamped, "p0_dot", STEP_QOS, self.period_ns)
+        self.free = bool(build_config(self, is_free, values))
+        qos = FREE_QOS if self.free else STEP_QOS
+        self.out_p0 = StampedOut(self, Vector3Stamped, "p0", qos, self.period_ns)
+        self.out_p0_dot = StampedOut(self, TwistStamped, "p0_dot", qos, self.period_ns)
         self.visualization_period = int(values["visualization_period"])
         if self.visualization_period:
             self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
@@ -54,7 +68,15 @@ class LeaderNode(Node):
         self.path = Path()
         self.path.header.frame_id = "world"
         self.next_k = 0
-        self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, INPUT_QOS)
+        if self.free:
+            self.ticker = FreeTicker(self, clock_of(values), self.on_free_tick, horizon_ns=horizon_of(values))
+            self.publish_at(0)
+        else:
+            self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, INPUT_QOS)
+
+    def on_free_tick(self, t_ns: int) -> None:
+        if not self.get_parameter("silent").value:
+            self.publish_at(t_ns)
 
     def on_tick(self, msg: Clock) -> None:
         try:
@@ -66,19 +88,25 @@ class LeaderNode(Node):
             self.get_logger().error(f"ignored tick for step {k}: expected step {self.next_k}")
             return
         self.next_k += 1
-        t = sample_time(k, self.period)
+        self.publish_at(k * self.period_ns, sample_time(k, self.period))
+
+    def publish_at(self, ns: int, t: float | None = None) -> None:
+        """p0 and p0_dot at time t [s] (default: ns as seconds), stamped ns."""
+        if t is None:
+            t = ns_to_seconds(ns)
+        k = self.next_k - 1 if not self.free else self.ticker.ticks
         p0 = self.trajectory.p0(t)
-        self.out_p0.publish(k, p0)
-        self.out_p0_dot.publish(k, self.trajectory.p0_dot(t))
+        self.out_p0.publish_at(ns, p0)
+        self.out_p0_dot.publish_at(ns, self.trajectory.p0_dot(t))
         vis = self.visualization_period
         if vis and k % vis == 0:
             pose = PoseStamped()
-            pose.header.stamp = msg.clock
+            pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(ns, 1_000_000_000)
             pose.header.frame_id = "world"
             pose.pose.position.x, pose.pose.position.y = p0[0], p0[1]
             pose.pose.orientation.z, pose.pose.orientation.w = yaw_quaternion(p0[2])
             self.pub_pose.publish(pose)
-            self.path.header.stamp = msg.clock
+            self.path.header.stamp = pose.header.stamp
             self.path.poses.append(pose)
             keep = int(self.get_parameter("path_length").value)
             if len(self.path.poses) > keep:

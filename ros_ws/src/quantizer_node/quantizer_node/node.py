@@ -6,9 +6,24 @@ stamped t_k: sampling and quantizing t_(k+1) is the last act of step k, and
 the lockstep starts step k + 1 only once every ``q_vbar`` at t_(k+1) is out.
 It owns the quantizer memory (the hysteresis level of each of the six
 components), which advances exactly one sample per step.
+
+Free-running mode (``timing.mode: free``): it quantizes every state sample
+the plant publishes, as it arrives (not on a timer of its own: the memory
+then advances exactly once per plant sample, as in (44), the replay in the
+offline check is exact, and no sampling delay is added), and with
+``publish: on_change`` publishes ``q_eta`` / ``q_vbar`` only when the
+quantized value changes (first sample included), stamped with the sample's
+fleet time, on a latched depth-1 QoS; every ``heartbeat_period`` it
+re-publishes both current values stamped with the newest sample it has
+quantized (so a silent link is visible, and a heartbeat never makes an old
+value look fresher than its sample). ``publish: every_step`` publishes every
+sample, for comparison.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
@@ -16,10 +31,12 @@ from rclpy.node import Node
 from fleet_core.params import quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
+from fleet_core.timing import PUBLISH_MODES, seconds_to_ns
 from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of
+from fleet_ros.free_clock import FleetTime, is_free, stamped_value, timing_params
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
-from fleet_ros.qos import INPUT_QOS, STEP_QOS
+from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("kind", "hysteresis", f"quantizer kind: {', '.join(QUANTIZER_KINDS)} (all six components)"),
@@ -28,6 +45,10 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("chi0", [0.02] * 6, "hysteresis: dead-zone size chi0 = u_1 per component"),
     ParamSpec("delta", [0.05] * 6, "logarithmic / hysteresis: delta in (0, 1) per component"),
     ParamSpec("initial_memory", [0] * 6, "hysteresis level codes to start from (0: output 0); restores a saved memory"),
+    ParamSpec("publish", "on_change", f"free mode: {' or '.join(PUBLISH_MODES)} (lockstep always publishes every step)"),
+    ParamSpec("heartbeat_period", 1.0, "free mode, on_change: seconds between re-publications of unchanged values",
+              1e-3, 3600.0),
+    *timing_params(clocked=False),
 )
 
 
@@ -44,10 +65,29 @@ class QuantizerNode(Node):
         self.exit_status = 0
         self.eta: dict[int, tuple[float, float, float]] = {}
         self.vbar: dict[int, tuple[float, float, float]] = {}
-        self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", STEP_QOS, self.period_ns)
-        self.out_q_vbar = StampedOut(self, TwistStamped, "q_vbar", STEP_QOS, self.period_ns)
-        self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, INPUT_QOS)
-        self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, INPUT_QOS)
+        self.free = bool(build_config(self, is_free, values))
+        publish = str(values["publish"])
+        if publish not in PUBLISH_MODES:
+            from fleet_ros.node_support import ConfigError
+
+            raise ConfigError(f"{self.get_fully_qualified_name()}: publish: expected one of {PUBLISH_MODES}, got {publish!r}")
+        self.on_change = self.free and publish == "on_change"
+        qos = LATCHED_QOS if self.free else STEP_QOS
+        self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", qos, self.period_ns)
+        self.out_q_vbar = StampedOut(self, TwistStamped, "q_vbar", qos, self.period_ns)
+        if self.free:
+            self.last_ns = -1  # stamp of the newest sample quantized
+            self.current: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+            self.published = 0
+            self.fleet = FleetTime(self)
+            self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta_free, INPUT_QOS)
+            self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar_free, INPUT_QOS)
+            if self.on_change:
+                self.heartbeat_ns = seconds_to_ns(float(values["heartbeat_period"]))
+                self.heartbeat = self.create_timer(float(values["heartbeat_period"]), self.on_heartbeat)
+        else:
+            self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, INPUT_QOS)
+            self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, INPUT_QOS)
 
     def _step(self, stamp: object, what: str) -> int | None:
         try:
@@ -78,23 +118,83 @@ class QuantizerNode(Node):
                 self.get_logger().error(f"ignored vbar: {exc}")
             self.advance()
 
+    def quantize(self, eta: tuple[float, float, float], vbar: tuple[float, float, float],
+                 what: str) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+        """q(eta), q(vbar) of one sample (the memory advances); None when the levels ran out (logged, node ends)."""
+        try:
+            return self.quantizer(eta, vbar)
+        except QuantizerError as exc:  # levels ran out: the loop diverged
+            self.get_logger().fatal(f"{self.get_fully_qualified_name()}: {what}: {exc}")
+            self.exit_status = 1
+            self.finished = True
+            return None
+
     def advance(self) -> None:
         k = self.k
         while k in self.eta and k in self.vbar and not self.finished:
-            try:
-                q_eta, q_vbar = self.quantizer(self.eta.pop(k), self.vbar.pop(k))
-            except QuantizerError as exc:  # levels ran out: the loop diverged
-                self.get_logger().fatal(f"{self.get_fully_qualified_name()}: sample {k}: {exc}")
-                self.exit_status = 1
-                self.finished = True
+            q = self.quantize(self.eta.pop(k), self.vbar.pop(k), f"sample {k}")
+            if q is None:
                 return
+            q_eta, q_vbar = q
             self.out_q_eta.publish(k, q_eta)
             self.out_q_vbar.publish(k, q_vbar)  # last: the lockstep reads it as "sample k is out"
             k += 1
         self.k = k
 
+    # --- free-running mode -------------------------------------------------------
+
+    def _sample(self, table: dict[int, tuple[float, float, float]], msg: Any,
+                convert: Callable[[Any], tuple[float, float, float]], what: str) -> None:
+        got = stamped_value(self, msg, convert, what)
+        if got is None:
+            return
+        value, stamp = got
+        if stamp <= self.last_ns:
+            self.get_logger().error(f"ignored {what} stamped {stamp} ns: sample {self.last_ns} ns is quantized already")
+            return
+        table[stamp] = value
+        self.quantize_ready()
+
+    def on_eta_free(self, msg: Vector3Stamped) -> None:
+        self._sample(self.eta, msg, from_vector3, "eta")
+
+    def on_vbar_free(self, msg: TwistStamped) -> None:
+        self._sample(self.vbar, msg, from_twist, "vbar")
+
+    def quantize_ready(self) -> None:
+        """Quantize every sample whose eta and vbar are both in, oldest first."""
+        ready = sorted(set(self.eta) & set(self.vbar))
+        for stamp in ready:
+            q = self.quantize(self.eta.pop(stamp), self.vbar.pop(stamp), f"sample at {stamp} ns")
+            if q is None:
+                return
+            q_eta, q_vbar = q
+            # a sample older than this one whose partner never came is dropped
+            for table in (self.eta, self.vbar):
+                for old in [s for s in table if s < stamp]:
+                    del table[old]
+            previous = self.current
+            self.current = (q_eta, q_vbar)
+            self.last_ns = stamp
+            if not self.on_change or previous is None or previous[0] != q_eta:
+                self.out_q_eta.publish_at(stamp, q_eta)
+                self.published += 1
+            if not self.on_change or previous is None or previous[1] != q_vbar:
+                self.out_q_vbar.publish_at(stamp, q_vbar)
+                self.published += 1
+
+    def on_heartbeat(self) -> None:
+        """Re-publish the current values, stamped with the newest sample quantized."""
+        if self.current is None or self.finished:
+            return
+        if self.fleet.started and self.fleet.now() > self.fleet.stop_ns:
+            return
+        self.out_q_eta.publish_at(self.last_ns, self.current[0])
+        self.out_q_vbar.publish_at(self.last_ns, self.current[1])
+
     def close(self) -> None:
-        self.get_logger().info(f"quantizer memory after step {self.k - 1}: {self.quantizer.memory()}")
+        last = f"the sample at {self.last_ns} ns" if self.free else f"step {self.k - 1}"
+        self.get_logger().info(f"quantizer memory after {last}: {self.quantizer.memory()}")
 
 
 main = main_for(QuantizerNode)

@@ -11,6 +11,18 @@ Per step k, once its inputs stamped t_k are in, it publishes ``alpha``,
 ``alpha_dot`` (the neighbours wait for them), ``e1``, ``e2``, ``thetahat``
 and last ``tau`` (so the plant's next state implies this controller is done
 with the step), and steps thetahat_(k+1) = thetahat_k + T thetahat_dot_k.
+
+Free-running mode (``timing.mode: free``): it keeps the newest message of
+every input (zero-order hold; zero before the first) and, on each tick of
+its own timer, computes the same three kernels from what it holds, never
+waiting; the neighbours' alpha is the one of their latest tick (on a graph
+with cycles the neighbour iteration of (24) thus runs across ticks, from
+zero). thetahat is stepped by explicit Euler over the time that really
+elapsed between two ticks. Per tick it publishes ``input_stamps`` (the stamp
+of every input it used) besides its outputs. An input older than
+``max_input_age`` at use is *stale*: reported (log, ``/diagnostics``, the
+tick's ``input_stamps``) and still held, the leader's p0 and p0_dot
+included (README, "Free-running mode": what the fleet then does).
 """
 
 from __future__ import annotations
@@ -18,15 +30,19 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
+from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
+from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
-from fleet_ros.qos import INPUT_QOS, STEP_QOS, SWEEP_QOS
+from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
+from fleet_ros.topics import DIAGNOSTICS_TOPIC
 
 Vec3 = tuple[float, float, float]
 
@@ -50,7 +66,13 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
+    ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] "
+              "(it is still held)", 1e-3, 3600.0, read_only=False),
+    *timing_params(),
 )
+
+#: Status levels of diagnostic_msgs/DiagnosticStatus (bytes in rclpy).
+_OK, _WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
 
 
 class _Step:
@@ -89,14 +111,20 @@ class VesselControllerNode(Node):
         self.iterate: tuple[Vec3, Vec3] = (ZERO3, ZERO3)
         self.pending: dict[int, _Step] = {}
         n = len(cfg.neighbours)
+        self._n = n
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
 
         pns = self.period_ns
-        self.out_alpha = StampedOut(self, TwistStamped, "alpha", STEP_QOS, pns)
-        self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", STEP_QOS, pns)
+        self.free = bool(build_config(self, is_free, values))
+        out_qos = FREE_QOS if self.free else STEP_QOS
+        self.out_alpha = StampedOut(self, TwistStamped, "alpha", out_qos, pns)
+        self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", out_qos, pns)
         # a graph with a cycle has alpha_sweeps >= 2 (CommunicationGraph.jacobi_sweeps)
         self.cyclic = cfg.alpha_sweeps > 1
+        if self.free:
+            self._init_free(values, out_qos)
+            return
         if self.cyclic:
             self.out_alpha_sweep = StampedOut(self, TwistStamped, "alpha_sweep", SWEEP_QOS, pns)
             self.out_alpha_dot_sweep = StampedOut(self, AccelStamped, "alpha_dot_sweep", SWEEP_QOS, pns)
@@ -123,7 +151,149 @@ class VesselControllerNode(Node):
                 self._sub(Vector3Stamped, "/leader/p0", from_vector3, lambda s, v: setattr(s, "p0", v)),
                 self._sub(TwistStamped, "/leader/p0_dot", from_twist, lambda s, v: setattr(s, "p0_dot", v)),
             ]
-        self._n = n
+
+    # --- free-running mode -------------------------------------------------------
+
+    def _init_free(self, values: dict[str, Any], qos: Any) -> None:
+        cfg = self.cfg
+        pns = self.period_ns
+        self.out_tau = StampedOut(self, WrenchStamped, "tau", qos, pns, self.body_frame)
+        self.out_e1 = StampedOut(self, Vector3Stamped, "e1", qos, pns)
+        self.out_e2 = StampedOut(self, Vector3Stamped, "e2", qos, pns)
+        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", qos, pns)
+        self.pub_stamps = self.create_publisher(DiagnosticArray, "input_stamps", qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        ns = self.get_namespace().rstrip("/")
+        # input slots, in the order the kernels take them (README, input_stamps)
+        slots: list[tuple[Any, str, Callable[[Any], Vec3]]] = [
+            (Vector3Stamped, f"{ns}/q_eta", from_vector3), (TwistStamped, f"{ns}/q_vbar", from_twist)]
+        for nb in cfg.neighbours:
+            slots += [(Vector3Stamped, f"/{nb}/q_eta", from_vector3), (TwistStamped, f"/{nb}/q_vbar", from_twist),
+                      (TwistStamped, f"/{nb}/alpha", from_twist), (AccelStamped, f"/{nb}/alpha_dot", from_accel)]
+        if cfg.receives_leader:
+            slots += [(Vector3Stamped, "/leader/p0", from_vector3), (TwistStamped, "/leader/p0_dot", from_twist)]
+        self.input_topics = [topic for _, topic, _ in slots]
+        self.held: list[Vec3] = [ZERO3] * len(slots)
+        self.held_ns: list[int] = [-1] * len(slots)
+        # what readiness needs: every q and the leader (the neighbours' alpha comes with their first tick)
+        self.needed = [i for i, t in enumerate(self.input_topics) if not t.endswith(("/alpha", "/alpha_dot"))]
+        self.max_age_ns = seconds_to_ns(float(values["max_input_age"]))
+        self.add_on_set_parameters_callback(self._on_set_free)
+        self.stale: set[int] = set()
+        self.prev_tick_ns: int | None = None
+        self.prev_thetahat_dot = 0.0
+        self.subs = [self.create_subscription(mt, topic, self._holder(i, topic, conv), INPUT_QOS)
+                     for i, (mt, topic, conv) in enumerate(slots)]
+        # one reusable message for the per-tick input stamps
+        self.stamps_msg = DiagnosticArray()
+        self.stamps_status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id=ns.strip("/"))
+        self.stamps_values = [KeyValue(key=t, value="") for t in self.input_topics]
+        self.stamps_status.values = self.stamps_values
+        self.stamps_msg.status = [self.stamps_status]
+        self.ticker = FreeTicker(self, clock_of(values), self.on_tick, horizon_ns=horizon_of(values))
+        self.diag_timer = self.create_timer(1.0, self.publish_diagnostics)
+        self.was_ready = False
+
+    def _on_set_free(self, params: list[Any]) -> Any:
+        from rcl_interfaces.msg import SetParametersResult
+
+        for p in params:
+            if p.name == "max_input_age":
+                self.max_age_ns = seconds_to_ns(float(p.value))
+        return SetParametersResult(successful=True)
+
+    def _holder(self, i: int, topic: str, convert: Callable[[Any], Vec3]) -> Callable[[Any], None]:
+        held, held_ns = self.held, self.held_ns
+
+        def callback(msg: Any) -> None:
+            got = stamped_value(self, msg, convert, f"message on {topic}")
+            if got is not None and got[1] >= held_ns[i]:  # the newest wins
+                held[i], held_ns[i] = got
+            if not self.was_ready and self.ready:
+                self.was_ready = True
+                self.publish_diagnostics()
+
+        return callback
+
+    @property
+    def ready(self) -> bool:
+        """Holds every quantized state and leader value it needs (the run may start)."""
+        return all(self.held_ns[i] >= 0 for i in self.needed)
+
+    def on_tick(self, t: int) -> None:
+        """One control instant at fleet time t from the inputs held: never waits."""
+        if self.prev_tick_ns is not None:
+            # explicit Euler over the time that really elapsed since the previous tick
+            self.thetahat = self.thetahat + ns_to_seconds(t - self.prev_tick_ns) * self.prev_thetahat_dot
+        h = self.held
+        n = self._n
+        qe, qv = h[0], h[1]
+        nq = [(h[2 + 4 * j], h[3 + 4 * j]) for j in range(n)]
+        nal = [(h[4 + 4 * j], h[5 + 4 * j]) for j in range(n)]
+        p0, p0_dot = (h[-2], h[-1]) if self.cfg.receives_leader else (ZERO3, ZERO3)
+        law = self.law
+        e1, e1_dot = law.tracking_errors(qe, qv, nq, p0, p0_dot)
+        alpha, alpha_dot = law.virtual_control(e1, e1_dot, nal)
+        out = law.control(qe, qv, e1, alpha, alpha_dot, self.thetahat)
+        self.out_alpha.publish_at(t, alpha)
+        self.out_alpha_dot.publish_at(t, alpha_dot)
+        self.out_e1.publish_at(t, e1)
+        self.out_e2.publish_at(t, out.e2)
+        self.out_thetahat.publish_at(t, (self.thetahat, out.thetahat_dot, out.kappa))
+        self.publish_input_stamps(t)
+        self.out_tau.publish_at(t, out.tau)
+        self.prev_tick_ns = t
+        self.prev_thetahat_dot = out.thetahat_dot
+        self.k += 1
+
+    def publish_input_stamps(self, t: int) -> None:
+        """The stamps of the inputs this tick used; flags the stale ones."""
+        limit = t - self.max_age_ns
+        stale = {i for i, s in enumerate(self.held_ns) if s < limit}
+        for kv, stamp in zip(self.stamps_values, self.held_ns):
+            kv.value = str(stamp)
+        status = self.stamps_status
+        if stale:
+            status.level = _WARN
+            status.message = "stale: " + ", ".join(self.input_topics[i] for i in sorted(stale))
+        else:
+            status.level = _OK
+            status.message = ""
+        msg = self.stamps_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, 1_000_000_000)
+        self.pub_stamps.publish(msg)
+        if stale != self.stale:
+            for i in sorted(stale - self.stale):
+                age = "never received" if self.held_ns[i] < 0 else f"{(t - self.held_ns[i]) / 1e9:.3f} s old"
+                self.get_logger().warning(f"stale input {self.input_topics[i]}: {age} at fleet time {t / 1e9:.3f} s "
+                                          f"(max_input_age {self.max_age_ns / 1e9:g} s); holding its last value")
+            for i in sorted(self.stale - stale):
+                self.get_logger().info(f"input {self.input_topics[i]} fresh again at fleet time {t / 1e9:.3f} s")
+            self.stale = stale
+            self.publish_diagnostics(t)
+
+    def publish_diagnostics(self, t: int | None = None) -> None:
+        """/diagnostics: readiness, stale inputs and the age of every input (1 Hz and on change)."""
+        if t is None:
+            t = self.ticker.fleet.now() if self.ticker.fleet.started else 0
+        status = DiagnosticStatus(name=self.get_fully_qualified_name(),
+                                  hardware_id=self.get_namespace().strip("/"))
+        missing = [self.input_topics[i] for i in self.needed if self.held_ns[i] < 0]
+        if missing:
+            status.level, status.message = _WARN, "waiting for: " + ", ".join(missing)
+        elif self.stale:
+            status.level = _WARN
+            status.message = "stale: " + ", ".join(self.input_topics[i] for i in sorted(self.stale))
+        else:
+            status.level, status.message = _OK, "ready" if not self.ticker.fleet.started else "running"
+        status.values = [KeyValue(key="ready", value=str(not missing).lower())] + [
+            KeyValue(key=f"age {topic}", value="none" if s < 0 else f"{(t - s) / 1e9:.6f}")
+            for topic, s in zip(self.input_topics, self.held_ns)]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(max(t, 0), 1_000_000_000)
+        self.pub_diag.publish(msg)
+
+    # --- lockstep mode -------------------------------------------------------------
 
     def _sub(self, msg_type: Any, topic: str, convert: Callable[[Any], Vec3],
              store: Callable[[_Step, Vec3], None]) -> Any:

@@ -1,9 +1,16 @@
 """vessel_sim: the plant of one follower (eq. 1) as a ROS 2 node.
 
-It holds the true state (eta, v) at t_k. On ``tau`` stamped t_k it integrates
-[t_k, t_k + T] under that tau (zero-order hold) and publishes ``eta``,
-``vbar`` and ``v`` stamped t_(k+1); the initial state t_0 is published at
-start. It has no clock of its own: the lockstep sets its pace.
+Lockstep mode: it holds the true state (eta, v) at t_k. On ``tau`` stamped
+t_k it integrates [t_k, t_k + T] under that tau (zero-order hold) and
+publishes ``eta``, ``vbar`` and ``v`` stamped t_(k+1); the initial state t_0
+is published at start. It has no clock of its own: the lockstep sets its pace.
+
+Free-running mode (``timing.mode: free``): it keeps the newest ``tau`` it has
+received and, on each tick of its own timer, integrates from its previous
+tick to now under that tau, over the time that really elapsed (a late tick
+integrates a longer interval: the sea does not wait), then publishes the
+state stamped with the fleet time of the tick. The initial state is
+published stamped 0 before the start.
 """
 
 from __future__ import annotations
@@ -17,10 +24,12 @@ from fleet_core.params import PlantConfig, plant_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
-from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, yaw_quaternion
+from fleet_core.timing import ns_to_seconds
+from fleet_ros.convert import MessageError, from_wrench, step_of, yaw_quaternion
+from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
-from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
+from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, VIS_QOS
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
@@ -39,6 +48,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
               0, 1000000),
     ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
+    *timing_params(),
 )
 
 
@@ -52,22 +62,31 @@ class VesselSimNode(Node):
         self.period = self.config.control_period
         self.period_ns = round(self.period * 1e9)
         self.state = tuple(self.config.eta0) + tuple(self.config.v0)
-        self.k = 0  # the state held is at t_k
+        self.k = 0  # the state held is at t_k (lockstep) / the number of ticks so far (free)
+        self.free = bool(build_config(self, is_free, values))
+        self.t_ns = 0  # free mode: fleet time of the state held
+        self.tau_held = (0.0, 0.0, 0.0)  # free mode: the newest tau received (zero before the first)
+        self.tau_stamp = -1
         self.finished = False  # set on divergence: the process then exits with exit_status
         self.exit_status = 0
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
         pns = self.period_ns
-        self.out_eta = StampedOut(self, Vector3Stamped, "eta", STEP_QOS, pns)
-        self.out_vbar = StampedOut(self, TwistStamped, "vbar", STEP_QOS, pns)
-        self.out_v = StampedOut(self, TwistStamped, "v", STEP_QOS, pns, self.body_frame)
+        qos = FREE_QOS if self.free else STEP_QOS
+        self.out_eta = StampedOut(self, Vector3Stamped, "eta", qos, pns)
+        self.out_vbar = StampedOut(self, TwistStamped, "vbar", qos, pns)
+        self.out_v = StampedOut(self, TwistStamped, "v", qos, pns, self.body_frame)
         self.visualization_period = int(values["visualization_period"])
         if self.visualization_period:
             self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
             self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
-        self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, INPUT_QOS)
+        if self.free:
+            self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau_free, INPUT_QOS)
+            self.ticker = FreeTicker(self, clock_of(values), self.on_tick, horizon_ns=horizon_of(values))
+        else:
+            self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, INPUT_QOS)
         self.publish_state()
 
     def on_tau(self, msg: WrenchStamped) -> None:
@@ -93,21 +112,49 @@ class VesselSimNode(Node):
         self.k += 1
         self.publish_state()
 
+    # --- free-running mode -------------------------------------------------------
+
+    def on_tau_free(self, msg: WrenchStamped) -> None:
+        got = stamped_value(self, msg, from_wrench, "tau")
+        if got is not None and got[1] >= self.tau_stamp:  # the newest wins; a reordered older one is dropped
+            self.tau_held, self.tau_stamp = got
+
+    def on_tick(self, t_ns: int) -> None:
+        """Integrate [previous tick, now] under the tau held, publish the state at now."""
+        if self.finished or t_ns <= self.t_ns:
+            return
+        c = self.config
+        t0 = ns_to_seconds(self.t_ns)
+        h = ns_to_seconds(t_ns - self.t_ns)
+        self.state = integrate_period(c.plant, self.state, self.tau_held, t0, h, c.integrator)  # type: ignore[arg-type]
+        try:
+            require_finite_state(self.state, self.get_fully_qualified_name(), self.k, t0)  # type: ignore[arg-type]
+        except DivergenceError as exc:
+            self.get_logger().fatal(str(exc))
+            self.exit_status = 1
+            self.finished = True
+            return
+        self.t_ns = t_ns
+        self.k += 1
+        self.publish_state()
+
+    # --- both modes ----------------------------------------------------------------
+
     def publish_state(self) -> None:
         s = self.state
         eta = (s[0], s[1], s[2])
         v = (s[3], s[4], s[5])
-        k = self.k
-        self.out_v.publish(k, v)
-        self.out_eta.publish(k, eta)
-        self.out_vbar.publish(k, earth_velocity_kernel(s[2], v))
+        ns = self.t_ns if self.free else self.k * self.period_ns
+        self.out_v.publish_at(ns, v)
+        self.out_eta.publish_at(ns, eta)
+        self.out_vbar.publish_at(ns, earth_velocity_kernel(s[2], v))
         vis = self.visualization_period
-        if vis and k % vis == 0:
-            self.publish_visualization(eta)
+        if vis and self.k % vis == 0:
+            self.publish_visualization(eta, ns)
 
-    def publish_visualization(self, eta: tuple[float, float, float]) -> None:
+    def publish_visualization(self, eta: tuple[float, float, float], ns: int) -> None:
         pose = PoseStamped()
-        pose.header.stamp = stamp_of(self.k, self.period_ns)
+        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         pose.header.frame_id = "world"
         pose.pose.position.x, pose.pose.position.y = eta[0], eta[1]
         pose.pose.orientation.z, pose.pose.orientation.w = yaw_quaternion(eta[2])

@@ -1,0 +1,149 @@
+"""fleet_clock: the start and the end of a free-running run.
+
+There is no step barrier in the free-running mode; this node only fixes the
+one instant every node counts fleet time from. It waits until every
+controller reports on ``/diagnostics`` that it holds its first inputs (own
+and in-neighbours' q, the leader's p0 when b_i > 0: so every plant, quantizer
+and the leader are up and have exchanged their first samples) and, when
+recording, the recorder reports that it holds the first message of each of
+its start topics. Then it publishes ``/fleet/start`` = the system time of
+fleet time 0, ``start_lead`` seconds ahead so every node has it before it is
+due. At fleet time ``duration`` (or on :meth:`request_stop`, e.g. Ctrl-C) it
+publishes ``/fleet/stop`` (no node ticks after it) and, ``drain`` seconds
+later, when the last messages are delivered, it is finished.
+"""
+
+from __future__ import annotations
+
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from fleet_core.timing import NS, seconds_to_ns
+from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, declare, main_for
+from fleet_ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS
+from fleet_ros.topics import DIAGNOSTICS_TOPIC, START_TOPIC, STOP_TOPIC
+
+PARAMS = COMMON_PARAMS + (
+    ParamSpec("duration", 1.0, "fleet time [s] at which the run ends", 1e-6, 1e9),
+    ParamSpec("controllers", [""], "fully qualified names of the controllers that must be ready"),
+    ParamSpec("recorder", "", "fully qualified name of the recorder that must be ready ('' when not recording)"),
+    ParamSpec("start_lead", 0.5, "seconds between publishing /fleet/start and fleet time 0", 1e-3, 60.0),
+    ParamSpec("drain", 0.5, "seconds after /fleet/stop before the run is over (last deliveries)", 0.0, 60.0),
+    ParamSpec("startup_timeout", 60.0, "seconds for every node to come up and report ready", 0.1, 1e6),
+)
+
+
+def _time(ns: int) -> Time:
+    return Time(sec=ns // NS, nanosec=ns % NS)
+
+
+class FleetClockNode(Node):
+    """Start and stop of a free-running run; see the module docstring."""
+
+    def __init__(self, *, node_name: str = "fleet_clock", namespace: str | None = None) -> None:
+        super().__init__(node_name, namespace=namespace)
+        values = declare(self, PARAMS)
+        self.duration_ns = seconds_to_ns(float(values["duration"]))
+        self.lead_ns = seconds_to_ns(float(values["start_lead"]))
+        self.drain_ns = seconds_to_ns(float(values["drain"]))
+        self.startup_timeout = float(values["startup_timeout"])
+        waiting = [c for c in values["controllers"] if c]
+        if values["recorder"]:
+            waiting.append(str(values["recorder"]))
+        #: latest status message of every node it waits for ("" until one arrived)
+        self.status: dict[str, str] = {name: "" for name in waiting}
+        self.ready: set[str] = set()
+        #: stale inputs reported by each controller while running
+        self.stale: dict[str, str] = {}
+        self.epoch_ns: int | None = None
+        self.stop_ns: int | None = None
+        self.finished = False
+        self.exit_status = 0
+        self.failure: str | None = None
+        self.created_wall = time.monotonic()
+        self.started_wall: float | None = None
+        self.pub_start = self.create_publisher(Clock, START_TOPIC, LATCHED_QOS)
+        self.pub_stop = self.create_publisher(Clock, STOP_TOPIC, LATCHED_QOS)
+        self.sub_diag = self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                                 DIAGNOSTICS_QOS)
+        self.timer = self.create_timer(0.02, self._on_timer)
+
+    # --- fleet time ------------------------------------------------------------
+
+    @property
+    def started(self) -> bool:
+        return self.epoch_ns is not None
+
+    def fleet_now(self) -> int:
+        """Fleet time [ns] now (negative before fleet time 0)."""
+        return time.time_ns() - (self.epoch_ns if self.epoch_ns is not None else time.time_ns())
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            name = status.name
+            values = {kv.key: kv.value for kv in status.values}
+            if name in self.status:
+                self.status[name] = status.message
+                if values.get("ready") == "true":
+                    self.ready.add(name)
+            if self.started and name in self.status:
+                if status.message.startswith("stale"):
+                    self.stale[name] = status.message
+                else:
+                    self.stale.pop(name, None)
+
+    def waiting_for(self) -> str:
+        """Who is not ready yet, and what each says it waits for."""
+        out = []
+        for name, message in self.status.items():
+            if name not in self.ready:
+                out.append(f"{name} ({message or 'no status yet: not up, or not discovered'})")
+        return ", ".join(out) or "nothing"
+
+    def _on_timer(self) -> None:
+        if self.finished:
+            return
+        if not self.started:
+            if len(self.ready) == len(self.status):
+                self.epoch_ns = time.time_ns() + self.lead_ns
+                self.started_wall = time.monotonic() + self.lead_ns / NS
+                self.pub_start.publish(Clock(clock=_time(self.epoch_ns)))
+                self.get_logger().info(f"every node ready: fleet time 0 at system time {self.epoch_ns} ns")
+            elif time.monotonic() - self.created_wall > self.startup_timeout:
+                self._fail(f"the run did not start within {self.startup_timeout:g} s: waiting for {self.waiting_for()}")
+            return
+        now = self.fleet_now()
+        if self.stop_ns is None and now >= self.duration_ns:
+            self._publish_stop(self.duration_ns)
+        if self.stop_ns is not None and now >= self.stop_ns + self.drain_ns:
+            self.finished = True
+            self.get_logger().info(f"finished at fleet time {self.stop_ns / NS:g} s")
+
+    def _publish_stop(self, stop_ns: int) -> None:
+        self.stop_ns = stop_ns
+        self.pub_stop.publish(Clock(clock=_time(stop_ns)))
+
+    def request_stop(self) -> None:
+        """End the run now (Ctrl-C): no node ticks after the current fleet time."""
+        if not self.started:
+            self.finished = True
+            return
+        if self.stop_ns is None:
+            self._publish_stop(max(0, min(self.fleet_now(), self.duration_ns)))
+
+    def _fail(self, reason: str) -> None:
+        self.failure = reason
+        self.get_logger().error(reason)
+        self.exit_status = 1
+        self.finished = True
+
+
+main = main_for(FleetClockNode)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,188 @@
+"""Fleet time and a node's own clock in the free-running mode.
+
+Every node of a free-running run subscribes to ``/fleet/start`` (the system
+time of fleet time 0, sent once by ``/fleet_clock`` when every node is up and
+holds its first inputs) and ``/fleet/stop`` (the fleet time after which no
+node ticks). :class:`FleetTime` turns the system clock into fleet time;
+:class:`FreeTicker` runs a node's periodic timer on the grid of its
+:class:`fleet_core.timing.NodeClock` (tick j due at ``phase + j period``),
+from the first due tick after the start instant until the stop time.
+
+Alignment: rcl timers count their period from their creation, so the ticker
+creates a one-shot timer that fires at the first due tick and creates the
+periodic timer there. If that one-shot fired late (a busy CPU), every later
+tick would inherit the offset; so when the smallest lateness of the last
+``REANCHOR_WINDOW`` ticks exceeds ``REANCHOR_FRACTION`` of the period (a
+persistent offset, not jitter), the ticker re-anchors: the periodic timer
+is replaced by a one-shot at the next due tick, as at the start.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from fleet_core.timing import NodeClock
+from .qos import LATCHED_QOS
+from .topics import START_TOPIC, STOP_TOPIC
+
+#: No stop time known yet.
+NEVER_NS = 2**62
+#: Re-anchor the timer when every one of the last REANCHOR_WINDOW ticks was
+#: later than REANCHOR_FRACTION of the period.
+REANCHOR_WINDOW = 10
+REANCHOR_FRACTION = 0.1
+
+
+def time_ns_of(stamp: Any) -> int:
+    """Integer nanoseconds of a builtin_interfaces/Time."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def stamped_value(node: Node, msg: Any, convert: Callable[[Any], tuple[float, float, float]],
+                  what: str) -> tuple[tuple[float, float, float], int] | None:
+    """(value, stamp [ns]) of a stamped message, or None (logged) when it is malformed."""
+    from .convert import MessageError
+
+    try:
+        value = convert(msg)
+    except MessageError as exc:
+        node.get_logger().error(f"ignored {what}: {exc}")
+        return None
+    return value, time_ns_of(msg.header.stamp)
+
+
+class FleetTime:
+    """Fleet time of this process: the system clock minus the start instant.
+
+    Across hosts, stamps compare as well as the hosts' system clocks agree
+    (chrony / PTP); on one machine they share one clock.
+    """
+
+    def __init__(self, node: Node, on_start: Callable[[int], None] | None = None,
+                 on_stop: Callable[[int], None] | None = None) -> None:
+        self.epoch_ns: int | None = None
+        self.stop_ns = NEVER_NS
+        self._on_start = on_start
+        self._on_stop = on_stop
+        self.sub_start = node.create_subscription(Clock, START_TOPIC, self._start, LATCHED_QOS)
+        self.sub_stop = node.create_subscription(Clock, STOP_TOPIC, self._stop, LATCHED_QOS)
+
+    @property
+    def started(self) -> bool:
+        return self.epoch_ns is not None
+
+    def now(self) -> int:
+        """Fleet time [ns] now (before the start: negative or meaningless; check :attr:`started`)."""
+        return time.time_ns() - (self.epoch_ns or 0)
+
+    def _start(self, msg: Clock) -> None:
+        if self.epoch_ns is not None:
+            return  # one run, one start instant
+        self.epoch_ns = time_ns_of(msg.clock)
+        if self._on_start is not None:
+            self._on_start(self.epoch_ns)
+
+    def _stop(self, msg: Clock) -> None:
+        self.stop_ns = min(self.stop_ns, time_ns_of(msg.clock))
+        if self._on_stop is not None:
+            self._on_stop(self.stop_ns)
+
+
+class FreeTicker:
+    """Calls ``on_tick(t_ns)`` on the node's own clock grid, in fleet time, from start to stop."""
+
+    def __init__(self, node: Node, clock: NodeClock, on_tick: Callable[[int], None], *,
+                 horizon_ns: int = NEVER_NS) -> None:
+        self.node = node
+        self.clock = clock
+        self.on_tick = on_tick
+        self.horizon_ns = horizon_ns
+        self.fleet = FleetTime(node, on_start=self._arm)
+        self.timer: Any = None
+        self._oneshot: Any = None
+        self.ticks = 0
+        self.reanchors = 0
+        self._late_run = 0  # consecutive ticks later than REANCHOR_FRACTION of the period
+
+    @property
+    def end_ns(self) -> int:
+        """Fleet time after which no tick runs: the horizon or the stop time, whichever is first."""
+        return min(self.horizon_ns, self.fleet.stop_ns)
+
+    def _arm(self, _epoch_ns: int | None = None) -> None:
+        """A one-shot timer at the next due tick (it then starts the periodic timer)."""
+        now = self.fleet.now()
+        first = self.clock.due(self.clock.next_tick(now))
+        self._oneshot = self.node.create_timer(max(first - now, 0) / 1e9, self._first)
+
+    def _first(self) -> None:
+        self._oneshot.cancel()
+        self.node.destroy_timer(self._oneshot)
+        self._oneshot = None
+        self.timer = self.node.create_timer(self.clock.period_ns / 1e9, self._tick)
+        self._tick()
+
+    def _tick(self) -> None:
+        t = self.fleet.now()
+        if t > self.end_ns:
+            if self.timer is not None:
+                self.timer.cancel()
+            return
+        self.ticks += 1
+        self.on_tick(t)
+        late = t - self.clock.due(self.clock.tick_of(t))
+        self._late_run = self._late_run + 1 if late > REANCHOR_FRACTION * self.clock.period_ns else 0
+        if self._late_run >= REANCHOR_WINDOW and self.timer is not None:
+            self._late_run = 0
+            self.reanchors += 1
+            self.timer.cancel()
+            self.node.destroy_timer(self.timer)
+            self.timer = None
+            self._arm()
+
+
+def timing_params(*, clocked: bool = True) -> tuple[Any, ...]:
+    """The ``timing.*`` parameters of a fleet node (ParamSpec rows, see node_support)."""
+    from .node_support import ParamSpec
+
+    rows = [
+        ParamSpec("timing.mode", "lockstep", "lockstep (ticks of /lockstep/tick, stamps k*T) or free (own clock, "
+                  "stamps in fleet time since /fleet/start)"),
+        ParamSpec("timing.duration", 0.0, "free mode: fleet time [s] after which the node stops ticking (0: none)",
+                  0.0, 1e9),
+    ]
+    if clocked:
+        rows += [
+            ParamSpec("timing.period", 0.0, "free mode: period of this node's timer [s] (0: control_period)", 0.0, 3600.0),
+            ParamSpec("timing.phase", 0.0, "free mode: fleet time of this node's first tick [s]; tick j is due at "
+                      "phase + j period", 0.0, 3600.0),
+        ]
+    return tuple(rows)
+
+
+def clock_of(values: dict[str, Any]) -> NodeClock:
+    """The node's clock from its declared parameters (timing.period 0 means control_period)."""
+    from fleet_core.timing import seconds_to_ns
+
+    period = float(values["timing.period"]) or float(values["control_period"])
+    return NodeClock(seconds_to_ns(period), seconds_to_ns(float(values["timing.phase"])))
+
+
+def horizon_of(values: dict[str, Any]) -> int:
+    from fleet_core.timing import seconds_to_ns
+
+    duration = float(values["timing.duration"])
+    return seconds_to_ns(duration) if duration > 0 else NEVER_NS
+
+
+def is_free(values: dict[str, Any]) -> bool:
+    """True in the free-running mode; raises ValueError on an unknown mode."""
+    mode = values["timing.mode"]
+    if mode not in ("lockstep", "free"):
+        raise ValueError(f"timing.mode: expected lockstep or free, got {mode!r}")
+    return bool(mode == "free")

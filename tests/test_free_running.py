@@ -1,0 +1,131 @@
+"""The free-running mode end to end: own clocks, q sent only on change, the check of its bag.
+
+* a short free-running run of the paper example tracks, its bag passes the
+  free-running invariants (every published q is the quantizer's value at its
+  sample and no change went unpublished; every controller output recomputed
+  bit for bit from the inputs it held), q messages are fewer than the ticks
+  and each is a change or a heartbeat; and the check fails when a recorded
+  value is altered or a q message is dropped;
+* a leader that goes silent is reported stale by the controllers that use it
+  within max_input_age (plus a tick), and Ctrl-C then leaves a complete bag.
+
+Every wait is bounded; each test has its own ROS_DOMAIN_ID.
+"""
+
+from __future__ import annotations
+
+import signal
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ros_harness import EXIT_OK, PAPER_SCENARIO, LiveRun, RosProbe, claim_domain, run_cli
+
+pytest.importorskip("rclpy")
+
+FREE_ARGS = ["--mode", "free", "--no-report", "--quiet"]
+
+
+def _check(run_dir: Path) -> Any:
+    from fleet_analysis.check import analyse_free_run
+
+    rep = analyse_free_run(run_dir)
+    assert rep is not None, "the bag was not recognised as free-running"
+    return rep
+
+
+def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, request: Any) -> None:
+    from fleet_analysis import free_run
+
+    domain = claim_domain(201, request.node.nodeid)
+    run_dir = tmp_path / "free"
+    duration = 6.0
+    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", str(duration), "--group", "vessel",
+                                      "--run-dir", str(run_dir), "--domain", str(domain)],
+                     domain=domain, timeout=240)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert "every topic of the run is recorded" in result.stderr, result.describe()
+    rep = _check(run_dir)
+    assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+
+    # bounded tracking error after the transient, close to the lockstep run's
+    for ns, (t, err) in rep.series["free"].items():
+        late = err[t >= 4.0]
+        assert len(late) > 100, f"{ns}: too few samples after 4 s"
+        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
+        assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
+
+    # the quantizers sent fewer messages than samples, each one a change or a heartbeat
+    for ns, c in rep.quantizer_counts.items():
+        for leaf in ("q_eta", "q_vbar"):
+            sent, changes, repeats = c[f"{leaf}_messages"], c[f"{leaf}_changes"], c[f"{leaf}_heartbeats"]
+            assert sent < c["samples"], f"{ns} {leaf}: {sent} messages for {c['samples']} samples"
+            assert sent == changes + repeats, f"{ns} {leaf}: {sent} != {changes} changes + {repeats} heartbeats"
+            # heartbeats every second, also during the start-up wait before fleet time 0
+            assert repeats <= duration + 20, f"{ns} {leaf}: {repeats} repeats"
+        assert c["q_eta_messages"] < 0.3 * c["samples"], c
+
+    # the check can fail: one bit of one tau, and one dropped q change
+    run = rep.run
+    tau = run.streams["/vessel_2/tau"]
+    bad_values = tau.values.copy()
+    bad_values.view(np.uint64)[len(bad_values) // 2, 0] ^= np.uint64(1)
+    run.streams["/vessel_2/tau"] = replace(tau, values=bad_values)
+    inv_d, _ = free_run.check_controllers(run)
+    assert not inv_d.passed and "/vessel_2/tau" in inv_d.reason
+    run.streams["/vessel_2/tau"] = tau
+    q = run.streams["/vessel_1/q_eta"]
+    change = 1 + int(np.flatnonzero((q.values[1:] != q.values[:-1]).any(axis=1))[0])  # not a heartbeat
+    run.streams["/vessel_1/q_eta"] = replace(q, stamps=np.delete(q.stamps, change),
+                                             values=np.delete(q.values, change, axis=0))
+    inv_b, _ = free_run.check_quantizers(run)
+    assert not inv_b.passed and "not published" in inv_b.reason
+
+
+def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_path: Path, request: Any) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    from fleet_ros.qos import DIAGNOSTICS_QOS
+
+    domain = claim_domain(202, request.node.nodeid)
+    max_age = 0.4
+    run_dir = tmp_path / "silent"
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain,
+                 args=[*FREE_ARGS, "--duration", "120", "--group", "vessel", "--heartbeat", "0.2",
+                       "--max-input-age", str(max_age)]) as live, RosProbe(domain) as probe:
+        reports: list[tuple[str, str, dict[str, str]]] = []
+
+        def on_diag(msg: Any) -> None:
+            for s in msg.status:
+                reports.append((s.name, s.message, {kv.key: kv.value for kv in s.values}))
+
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, DIAGNOSTICS_QOS)
+        probe.spin_until(lambda: any(n == "/vessel_1/controller" and m == "running" for n, m, _ in reports),
+                         90, what=lambda: f"vessel_1's controller running\n{live.describe()}")
+        request_ = SetParameters.Request(parameters=[Parameter(
+            name="silent", value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=True))])
+        response = probe.call(SetParameters, "/leader/leader/set_parameters", request_)
+        assert response.results[0].successful
+        start = len(reports)
+
+        def stale_report() -> tuple[str, str, dict[str, str]] | None:
+            for r in reports[start:]:
+                if r[0] == "/vessel_1/controller" and "/leader/p0" in r[1] and r[1].startswith("stale"):
+                    return r
+            return None
+
+        name, message, values = probe.spin_until(stale_report, 30, what=lambda: f"a stale report\n{live.describe()}")
+        age = float(values["age /leader/p0"])
+        # reported at the first tick after the limit: at most one period (plus jitter) late
+        assert max_age < age <= max_age + 0.15, f"reported at age {age} s: {message}"
+        assert live.stop(signal.SIGINT) == 130, live.describe()
+    rep = _check(run_dir)
+    assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    stale = {ns: ct.stale_ticks for ns, ct in rep.run.controllers.items()}
+    assert stale["vessel_1"] > 0 and stale["vessel_3"] > 0, stale  # b_i > 0: they use p0
+    assert stale["vessel_2"] == 0, stale  # no leader input: nothing stale
