@@ -74,15 +74,15 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     bad_values = tau.values.copy()
     bad_values.view(np.uint64)[len(bad_values) // 2, 0] ^= np.uint64(1)
     run.streams["/vessel_2/tau"] = replace(tau, values=bad_values)
-    inv_d, _ = free_run.check_controllers(run)
+    inv_d, _, _ = free_run.check_controllers(run)
     assert not inv_d.passed and "/vessel_2/tau" in inv_d.reason
     run.streams["/vessel_2/tau"] = tau
     q = run.streams["/vessel_1/q_eta"]
     change = 1 + int(np.flatnonzero((q.values[1:] != q.values[:-1]).any(axis=1))[0])  # not a heartbeat
     run.streams["/vessel_1/q_eta"] = replace(q, stamps=np.delete(q.stamps, change),
                                              values=np.delete(q.values, change, axis=0))
-    inv_b, _ = free_run.check_quantizers(run)
-    assert not inv_b.passed and "not published" in inv_b.reason
+    inv_b, _, when = free_run.check_quantizers(run)
+    assert not inv_b.passed and "is not in the bag" in inv_b.reason and when == q.stamps[change]
 
 
 def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_path: Path, request: Any) -> None:
@@ -129,3 +129,35 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
     stale = {ns: ct.stale_ticks for ns, ct in rep.run.controllers.items()}
     assert stale["vessel_1"] > 0 and stale["vessel_3"] > 0, stale  # b_i > 0: they use p0
     assert stale["vessel_2"] == 0, stale  # no leader input: nothing stale
+
+
+def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path: Path, request: Any) -> None:
+    """The recorder frozen (SIGSTOP: a CPU-starved process) while the fleet runs 2 s: it loses samples, DDS
+    reports them, the bag says so, and the check verifies the run up to the first discrepancy."""
+    import os
+
+    from geometry_msgs.msg import WrenchStamped
+
+    from fleet_ros.qos import INPUT_QOS
+
+    domain = claim_domain(204, request.node.nodeid)
+    run_dir = tmp_path / "starved"
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain,
+                 args=[*FREE_ARGS, "--duration", "10", "--group", "vessel"]) as live, RosProbe(domain) as probe:
+        taus: list[int] = []
+        probe.node.create_subscription(WrenchStamped, "/vessel_1/tau", lambda m: taus.append(m.header.stamp.sec),
+                                       INPUT_QOS)
+        probe.spin_until(lambda: len(taus) >= 100, 120, what=lambda: f"the fleet running\n{live.describe()}")
+        recorder = live.node_process("fleet_bringup.recorder")
+        os.kill(recorder.pid, signal.SIGSTOP)
+        try:  # the stimulus: 200 control ticks (2 s) without the recorder
+            frozen_at = len(taus)
+            probe.spin_until(lambda: len(taus) >= frozen_at + 200 or not live.running(), 60, what="200 more ticks")
+        finally:
+            os.kill(recorder.pid, signal.SIGCONT)
+        assert live.wait(120) == EXIT_OK, live.describe()
+    rep = _check(run_dir)
+    assert sum(rep.run.lost.values()) > 0, "the recorder reported no lost sample although it was frozen for 2 s"
+    assert all(r.passed for r in rep.invariants), [r.reason for r in rep.invariants]
+    assert all("incomplete recording" in r.reason for r in rep.invariants), [r.reason for r in rep.invariants]
+    assert any(n.startswith("incomplete recording") for n in rep.run.notes), rep.run.notes

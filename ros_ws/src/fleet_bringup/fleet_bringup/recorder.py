@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from rclpy.clock import Clock as RosClock
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.clock import ClockType
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -111,13 +112,18 @@ class RecorderNode(Node):
         self.last_step: dict[str, int] = {t: -1 - self.offset[t] for t in per_step}
         self.first_step: dict[str, int] = {}
         self.anomalies: list[str] = []
+        #: samples DDS reports lost per topic (a reliable writer dropped them from its history
+        #: before this reader had them: a depth-1 topic while the recorder was starved of CPU)
+        self.lost: dict[str, int] = {}
         self.complete = -1
         self.steps = int(values["steps"])
         self.progress_every = int(values["progress_every"])
-        self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
         self.reported = -1
-        # wall-clock timer: after the last tick no /clock arrives to drive a sim-time one
-        self.progress_timer = self.create_timer(0.05, self._on_timer, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        if per_step:  # lockstep: the step master bounds the recorder's lag by this progress
+            self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
+            # wall-clock timer: after the last tick no /clock arrives to drive a sim-time one
+            self.progress_timer = self.create_timer(0.05, self._on_timer,
+                                                    clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.awaiting = {t for t in values["ready_topics"] if t}
         if self.awaiting:
             self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -127,7 +133,8 @@ class RecorderNode(Node):
             # a transient-local reader does not match the volatile writers of these two
             qos = {CLOCK_TOPIC: CLOCK_QOS, DIAGNOSTICS_TOPIC: DIAGNOSTICS_READ_QOS}.get(topic, RECORD_QOS)
             self.subs.append(self.create_subscription(
-                classes[topic], topic, self._callback(topic), qos, raw=True))
+                classes[topic], topic, self._callback(topic), qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(message_lost=self._lost_callback(topic))))
 
     def _add_topic(self, topic: str) -> None:
         infos = self.get_publishers_info_by_topic(topic)
@@ -167,6 +174,14 @@ class RecorderNode(Node):
 
         return on_message
 
+    def _lost_callback(self, topic: str) -> Any:
+        def on_lost(info: Any) -> None:
+            self.lost[topic] = int(info.total_count)
+            self.get_logger().warning(f"{topic}: DDS reports {info.total_count} sample(s) lost for the recording "
+                                      f"(+{info.total_count_change})")
+
+        return on_lost
+
     def _update_complete(self) -> None:
         complete = min(self.last_step.values(), default=-1)
         if complete > self.complete:
@@ -193,12 +208,46 @@ class RecorderNode(Node):
         if self.complete > self.reported:
             self._report_progress()
 
+    def drain(self, quiet_s: float = 0.3, limit_s: float = 5.0) -> int:
+        """Take what is still queued for the recorder (a backlog after a stall) before the bag closes.
+
+        The supervisor stops the recorder last, once every other node has
+        exited, so nothing new arrives: spin until no message came for
+        ``quiet_s`` (at most ``limit_s``). Returns the messages taken.
+        """
+        import time
+
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self)
+        start = self.writer.message_count
+        try:
+            deadline = time.monotonic() + limit_s
+            last, quiet_since = start, time.monotonic()
+            while time.monotonic() < deadline and time.monotonic() - quiet_since < quiet_s:
+                executor.spin_once(timeout_sec=0.05)
+                if self.writer.message_count != last:
+                    last, quiet_since = self.writer.message_count, time.monotonic()
+        finally:
+            executor.remove_node(self)
+            executor.shutdown()
+        return int(self.writer.message_count - start)
+
     def close(self) -> None:
-        """Finalize the bag (summary, metadata.yaml) with the recording report."""
+        """Take the backlog, then finalize the bag (summary, metadata.yaml) with the recording report."""
+        try:
+            taken = self.drain()
+        except Exception as exc:  # noqa: BLE001 - the context may be shut down already: close the bag anyway
+            self.get_logger().warning(f"could not take the backlog before closing: {exc}")
+        else:
+            if taken:
+                self.get_logger().info(f"took {taken} queued message(s) before closing the bag")
         report = {
             "complete_steps": self.complete + 1,
             "anomalies": self.anomalies[:100],
             "anomaly_count": len(self.anomalies),
+            "lost": self.lost,
             "first_step": self.first_step,
         }
         self.writer.set_metadata({"recording_report": json.dumps(report)})

@@ -46,7 +46,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("delta", [0.05] * 6, "logarithmic / hysteresis: delta in (0, 1) per component"),
     ParamSpec("initial_memory", [0] * 6, "hysteresis level codes to start from (0: output 0); restores a saved memory"),
     ParamSpec("publish", "on_change", f"free mode: {' or '.join(PUBLISH_MODES)} (lockstep always publishes every step)"),
-    ParamSpec("heartbeat_period", 1.0, "free mode, on_change: seconds between re-publications of unchanged values",
+    ParamSpec("heartbeat_period", 1.0, "free mode, on_change: seconds between re-publications of unchanged values (the controllers' "
+              "max_input_age must exceed it)",
               1e-3, 3600.0),
     *timing_params(clocked=False),
 )

@@ -66,8 +66,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
-    ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] "
-              "(it is still held)", 1e-3, 3600.0, read_only=False),
+    ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] (it is "
+              "still held); must exceed the quantizers' heartbeat_period", 1e-3, 3600.0, read_only=False),
     *timing_params(),
 )
 

@@ -125,8 +125,13 @@ class VesselSimNode(Node):
             return
         c = self.config
         t0 = ns_to_seconds(self.t_ns)
-        h = ns_to_seconds(t_ns - self.t_ns)
-        self.state = integrate_period(c.plant, self.state, self.tau_held, t0, h, c.integrator)  # type: ignore[arg-type]
+        # a late tick integrates the whole interval, in pieces no longer than the period, so
+        # the integration error does not grow with the lateness (RK4 over 0.3 s would)
+        pieces = -(-(t_ns - self.t_ns) // self.period_ns)
+        h = ns_to_seconds(t_ns - self.t_ns) / pieces
+        for j in range(pieces):
+            self.state = integrate_period(c.plant, self.state, self.tau_held, t0 + j * h, h,  # type: ignore[arg-type]
+                                          c.integrator)
         try:
             require_finite_state(self.state, self.get_fully_qualified_name(), self.k, t0)  # type: ignore[arg-type]
         except DivergenceError as exc:
