@@ -44,6 +44,8 @@ REQUIREMENTS=(
     pytest-timeout
     mypy
     types-PyYAML
+    dask
+    distributed
 )
 WANT_PY="3.11"
 

@@ -5,6 +5,8 @@ Runs the same kernels as the distributed system, in one process, and prints
 per follower the RMS and max of |p_i - p0| over t >= --window-start, the
 final thetahat, peak |tau| and the quantizer output changes per second.
 Exit status 2 on a bad scenario (nothing runs), 1 if the closed loop diverges.
+``--expand`` prints the scenario with its ``fleet:`` section expanded (the
+followers and graph that run) and stops.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window-start", type=float, default=50.0, help="start of the steady-state window [s]")
     ap.add_argument("--save", type=Path, help="write every time series to this .npz file")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--expand", action="store_true",
+                    help="print the validated scenario with its fleet: section expanded, run nothing")
     args = ap.parse_args(argv)
 
     from fleet_core.errors import DivergenceError, ScenarioError
@@ -39,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.expand:
+        print(scenario.to_yaml(), end="")
+        return 0
     t0 = time.perf_counter()
     try:
         result = simulate(scenario)

@@ -24,6 +24,7 @@ import yaml
 from ._validate import Vec3
 from .controller import VARIANTS, FollowerLaw, Gains
 from .errors import GraphError, ScenarioError, TrajectoryError
+from .fleet import expand_fleet
 from .graph import CommunicationGraph
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
@@ -424,15 +425,72 @@ def _follower(ck: _Checker, value: Any, path: str, quant: tuple[QuantizerSpec, .
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "fleet")
+
+
+def expand_document(document: Any, source: str = "<scenario>") -> Any:
+    """The document with a ``fleet:`` section expanded (:mod:`fleet_core.fleet`); else as is.
+
+    Raises:
+        ScenarioError: the fleet section is invalid (``fleet.*`` field paths).
+    """
+    if not (isinstance(document, Mapping) and "fleet" in document):
+        return document
+    ck = _Checker()
+    expanded = expand_fleet(document, ck)
+    if expanded is None or ck.problems:
+        raise ScenarioError(source, ck.problems or [("fleet", "cannot be expanded")])
+    return expanded
+
+
+_FOLLOWER_PATH = re.compile(r"^followers\[(\d+)\](.*)$")
+
+
+def _fleet_paths(problems: Sequence[tuple[str, str]]) -> list[tuple[str, str]]:
+    """Problems of an expanded fleet, named by the fleet fields they come from.
+
+    ``followers[3].gains.C1`` comes from ``fleet.template.gains.C1`` (or its
+    spread), ``graph.*`` from ``fleet.graph``; one line per template field and
+    reason, listing the followers it concerns.
+    """
+    merged: dict[tuple[str, str], list[str]] = {}
+    for path, reason in problems:
+        m = _FOLLOWER_PATH.match(path)
+        if m:
+            key = (f"fleet.template{m.group(2)}", reason)
+            merged.setdefault(key, []).append(f"followers[{m.group(1)}]")
+        elif path == "graph" or path.startswith("graph."):
+            merged.setdefault(("fleet.graph", reason), [])
+        else:
+            merged.setdefault((path, reason), [])
+    out = []
+    for (path, reason), where in merged.items():
+        if where:
+            shown = ", ".join(where[:3]) + (f" and {len(where) - 3} more" if len(where) > 3 else "")
+            reason = f"{reason} (in {shown} after expansion)"
+        out.append((path, reason))
+    return out
 
 
 def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
     """Validate a parsed YAML document and build the :class:`Scenario`.
 
+    A ``fleet:`` section is expanded first; the scenario's ``document`` is
+    then the expanded one (what runs).
+
     Raises:
         ScenarioError: listing every problem found, each with its field path.
     """
+    if not (isinstance(document, Mapping) and "fleet" in document):
+        return _parse_expanded(document, source)
+    expanded = expand_document(document, source)
+    try:
+        return _parse_expanded(expanded, source)
+    except ScenarioError as exc:
+        raise ScenarioError(source, _fleet_paths(exc.problems)) from None
+
+
+def _parse_expanded(document: Any, source: str) -> Scenario:
     ck = _Checker()
     doc = ck.mapping(document, "", _TOP_REQUIRED, _TOP_OPTIONAL)
     if doc is None:
