@@ -94,6 +94,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
+    from orchestration.capacity import distributed_need
+
+    need = distributed_need(scenario.N, args.group, record=not args.no_record)
+    if not need.fits and not args.prepare_only:
+        for problem in need.problems:
+            print(f"error: this run does not fit this machine: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
     from orchestration.rundir import prepare_run
     from orchestration.supervisor import DomainLock, RunError, Supervisor
     from orchestration.verify import verify_bag

@@ -46,6 +46,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.expand:
         print(scenario.to_yaml(), end="")
         return 0
+    from orchestration.capacity import inprocess_need
+
+    need = inprocess_need(scenario.N, scenario.steps)
+    if not need.fits:
+        print(f"error: this run does not fit this machine: {need.problems[0]}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     try:
         result = simulate(scenario)

@@ -15,7 +15,7 @@ import numpy as np
 
 from ._validate import Vec3
 from .signals import SinusoidSignal
-from .vessel import State6, VesselModel, plant_rhs_kernel
+from .vessel import State6, VesselModel, rhs_kernel
 
 INTEGRATORS = ("rk4", "dop853")
 
@@ -45,40 +45,36 @@ class Plant:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_minv", self.model.Minv)
+        object.__setattr__(self, "_rhs", rhs_kernel(self.model, self._minv, self.theta))  # type: ignore[attr-defined]
 
     def rhs(self, t: float, state: State6, tau: Vec3) -> State6:
-        return plant_rhs_kernel(
-            state, tau, self.disturbance.value(t), self.model,
-            self._minv, self.theta,  # type: ignore[attr-defined]
-        )
+        xi = self.disturbance.value(t)
+        return self._rhs(  # type: ignore[attr-defined, no-any-return]
+            state[2], state[3], state[4], state[5], tau[0], tau[1], tau[2], xi[0], xi[1], xi[2])
 
 
 def _rk4(plant: Plant, state: State6, tau: Vec3, t0: float, period: float, substeps: int) -> State6:
-    """Classical RK4, ``substeps`` equal steps over the period (unrolled: hot path)."""
+    """Classical RK4, ``substeps`` equal steps over the period (unrolled: hot path).
+
+    The right-hand side does not read the position (x, y), so the stages pass
+    only (psi, v) on; xi(t + h/2) is evaluated once for the two middle stages.
+    """
     h = period / substeps
     h2 = 0.5 * h
     h6 = h / 6.0
-    # Plant.rhs spelled out: the kernel is called directly, and xi(t + h/2)
-    # is evaluated once for the two middle stages (same values, fewer calls).
-    f = plant_rhs_kernel
+    f = plant._rhs  # type: ignore[attr-defined]
     xi = plant.disturbance.value
-    model = plant.model
-    minv = plant._minv  # type: ignore[attr-defined]
-    theta = plant.theta
+    u0, u1, u2 = tau
     x0, x1, x2, x3, x4, x5 = state
     for n in range(substeps):
         t = t0 + n * h
-        xi_mid = xi(t + h2)
-        a0, a1, a2, a3, a4, a5 = f((x0, x1, x2, x3, x4, x5), tau, xi(t), model, minv, theta)
-        b0, b1, b2, b3, b4, b5 = f(
-            (x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, x5 + h2 * a5),
-            tau, xi_mid, model, minv, theta)
-        c0, c1, c2, c3, c4, c5 = f(
-            (x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, x5 + h2 * b5),
-            tau, xi_mid, model, minv, theta)
-        d0, d1, d2, d3, d4, d5 = f(
-            (x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5),
-            tau, xi(t + h), model, minv, theta)
+        m0, m1, m2 = xi(t + h2)
+        s0, s1, s2 = xi(t)
+        a0, a1, a2, a3, a4, a5 = f(x2, x3, x4, x5, u0, u1, u2, s0, s1, s2)
+        b0, b1, b2, b3, b4, b5 = f(x2 + h2 * a2, x3 + h2 * a3, x4 + h2 * a4, x5 + h2 * a5, u0, u1, u2, m0, m1, m2)
+        c0, c1, c2, c3, c4, c5 = f(x2 + h2 * b2, x3 + h2 * b3, x4 + h2 * b4, x5 + h2 * b5, u0, u1, u2, m0, m1, m2)
+        s0, s1, s2 = xi(t + h)
+        d0, d1, d2, d3, d4, d5 = f(x2 + h * c2, x3 + h * c3, x4 + h * c4, x5 + h * c5, u0, u1, u2, s0, s1, s2)
         x0 = x0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
         x1 = x1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
         x2 = x2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)

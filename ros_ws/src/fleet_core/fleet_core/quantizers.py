@@ -235,6 +235,7 @@ class HysteresisQuantizer:
             self._value.append(entry[0])
             self._upper.append(entry[1])
             self._lower.append(entry[2])
+        self._size = len(self._value)  # read on every sample: cheaper than len()
 
     def __call__(self, x: float) -> float:
         n = self._n
@@ -242,10 +243,11 @@ class HysteresisQuantizer:
         # Fast path, the common case: no transition fires and the output stays.
         # It is the loop below's stay condition, not(a > upper[m]) and
         # not(a <= lower[m] and (m > 1 or a < lower[1])), written out.
-        if 0 < n < len(upper):
+        size = self._size
+        if 0 < n < size:
             if x <= upper[n] and (x > lower[n] if n > 1 else x >= lower[1]):
                 return self._value[n]
-        elif 0 < -n < len(upper):
+        elif 0 < -n < size:
             a = -x
             if a <= upper[-n] and (a > lower[-n] if n < -1 else a >= lower[1]):
                 return -self._value[-n]

@@ -227,6 +227,19 @@ class _Checker:
         return str(value)
 
 
+def read_number(value: Any) -> float:
+    """A number as scenario files write them: a YAML number or an arithmetic string over pi.
+
+    Raises:
+        ValueError: not a finite real number (the reason says why).
+    """
+    ck = _Checker()
+    out = ck.number(value, "value")
+    if out is None:
+        raise ValueError(ck.problems[0][1])
+    return out
+
+
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 

@@ -36,6 +36,11 @@ VECTOR_SERIES = ("eta", "v", "vbar", "q_eta", "q_vbar", "e1", "alpha", "alpha_do
 SCALAR_SERIES = ("thetahat", "thetahat_dot")
 #: Per-step leader series.
 LEADER_SERIES = ("p0", "p0_dot")
+#: What ``simulate(record=...)`` keeps: every series, or only those the figures
+#: of merit (fleet_core.metrics.run_metrics) read, a third of the memory (a
+#: hundred followers over the paper horizon: about 300 MB instead of 800 MB).
+RECORD_MODES = ("all", "metrics")
+METRICS_SERIES = ("eta", "q_eta", "q_vbar", "tau", "thetahat", "p0", "p0_dot")
 
 
 def sample_time(k: int, period: float) -> float:
@@ -109,7 +114,7 @@ class SimulationResult:
             scenario = parse_scenario(yaml.safe_load(str(data["scenario_yaml"])), source=str(path))
             names = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES
             return SimulationResult(
-                scenario=scenario, t=data["t"], series={n: data[n] for n in names},
+                scenario=scenario, t=data["t"], series={n: data[n] for n in names if n in data},
                 final_state=data["final_state"],
                 quantizer_memory=data["quantizer_memory"].tolist(),
             )
@@ -117,15 +122,21 @@ class SimulationResult:
 
 def simulate(
     scenario: Scenario, *, steps: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, record: str = "all",
 ) -> SimulationResult:
-    """Run ``scenario`` in-process for ``steps`` control steps (default: its duration)."""
+    """Run ``scenario`` in-process for ``steps`` control steps (default: its duration).
+
+    ``record="metrics"`` keeps only :data:`METRICS_SERIES`; the run itself is
+    the same either way.
+    """
+    if record not in RECORD_MODES:
+        raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
     # The kernels allocate millions of short-lived tuples, none of them
     # cyclic: the cyclic garbage collector would only spend time on them.
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _simulate(scenario, steps, progress)
+        return _simulate(scenario, steps, progress, record == "all")
     finally:
         if was_enabled:
             gc.enable()
@@ -133,6 +144,7 @@ def simulate(
 
 def _simulate(
     scenario: Scenario, steps: int | None, progress: Callable[[int, int], None] | None,
+    record_all: bool,
 ) -> SimulationResult:
     K = scenario.steps if steps is None else int(steps)
     T = scenario.control_period
@@ -152,6 +164,7 @@ def _simulate(
     # Every series is recorded as flat float64 in an array.array (one C
     # double per value): keeping millions of small tuples alive instead cost
     # about as much as the simulation itself (allocation, then freeing them).
+    # (with record_all False the detail series stay empty and are left out)
     rec = {name: array("d") for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
     put_eta, put_v, put_vbar = rec["eta"].extend, rec["v"].extend, rec["vbar"].extend
     put_qe, put_qv, put_e1 = rec["q_eta"].extend, rec["q_vbar"].extend, rec["e1"].extend
@@ -179,8 +192,9 @@ def _simulate(
                 raise DivergenceError(f"{names[i]}: quantizer at step {k} (t = {t:g} s): {exc}") from exc
             q.append(qi)
             put_eta(eta)
-            put_v(v)
-            put_vbar(vbar)
+            if record_all:
+                put_v(v)
+                put_vbar(vbar)
             put_qe(qi[0])
             put_qv(qi[1])
         errs = [
@@ -199,12 +213,13 @@ def _simulate(
             qi = q[i]
             al = alphas[i]
             out = laws[i].control(qi[0], qi[1], e1[i], al[0], al[1], thetahat[i])
-            put_e1(e1[i])
-            put_al(al[0])
-            put_ald(al[1])
-            put_e2(out.e2)
             put_tau(out.tau)
-            put_thd((out.thetahat_dot,))
+            if record_all:
+                put_e1(e1[i])
+                put_al(al[0])
+                put_ald(al[1])
+                put_e2(out.e2)
+                put_thd((out.thetahat_dot,))
             thetahat[i] = thetahat[i] + T * out.thetahat_dot
             states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
             require_finite_state(states[i], names[i], k, t)
@@ -213,6 +228,8 @@ def _simulate(
 
     series: dict[str, NDArray[np.float64]] = {}
     for name, values in rec.items():
+        if not record_all and name not in METRICS_SERIES:
+            continue
         flat = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
         if name in VECTOR_SERIES:
             series[name] = flat.reshape(K, n, 3)

@@ -19,6 +19,7 @@ arithmetic is several times faster than NumPy on 3-vectors.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,39 +123,60 @@ def earth_velocity_kernel(psi: float, v: Vec3) -> Vec3:
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
 
 
+RhsKernel = Callable[[float, float, float, float, float, float, float, float, float, float], State6]
+
+
+def rhs_kernel(model: VesselModel, minv: tuple[Vec3, Vec3, Vec3], theta: float) -> RhsKernel:
+    """The right-hand side of eq. (1) for one vessel, its constants bound once.
+
+    ``f(psi, v1, v2, r, tau0, tau1, tau2, xi0, xi1, xi2)`` returns the time
+    derivative of (eta, v) with xi(t) already evaluated::
+
+        v_dot = M^{-1} (tau - C(v) v - theta Gamma(v) v) + J(psi)^T xi
+
+    (the disturbance term ``M J^T xi`` of (1) premultiplied by M^{-1}). The
+    position (x, y) does not enter. Scalars in, a tuple out, the model's
+    numbers read from the closure: this is the innermost loop of every run
+    (four calls per control period with RK4).
+    """
+    l1, l2, l3 = model.coriolis
+    a0, a1 = model.d11
+    b0, b1, b2 = model.d
+    (n00, n01, n02), (n10, n11, n12), (n20, n21, n22) = minv
+    cos, sin = math.cos, math.sin
+
+    def f(psi: float, v1: float, v2: float, r: float, tau0: float, tau1: float, tau2: float,
+          xi0: float, xi1: float, xi2: float) -> State6:
+        c = cos(psi)
+        s = sin(psi)
+        c1 = l1 * v2 + l2 * r
+        c2 = l3 * v1
+        d11 = a0 + a1 * v1
+        d = b0 + b1 * v2 + b2 * r
+        vv = v2 + r
+        # f = tau - C(v) v - theta Gamma(v) v
+        f0 = tau0 + c1 * r - theta * d11 * v1
+        f1 = tau1 - c2 * r - theta * d * vv
+        f2 = tau2 - (c1 * v1 - c2 * v2) - theta * d * vv
+        return (
+            c * v1 - s * v2,
+            s * v1 + c * v2,
+            r,
+            n00 * f0 + n01 * f1 + n02 * f2 + (c * xi0 + s * xi1),
+            n10 * f0 + n11 * f1 + n12 * f2 + (-s * xi0 + c * xi1),
+            n20 * f0 + n21 * f1 + n22 * f2 + xi2,
+        )
+
+    return f
+
+
 def plant_rhs_kernel(
     state: State6, tau: Vec3, xi: Vec3, model: VesselModel,
     minv: tuple[Vec3, Vec3, Vec3], theta: float,
 ) -> State6:
-    """Time derivative of (eta, v) under eq. (1), with xi(t) already evaluated.
-
-    ``v_dot = M^{-1} (tau - C(v) v - theta Gamma(v) v) + J(psi)^T xi``: the
-    disturbance term ``M J^T xi`` of (1) premultiplied by M^{-1}.
-    """
-    _, _, psi, v1, v2, r = state
-    c = math.cos(psi)
-    s = math.sin(psi)
-    l1, l2, l3 = model.coriolis
-    a0, a1 = model.d11
-    b0, b1, b2 = model.d
-    c1 = l1 * v2 + l2 * r
-    c2 = l3 * v1
-    d11 = a0 + a1 * v1
-    d = b0 + b1 * v2 + b2 * r
-    vv = v2 + r
-    # f = tau - C(v) v - theta Gamma(v) v
-    f0 = tau[0] + c1 * r - theta * d11 * v1
-    f1 = tau[1] - c2 * r - theta * d * vv
-    f2 = tau[2] - (c1 * v1 - c2 * v2) - theta * d * vv
-    m0, m1, m2 = minv
-    return (
-        c * v1 - s * v2,
-        s * v1 + c * v2,
-        r,
-        m0[0] * f0 + m0[1] * f1 + m0[2] * f2 + (c * xi[0] + s * xi[1]),
-        m1[0] * f0 + m1[1] * f1 + m1[2] * f2 + (-s * xi[0] + c * xi[1]),
-        m2[0] * f0 + m2[1] * f1 + m2[2] * f2 + xi[2],
-    )
+    """Time derivative of (eta, v) under eq. (1), with xi(t) already evaluated (:func:`rhs_kernel`)."""
+    return rhs_kernel(model, minv, theta)(
+        state[2], state[3], state[4], state[5], tau[0], tau[1], tau[2], xi[0], xi[1], xi[2])
 
 
 def plant_rhs(

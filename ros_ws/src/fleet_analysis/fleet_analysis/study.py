@@ -1,0 +1,573 @@
+"""Studies: a base scenario run over a grid and/or seeded random draws of its fields.
+
+A study file (YAML) names a base scenario and the fields to vary by their
+path in the scenario document (``quantizer.delta``, ``followers[*].gains.C1``,
+``followers[0].initial.eta[2]``, ``fleet.count``, ``fleet.graph`` ...; ``[*]``
+is every element of a list; ``followers[...]`` and ``graph...`` paths of a
+scenario with a ``fleet:`` section apply to the expanded fleet). Each point
+is one in-process run (:func:`fleet_core.simulator.simulate`) whose figures
+(:func:`fleet_core.metrics.run_metrics`, aggregated over the followers)
+become one row of a tidy CSV table. Points run in local processes
+(:class:`concurrent.futures.ProcessPoolExecutor`) or on a Dask cluster
+(``dask.distributed``); finished points are kept in the CSV and skipped when
+the study is run again; a point that fails or diverges is a row saying so.
+
+File format::
+
+    name: delta_sweep
+    base: ../scenarios/paper_example.yaml     # relative to the study file
+    set: {duration: 60}                       # optional fixed edits, path: value
+    window_start: 30                          # steady-state window of the figures [s]
+    grid:                                     # full factorial
+      quantizer.delta: [0.02, 0.05, 0.1]
+      gain_scale: {scale: [followers[*].gains.C1, followers[*].gains.C2], values: [0.5, 1, 2]}
+    random:                                   # seeded draws, combined with every grid point
+      seed: 1
+      count: 10
+      params:
+        followers[*].initial.eta[2]: {uniform: [0, pi]}
+        quantizer.kind: {choice: [logarithmic, hysteresis]}
+    plots: [{x: quantizer.delta, y: rms_error_mean, by: gain_scale}]
+
+An axis is ``path: [values]`` (the values replace the field) or ``name:
+{set|scale: [paths], values: [...]}`` (one value for several fields; ``scale``
+multiplies the base values, element by element for lists). Random
+parameters take ``{uniform: [lo, hi]}``, ``{normal: [mean, sd]}`` or
+``{choice: [...]}``, and may also name several paths with ``set``/``scale``.
+A file may instead hold ``studies: {name: <study>, ...}``, run one after the
+other (``base`` and ``window_start`` may be given once at the top).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import itertools
+import json
+import os
+import re
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+#: The figures of a point, in the order of the CSV columns.
+FIGURES = (
+    "rms_error_mean", "rms_error_max", "max_error", "thetahat_error_mean", "thetahat_error_max",
+    "peak_tau", "q_eta_changes_per_s", "q_vbar_changes_per_s", "diverged", "diverged_at_s",
+    "steps", "wall_s", "error",
+)
+DISTRIBUTIONS = ("uniform", "normal", "choice")
+
+
+class StudyError(ValueError):
+    """A study file is invalid; the message names the field."""
+
+
+# --- paths into a scenario document ------------------------------------------------
+
+_SEGMENT = r"[A-Za-z_][A-Za-z0-9_]*(?:\[(?:\*|\d+)\])*"
+_PATH = re.compile(rf"^{_SEGMENT}(?:\.{_SEGMENT})*$")
+_TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\*|\d+)\]")
+
+
+def parse_path(path: str) -> list[str | int | None]:
+    """``followers[*].gains.C1`` -> ['followers', None, 'gains', 'C1'] (None: every element)."""
+    if not isinstance(path, str) or not _PATH.match(path):
+        raise StudyError(f"{path}: cannot read this field path (e.g. followers[*].gains.C1, quantizer.delta)")
+    return [m.group(1) if m.group(1) is not None else (None if m.group(2) == "*" else int(m.group(2)))
+            for m in _TOKEN.finditer(path)]
+
+
+def _apply(node: Any, tokens: Sequence[str | int | None], op: Callable[[Any], Any], path: str) -> Any:
+    """The node with op applied at the path (copies along the way)."""
+    if not tokens:
+        return op(node)
+    head, rest = tokens[0], tokens[1:]
+    if isinstance(head, str):
+        if not isinstance(node, Mapping):
+            raise StudyError(f"{path}: {head!r} is not inside a mapping")
+        if head not in node and rest:
+            raise StudyError(f"{path}: no field {head!r}")
+        out = dict(node)
+        out[head] = _apply(node.get(head), rest, op, path)
+        return out
+    if not isinstance(node, list):
+        raise StudyError(f"{path}: [{'*' if head is None else head}] is not inside a list")
+    items = list(node)
+    indices = range(len(items)) if head is None else [head]
+    for i in indices:
+        if not 0 <= i < len(items):
+            raise StudyError(f"{path}: index {i} out of range (the list has {len(items)} entries)")
+        items[i] = _apply(items[i], rest, op, path)
+    return items
+
+
+def _number(value: Any, path: str) -> float:
+    from fleet_core.scenario import read_number
+
+    try:
+        return read_number(value)
+    except ValueError as exc:
+        raise StudyError(f"{path}: {exc}") from None
+
+
+def _scaled(value: Any, factor: float, path: str) -> Any:
+    if isinstance(value, list):
+        return [_scaled(v, factor, path) for v in value]
+    return _number(value, path) * factor
+
+
+def edit_document(document: Mapping[str, Any], path: str, value: Any, *, scale: bool = False) -> dict[str, Any]:
+    """The scenario document with the field at ``path`` set to (or scaled by) ``value``.
+
+    Paths into ``followers`` or ``graph`` of a document with a ``fleet:``
+    section expand the fleet first (the edit then applies to what runs).
+    """
+    from fleet_core.scenario import expand_document
+
+    tokens = parse_path(path)
+    doc = dict(document)
+    if tokens[0] in ("followers", "graph") and "fleet" in doc:
+        doc = dict(expand_document(doc, "study base"))
+    if scale:
+        factor = _number(value, path)
+        result = _apply(doc, tokens, lambda old: _scaled(old, factor, path), path)
+    else:
+        result = _apply(doc, tokens, lambda old: copy.deepcopy(value), path)
+    assert isinstance(result, dict)
+    return result
+
+
+# --- the study file --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One parameter of a study: its column name, the fields it sets, and how."""
+
+    name: str
+    paths: tuple[str, ...]
+    scale: bool
+    values: tuple[Any, ...] = ()
+    distribution: str | None = None
+    arguments: tuple[Any, ...] = ()
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    base: Path
+    base_document: Mapping[str, Any] = field(repr=False)
+    fixed: tuple[tuple[str, Any], ...]
+    grid: tuple[Axis, ...]
+    random: tuple[Axis, ...]
+    seed: int
+    count: int
+    window_start: float
+    plots: tuple[Mapping[str, str], ...]
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.grid + self.random)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of a study: its index, its parameter values and the edits they make."""
+
+    index: int
+    values: tuple[tuple[str, Any], ...]
+    edits: tuple[tuple[str, Any, bool], ...]
+    key: str  # identity for resuming: a hash of the base document and the edits
+
+
+def _key(base: Mapping[str, Any], edits: Sequence[tuple[str, Any, bool]]) -> str:
+    blob = json.dumps([base, [list(e) for e in edits]], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _axis(name: str, spec: Any, where: str, *, random: bool) -> Axis:
+    if isinstance(spec, Mapping) and ("set" in spec or "scale" in spec):
+        mode = "scale" if "scale" in spec else "set"
+        paths = spec[mode]
+        paths = [paths] if isinstance(paths, str) else paths
+        if not isinstance(paths, list) or not paths or not all(isinstance(p, str) for p in paths):
+            raise StudyError(f"{where}.{mode}: expected a field path or a list of them")
+        for p in paths:
+            parse_path(p)
+        rest = {k: v for k, v in spec.items() if k != mode}
+        return _values(name, tuple(paths), mode == "scale", rest, where, random=random)
+    parse_path(name)
+    if random:
+        if not isinstance(spec, Mapping):
+            raise StudyError(f"{where}: expected {{uniform|normal|choice: ...}}")
+        return _values(name, (name,), False, spec, where, random=True)
+    return _values(name, (name,), False, {"values": spec}, where, random=False)
+
+
+def _values(name: str, paths: tuple[str, ...], scale: bool, spec: Mapping[str, Any], where: str,
+            *, random: bool) -> Axis:
+    if not random:
+        values = spec.get("values")
+        if set(spec) != {"values"} or not isinstance(values, list) or not values:
+            raise StudyError(f"{where}: expected a non-empty list of values")
+        return Axis(name, paths, scale, tuple(values))
+    kinds = [k for k in spec if k in DISTRIBUTIONS]
+    if len(kinds) != 1 or len(spec) != 1:
+        raise StudyError(f"{where}: expected exactly one of {', '.join(DISTRIBUTIONS)}")
+    args = spec[kinds[0]]
+    if not isinstance(args, list) or (kinds[0] != "choice" and len(args) != 2) or not args:
+        raise StudyError(f"{where}.{kinds[0]}: expected "
+                         + ("a non-empty list" if kinds[0] == "choice" else "two numbers"))
+    if kinds[0] != "choice":
+        args = [_number(a, f"{where}.{kinds[0]}") for a in args]
+    return Axis(name, paths, scale, (), kinds[0], tuple(args))
+
+
+def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str, Any]) -> Study:
+    from fleet_core.scenario import load_scenario
+
+    allowed = {"name", "base", "set", "grid", "random", "window_start", "plots", "description"}
+    unknown = set(doc) - allowed
+    if unknown:
+        raise StudyError(f"{name}: unknown keys {sorted(unknown)} (allowed: {', '.join(sorted(allowed))})")
+    base_raw = doc.get("base", defaults.get("base"))
+    if not isinstance(base_raw, str):
+        raise StudyError(f"{name}.base: missing (the scenario file the study starts from)")
+    base = (root / base_raw).resolve()
+    load_scenario(base)  # a bad base is reported now, with its field paths (ScenarioError)
+    with open(base, encoding="utf-8") as fh:
+        base_document = yaml.safe_load(fh)
+    fixed = doc.get("set", {})
+    if not isinstance(fixed, Mapping):
+        raise StudyError(f"{name}.set: expected a mapping path: value")
+    for p in fixed:
+        parse_path(str(p))
+    grid_doc = doc.get("grid", {}) or {}
+    if not isinstance(grid_doc, Mapping):
+        raise StudyError(f"{name}.grid: expected a mapping path: [values]")
+    grid = tuple(_axis(str(k), v, f"{name}.grid.{k}", random=False) for k, v in grid_doc.items())
+    rnd = doc.get("random", {}) or {}
+    if not isinstance(rnd, Mapping) or (rnd and set(rnd) != {"seed", "count", "params"}):
+        raise StudyError(f"{name}.random: expected {{seed, count, params}}")
+    seed = int(rnd.get("seed", 0))
+    count = int(rnd.get("count", 0))
+    params = rnd.get("params", {}) or {}
+    if rnd and (count < 1 or not isinstance(params, Mapping) or not params):
+        raise StudyError(f"{name}.random: count must be >= 1 and params a non-empty mapping")
+    random = tuple(_axis(str(k), v, f"{name}.random.params.{k}", random=True) for k, v in params.items())
+    window = float(doc.get("window_start", defaults.get("window_start", 50.0)))
+    plots = doc.get("plots", []) or []
+    if not isinstance(plots, list) or not all(isinstance(p, Mapping) and "x" in p and "y" in p for p in plots):
+        raise StudyError(f"{name}.plots: expected a list of {{x: parameter, y: figure, by: parameter}}")
+    names = [a.name for a in grid + random]
+    for p in plots:
+        for key in ("x", "by"):
+            if key in p and p[key] not in names:
+                raise StudyError(f"{name}.plots: {key} {p[key]!r} is not a parameter ({', '.join(names)})")
+        if p["y"] not in FIGURES:
+            raise StudyError(f"{name}.plots: y {p['y']!r} is not a figure ({', '.join(FIGURES)})")
+    return Study(str(doc.get("name", name)), base, base_document, tuple((str(k), v) for k, v in fixed.items()),
+                 grid, random, seed, count, window, tuple(plots))
+
+
+def load_study(path: str | Path) -> tuple[dict[str, Any], list[Study]]:
+    """The study file's document and its studies (one, or those under ``studies:``).
+
+    Raises:
+        StudyError: the file or a field is invalid (named).
+        ScenarioError: the base scenario is invalid.
+    """
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise StudyError(f"{p}: cannot read: {exc}") from None
+    if not isinstance(doc, Mapping):
+        raise StudyError(f"{p}: expected a mapping")
+    root = p.resolve().parent
+    if "studies" in doc:
+        subs = doc["studies"]
+        if not isinstance(subs, Mapping) or not subs:
+            raise StudyError(f"{p}: studies: expected a mapping name: study")
+        defaults = {k: v for k, v in doc.items() if k in ("base", "window_start")}
+        return dict(doc), [_study(str(n), s, root, defaults) for n, s in subs.items()]
+    name = str(doc.get("name", p.stem))
+    return dict(doc), [_study(name, doc, root, {})]
+
+
+def points(study: Study) -> list[Point]:
+    """Every point of the study: the grid product, each with every random draw.
+
+    Random draws come from ``numpy.random.default_rng(seed)``, draw by draw and
+    parameter by parameter in file order, so a seed fixes them all.
+    """
+    rng = np.random.default_rng(study.seed)
+    draws: list[list[tuple[Axis, Any]]] = []
+    for _ in range(study.count if study.random else 0):
+        row: list[tuple[Axis, Any]] = []
+        for ax in study.random:
+            if ax.distribution == "uniform":
+                value: Any = float(rng.uniform(ax.arguments[0], ax.arguments[1]))
+            elif ax.distribution == "normal":
+                value = float(rng.normal(ax.arguments[0], ax.arguments[1]))
+            else:
+                value = ax.arguments[int(rng.integers(len(ax.arguments)))]
+            row.append((ax, value))
+        draws.append(row)
+    grid_rows = list(itertools.product(*[[(ax, v) for v in ax.values] for ax in study.grid]))
+    out: list[Point] = []
+    for g in grid_rows:
+        for d in (draws or [[]]):
+            chosen = list(g) + list(d)
+            edits = [(p, v, False) for p, v in study.fixed]
+            edits += [(p, v, ax.scale) for ax, v in chosen for p in ax.paths]
+            out.append(Point(len(out), tuple((ax.name, v) for ax, v in chosen), tuple(edits),
+                             _key(study.base_document, edits)))
+    return out
+
+
+# --- one point -------------------------------------------------------------------------
+
+
+_DIVERGED_AT = re.compile(r"t = ([-+0-9.eE]+) s")
+
+
+def run_point(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, bool]],
+              window_start: float) -> dict[str, Any]:
+    """Run one point in-process and return its figures (never raises).
+
+    The figures aggregate :func:`fleet_core.metrics.run_metrics` over the
+    followers: mean and max of the per-follower RMS |p_i - p0| over t >=
+    window_start, the max of max |p_i - p0|, mean and max of |final thetahat
+    - theta|, the largest |tau| component, and the mean quantizer output
+    changes per second per component of q(eta) and q(vbar).
+    """
+    from fleet_core.errors import DivergenceError
+    from fleet_core.metrics import run_metrics
+    from fleet_core.scenario import parse_scenario
+    from fleet_core.simulator import simulate
+
+    row: dict[str, Any] = {k: "" for k in FIGURES}
+    t0 = time.perf_counter()
+    try:
+        doc: dict[str, Any] = dict(base_document)
+        for path, value, scale in edits:
+            doc = edit_document(doc, path, value, scale=scale)
+        scenario = parse_scenario(doc, source="study point")
+        row["steps"] = scenario.steps
+        result = simulate(scenario, record="metrics")
+    except DivergenceError as exc:
+        row.update(diverged=True, error=str(exc).splitlines()[0])
+        m = _DIVERGED_AT.search(str(exc))
+        row["diverged_at_s"] = float(m.group(1)) if m else ""
+        row["wall_s"] = time.perf_counter() - t0
+        return row
+    except Exception as exc:  # noqa: BLE001 - a failed point is a row, not a crashed study
+        row["error"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+        row["wall_s"] = time.perf_counter() - t0
+        if os.environ.get("FLEET_STUDY_TRACEBACK"):
+            traceback.print_exc()
+        return row
+    ms = run_metrics(
+        [f.name for f in scenario.followers], result.t, result["eta"], result["p0"], result["thetahat"],
+        result["tau"], result["q_eta"], result["q_vbar"], scenario.control_period,
+        theta=[f.theta for f in scenario.followers], window_start=window_start,
+    )
+    rms = [m.rms_tracking_error for m in ms]
+    th_err = [abs(m.final_thetahat - (m.theta or 0.0)) for m in ms]
+    row.update(
+        rms_error_mean=float(np.mean(rms)), rms_error_max=max(rms),
+        max_error=max(m.max_tracking_error for m in ms),
+        thetahat_error_mean=float(np.mean(th_err)), thetahat_error_max=max(th_err),
+        peak_tau=max(max(m.peak_abs_tau) for m in ms),
+        q_eta_changes_per_s=float(np.mean([m.q_eta_changes_per_s for m in ms])),
+        q_vbar_changes_per_s=float(np.mean([m.q_vbar_changes_per_s for m in ms])),
+        diverged=False, wall_s=time.perf_counter() - t0,
+    )
+    return row
+
+
+# --- the table --------------------------------------------------------------------------
+
+
+def columns(study: Study) -> list[str]:
+    return ["point", "key", *study.parameters, *FIGURES]
+
+
+def cell_text(value: Any) -> str:
+    """How a value is written into a table cell (and compared with one)."""
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, dict)):
+        return json.dumps(value)
+    return str(value)
+
+
+def read_table(path: Path, study: Study) -> dict[str, dict[str, str]]:
+    """Finished rows of a previous run, by point key (incomplete lines ignored)."""
+    if not path.exists():
+        return {}
+    cols = columns(study)
+    out: dict[str, dict[str, str]] = {}
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header != cols:
+            raise StudyError(f"{path}: its columns are not this study's; move it away or pick another --out")
+        for rec in reader:
+            if len(rec) == len(cols):
+                row = dict(zip(cols, rec))
+                out[row["key"]] = row
+    return out
+
+
+def _write(path: Path, study: Study, rows: Iterable[Mapping[str, Any]]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(columns(study))
+        for row in rows:
+            w.writerow([cell_text(row.get(c, "")) for c in columns(study)])
+    os.replace(tmp, path)
+
+
+@dataclass
+class StudyRun:
+    """Outcome of :func:`run_study`: the table's path and rows (as strings, by column)."""
+
+    study: Study
+    table: Path
+    rows: list[dict[str, str]]
+    ran: int
+    skipped: int
+
+
+def run_study(study: Study, out_dir: Path, *, workers: int | None = None, scheduler: str | None = None,
+              progress: Callable[[str], None] | None = None, retry_failed: bool = False,
+              limit: int | None = None) -> StudyRun:
+    """Run the points not yet in ``out_dir/<name>.csv`` and write the whole table.
+
+    ``scheduler`` is a Dask scheduler address (``tcp://host:8786``); without it
+    the points run in ``workers`` local processes (default: the CPU count).
+    Each finished point is appended to the table at once, so an interrupted
+    study loses no finished point; ``limit`` stops after that many new points.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table = out_dir / f"{study.name}.csv"
+    done = read_table(table, study)
+    if retry_failed:
+        done = {k: r for k, r in done.items() if not r["error"] or r["diverged"] == "True"}
+    pts = points(study)
+    todo = [p for p in pts if p.key not in done]
+    if limit is not None:
+        todo = todo[:limit]
+    say = progress or (lambda line: None)
+    say(f"{study.name}: {len(pts)} points, {len(pts) - len(todo)} already done, {len(todo)} to run"
+        + (f" on {scheduler}" if scheduler else f" in {workers or os.cpu_count()} local processes"))
+    # the table as it stands, then one line appended per finished point
+    _write(table, study, [done[p.key] for p in pts if p.key in done])
+    t0 = time.perf_counter()
+    finished = 0
+    with open(table, "a", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        for point, figures in _execute(study, todo, workers, scheduler):
+            row: dict[str, Any] = {"point": point.index, "key": point.key, **dict(point.values), **figures}
+            writer.writerow([cell_text(row.get(c, "")) for c in columns(study)])
+            fh.flush()
+            done[point.key] = {c: cell_text(row.get(c, "")) for c in columns(study)}
+            finished += 1
+            elapsed = time.perf_counter() - t0
+            left = elapsed / finished * (len(todo) - finished)
+            state = ("failed: " + str(figures["error"])[:60]) if figures["error"] and not figures["diverged"] \
+                else ("diverged" if figures["diverged"] else f"rms {figures['rms_error_mean']:.4g}")
+            say(f"  [{finished}/{len(todo)}] point {point.index} "
+                + " ".join(f"{k}={cell_text(v)}" for k, v in point.values) + f": {state}   ~{left:.0f} s left")
+    rows = [done[p.key] for p in pts if p.key in done]
+    _write(table, study, rows)  # tidy: in point order
+    return StudyRun(study, table, rows, finished, len(pts) - len(todo))
+
+
+def _execute(study: Study, todo: Sequence[Point], workers: int | None,
+             scheduler: str | None) -> Iterable[tuple[Point, dict[str, Any]]]:
+    if not todo:
+        return
+    if scheduler:
+        from distributed import Client, as_completed
+
+        with Client(scheduler) as client:  # type: ignore[no-untyped-call]
+            base = client.scatter(dict(study.base_document), broadcast=True)
+            futures = {client.submit(run_point, base, p.edits, study.window_start, pure=False): p for p in todo}
+            for fut in as_completed(futures):  # type: ignore[no-untyped-call]
+                yield futures[fut], fut.result()
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed as local_completed
+
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+        futs = {pool.submit(run_point, dict(study.base_document), p.edits, study.window_start): p for p in todo}
+        for fut in local_completed(futs):
+            yield futs[fut], fut.result()
+
+
+# --- plots ------------------------------------------------------------------------------------
+
+
+def _as_float(text: str) -> float | None:
+    try:
+        from fleet_core.scenario import read_number
+
+        return read_number(json.loads(text) if text[:1] in "[{" else text)
+    except (ValueError, TypeError):
+        return None
+
+
+def plot_study(run: StudyRun, out_dir: Path) -> list[Path]:
+    """One PNG per ``plots:`` entry: a figure against a parameter, a line per ``by`` value."""
+    if not run.study.plots:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for spec in run.study.plots:
+        x, y, by = spec["x"], spec["y"], spec.get("by")
+        fig, ax = plt.subplots(figsize=(6, 4))
+        groups: dict[str, list[tuple[float, float]]] = {}
+        for row in run.rows:
+            xv, yv = _as_float(row[x]), _as_float(row[y])
+            if xv is not None and yv is not None:
+                groups.setdefault(row[by] if by else "", []).append((xv, yv))
+        for label, pts in groups.items():
+            pts.sort()
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{by} = {label}" if by else None)
+        ax.set_xlabel(x)
+        ax.set_ylabel(y)
+        if spec.get("log"):
+            ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+        if by:
+            ax.legend(fontsize=8)
+        ax.set_title(run.study.name)
+        fig.tight_layout()
+        name = f"{run.study.name}_{y}_vs_{re.sub(r'[^A-Za-z0-9_]+', '_', x)}.png"
+        fig.savefig(out_dir / name, dpi=90)
+        plt.close(fig)
+        written.append(out_dir / name)
+    return written
+
+
+def printer(stream: Any = sys.stderr) -> Callable[[str], None]:
+    def say(line: str) -> None:
+        print(line, file=stream, flush=True)
+    return say
+
