@@ -38,18 +38,19 @@ class ClaimResult:
 
 
 def _num(text: str) -> float:
+    """A cell as a number (pi expressions such as ``2*pi/3`` included); NaN if it is none."""
+    from fleet_core.scenario import read_number
+
     try:
-        return float(text)
+        return read_number(text)
     except ValueError:
         return math.nan
 
 
 def _fmt(text: str) -> str:
-    try:
-        x = float(text)
-    except ValueError:
-        return text
-    return f"{x:.3g}"
+    """Numbers to 3 significant digits; pi expressions and words as written."""
+    x = _num(text)
+    return text if math.isnan(x) or "pi" in text else f"{x:.3g}"
 
 
 def _groups(rows: Sequence[Mapping[str, str]], by: str | None) -> dict[str, list[Mapping[str, str]]]:

@@ -20,7 +20,7 @@ File format::
     window_start: 30                          # steady-state window of the figures [s]
     grid:                                     # full factorial
       quantizer.delta: [0.02, 0.05, 0.1]
-      gain_scale: {scale: [followers[*].gains.C1, followers[*].gains.C2], values: [0.5, 1, 2]}
+      gain_scale: {scale: ["followers[*].gains.C1", "followers[*].gains.C2"], values: [0.5, 1, 2]}
     random:                                   # seeded draws, combined with every grid point
       seed: 1
       count: 10
@@ -30,8 +30,9 @@ File format::
     plots: [{x: quantizer.delta, y: rms_error_mean, by: gain_scale}]
 
 An axis is ``path: [values]`` (the values replace the field) or ``name:
-{set|scale: [paths], values: [...]}`` (one value for several fields; ``scale``
-multiplies the base values, element by element for lists). Random
+{set|scale: [paths], values: [...], labels: [...]}`` (one value for several
+fields; ``scale`` multiplies the base values, element by element for lists;
+``labels``, optional, is what the table shows for each value). Random
 parameters take ``{uniform: [lo, hi]}``, ``{normal: [mean, sd]}`` or
 ``{choice: [...]}``, and may also name several paths with ``set``/``scale``.
 A file may instead hold ``studies: {name: <study>, ...}``, run one after the
@@ -159,6 +160,7 @@ class Axis:
     values: tuple[Any, ...] = ()
     distribution: str | None = None
     arguments: tuple[Any, ...] = ()
+    labels: tuple[str, ...] = ()  # what the table shows for each value (default: the value)
 
 
 @dataclass(frozen=True)
@@ -217,9 +219,12 @@ def _values(name: str, paths: tuple[str, ...], scale: bool, spec: Mapping[str, A
             *, random: bool) -> Axis:
     if not random:
         values = spec.get("values")
-        if set(spec) != {"values"} or not isinstance(values, list) or not values:
+        labels = spec.get("labels", [])
+        if not set(spec) <= {"values", "labels"} or not isinstance(values, list) or not values:
             raise StudyError(f"{where}: expected a non-empty list of values")
-        return Axis(name, paths, scale, tuple(values))
+        if labels and (not isinstance(labels, list) or len(labels) != len(values)):
+            raise StudyError(f"{where}.labels: expected one label per value ({len(values)})")
+        return Axis(name, paths, scale, tuple(values), labels=tuple(str(x) for x in labels))
     kinds = [k for k in spec if k in DISTRIBUTIONS]
     if len(kinds) != 1 or len(spec) != 1:
         raise StudyError(f"{where}: expected exactly one of {', '.join(DISTRIBUTIONS)}")
@@ -311,9 +316,9 @@ def points(study: Study) -> list[Point]:
     parameter by parameter in file order, so a seed fixes them all.
     """
     rng = np.random.default_rng(study.seed)
-    draws: list[list[tuple[Axis, Any]]] = []
+    draws: list[list[tuple[Axis, Any, Any]]] = []
     for _ in range(study.count if study.random else 0):
-        row: list[tuple[Axis, Any]] = []
+        row: list[tuple[Axis, Any, Any]] = []
         for ax in study.random:
             if ax.distribution == "uniform":
                 value: Any = float(rng.uniform(ax.arguments[0], ax.arguments[1]))
@@ -321,16 +326,17 @@ def points(study: Study) -> list[Point]:
                 value = float(rng.normal(ax.arguments[0], ax.arguments[1]))
             else:
                 value = ax.arguments[int(rng.integers(len(ax.arguments)))]
-            row.append((ax, value))
+            row.append((ax, value, value))
         draws.append(row)
-    grid_rows = list(itertools.product(*[[(ax, v) for v in ax.values] for ax in study.grid]))
+    grid_rows = list(itertools.product(*[list(zip([ax] * len(ax.values), ax.values, ax.labels or ax.values))
+                                         for ax in study.grid]))
     out: list[Point] = []
     for g in grid_rows:
         for d in (draws or [[]]):
             chosen = list(g) + list(d)
             edits = [(p, v, False) for p, v in study.fixed]
-            edits += [(p, v, ax.scale) for ax, v in chosen for p in ax.paths]
-            out.append(Point(len(out), tuple((ax.name, v) for ax, v in chosen), tuple(edits),
+            edits += [(p, v, ax.scale) for ax, v, _ in chosen for p in ax.paths]
+            out.append(Point(len(out), tuple((ax.name, label) for ax, _, label in chosen), tuple(edits),
                              _key(study.base_document, edits)))
     return out
 
