@@ -191,3 +191,21 @@ def test_simulate_expand_cli(tmp_path):
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "simulate.py"), str(path), "--expand"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "fleet.count" in proc.stderr
+
+
+def test_runs_that_do_not_fit_are_refused_before_starting(tmp_path):
+    sys.path.insert(0, str(REPO / "scripts"))
+    from orchestration.capacity import distributed_need, distributed_processes, inprocess_need
+
+    assert distributed_processes(10, "node") == (33, 32)      # 3 x 10 + leader + recorder, + supervisor
+    assert distributed_processes(10, "vessel")[0] == 13
+    assert distributed_processes(30, "all")[0] == 2
+    assert distributed_need(10, "node", available_mb=1e6).fits
+    need = distributed_need(100, "node", available_mb=1e6)
+    assert not need.fits and "DDS participants" in need.problems[0]
+    assert "MB of memory" in distributed_need(30, "vessel", available_mb=500).problems[0]
+    assert not inprocess_need(100, 31416, available_mb=500).fits and inprocess_need(3, 31416).fits
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "run.py"), str(REPO / "scenarios" / "fleet_100_tree.yaml"),
+                           "--group", "node", "--run-dir", str(run_dir)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "does not fit this machine" in proc.stderr and not run_dir.exists()
