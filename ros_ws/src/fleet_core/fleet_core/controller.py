@@ -136,20 +136,20 @@ class FollowerLaw:
         ``in_weights``; p0 and p0_dot are ignored when b = 0.
         """
         b = self.b
+        # scalars rather than lists (hot path); x += y is x = x + y, the same bits
         if b != 0.0:
-            e1 = [b * (qe[0] - p0[0]), b * (qe[1] - p0[1]), b * (qe[2] - p0[2])]
-            e1d = [b * (qv[0] - p0_dot[0]), b * (qv[1] - p0_dot[1]), b * (qv[2] - p0_dot[2])]
+            e0, e1_, e2 = b * (qe[0] - p0[0]), b * (qe[1] - p0[1]), b * (qe[2] - p0[2])
+            d0, d1, d2 = b * (qv[0] - p0_dot[0]), b * (qv[1] - p0_dot[1]), b * (qv[2] - p0_dot[2])
         else:
-            e1 = [0.0, 0.0, 0.0]
-            e1d = [0.0, 0.0, 0.0]
+            e0 = e1_ = e2 = d0 = d1 = d2 = 0.0
         for a, (qe_k, qv_k) in zip(self.in_weights, neighbours_q):
-            e1[0] += a * (qe[0] - qe_k[0])
-            e1[1] += a * (qe[1] - qe_k[1])
-            e1[2] += a * (qe[2] - qe_k[2])
-            e1d[0] += a * (qv[0] - qv_k[0])
-            e1d[1] += a * (qv[1] - qv_k[1])
-            e1d[2] += a * (qv[2] - qv_k[2])
-        return (e1[0], e1[1], e1[2]), (e1d[0], e1d[1], e1d[2])
+            e0 += a * (qe[0] - qe_k[0])
+            e1_ += a * (qe[1] - qe_k[1])
+            e2 += a * (qe[2] - qe_k[2])
+            d0 += a * (qv[0] - qv_k[0])
+            d1 += a * (qv[1] - qv_k[1])
+            d2 += a * (qv[2] - qv_k[2])
+        return (e0, e1_, e2), (d0, d1, d2)
 
     # --- step 2: (24), (26) ----------------------------------------------------
 
@@ -162,18 +162,18 @@ class FollowerLaw:
         ``in_weights``. alpha is linear in eta and p0, so this recursion on
         e1_dot is (26) exactly.
         """
-        c = self.cbar1
-        s = [c[0] * e1[0], c[1] * e1[1], c[2] * e1[2]]
-        sd = [c[0] * e1_dot[0], c[1] * e1_dot[1], c[2] * e1_dot[2]]
+        c0, c1, c2 = self.cbar1
+        s0, s1, s2 = c0 * e1[0], c1 * e1[1], c2 * e1[2]
+        t0, t1, t2 = c0 * e1_dot[0], c1 * e1_dot[1], c2 * e1_dot[2]
         for a, (al_k, ald_k) in zip(self.in_weights, neighbours_alpha):
-            s[0] -= a * al_k[0]
-            s[1] -= a * al_k[1]
-            s[2] -= a * al_k[2]
-            sd[0] -= a * ald_k[0]
-            sd[1] -= a * ald_k[1]
-            sd[2] -= a * ald_k[2]
+            s0 -= a * al_k[0]
+            s1 -= a * al_k[1]
+            s2 -= a * al_k[2]
+            t0 -= a * ald_k[0]
+            t1 -= a * ald_k[1]
+            t2 -= a * ald_k[2]
         g = -1.0 / self.h
-        return (g * s[0], g * s[1], g * s[2]), (g * sd[0], g * sd[1], g * sd[2])
+        return (g * s0, g * s1, g * s2), (g * t0, g * t1, g * t2)
 
     # --- step 3: (20), (21), (23), (25) ----------------------------------------
 
