@@ -103,6 +103,8 @@ def run_distributed(base: Path, n: int, group: str, steps: int, domain: int, tmp
 
     sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
     outcome = sup.run()
+    if outcome.interrupted:  # Ctrl-C: the supervisor stopped the nodes; stop the benchmark too
+        raise KeyboardInterrupt
     ok, lines = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
     if outcome.status != 0 or not ok:
         return {"error": f"run failed: {outcome.message} " + " ".join(lines)}
@@ -135,9 +137,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain", type=int, default=232, help="ROS_DOMAIN_ID of the distributed runs")
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--plot", type=Path, help="write a PNG of the figures against N here")
+    ap.add_argument("--from-json", type=Path, nargs="+", metavar="JSON",
+                    help="run nothing: merge the rows of earlier --json files (for --plot / --json)")
     args = ap.parse_args(args_in)
-
-    from orchestration.capacity import distributed_need, inprocess_need
+    if args.from_json:
+        rows = [r for path in args.from_json for r in json.loads(path.read_text(encoding="utf-8"))]
+        for r in rows:
+            print(f"{r['N']:>4} {r['grouping']:9} " + (r["error"] if "error" in r else
+                  f"{r['steps_per_s']:.0f} steps/s, {r['real_time_factor']:.2f}x real time, "
+                  f"{r['cpu_ms_per_step']:.2f} ms CPU/step, peak RSS {r['peak_rss_mb']:.0f} MB"))
+        return write_outputs(args, rows)
 
     rows: list[dict[str, Any]] = []
     print(f"bench_scale: base {args.base.name}, {os.cpu_count()} cores, python {sys.version.split()[0]}; "
@@ -145,6 +154,25 @@ def main(argv: list[str] | None = None) -> int:
     header = (f"{'N':>4} {'grouping':9} {'procs':>5} {'steps':>6} {'wall s':>8} {'steps/s':>8} "
               f"{'x real':>7} {'CPU ms/step':>11} {'peak RSS MB':>11} {'sum RSS MB':>10}")
     print(header, flush=True)
+    try:
+        measure(args, rows)
+    except KeyboardInterrupt:
+        print("interrupted: the rows measured so far follow", flush=True)
+    return write_outputs(args, rows)
+
+
+def write_outputs(args: argparse.Namespace, rows: list[dict[str, Any]]) -> int:
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    if args.plot:
+        plot(rows, args.plot)
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def measure(args: argparse.Namespace, rows: list[dict[str, Any]]) -> None:
+    from orchestration.capacity import distributed_need, inprocess_need
+
     with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
         for n in args.sizes:
             for group in args.groups:
@@ -175,12 +203,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{n:>4} {group:9} {row['processes']:>5} {row['steps']:>6} {row['wall_s']:>8.1f} "
                       f"{row['steps_per_s']:>8.0f} {row['real_time_factor']:>7.2f} {cpu_ms:>11.2f} "
                       f"{row['peak_rss_mb']:>11.0f} {row['total_rss_mb']:>10.0f}", flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-    if args.plot:
-        plot(rows, args.plot)
-        print(f"plot written to {args.plot}")
-    return 0
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
