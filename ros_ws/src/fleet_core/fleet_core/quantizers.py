@@ -348,15 +348,15 @@ class StateQuantizer:
             raise QuantizerError(f"expected 6 component specs, got {len(specs)}")
         self.specs = tuple(specs)
         self.parts = [spec.build() for spec in specs]
+        # the parts' bound __call__ methods: calling those skips the call slot
+        # of the instance on every sample (hot path)
+        self._calls = tuple(part.__call__ for part in self.parts)
 
     def __call__(
         self, eta: tuple[float, float, float], vbar: tuple[float, float, float],
     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        p = self.parts
-        return (
-            (p[0](eta[0]), p[1](eta[1]), p[2](eta[2])),
-            (p[3](vbar[0]), p[4](vbar[1]), p[5](vbar[2])),
-        )
+        q0, q1, q2, q3, q4, q5 = self._calls
+        return (q0(eta[0]), q1(eta[1]), q2(eta[2])), (q3(vbar[0]), q4(vbar[1]), q5(vbar[2]))
 
     def memory(self) -> list[int]:
         return [part.memory() for part in self.parts]
