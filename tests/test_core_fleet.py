@@ -193,8 +193,8 @@ def test_simulate_expand_cli(tmp_path):
     assert proc.returncode == 2 and "fleet.count" in proc.stderr
 
 
-def test_runs_that_do_not_fit_are_refused_before_starting(tmp_path):
-    sys.path.insert(0, str(REPO / "scripts"))
+def test_runs_that_do_not_fit_are_refused_before_starting(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(REPO / "scripts"))
     from orchestration.capacity import distributed_need, distributed_processes, inprocess_need
 
     assert distributed_processes(10, "node") == (33, 32)      # 3 x 10 + leader + recorder, + supervisor
