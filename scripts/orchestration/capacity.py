@@ -53,8 +53,8 @@ def available_memory_mb() -> float:
 
 
 def distributed_processes(followers: int, grouping: str, record: bool = True) -> tuple[int, int]:
-    """(processes, nodes) of a lockstep run: 3 nodes per follower, the leader, the recorder,
-    and the supervisor process that hosts /lockstep."""
+    """(processes, nodes) of a run: 3 nodes per follower, the leader, the recorder, and the
+    supervisor process (it hosts /lockstep, or the fleet clock in free-running mode)."""
     nodes = 3 * followers + 1 + (1 if record else 0)
     if grouping == "node":
         return nodes + 1, nodes
