@@ -235,6 +235,7 @@ class HysteresisQuantizer:
             self._value.append(entry[0])
             self._upper.append(entry[1])
             self._lower.append(entry[2])
+        self._size = len(self._value)  # read on every sample: cheaper than len()
 
     def __call__(self, x: float) -> float:
         n = self._n
@@ -242,10 +243,11 @@ class HysteresisQuantizer:
         # Fast path, the common case: no transition fires and the output stays.
         # It is the loop below's stay condition, not(a > upper[m]) and
         # not(a <= lower[m] and (m > 1 or a < lower[1])), written out.
-        if 0 < n < len(upper):
+        size = self._size
+        if 0 < n < size:
             if x <= upper[n] and (x > lower[n] if n > 1 else x >= lower[1]):
                 return self._value[n]
-        elif 0 < -n < len(upper):
+        elif 0 < -n < size:
             a = -x
             if a <= upper[-n] and (a > lower[-n] if n < -1 else a >= lower[1]):
                 return -self._value[-n]
@@ -346,15 +348,15 @@ class StateQuantizer:
             raise QuantizerError(f"expected 6 component specs, got {len(specs)}")
         self.specs = tuple(specs)
         self.parts = [spec.build() for spec in specs]
+        # the parts' bound __call__ methods: calling those skips the call slot
+        # of the instance on every sample (hot path)
+        self._calls = tuple(part.__call__ for part in self.parts)
 
     def __call__(
         self, eta: tuple[float, float, float], vbar: tuple[float, float, float],
     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        p = self.parts
-        return (
-            (p[0](eta[0]), p[1](eta[1]), p[2](eta[2])),
-            (p[3](vbar[0]), p[4](vbar[1]), p[5](vbar[2])),
-        )
+        q0, q1, q2, q3, q4, q5 = self._calls
+        return (q0(eta[0]), q1(eta[1]), q2(eta[2])), (q3(vbar[0]), q4(vbar[1]), q5(vbar[2]))
 
     def memory(self) -> list[int]:
         return [part.memory() for part in self.parts]
