@@ -408,9 +408,12 @@ def test_truncated_files(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]])
         n = sum(1 for _ in bag.messages(['/vessel_1/odom']))
         assert n == bag.topics['/vessel_1/odom'].count
 
-    # cut before any message chunk: topics visible, no messages
+    # cut inside the first chunk: the run metadata and attachments (written before it) are
+    # there; the schemas and channels are inside the chunk (mcap's writer puts them there, as
+    # libmcap does for rosbag2), so no topic and no message
     bag = open_bag_bytes(tmp_path, data[: chunk_idx[0].chunk_start_offset + 10])
-    assert bag.truncated and bag.message_count == 0 and set(bag.topics) == set(msgs)
+    assert bag.truncated and bag.message_count == 0 and not bag.topics
+    assert bag.metadata == META and bag.attachments == {'scenario.yaml': SCENARIO}
 
 
 def open_bag_bytes(tmp: Path, data: bytes) -> Any:
@@ -589,3 +592,33 @@ def test_sigkilled_writer_leaves_readable_bag(tmp_path: Path) -> None:
     t = bag.read_arrays('/clock', ['log_time_ns', 'stamp_ns'])
     np.testing.assert_array_equal(t['log_time_ns'], 10**9 + np.arange(n))
     assert np.all(t['stamp_ns'] == 10**9)
+
+
+def test_sequence_per_channel_and_one_rosbag2_record(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """As rosbag2 does: each channel counts its messages 1, 2, ...; one ``rosbag2`` record."""
+    from mcap.reader import make_reader
+
+    with (bag_dir / 'run_001_0.mcap').open('rb') as fh:
+        reader = make_reader(fh)
+        seqs: dict[str, list[int]] = {}
+        for _, ch, msg in reader.iter_messages(log_time_order=False):
+            seqs.setdefault(ch.topic, []).append(msg.sequence)
+        names = [m.name for m in reader.iter_metadata()]
+    assert set(seqs) == set(msgs)
+    for topic, seq in seqs.items():
+        assert seq == list(range(1, N + 1)), topic
+    assert names.count('rosbag2') == 1 and names.count('fleet_bag') == 1
+
+
+def test_flush_if_due(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    w = BagWriter(tmp_path / 'due', flush_interval_s=3600.0)
+    w.open()
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    w.write('/clock', BASE, cdr(msgs['/clock'][1][0]))
+    assert not w.flush_if_due()  # not due: the message stays in the open chunk
+    assert open_bag(tmp_path / 'due').message_count == 0
+    w._flush_interval = 0.0  # due at once
+    assert w.flush_if_due()
+    assert open_bag(tmp_path / 'due').message_count == 1
+    w.close()
+    assert not w.flush_if_due()  # closed: nothing to do

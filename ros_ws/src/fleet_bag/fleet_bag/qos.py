@@ -1,115 +1,76 @@
-"""Offered-QoS description and its rosbag2 (Jazzy, metadata version 9) serialisation.
+"""Offered QoS profiles: rosbags' ``Qos`` (``rosbags.interfaces``) and its rosbag2 v9 helpers.
 
-Jazzy (rosbag2 0.26, ``rosbag2_storage/src/rosbag2_storage/qos.cpp``) encodes each
-``rclcpp::QoS`` as a mapping with the keys below, in this order, policies as lower-case
-strings (``rmw_qos_*_policy_to_str``) and durations as ``{sec, nsec}``. In metadata.yaml v9
-``offered_qos_profiles`` is a YAML *sequence*; in the MCAP channel metadata it is the same
-sequence dumped to a YAML *string* (``serialize_rclcpp_qos_vector``).
+A profile is a :class:`rosbags.interfaces.Qos`; :func:`QosSpec` builds one from the
+lower-case policy names rosbag2 writes (``reliable``, ``transient_local``, ...), with the
+defaults of an rclcpp publisher. Serialisation is rosbags' ``dump_qos_v9`` (metadata.yaml
+v9: a YAML *sequence*; MCAP channel metadata: the same sequence as a YAML *string*, as
+rosbag2_storage_mcap stores it) and parsing is rosbags' ``parse_qos`` (v9 strings or the
+integers of metadata <= v8). YAML is PyYAML (libyaml's C loader when available).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from functools import lru_cache
-from typing import Any, Literal, cast
+from typing import Any
 
-Reliability = Literal['reliable', 'best_effort', 'system_default', 'best_available', 'unknown']
-Durability = Literal['volatile', 'transient_local', 'system_default', 'best_available', 'unknown']
-History = Literal['keep_last', 'keep_all', 'system_default', 'unknown']
-Liveliness = Literal[
-    'automatic', 'manual_by_topic', 'system_default', 'best_available', 'unknown'
-]
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+__all__ = ['INFINITE_DURATION', 'Qos', 'QosSpec', 'qos_list_from_yaml', 'qos_v9', 'qos_yaml_string',
+           'safe_load_yaml']
 
 #: RMW_DURATION_INFINITE as rmw reports it for offered profiles ({sec, nsec}).
 INFINITE_DURATION: tuple[int, int] = (9223372036, 854775807)
 
-# rosbag2 metadata version <= 8 stored policies as rmw enum integers.
-_V8_HISTORY = {0: 'system_default', 1: 'keep_last', 2: 'keep_all', 3: 'unknown'}
-_V8_RELIABILITY = {
-    0: 'system_default', 1: 'reliable', 2: 'best_effort', 3: 'unknown', 4: 'best_available'
-}
-_V8_DURABILITY = {
-    0: 'system_default', 1: 'transient_local', 2: 'volatile', 3: 'unknown', 4: 'best_available'
-}
-_V8_LIVELINESS = {
-    0: 'system_default', 1: 'automatic', 3: 'manual_by_topic', 4: 'unknown', 5: 'best_available'
-}
+
+def _policy(enum: Any, value: str, what: str) -> Any:
+    try:
+        return enum.__members__[value.upper()]
+    except (KeyError, AttributeError):
+        raise ValueError(f'invalid {what} {value!r}') from None
 
 
-@dataclass(frozen=True)
-class QosSpec:
-    """One offered QoS profile of a publisher (what ``ros2 bag record`` stores per topic)."""
+def QosSpec(  # noqa: N802 - a constructor of rosbags' Qos with rosbag2's names and defaults
+    reliability: str = 'reliable',
+    durability: str = 'volatile',
+    history: str = 'keep_last',
+    depth: int = 10,
+    deadline: tuple[int, int] = INFINITE_DURATION,
+    lifespan: tuple[int, int] = INFINITE_DURATION,
+    liveliness: str = 'automatic',
+    liveliness_lease_duration: tuple[int, int] = INFINITE_DURATION,
+    avoid_ros_namespace_conventions: bool = False,
+) -> Qos:
+    """One offered QoS profile, as ``ros2 bag record`` stores it per publisher.
 
-    reliability: Reliability = 'reliable'
-    durability: Durability = 'volatile'
-    history: History = 'keep_last'
-    depth: int = 10
-    deadline: tuple[int, int] = INFINITE_DURATION
-    lifespan: tuple[int, int] = INFINITE_DURATION
-    liveliness: Liveliness = 'automatic'
-    liveliness_lease_duration: tuple[int, int] = INFINITE_DURATION
-    avoid_ros_namespace_conventions: bool = False
+    Raises:
+        ValueError: A policy name is not one of rosbag2's (or depth < 0).
 
-    def __post_init__(self) -> None:
-        if self.reliability not in _V8_RELIABILITY.values():
-            raise ValueError(f'invalid reliability {self.reliability!r}')
-        if self.durability not in _V8_DURABILITY.values():
-            raise ValueError(f'invalid durability {self.durability!r}')
-        if self.history not in _V8_HISTORY.values():
-            raise ValueError(f'invalid history {self.history!r}')
-        if self.liveliness not in _V8_LIVELINESS.values():
-            raise ValueError(f'invalid liveliness {self.liveliness!r}')
-        if self.depth < 0:
-            raise ValueError(f'invalid depth {self.depth!r}')
+    """
+    if depth < 0:
+        raise ValueError(f'invalid depth {depth!r}')
+    return Qos(
+        _policy(QosHistory, history, 'history'), int(depth),
+        _policy(QosReliability, reliability, 'reliability'),
+        _policy(QosDurability, durability, 'durability'),
+        QosTime(*deadline), QosTime(*lifespan),
+        _policy(QosLiveliness, liveliness, 'liveliness'),
+        QosTime(*liveliness_lease_duration), bool(avoid_ros_namespace_conventions),
+    )
 
-    def to_dict(self) -> dict[str, Any]:
-        """Mapping in the exact key order Jazzy writes (metadata v9)."""
 
-        def dur(value: tuple[int, int]) -> dict[str, int]:
-            return {'sec': value[0], 'nsec': value[1]}
+def qos_v9(profiles: Sequence[Qos]) -> list[Any]:
+    """``offered_qos_profiles`` of metadata.yaml v9 (a list of mappings, Jazzy's key order)."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
 
-        return {
-            'history': self.history,
-            'depth': self.depth,
-            'reliability': self.reliability,
-            'durability': self.durability,
-            'deadline': dur(self.deadline),
-            'lifespan': dur(self.lifespan),
-            'liveliness': self.liveliness,
-            'liveliness_lease_duration': dur(self.liveliness_lease_duration),
-            'avoid_ros_namespace_conventions': self.avoid_ros_namespace_conventions,
-        }
+    return list(dump_qos_v9(list(profiles)))
 
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> QosSpec:
-        """Parse one profile as written by rosbag2 (v9 strings, or v8 integers)."""
 
-        def pol(key: str, table: Mapping[int, str], default: str) -> str:
-            value = data.get(key, default)
-            if isinstance(value, bool):
-                raise ValueError(f'invalid {key} {value!r}')
-            if isinstance(value, int):
-                return table.get(value, 'unknown')
-            return str(value)
+def qos_yaml_string(profiles: Sequence[Qos]) -> str:
+    """``offered_qos_profiles`` as rosbag2 stores it in MCAP channel metadata (a YAML string)."""
+    import yaml
 
-        def dur(key: str) -> tuple[int, int]:
-            value = data.get(key)
-            if not isinstance(value, Mapping):
-                return INFINITE_DURATION
-            return int(value.get('sec', 0)), int(value.get('nsec', 0))
-
-        return cls(
-            reliability=cast('Reliability', pol('reliability', _V8_RELIABILITY, 'reliable')),
-            durability=cast('Durability', pol('durability', _V8_DURABILITY, 'volatile')),
-            history=cast('History', pol('history', _V8_HISTORY, 'keep_last')),
-            depth=int(data.get('depth', 0)),
-            deadline=dur('deadline'),
-            lifespan=dur('lifespan'),
-            liveliness=cast('Liveliness', pol('liveliness', _V8_LIVELINESS, 'automatic')),
-            liveliness_lease_duration=dur('liveliness_lease_duration'),
-            avoid_ros_namespace_conventions=bool(data.get('avoid_ros_namespace_conventions')),
-        )
+    return str(yaml.safe_dump(qos_v9(profiles), sort_keys=False, default_flow_style=False)).rstrip('\n')
 
 
 def safe_load_yaml(text: str) -> Any:
@@ -121,23 +82,26 @@ def safe_load_yaml(text: str) -> Any:
 
 
 @lru_cache(maxsize=256)
-def _qos_from_string(text: str) -> tuple[QosSpec, ...]:
+def _qos_from_string(text: str) -> tuple[Qos, ...]:
     return qos_list_from_yaml(safe_load_yaml(text))
 
 
-def qos_list_from_yaml(value: object) -> tuple[QosSpec, ...]:
-    """Parse ``offered_qos_profiles`` given as a YAML string (MCAP / v<=8) or a list (v9)."""
+def qos_list_from_yaml(value: object) -> tuple[Qos, ...]:
+    """Parse ``offered_qos_profiles`` given as a YAML string (MCAP / v<=8) or a list (v9).
+
+    Raises:
+        ValueError: Not a list of profile mappings with every rosbag2 key.
+
+    """
+    from rosbags.rosbag2.metadata import parse_qos
+
     if isinstance(value, str):
-        if not value.strip():
-            return ()
-        return _qos_from_string(value)
+        return _qos_from_string(value) if value.strip() else ()
     if value is None:
         return ()
-    if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
-        raise ValueError(f'offered_qos_profiles is not a list: {value!r}')
-    out: list[QosSpec] = []
-    for item in value:
-        if not isinstance(item, Mapping):
-            raise ValueError(f'offered QoS profile is not a mapping: {item!r}')
-        out.append(QosSpec.from_dict(item))
-    return tuple(out)
+    if not isinstance(value, list) or not all(isinstance(item, dict) for item in value):
+        raise ValueError(f'offered_qos_profiles is not a list of mappings: {value!r}')
+    try:
+        return tuple(parse_qos(value))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f'offered QoS profile lacks {exc}') from exc

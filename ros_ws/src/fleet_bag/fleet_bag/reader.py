@@ -1,18 +1,16 @@
-"""Fast reader for rosbag2 MCAP bags (directories or single .mcap files).
+"""Reading rosbag2 MCAP bags (directories or single .mcap files): the public API.
 
-The MCAP file is read into memory once and scanned record by record (no reliance on the
-summary section, so files of killed recorders read the same way as finished ones).
-Chunk message indexes give each message's position without touching it; where they are
-missing (unindexed or last, possibly cut, chunk) the chunk is walked record by record.
-Bulk access (:meth:`Bag.read_arrays`) decodes fixed-layout CDR with numpy gathers.
+Each MCAP file is scanned once by ``_scan.McapScan`` (mcap's stream reader plus the thin
+layer it lacks: a cut tail, chunk-index offsets, a numpy view of the chunks). Messages are
+then served in log-time order (:meth:`Bag.messages`, rosbags objects;
+:meth:`Bag.raw_messages`, CDR bytes) or in bulk as numpy columns (:meth:`Bag.read_arrays`,
+fixed-layout CDR decoded with numpy gathers in ``_cdr``).
 """
 
 from __future__ import annotations
 
-import struct
-import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,9 +18,9 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _cdr
-from . import _mcap as m
-from .errors import BagContentError, BagCorruptError, BagError, BagNotFoundError
-from .qos import QosSpec, qos_list_from_yaml, safe_load_yaml
+from ._scan import MSG_HEADER, McapScan
+from .errors import BagContentError, BagCorruptError, BagNotFoundError
+from .qos import Qos, qos_list_from_yaml, safe_load_yaml
 from .typesupport import jazzy_typestore
 from .writer import ROSBAG2_METADATA_NAME, RUN_METADATA_NAME
 
@@ -31,7 +29,6 @@ if TYPE_CHECKING:
 
 __all__ = ['Bag', 'McapFileInfo', 'TopicInfo', 'open_bag']
 
-_CHUNK_HEAD = struct.Struct('<QQQI')
 _I64 = np.int64
 
 
@@ -42,7 +39,7 @@ class TopicInfo:
     name: str
     msgtype: str
     count: int
-    offered_qos: tuple[QosSpec, ...]
+    offered_qos: tuple[Qos, ...]
     type_hash: str
     serialization_format: str
     msgdef: str
@@ -65,369 +62,17 @@ class McapFileInfo:
     chunk_count: int
 
 
-@dataclass
-class _Channel:
-    id: int
-    topic: str
-    schema_id: int
-    encoding: str
-    metadata: dict[str, str]
-    times: list[npt.NDArray[np.uint64]] = field(default_factory=list)
-    offsets: list[npt.NDArray[np.int64]] = field(default_factory=list)
+def _file_info(f: McapScan) -> McapFileInfo:
+    return McapFileInfo(f.path, f.size, f.truncated, f.valid_bytes, f.reason, f.profile, f.library, f.nchunks)
 
 
-@dataclass
-class _Chunk:
-    base: int  # absolute position of the records in the blob
-    size: int
-    indexes: list[tuple[int, npt.NDArray[np.uint64]]] = field(default_factory=list)
-    indexes_complete: bool = False
-
-
-class _McapFile:
-    """One scanned MCAP file: records, per-channel message positions, blob."""
-
-    def __init__(self, path: Path, *, validate_crcs: bool) -> None:
-        self.path = path
-        try:
-            data = path.read_bytes()
-        except FileNotFoundError as exc:
-            raise BagNotFoundError(path, 'MCAP file does not exist') from exc
-        except OSError as exc:
-            raise BagCorruptError(path, f'cannot read file: {exc}') from exc
-        self.data = data
-        self.validate_crcs = validate_crcs
-        self.schemas: dict[int, tuple[str, str, bytes]] = {}
-        self.channels: dict[int, _Channel] = {}
-        self.metadata: list[tuple[str, dict[str, str]]] = []
-        self.attachments: dict[str, bytes] = {}
-        self.extra: list[bytes] = []  # decompressed chunks, appended after data in the blob
-        self.extra_size = 0
-        self.profile = ''
-        self.library = ''
-        self.nchunks = 0
-        try:
-            self._scan()
-        except BagError:
-            raise
-        except (struct.error, UnicodeDecodeError, ValueError, IndexError) as exc:
-            raise BagCorruptError(path, f'malformed MCAP record: {exc}') from exc
-        if self.extra:
-            whole = b''.join([data, *self.extra])
-        else:
-            whole = data
-        #: file bytes followed by decompressed chunks; message positions index into it.
-        self.buffer = memoryview(whole)
-        self.blob: npt.NDArray[np.uint8] = np.frombuffer(whole, dtype=np.uint8)
-        self.times: dict[int, npt.NDArray[np.int64]] = {}
-        self.offsets: dict[int, npt.NDArray[np.int64]] = {}
-        for cid, ch in self.channels.items():
-            if ch.times:
-                t = np.concatenate(ch.times).astype(np.int64)
-                o = np.concatenate(ch.offsets)
-                order = np.lexsort((o, t))
-                self.times[cid], self.offsets[cid] = t[order], o[order]
-            else:
-                self.times[cid] = np.zeros(0, dtype=_I64)
-                self.offsets[cid] = np.zeros(0, dtype=_I64)
-            ch.times.clear()
-            ch.offsets.clear()
-        self._check_offsets()
-
-    # -------------------------------------------------------------- scanning
-    def _stop(self, pos: int, reason: str) -> None:
-        self.truncated = True
-        self.valid_bytes = pos
-        self.reason = reason
-
-    def _scan(self) -> None:
-        data = self.data
-        n = len(data)
-        if n < len(m.MAGIC) or data[: len(m.MAGIC)] != m.MAGIC:
-            if n == 0:
-                raise BagCorruptError(self.path, 'file is empty, not an MCAP file')
-            raise BagCorruptError(self.path, 'not an MCAP file (bad magic bytes)')
-        self.truncated = False
-        self.reason = ''
-        self.valid_bytes = n
-        pos = len(m.MAGIC)
-        chunk: _Chunk | None = None
-        first = True
-        unpack_rec = m.REC_HEADER.unpack_from
-        while True:
-            if pos + 9 > n:
-                self._stop(pos, f'file ends inside a record header at byte {pos} (no footer)')
-                break
-            op, length = unpack_rec(data, pos)
-            body = pos + 9
-            end = body + length
-            if first:
-                if op != m.OP_HEADER or end > n:
-                    raise BagCorruptError(self.path, 'MCAP header record missing or broken')
-                first = False
-            if end > n:
-                self._stop(
-                    pos, f'file ends inside a record (opcode 0x{op:02x}) starting at byte {pos}'
-                )
-                break
-            if op != m.OP_MESSAGE_INDEX and chunk is not None:
-                chunk.indexes_complete = True
-                self._add_chunk(chunk)
-                chunk = None
-            if op == m.OP_MESSAGE_INDEX:
-                if chunk is not None:
-                    (cid,) = m.U16.unpack_from(data, body)
-                    (alen,) = m.U32.unpack_from(data, body + 2)
-                    if alen % 16 or body + 6 + alen > end:
-                        self._stop(pos, f'malformed message index at byte {pos}')
-                        break
-                    arr = np.frombuffer(data, dtype='<u8', count=alen // 8, offset=body + 6)
-                    chunk.indexes.append((cid, arr))
-            elif op == m.OP_CHUNK:
-                new = self._read_chunk(body, end, pos)
-                if new is None:
-                    break
-                chunk = new
-            elif op == m.OP_HEADER:
-                self.profile, p = _str(data, body)
-                self.library, _ = _str(data, p)
-            elif op == m.OP_SCHEMA:
-                self._schema(data, body)
-            elif op == m.OP_CHANNEL:
-                self._channel(data, body)
-            elif op == m.OP_MESSAGE:  # unchunked message
-                cid, _, log_time, _ = struct.unpack_from('<HIQQ', data, body)
-                ch = self.channels.get(cid)
-                if ch is not None:
-                    ch.times.append(np.array([log_time], dtype=np.uint64))
-                    ch.offsets.append(np.array([pos], dtype=_I64))
-            elif op == m.OP_METADATA:
-                name, p = _str(data, body)
-                self.metadata.append((name, _map(data, p)))
-            elif op == m.OP_ATTACHMENT:
-                if not self._attachment(data, body, end):
-                    self._stop(pos, f'attachment CRC mismatch at byte {pos}')
-                    break
-            elif op == m.OP_DATA_END:
-                if self._footer_ok():
-                    self.valid_bytes = n
-                else:
-                    self.valid_bytes = end
-                    self.truncated = True
-                    self.reason = 'summary section or footer missing or damaged'
-                break
-            elif op == m.OP_FOOTER:
-                self.valid_bytes = end
-                if data[end:end + len(m.MAGIC)] != m.MAGIC:
-                    self.truncated = True
-                    self.reason = 'closing magic bytes missing'
-                break
-            pos = end
-        if chunk is not None:  # last chunk, its message indexes may be cut short
-            chunk.indexes_complete = False
-            self._add_chunk(chunk)
-
-    def _footer_ok(self) -> bool:
-        data = self.data
-        n = len(data)
-        fpos = n - len(m.MAGIC) - 29
-        if fpos < 0 or data[n - len(m.MAGIC):] != m.MAGIC:
-            return False
-        op, length = m.REC_HEADER.unpack_from(data, fpos)
-        return bool(op == m.OP_FOOTER and length == 20)
-
-    def _read_chunk(self, body: int, end: int, pos: int) -> _Chunk | None:
-        data = self.data
-        _, _, usize, crc = _CHUNK_HEAD.unpack_from(data, body)
-        compression, p = _str(data, body + 28)
-        (csize,) = m.U64.unpack_from(data, p)
-        rec_start = p + 8
-        if rec_start + csize > end:
-            self._stop(pos, f'chunk at byte {pos} has an inconsistent length')
-            return None
-        if compression == '':
-            if csize != usize:
-                self._stop(pos, f'chunk at byte {pos} has inconsistent sizes')
-                return None
-            base = rec_start
-            raw: bytes | memoryview = memoryview(data)[rec_start:rec_start + usize]
-        else:
-            comp = memoryview(data)[rec_start:rec_start + csize]
-            try:
-                out = _decompress(compression, bytes(comp), usize)
-            except Exception as exc:  # noqa: BLE001 - any codec failure means damage
-                self._stop(pos, f'chunk at byte {pos} does not decompress ({compression}): {exc}')
-                return None
-            if len(out) != usize:
-                self._stop(pos, f'chunk at byte {pos} decompresses to a wrong size')
-                return None
-            base = len(data) + self.extra_size
-            self.extra.append(out)
-            self.extra_size += len(out)
-            raw = out
-        if self.validate_crcs and crc and zlib.crc32(raw) != crc:
-            self._stop(pos, f'chunk at byte {pos} fails its CRC check')
-            if compression:
-                self.extra.pop()
-                self.extra_size -= usize
-            return None
-        self.nchunks += 1
-        return _Chunk(base, usize)
-
-    def _chunk_bytes(self, chunk: _Chunk) -> memoryview:
-        if chunk.base < len(self.data):
-            return memoryview(self.data)[chunk.base:chunk.base + chunk.size]
-        start = chunk.base - len(self.data)
-        acc = 0
-        for part in self.extra:
-            if acc == start:
-                return memoryview(part)
-            acc += len(part)
-        raise AssertionError('chunk not found')
-
-    def _add_chunk(self, chunk: _Chunk) -> None:
-        """Register the messages of a chunk, from its indexes or by walking it."""
-        if chunk.indexes_complete and chunk.indexes:
-            limit = chunk.size - m.MSG_HEADER.size
-            staged: list[tuple[_Channel, npt.NDArray[np.uint64], npt.NDArray[np.uint64]]] = []
-            for cid, arr in chunk.indexes:
-                ch = self.channels.get(cid)
-                offs = arr[1::2]
-                # Unknown channel: it is defined inside this chunk (as libmcap/Jazzy
-                # writes them) -> walk the chunk to pick up its schema/channel records.
-                if ch is None or (len(offs) and int(offs.max()) > limit):
-                    staged = []
-                    break
-                staged.append((ch, arr[0::2], offs))
-            else:
-                for ch, times, offs in staged:
-                    ch.times.append(times)
-                    ch.offsets.append(offs.astype(_I64) + chunk.base)
-                return
-        self._walk_chunk(chunk)
-
-    def _walk_chunk(self, chunk: _Chunk) -> None:
-        view = self._chunk_bytes(chunk)
-        size = len(view)
-        pos = 0
-        found: dict[int, tuple[list[int], list[int]]] = {}
-        unpack = m.MSG_HEADER.unpack_from
-        while pos + 9 <= size:
-            op, length = m.REC_HEADER.unpack_from(view, pos)
-            end = pos + 9 + length
-            if end > size:
-                break
-            if op == m.OP_MESSAGE and length >= m.MSG_FIXED:
-                _, _, cid, _, log_time, _ = unpack(view, pos)
-                lst = found.setdefault(cid, ([], []))
-                lst[0].append(log_time)
-                lst[1].append(pos + chunk.base)
-            elif op == m.OP_SCHEMA:
-                self._schema(view, pos + 9)
-            elif op == m.OP_CHANNEL:
-                self._channel(view, pos + 9)
-            pos = end
-        for cid, (times, offs) in found.items():
-            ch = self.channels.get(cid)
-            if ch is not None:
-                ch.times.append(np.array(times, dtype=np.uint64))
-                ch.offsets.append(np.array(offs, dtype=_I64))
-
-    def _schema(self, data: bytes | memoryview, body: int) -> None:
-        (sid,) = m.U16.unpack_from(data, body)
-        name, p = _str(data, body + 2)
-        enc, p = _str(data, p)
-        (dlen,) = m.U32.unpack_from(data, p)
-        self.schemas[sid] = (name, enc, bytes(data[p + 4:p + 4 + dlen]))
-
-    def _channel(self, data: bytes | memoryview, body: int) -> None:
-        cid, sid = struct.unpack_from('<HH', data, body)
-        topic, p = _str(data, body + 4)
-        enc, p = _str(data, p)
-        if cid not in self.channels:
-            self.channels[cid] = _Channel(cid, topic, sid, enc, _map(data, p))
-
-    def _attachment(self, data: bytes, body: int, end: int) -> bool:
-        name, p = _str(data, body + 16)
-        _media, p = _str(data, p)
-        (dlen,) = m.U64.unpack_from(data, p)
-        payload = data[p + 8:p + 8 + dlen]
-        (crc,) = m.U32.unpack_from(data, p + 8 + dlen)
-        if self.validate_crcs and crc and zlib.crc32(data[body:p + 8 + dlen]) != crc:
-            return False
-        self.attachments[name] = payload
-        return True
-
-    def _check_offsets(self) -> None:
-        blob = self.blob
-        for cid, offs in self.offsets.items():
-            if len(offs) and not np.all(blob[offs] == m.OP_MESSAGE):
-                raise BagCorruptError(
-                    self.path, f'message index of channel {cid} points at non-message records'
-                )
-
-    # -------------------------------------------------------------- access
-    def info(self) -> McapFileInfo:
-        return McapFileInfo(
-            self.path, len(self.data), self.truncated, self.valid_bytes, self.reason,
-            self.profile, self.library, self.nchunks,
-        )
-
-    def data_span(self, cid: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        """(start, length) of each message's serialized data for channel ``cid``."""
-        offs = self.offsets[cid]
-        if not len(offs):
-            return offs, offs
-        idx = offs[:, None] + np.arange(1, 9, dtype=_I64)
-        rec_len = np.ascontiguousarray(self.blob[idx]).view('<u8').reshape(-1).astype(_I64)
-        return offs + m.MSG_HEADER.size, rec_len - m.MSG_FIXED
-
-    def publish_times(self, cid: int) -> npt.NDArray[np.int64]:
-        offs = self.offsets[cid]
-        idx = offs[:, None] + np.arange(23, 31, dtype=_I64)
-        return np.ascontiguousarray(self.blob[idx]).view('<u8').reshape(-1).astype(_I64)
-
-
-def _str(data: bytes | memoryview, pos: int) -> tuple[str, int]:
-    (ln,) = m.U32.unpack_from(data, pos)
-    end = pos + 4 + ln
-    if end > len(data):
-        raise ValueError('string runs past its record')
-    return bytes(data[pos + 4:end]).decode('utf-8'), end
-
-
-def _map(data: bytes | memoryview, pos: int) -> dict[str, str]:
-    (ln,) = m.U32.unpack_from(data, pos)
-    p, end = pos + 4, pos + 4 + ln
-    out: dict[str, str] = {}
-    while p < end:
-        k, p = _str(data, p)
-        v, p = _str(data, p)
-        out[k] = v
-    return out
-
-
-def _decompress(compression: str, data: bytes, usize: int) -> bytes:
-    if compression == 'zstd':
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-    if compression == 'lz4':
-        import lz4.frame  # type: ignore[import-untyped]
-
-        out: bytes = lz4.frame.decompress(data)
-        return out
-    raise ValueError(f'unsupported compression {compression!r}')
-
-
-# ====================================================================== public
 class Bag:
     """An opened bag. Create with :func:`open_bag`."""
 
     def __init__(
         self,
         path: Path,
-        files: Sequence[_McapFile],
+        files: Sequence[McapScan],
         yaml_metadata: dict[str, Any] | None,
     ) -> None:
         self.path = path
@@ -437,8 +82,8 @@ class Bag:
         self._store: Typestore | None = None
         self._layouts: dict[str, _cdr.Layout] = {}
         # topic -> list of (file, channel id)
-        self._chan: dict[str, list[tuple[_McapFile, int]]] = {}
-        types: dict[str, tuple[str, str, str, str, tuple[QosSpec, ...]]] = {}
+        self._chan: dict[str, list[tuple[McapScan, int]]] = {}
+        types: dict[str, tuple[str, str, str, str, tuple[Qos, ...]]] = {}
         for f in self._files:
             for cid, ch in f.channels.items():
                 schema = f.schemas.get(ch.schema_id)
@@ -484,7 +129,7 @@ class Bag:
     # -------------------------------------------------------------- properties
     @property
     def files(self) -> list[McapFileInfo]:
-        return [f.info() for f in self._files]
+        return [_file_info(f) for f in self._files]
 
     @property
     def truncated(self) -> bool:
@@ -558,12 +203,12 @@ class Bag:
     # -------------------------------------------------------------- iteration
     def _selection(
         self, topics: Iterable[str] | None
-    ) -> tuple[list[tuple[str, _McapFile, int]], npt.NDArray[np.int64], npt.NDArray[np.int64],
+    ) -> tuple[list[tuple[str, McapScan, int]], npt.NDArray[np.int64], npt.NDArray[np.int64],
                npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         names = list(self.topics) if topics is None else list(topics)
         for name in names:
             self._topic(name)
-        sel: list[tuple[str, _McapFile, int]] = []
+        sel: list[tuple[str, McapScan, int]] = []
         times, offs, keys, fidx = [], [], [], []
         file_no = {id(f): i for i, f in enumerate(self._files)}
         for name in names:
@@ -584,12 +229,12 @@ class Bag:
     def raw_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
         """Yield ``(topic, log_time_ns, cdr_bytes)`` in log-time order."""
         sel, times, offs, keys, _ = self._selection(topics)
-        unpack = m.MSG_HEADER.unpack_from
+        unpack = MSG_HEADER.unpack_from
         blobs = [f.buffer for _, f, _ in sel]
         for t, o, k in zip(times.tolist(), offs.tolist(), keys.tolist(), strict=True):
             blob = blobs[k]
             length = unpack(blob, o)[1]
-            yield sel[k][0], t, bytes(blob[o + m.MSG_HEADER.size:o + 9 + length])
+            yield sel[k][0], t, bytes(blob[o + MSG_HEADER.size:o + 9 + length])
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
         """Yield ``(topic, log_time_ns, message)`` in log-time order (rosbags objects)."""
@@ -717,7 +362,7 @@ class Bag:
     def _slow_decode(
         self,
         info: TopicInfo,
-        f: _McapFile,
+        f: McapScan,
         cid: int,
         start: npt.NDArray[np.int64],
         length: npt.NDArray[np.int64],
@@ -810,7 +455,7 @@ def open_bag(path: Path | str, *, validate_crcs: bool = True) -> Bag:
             raise BagNotFoundError(p, 'bag directory holds no .mcap file')
     else:
         mcaps = [p]
-    files = [_McapFile(fp, validate_crcs=validate_crcs) for fp in mcaps]
+    files = [McapScan(fp, validate_crcs=validate_crcs) for fp in mcaps]
     if yaml_meta is None:
         for mf in files:  # last 'rosbag2' record wins, like rosbag2_storage_mcap
             for name, rec in mf.metadata:

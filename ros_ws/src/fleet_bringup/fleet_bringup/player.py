@@ -200,11 +200,11 @@ def _recorded_policies(offered: Sequence[Any]) -> tuple[str, str]:
     nothing recorded) the stronger one, reliable / transient_local, which every reader
     accepts and which lets a late reader get the history.
     """
-    if offered and all(q.reliability == "best_effort" for q in offered):
+    if offered and all(q.reliability.name == "BEST_EFFORT" for q in offered):
         rel = "best_effort"
     else:
         rel = "reliable"
-    dur = "volatile" if offered and all(q.durability == "volatile" for q in offered) else "transient_local"
+    dur = "volatile" if offered and all(q.durability.name == "VOLATILE" for q in offered) else "transient_local"
     return rel, dur
 
 

@@ -171,6 +171,7 @@ class RecorderNode(Node):
         # a run that stops between two reports (Ctrl-C) still learns the last complete step
         if self.complete > self.reported:
             self._report_progress()
+        self.writer.flush_if_due()  # the open chunk to disk (fsync) at least once a second
 
     def close(self) -> None:
         """Finalize the bag (summary, metadata.yaml) with the recording report."""
