@@ -45,6 +45,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "or with the launch file")
     p.add_argument("--no-report", action="store_true", help="skip the offline check and figures after the run")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--allow-large", action="store_true",
+                   help="run even if the bag or the series of the check would not fit this machine")
     return p.parse_args(argv)
 
 
@@ -102,6 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
     if run_dir.exists():
         print(f"error: run directory {run_dir} exists already", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from fleet_core.budget import estimate, refusal_message, refusals
+
+    est = estimate(scenario, steps)
+    why = refusals(est, memory=not (args.no_report or args.no_record), bag_dir=None if args.no_record else run_dir)
+    if why and not args.allow_large:
+        print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
                        visualization_period=args.visualize, step_timeout=args.step_timeout)

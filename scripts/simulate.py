@@ -25,8 +25,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window-start", type=float, default=50.0, help="start of the steady-state window [s]")
     ap.add_argument("--save", type=Path, help="write every time series to this .npz file")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--allow-large", action="store_true",
+                    help="run even if the series would take most of this machine's memory")
     args = ap.parse_args(argv)
 
+    from fleet_core.budget import estimate, refusal_message, refusals
     from fleet_core.errors import DivergenceError, ScenarioError
     from fleet_core.metrics import metrics_dict, metrics_table, run_metrics
     from fleet_core.scenario import load_scenario
@@ -38,6 +41,11 @@ def main(argv: list[str] | None = None) -> int:
             scenario = scenario.with_duration(args.duration)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    est = estimate(scenario)
+    why = refusals(est, memory=True)
+    if why and not args.allow_large:
+        print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:

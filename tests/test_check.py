@@ -24,7 +24,6 @@ import yaml
 
 from fleet_bag import BagWriter, QosSpec, open_bag
 from fleet_analysis import check as chk
-from fleet_analysis.series import load_run
 from fleet_core.metrics import run_metrics, tracking_error
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.scenario import load_scenario
@@ -148,11 +147,12 @@ def test_good_bag_passes_with_real_figures(run_dir: Path) -> None:
     assert topics["/vessel_1/q_eta"]["bytes_per_message"] == 52
     assert topics["/vessel_1/q_eta"]["messages_per_s"] == pytest.approx((STEPS + 1) / (STEPS * 0.01))
 
-    # the figures equal an independent computation from series.load_run
-    rs = load_run(run_dir)
-    s = rs.series
-    assert rs.steps == STEPS
-    ref = run_metrics(rs.names, rs.t, s["eta"], s["p0"], s["thetahat"], s["tau"], s["q_eta"], s["q_vbar"], 0.01,
+    # the figures equal an independent computation from the in-process simulator's series
+    from fleet_core.simulator import simulate
+
+    sim = simulate(load_scenario(SCENARIO), steps=STEPS)
+    s = sim.series
+    ref = run_metrics(NAMES, sim.t, s["eta"], s["p0"], s["thetahat"], s["tau"], s["q_eta"], s["q_vbar"], 0.01,
                       theta=[-2.0, 0.5, -1.0], window_start=1.0)
     code, doc1 = check_json(run_dir, "--window-start", "1")
     assert code == 0
@@ -187,20 +187,48 @@ def test_good_bag_passes_with_real_figures(run_dir: Path) -> None:
     assert all(cost[(ns, "eta")]["fraction"] < 0.5 for ns in NAMES)
 
 
-def test_check_series_equal_load_run_and_a_fresh_quantizer(run_dir: Path) -> None:
+def same_bits(a: Any, b: Any) -> bool:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return a.shape == b.shape and bool(np.array_equal(a.view(np.uint64), b.view(np.uint64)))
+
+
+def test_check_series_equal_the_simulator_rosbags_and_a_fresh_quantizer(run_dir: Path) -> None:
+    from rosbags.rosbag2 import Reader
+
+    from fleet_core.simulator import simulate
+
     run = chk.load_recorded(run_dir)
-    rs = load_run(run_dir)
-    for name, arr in rs.series.items():
-        assert np.array_equal(run.series[name], arr), name
+    # (a) independent sources: the in-process simulator, bit for bit ...
+    ref = simulate(run.scenario, steps=STEPS)
+    for name, arr in ref.series.items():
+        assert same_bits(run.series[name], arr), name
+    # ... and rosbags' own reader and deserializer for one topic of each message type
+    store = open_bag(run_dir / "bag").typestore
+    want = {"/vessel_2/tau": ("tau", ("force", "force", "torque"), "wrench"),
+            "/vessel_2/alpha": ("alpha", ("linear", "linear", "angular"), "twist"),
+            "/vessel_2/e1": ("e1", None, "vector"), "/vessel_2/alpha_dot": ("alpha_dot", ("linear", "linear", "angular"), "accel")}
+    with Reader(run_dir / "bag") as reader:
+        conns = [c for c in reader.connections if c.topic in want]
+        rows: dict[str, list[list[float]]] = {t: [] for t in want}
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            series, parts, top = want[conn.topic]
+            obj = getattr(msg, top)
+            if parts is None:
+                rows[conn.topic].append([obj.x, obj.y, obj.z])
+            else:
+                rows[conn.topic].append([getattr(obj, parts[0]).x, getattr(obj, parts[1]).y, getattr(obj, parts[2]).z])
+    for topic, (series, _, _) in want.items():
+        assert same_bits(np.array(rows[topic][:STEPS]), run[series][:, 1, :]), topic
     # (b) from first principles on one follower: a fresh StateQuantizer over the recorded eta, vbar
     sc = run.scenario
     sq = StateQuantizer(sc.followers[1].quantizer)
     q = [sq(tuple(e), tuple(v)) for e, v in zip(run["eta"][:, 1, :].tolist(), run["vbar"][:, 1, :].tolist())]
-    assert np.array_equal(np.array([a for a, _ in q]), run["q_eta"][:, 1, :])
-    assert np.array_equal(np.array([b for _, b in q]), run["q_vbar"][:, 1, :])
+    assert same_bits(np.array([a for a, _ in q]), run["q_eta"][:, 1, :])
+    assert same_bits(np.array([b for _, b in q]), run["q_vbar"][:, 1, :])
     # thetahat_(k+1) = thetahat_k + T thetahat_dot_k, thetahat_0 from the scenario
     th, thd = run["thetahat"], run["thetahat_dot"]
-    assert np.array_equal(th[1:], th[:-1] + 0.01 * thd[:-1])
+    assert same_bits(th[1:], th[:-1] + 0.01 * thd[:-1])
     assert th[0].tolist() == [-1.9, 0.6, -0.8]
 
 
@@ -215,7 +243,7 @@ def test_text_output_and_no_rclpy(run_dir: Path) -> None:
         assert f"/{ns}/tau" in out
     probe = subprocess.run(
         [sys.executable, "-c", "import sys; run, scripts = sys.argv[1:3]; sys.argv = ['check', run]; sys.path.insert(0, scripts);"
-         "import _paths; from fleet_analysis.check import main; rc = main();"
+         "import _paths; from fleet_analysis.cli import main; rc = main();"
          "assert 'rclpy' not in sys.modules, 'rclpy imported'; raise SystemExit(rc)", str(run_dir), str(SCRIPTS)],
         capture_output=True, text=True, timeout=CLI_TIMEOUT_S, cwd=REPO)
     assert probe.returncode == 0, probe.stderr

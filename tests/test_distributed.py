@@ -27,7 +27,7 @@ import yaml
 
 pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
 
-from fleet_analysis.series import load_run  # noqa: E402
+from fleet_analysis.series import VECTOR_TOPICS, load_run  # noqa: E402
 from fleet_bag import open_bag  # noqa: E402
 from fleet_core.scenario import load_scenario  # noqa: E402
 from fleet_core.simulator import LEADER_SERIES, SCALAR_SERIES, VECTOR_SERIES, simulate  # noqa: E402
@@ -48,19 +48,38 @@ RUN_TIMEOUT_S = 240.0
 # --- checks ------------------------------------------------------------------------------
 
 
+def bits_differ(name: str, got: Any, want: Any) -> str | None:
+    """None if ``got`` and ``want`` are the same float64 bit patterns (-0.0 != 0.0, NaN == NaN)."""
+    got, want = np.asarray(got, dtype=np.float64), np.asarray(want, dtype=np.float64)
+    if got.shape != want.shape:
+        return f"{name}: shape {got.shape}, simulator {want.shape}"
+    bad = np.argwhere(got.view(np.uint64) != want.view(np.uint64))
+    if not len(bad):
+        return None
+    return (f"{name}: {len(bad)} elements differ bitwise, first at {tuple(bad[0])}: "
+            f"{got[tuple(bad[0])]!r} vs {want[tuple(bad[0])]!r}")
+
+
 def assert_bit_identical(run: Any, reference: Any, steps: int) -> None:
-    """Every series of the recorded run equals the in-process simulation element by element."""
+    """Every series of the recorded run, and the samples at t_K, equal the in-process simulation bit for bit."""
     assert run.steps == steps
     missing = set(ALL_SERIES) - set(run.series)
     assert not missing, f"series missing from the recorded run: {sorted(missing)}"
-    differ = []
-    for name in ALL_SERIES:
-        got, want = run.series[name], reference.series[name]
-        assert got.shape == want.shape, f"{name}: shape {got.shape}, simulator {want.shape}"
-        if not np.array_equal(got, want):
-            bad = np.argwhere(got != want)
-            differ.append(f"{name}: {len(bad)} elements differ, first at {tuple(bad[0])}: "
-                          f"{got[tuple(bad[0])]!r} vs {want[tuple(bad[0])]!r}")
+    differ = [d for name in ALL_SERIES if (d := bits_differ(name, run.series[name], reference.series[name]))]
+    assert np.asarray(run.t).view(np.uint64).tolist() == np.asarray(reference.t).view(np.uint64).tolist(), "t"
+    # the plant state at t_K (the result of the last step, sample K of eta and v) is the
+    # simulator's final state; load_run's series stop at t_(K-1)
+    period_ns = run.scenario.period_ns
+    for i, ns in enumerate(run.names):
+        for leaf, cols in (("eta", slice(0, 3)), ("v", slice(3, 6))):
+            topic, fields = f"/{ns}/{leaf}", VECTOR_TOPICS[leaf][1]
+            arrays = run.bag.read_arrays(topic, ["stamp_ns", *fields])
+            assert len(arrays["stamp_ns"]) > steps, f"{topic}: no sample at t_K"
+            assert int(arrays["stamp_ns"][steps]) == steps * period_ns, f"{topic}: sample {steps} is not t_K"
+            final = [arrays[f][steps] for f in fields]
+            d = bits_differ(f"{topic} at t_K", final, reference.final_state[i, cols])
+            if d:
+                differ.append(d)
     assert not differ, "recorded run differs from simulate():\n" + "\n".join(differ)
 
 
@@ -223,8 +242,8 @@ def test_interrupted_run_leaves_a_complete_bag(sig: int, group: str, domain: int
     assert (run_dir / "bag" / "metadata.yaml").is_file()
     assert run.steps >= 50
     m = re.search(r"after (\d+) complete steps", stderr)
-    if m:  # the CLI's count of completed steps, when it states one
-        assert run.steps >= int(m.group(1)) > 0, stderr
+    assert m, f"the CLI did not state how many steps completed:\n{stderr}"
+    assert run.steps >= int(m.group(1)) > 0, stderr
     assert_steps_complete(run.bag, scenario, run.steps, exact=False)
     assert_bit_identical(run, simulate(scenario, steps=run.steps), run.steps)
 

@@ -26,6 +26,7 @@ import importlib.util
 import operator
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -56,6 +57,7 @@ DOMAIN_REMAP = 188
 DOMAIN_PAUSE = 189
 
 WAIT_S = 120.0  # bound of every wait for a process or for messages
+QUIET_S = 2.0  # window in which a message that should not come would have arrived
 LOCK_WAIT_S = 600.0  # bound of the wait for a domain another run of these tests holds
 DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
 
@@ -232,6 +234,12 @@ class Collector:
             self.executor.spin_once(timeout_sec=0.05)
             procs.check_alive(*(n for n in watch if n != "player"))
 
+    def spin_quiet(self, seconds: float = QUIET_S) -> None:
+        """Spin for ``seconds`` (a deadline, not a count of spins): what arrives in that window arrives."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+
     def call(self, service: str, timeout: float = 30.0) -> Any:
         from std_srvs.srv import Trigger
 
@@ -262,9 +270,14 @@ def recorded_rows(bag_path: Path, topic: str, fields: Sequence[str]) -> list[Row
     return [tuple(r) for r in zip(*cols)]
 
 
+def as_bits(rows: list[Row]) -> list[Row]:
+    """Rows with each float replaced by its float64 bit pattern (so -0.0 != 0.0)."""
+    return [(r[0], *struct.unpack(f"<{len(r) - 1}Q", struct.pack(f"<{len(r) - 1}d", *r[1:]))) for r in rows]
+
+
 def first_difference(got: list[Row], want: list[Row]) -> str:
-    for i, (g, w) in enumerate(zip(got, want)):
-        if g != w:
+    for i, (g, w, gb, wb) in enumerate(zip(got, want, as_bits(got), as_bits(want))):
+        if gb != wb:
             return f"message {i}: replayed {g} != recorded {w}"
     return f"replayed {len(got)} messages, recorded {len(want)}"
 
@@ -295,7 +308,7 @@ def assert_replay_equal(collector: Collector, bag: Path, out_ns: str, recorded_n
     for leaf, (_msgtype, fields) in OUTPUTS.items():
         got = collector.rows[f"/{out_ns}/{leaf}"]
         want = recorded_rows(bag, f"/{recorded_ns}/{leaf}", fields)
-        assert got == want, (f"/{out_ns}/{leaf} differs from the recorded /{recorded_ns}/{leaf}: "
+        assert as_bits(got) == as_bits(want), (f"/{out_ns}/{leaf} differs from the recorded /{recorded_ns}/{leaf}: "
                              f"{first_difference(got, want)}. {hint}")
 
 
@@ -436,13 +449,13 @@ def test_start_paused_play_next_resume_and_clock(ros_domain: int, procs: Process
         collector.spin_until(lambda: len(collector.rows[topic]) >= 1, f"the first message on {topic}", procs,
                              ["player"])
         assert collector.call("/player/is_paused").success  # still paused after play_next
-        for _ in range(20):
-            collector.executor.spin_once(timeout_sec=0)
-        assert collector.rows[topic] == want[:1], "play_next must publish exactly the first log-time group"
+        collector.spin_quiet()  # a second group would arrive in this window
+        assert as_bits(collector.rows[topic]) == as_bits(want[:1]), \
+            "play_next must publish exactly the first log-time group"
         assert collector.call("/player/resume").success
         collector.spin_until(lambda: len(collector.rows[topic]) >= len(want), f"all of {topic}", procs, ["player"])
         assert player.wait(timeout=WAIT_S) == 0, f"player failed:\n{procs.log('player')}"
-        assert collector.rows[topic] == want
+        assert as_bits(collector.rows[topic]) == as_bits(want)
         clock = [r[0] for r in collector.rows["/clock"]]
         assert clock, "no /clock message arrived"
         assert clock == sorted(clock) and set(clock) <= log_times, "/clock must advance through the log times"

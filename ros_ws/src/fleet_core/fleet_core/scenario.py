@@ -444,7 +444,7 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
     if not isinstance(description, str):
         ck.fail("description", "expected a string")
     period = ck.number(doc["control_period"], "control_period", positive=True) if "control_period" in doc else None
-    if period is not None and abs(period * NS - round(period * NS)) > 1e-6:
+    if period is not None and (abs(period * NS - round(period * NS)) > 1e-6 or round(period * NS) < 1):
         ck.fail("control_period", f"must be a whole number of nanoseconds (stamps are k*T), got {period}")
     duration = ck.number(doc["duration"], "duration", positive=True) if "duration" in doc else None
     if period is not None and duration is not None and duration < period:
@@ -515,6 +515,10 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
     )
 
 
+#: A scenario is a page of YAML; a file far larger is not one (and is not read into memory).
+MAX_FILE_BYTES = 16 * 1024 * 1024
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario YAML file.
 
@@ -524,11 +528,21 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     p = Path(path)
     try:
+        if p.exists() and not p.is_file():  # a directory, a FIFO, /dev/zero: nothing to read
+            raise ScenarioError(str(p), [("<file>", "not a regular file")])
+        if p.exists() and p.stat().st_size > MAX_FILE_BYTES:
+            raise ScenarioError(str(p), [("<file>", f"{p.stat().st_size} bytes: larger than any scenario "
+                                                    f"({MAX_FILE_BYTES} bytes at most)")])
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(str(p), [("<file>", f"cannot read: {exc.strerror or exc}")]) from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(p), [("<file>", f"not a UTF-8 text file (byte {exc.start}): "
+                                                "a scenario is a YAML text file")]) from exc
     try:
         document = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ScenarioError(str(p), [("<file>", f"not valid YAML: {exc}")]) from exc
+    except RecursionError as exc:
+        raise ScenarioError(str(p), [("<file>", "YAML nested too deeply")]) from exc
     return parse_scenario(document, source=str(p))
