@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """check RUN_OR_BAG: offline invariants and figures of merit of a recorded run (no rclpy).
 
-Thin wrapper of fleet_analysis.check.main; see ``check --help``. Exit status:
+Thin wrapper of fleet_analysis.cli.main; see ``check --help``. Exit status:
 0 every invariant holds, 1 an invariant fails, 2 bad input.
 """
 
@@ -11,7 +11,7 @@ import sys
 
 import _paths  # noqa: F401  (source checkout on sys.path)
 
-from fleet_analysis.check import main
+from fleet_analysis.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -27,35 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_module
+
 from .rundir import NodeEntry, RunPlan
 
-#: How each node kind is started alone: python -m <module>.
-NODE_MODULES = {
-    "vessel_sim": "vessel_sim.node",
-    "quantizer_node": "quantizer_node.node",
-    "vessel_controller": "vessel_controller.node",
-    "leader_node": "leader_node.node",
-    "recorder": "fleet_bringup.recorder",
-    "lockstep": "fleet_bringup.lockstep",
-}
 GROUPINGS = ("node", "vessel", "all")
 GRACE_S = 10.0
 DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
-
-
-def _die_with_parent() -> None:
-    """In the child: get SIGINT when the supervisor dies, even by SIGKILL (Linux prctl).
-
-    SIGINT, not SIGKILL, so a recorder still closes its bag.
-    """
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, int(signal.SIGINT), 0, 0, 0)
-    except (OSError, AttributeError):  # not Linux: the supervisor's own cleanup still applies
-        pass
 
 
 class RunError(RuntimeError):
@@ -125,7 +103,7 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
     logs = plan.run_dir / "logs"
 
     def single(n: NodeEntry) -> Child:
-        argv = [py, "-m", NODE_MODULES[n.executable], "--ros-args", "-r", f"__ns:={n.namespace}",
+        argv = [py, "-m", node_module(n.executable), "--ros-args", "-r", f"__ns:={n.namespace}",
                 "-r", f"__node:={n.name}", "--params-file", str(plan.run_dir / n.params_file)]
         label = n.fqn.strip("/").replace("/", ".")
         return Child(label, (n,), argv, logs / f"{label}.log")
@@ -171,9 +149,13 @@ class Supervisor:
     def _start_children(self) -> None:
         for c in self.children:
             c.log = open(c.log_path, "wb")  # noqa: SIM115 - closed in _stop_children
+            # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
+            # a recorder still closes its bag) when this process dies, even by SIGKILL
+            # (fleet_ros.node_support.die_with_parent): no preexec_fn in a parent with DDS threads
+            env = dict(self.env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
             c.proc = subprocess.Popen(
                 c.argv, stdin=subprocess.DEVNULL, stdout=c.log, stderr=subprocess.STDOUT,
-                env=self.env, start_new_session=True, cwd=self.plan.run_dir, preexec_fn=_die_with_parent,
+                env=env, process_group=0, cwd=self.plan.run_dir,
             )
 
     def pids(self) -> dict[str, int]:

@@ -12,7 +12,6 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>fleet_core</exec_depend>
   <exec_depend>fleet_bag</exec_depend>
-  <exec_depend>fleet_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

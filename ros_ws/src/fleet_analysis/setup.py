@@ -19,7 +19,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'check = fleet_analysis.check:main',
+            'check = fleet_analysis.cli:main',
         ],
     },
 )

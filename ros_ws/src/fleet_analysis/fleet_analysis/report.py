@@ -19,8 +19,9 @@ from pathlib import Path
 
 from fleet_core.metrics import DEFAULT_WINDOW_START
 
-from .check import EXIT_BAD_INPUT, CheckInputError, CheckReport, analyse, to_dict
+from .check import EXIT_BAD_INPUT, CheckInputError, CheckReport, analyse
 from .figures import FigureInfo, make_figures
+from .formatting import to_dict
 
 REPORT_DIR = "report"
 REPORT_NAME = "report.md"

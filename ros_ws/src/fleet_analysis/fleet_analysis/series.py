@@ -16,25 +16,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet_bag import Bag, BagError
+from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
 from fleet_core.scenario import Scenario
+from fleet_core.simulator import VECTOR_SERIES
 
-#: series name -> (topic leaf, fields) for per-follower 3-vectors
+from .loading import CheckInputError, bag_path_of, load_recorded
+
+#: series name -> (topic leaf, fields) for per-follower 3-vectors (from fleet_core.layouts)
 VECTOR_TOPICS: dict[str, tuple[str, tuple[str, str, str]]] = {
-    "eta": ("eta", ("vector.x", "vector.y", "vector.z")),
-    "v": ("v", ("twist.linear.x", "twist.linear.y", "twist.angular.z")),
-    "vbar": ("vbar", ("twist.linear.x", "twist.linear.y", "twist.angular.z")),
-    "q_eta": ("q_eta", ("vector.x", "vector.y", "vector.z")),
-    "q_vbar": ("q_vbar", ("twist.linear.x", "twist.linear.y", "twist.angular.z")),
-    "e1": ("e1", ("vector.x", "vector.y", "vector.z")),
-    "alpha": ("alpha", ("twist.linear.x", "twist.linear.y", "twist.angular.z")),
-    "alpha_dot": ("alpha_dot", ("accel.linear.x", "accel.linear.y", "accel.angular.z")),
-    "e2": ("e2", ("vector.x", "vector.y", "vector.z")),
-    "tau": ("tau", ("wrench.force.x", "wrench.force.y", "wrench.torque.z")),
-}
-LEADER_TOPICS = {
-    "p0": ("/leader/p0", ("vector.x", "vector.y", "vector.z")),
-    "p0_dot": ("/leader/p0_dot", ("twist.linear.x", "twist.linear.y", "twist.angular.z")),
-}
+    name: (name, FOLLOWER_QUANTITIES[name].fields) for name in VECTOR_SERIES}
+LEADER_TOPICS = {leaf: (f"/leader/{leaf}", q.fields) for leaf, q in LEADER_QUANTITIES.items()}
+
+__all__ = ["LEADER_TOPICS", "VECTOR_TOPICS", "RunLoadError", "RunSeries", "bag_path_of", "load_run"]
 
 
 class RunLoadError(BagError):
@@ -59,25 +52,15 @@ class RunSeries:
         return self.series[name]
 
 
-def bag_path_of(path: Path) -> Path:
-    """A run directory's bag, or the path itself."""
-    p = Path(path)
-    if (p / "bag").is_dir():
-        return p / "bag"
-    return p
-
-
 def load_run(path: Path) -> RunSeries:
     """Read a fleet run's bag into series, up to its last complete step.
 
-    The loading and validation are the checker's (:func:`fleet_analysis.check.load_recorded`);
+    The loading and validation are the checker's (:func:`fleet_analysis.loading.load_recorded`);
     this keeps only the simulator-shaped series.
 
     Raises:
         RunLoadError: the path is missing, not a readable bag, or not a fleet run.
     """
-    from .check import CheckInputError, load_recorded  # check imports this module's tables
-
     try:
         rec = load_recorded(path)
     except CheckInputError as exc:

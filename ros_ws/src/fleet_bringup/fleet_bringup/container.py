@@ -19,33 +19,25 @@ from collections.abc import Callable
 from rclpy.node import Node
 
 from fleet_ros.node_support import profiled, run_nodes
-
-#: Node kinds: the executable name of each node, and its class.
-NODE_CLASSES = {
-    "vessel_sim": "vessel_sim.node:VesselSimNode",
-    "quantizer_node": "quantizer_node.node:QuantizerNode",
-    "vessel_controller": "vessel_controller.node:VesselControllerNode",
-    "leader_node": "leader_node.node:LeaderNode",
-    "recorder": "fleet_bringup.recorder:RecorderNode",
-    "lockstep": "fleet_bringup.lockstep:LockstepNode",
-}
+from fleet_ros.registry import NODE_KINDS
 
 
 def node_factory(spec: str) -> Callable[[], Node]:
     """Factory of ``KIND@/namespace/name``."""
     kind, sep, fqn = spec.partition("@")
-    if not sep or kind not in NODE_CLASSES or not fqn.startswith("/"):
-        raise ValueError(f"--node {spec!r}: expected KIND@/namespace/name with KIND in {', '.join(NODE_CLASSES)}")
+    if not sep or kind not in NODE_KINDS or not fqn.startswith("/"):
+        raise ValueError(f"--node {spec!r}: expected KIND@/namespace/name with KIND in {', '.join(NODE_KINDS)}")
     namespace, _, name = fqn.rpartition("/")
-    module, _, cls_name = NODE_CLASSES[kind].partition(":")
+    module, _, cls_name = NODE_KINDS[kind].partition(":")
     cls = getattr(importlib.import_module(module), cls_name)
     return lambda: cls(node_name=name, namespace=namespace or "/")  # type: ignore[no-any-return]
 
 
 def main(argv: list[str] | None = None) -> None:
+    from rclpy.utilities import remove_ros_args
+
     argv = list(sys.argv if argv is None else argv)
-    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-    own = argv[1: len(argv) - len(ros_args)] if ros_args else argv[1:]
+    own = remove_ros_args(args=argv)[1:]
     parser = argparse.ArgumentParser(prog="container", description=__doc__.split("\n")[0])
     parser.add_argument("--node", action="append", required=True, help="KIND@/namespace/name (repeatable)")
     args = parser.parse_args(own)
@@ -53,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
         factories = [node_factory(s) for s in args.node]
     except ValueError as exc:
         parser.error(str(exc))
-    sys.exit(profiled(lambda: run_nodes(factories, [argv[0], *ros_args])))
+    sys.exit(profiled(lambda: run_nodes(factories, argv)))
 
 
 if __name__ == "__main__":

@@ -10,10 +10,11 @@ into a clear message and exit status 2 before the node joins the run.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +27,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from fleet_core.errors import FleetError
+
+from .registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV
 
 EXIT_CONFIG_ERROR = 2
 #: A future nobody completes: bounds spin_until_future_complete by its timeout.
@@ -150,12 +153,36 @@ def spin(nodes: Sequence[Node], executor: Any = None, should_stop: Callable[[], 
             executor.shutdown()
 
 
-def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """main() of a process hosting one or more nodes, with the Jazzy shutdown pattern.
+def die_with_parent(stop: list[int]) -> None:
+    """Ask Linux (prctl PR_SET_PDEATHSIG) for the signal in $FLEET_PARENT_DEATH_SIGNAL when the
+    parent dies, even by SIGKILL; done here, in the child itself, so that the parent, which has
+    DDS threads, needs no ``preexec_fn`` between fork and exec. A parent already gone puts the
+    signal into ``stop`` at once. No-op without the variable or off Linux.
+    """
+    name = os.environ.get(PARENT_DEATH_SIGNAL_ENV)
+    if not name:
+        return
+    sig = signal.Signals[name if name.startswith("SIG") else f"SIG{name}"]
+    try:
+        import ctypes
 
-    SIGINT and SIGTERM only set a flag that the spin loop checks between
-    callbacks: rclpy's own handler raises KeyboardInterrupt wherever the
-    interpreter happens to be, which could cut a bag write in half.
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the supervisor's own cleanup still applies
+        return
+    parent = os.environ.get(PARENT_PID_ENV, "")
+    if parent.isdigit() and os.getppid() != int(parent):
+        stop.append(int(sig))
+
+
+@contextlib.contextmanager
+def ros_session(args: list[str] | None) -> Iterator[list[int]]:
+    """rclpy initialised with the Jazzy shutdown pattern; yields the list of signals received.
+
+    SIGINT and SIGTERM only append to that list, which the caller's spin loop
+    checks between callbacks: rclpy's own handler raises KeyboardInterrupt
+    wherever the interpreter happens to be, which could cut a bag write in half.
+    On exit rclpy is shut down and the previous handlers are back.
     """
     stop: list[int] = []
 
@@ -163,28 +190,37 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         stop.append(signum)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    nodes: list[Node] = []
-    status = 0
+    die_with_parent(stop)
     try:
-        for factory in factories:
-            nodes.append(factory())
-        spin(nodes, should_stop=lambda: bool(stop) or any(getattr(n, "finished", False) for n in nodes))
-        status = max((int(getattr(n, "exit_status", 0)) for n in nodes), default=0)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        status = EXIT_CONFIG_ERROR
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        yield stop
     finally:
-        for n in nodes:
-            closer = getattr(n, "close", None)
-            if closer is not None:
-                closer()
-            n.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """main() of a process hosting one or more nodes (see :func:`ros_session`)."""
+    nodes: list[Node] = []
+    status = 0
+    with ros_session(args) as stop:
+        try:
+            for factory in factories:
+                nodes.append(factory())
+            spin(nodes, should_stop=lambda: bool(stop) or any(getattr(n, "finished", False) for n in nodes))
+            status = max((int(getattr(n, "exit_status", 0)) for n in nodes), default=0)
+        except ConfigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            status = EXIT_CONFIG_ERROR
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            for n in nodes:
+                closer = getattr(n, "close", None)
+                if closer is not None:
+                    closer()
+                n.destroy_node()
     return status
 
 

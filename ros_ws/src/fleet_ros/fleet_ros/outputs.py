@@ -3,18 +3,20 @@
 Building a stamped message from scratch costs more in rclpy than publishing
 it; a publisher here keeps one message, writes the stamp and the three
 values into it and publishes (rclpy serializes on publish, so reuse is safe).
-The field layouts are the ones of :mod:`fleet_ros.convert` and the topic table.
+Which field gets which value is :mod:`fleet_core.layouts`.
 """
 
 from __future__ import annotations
 
+from operator import attrgetter
 from typing import Any
 
-from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from .convert import WORLD_FRAME
+from fleet_core.layouts import LAYOUTS
+
+from .convert import WORLD_FRAME, type_name
 
 Vec3 = tuple[float, float, float]
 
@@ -29,20 +31,14 @@ class StampedOut:
         self.msg.header.frame_id = frame
         self._stamp = self.msg.header.stamp
         self.period_ns = period_ns
-        if msg_type is Vector3Stamped:
-            v = self.msg.vector
-            self._slots = (v, "x", v, "y", v, "z")
-        elif msg_type is TwistStamped:
-            t = self.msg.twist
-            self._slots = (t.linear, "x", t.linear, "y", t.angular, "z")
-        elif msg_type is AccelStamped:
-            a = self.msg.accel
-            self._slots = (a.linear, "x", a.linear, "y", a.angular, "z")
-        elif msg_type is WrenchStamped:
-            w = self.msg.wrench
-            self._slots = (w.force, "x", w.force, "y", w.torque, "z")
-        else:  # pragma: no cover - programming error
+        layout = LAYOUTS.get(type_name(msg_type))
+        if layout is None:  # pragma: no cover - programming error
             raise TypeError(f"unsupported message type {msg_type}")
+        slots: list[Any] = []
+        for path in layout.fields:  # e.g. twist.linear.x -> (msg.twist.linear, "x")
+            parent, _, leaf = path.rpartition(".")
+            slots += [attrgetter(parent)(self.msg), leaf]
+        self._slots = tuple(slots)
 
     def publish(self, k: int, value: Vec3) -> None:
         ns = k * self.period_ns

@@ -11,10 +11,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-VECTOR3 = "geometry_msgs/msg/Vector3Stamped"
-TWIST = "geometry_msgs/msg/TwistStamped"
-ACCEL = "geometry_msgs/msg/AccelStamped"
-WRENCH = "geometry_msgs/msg/WrenchStamped"
+from fleet_core.layouts import ACCEL, SAMPLE_LEAVES, TWIST, VECTOR3, WRENCH  # noqa: F401  (the one layout table)
+
 POSE = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
 CLOCK = "rosgraph_msgs/msg/Clock"
@@ -35,10 +33,9 @@ STEP_DEPTH = 1000
 #: History depth of the neighbour-iteration topics (alpha_sweeps - 1 messages a step).
 SWEEP_DEPTH = 2000
 
-#: Per-step topics that carry the samples t_0 .. t_K (K + 1 messages in a run
-#: of K steps): the plant's state and its quantized value at t_(k+1) are the
-#: last acts of step k, and the ones at t_0 come out before step 0.
-SAMPLE_LEAVES = ("eta", "vbar", "v", "q_eta", "q_vbar")
+#: SAMPLE_LEAVES (fleet_core.layouts): per-step topics that carry the samples t_0 .. t_K
+#: (K + 1 messages in a run of K steps): the plant's state and its quantized value at
+#: t_(k+1) are the last acts of step k, and the ones at t_0 come out before step 0.
 
 #: Node names inside a follower namespace, and of the singletons.
 PLANT_NODE = "vessel_sim"

@@ -1,0 +1,60 @@
+"""check RUN_OR_BAG: figures of merit and invariants of a recorded fleet run.
+
+Reads the bag with fleet_bag (no rclpy), then reports per follower the
+tracking error |p_i - p0| (summary, RMS and max after the transient),
+thetahat against the true theta, peak |tau|, quantizer output changes,
+messages and bytes per topic, and what the quantized topics would cost if
+published only on change against the raw state topics. It evaluates the
+invariants of :mod:`fleet_analysis.invariants` (a)-(d).
+
+Exit status: 0 every invariant holds, 1 an invariant fails, 2 bad input
+(missing path, unreadable or truncated-to-nothing MCAP, topics missing,
+recorded scenario different from ``--scenario``). A bag cut short (killed
+recorder) is checked up to its last complete step; the report says where
+it ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from fleet_core.metrics import DEFAULT_WINDOW_START
+
+from .check import EXIT_BAD_INPUT, CheckInputError, analyse
+from .formatting import format_text, to_dict
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="check", description=__doc__.split("\n")[0],
+                                epilog="exit status: 0 all invariants hold, 1 an invariant fails, 2 bad input")
+    p.add_argument("path", type=Path, metavar="RUN_OR_BAG", help="run directory (holding bag/), bag directory or .mcap")
+    p.add_argument("--scenario", type=Path, metavar="FILE",
+                   help="scenario YAML the bag must have been recorded from (exit 2 if it differs)")
+    p.add_argument("--window-start", type=float, default=DEFAULT_WINDOW_START, metavar="S",
+                   help=f"start of the steady-state window for RMS / max [s] (default {DEFAULT_WINDOW_START:g})")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    return p.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        rep = analyse(args.path, scenario_file=args.scenario, window_start=args.window_start)
+    except CheckInputError as exc:
+        print(f"check: error: {exc}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"error": str(exc), "path": str(args.path), "exit_code": EXIT_BAD_INPUT}))
+        return EXIT_BAD_INPUT
+    if args.json:
+        print(json.dumps(to_dict(rep), indent=1))
+    else:
+        print(format_text(rep))
+    return rep.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

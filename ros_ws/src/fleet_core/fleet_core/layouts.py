@@ -1,0 +1,110 @@
+"""Which quantity goes into which message field: the one table of the message layouts.
+
+Pure Python (no rclpy, no message classes): the nodes' converters
+(``fleet_ros.convert``, ``fleet_ros.outputs``), the topic table
+(``fleet_ros.topics``), the recorder's and player's checks and the offline
+analysis (``fleet_analysis``) all read it, so a field moves in one place.
+
+Every quantity of the paper is three float64 values carried in three float64
+fields of a standard common_interfaces message, stamped t_k (header.stamp):
+the conversion is exact, which is what makes a distributed run bit-identical
+to the in-process one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+VECTOR3 = "geometry_msgs/msg/Vector3Stamped"
+TWIST = "geometry_msgs/msg/TwistStamped"
+ACCEL = "geometry_msgs/msg/AccelStamped"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+
+
+@dataclass(frozen=True)
+class MessageLayout:
+    """Where the three values of a quantity sit in a message type (leaf field paths)."""
+
+    msgtype: str
+    fields: tuple[str, str, str]
+
+
+#: message type -> its layout; (x, y, psi)-like triples go into (x, y) linear and z angular
+LAYOUTS: dict[str, MessageLayout] = {
+    VECTOR3: MessageLayout(VECTOR3, ("vector.x", "vector.y", "vector.z")),
+    TWIST: MessageLayout(TWIST, ("twist.linear.x", "twist.linear.y", "twist.angular.z")),
+    ACCEL: MessageLayout(ACCEL, ("accel.linear.x", "accel.linear.y", "accel.angular.z")),
+    WRENCH: MessageLayout(WRENCH, ("wrench.force.x", "wrench.force.y", "wrench.torque.z")),
+}
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """One quantity of a follower (topic ``/<ns>/<leaf>``) or of the leader (``/leader/<leaf>``)."""
+
+    leaf: str
+    msgtype: str
+    #: what each of the three values is, in field order
+    values: tuple[str, str, str]
+    #: unit of each value
+    units: tuple[str, str, str]
+    #: header.frame_id ("{ns}" is the follower namespace); "" for values that are not in a frame
+    frame: str
+    #: what the quantity is (the paper's name and equation)
+    meaning: str
+    #: True for the samples t_0 .. t_K (K + 1 messages in a run of K steps)
+    sample: bool = False
+    #: False for the neighbour-iteration topics (S - 1 messages a step on cyclic graphs only)
+    per_step: bool = True
+
+    @property
+    def layout(self) -> MessageLayout:
+        return LAYOUTS[self.msgtype]
+
+    @property
+    def fields(self) -> tuple[str, str, str]:
+        return self.layout.fields
+
+
+WORLD = "world"
+BODY = "{ns}/base_link"
+POSE3, POSE_UNITS = ("x", "y", "psi"), ("m", "m", "rad")
+EARTH_VEL, VEL_UNITS = ("x_dot", "y_dot", "r"), ("m/s", "m/s", "rad/s")
+EARTH_ACC, ACC_UNITS = ("x_ddot", "y_ddot", "r_dot"), ("m/s^2", "m/s^2", "rad/s^2")
+
+#: The follower quantities, in the order of the topic table.
+FOLLOWER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
+    Quantity("eta", VECTOR3, POSE3, POSE_UNITS, WORLD,
+             "pose eta (1): position in the world plane, heading psi about z (unwrapped)", sample=True),
+    Quantity("vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
+             "Earth-frame velocity vbar = J(psi) v (world axes)", sample=True),
+    Quantity("v", TWIST, ("surge", "sway", "yaw rate"), VEL_UNITS, BODY,
+             "body velocity v (1): surge, sway along the hull axes, yaw rate", sample=True),
+    Quantity("q_eta", VECTOR3, POSE3, POSE_UNITS, WORLD, "quantized pose q(eta) (44)", sample=True),
+    Quantity("q_vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "quantized Earth-frame velocity q(vbar) (44)",
+             sample=True),
+    Quantity("alpha", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "stabilising function alpha (24), world axes"),
+    Quantity("alpha_dot", ACCEL, EARTH_ACC, ACC_UNITS, WORLD, "alpha_dot (26), world axes"),
+    Quantity("alpha_sweep", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
+             "neighbour-iteration iterates of alpha (cyclic graphs)", per_step=False),
+    Quantity("alpha_dot_sweep", ACCEL, EARTH_ACC, ACC_UNITS, WORLD,
+             "neighbour-iteration iterates of alpha_dot (cyclic graphs)", per_step=False),
+    Quantity("tau", WRENCH, ("surge force", "sway force", "yaw moment"), ("N", "N", "N m"), BODY,
+             "control input tau (20), in the BODY frame (hull axes), held over [t_k, t_k+T)"),
+    Quantity("e1", VECTOR3, POSE3, POSE_UNITS, WORLD, "tracking error e1 (22), world axes"),
+    Quantity("e2", VECTOR3, EARTH_VEL, VEL_UNITS, WORLD, "velocity error e2 = q(vbar) - alpha (23), world axes"),
+    Quantity("thetahat", VECTOR3, ("thetahat", "thetahat_dot", "kappa"), ("1", "1/s", "1/s per unit of gamma"), "",
+             "adaptive estimate thetahat used at t_k, thetahat_dot (21), kappa (25): scalars, no frame"),
+)}
+#: The leader's quantities (topics /leader/<leaf>).
+LEADER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
+    Quantity("p0", VECTOR3, POSE3, POSE_UNITS, WORLD, "leader output p0(t_k)"),
+    Quantity("p0_dot", TWIST, ("x_dot", "y_dot", "psi_dot"), VEL_UNITS, WORLD, "leader velocity p0_dot(t_k)"),
+)}
+
+#: Follower leaves carrying t_0 .. t_K.
+SAMPLE_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if q.sample)
+#: Follower leaves with one message per step.
+STEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if q.per_step)
+#: Follower leaves of the neighbour iteration (cyclic graphs).
+SWEEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if not q.per_step)

@@ -1,0 +1,29 @@
+"""The node kinds of the fleet and how a process that hosts them is started (pure, no rclpy).
+
+One registry for the supervisor (which starts ``python -m <module>`` per node),
+the container (which creates the classes in one process) and the docs.
+"""
+
+from __future__ import annotations
+
+#: Node kinds (the executables of the packages) -> ``module:Class``; ``python -m <module>``
+#: runs one alone, the container creates the class. The one registry of the nodes.
+NODE_KINDS = {
+    "vessel_sim": "vessel_sim.node:VesselSimNode",
+    "quantizer_node": "quantizer_node.node:QuantizerNode",
+    "vessel_controller": "vessel_controller.node:VesselControllerNode",
+    "leader_node": "leader_node.node:LeaderNode",
+    "recorder": "fleet_bringup.recorder:RecorderNode",
+    "lockstep": "fleet_bringup.lockstep:LockstepNode",
+}
+
+
+def node_module(kind: str) -> str:
+    """The module that runs a node of ``kind`` as a process (``python -m``)."""
+    return NODE_KINDS[kind].partition(":")[0]
+
+
+#: Set by a supervisor in a child's environment: the signal (name) the child asks the
+#: kernel for when its parent dies, and the parent's PID (to catch a parent gone already).
+PARENT_DEATH_SIGNAL_ENV = "FLEET_PARENT_DEATH_SIGNAL"
+PARENT_PID_ENV = "FLEET_PARENT_PID"
