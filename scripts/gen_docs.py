@@ -39,6 +39,23 @@ def topics_section() -> str:
     return "\n".join(lines)
 
 
+def frames_section() -> str:
+    """Frame and unit of every value of every per-step topic, from fleet_core.layouts."""
+    from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
+
+    lines = ["| topic | type | header.frame_id | fields = value [unit] | what it is |", "|---|---|---|---|---|"]
+    rows = [(f"/{{ns}}/{leaf}", q) for leaf, q in FOLLOWER_QUANTITIES.items()]
+    rows += [(f"/leader/{leaf}", q) for leaf, q in LEADER_QUANTITIES.items()]
+    for topic, q in rows:
+        if q.named:
+            values = ", ".join(f"`{q.fields[0]}[{i}]` = {v} [{u}] (`name[{i}]` = `{v}`)"
+                               for i, (v, u) in enumerate(zip(q.values, q.units)))
+        else:
+            values = ", ".join(f"`{f}` = {v} [{u}]" for f, v, u in zip(q.fields, q.values, q.units))
+        lines.append(f"| `{topic}` | `{q.msgtype}` | {f'`{q.frame}`' if q.frame else 'none'} | {values} | {q.meaning} |")
+    return "\n".join(lines)
+
+
 def _fmt(value: object) -> str:
     return f"`{value!r}`".replace("|", "\\|")
 
@@ -58,7 +75,7 @@ def params_section() -> str:
     return "\n".join(out).rstrip()
 
 
-SECTIONS = {"topics": topics_section, "parameters": params_section}
+SECTIONS = {"topics": topics_section, "frames": frames_section, "parameters": params_section}
 
 
 def render(text: str) -> str:

@@ -94,8 +94,15 @@ def set_field(bag_path: Path, topic: str, index: int, path: str, value: float | 
         obj: Any = msg
         for p in parents:
             obj = getattr(obj, p)
-        old = getattr(obj, leaf)
-        setattr(obj, leaf, value(old) if callable(value) else value)
+        leaf, _, element = leaf.partition("[")
+        if element:  # an element of a sequence field, e.g. position[0]
+            seq = np.array(getattr(obj, leaf))  # a writable copy (rosbags gives read-only views)
+            i = int(element[:-1])
+            seq[i] = value(seq[i]) if callable(value) else value
+            setattr(obj, leaf, seq)
+        else:
+            old = getattr(obj, leaf)
+            setattr(obj, leaf, value(old) if callable(value) else value)
         return [bytes(store.serialize_cdr(msg, msgtype))]
 
     return edit
@@ -320,7 +327,7 @@ def test_tampered_raw_eta_fails_quantizer_replay_only(run_dir: Path, tmp_path: P
 
 def test_tampered_thetahat_fails_the_euler_update(run_dir: Path, tmp_path: Path) -> None:
     bag = run_dir / "bag"
-    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_3/thetahat", 77, "vector.x", lambda x: x + 1e-6))
+    out = rewrite_bag(bag, tmp_path / "bag", set_field(bag, "/vessel_3/thetahat", 77, "position[0]", lambda x: x + 1e-6))
     code, doc = check_json(out)
     assert code == 1
     res = doc["invariants"]["control_law"]

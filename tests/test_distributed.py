@@ -323,3 +323,32 @@ def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.Fixt
                 os.kill(victim.pid, signal.SIGCONT)
     assert "no step progress for 3 s" in live.stderr(), live.stderr()
     _assert_failed_naming(live, status, children, "/vessel_3/quantizer", run_dir)
+
+
+def test_visualize_adds_odometry_derived_exactly_from_the_state(tmp_path: Path,
+                                                                 request: pytest.FixtureRequest) -> None:
+    """--visualize N: nav_msgs/Odometry per vessel every N steps, pose = eta (yaw quaternion), twist = v."""
+    domain = claim_domain(199, request.node.nodeid)
+    run_dir = tmp_path / "run"
+    result = run_cli(PAPER_SCENARIO, ["--steps", "20", "--visualize", "5", "--group", "all", "--domain",
+                                      str(domain), "--run-dir", str(run_dir), "--no-report"],
+                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    bag = open_bag(run_dir / "bag")
+    for ns in ("vessel_1", "vessel_2", "vessel_3"):
+        info = bag.topics[f"/{ns}/odom"]
+        assert info.msgtype == "nav_msgs/msg/Odometry"
+        odom = [m for _, _, m in bag.messages([f"/{ns}/odom"])]
+        assert [m.header.stamp.nanosec // 10_000_000 + 100 * m.header.stamp.sec for m in odom] == [0, 5, 10, 15, 20]
+        eta = VECTOR_TOPICS["eta"][1]
+        state = bag.read_arrays(f"/{ns}/eta", list(eta))
+        vel = bag.read_arrays(f"/{ns}/v", list(VECTOR_TOPICS["v"][1]))
+        for m, k in zip(odom, range(0, 21, 5)):
+            assert m.header.frame_id == "world" and m.child_frame_id == f"{ns}/base_link"
+            got = [m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x, m.twist.twist.linear.y,
+                   m.twist.twist.angular.z]
+            want = [state[eta[0]][k], state[eta[1]][k], *(vel[f][k] for f in VECTOR_TOPICS["v"][1])]
+            assert bits_differ(f"{ns} odom {k}", got, want) is None
+            q = m.pose.pose.orientation
+            assert (q.x, q.y) == (0.0, 0.0)
+            assert abs(2 * np.arctan2(q.z, q.w) - state[eta[2]][k]) < 1e-12

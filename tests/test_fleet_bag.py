@@ -50,7 +50,7 @@ BASE = 1_700_000_000_000_000_000
 
 
 def make_msgs() -> dict[str, tuple[str, list[Any]]]:
-    vec, twist, wrench, accel, clock, odom, pose = [], [], [], [], [], [], []
+    vec, twist, wrench, accel, clock, odom, pose, joints, ragged = [], [], [], [], [], [], [], [], []
     for i in range(N):
         ns = BASE + i * 10_000_000
         fr = FRAMES[i % len(FRAMES)]
@@ -92,6 +92,12 @@ def make_msgs() -> dict[str, tuple[str, list[Any]]]:
                 ),
             )
         )
+        js = T['sensor_msgs/msg/JointState']
+        joints.append(js(header=header(ns, fr), name=['thetahat', 'thetahat_dot', 'kappa'],
+                         position=np.array([i * 0.5, -0.0 if i % 2 else 1e-300, -i / 3.0]),
+                         velocity=np.zeros(0), effort=np.zeros(0)))
+        ragged.append(js(header=header(ns, fr), name=[f'j{k}' for k in range(i % 3)],
+                         position=np.arange(i % 3, dtype=np.float64) + i, velocity=np.zeros(0), effort=np.zeros(0)))
         pose.append(
             T['geometry_msgs/msg/PoseArray'](
                 header=header(ns, fr),
@@ -109,6 +115,8 @@ def make_msgs() -> dict[str, tuple[str, list[Any]]]:
         '/clock': ('rosgraph_msgs/msg/Clock', clock),
         '/vessel_1/odom': ('nav_msgs/msg/Odometry', odom),
         '/formation/poses': ('geometry_msgs/msg/PoseArray', pose),
+        '/vessel_1/named': ('sensor_msgs/msg/JointState', joints),
+        '/vessel_1/ragged': ('sensor_msgs/msg/JointState', ragged),
     }
 
 
@@ -282,7 +290,7 @@ def test_qos_metadata_attachments_round_trip(bag_dir: Path) -> None:
     single = open_bag(bag_dir / 'run_001_0.mcap')
     assert single.metadata == META and single.attachments == {'scenario.yaml': SCENARIO}
     assert single.topics['/clock'].offered_qos == (QOS['/clock'],)
-    assert single.rosbag2_metadata is not None and single.rosbag2_metadata['message_count'] == 7 * N
+    assert single.rosbag2_metadata is not None and single.rosbag2_metadata['message_count'] == len(make_msgs()) * N
 
 
 def test_read_arrays_matches_rosbags(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
@@ -333,6 +341,29 @@ def test_read_arrays_matches_rosbags(bag_dir: Path, msgs: dict[str, tuple[str, l
                 for part in path.split('.'):
                     val = getattr(val, part)
                 np.testing.assert_array_equal(arrays[path][i], val, err_msg=f'{topic} {path} #{i}')
+
+
+def test_sequences_of_equal_count_decode_in_bulk(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """A JointState with the same names everywhere: n x 3 columns, bit for bit; ragged ones fall back."""
+    from fleet_bag import _cdr
+
+    bag = open_bag(bag_dir)
+    layout = bag.layout('/vessel_1/named')
+    assert layout.flat
+    f, cid = bag._chan['/vessel_1/named'][0]
+    start, length = f.data_span(cid)
+    fast = _cdr.decode(f.blob, start, length, layout, {'position', 'name', 'velocity'})
+    assert fast is not None  # the bulk path, not the per-message fallback
+    want = np.array([m.position for m in msgs['/vessel_1/named'][1]])
+    assert fast['position'].shape == (N, 3)
+    np.testing.assert_array_equal(fast['position'].view(np.uint64), want.view(np.uint64))
+    assert fast['name'].tolist() == [['thetahat', 'thetahat_dot', 'kappa']] * N
+    assert fast['velocity'].shape == (N, 0)
+    f, cid = bag._chan['/vessel_1/ragged'][0]
+    start, length = f.data_span(cid)
+    assert _cdr.decode(f.blob, start, length, bag.layout('/vessel_1/ragged'), {'position'}) is None
+    rag = bag.read_arrays('/vessel_1/ragged', ['position'])['position']
+    assert [list(r) for r in rag[:4]] == [[], [1.0], [2.0, 3.0], []]
 
 
 def test_read_arrays_slow_path_and_errors(bag_dir: Path) -> None:

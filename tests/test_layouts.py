@@ -56,3 +56,24 @@ def test_fleet_analysis_does_not_import_fleet_ros() -> None:
                           timeout=120, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     assert "fleet_ros" not in (REPO / "ros_ws/src/fleet_analysis/package.xml").read_text(encoding="utf-8")
+
+
+def test_odometry_view_of_a_vessel_state() -> None:
+    """nav_msgs/Odometry (REP 105): pose in world with the yaw quaternion, twist in the body frame, exact."""
+    import math
+
+    import pytest
+
+    pytest.importorskip("rclpy", reason="needs the ROS 2 venv")
+    from fleet_ros.convert import odometry_msg
+
+    eta, v = (1.25, -3.5, 0.7), (0.4, -0.05, 0.125)
+    msg = odometry_msg(7, 10_000_000, eta, v, "vessel_2/base_link")
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (0, 70_000_000)
+    assert msg.header.frame_id == "world" and msg.child_frame_id == "vessel_2/base_link"
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    assert (p.x, p.y, p.z) == (1.25, -3.5, 0.0)
+    assert (q.x, q.y, q.z, q.w) == (0.0, 0.0, math.sin(0.35), math.cos(0.35))
+    assert 2 * math.atan2(q.z, q.w) == pytest.approx(0.7, abs=1e-15)
+    t = msg.twist.twist
+    assert (t.linear.x, t.linear.y, t.angular.z) == v and (t.linear.z, t.angular.x, t.angular.y) == (0.0, 0.0, 0.0)

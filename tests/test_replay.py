@@ -66,8 +66,18 @@ TWIST = ("geometry_msgs/msg/TwistStamped", tuple(f"twist.{a}.{c}" for a in ("lin
 ACCEL = ("geometry_msgs/msg/AccelStamped", tuple(f"accel.{a}.{c}" for a in ("linear", "angular") for c in "xyz"))
 WRENCH = ("geometry_msgs/msg/WrenchStamped", tuple(f"wrench.{a}.{c}" for a in ("force", "torque") for c in "xyz"))
 
+#: thetahat, thetahat_dot, kappa: a JointState, the values in position (names in name)
+NAMED = ("sensor_msgs/msg/JointState", ("position[0]", "position[1]", "position[2]"))
+
 #: Every output of a controller (acyclic graph), with its type and float fields.
-OUTPUTS = {"alpha": TWIST, "alpha_dot": ACCEL, "tau": WRENCH, "e1": VECTOR3, "e2": VECTOR3, "thetahat": VECTOR3}
+OUTPUTS = {"alpha": TWIST, "alpha_dot": ACCEL, "tau": WRENCH, "e1": VECTOR3, "e2": VECTOR3, "thetahat": NAMED}
+
+
+def field_getter(path: str) -> Callable[[Any], Any]:
+    """Getter of a leaf path, ``position[1]`` for an element of a sequence field."""
+    base, _, index = path.partition("[")
+    get = operator.attrgetter(base)
+    return (lambda msg: get(msg)[int(index[:-1])]) if index else get
 
 #: What each follower's controller subscribes to in the paper example (B = diag(1, 0, 1), a_21 = 1).
 INPUTS = {
@@ -213,7 +223,7 @@ class Collector:
                                 history=HistoryPolicy.KEEP_LAST, depth=100_000)
         self.subs = []
         for topic, (msgtype, fields) in topics.items():
-            getters = [operator.attrgetter(f) for f in fields]
+            getters = [field_getter(f) for f in fields]
             rows = self.rows[topic]
 
             def callback(msg: Any, rows: list[Row] = rows, getters: Sequence[Callable[[Any], Any]] = getters) -> None:
@@ -265,8 +275,12 @@ class Collector:
 
 
 def recorded_rows(bag_path: Path, topic: str, fields: Sequence[str]) -> list[Row]:
-    arrays = open_bag(bag_path).read_arrays(topic, ["stamp_ns", *fields])
-    cols = [arrays["stamp_ns"].tolist()] + [arrays[f].tolist() for f in fields]
+    bases = sorted({f.partition("[")[0] for f in fields})
+    arrays = open_bag(bag_path).read_arrays(topic, ["stamp_ns", *bases])
+    cols = [arrays["stamp_ns"].tolist()]
+    for f in fields:
+        base, _, index = f.partition("[")
+        cols.append(arrays[base][:, int(index[:-1])].tolist() if index else arrays[base].tolist())
     return [tuple(r) for r in zip(*cols)]
 
 

@@ -248,8 +248,7 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
                 topic, stamps // period_ns, int(np.count_nonzero(stamps % period_ns)),
                 per_step=(sweeps - 1) if leaf in SWEEP_LEAVES else 1, plant=leaf in PLANT_LEAVES))
             if fields:
-                values[topic] = np.stack([np.asarray(arr[f], dtype=np.float64) for f in fields], axis=1) \
-                    if len(stamps) else np.zeros((0, len(fields)))
+                values[topic] = _values(arr, fields, len(stamps), topic, bag_path)
     except BagError as exc:
         raise CheckInputError(str(exc)) from exc
 
@@ -291,6 +290,21 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         reached_steps=inv.reached_steps(topic_steps), sizes=sizes,
         truncated=bag.truncated, truncation=truncation, recorder_report=report, notes=notes,
     )
+
+
+def _values(arr: Mapping[str, Any], fields: tuple[str, ...], n: int, topic: str, bag_path: Path) -> NDArray[np.float64]:
+    """The n x 3 values of a topic: three float64 fields, or one float64[3] (a named quantity)."""
+    if not n:
+        return np.zeros((0, 3))
+    if len(fields) == 3:
+        return np.stack([np.asarray(arr[f], dtype=np.float64) for f in fields], axis=1)
+    try:
+        out = np.asarray(arr[fields[0]], dtype=np.float64)
+    except (TypeError, ValueError) as exc:  # ragged sequences
+        raise CheckInputError(f"{bag_path}: topic {topic}: {fields[0]} is not 3 values in every message") from exc
+    if out.shape != (n, 3):
+        raise CheckInputError(f"{bag_path}: topic {topic}: {fields[0]} has shape {out.shape[1:]}, expected (3,)")
+    return out
 
 
 def _truncation(bag: Bag) -> str:

@@ -23,7 +23,7 @@ from fleet_core.simulator import VECTOR_SERIES
 from .loading import CheckInputError, bag_path_of, load_recorded
 
 #: series name -> (topic leaf, fields) for per-follower 3-vectors (from fleet_core.layouts)
-VECTOR_TOPICS: dict[str, tuple[str, tuple[str, str, str]]] = {
+VECTOR_TOPICS: dict[str, tuple[str, tuple[str, ...]]] = {
     name: (name, FOLLOWER_QUANTITIES[name].fields) for name in VECTOR_SERIES}
 LEADER_TOPICS = {leaf: (f"/leader/{leaf}", q.fields) for leaf, q in LEADER_QUANTITIES.items()}
 

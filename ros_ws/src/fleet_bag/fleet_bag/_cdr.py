@@ -1,12 +1,17 @@
 """Vectorised CDR (XCDR1, little endian) decoding of flat message layouts with numpy.
 
 A message type is *flat* when, after recursively expanding nested messages, it only
-holds primitives, fixed-size arrays of primitives and strings (no sequences, no arrays
-of messages/strings). Its CDR body is then a fixed sequence of items whose positions
-depend only on the string lengths, so the positions can be computed for all messages
-at once: every item is aligned to its size (4 for a string length), relative to the
-start of the body after the 4-byte encapsulation header; a string is ``u32 length
-(including NUL) + bytes``.
+holds primitives, fixed-size arrays of primitives, strings and sequences of primitives
+or strings (no arrays or sequences of messages). Its CDR body is then a fixed sequence
+of items whose positions depend only on the string lengths and sequence counts, so the
+positions can be computed for all messages at once: every item is aligned to its size
+(4 for a string length or a sequence count), relative to the start of the body after
+the 4-byte encapsulation header; a string is ``u32 length (including NUL) + bytes``, a
+sequence ``u32 count`` then its elements (aligned to their size when there are any).
+A sequence decodes in bulk when it has the same count in every message (a
+``sensor_msgs/JointState`` with the same joints: an n x count array); otherwise, and
+whenever the computed end of a message is not its length, the caller falls back to
+deserializing message by message.
 
 Example, geometry_msgs/msg/Vector3Stamped with frame_id 'map':
 ``00 01 00 00 | sec i32 | nanosec u32 | len=4 u32 | 'map\\0' | x f64 | y f64 | z f64``.
@@ -49,6 +54,7 @@ class Item:
     path: str
     dtype: str  # numpy dtype string, or 'string'
     count: int  # 0: scalar, n: fixed array of n
+    seq: bool = False  # a sequence (count read from each message)
 
     @property
     def align(self) -> int:
@@ -102,7 +108,16 @@ def _walk(
             else:
                 flat = False
                 items.append(Item(path, 'object', 0))
-        else:  # sequences
+        elif kind == Nodetype.SEQUENCE:
+            (subkind, subrest), _bound = rest
+            if subkind == Nodetype.BASE and subrest[0] in PRIMITIVES:
+                items.append(Item(path, PRIMITIVES[subrest[0]], 0, seq=True))
+            elif subkind == Nodetype.BASE and subrest[0] == 'string':
+                items.append(Item(path, 'string', 0, seq=True))
+            else:
+                flat = False
+                items.append(Item(path, 'object', 0))
+        else:
             flat = False
             items.append(Item(path, 'object', 0))
     return flat
@@ -157,23 +172,47 @@ def decode(
     end = data_start + data_len
     cursor = np.zeros(n, dtype=np.int64)
     out: dict[str, npt.NDArray[Any]] = {}
+    any_seq = False
     for item in layout.items:
+        if item.seq:
+            any_seq = True
+            cursor = (cursor + 3) & ~3
+            if np.any(origin + cursor + 4 > end):
+                return None
+            counts = gather(blob, origin + cursor, _U32)
+            count = int(counts[0])
+            if not np.all(counts == count):
+                return None  # not the same count everywhere: message by message
+            cursor = cursor + 4
+            if item.dtype == 'string':
+                cols = []
+                for _ in range(count):
+                    cursor, col = _string(blob, origin, cursor, end, item.path in wanted)
+                    if cursor is None:
+                        return None
+                    cols.append(col)
+                if item.path in wanted:
+                    out[item.path] = (np.stack(cols, axis=1) if cols else np.zeros((n, 0), dtype=object))
+            elif count:
+                elem = Item(item.path, item.dtype, count)
+                a = elem.align
+                cursor = (cursor + (a - 1)) & ~(a - 1)
+                if np.any(origin + cursor + elem.nbytes > end):
+                    return None
+                if item.path in wanted:
+                    out[item.path] = gather(blob, origin + cursor, elem)
+                cursor = cursor + elem.nbytes
+            elif item.path in wanted:
+                out[item.path] = np.zeros((n, 0), dtype=np.dtype(item.dtype))
+            continue
         a = item.align
         cursor = (cursor + (a - 1)) & ~(a - 1)
         if item.dtype == 'string':
-            if np.any(origin + cursor + 4 > end):
+            cursor, col = _string(blob, origin, cursor, end, item.path in wanted)
+            if cursor is None:
                 return None
-            length = gather(blob, origin + cursor, Item('', '<u4', 0)).astype(np.int64)
             if item.path in wanted:
-                starts = origin + cursor + 4
-                out[item.path] = np.array(
-                    [
-                        blob[s:s + max(ln - 1, 0)].tobytes().decode('utf-8', 'replace')
-                        for s, ln in zip(starts.tolist(), length.tolist(), strict=True)
-                    ],
-                    dtype=object,
-                )
-            cursor = cursor + 4 + length
+                out[item.path] = col
         else:
             if item.path in wanted:
                 if np.any(origin + cursor + item.nbytes > end):
@@ -182,4 +221,33 @@ def decode(
             cursor = cursor + item.nbytes
     if np.any(origin + cursor > end):
         return None
+    if any_seq and np.any(end - (origin + cursor) >= 4):  # more than padding left: another convention
+        return None
     return out
+
+
+_U32 = Item('', '<u4', 0)
+
+
+def _string(
+    blob: npt.NDArray[np.uint8], origin: npt.NDArray[np.int64], cursor: npt.NDArray[np.int64],
+    end: npt.NDArray[np.int64], want: bool,
+) -> tuple[npt.NDArray[np.int64] | None, npt.NDArray[Any]]:
+    """One string per message at ``cursor``: (cursor after it or None if out of bounds, the strings)."""
+    cursor = (cursor + 3) & ~3
+    if np.any(origin + cursor + 4 > end):
+        return None, np.zeros(0, dtype=object)
+    length = gather(blob, origin + cursor, _U32).astype(np.int64)
+    if np.any(origin + cursor + 4 + length > end):
+        return None, np.zeros(0, dtype=object)
+    col = np.zeros(0, dtype=object)
+    if want:
+        starts = origin + cursor + 4
+        col = np.array(
+            [
+                blob[s:s + max(ln - 1, 0)].tobytes().decode('utf-8', 'replace')
+                for s, ln in zip(starts.tolist(), length.tolist(), strict=True)
+            ],
+            dtype=object,
+        )
+    return cursor + 4 + length, col

@@ -8,7 +8,12 @@ analysis (``fleet_analysis``) all read it, so a field moves in one place.
 Every quantity of the paper is three float64 values carried in three float64
 fields of a standard common_interfaces message, stamped t_k (header.stamp):
 the conversion is exact, which is what makes a distributed run bit-identical
-to the in-process one.
+to the in-process one. Vectors use the geometry_msgs type whose fields name
+their axes; the adaptive law's scalars (thetahat, thetahat_dot, kappa), which
+are no vector in any frame, are a ``sensor_msgs/JointState`` with ``name`` =
+the three names and ``position`` = the three values: the one stamped
+common_interfaces message that names each float64 it carries (PlotJuggler and
+Foxglove plot it by those names).
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ VECTOR3 = "geometry_msgs/msg/Vector3Stamped"
 TWIST = "geometry_msgs/msg/TwistStamped"
 ACCEL = "geometry_msgs/msg/AccelStamped"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+#: The field of a JointState that holds the named values (``name[i]`` names ``position[i]``).
+NAMED_VALUES_FIELD = "position"
 
 
 @dataclass(frozen=True)
@@ -58,12 +66,14 @@ class Quantity:
     per_step: bool = True
 
     @property
-    def layout(self) -> MessageLayout:
-        return LAYOUTS[self.msgtype]
+    def named(self) -> bool:
+        """True for values carried by name (a JointState: name = values, position = the values)."""
+        return self.msgtype == JOINT_STATE
 
     @property
-    def fields(self) -> tuple[str, str, str]:
-        return self.layout.fields
+    def fields(self) -> tuple[str, ...]:
+        """Leaf fields holding the values: three float64 fields, or the one float64[3] of a named quantity."""
+        return (NAMED_VALUES_FIELD,) if self.named else LAYOUTS[self.msgtype].fields
 
 
 WORLD = "world"
@@ -93,7 +103,7 @@ FOLLOWER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
              "control input tau (20), in the BODY frame (hull axes), held over [t_k, t_k+T)"),
     Quantity("e1", VECTOR3, POSE3, POSE_UNITS, WORLD, "tracking error e1 (22), world axes"),
     Quantity("e2", VECTOR3, EARTH_VEL, VEL_UNITS, WORLD, "velocity error e2 = q(vbar) - alpha (23), world axes"),
-    Quantity("thetahat", VECTOR3, ("thetahat", "thetahat_dot", "kappa"), ("1", "1/s", "1/s per unit of gamma"), "",
+    Quantity("thetahat", JOINT_STATE, ("thetahat", "thetahat_dot", "kappa"), ("1", "1/s", "1/s per unit of gamma"), "",
              "adaptive estimate thetahat used at t_k, thetahat_dot (21), kappa (25): scalars, no frame"),
 )}
 #: The leader's quantities (topics /leader/<leaf>).

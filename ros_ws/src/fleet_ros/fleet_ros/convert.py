@@ -81,3 +81,22 @@ def clock_msg(k: int, period_ns: int) -> Clock:
 def yaw_quaternion(psi: float) -> tuple[float, float]:
     """(z, w) of the unit quaternion of a rotation by psi about z (for PoseStamped)."""
     return math.sin(0.5 * psi), math.cos(0.5 * psi)
+
+
+def odometry_msg(k: int, period_ns: int, eta: Vec3, v: Vec3, child_frame: str) -> Any:
+    """nav_msgs/Odometry of a vessel at t_k: pose in ``world`` (x, y, yaw quaternion), twist in the
+    body frame ``child_frame`` (surge, sway, yaw rate), as REP 105 has it. A derived view for
+    RViz / Foxglove / PlotJuggler; the exact state stays on eta and v. No covariance (zeros).
+    """
+    from nav_msgs.msg import Odometry
+
+    msg = Odometry()
+    msg.header.stamp = stamp_of(k, period_ns)
+    msg.header.frame_id = WORLD_FRAME
+    msg.child_frame_id = child_frame
+    msg.pose.pose.position.x, msg.pose.pose.position.y = eta[0], eta[1]
+    msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = yaw_quaternion(eta[2])
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = v[0], v[1]
+    msg.twist.twist.angular.z = v[2]
+    return msg
+

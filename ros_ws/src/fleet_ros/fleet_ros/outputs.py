@@ -14,7 +14,7 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from fleet_core.layouts import LAYOUTS
+from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS
 
 from .convert import WORLD_FRAME, type_name
 
@@ -49,4 +49,32 @@ class StampedOut:
         setattr(a, an, value[0])
         setattr(b, bn, value[1])
         setattr(c, cn, value[2])
+        self.publisher.publish(self.msg)
+
+
+class NamedOut:
+    """Publishes (stamp t_k, named values) of a named quantity of fleet_core.layouts (a JointState).
+
+    ``name`` is set once from the layout table; each publish writes the stamp and
+    ``position`` (float64[], so the values cross exactly).
+    """
+
+    def __init__(self, node: Node, leaf: str, qos: QoSProfile, period_ns: int) -> None:
+        from sensor_msgs.msg import JointState
+
+        quantity = FOLLOWER_QUANTITIES[leaf]
+        if not quantity.named:  # pragma: no cover - programming error
+            raise TypeError(f"{leaf} is not a named quantity")
+        self.publisher = node.create_publisher(JointState, leaf, qos)
+        self.msg = JointState()
+        self.msg.name = list(quantity.values)
+        self._stamp = self.msg.header.stamp
+        self.period_ns = period_ns
+
+    def publish(self, k: int, value: tuple[float, ...]) -> None:
+        """Publish ``value`` (in the order of the names) stamped t_k."""
+        ns = k * self.period_ns
+        self._stamp.sec = ns // 1_000_000_000
+        self._stamp.nanosec = ns % 1_000_000_000
+        self.msg.position = list(value)
         self.publisher.publish(self.msg)

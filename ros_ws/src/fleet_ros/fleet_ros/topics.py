@@ -11,10 +11,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from fleet_core.layouts import ACCEL, SAMPLE_LEAVES, TWIST, VECTOR3, WRENCH  # noqa: F401  (the one layout table)
+from fleet_core.layouts import ACCEL, JOINT_STATE, SAMPLE_LEAVES, TWIST, VECTOR3, WRENCH  # noqa: F401  (the one layout table)
 
 POSE = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
+ODOMETRY = "nav_msgs/msg/Odometry"
 CLOCK = "rosgraph_msgs/msg/Clock"
 
 LEADER_NS = "/leader"
@@ -81,12 +82,16 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "control input tau (20): wrench.force.x surge [N], force.y sway [N], torque.z yaw [N m]; held over [t_k, t_k+T)"),
     TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta"),
     TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar"),
-    TopicInfo("/{ns}/thetahat", VECTOR3, "controller", "recorder",
-              "vector.x = thetahat used at t_k, vector.y = thetahat_dot (21), vector.z = kappa (25)"),
+    TopicInfo("/{ns}/thetahat", JOINT_STATE, "controller", "recorder",
+              "name = [thetahat, thetahat_dot, kappa], position = thetahat used at t_k, thetahat_dot (21), kappa (25)"),
     TopicInfo("/{ns}/pose", POSE, "vessel_sim", "RViz / Foxglove, recorder",
               "visualisation: raw pose as PoseStamped (yaw quaternion), every visualization_period steps", per_step=False),
     TopicInfo("/{ns}/path", PATH, "vessel_sim", "RViz / Foxglove, recorder",
               "visualisation: trail of past poses, every visualization_period steps", per_step=False),
+    TopicInfo("/{ns}/odom", ODOMETRY, "vessel_sim", "RViz / Foxglove / PlotJuggler, recorder",
+              "visualisation: pose in world (x, y [m], yaw quaternion), twist in {ns}/base_link (surge, sway "
+              "[m/s], yaw rate [rad/s]), child_frame_id {ns}/base_link, every visualization_period steps",
+              per_step=False),
     TopicInfo("/leader/p0", VECTOR3, "leader", "controllers with b_i > 0, recorder",
               "leader output p0(t_k), layout of eta"),
     TopicInfo("/leader/p0_dot", TWIST, "leader", "controllers with b_i > 0, recorder",
@@ -124,7 +129,7 @@ class Topology:
         for info in TOPIC_TABLE:
             if info.name.endswith("_sweep") and not self.cyclic:
                 continue
-            if info.name.endswith(("/pose", "/path")) and not self.visualization:
+            if info.name.endswith(("/pose", "/path", "/odom")) and not self.visualization:
                 continue
             if "{ns}" in info.name:
                 out.extend((info.name.format(ns=ns), info.type) for ns in self.followers)

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
-from fleet_ros.outputs import StampedOut
+from fleet_ros.outputs import NamedOut, StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import INPUT_QOS, STEP_QOS, SWEEP_QOS
 
@@ -103,7 +103,7 @@ class VesselControllerNode(Node):
         self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", STEP_QOS, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", STEP_QOS, pns)
-        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", STEP_QOS, pns)
+        self.out_thetahat = NamedOut(self, "thetahat", STEP_QOS, pns)  # the layout table's JointState
 
         self.subs: list[Any] = [
             self._sub(Vector3Stamped, "q_eta", from_vector3, lambda s, v: setattr(s, "own_qe", v)),

@@ -9,7 +9,7 @@ start. It has no clock of its own: the lockstep sets its pace.
 from __future__ import annotations
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 
 from fleet_core.integrators import integrate_period
@@ -17,7 +17,7 @@ from fleet_core.params import PlantConfig, plant_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
-from fleet_ros.convert import MessageError, from_wrench, stamp_of, step_of, yaw_quaternion
+from fleet_ros.convert import MessageError, from_wrench, odometry_msg, stamp_of, step_of, yaw_quaternion
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
 from fleet_ros.qos import INPUT_QOS, STEP_QOS, VIS_QOS
@@ -65,6 +65,7 @@ class VesselSimNode(Node):
         if self.visualization_period:
             self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
             self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
+            self.pub_odom = self.create_publisher(Odometry, "odom", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
         self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, INPUT_QOS)
@@ -103,9 +104,10 @@ class VesselSimNode(Node):
         self.out_vbar.publish(k, earth_velocity_kernel(s[2], v))
         vis = self.visualization_period
         if vis and k % vis == 0:
-            self.publish_visualization(eta)
+            self.publish_visualization(eta, v)
 
-    def publish_visualization(self, eta: tuple[float, float, float]) -> None:
+    def publish_visualization(self, eta: tuple[float, float, float], v: tuple[float, float, float]) -> None:
+        self.pub_odom.publish(odometry_msg(self.k, self.period_ns, eta, v, self.body_frame))
         pose = PoseStamped()
         pose.header.stamp = stamp_of(self.k, self.period_ns)
         pose.header.frame_id = "world"
