@@ -513,6 +513,19 @@ def test_corrupted_chunk_crc_stops_there(tmp_path: Path, msgs: dict[str, tuple[s
     assert bag.end_time_ns == ci[1].message_end_time
 
 
+def test_corrupted_attachment_crc_stops_there(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    src = chunked_bag(tmp_path, msgs, reps=1)
+    path = src / 'chunked_0.mcap'
+    data = bytearray(path.read_bytes())
+    at = data.index(SCENARIO)
+    data[at + 3] ^= 0x01  # one bit of the scenario attachment
+    path.write_bytes(bytes(data))
+    bag = open_bag(src)
+    assert bag.truncated and 'CRC' in bag.files[0].reason and 'scenario.yaml' in bag.files[0].reason
+    assert bag.attachments == {} and bag.message_count == 0  # nothing after the damaged record is trusted
+    assert open_bag(src, validate_crcs=False).attachments['scenario.yaml'] != SCENARIO  # read, unchecked
+
+
 def test_writer_errors(tmp_path: Path) -> None:
     from fleet_bag import BagWriteError
 

@@ -187,9 +187,10 @@ def decode(
             if item.dtype == 'string':
                 cols = []
                 for _ in range(count):
-                    cursor, col = _string(blob, origin, cursor, end, item.path in wanted)
-                    if cursor is None:
+                    after, col = _string(blob, origin, cursor, end, item.path in wanted)
+                    if after is None:
                         return None
+                    cursor = after
                     cols.append(col)
                 if item.path in wanted:
                     out[item.path] = (np.stack(cols, axis=1) if cols else np.zeros((n, 0), dtype=object))
@@ -208,9 +209,10 @@ def decode(
         a = item.align
         cursor = (cursor + (a - 1)) & ~(a - 1)
         if item.dtype == 'string':
-            cursor, col = _string(blob, origin, cursor, end, item.path in wanted)
-            if cursor is None:
+            after, col = _string(blob, origin, cursor, end, item.path in wanted)
+            if after is None:
                 return None
+            cursor = after
             if item.path in wanted:
                 out[item.path] = col
         else:

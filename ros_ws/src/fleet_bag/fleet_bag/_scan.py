@@ -14,8 +14,9 @@ the same way as a finished one. What the library lacks is this thin layer:
   them), is walked record by record instead;
 * message indexes read as one numpy array per record: mcap-python parses every index
   entry with two Python calls (2.3 million for the paper example's bag, about 2 s, which
-  alone would spend half of ``check``'s 5 s budget), so ``_Reader`` reads that one record
-  type itself and leaves every other record to the library;
+  alone would spend half of ``check``'s 5 s budget), so ``_Reader`` reads that record
+  type itself, and attachments, whose CRC the library does not check; every other
+  record is the library's;
 * the buffer as a numpy array, for the bulk CDR decode in ``_cdr``.
 """
 
@@ -74,18 +75,34 @@ class _RawIndex:
         self.entries = np.frombuffer(raw, dtype='<u8', count=alen // 8, offset=6).reshape(-1, 2)
 
 
-def _reader(stream: io.BytesIO, size: int) -> Any:
+def _attachment(raw: bytes, validate_crc: bool) -> Any:
+    """An Attachment record, its CRC checked (mcap-python reads the CRC and drops it)."""
+    from mcap.records import Attachment
+
+    log_time, create_time = struct.unpack_from('<QQ', raw, 0)
+    view = memoryview(raw)
+    name, p = _str(view, 16)
+    media_type, p = _str(view, p)
+    (dlen,) = struct.unpack_from('<Q', raw, p)
+    data = raw[p + 8:p + 8 + dlen]
+    (crc,) = struct.unpack_from('<I', raw, p + 8 + dlen)
+    if validate_crc and crc and zlib.crc32(view[:p + 8 + dlen]) != crc:
+        raise ValueError(f'attachment {name!r} fails its CRC check')
+    return Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type, data=data)
+
+
+def _reader(stream: io.BytesIO, size: int, validate_crcs: bool) -> Any:
     from mcap.exceptions import EndOfFile
     from mcap.opcode import Opcode
     from mcap.stream_reader import StreamReader
 
     class _Reader(StreamReader):
         def _read_record(self, opcode: int, length: int) -> Any:
-            if opcode == Opcode.MESSAGE_INDEX:
+            if opcode in (Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT):
                 raw = self._stream.read(length)
                 if len(raw) < length:
                     raise EndOfFile()
-                return _RawIndex(raw)
+                return _RawIndex(raw) if opcode == Opcode.MESSAGE_INDEX else _attachment(raw, validate_crcs)
             return super()._read_record(opcode, length)
 
     # CRCs are checked in McapScan, chunk by chunk, so that a bad one ends the scan there
@@ -155,7 +172,7 @@ class McapScan:
         from mcap.exceptions import McapError
 
         stream = io.BytesIO(data)
-        records = iter(_reader(stream, len(data)).records)
+        records = iter(_reader(stream, len(data), self.validate_crcs).records)
         pos = len(MAGIC)  # end of the last complete record
         chunk: _Chunk | None = None
         first = True
