@@ -456,3 +456,28 @@ def test_shorter_duration_override_is_a_note_not_a_mismatch(run_dir: Path, tmp_p
     code, out = check_json(run_dir, "--scenario", str(other))
     assert code == 0
     assert any("duration" in n for n in out["notes"])
+
+
+def test_bag_of_the_earlier_thetahat_layout_is_still_checked(run_dir: Path, tmp_path: Path) -> None:
+    """Bags recorded before thetahat became a JointState (vector.x/y/z of a Vector3Stamped) still check."""
+    src = open_bag(run_dir / "bag")
+    store = src.typestore
+    T = store.types
+    dst = tmp_path / "old_layout"
+    with BagWriter(dst, metadata=dict(src.metadata), attachments=dict(src.attachments)) as w:
+        for name, info in src.topics.items():
+            old = name.endswith("/thetahat")
+            w.add_topic(name, "geometry_msgs/msg/Vector3Stamped" if old else info.msgtype, info.offered_qos)
+        for topic, t, raw in src.raw_messages():
+            if topic.endswith("/thetahat"):
+                js = store.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
+                x, y, z = (float(v) for v in js.position)
+                msg = T["geometry_msgs/msg/Vector3Stamped"](header=js.header, vector=T["geometry_msgs/msg/Vector3"](
+                    x=x, y=y, z=z))
+                raw = bytes(store.serialize_cdr(msg, "geometry_msgs/msg/Vector3Stamped"))
+            w.write(topic, t, raw)
+    code, doc = check_json(dst)
+    assert code == 0 and doc["passed"], doc
+    new, old = chk.load_recorded(run_dir), chk.load_recorded(dst)
+    for name in ("thetahat", "thetahat_dot", "kappa"):
+        assert same_bits(old[name], new[name]), name

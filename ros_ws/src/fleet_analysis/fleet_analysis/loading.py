@@ -21,13 +21,17 @@ from numpy.typing import NDArray
 
 from fleet_bag import Bag, BagError, open_bag
 from fleet_core.errors import ScenarioError
-from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES, SAMPLE_LEAVES, STEP_LEAVES, SWEEP_LEAVES
+from fleet_core.layouts import (FOLLOWER_QUANTITIES, LAYOUTS, LEADER_QUANTITIES, SAMPLE_LEAVES, STEP_LEAVES,
+                                SWEEP_LEAVES, VECTOR3)
 from fleet_core.scenario import Scenario, load_scenario, parse_scenario
 from fleet_core.simulator import VECTOR_SERIES
 
 from . import invariants as inv
 
 PLANT_LEAVES = SAMPLE_LEAVES  # per-step topics with K + 1 messages
+#: (leaf, type) -> value fields of layouts that bags recorded by earlier versions use:
+#: thetahat, thetahat_dot, kappa were vector.x/y/z of a Vector3Stamped before they became a JointState.
+EARLIER_LAYOUTS: dict[tuple[str, str], tuple[str, ...]] = {("thetahat", VECTOR3): LAYOUTS[VECTOR3].fields}
 TICK_TOPIC = "/lockstep/tick"
 TICK_TYPE = "rosgraph_msgs/msg/Clock"
 
@@ -230,9 +234,12 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         shown = ", ".join(missing[:8]) + (f", ... ({len(missing)} in all)" if len(missing) > 8 else "")
         raise CheckInputError(f"{bag_path}: not a complete fleet run bag: topic(s) missing: {shown}"
                               + (f" ({truncation})" if truncation else ""))
-    for topic, (want, _) in topics.items():
+    for topic, (want, _) in list(topics.items()):
         have = bag.topics[topic].msgtype
-        if have != want:
+        earlier = EARLIER_LAYOUTS.get((topic.rsplit("/", 1)[-1], have))
+        if earlier is not None:  # a bag recorded before the layout changed
+            topics[topic] = (have, earlier)
+        elif have != want:
             raise CheckInputError(f"{bag_path}: topic {topic} has type {have}, expected {want}")
 
     period_ns = scenario.period_ns
