@@ -29,8 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--expand", action="store_true",
                     help="print the validated scenario with its fleet: section expanded, run nothing")
+    ap.add_argument("--allow-large", action="store_true",
+                    help="run even if the series would take most of this machine's memory")
     args = ap.parse_args(argv)
 
+    from fleet_core.budget import estimate, refusal_message, refusals
     from fleet_core.errors import DivergenceError, ScenarioError
     from fleet_core.metrics import metrics_dict, metrics_table, run_metrics
     from fleet_core.scenario import load_scenario
@@ -46,11 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.expand:
         print(scenario.to_yaml(), end="")
         return 0
-    from orchestration.capacity import inprocess_need
-
-    need = inprocess_need(scenario.N, scenario.steps)
-    if not need.fits:
-        print(f"error: this run does not fit this machine: {need.problems[0]}", file=sys.stderr)
+    est = estimate(scenario)
+    why = refusals(est, memory=True)
+    if why and not args.allow_large:
+        print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:

@@ -27,7 +27,7 @@ import yaml
 
 pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
 
-from fleet_analysis.series import load_run  # noqa: E402
+from fleet_analysis.series import VECTOR_TOPICS, load_run  # noqa: E402
 from fleet_bag import open_bag  # noqa: E402
 from fleet_core.scenario import load_scenario  # noqa: E402
 from fleet_core.simulator import LEADER_SERIES, SCALAR_SERIES, VECTOR_SERIES, simulate  # noqa: E402
@@ -48,19 +48,38 @@ RUN_TIMEOUT_S = 240.0
 # --- checks ------------------------------------------------------------------------------
 
 
+def bits_differ(name: str, got: Any, want: Any) -> str | None:
+    """None if ``got`` and ``want`` are the same float64 bit patterns (-0.0 != 0.0, NaN == NaN)."""
+    got, want = np.asarray(got, dtype=np.float64), np.asarray(want, dtype=np.float64)
+    if got.shape != want.shape:
+        return f"{name}: shape {got.shape}, simulator {want.shape}"
+    bad = np.argwhere(got.view(np.uint64) != want.view(np.uint64))
+    if not len(bad):
+        return None
+    return (f"{name}: {len(bad)} elements differ bitwise, first at {tuple(bad[0])}: "
+            f"{got[tuple(bad[0])]!r} vs {want[tuple(bad[0])]!r}")
+
+
 def assert_bit_identical(run: Any, reference: Any, steps: int) -> None:
-    """Every series of the recorded run equals the in-process simulation element by element."""
+    """Every series of the recorded run, and the samples at t_K, equal the in-process simulation bit for bit."""
     assert run.steps == steps
     missing = set(ALL_SERIES) - set(run.series)
     assert not missing, f"series missing from the recorded run: {sorted(missing)}"
-    differ = []
-    for name in ALL_SERIES:
-        got, want = run.series[name], reference.series[name]
-        assert got.shape == want.shape, f"{name}: shape {got.shape}, simulator {want.shape}"
-        if not np.array_equal(got, want):
-            bad = np.argwhere(got != want)
-            differ.append(f"{name}: {len(bad)} elements differ, first at {tuple(bad[0])}: "
-                          f"{got[tuple(bad[0])]!r} vs {want[tuple(bad[0])]!r}")
+    differ = [d for name in ALL_SERIES if (d := bits_differ(name, run.series[name], reference.series[name]))]
+    assert np.asarray(run.t).view(np.uint64).tolist() == np.asarray(reference.t).view(np.uint64).tolist(), "t"
+    # the plant state at t_K (the result of the last step, sample K of eta and v) is the
+    # simulator's final state; load_run's series stop at t_(K-1)
+    period_ns = run.scenario.period_ns
+    for i, ns in enumerate(run.names):
+        for leaf, cols in (("eta", slice(0, 3)), ("v", slice(3, 6))):
+            topic, fields = f"/{ns}/{leaf}", VECTOR_TOPICS[leaf][1]
+            arrays = run.bag.read_arrays(topic, ["stamp_ns", *fields])
+            assert len(arrays["stamp_ns"]) > steps, f"{topic}: no sample at t_K"
+            assert int(arrays["stamp_ns"][steps]) == steps * period_ns, f"{topic}: sample {steps} is not t_K"
+            final = [arrays[f][steps] for f in fields]
+            d = bits_differ(f"{topic} at t_K", final, reference.final_state[i, cols])
+            if d:
+                differ.append(d)
     assert not differ, "recorded run differs from simulate():\n" + "\n".join(differ)
 
 
@@ -223,8 +242,8 @@ def test_interrupted_run_leaves_a_complete_bag(sig: int, group: str, domain: int
     assert (run_dir / "bag" / "metadata.yaml").is_file()
     assert run.steps >= 50
     m = re.search(r"after (\d+) complete steps", stderr)
-    if m:  # the CLI's count of completed steps, when it states one
-        assert run.steps >= int(m.group(1)) > 0, stderr
+    assert m, f"the CLI did not state how many steps completed:\n{stderr}"
+    assert run.steps >= int(m.group(1)) > 0, stderr
     assert_steps_complete(run.bag, scenario, run.steps, exact=False)
     assert_bit_identical(run, simulate(scenario, steps=run.steps), run.steps)
 
@@ -304,3 +323,32 @@ def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.Fixt
                 os.kill(victim.pid, signal.SIGCONT)
     assert "no step progress for 3 s" in live.stderr(), live.stderr()
     _assert_failed_naming(live, status, children, "/vessel_3/quantizer", run_dir)
+
+
+def test_visualize_adds_odometry_derived_exactly_from_the_state(tmp_path: Path,
+                                                                 request: pytest.FixtureRequest) -> None:
+    """--visualize N: nav_msgs/Odometry per vessel every N steps, pose = eta (yaw quaternion), twist = v."""
+    domain = claim_domain(199, request.node.nodeid)
+    run_dir = tmp_path / "run"
+    result = run_cli(PAPER_SCENARIO, ["--steps", "20", "--visualize", "5", "--group", "all", "--domain",
+                                      str(domain), "--run-dir", str(run_dir), "--no-report"],
+                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    bag = open_bag(run_dir / "bag")
+    for ns in ("vessel_1", "vessel_2", "vessel_3"):
+        info = bag.topics[f"/{ns}/odom"]
+        assert info.msgtype == "nav_msgs/msg/Odometry"
+        odom = [m for _, _, m in bag.messages([f"/{ns}/odom"])]
+        assert [m.header.stamp.nanosec // 10_000_000 + 100 * m.header.stamp.sec for m in odom] == [0, 5, 10, 15, 20]
+        eta = VECTOR_TOPICS["eta"][1]
+        state = bag.read_arrays(f"/{ns}/eta", list(eta))
+        vel = bag.read_arrays(f"/{ns}/v", list(VECTOR_TOPICS["v"][1]))
+        for m, k in zip(odom, range(0, 21, 5)):
+            assert m.header.frame_id == "world" and m.child_frame_id == f"{ns}/base_link"
+            got = [m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x, m.twist.twist.linear.y,
+                   m.twist.twist.angular.z]
+            want = [state[eta[0]][k], state[eta[1]][k], *(vel[f][k] for f in VECTOR_TOPICS["v"][1])]
+            assert bits_differ(f"{ns} odom {k}", got, want) is None
+            q = m.pose.pose.orientation
+            assert (q.x, q.y) == (0.0, 0.0)
+            assert abs(2 * np.arctan2(q.z, q.w) - state[eta[2]][k]) < 1e-12

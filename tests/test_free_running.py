@@ -132,7 +132,7 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
 
 
 def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path: Path, request: Any) -> None:
-    """The recorder frozen (SIGSTOP: a CPU-starved process) while the fleet runs 2 s: it loses samples, DDS
+    """The recorder frozen (SIGSTOP: a CPU-starved process) while the fleet runs 0.8 s: it loses samples, DDS
     reports them, the bag says so, and the check verifies the run up to the first discrepancy."""
     import os
 
@@ -150,14 +150,14 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
         probe.spin_until(lambda: len(taus) >= 100, 120, what=lambda: f"the fleet running\n{live.describe()}")
         recorder = live.node_process("fleet_bringup.recorder")
         os.kill(recorder.pid, signal.SIGSTOP)
-        try:  # the stimulus: 200 control ticks (2 s) without the recorder
+        try:  # the stimulus: 80 control ticks (0.8 s) without the recorder
             frozen_at = len(taus)
-            probe.spin_until(lambda: len(taus) >= frozen_at + 200 or not live.running(), 60, what="200 more ticks")
+            probe.spin_until(lambda: len(taus) >= frozen_at + 80 or not live.running(), 60, what="80 more ticks")
         finally:
             os.kill(recorder.pid, signal.SIGCONT)
         assert live.wait(120) == EXIT_OK, live.describe()
     rep = _check(run_dir)
-    assert sum(rep.run.lost.values()) > 0, "the recorder reported no lost sample although it was frozen for 2 s"
+    assert sum(rep.run.lost.values()) > 0, "the recorder reported no lost sample although it was frozen for 0.8 s"
     assert all(r.passed for r in rep.invariants), [r.reason for r in rep.invariants]
     assert all("incomplete recording" in r.reason for r in rep.invariants), [r.reason for r in rep.invariants]
     assert any(n.startswith("incomplete recording") for n in rep.run.notes), rep.run.notes

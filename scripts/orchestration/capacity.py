@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import resource
 from dataclasses import dataclass
-from pathlib import Path
+
+from fleet_core.budget import available_memory, series_bytes
 
 #: Resident memory of one node process [MB] (the largest measured, README figures).
 MB_PER_PROCESS = 85.0
@@ -43,13 +44,8 @@ class Need:
 
 def available_memory_mb() -> float:
     """MemAvailable of /proc/meminfo [MB] (inf where there is none)."""
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("inf")
+    avail = available_memory()
+    return float("inf") if avail is None else avail / 2**20
 
 
 def distributed_processes(followers: int, grouping: str, record: bool = True) -> tuple[int, int]:
@@ -86,10 +82,8 @@ def distributed_need(followers: int, grouping: str, record: bool = True,
 
 def inprocess_need(followers: int, steps: int, record: str = "all",
                    available_mb: float | None = None) -> Need:
-    """Memory of an in-process run: 10 vector and 2 scalar series per follower and step
-    (``record="all"``) or 4 and 1 (``"metrics"``), float64 each, plus the leader's 6."""
-    per_step = followers * ((10 * 3 + 2) if record == "all" else (4 * 3 + 1)) + 6
-    memory = MB_INTERPRETER + steps * per_step * 8 / 2**20
+    """Memory of an in-process run: its series (fleet_core.budget.series_bytes) plus the interpreter."""
+    memory = MB_INTERPRETER + series_bytes(followers, steps, record) / 2**20
     avail = available_memory_mb() if available_mb is None else available_mb
     problems = ()
     if memory > MEMORY_SHARE * avail:

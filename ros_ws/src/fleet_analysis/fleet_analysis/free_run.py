@@ -35,20 +35,17 @@ from numpy.typing import NDArray
 from fleet_bag import Bag, BagError
 from fleet_core.metrics import DEFAULT_WINDOW_START, tracking_error
 from fleet_core.errors import QuantizerError
+from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.scenario import Scenario
 from fleet_core.timing import NS, NodeClock, graph_levels, ns_to_seconds
 
 from .invariants import InvariantResult
 
-#: Field paths of the 3-vector of each stream kind (the topic table's layouts).
-VEC = ("vector.x", "vector.y", "vector.z")
-TWIST = ("twist.linear.x", "twist.linear.y", "twist.angular.z")
-ACCEL = ("accel.linear.x", "accel.linear.y", "accel.angular.z")
-WRENCH = ("wrench.force.x", "wrench.force.y", "wrench.torque.z")
-LEAF_FIELDS = {"eta": VEC, "vbar": TWIST, "v": TWIST, "q_eta": VEC, "q_vbar": TWIST, "alpha": TWIST,
-               "alpha_dot": ACCEL, "e1": VEC, "e2": VEC, "thetahat": VEC, "tau": WRENCH}
-LEADER_FIELDS = {"/leader/p0": VEC, "/leader/p0_dot": TWIST}
+#: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts).
+LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
+               ("eta", "vbar", "v", "q_eta", "q_vbar", "alpha", "alpha_dot", "e1", "e2", "thetahat", "tau")}
+LEADER_FIELDS = {f"/leader/{leaf}": q.fields for leaf, q in LEADER_QUANTITIES.items()}
 #: Input kinds of a controller, by the leaf of the input topic.
 INPUT_KINDS = ("q_eta", "q_vbar", "alpha", "alpha_dot", "p0", "p0_dot")
 
@@ -110,8 +107,11 @@ def is_free_bag(bag: Bag) -> bool:
 def _read_stream(bag: Bag, topic: str, fields: Sequence[str]) -> Stream:
     arr = bag.read_arrays(topic, ["stamp_ns", *fields])
     stamps = np.asarray(arr["stamp_ns"], dtype=np.int64)
-    values = (np.stack([np.asarray(arr[f], dtype=np.float64) for f in fields], axis=1)
-              if len(stamps) else np.zeros((0, len(fields))))
+    if len(fields) == 1:  # named values: one float64[3] field (a JointState's position)
+        values = np.asarray(arr[fields[0]], dtype=np.float64).reshape(len(stamps), 3)
+    else:
+        values = (np.stack([np.asarray(arr[f], dtype=np.float64) for f in fields], axis=1)
+                  if len(stamps) else np.zeros((0, len(fields))))
     order = np.argsort(stamps, kind="stable")  # log time = stamp already; keep it robust
     return Stream(stamps[order], values[order])
 

@@ -207,6 +207,7 @@ class RecorderNode(Node):
         # a run that stops between two reports (Ctrl-C) still learns the last complete step
         if self.complete > self.reported:
             self._report_progress()
+        self.writer.flush_if_due()  # the open chunk to disk (fsync) at least once a second
 
     def drain(self, quiet_s: float = 0.3, limit_s: float = 5.0) -> int:
         """Take what is still queued for the recorder (a backlog after a stall) before the bag closes.

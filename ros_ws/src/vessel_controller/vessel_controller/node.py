@@ -39,7 +39,7 @@ from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
 from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
-from fleet_ros.outputs import StampedOut
+from fleet_ros.outputs import NamedOut, StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
@@ -131,7 +131,7 @@ class VesselControllerNode(Node):
         self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", STEP_QOS, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", STEP_QOS, pns)
-        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", STEP_QOS, pns)
+        self.out_thetahat = NamedOut(self, "thetahat", STEP_QOS, pns)  # the layout table's JointState
 
         self.subs: list[Any] = [
             self._sub(Vector3Stamped, "q_eta", from_vector3, lambda s, v: setattr(s, "own_qe", v)),
@@ -160,7 +160,7 @@ class VesselControllerNode(Node):
         self.out_tau = StampedOut(self, WrenchStamped, "tau", qos, pns, self.body_frame)
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", qos, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", qos, pns)
-        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", qos, pns)
+        self.out_thetahat = NamedOut(self, "thetahat", qos, pns)  # the layout table's JointState
         self.pub_stamps = self.create_publisher(DiagnosticArray, "input_stamps", qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")

@@ -16,7 +16,7 @@ published stamped 0 before the start.
 from __future__ import annotations
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 
 from fleet_core.integrators import integrate_period
@@ -25,7 +25,7 @@ from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.convert import MessageError, from_wrench, step_of, yaw_quaternion
+from fleet_ros.convert import MessageError, from_wrench, odometry_msg, step_of, yaw_quaternion
 from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
@@ -80,6 +80,7 @@ class VesselSimNode(Node):
         if self.visualization_period:
             self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
             self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
+            self.pub_odom = self.create_publisher(Odometry, "odom", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
         if self.free:
@@ -155,9 +156,10 @@ class VesselSimNode(Node):
         self.out_vbar.publish_at(ns, earth_velocity_kernel(s[2], v))
         vis = self.visualization_period
         if vis and self.k % vis == 0:
-            self.publish_visualization(eta, ns)
+            self.publish_visualization(eta, v, ns)
 
-    def publish_visualization(self, eta: tuple[float, float, float], ns: int) -> None:
+    def publish_visualization(self, eta: tuple[float, float, float], v: tuple[float, float, float], ns: int) -> None:
+        self.pub_odom.publish(odometry_msg(ns, eta, v, self.body_frame))
         pose = PoseStamped()
         pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         pose.header.frame_id = "world"
