@@ -128,6 +128,16 @@ if ! venv_ok; then
 fi
 : >>"$LOG"
 
+# Multi-host runs (run.py --hosts) drop packets with nftables: as root with apt-get,
+# install the Debian package nftables when `nft` is missing (else those runs say what is missing).
+if ! command -v nft >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    if { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nftables; } >>"$LOG" 2>&1; then
+        actions+=("installed Debian package nftables")
+    else
+        echo "bootstrap: warning: apt-get install nftables failed (see $LOG); loss faults will not work" >&2
+    fi
+fi
+
 # --- hashes ---------------------------------------------------------------------
 PYVER="$("$VENV/bin/python" -I -c 'import sys; print(sys.version)')"
 deps_hash="$( { sha256sum <"$CONSTRAINTS"; printf '%s\n' "${REQUIREMENTS[@]}" "$PYVER"; } | sha256sum | cut -c1-64)"

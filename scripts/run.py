@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -43,6 +44,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--prepare-only", action="store_true",
                    help="write the run directory (parameter files, nodes.yaml) and exit, to start it by hand "
                         "or with the launch file")
+    p.add_argument("--hosts", metavar="per-vessel|FILE",
+                   help="emulated hosts: one network namespace per host joined by a bridge (root only); "
+                        "per-vessel or a hosts file (orchestration/hosts.py)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:key=value,...",
+                   help="a fault, as in the scenario's faults: list (repeatable), e.g. loss:host=all,percent=5")
+    p.add_argument("--respawn", action="store_true",
+                   help="start a killed controller or quantizer again, resumed from its last published values")
+    p.add_argument("--no-monitor", action="store_true", help="do not start the graph monitor (intruder check)")
     p.add_argument("--no-report", action="store_true", help="skip the offline check and figures after the run")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
@@ -83,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
     from fleet_core.errors import ScenarioError
+    from fleet_core.faults import FaultError, parse_cli_fault, parse_faults
     from fleet_core.scenario import load_scenario, steps_for
 
     try:
@@ -90,7 +100,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             scenario = scenario.with_duration(args.duration)
         steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
-    except ScenarioError as exc:
+        faults = parse_faults(scenario.document.get("faults")) + parse_faults(
+            [parse_cli_fault(f) for f in args.fault], "--fault")
+    except (ScenarioError, FaultError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
@@ -105,6 +117,19 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
                        visualization_period=args.visualize, step_timeout=args.step_timeout)
+    if not args.no_monitor:
+        from orchestration.graph_monitor import add_monitor
+
+        plan = add_monitor(plan, fail_on_intruder=True)
+    from orchestration.multihost import RunSetup
+
+    setup = RunSetup(plan, grouping=args.group, hosts_spec=args.hosts, faults=faults, respawn=args.respawn)
+    problems = setup.check()
+    if problems:
+        shutil.rmtree(plan.run_dir)  # made a moment ago by prepare_run: nothing is left half-started
+        for problem in problems:
+            print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print(f"run directory: {run_dir}", file=sys.stderr)
     if args.prepare_only:
         print(f"prepared {len(plan.nodes)} nodes; start them with\n"
@@ -116,7 +141,34 @@ def main(argv: list[str] | None = None) -> int:
     except RunError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    try:
+        return _run(args, plan, setup, lock, verify_bag, Supervisor)
+    finally:
+        for problem in setup.close():
+            print(f"error: {problem}", file=sys.stderr)
+        lock.release()
+
+
+def _run(args: argparse.Namespace, plan: object, setup: object, lock: object, verify_bag: object,
+         Supervisor: object) -> int:  # noqa: N803 - the class, imported late
+    from orchestration.netns import NetworkError, NotPermittedError
+
+    if args.hosts is not None:
+        args.discovery = "SUBNET"
     env = dict(os.environ)
+    try:
+        setup.start(env)  # type: ignore[attr-defined]
+    except NotPermittedError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except NetworkError as exc:
+        print(f"error: setting up the hosts failed: {exc}", file=sys.stderr)
+        return 1
+    for line in setup.describe():  # type: ignore[attr-defined]
+        print(line, file=sys.stderr)
+    for k in ("FASTDDS_BUILTIN_TRANSPORTS", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+        if k in env:
+            os.environ[k] = env[k]
     env.update({"ROS_DOMAIN_ID": str(lock.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": args.discovery,
                 "PYTHONUNBUFFERED": "1"})
     if args.static_peers:
@@ -130,12 +182,10 @@ def main(argv: list[str] | None = None) -> int:
           f"ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
-    sup = Supervisor(plan, grouping=args.group, env=env,
-                     progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL)
-    try:
-        outcome = sup.run()
-    finally:
-        lock.release()
+    sup = Supervisor(plan, grouping=args.group, env=env,  # type: ignore[operator]
+                     progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL,
+                     wrap=setup.wrap, on_poll=setup.driver)  # type: ignore[attr-defined]
+    outcome = sup.run()
     for note in outcome.bag_report:
         print(f"warning: {note}", file=sys.stderr)
     print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)

@@ -37,6 +37,7 @@ NODE_MODULES = {
     "leader_node": "leader_node.node",
     "recorder": "fleet_bringup.recorder",
     "lockstep": "fleet_bringup.lockstep",
+    "monitor": "fleet_bringup.monitor",
 }
 GROUPINGS = ("node", "vessel", "all")
 GRACE_S = 10.0
@@ -155,8 +156,15 @@ class Supervisor:
     def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
                  progress: Callable[[str], None] | None = None,
                  monitor: Callable[["Supervisor"], None] | None = None,
-                 early_signals: list[int] | None = None) -> None:
+                 early_signals: list[int] | None = None,
+                 wrap: Callable[[Child], list[str]] | None = None,
+                 on_poll: Callable[["Supervisor", Any, Any], str | None] | None = None) -> None:
         self.plan = plan
+        # multi-host runs (orchestration.netns): the argv prefix that starts a child on its host
+        self.wrap = wrap
+        # faults and respawns (orchestration.faults): called on every turn of the run loop;
+        # a returned string fails the run
+        self.on_poll = on_poll
         self.children = plan_children(plan, grouping)
         self.env = env
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -170,11 +178,19 @@ class Supervisor:
 
     def _start_children(self) -> None:
         for c in self.children:
-            c.log = open(c.log_path, "wb")  # noqa: SIM115 - closed in _stop_children
-            c.proc = subprocess.Popen(
-                c.argv, stdin=subprocess.DEVNULL, stdout=c.log, stderr=subprocess.STDOUT,
-                env=self.env, start_new_session=True, cwd=self.plan.run_dir, preexec_fn=_die_with_parent,
-            )
+            self.start_child(c)
+
+    def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
+        """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
+        if c.log is not None:
+            c.log.close()
+        c.log = open(c.log_path, "ab" if c.proc is not None else "wb")  # noqa: SIM115 - closed in _stop_children
+        prefix = self.wrap(c) if self.wrap is not None else []
+        c.proc = subprocess.Popen(
+            [*prefix, *c.argv, *(extra_args or [])], stdin=subprocess.DEVNULL, stdout=c.log,
+            stderr=subprocess.STDOUT, env=self.env, start_new_session=True, cwd=self.plan.run_dir,
+            preexec_fn=_die_with_parent,
+        )
 
     def pids(self) -> dict[str, int]:
         """PIDs of the running child processes by process name."""
@@ -194,6 +210,7 @@ class Supervisor:
             if c.proc is not None and c.proc.poll() is None:
                 try:
                     os.killpg(c.proc.pid, signal.SIGINT)
+                    os.killpg(c.proc.pid, signal.SIGCONT)  # a stopped process (a silenced leader) must see it
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + GRACE_S
@@ -294,6 +311,10 @@ class Supervisor:
             if self.stop_signal is not None:
                 lockstep.finished = True
                 return None
+            failed = self.on_poll(self, lockstep, executor) if self.on_poll is not None else None
+            if failed:
+                lockstep.finished = True
+                return failed
             dead = self._dead_child()
             if dead is not None:
                 lockstep.finished = True

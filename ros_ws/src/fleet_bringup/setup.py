@@ -24,6 +24,7 @@ setup(
             'recorder = fleet_bringup.recorder:main',
             'container = fleet_bringup.container:main',
             'play = fleet_bringup.player:main',
+            'monitor = fleet_bringup.monitor:main',
         ],
     },
 )

@@ -37,6 +37,10 @@ def run_dir_of(path: Path) -> Path:
     return parent.parent if (parent / "metadata.yaml").is_file() else parent
 
 
+#: Bag metadata entries that describe where a run ran and what went wrong on purpose.
+RUN_SETUP_KEYS = (("hosts", "hosts"), ("links", "links"), ("faults", "faults"))
+
+
 def announce(md: Path, rep: CheckReport) -> None:
     """Print where the report is and the check's verdict."""
     failed = [res.name for res in rep.invariants if not res.passed]
@@ -64,6 +68,10 @@ def render_markdown(rep: CheckReport, figs: Sequence[FigureInfo], run_dir: Path)
         f"controller variant `{sc.variant}`. {rep.ends().capitalize()}. Check: {verdict}.",
     ]
     lines += [f"Note: {n}" for n in r.notes]
+    setup = [(label, r.bag.metadata[key]) for key, label in RUN_SETUP_KEYS if r.bag.metadata.get(key)]
+    if setup:  # multi-host runs and faults (scripts/orchestration/faults.py writes these)
+        lines += ["", "## Hosts, links and faults", ""]
+        lines += [f"- {label}: " + "; ".join(f"`{part.strip()}`" for part in value.split(";")) for label, value in setup]
     lines += ["", "## Invariants", "", "| invariant | result | detail |", "|---|---|---|"]
     for res in rep.invariants:
         mark = "pass" if res.passed else ("FAIL" if res.checked else "not checked")

@@ -28,6 +28,7 @@ NODE_CLASSES = {
     "leader_node": "leader_node.node:LeaderNode",
     "recorder": "fleet_bringup.recorder:RecorderNode",
     "lockstep": "fleet_bringup.lockstep:LockstepNode",
+    "monitor": "fleet_bringup.monitor:GraphMonitorNode",
 }
 
 

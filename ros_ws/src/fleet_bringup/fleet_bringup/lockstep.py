@@ -69,6 +69,8 @@ class LockstepNode(Node):
         self.finished = False
         self.exit_status = 0
         self.failure: str | None = None
+        # the supervisor may hold the run before a step (a scheduled fault cuts between steps)
+        self.hold_at: int | None = None
         self.started_wall: float | None = None
         self.created_wall = time.monotonic()
         self.last_progress_wall = self.created_wall
@@ -155,6 +157,9 @@ class LockstepNode(Node):
             if not self.step_complete(k - 1):
                 return
             if self.record and self.recorded < k - 1 - self.window:
+                return
+            if self.hold_at is not None and k >= self.hold_at:
+                self.last_progress_wall = time.monotonic()  # held on purpose, not stuck
                 return
             if k >= self.steps:
                 if self.record and self.recorded < self.steps - 1:

@@ -292,6 +292,27 @@ class HysteresisQuantizer:
             return False
         return _is_level(self._levels, abs(value), with_upper=True, delta=self.delta)
 
+    def code_of(self, value: float) -> int:
+        """The level code whose output is exactly ``value`` (a published q): the memory to restore.
+
+        Raises:
+            QuantizerError: ``value`` is no output of this quantizer.
+        """
+        if value == 0.0:
+            return 0
+        a = abs(value)
+        if not math.isfinite(a) or a < self._value[1]:
+            raise QuantizerError(f"{value!r} is not an output of this hysteresis quantizer")
+        m = 1
+        while True:
+            if m >= len(self._value):
+                self._grow(2 * m)
+            if self._value[m] == a:
+                return m if value > 0 else -m
+            if self._value[m] > a:
+                raise QuantizerError(f"{value!r} is not an output of this hysteresis quantizer")
+            m += 1
+
     def memory(self) -> int:
         return self._n
 
@@ -358,6 +379,21 @@ class StateQuantizer:
 
     def memory(self) -> list[int]:
         return [part.memory() for part in self.parts]
+
+    def memory_for(self, q_eta: Sequence[float], q_vbar: Sequence[float]) -> list[int]:
+        """The memory that last output (q_eta, q_vbar): restoring it resumes this quantizer exactly.
+
+        A hysteresis quantizer's memory is its output level (level codes); the
+        memoryless kinds have none (0).
+
+        Raises:
+            QuantizerError: a value is no output of its component quantizer.
+        """
+        values = [*q_eta, *q_vbar]
+        if len(values) != 6:
+            raise QuantizerError(f"expected 3 + 3 quantized values, got {len(q_eta)} + {len(q_vbar)}")
+        return [part.code_of(v) if isinstance(part, HysteresisQuantizer) else part.memory()
+                for part, v in zip(self.parts, values)]
 
     def restore(self, memory: Sequence[int]) -> None:
         if len(memory) != 6:

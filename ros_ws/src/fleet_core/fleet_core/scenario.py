@@ -24,6 +24,7 @@ import yaml
 from ._validate import Vec3
 from .controller import VARIANTS, FollowerLaw, Gains
 from .errors import GraphError, ScenarioError, TrajectoryError
+from .faults import fault_problems
 from .graph import CommunicationGraph
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
@@ -424,7 +425,7 @@ def _follower(ck: _Checker, value: Any, path: str, quant: tuple[QuantizerSpec, .
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "faults")
 
 
 def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
@@ -503,6 +504,10 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
                     graph = CommunicationGraph(A, np.array(b), fnames)
                 except GraphError as exc:
                     ck.fail("graph", str(exc))
+
+    if "faults" in doc:  # the faults of a run (fleet_core.faults); orchestration applies them
+        for fpath, reason in fault_problems(doc["faults"], "faults"):
+            ck.fail(fpath, reason)
 
     if ck.problems:
         raise ScenarioError(source, ck.problems)

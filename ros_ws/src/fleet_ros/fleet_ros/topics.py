@@ -24,6 +24,8 @@ LOCKSTEP_NS = "/lockstep"
 CLOCK_TOPIC = "/clock"
 TICK_TOPIC = "/lockstep/tick"
 RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
+INTRUDERS_TOPIC = "/monitor/intruders"
+DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
 
 #: History depth of the per-step topics (see fleet_ros.qos). It must exceed the
 #: number of messages a publisher can emit on one topic before the slowest
@@ -47,6 +49,12 @@ CONTROLLER_NODE = "controller"
 LEADER_NODE = "leader"
 LOCKSTEP_NODE = "lockstep"
 RECORDER_NODE = "recorder"
+MONITOR_NODE = "monitor"
+
+#: Leaves of the fleet control topics: each has exactly one publisher, which
+#: the graph monitor checks (an intruder publishing tau would steer a vessel).
+CONTROL_LEAVES = ("tau", "q_eta", "q_vbar", "alpha", "alpha_dot", "alpha_sweep", "alpha_dot_sweep", "p0", "p0_dot",
+                  "tick")
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,9 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "start of step k: clock = t_k (reliable: the handshake does not rest on /clock)"),
     TopicInfo("/lockstep/recorded", CLOCK, "recorder", "lockstep",
               "last step the recorder holds completely: clock = t_k", per_step=False),
+    TopicInfo(INTRUDERS_TOPIC, DIAGNOSTICS, "monitor", "recorder",
+              "graph monitor: an unexpected publisher on a control topic, level ERROR, "
+              "values node / topic / expected", per_step=False),
     TopicInfo("/clock", CLOCK, "lockstep", "every node (use_sim_time), recorder",
               "sim time t_k, best effort as by ROS convention", per_step=False),
 )
@@ -146,6 +157,22 @@ class Topology:
             else:
                 names.append(info.name)
         return names
+
+    def control_publishers(self) -> dict[str, str]:
+        """Each control topic of the run (CONTROL_LEAVES) -> the fully qualified node that publishes it."""
+        out = {}
+        for info in TOPIC_TABLE:
+            if info.name.rsplit("/", 1)[-1] not in CONTROL_LEAVES:
+                continue
+            if info.name.endswith("_sweep") and not self.cyclic:
+                continue
+            if "{ns}" in info.name:
+                for ns in self.followers:
+                    out[info.name.format(ns=ns)] = f"/{ns}/{info.publisher}"
+            else:
+                ns = info.name.rsplit("/", 1)[0]
+                out[info.name] = f"{ns}/{info.publisher}" if ns != LOCKSTEP_NS else f"/{info.publisher}"
+        return out
 
     def controller_inputs(self, i: int) -> list[str]:
         """Every topic controller i subscribes to (what row i of A and b_i allow)."""

@@ -28,6 +28,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("chi0", [0.02] * 6, "hysteresis: dead-zone size chi0 = u_1 per component"),
     ParamSpec("delta", [0.05] * 6, "logarithmic / hysteresis: delta in (0, 1) per component"),
     ParamSpec("initial_memory", [0] * 6, "hysteresis level codes to start from (0: output 0); restores a saved memory"),
+    ParamSpec("initial_sample", 0, "first sample index k to quantize (a respawned quantizer resumes after its "
+                                   "last published sample); earlier states are ignored", 0, 2**62),
 )
 
 
@@ -39,7 +41,8 @@ class QuantizerNode(Node):
         values = declare(self, PARAMS)
         self.quantizer: StateQuantizer = build_config(self, quantizer_from_parameters, values)
         self.period_ns = round(float(values["control_period"]) * 1e9)
-        self.k = 0
+        self.first_sample = int(values["initial_sample"])
+        self.k = self.first_sample
         self.finished = False  # set when the quantizer cannot go on; the process exits with exit_status
         self.exit_status = 0
         self.eta: dict[int, tuple[float, float, float]] = {}
@@ -55,6 +58,8 @@ class QuantizerNode(Node):
         except MessageError as exc:
             self.get_logger().error(f"ignored {what}: {exc}")
             return None
+        if k < self.first_sample:
+            return None  # history replayed to a resumed quantizer
         if k < self.k:
             self.get_logger().error(f"ignored {what} for step {k}: step {self.k} is under way")
             return None

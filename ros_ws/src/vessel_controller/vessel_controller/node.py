@@ -47,6 +47,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("gains.varsigma", 1.0, "varsigma_i, c_theta = gamma varsigma (> 0)", 1e-12, 1e12),
     ParamSpec("gains.gamma", 0.1, "adaptation gain gamma_i (> 0)", 1e-12, 1e12),
     ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
+    ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "
+                                 "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
@@ -84,7 +86,8 @@ class VesselControllerNode(Node):
         self.period_ns = round(self.period * 1e9)
         self.thetahat = cfg.thetahat0
         self.steps = int(values["steps"])
-        self.k = 0
+        self.first_step = int(values["initial.step"])
+        self.k = self.first_step
         self.sweep = 1  # next sweep of the neighbour iteration at step k
         self.iterate: tuple[Vec3, Vec3] = (ZERO3, ZERO3)
         self.pending: dict[int, _Step] = {}
@@ -134,6 +137,8 @@ class VesselControllerNode(Node):
             except MessageError as exc:
                 self.get_logger().error(f"ignored message on {topic}: {exc}")
                 return
+            if k < self.first_step:
+                return  # history replayed to a resumed controller
             if k < self.k:
                 self.get_logger().error(f"ignored message on {topic} for step {k}: step {self.k} is under way")
                 return

@@ -1,0 +1,108 @@
+"""run.py's hosts, faults and respawn options, bundled so run.py only calls four methods.
+
+``RunSetup.check()`` (before anything starts: problems are bad input, exit
+2), ``start(env)`` (namespaces, links, metadata; the supervisor joins its
+host), ``wrap`` / ``driver`` (the supervisor's hooks) and ``close()`` (always:
+every namespace, link and rule goes).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import MutableMapping, Sequence
+from typing import Any
+
+from fleet_core.faults import Fault
+
+from . import hosts as hosts_mod
+from .faults import FaultDriver, LinkSetup, apply_link_faults, check_faults, faults_metadata, record_in_metadata
+from .netns import DDS_ENV, FASTDDS_PROFILE, FleetNetwork, check_permitted
+from .rundir import RunPlan
+from .supervisor import Child, plan_children
+
+
+class RunSetup:
+    def __init__(self, plan: RunPlan, *, grouping: str, hosts_spec: str | None, faults: Sequence[Fault],
+                 respawn: bool) -> None:
+        self.plan = plan
+        self.grouping = grouping
+        self.hosts_spec = hosts_spec
+        self.faults = tuple(faults)
+        self.respawn = respawn
+        self.host_of: dict[str, str] | None = None
+        self.net: FleetNetwork | None = None
+        self.link: LinkSetup | None = None
+        self.driver: FaultDriver | None = None
+
+    @property
+    def all_nodes(self) -> list[tuple[str, str]]:
+        return [(n.fqn, n.group) for n in (*self.plan.nodes, self.plan.lockstep)]
+
+    def check(self) -> list[str]:
+        """Every problem of the options for this plan (nothing is created)."""
+        problems: list[str] = []
+        children = plan_children(self.plan, self.grouping)
+        host_names: list[str] | None = None
+        if self.hosts_spec is not None:
+            try:
+                check_permitted()
+                self.host_of = hosts_mod.resolve(self.hosts_spec, self.all_nodes)
+            except (hosts_mod.HostsError, OSError) as exc:
+                return [str(exc)]
+            except Exception as exc:  # NotPermittedError
+                return [f"--hosts: {exc}"]
+            host_names = hosts_mod.host_names(self.host_of)
+            for c in children:
+                on = {self.host_of[n.fqn] for n in c.nodes}
+                if len(on) > 1:
+                    problems.append(f"--group {self.grouping}: process {c.name} holds nodes on hosts "
+                                    f"{', '.join(sorted(on))}; use --group node (one process per node)")
+        if self.respawn and not any(f.kind == "kill" for f in self.faults):
+            problems.append("--respawn: no kill fault to respawn from (add --fault kill:node=...,at=...)")
+        problems += check_faults(self.faults, self.plan, children, hosts=host_names, respawn=self.respawn)
+        return problems
+
+    def start(self, env: MutableMapping[str, str], log: Any = None) -> None:
+        """Create the hosts and links, record what was set up, and put this process on its host."""
+        if self.host_of is not None:
+            self.net = FleetNetwork(hosts_mod.host_names(self.host_of))
+            self.net.create()
+            self.link = apply_link_faults(self.net, self.faults)
+            env.update(DDS_ENV)
+            profile = self.plan.run_dir / "fastdds_profile.xml"
+            profile.write_text(FASTDDS_PROFILE, encoding="utf-8")
+            # Fast DDS 2.x (the Jazzy wheels) reads FASTRTPS_..., 3.x FASTDDS_...
+            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
+        record_in_metadata(self.plan, faults_metadata(self.faults, self.host_of, self.link, self.respawn))
+        if self.faults:
+            self.driver = FaultDriver(self.plan, self.faults, net=self.net, respawn=self.respawn,
+                                      log=log or (lambda line: print(line, file=sys.stderr, flush=True)))
+        if self.net is not None and self.host_of is not None:
+            self.net.enter(self.host_of[self.plan.lockstep.fqn])
+
+    def wrap(self, child: Child) -> list[str]:
+        if self.net is None or self.host_of is None:
+            return []
+        host = self.host_of[child.nodes[0].fqn]
+        extra = self.link.env.get(host, {}) if self.link is not None else {}
+        return [*self.net.exec_prefix(host), *(["env", *(f"{k}={v}" for k, v in extra.items())] if extra else [])]
+
+    def describe(self) -> list[str]:
+        """Lines for the terminal: where everything runs, what the links do."""
+        if self.net is None or self.host_of is None:
+            return []
+        lines = [f"hosts (network namespaces {self.net.switch.rsplit('-', 1)[0]}-*, bridge in {self.net.switch}):"]
+        by_host: dict[str, list[str]] = {}
+        for fqn, h in self.host_of.items():
+            by_host.setdefault(h, []).append(fqn)
+        for h, nodes in by_host.items():
+            lines.append(f"  {h} {self.net.host(h).address}: {', '.join(nodes)}")
+        lines += [f"  link {x}" for x in (self.link.lines if self.link else [])]
+        return lines
+
+    def close(self) -> list[str]:
+        """Remove every namespace (and with them every link, qdisc and rule); problems as lines."""
+        if self.net is None:
+            return []
+        net, self.net = self.net, None
+        return net.close()
