@@ -27,6 +27,7 @@ NODE_MODULES = [
     ("leader_node", "/leader/leader", "leader_node.node"),
     ("lockstep (fleet_bringup)", "/lockstep", "fleet_bringup.lockstep"),
     ("recorder (fleet_bringup)", "/recorder", "fleet_bringup.recorder"),
+    ("monitor (fleet_bringup)", "/monitor", "fleet_bringup.monitor"),
 ]
 
 

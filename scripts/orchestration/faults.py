@@ -19,8 +19,8 @@ namespaces (orchestration.netns), so deleting the namespaces removes them:
 Process and window faults are driven by :class:`FaultDriver`, the
 supervisor's per-turn hook. A kill in lockstep is cut between two steps:
 the lockstep is held before step k = ceil(at / T) (at least 1) until every
-node has finished step k - 1 and the resume values are in, then the
-node's process gets SIGKILL. With ``--respawn`` a controller or quantizer
+node has finished step k - 1, the recorder holds all of it and the resume
+values are in, then the node's process gets SIGKILL. With ``--respawn`` a controller or quantizer
 is started again at once, resumed from its last published values:
 
 * controller: ``initial.step`` = k, ``initial.thetahat`` = thetahat_(k-1) +
@@ -239,7 +239,7 @@ class FaultDriver:
         self._t0 = time.monotonic()
 
     def note(self, text: str) -> None:
-        line = f"fault: {text}"
+        line = f"fault [{time.monotonic() - self._t0:6.1f} s]: {text}"
         self.events.append(line)
         self.log(line)
 
@@ -266,7 +266,10 @@ class FaultDriver:
                 self._window(sup, lockstep, w.fault, begin=False)
         if pending:
             k = pending[0]
-            if lockstep.next_tick == k.step and lockstep.step_complete(k.step - 1):
+            # the cut: every node is done with step k - 1 and the recorder holds it all (what the
+            # victim published but the recorder has not received yet would die with it)
+            if (lockstep.next_tick == k.step and lockstep.step_complete(k.step - 1)
+                    and (self.plan.bag_dir is None or lockstep.recorded >= k.step - 1)):
                 return self._kill(sup, k)
         return None
 

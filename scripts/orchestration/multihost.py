@@ -8,6 +8,7 @@ every namespace, link and rule goes).
 
 from __future__ import annotations
 
+import shutil
 import sys
 from collections.abc import MutableMapping, Sequence
 from typing import Any
@@ -16,7 +17,7 @@ from fleet_core.faults import Fault
 
 from . import hosts as hosts_mod
 from .faults import FaultDriver, LinkSetup, apply_link_faults, check_faults, faults_metadata, record_in_metadata
-from .netns import DDS_ENV, FASTDDS_PROFILE, FleetNetwork, check_permitted
+from .netns import DDS_ENV, FASTDDS_PROFILE, FleetNetwork, NotPermittedError, check_permitted
 from .rundir import RunPlan
 from .supervisor import Child, plan_children
 
@@ -47,16 +48,19 @@ class RunSetup:
             try:
                 check_permitted()
                 self.host_of = hosts_mod.resolve(self.hosts_spec, self.all_nodes)
-            except (hosts_mod.HostsError, OSError) as exc:
-                return [str(exc)]
-            except Exception as exc:  # NotPermittedError
+            except NotPermittedError as exc:
                 return [f"--hosts: {exc}"]
+            except hosts_mod.HostsError as exc:
+                return [str(exc)]
             host_names = hosts_mod.host_names(self.host_of)
             for c in children:
                 on = {self.host_of[n.fqn] for n in c.nodes}
                 if len(on) > 1:
                     problems.append(f"--group {self.grouping}: process {c.name} holds nodes on hosts "
                                     f"{', '.join(sorted(on))}; use --group node (one process per node)")
+        if any(f.kind == "loss" for f in self.faults) and shutil.which("nft") is None:
+            problems.append("loss faults need nftables' 'nft' command (Debian package nftables; "
+                            "scripts/bootstrap.sh installs it as root)")
         if self.respawn and not any(f.kind == "kill" for f in self.faults):
             problems.append("--respawn: no kill fault to respawn from (add --fault kill:node=...,at=...)")
         problems += check_faults(self.faults, self.plan, children, hosts=host_names, respawn=self.respawn)

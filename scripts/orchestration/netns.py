@@ -1,7 +1,7 @@
 """Emulated hosts: one Linux network namespace per host, joined by a bridge.
 
 Layout of a run's network (``tag`` is unique per run, ``fl<pid>`` by
-default, so concurrent runs and tests never share a name)::
+default, or FLEET_NETNS_TAG; so concurrent runs and tests never share a name)::
 
     netns fleet-<tag>-sw       the switch: bridge br0 and one port p<i> per host
     netns fleet-<tag>-<host>   one per host: lo and eth0 = 10.213.0.<i+1>/24,
@@ -132,7 +132,8 @@ class FleetNetwork:
             raise NetworkError(f"host names must match [a-z][a-z0-9_]{{0,31}}: {', '.join(bad)}")
         if len(set(hosts)) != len(hosts):
             raise NetworkError("host names must be unique")
-        self.tag = tag or f"fl{os.getpid()}"
+        # FLEET_NETNS_TAG (fl<pid>[suffix]) lets a test know the names of its run's namespaces
+        self.tag = tag or os.environ.get("FLEET_NETNS_TAG") or f"fl{os.getpid()}"
         if not re.fullmatch(r"fl\d+[a-z0-9]*", self.tag):
             raise NetworkError(f"tag must look like fl<pid>[suffix], got {self.tag!r}")
         self.switch = f"{PREFIX}{self.tag}-sw"

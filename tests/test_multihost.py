@@ -1,0 +1,215 @@
+"""The fleet across emulated hosts (run.py --hosts), with faults, and the graph monitor.
+
+* A lockstep run over five hosts (network namespaces on a private bridge)
+  with 5 % loss on every link, a 1.5 s partition of one vessel, and a
+  controller and a quantizer killed and respawned, is bit-identical to the
+  in-process simulator: reliable QoS repairs the losses, the partition only
+  stalls the run, and the respawned nodes resume from their last published
+  values exactly.
+* An intruder publishing tau from inside one of the hosts is named (node,
+  topic) within 1 s, in the log and in the bag, and fails the lockstep run.
+* Bad hosts files and faults that do not fit are refused (exit 2) before
+  anything starts; runs without root are refused with a clear message.
+* No namespace is left behind: the ``netns_tag`` fixture gives each run a
+  namespace tag of its own and, after the test, removes and reports any
+  namespace with that tag (also when the test failed); a killed run's
+  namespaces are swept by the next one.
+
+Needs root and iproute2 (CI runs as root); each ROS test on its own domain.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
+
+from fleet_bag import open_bag  # noqa: E402
+from fleet_core.scenario import load_scenario  # noqa: E402
+from fleet_core.simulator import simulate  # noqa: E402
+
+from ros_harness import (  # noqa: E402
+    EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, PAPER_SCENARIO, REPO_ROOT, LiveRun, claim_domain, run_cli, wait_until,
+)
+
+sys.path.insert(0, str(REPO_ROOT / "scripts"))
+from orchestration.netns import FleetNetwork, ip, list_namespaces, sweep_stale  # noqa: E402
+
+pytestmark = [
+    pytest.mark.timeout(400),
+    pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
+                       reason="multi-host runs need root and iproute2 (CI runs as root)"),
+]
+
+RUN_TIMEOUT_S = 240.0
+_counter = itertools.count()
+
+
+@pytest.fixture
+def netns_tag(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """A namespace tag for this test's runs; afterwards none of its namespaces may remain."""
+    tag = f"fl{os.getpid()}t{next(_counter)}"
+    monkeypatch.setenv("FLEET_NETNS_TAG", tag)
+    yield tag
+    left = [n for n in list_namespaces() if n.startswith(f"fleet-{tag}-")]
+    for name in left:
+        ip("netns", "del", name, check=False)
+    assert not left, f"network namespaces left behind (now removed): {left}"
+
+
+def assert_bit_identical(run_dir: Path, steps: int) -> None:
+    from test_distributed import assert_bit_identical as same, assert_complete_bag
+    from fleet_analysis.series import load_run
+
+    scenario = load_scenario(PAPER_SCENARIO)
+    same(load_run(run_dir), simulate(scenario, steps=steps), steps)
+    assert_complete_bag(run_dir, scenario, steps)
+
+
+def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
+        tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
+    domain = claim_domain(227, request.node.nodeid)
+    steps = 300
+    run_dir = tmp_path / "run"
+    result = run_cli(PAPER_SCENARIO, [
+        "--steps", str(steps), "--hosts", "per-vessel", "--group", "node", "--domain", str(domain),
+        "--run-dir", str(run_dir), "--no-report", "--quiet",
+        "--fault", "loss:host=all,percent=5",
+        "--fault", "partition:host=vessel_2,start=1.0,end=2.5",
+        "--fault", "kill:node=/vessel_1/controller,at=0.5",
+        "--fault", "kill:node=/vessel_3/quantizer,at=2.0",
+        "--respawn",
+    ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    err = result.stderr
+    # every host link drops packets; the kills are cut between steps and resumed
+    assert err.count("loss 5 % each direction (nftables numgen)") == 5, err
+    assert "killed /vessel_1/controller" in err and "before step 50" in err, err
+    assert re.search(r"respawned /vessel_1/controller .* initial\.step = 50, initial\.thetahat = ", err), err
+    assert re.search(r"respawned /vessel_3/quantizer .* initial_sample = 201, initial_memory = \[", err), err
+    down = re.search(r"\[\s*([\d.]+) s\]: host vessel_2 link down \(partition\) at step (\d+)", err)
+    up = re.search(r"\[\s*([\d.]+) s\]: host vessel_2 link up \(partition\) at step (\d+)", err)
+    assert down and up, err
+    assert float(up.group(1)) - float(down.group(1)) >= 1.5 - 0.1
+    # the partition stalled the run (lockstep needs vessel_2 each step), which continued afterwards
+    assert int(up.group(2)) - int(down.group(2)) <= 2, (down.group(0), up.group(0))
+    assert_bit_identical(run_dir, steps)
+
+    meta = open_bag(run_dir / "bag").metadata
+    assert "partition of host vessel_2 over [1, 2.5] s" in meta["faults"], meta
+    assert "kill /vessel_1/controller at 0.5 s" in meta["faults"] and "--respawn" in meta["faults"], meta
+    assert "vessel_2: /vessel_2/vessel_sim, /vessel_2/quantizer, /vessel_2/controller" in meta["hosts"], meta
+    assert "/monitor" in meta["hosts"] and "shore" in meta["hosts"], meta
+
+
+def test_intruder_publishing_tau_is_named_and_fails_the_run(
+        tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
+    domain = claim_domain(228, request.node.nodeid)
+    run_dir = tmp_path / "run"
+    args = ["--steps", "100000", "--rate", "1", "--hosts", "per-vessel", "--group", "vessel", "--no-report"]
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
+           "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live:
+        wait_until(lambda: live.progress_step() >= 20 or not live.running(), 120.0,
+                   what=lambda: f"step 20\n{live.describe()}")
+        assert live.running(), live.describe()
+        intruder = subprocess.Popen(
+            ["ip", "netns", "exec", f"fleet-{netns_tag}-vessel_1", sys.executable,
+             str(REPO_ROOT / "tests" / "inject_tau.py"), "/vessel_1/tau", "intruder"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        try:
+            status = live.wait(timeout=60.0)
+        finally:
+            intruder.terminate()
+            out = intruder.communicate(timeout=30)[0].decode(errors="replace")
+    assert status == EXIT_FAILURE, live.describe()
+    stderr = live.stderr()
+    named = "intruder: node /intruder publishes on /vessel_1/tau (only /vessel_1/controller may)"
+    assert named in stderr, stderr
+    assert "node process monitor (/monitor) exited with status 1" in stderr, stderr
+    # detected within 1 s of the intruder's publisher appearing (the log line's ROS time stamp)
+    started = float(re.search(r"publishing ([\d.]+)", out).group(1))  # type: ignore[union-attr]
+    log = (run_dir / "logs" / "monitor.log").read_text()
+    seen = float(re.search(r"\[ERROR\] \[([\d.]+)\] \[monitor\]: intruder: node /intruder", log).group(1))  # type: ignore[union-attr]
+    print(f"intruder detected {seen - started:.3f} s after its publisher was created")
+    assert seen - started < 1.0, f"detected after {seen - started:.2f} s"
+    # and in the bag
+    bag = open_bag(run_dir / "bag")
+    reports = [m for _, _, m in bag.messages(["/monitor/intruders"])]
+    assert reports, sorted(bag.topics)
+    values = {(kv.key, kv.value) for m in reports for s in m.status for kv in s.values}
+    assert {("node", "/intruder"), ("topic", "/vessel_1/tau")} <= values, values
+
+
+# --- refused before anything starts -------------------------------------------------------
+
+
+def _refused(tmp_path: Path, args: list[str], *needles: str) -> None:
+    run_dir = tmp_path / "run"
+    result = run_cli(PAPER_SCENARIO, ["--run-dir", str(run_dir), "--steps", "10", "--no-report", *args],
+                     domain=None, timeout=120.0, cwd=tmp_path)
+    assert result.returncode == EXIT_BAD_INPUT, result.describe()
+    for needle in needles:
+        assert needle in result.stderr, result.describe()
+    assert not run_dir.exists(), "a refused run left its run directory"
+
+
+def test_bad_hosts_and_faults_are_refused(tmp_path: Path, netns_tag: str) -> None:
+    hosts = tmp_path / "hosts.yaml"
+    hosts.write_text(yaml.safe_dump({"hosts": {"boat_a": ["vessel_1", "vessel_9"], "boat_b": ["vessel_1"],
+                                                "Bad": ["leader"]}}))
+    _refused(tmp_path, ["--hosts", str(hosts)], "vessel_9", "is no node or group of this run",
+             "/vessel_1/controller is already on host boat_a", "hosts.Bad", "node /vessel_2/controller is on no host")
+    _refused(tmp_path, ["--hosts", "per-vessel", "--group", "all"], "--group all: process all holds nodes on hosts")
+    _refused(tmp_path, ["--hosts", "per-vessel", "--fault", "loss:host=vessel_7,percent=5"], "no host 'vessel_7'")
+    _refused(tmp_path, ["--fault", "loss:host=all,percent=5"], "needs --hosts")
+    _refused(tmp_path, ["--fault", "loss:host=all,percent=150"], "--fault[0].percent: must be >= 0 and <= 100")
+    _refused(tmp_path, ["--fault", "kill:node=/leader/leader,at=1", "--respawn"],
+             "--respawn resumes only controller and quantizer nodes")
+    _refused(tmp_path, ["--fault", "kill:node=/vessel_1/controller,at=1", "--respawn", "--group", "vessel"],
+             "use --group node")
+    _refused(tmp_path, ["--fault", "jam:host=all"], "--fault[0].kind: expected one of")
+
+
+def test_hosts_need_root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from orchestration.multihost import RunSetup
+    from orchestration.rundir import prepare_run
+
+    plan = prepare_run(load_scenario(PAPER_SCENARIO), tmp_path / "run", steps=10)
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    problems = RunSetup(plan, grouping="node", hosts_spec="per-vessel", faults=(), respawn=False).check()
+    assert problems == ["--hosts: multi-host runs create network namespaces: run as root (CAP_NET_ADMIN)"]
+
+
+# --- nothing left behind --------------------------------------------------------------------
+
+
+def test_network_is_removed_and_stale_namespaces_are_swept() -> None:
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = FleetNetwork(["a", "b"], tag=f"fl{dead.pid}x")
+    stale.create()  # as if run.py had been SIGKILLed: never closed
+    mine = FleetNetwork(["a"], tag=f"fl{os.getpid()}sweep")
+    try:
+        assert {f"fleet-fl{dead.pid}x-a", f"fleet-fl{dead.pid}x-sw"} <= set(list_namespaces())
+        removed = sweep_stale()
+        assert set(removed) >= {f"fleet-fl{dead.pid}x-sw", f"fleet-fl{dead.pid}x-a", f"fleet-fl{dead.pid}x-b"}
+        mine.create()
+        assert not [n for n in sweep_stale() if n.startswith(f"fleet-fl{os.getpid()}sweep-")]
+        assert f"fleet-fl{os.getpid()}sweep-a" in list_namespaces(), "a live run's namespace was swept"
+    finally:
+        stale.close()
+        problems = mine.close()
+    assert problems == []
+    left = [n for n in list_namespaces() if n.startswith((f"fleet-fl{dead.pid}x-", f"fleet-fl{os.getpid()}sweep-"))]
+    assert not left, left
