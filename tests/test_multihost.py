@@ -88,6 +88,8 @@ def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
         "--fault", "partition:host=vessel_2,start=1.0,end=2.5",
         "--fault", "kill:node=/vessel_1/controller,at=0.5",
         "--fault", "kill:node=/vessel_3/quantizer,at=2.0",
+        "--fault", "leader_silent:start=2.5,end=3.0",
+        "--fault", "delay:host=vessel_3,ms=5,jitter_ms=2",
         "--respawn",
     ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
     assert result.returncode == EXIT_OK, result.describe()
@@ -103,6 +105,14 @@ def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
     assert float(up.group(1)) - float(down.group(1)) >= 1.5 - 0.1
     # the partition stalled the run (lockstep needs vessel_2 each step), which continued afterwards
     assert int(up.group(2)) - int(down.group(2)) <= 2, (down.group(0), up.group(0))
+    silent = re.search(r"\[\s*([\d.]+) s\]: leader silent \(SIGSTOP\) at step (\d+)", err)
+    spoke = re.search(r"\[\s*([\d.]+) s\]: leader resumed \(SIGCONT\) at step (\d+)", err)
+    assert silent and spoke, err
+    assert float(spoke.group(1)) - float(silent.group(1)) >= 0.5 - 0.1
+    assert int(spoke.group(2)) - int(silent.group(2)) <= 2, (silent.group(0), spoke.group(0))
+    # no netem in this kernel: the delay is emulated in the receive path, and says so
+    assert "vessel_3: delay 5 ms +- 2 ms EMULATED in the receive path" in err or "(netem)" in err, err
+    assert "EMULATED receive delay 5 ms +- 2 ms" in (run_dir / "logs" / "vessel_3.controller.log").read_text()
     assert_bit_identical(run_dir, steps)
 
     meta = open_bag(run_dir / "bag").metadata
@@ -110,6 +120,7 @@ def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
     assert "kill /vessel_1/controller at 0.5 s" in meta["faults"] and "--respawn" in meta["faults"], meta
     assert "vessel_2: /vessel_2/vessel_sim, /vessel_2/quantizer, /vessel_2/controller" in meta["hosts"], meta
     assert "/monitor" in meta["hosts"] and "shore" in meta["hosts"], meta
+    assert "EMULATED" in meta["links"] or "netem" in meta["links"], meta
 
 
 def test_intruder_publishing_tau_is_named_and_fails_the_run(

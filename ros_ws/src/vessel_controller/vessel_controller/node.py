@@ -24,6 +24,7 @@ from rclpy.node import Node
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
+from fleet_ros.delay import subscribe
 from fleet_ros.outputs import StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import INPUT_QOS, STEP_QOS, SWEEP_QOS
@@ -151,7 +152,7 @@ class VesselControllerNode(Node):
             if k == self.k:
                 self.advance()
 
-        return self.create_subscription(msg_type, topic, callback, INPUT_QOS)
+        return subscribe(self, msg_type, topic, callback, INPUT_QOS)  # emulated link delay, when configured
 
     def advance(self) -> None:
         """Run as much of step k as the inputs received allow."""

@@ -1,0 +1,156 @@
+"""Fault declarations (fleet_core.faults), the scenario's faults: hook, hosts files, quantizer resume.
+
+Pure Python, no ROS, no namespaces: the parsing and validation a user meets
+first, with every error naming its field, and the exact resume of a
+hysteresis quantizer from its last output.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fleet_core.errors import QuantizerError, ScenarioError
+from fleet_core.faults import Fault, FaultError, link_faults_of, parse_cli_fault, parse_faults
+from fleet_core.params import quantizer_from_parameters, quantizer_parameters
+from fleet_core.quantizers import HysteresisQuantizer
+from fleet_core.scenario import parse_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from orchestration.hosts import HostsError, from_document, host_names, per_vessel  # noqa: E402
+
+NODES = [("/leader/leader", "leader"), ("/vessel_1/vessel_sim", "vessel_1"), ("/vessel_1/controller", "vessel_1"),
+         ("/vessel_2/vessel_sim", "vessel_2"), ("/vessel_2/controller", "vessel_2"), ("/recorder", "recorder"),
+         ("/monitor", "monitor"), ("/lockstep", "lockstep")]
+
+
+def test_faults_parse_with_their_fields() -> None:
+    faults = parse_faults([
+        {"kind": "loss", "host": "all", "percent": 5},
+        {"kind": "rate", "host": "vessel_1", "kbit": 64},
+        {"kind": "delay", "host": "vessel_2", "ms": 20},
+        {"kind": "partition", "host": "vessel_2", "start": 10, "end": 20},
+        {"kind": "kill", "node": "/vessel_1/controller", "at": 3},
+        {"kind": "leader_silent", "start": 1, "end": 2.5},
+    ])
+    assert faults == (
+        Fault("loss", host="all", percent=5.0), Fault("rate", host="vessel_1", kbit=64.0),
+        Fault("delay", host="vessel_2", ms=20.0, jitter_ms=0.0),
+        Fault("partition", host="vessel_2", start=10.0, end=20.0),
+        Fault("kill", node="/vessel_1/controller", start=3.0), Fault("leader_silent", start=1.0, end=2.5),
+    )
+    assert [f.describe() for f in faults] == [
+        "loss 5 % on host all", "rate 64 kbit/s on host vessel_1", "delay 20 ms +- 0 ms on host vessel_2",
+        "partition of host vessel_2 over [10, 20] s", "kill /vessel_1/controller at 3 s",
+        "leader silent over [1, 2.5] s"]
+    assert parse_faults(None) == ()
+
+
+def test_every_bad_field_is_named() -> None:
+    with pytest.raises(FaultError) as err:
+        parse_faults([
+            {"kind": "loss", "host": "all", "percent": 101},
+            {"kind": "rate", "host": "a", "kbit": 0},
+            {"kind": "partition", "host": "a", "start": 5, "end": 5},
+            {"kind": "kill", "node": "vessel_1/controller", "at": -1},
+            {"kind": "delay", "host": "a", "ms": 1, "colour": "red"},
+            {"kind": "warp"},
+            {"kind": "loss", "host": "a"},
+            "loss",
+        ])
+    text = str(err.value)
+    for part in ("faults[0].percent: must be >= 0 and <= 100, got 101",
+                 "faults[1].kbit: must be > 0",
+                 "faults[2].end: must be > start (5), got 5",
+                 "faults[3].node: expected a fully qualified node name", "faults[3].at: must be >= 0, got -1",
+                 "faults[4].colour: unknown field for kind delay",
+                 "faults[5].kind: expected one of loss, rate, delay, partition, kill, leader_silent, got 'warp'",
+                 "faults[6].percent: required for kind loss",
+                 "faults[7]: expected a mapping with a kind"):
+        assert part in text, text
+    with pytest.raises(FaultError, match="expected a list"):
+        parse_faults({"kind": "loss"})
+
+
+def test_command_line_faults() -> None:
+    assert parse_cli_fault("loss:host=all,percent=5") == {"kind": "loss", "host": "all", "percent": 5.0}
+    assert parse_cli_fault("kill:node=/vessel_1/controller,at=2") == {
+        "kind": "kill", "node": "/vessel_1/controller", "at": 2.0}
+    assert parse_faults([parse_cli_fault("leader_silent:start=1,end=2")]) == (Fault("leader_silent", start=1.0, end=2.0),)
+    with pytest.raises(FaultError, match="expected key=value, got 'percent'"):
+        parse_cli_fault("loss:host=all,percent")
+
+
+def test_a_named_host_overrides_all() -> None:
+    faults = parse_faults([{"kind": "loss", "host": "b", "percent": 20}, {"kind": "loss", "host": "all", "percent": 5},
+                           {"kind": "rate", "host": "a", "kbit": 16}])
+    assert link_faults_of(faults, ["a", "b", "c"]) == {"a": {"loss": 5.0, "kbit": 16.0}, "b": {"loss": 20.0},
+                                                       "c": {"loss": 5.0}}
+
+
+def test_scenario_faults_section_is_validated(paper_scenario: object) -> None:
+    doc = dict(paper_scenario.document)  # type: ignore[attr-defined]
+    doc["faults"] = [{"kind": "loss", "host": "all", "percent": 5}]
+    assert parse_scenario(doc).document["faults"] == doc["faults"]
+    doc["faults"] = [{"kind": "loss", "host": "all", "percent": -1}]
+    with pytest.raises(ScenarioError, match=r"faults\[0\]\.percent: must be >= 0"):
+        parse_scenario(doc)
+
+
+# --- hosts ----------------------------------------------------------------------------------
+
+
+def test_per_vessel_hosts() -> None:
+    mapping = per_vessel(NODES)
+    assert mapping == {"/leader/leader": "leader", "/vessel_1/vessel_sim": "vessel_1",
+                       "/vessel_1/controller": "vessel_1", "/vessel_2/vessel_sim": "vessel_2",
+                       "/vessel_2/controller": "vessel_2", "/recorder": "shore", "/monitor": "shore",
+                       "/lockstep": "shore"}
+    assert host_names(mapping) == ["leader", "vessel_1", "vessel_2", "shore"]
+
+
+def test_hosts_file_groups_nodes_and_names_its_errors() -> None:
+    doc = yaml.safe_load("hosts: {boat: [vessel_1, vessel_2], coast: [leader, /lockstep]}")
+    mapping = from_document(doc, NODES)
+    assert mapping["/vessel_2/controller"] == "boat" and mapping["/lockstep"] == "coast"
+    assert mapping["/recorder"] == "shore"  # infrastructure not placed goes ashore
+    with pytest.raises(HostsError) as err:
+        from_document({"hosts": {"boat": ["vessel_1", "/vessel_1/controller"], "other": ["/vessel_1/controller"],
+                                 "9x": ["leader"], "empty": []}}, NODES)
+    text = str(err.value)
+    for part in ("hosts.other[0]: /vessel_1/controller is already on host boat", "hosts.9x: host names must match",
+                 "hosts.empty: expected a non-empty list", "node /vessel_2/controller is on no host"):
+        assert part in text, text
+    with pytest.raises(HostsError, match="single key 'hosts'"):
+        from_document({"boat": ["vessel_1"]}, NODES)
+
+
+# --- resuming a quantizer ---------------------------------------------------------------------
+
+
+def test_memory_from_the_last_output_resumes_the_quantizer_exactly(paper_scenario: object) -> None:
+    params = quantizer_parameters(paper_scenario, 0)  # type: ignore[arg-type]
+    live = quantizer_from_parameters(params)
+    rng = np.random.default_rng(7)
+    states = np.cumsum(rng.normal(0.0, 0.05, (600, 6)), axis=0)
+    for row in states[:300]:
+        out = live(tuple(row[:3]), tuple(row[3:]))
+    resumed = quantizer_from_parameters({**params, "initial_memory": live.memory_for(*out)})
+    assert resumed.memory() == live.memory()
+    for row in states[300:]:
+        a, b = live(tuple(row[:3]), tuple(row[3:])), resumed(tuple(row[:3]), tuple(row[3:]))
+        assert np.array(a[0] + a[1]).view(np.uint64).tolist() == np.array(b[0] + b[1]).view(np.uint64).tolist()
+
+
+def test_code_of_refuses_values_outside_the_output_set() -> None:
+    q = HysteresisQuantizer(0.02, 0.05)
+    assert q.code_of(0.0) == 0
+    assert q.code_of(q.level_value(-7)) == -7 and q.code_of(q.level_value(12)) == 12
+    with pytest.raises(QuantizerError, match="not an output"):
+        q.code_of(0.03)
+    with pytest.raises(QuantizerError, match="not an output"):
+        q.code_of(0.001)
