@@ -567,13 +567,15 @@ def topology_of_scenario(scenario: Any, *, visualization: bool = False) -> Any:
                        visualization=visualization)
 
 
-def expected_node_fqns(scenario: Any, *, record: bool = True) -> set[str]:
-    """Every node of a run of ``scenario`` except the supervisor's /lockstep."""
+def expected_node_fqns(scenario: Any, *, record: bool = True, monitor: bool = True) -> set[str]:
+    """Every node of a run of ``scenario`` except the supervisor's /lockstep (graph monitor: on by default)."""
     out = {"/leader/leader"}
     for f in scenario.followers:
         out |= {f"/{f.name}/vessel_sim", f"/{f.name}/quantizer", f"/{f.name}/controller"}
     if record:
         out.add("/recorder")
+    if monitor:
+        out.add("/monitor")
     return out
 
 

@@ -258,8 +258,8 @@ def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureReques
     args = ["--steps", "100000", "--rate", "2", "--group", "node", "--no-report"]
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
         children = _wait_for_step(live, probe, scenario, 20)
-        # one process per node: leader, 3 x (vessel_sim, quantizer, controller), recorder
-        assert len(children) == 11, [c.cmdline for c in children]
+        # one process per node: leader, 3 x (vessel_sim, quantizer, controller), recorder, graph monitor
+        assert len(children) == 12, [c.cmdline for c in children]
         victim = live.node_process("vessel_controller", "__ns:=/vessel_2")
         os.kill(victim.pid, signal.SIGKILL)
         status = live.wait(timeout=60.0)
