@@ -28,6 +28,7 @@ NODE_MODULES = [
     ("lockstep (fleet_bringup)", "/lockstep", "fleet_bringup.lockstep"),
     ("recorder (fleet_bringup)", "/recorder", "fleet_bringup.recorder"),
     ("monitor (fleet_bringup)", "/monitor", "fleet_bringup.monitor"),
+    ("fleet_clock (fleet_bringup, free-running mode)", "/fleet_clock", "fleet_bringup.fleet_clock"),
 ]
 
 

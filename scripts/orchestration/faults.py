@@ -74,18 +74,43 @@ def netem_available(net: FleetNetwork) -> bool:
     return True
 
 
-def nft_loss_ruleset(percent: float) -> str:
+def nft_loss_ruleset(percent: float, exempt: str | None = None) -> str:
+    """Drop ``percent`` % each way on the host's link; traffic with ``exempt`` (an address) passes."""
     p = int(round(percent))
+    rx = f"ip saddr != {exempt} " if exempt else ""
+    tx = f"ip daddr != {exempt} " if exempt else ""
     return (f"table inet {NFT_TABLE} {{\n"
             f"  chain rx {{ type filter hook input priority 0; policy accept;\n"
-            f"    iifname \"{HOST_IFACE}\" numgen random mod 100 < {p} drop\n  }}\n"
+            f"    iifname \"{HOST_IFACE}\" {rx}numgen random mod 100 < {p} drop\n  }}\n"
             f"  chain tx {{ type filter hook output priority 0; policy accept;\n"
-            f"    oifname \"{HOST_IFACE}\" numgen random mod 100 < {p} drop\n  }}\n}}\n")
+            f"    oifname \"{HOST_IFACE}\" {tx}numgen random mod 100 < {p} drop\n  }}\n}}\n")
 
 
 def tbf_args(kbit: float) -> list[str]:
     burst = max(1600, int(kbit * 1000 / 8 * 0.02))
     return ["tbf", "rate", f"{kbit:g}kbit", "burst", str(burst), "latency", "100ms"]
+
+
+def shaping_commands(dev: str, kbit: float, exempt: str | None, direction: str) -> list[list[str]]:
+    """tc commands limiting ``dev`` to ``kbit``; packets whose ``direction`` (dst/src) address is ``exempt`` pass.
+
+    Without an exemption: one tbf. With one: htb (this kernel has no prio
+    qdisc), an unlimited class for the exempt traffic and a class at the
+    rate with a short packet queue (about 100 ms at the rate, as tbf's latency).
+    """
+    if exempt is None:
+        return [["tc", "qdisc", "add", "dev", dev, "root", *tbf_args(kbit)]]
+    burst = str(max(1600, int(kbit * 1000 / 8 * 0.02)))
+    queue = str(max(5, int(kbit * 1000 / 8 * 0.1 / 200)))  # packets of about 200 B in 100 ms
+    return [
+        ["tc", "qdisc", "add", "dev", dev, "root", "handle", "1:", "htb", "default", "20"],
+        ["tc", "class", "add", "dev", dev, "parent", "1:", "classid", "1:10", "htb", "rate", "10gbit"],
+        ["tc", "class", "add", "dev", dev, "parent", "1:", "classid", "1:20", "htb", "rate", f"{kbit:g}kbit",
+         "ceil", f"{kbit:g}kbit", "burst", burst, "cburst", burst],
+        ["tc", "qdisc", "add", "dev", dev, "parent", "1:20", "pfifo", "limit", queue],
+        ["tc", "filter", "add", "dev", dev, "parent", "1:", "protocol", "ip", "prio", "1", "u32", "match", "ip",
+         direction, f"{exempt}/32", "flowid", "1:10"],
+    ]
 
 
 @dataclass
@@ -97,18 +122,31 @@ class LinkSetup:
     emulated_delay: bool = False
 
 
-def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault]) -> LinkSetup:
-    """Set loss, rate and delay on every host link that has them (before any node starts)."""
+def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host: str | None = None) -> LinkSetup:
+    """Set loss, rate and delay on every host link that has them (before any node starts).
+
+    ``exempt_host`` (run.py --unlimited-shore): that host's link gets no
+    loss or rate, and the other hosts' traffic to and from it passes theirs:
+    the recorder there is a probe, not part of the fleet's network.
+    """
     hosts = list(net.hosts)
     per_host = link_faults_of(faults, hosts)
     out = LinkSetup()
+    exempt = net.host(exempt_host).address if exempt_host is not None else None
+    if exempt_host is not None:
+        s0 = per_host[exempt_host]
+        s0.pop("loss", None)
+        s0.pop("kbit", None)
+        out.lines.append(f"{exempt_host}: no loss or rate limit on its link or on the traffic to and from it "
+                         "(--unlimited-shore: the recorder is a probe)")
     has_delay = any("delay_ms" in s for s in per_host.values())
     netem = netem_available(net) if has_delay else False
     for host, s in per_host.items():
         h = net.host(host)
         if s.get("loss"):
-            _nft(net, host, nft_loss_ruleset(s["loss"]))
-            out.lines.append(f"{host}: loss {s['loss']:g} % each direction (nftables numgen)")
+            _nft(net, host, nft_loss_ruleset(s["loss"], exempt))
+            out.lines.append(f"{host}: loss {s['loss']:g} % each direction (nftables numgen)"
+                             + (f", not on traffic with {exempt_host}" if exempt else ""))
         delay = s.get("delay_ms", 0.0)
         jitter = s.get("jitter_ms", 0.0)
         if "delay_ms" in s and netem:
@@ -126,9 +164,12 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault]) -> LinkSetup:
             out.lines.append(f"{host}: delay {delay:g} ms +- {jitter:g} ms EMULATED in the receive path "
                              "(no netem in this kernel)")
         if s.get("kbit"):
-            net.run_on(host, "tc", "qdisc", "add", "dev", HOST_IFACE, "root", *tbf_args(s["kbit"]))
-            net.run_on_switch("tc", "qdisc", "add", "dev", h.switch_port, "root", *tbf_args(s["kbit"]))
-            out.lines.append(f"{host}: rate {s['kbit']:g} kbit/s each direction (tbf)")
+            for cmd in shaping_commands(HOST_IFACE, s["kbit"], exempt, "dst"):
+                net.run_on(host, *cmd)
+            for cmd in shaping_commands(h.switch_port, s["kbit"], exempt, "src"):
+                net.run_on_switch(*cmd)
+            out.lines.append(f"{host}: rate {s['kbit']:g} kbit/s each direction "
+                             + (f"(htb; not on traffic with {exempt_host})" if exempt else "(tbf)"))
     return out
 
 
@@ -243,16 +284,26 @@ class FaultDriver:
         self.events.append(line)
         self.log(line)
 
-    # run time: sim time of the step about to start
-    def run_time(self, lockstep: Any) -> float:
-        return lockstep.next_tick * self.T
+    @property
+    def free(self) -> bool:
+        return self.plan.mode == "free"
+
+    def run_time(self, master: Any) -> float:
+        """The run's time [s]: sim time of the step about to start, or fleet time (-1 before the start)."""
+        if self.free:
+            return master.fleet_now() / 1e9 if master.started else -1.0
+        return float(master.next_tick * self.T)
+
+    def where(self, master: Any) -> str:
+        return f"at fleet time {self.run_time(master):.2f} s" if self.free else f"at step {master.next_tick}"
 
     def __call__(self, sup: Any, lockstep: Any, executor: Any) -> str | None:
         if self.tracker is None and self.kills and self.respawn:
             self.tracker = ResumeTracker.create(self.plan, [k.fault.node for k in self.kills])
             executor.add_node(self.tracker)
         pending = [k for k in self.kills if not k.done]
-        lockstep.hold_at = pending[0].step if pending else None
+        if not self.free:
+            lockstep.hold_at = pending[0].step if pending else None
         now_t = self.run_time(lockstep)
         wall = time.monotonic()
         for w in self.windows:
@@ -264,39 +315,44 @@ class FaultDriver:
             elif w.ends_wall is not None and wall >= w.ends_wall:
                 w.done = True
                 self._window(sup, lockstep, w.fault, begin=False)
-        if pending:
+        if pending and self.free:
+            k = pending[0]
+            if now_t >= k.fault.at:  # free-running: no barrier to cut at; the sea does not wait
+                return self._kill(sup, k, lockstep)
+        elif pending:
             k = pending[0]
             # the cut: every node is done with step k - 1 and the recorder holds it all (what the
             # victim published but the recorder has not received yet would die with it)
             if (lockstep.next_tick == k.step and lockstep.step_complete(k.step - 1)
                     and (self.plan.bag_dir is None or lockstep.recorded >= k.step - 1)):
-                return self._kill(sup, k)
+                return self._kill(sup, k, lockstep)
         return None
 
     def _window(self, sup: Any, lockstep: Any, f: Fault, *, begin: bool) -> None:
         if f.kind == "partition":
             assert self.net is not None
             self.net.set_link(f.host, up=not begin)
-            self.note(f"host {f.host} link {'down' if begin else 'up'} (partition) at step {lockstep.next_tick}")
+            self.note(f"host {f.host} link {'down' if begin else 'up'} (partition) {self.where(lockstep)}")
         else:
             child = child_of(sup.children, f"/leader/{LEADER_NODE}")
             if child is not None and child.proc is not None and child.proc.poll() is None:
                 os.killpg(child.proc.pid, signal.SIGSTOP if begin else signal.SIGCONT)
-            self.note(f"leader {'silent (SIGSTOP)' if begin else 'resumed (SIGCONT)'} at step {lockstep.next_tick}")
+            self.note(f"leader {'silent (SIGSTOP)' if begin else 'resumed (SIGCONT)'} {self.where(lockstep)}")
 
-    def _kill(self, sup: Any, k: _Kill) -> str | None:
+    def _kill(self, sup: Any, k: _Kill, master: Any) -> str | None:
         resume: dict[str, Any] | None = None
         if self.respawn:
-            resume = self.tracker.resume_parameters(k.fault.node, k.step)
+            resume = self.tracker.resume_parameters(k.fault.node, None if self.free else k.step)
             if resume is None:
-                return None  # its last values are not in yet: stay held, ask again next turn
+                return None  # its last values are not in yet: (stay held and) ask again next turn
         child = child_of(sup.children, k.fault.node)
         k.done = True
         if child is None or child.proc is None or child.proc.poll() is not None:
             return f"fault: cannot kill {k.fault.node}: its process is not running"
         os.killpg(child.proc.pid, signal.SIGKILL)
         child.proc.wait(timeout=30)
-        self.note(f"killed {k.fault.node} (process {child.name}, pid {child.proc.pid}) before step {k.step}")
+        self.note(f"killed {k.fault.node} (process {child.name}, pid {child.proc.pid}) "
+                  + (self.where(master) if self.free else f"before step {k.step}"))
         if resume is not None:
             self.respawns += 1
             path = self.plan.run_dir / "params" / "resume" / f"{child.name}.{self.respawns}.yaml"
@@ -316,7 +372,6 @@ class ResumeTracker:
         from geometry_msgs.msg import TwistStamped, Vector3Stamped
         from rclpy.node import Node
 
-        from fleet_ros.convert import step_of
         from fleet_ros.qos import INPUT_QOS
 
         class _Tracker(Node):
@@ -341,26 +396,41 @@ class ResumeTracker:
                 store = self.values.setdefault(topic, {})
 
                 def on_msg(m: Any) -> None:
-                    k = step_of(m.header.stamp, plan.scenario.period_ns)
-                    store[k] = get(m)
-                    for old in [s for s in store if s < k - 4]:
-                        del store[old]
+                    stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                    store[stamp] = get(m)
+                    if len(store) > 8:  # the last few are all a resume needs
+                        del store[min(store)]
 
                 self.subs.append(self.create_subscription(msg_type, topic, on_msg, INPUT_QOS))
 
-            def resume_parameters(self, fqn: str, step: int) -> dict[str, Any] | None:
+            def _at(self, topic: str, step: int | None) -> tuple[float, float, float] | None:
+                store = self.values[topic]
+                if step is None:  # free-running: the newest
+                    return store[max(store)] if store else None
+                return store.get(step * plan.scenario.period_ns)
+
+            def resume_parameters(self, fqn: str, step: int | None) -> dict[str, Any] | None:
+                """Parameters that resume ``fqn`` at lockstep step ``step`` (None: free-running, from the newest)."""
                 ns, _, node = fqn.strip("/").rpartition("/")
+                T = plan.scenario.control_period
                 if node == CONTROLLER_NODE:
-                    th = self.values[f"/{ns}/thetahat"].get(step - 1)
+                    th = self._at(f"/{ns}/thetahat", None if step is None else step - 1)
                     if th is None:
                         return None
-                    return {"initial.step": step, "initial.thetahat": th[0] + plan.scenario.control_period * th[1]}
-                q_eta = self.values[f"/{ns}/q_eta"].get(step)
-                q_vbar = self.values[f"/{ns}/q_vbar"].get(step)
+                    # thetahat_(k-1) + T thetahat_dot_(k-1): the value the controller would use next
+                    out: dict[str, Any] = {"initial.thetahat": th[0] + T * th[1]}
+                    if step is not None:
+                        out["initial.step"] = step
+                    return out
+                q_eta = self._at(f"/{ns}/q_eta", step)
+                q_vbar = self._at(f"/{ns}/q_vbar", step)
                 if q_eta is None or q_vbar is None:
                     return None
                 memory = self.quantizers[fqn].memory_for(q_eta, q_vbar)
-                return {"initial_sample": step + 1, "initial_memory": memory}
+                out = {"initial_memory": memory}
+                if step is not None:
+                    out["initial_sample"] = step + 1
+                return out
 
         return _Tracker()
 

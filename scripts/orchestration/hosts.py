@@ -7,7 +7,7 @@ hosts ``/lockstep``), the recorder and the graph monitor.
 ``--hosts FILE``: a YAML mapping ``hosts: {<host>: [<entry>, ...]}`` where an
 entry is a node's fully qualified name (``/vessel_1/controller``) or a group
 name standing for all its nodes (a follower name such as ``vessel_1``, or
-``leader``). ``/lockstep``, ``/recorder`` and ``/monitor`` that no host lists
+``leader``). ``/lockstep`` (``/fleet_clock``), ``/recorder`` and ``/monitor`` that no host lists
 go to ``shore``. Every other node must be on exactly one host::
 
     hosts:
@@ -29,7 +29,7 @@ from .netns import valid_host_name
 PER_VESSEL = "per-vessel"
 SHORE = "shore"
 #: Nodes of the run that are not part of the fleet (they go to shore unless placed).
-INFRA_NODES = ("/lockstep", "/recorder", "/monitor")
+INFRA_NODES = ("/lockstep", "/fleet_clock", "/recorder", "/monitor")
 
 
 class HostsError(ValueError):

@@ -24,12 +24,13 @@ from .supervisor import Child, plan_children
 
 class RunSetup:
     def __init__(self, plan: RunPlan, *, grouping: str, hosts_spec: str | None, faults: Sequence[Fault],
-                 respawn: bool) -> None:
+                 respawn: bool, unlimited_shore: bool = False) -> None:
         self.plan = plan
         self.grouping = grouping
         self.hosts_spec = hosts_spec
         self.faults = tuple(faults)
         self.respawn = respawn
+        self.unlimited_shore = unlimited_shore
         self.host_of: dict[str, str] | None = None
         self.net: FleetNetwork | None = None
         self.link: LinkSetup | None = None
@@ -61,6 +62,8 @@ class RunSetup:
         if any(f.kind == "loss" for f in self.faults) and shutil.which("nft") is None:
             problems.append("loss faults need nftables' 'nft' command (Debian package nftables; "
                             "scripts/bootstrap.sh installs it as root)")
+        if self.unlimited_shore and self.hosts_spec is None:
+            problems.append("--unlimited-shore: only with --hosts")
         if self.respawn and not any(f.kind == "kill" for f in self.faults):
             problems.append("--respawn: no kill fault to respawn from (add --fault kill:node=...,at=...)")
         problems += check_faults(self.faults, self.plan, children, hosts=host_names, respawn=self.respawn)
@@ -71,7 +74,8 @@ class RunSetup:
         if self.host_of is not None:
             self.net = FleetNetwork(hosts_mod.host_names(self.host_of))
             self.net.create()
-            self.link = apply_link_faults(self.net, self.faults)
+            exempt = self.host_of[self.plan.lockstep.fqn] if self.unlimited_shore else None
+            self.link = apply_link_faults(self.net, self.faults, exempt_host=exempt)
             env.update(DDS_ENV)
             profile = self.plan.run_dir / "fastdds_profile.xml"
             profile.write_text(FASTDDS_PROFILE, encoding="utf-8")

@@ -29,6 +29,7 @@ NODE_CLASSES = {
     "recorder": "fleet_bringup.recorder:RecorderNode",
     "lockstep": "fleet_bringup.lockstep:LockstepNode",
     "monitor": "fleet_bringup.monitor:GraphMonitorNode",
+    "fleet_clock": "fleet_bringup.fleet_clock:FleetClockNode",
 }
 
 
