@@ -18,10 +18,12 @@ The recorder and the supervisor sit on ``shore``, whose traffic is left out
 of the faults (``--unlimited-shore``): the recorder is a probe, not part of
 the fleet's network. Figure per cell: tracking RMS |p_i - p0| over t >=
 ``--window-start`` at the plant samples, the mean over the followers, and
-its ratio to the in-process lockstep run of the same scenario. A cell
-**breaks down** when that ratio exceeds ``--breakdown`` (default 3) or the
-run fails; per mode and loss the table gives the highest tested rate that
-breaks down. Results also go to ``<out>/study.json``.
+its ratio to the in-process lockstep run of the same scenario. One
+yardstick for both modes: a cell **breaks down** when its RMS exceeds
+``--breakdown`` (default 3) times the in-process lockstep RMS of the
+quantized paper example over the same window (what the method achieves with
+no network at all), or the run fails; per mode and loss the table gives the
+highest tested rate that breaks down. Results also go to ``<out>/study.json``.
 
 Partition (``--partition``): one quantized run with 5 % loss and no rate
 limit, ``vessel_2``'s link down over [``--partition-start``, +10 s]: the
@@ -109,8 +111,26 @@ def tracking_of(run_dir: Path, window_start: float) -> dict[str, Any]:
             "invariants": [r.passed for r in rep.invariants], "series": rep.series}
 
 
+def reference_rms(duration: float | None, window_start: float) -> float:
+    """In-process lockstep RMS |p_i - p0| (mean over the followers) of the quantized paper example."""
+    from fleet_core.metrics import tracking_error
+    from fleet_core.scenario import load_scenario
+    from fleet_core.simulator import simulate
+
+    sc = load_scenario(MODES["quantized"][0])
+    if duration is not None:
+        sc = sc.with_duration(duration)
+    res = simulate(sc)
+    err = tracking_error(res["eta"], res["p0"])
+    mask = res.t >= window_start
+    return float(np.mean(np.sqrt(np.mean(err[mask] ** 2, axis=0))))
+
+
 def table(args: argparse.Namespace, out: Path) -> int:
     results: list[dict[str, Any]] = []
+    limit = args.breakdown * reference_rms(args.duration, args.window_start)
+    print(f"breakdown: RMS > {limit:.4f} m ({args.breakdown:g} x the in-process lockstep RMS of the quantized "
+          "paper example)", file=sys.stderr, flush=True)
     for mode in args.modes:
         scenario, extra = MODES[mode]
         for loss in args.loss:
@@ -124,8 +144,10 @@ def table(args: argparse.Namespace, out: Path) -> int:
                     cell.update(tracking_of(run_dir, args.window_start))
                     cell.pop("series", None)
                 else:
-                    cell["error"] = err.strip().splitlines()[-1] if err.strip() else f"exit status {status}"
-                broke = status != 0 or "rms" not in cell or not cell["ratio"] <= args.breakdown
+                    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+                    cell["error"] = (errors[0] if errors else err.strip().splitlines()[-1] if err.strip()
+                                     else f"exit status {status}")
+                broke = status != 0 or "rms" not in cell or not cell["rms"] <= limit
                 cell["broken"] = bool(broke)
                 results.append(cell)
                 shown = f"RMS {cell['rms']:.4f} m ({cell['ratio']:.2f}x lockstep)" if "rms" in cell else cell.get(
@@ -133,13 +155,14 @@ def table(args: argparse.Namespace, out: Path) -> int:
                 print(f"{name}: {'BROKEN ' if broke else ''}{shown}  [{wall:.0f} s wall]", file=sys.stderr,
                       flush=True)
     (out / "study.json").write_text(json.dumps(results, indent=1, default=str) + "\n", encoding="utf-8")
-    print(render_table(results, args))
+    print(render_table(results, args, limit))
     return 0
 
 
-def render_table(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
+def render_table(results: list[dict[str, Any]], args: argparse.Namespace, limit: float) -> str:
     lines = [f"Tracking RMS |p_i - p0| [m], mean over the followers, t >= {args.window_start:g} s "
-             f"(ratio to in-process lockstep); x = broken down (ratio > {args.breakdown:g} or run failed)", "",
+             f"(ratio to the in-process lockstep run of the same scenario); x = broken down (RMS > {limit:.4f} m "
+             "or the run failed)", "",
              "| states sent | loss per link direction | " + " | ".join(f"{r:g} kbit/s" for r in args.rates)
              + " | breaks down at |", "|---|---|" + "---|" * len(args.rates) + "---|"]
     for mode in args.modes:

@@ -6,6 +6,9 @@
   in-process simulator: reliable QoS repairs the losses, the partition only
   stalls the run, and the respawned nodes resume from their last published
   values exactly.
+* A free-running run over the same hosts with 5 % loss and 256 kbit/s on
+  every vessel link (the recorder's host left out: it is a probe) still
+  tracks.
 * An intruder publishing tau from inside one of the hosts is named (node,
   topic) within 1 s, in the log and in the bag, and fails the lockstep run.
 * Bad hosts files and faults that do not fit are refused (exit 2) before
@@ -163,6 +166,32 @@ def test_intruder_publishing_tau_is_named_and_fails_the_run(
     assert reports, sorted(bag.topics)
     values = {(kv.key, kv.value) for m in reports for s in m.status for kv in s.values}
     assert {("node", "/intruder"), ("topic", "/vessel_1/tau")} <= values, values
+
+
+def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
+        tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
+    from fleet_analysis.check import analyse_free_run
+
+    domain = claim_domain(229, request.node.nodeid)
+    run_dir = tmp_path / "free"
+    result = run_cli(PAPER_SCENARIO, [
+        "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--unlimited-shore",
+        "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=256",
+        "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet",
+    ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert "vessel_1: rate 256 kbit/s each direction (htb; not on traffic with shore)" in result.stderr
+    rep = analyse_free_run(run_dir)
+    assert rep is not None
+    # (the bag's invariants are not asserted: q topics keep only their last sample, so over a slow link a
+    # change superseded before the recorder acknowledged it can be missing from the bag)
+    for ns, (t, err) in rep.series["free"].items():
+        late = err[t >= 4.0]
+        assert len(late) > 100, f"{ns}: {len(late)} samples after 4 s"
+        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
+        assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
+    meta = open_bag(run_dir / "bag").metadata
+    assert "loss 5 % on host all" in meta["faults"] and "rate 256 kbit/s on host all" in meta["faults"], meta
 
 
 # --- refused before anything starts -------------------------------------------------------

@@ -41,7 +41,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,15 +115,24 @@ def shaping_commands(dev: str, kbit: float, exempt: str | None, direction: str) 
 
 @dataclass
 class LinkSetup:
-    """What apply_link_faults did: per-host environment (emulated delay) and report lines."""
+    """What apply_link_faults prepared: per-host environment (emulated delay), report lines, and the
+    loss and rate commands (``actions``), which the caller runs before the start (lockstep) or at
+    fleet time 0 (free-running: discovery and the first exchange happen on good links)."""
 
     env: dict[str, dict[str, str]] = field(default_factory=dict)
     lines: list[str] = field(default_factory=list)
     emulated_delay: bool = False
+    actions: list[Callable[[], Any]] = field(default_factory=list)
+
+    def apply(self) -> None:
+        actions, self.actions = self.actions, []
+        for action in actions:
+            action()
 
 
 def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host: str | None = None) -> LinkSetup:
-    """Set loss, rate and delay on every host link that has them (before any node starts).
+    """Prepare loss, rate and delay on every host link that has them (netem delay is set at once;
+    loss and rate wait in ``actions``).
 
     ``exempt_host`` (run.py --unlimited-shore): that host's link gets no
     loss or rate, and the other hosts' traffic to and from it passes theirs:
@@ -144,7 +153,7 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
     for host, s in per_host.items():
         h = net.host(host)
         if s.get("loss"):
-            _nft(net, host, nft_loss_ruleset(s["loss"], exempt))
+            out.actions.append(lambda host=host, rules=nft_loss_ruleset(s["loss"], exempt): _nft(net, host, rules))
             out.lines.append(f"{host}: loss {s['loss']:g} % each direction (nftables numgen)"
                              + (f", not on traffic with {exempt_host}" if exempt else ""))
         delay = s.get("delay_ms", 0.0)
@@ -165,9 +174,9 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
                              "(no netem in this kernel)")
         if s.get("kbit"):
             for cmd in shaping_commands(HOST_IFACE, s["kbit"], exempt, "dst"):
-                net.run_on(host, *cmd)
+                out.actions.append(lambda host=host, cmd=cmd: net.run_on(host, *cmd))
             for cmd in shaping_commands(h.switch_port, s["kbit"], exempt, "src"):
-                net.run_on_switch(*cmd)
+                out.actions.append(lambda cmd=cmd: net.run_on_switch(*cmd))
             out.lines.append(f"{host}: rate {s['kbit']:g} kbit/s each direction "
                              + (f"(htb; not on traffic with {exempt_host})" if exempt else "(tbf)"))
     return out
@@ -265,8 +274,9 @@ class FaultDriver:
     """Supervisor hook (``on_poll``) that runs the timed faults; see the module docstring."""
 
     def __init__(self, plan: RunPlan, faults: Sequence[Fault], *, net: FleetNetwork | None, respawn: bool,
-                 log: Any = None) -> None:
+                 log: Any = None, link: LinkSetup | None = None) -> None:
         self.plan = plan
+        self.link = link  # free-running: loss and rate still to apply at fleet time 0
         self.T = plan.scenario.control_period
         self.net = net
         self.respawn = respawn
@@ -305,6 +315,14 @@ class FaultDriver:
         if not self.free:
             lockstep.hold_at = pending[0].step if pending else None
         now_t = self.run_time(lockstep)
+        # free-running: once /fleet/start is out (every node discovered, first samples exchanged), before
+        # fleet time 0, so that changing the qdiscs costs no sample of the run
+        if self.link is not None and self.link.actions and (not self.free or lockstep.started):
+            try:
+                self.link.apply()
+            except NetworkError as exc:
+                return f"fault: setting the link faults failed: {exc}"
+            self.note(f"loss and rate limits on the links from now on ({self.where(lockstep)})")
         wall = time.monotonic()
         for w in self.windows:
             if w.done:

@@ -82,9 +82,12 @@ class RunSetup:
             # Fast DDS 2.x (the Jazzy wheels) reads FASTRTPS_..., 3.x FASTDDS_...
             env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
         record_in_metadata(self.plan, faults_metadata(self.faults, self.host_of, self.link, self.respawn))
+        if self.link is not None and self.plan.mode != "free":
+            self.link.apply()  # lockstep: the links are bad from the first packet on
         if self.faults:
             self.driver = FaultDriver(self.plan, self.faults, net=self.net, respawn=self.respawn,
-                                      log=log or (lambda line: print(line, file=sys.stderr, flush=True)))
+                                      log=log or (lambda line: print(line, file=sys.stderr, flush=True)),
+                                      link=self.link)
         if self.net is not None and self.host_of is not None:
             self.net.enter(self.host_of[self.plan.lockstep.fqn])
 
