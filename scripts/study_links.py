@@ -3,7 +3,7 @@
 
     python scripts/study_links.py                        # the full table: 100 pi s per cell (hours)
     python scripts/study_links.py --duration 8 --window-start 4 --loss 0 20 --rates 64 16   # a short check
-    python scripts/study_links.py --partition --duration 40    # a 10 s partition of vessel_2 at t = 15 s
+    python scripts/study_links.py --partition --duration 60    # a 10 s partition of vessel_2 at t = 30 s
 
 Table: every cell is one run of ``run.py --mode free --hosts per-vessel
 --unlimited-shore --group vessel`` with ``loss P %`` and ``rate R kbit/s`` on
@@ -28,8 +28,8 @@ highest tested rate that breaks down. Results also go to ``<out>/study.json``.
 Partition (``--partition``): one quantized run with 5 % loss and no rate
 limit, ``vessel_2``'s link down over [``--partition-start``, +10 s]: the
 error of every follower before, during and after, and the time after the
-link came back until vessel_2's error stays below
-max(2 x its RMS before the partition, 0.05 m). The recorder receives only the
+link came back until each follower's error stays below max(1.5 x the
+largest error of the in-process lockstep run after that instant, 0.05 m). The recorder receives only the
 last 1 s (FREE_QOS history) of what vessel_2 published while cut off.
 
 Timings depend on the machine: the figures are only as good as its load.
@@ -67,7 +67,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--breakdown", type=float, default=3.0, help="RMS ratio to lockstep that counts as broken down")
     p.add_argument("--out", type=Path, default=None, help="directory for the runs (default runs/study-<time>)")
     p.add_argument("--partition", action="store_true", help="the partition study instead of the table")
-    p.add_argument("--partition-start", type=float, default=15.0, help="partition start [s] (lasts 10 s)")
+    p.add_argument("--partition-start", type=float, default=30.0, help="partition start [s] (lasts 10 s)")
     p.add_argument("--timeout", type=float, default=None, help="seconds per run before it is abandoned")
     return p.parse_args(argv)
 
@@ -201,12 +201,14 @@ def partition(args: argparse.Namespace, out: Path) -> int:
              "| follower | RMS before [m] | RMS during | max during | samples during in bag | RMS after | "
              "max after | recovered after [s] |", "|---|---|---|---|---|---|---|---|"]
     result: dict[str, Any] = {}
-    for ns, (t, e) in tr["series"]["free"].items():
+    lock_t, lock_err = tr["series"]["lockstep_t"], tr["series"]["lockstep_err"]
+    for i, (ns, (t, e)) in enumerate(tr["series"]["free"].items()):
         before = e[(t >= max(0.0, t1 - 10.0)) & (t < t1)]
         during = e[(t >= t1) & (t < t2)]
         after = e[t >= t2]
         rms = (lambda x: float(np.sqrt(np.mean(x * x))) if len(x) else math.nan)
-        limit = max(2.0 * rms(before), 0.05)
+        # recovered: back within what the network-free (in-process lockstep) run does after t2
+        limit = max(1.5 * float(lock_err[lock_t >= t2, i].max()), 0.05)
         above = np.flatnonzero((t >= t2) & (e > limit))
         recovered = (float(t[above[-1] + 1] - t2) if len(above) and above[-1] + 1 < len(t)
                      else (0.0 if not len(above) else math.nan))

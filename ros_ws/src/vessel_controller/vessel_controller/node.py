@@ -226,6 +226,10 @@ class VesselControllerNode(Node):
 
     def on_tick(self, t: int) -> None:
         """One control instant at fleet time t from the inputs held: never waits."""
+        if not self.was_ready:
+            # only a respawned controller gets here (the fleet clock starts a run once every controller
+            # is ready): no control from inputs it has never received; the plant holds the last tau
+            return
         if self.prev_tick_ns is not None:
             # explicit Euler over the time that really elapsed since the previous tick
             self.thetahat = self.thetahat + ns_to_seconds(t - self.prev_tick_ns) * self.prev_thetahat_dot
