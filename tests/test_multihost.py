@@ -13,7 +13,7 @@
   topic) within 1 s, in the log and in the bag, and fails the lockstep run.
 * Bad hosts files and faults that do not fit are refused (exit 2) before
   anything starts; runs without root are refused with a clear message.
-* No namespace is left behind: the ``netns_tag`` fixture gives each run a
+* No namespace is left behind: Ctrl-C removes them; the ``netns_tag`` fixture gives each run a
   namespace tag of its own and, after the test, removes and reports any
   namespace with that tag (also when the test failed); a killed run's
   namespaces are swept by the next one.
@@ -27,6 +27,7 @@ import itertools
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -42,7 +43,7 @@ from fleet_core.scenario import load_scenario  # noqa: E402
 from fleet_core.simulator import simulate  # noqa: E402
 
 from ros_harness import (  # noqa: E402
-    EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, PAPER_SCENARIO, REPO_ROOT, LiveRun, claim_domain, run_cli, wait_until,
+    EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, EXIT_SIGINT, PAPER_SCENARIO, REPO_ROOT, LiveRun, claim_domain, run_cli, wait_until,
 )
 
 sys.path.insert(0, str(REPO_ROOT / "scripts"))
@@ -100,8 +101,11 @@ def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
     # every host link drops packets; the kills are cut between steps and resumed
     assert err.count("loss 5 % each direction (nftables numgen)") == 5, err
     assert "killed /vessel_1/controller" in err and "before step 50" in err, err
-    assert re.search(r"respawned /vessel_1/controller .* initial\.step = 50, initial\.thetahat = ", err), err
-    assert re.search(r"respawned /vessel_3/quantizer .* initial_sample = 201, initial_memory = \[", err), err
+    respawned = {m.group(1): m.group(2) for m in re.finditer(r"respawned (\S+) \(pid \d+\) resumed with (.*)", err)}
+    assert "initial.step = 50" in respawned["/vessel_1/controller"], err
+    assert "initial.thetahat = " in respawned["/vessel_1/controller"], err
+    assert "initial_sample = 201" in respawned["/vessel_3/quantizer"], err
+    assert "initial_memory = [" in respawned["/vessel_3/quantizer"], err
     down = re.search(r"\[\s*([\d.]+) s\]: host vessel_2 link down \(partition\) at step (\d+)", err)
     up = re.search(r"\[\s*([\d.]+) s\]: host vessel_2 link up \(partition\) at step (\d+)", err)
     assert down and up, err
@@ -192,6 +196,23 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
         assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
     meta = open_bag(run_dir / "bag").metadata
     assert "loss 5 % on host all" in meta["faults"] and "rate 256 kbit/s on host all" in meta["faults"], meta
+
+
+def test_ctrl_c_removes_the_hosts(tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
+    domain = claim_domain(207, request.node.nodeid)
+    run_dir = tmp_path / "run"
+    args = ["--steps", "100000", "--rate", "1", "--hosts", "per-vessel", "--group", "vessel", "--no-report",
+            "--fault", "loss:host=all,percent=5"]
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live:
+        wait_until(lambda: live.progress_step() >= 10 or not live.running(), 120.0,
+                   what=lambda: f"step 10\n{live.describe()}")
+        assert live.running(), live.describe()
+        assert [n for n in list_namespaces() if n.startswith(f"fleet-{netns_tag}-")], "no hosts while running"
+        status = live.stop(signal.SIGINT)
+    assert status == EXIT_SIGINT, live.describe()
+    left = [n for n in list_namespaces() if n.startswith(f"fleet-{netns_tag}-")]
+    assert not left, f"Ctrl-C left network namespaces: {left}"
+    assert not open_bag(run_dir / "bag").truncated
 
 
 # --- refused before anything starts -------------------------------------------------------
