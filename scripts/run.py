@@ -20,8 +20,14 @@ import shutil
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import _paths  # noqa: F401  (source checkout on sys.path)
+
+if TYPE_CHECKING:
+    from orchestration.multihost import RunSetup
+    from orchestration.rundir import RunPlan
+    from orchestration.supervisor import DomainLock
 
 EXIT_BAD_INPUT = 2
 
@@ -131,8 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
 
     from orchestration.rundir import prepare_run
-    from orchestration.supervisor import DomainLock, RunError, Supervisor
-    from orchestration.verify import verify_bag
+    from orchestration.supervisor import DomainLock, RunError
 
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
@@ -168,29 +173,31 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     try:
-        return _run(args, plan, setup, lock, verify_bag, Supervisor)
+        return _run(args, plan, setup, lock)
     finally:
         for problem in setup.close():
             print(f"error: {problem}", file=sys.stderr)
         lock.release()
 
 
-def _run(args: argparse.Namespace, plan: object, setup: object, lock: object, verify_bag: object,
-         Supervisor: object) -> int:  # noqa: N803 - the class, imported late
+def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainLock) -> int:
+    """Start the hosts (if any), the supervisor and the nodes; check the bag; the caller cleans up."""
     from orchestration.netns import NetworkError, NotPermittedError
+    from orchestration.supervisor import Supervisor
+    from orchestration.verify import verify_bag
 
     if args.hosts is not None:
         args.discovery = "SUBNET"
     env = dict(os.environ)
     try:
-        setup.start(env)  # type: ignore[attr-defined]
+        setup.start(env)
     except NotPermittedError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except NetworkError as exc:
         print(f"error: setting up the hosts failed: {exc}", file=sys.stderr)
         return 1
-    for line in setup.describe():  # type: ignore[attr-defined]
+    for line in setup.describe():
         print(line, file=sys.stderr)
     for k in ("FASTDDS_BUILTIN_TRANSPORTS", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
         if k in env:
@@ -208,9 +215,9 @@ def _run(args: argparse.Namespace, plan: object, setup: object, lock: object, ve
           f"ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
-    sup = Supervisor(plan, grouping=args.group, env=env,  # type: ignore[operator]
+    sup = Supervisor(plan, grouping=args.group, env=env,
                      progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL,
-                     wrap=setup.wrap, on_poll=setup.driver)  # type: ignore[attr-defined]
+                     wrap=setup.wrap, on_poll=setup.driver)
     outcome = sup.run()
     for note in outcome.bag_report:
         print(f"warning: {note}", file=sys.stderr)

@@ -182,6 +182,10 @@ def render_table(results: list[dict[str, Any]], args: argparse.Namespace, limit:
     return "\n".join(lines)
 
 
+def rms(x: Any) -> float:
+    return float(np.sqrt(np.mean(x * x))) if len(x) else math.nan
+
+
 def partition(args: argparse.Namespace, out: Path) -> int:
     scenario, extra = MODES["quantized"]
     t1 = args.partition_start
@@ -206,7 +210,6 @@ def partition(args: argparse.Namespace, out: Path) -> int:
         before = e[(t >= max(0.0, t1 - 10.0)) & (t < t1)]
         during = e[(t >= t1) & (t < t2)]
         after = e[t >= t2]
-        rms = (lambda x: float(np.sqrt(np.mean(x * x))) if len(x) else math.nan)
         # recovered: back within what the network-free (in-process lockstep) run does after t2
         limit = max(1.5 * float(lock_err[lock_t >= t2, i].max()), 0.05)
         above = np.flatnonzero((t >= t2) & (e > limit))

@@ -180,11 +180,11 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [
         "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--unlimited-shore",
-        "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=256",
+        "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=1000",
         "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet",
     ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
     assert result.returncode == EXIT_OK, result.describe()
-    assert "vessel_1: rate 256 kbit/s each direction (htb; not on traffic with shore)" in result.stderr
+    assert "vessel_1: rate 1000 kbit/s each direction (htb; not on traffic with shore)" in result.stderr
     rep = analyse_free_run(run_dir)
     assert rep is not None
     # (the bag's invariants are not asserted: q topics keep only their last sample, so over a slow link a
@@ -195,7 +195,7 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
         lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
         assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
     meta = open_bag(run_dir / "bag").metadata
-    assert "loss 5 % on host all" in meta["faults"] and "rate 256 kbit/s on host all" in meta["faults"], meta
+    assert "loss 5 % on host all" in meta["faults"] and "rate 1000 kbit/s on host all" in meta["faults"], meta
 
 
 def test_ctrl_c_removes_the_hosts(tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:

@@ -37,6 +37,7 @@ and up again; the leader's silence is SIGSTOP / SIGCONT of its process.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import signal
@@ -153,7 +154,7 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
     for host, s in per_host.items():
         h = net.host(host)
         if s.get("loss"):
-            out.actions.append(lambda host=host, rules=nft_loss_ruleset(s["loss"], exempt): _nft(net, host, rules))
+            out.actions.append(functools.partial(_nft, net, host, nft_loss_ruleset(s["loss"], exempt)))
             out.lines.append(f"{host}: loss {s['loss']:g} % each direction (nftables numgen)"
                              + (f", not on traffic with {exempt_host}" if exempt else ""))
         delay = s.get("delay_ms", 0.0)
@@ -174,9 +175,9 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
                              "(no netem in this kernel)")
         if s.get("kbit"):
             for cmd in shaping_commands(HOST_IFACE, s["kbit"], exempt, "dst"):
-                out.actions.append(lambda host=host, cmd=cmd: net.run_on(host, *cmd))
+                out.actions.append(functools.partial(net.run_on, host, *cmd))
             for cmd in shaping_commands(h.switch_port, s["kbit"], exempt, "src"):
-                out.actions.append(lambda cmd=cmd: net.run_on_switch(*cmd))
+                out.actions.append(functools.partial(net.run_on_switch, *cmd))
             out.lines.append(f"{host}: rate {s['kbit']:g} kbit/s each direction "
                              + (f"(htb; not on traffic with {exempt_host})" if exempt else "(tbf)"))
     return out
@@ -398,7 +399,7 @@ class ResumeTracker:
                 self.values: dict[str, dict[int, tuple[float, float, float]]] = {}
                 names = [f.name for f in plan.scenario.followers]
                 self.quantizers = {}
-                self.subs = []
+                self.subs: list[Any] = []
                 for fqn in fqns:
                     ns, _, node = fqn.strip("/").rpartition("/")
                     if node == CONTROLLER_NODE:
