@@ -211,8 +211,10 @@ def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainL
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     if args.static_peers:
         os.environ["ROS_STATIC_PEERS"] = args.static_peers
-    print(f"to watch it from another terminal:\n  export ROS_DOMAIN_ID={lock.domain} "
-          f"ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
+    inside = setup.watch_prefix()  # multi-host: a shell on the supervisor's host
+    print(f"to watch it from another terminal:\n" + (f"  {inside} bash\n" if inside else "")
+          + f"  export ROS_DOMAIN_ID={lock.domain} ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
+          + (" FASTDDS_BUILTIN_TRANSPORTS=UDPv4" if inside else "")
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
     sup = Supervisor(plan, grouping=args.group, env=env,

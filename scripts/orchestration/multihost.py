@@ -98,6 +98,12 @@ class RunSetup:
         extra = self.link.env.get(host, {}) if self.link is not None else {}
         return [*self.net.exec_prefix(host), *(["env", *(f"{k}={v}" for k, v in extra.items())] if extra else [])]
 
+    def watch_prefix(self) -> str:
+        """``ip netns exec <ns>`` of the supervisor's host ('' without --hosts)."""
+        if self.net is None or self.host_of is None:
+            return ""
+        return " ".join(self.net.exec_prefix(self.host_of[self.plan.lockstep.fqn]))
+
     def describe(self) -> list[str]:
         """Lines for the terminal: where everything runs, what the links do."""
         if self.net is None or self.host_of is None:
