@@ -199,7 +199,7 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
 
 
 def test_ctrl_c_removes_the_hosts(tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
-    domain = claim_domain(207, request.node.nodeid)
+    domain = claim_domain(209, request.node.nodeid)
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--rate", "1", "--hosts", "per-vessel", "--group", "vessel", "--no-report",
             "--fault", "loss:host=all,percent=5"]
