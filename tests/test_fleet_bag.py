@@ -50,7 +50,7 @@ BASE = 1_700_000_000_000_000_000
 
 
 def make_msgs() -> dict[str, tuple[str, list[Any]]]:
-    vec, twist, wrench, accel, clock, odom, pose = [], [], [], [], [], [], []
+    vec, twist, wrench, accel, clock, odom, pose, joints, ragged = [], [], [], [], [], [], [], [], []
     for i in range(N):
         ns = BASE + i * 10_000_000
         fr = FRAMES[i % len(FRAMES)]
@@ -92,6 +92,12 @@ def make_msgs() -> dict[str, tuple[str, list[Any]]]:
                 ),
             )
         )
+        js = T['sensor_msgs/msg/JointState']
+        joints.append(js(header=header(ns, fr), name=['thetahat', 'thetahat_dot', 'kappa'],
+                         position=np.array([i * 0.5, -0.0 if i % 2 else 1e-300, -i / 3.0]),
+                         velocity=np.zeros(0), effort=np.zeros(0)))
+        ragged.append(js(header=header(ns, fr), name=[f'j{k}' for k in range(i % 3)],
+                         position=np.arange(i % 3, dtype=np.float64) + i, velocity=np.zeros(0), effort=np.zeros(0)))
         pose.append(
             T['geometry_msgs/msg/PoseArray'](
                 header=header(ns, fr),
@@ -109,6 +115,8 @@ def make_msgs() -> dict[str, tuple[str, list[Any]]]:
         '/clock': ('rosgraph_msgs/msg/Clock', clock),
         '/vessel_1/odom': ('nav_msgs/msg/Odometry', odom),
         '/formation/poses': ('geometry_msgs/msg/PoseArray', pose),
+        '/vessel_1/named': ('sensor_msgs/msg/JointState', joints),
+        '/vessel_1/ragged': ('sensor_msgs/msg/JointState', ragged),
     }
 
 
@@ -282,7 +290,7 @@ def test_qos_metadata_attachments_round_trip(bag_dir: Path) -> None:
     single = open_bag(bag_dir / 'run_001_0.mcap')
     assert single.metadata == META and single.attachments == {'scenario.yaml': SCENARIO}
     assert single.topics['/clock'].offered_qos == (QOS['/clock'],)
-    assert single.rosbag2_metadata is not None and single.rosbag2_metadata['message_count'] == 7 * N
+    assert single.rosbag2_metadata is not None and single.rosbag2_metadata['message_count'] == len(make_msgs()) * N
 
 
 def test_read_arrays_matches_rosbags(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
@@ -333,6 +341,29 @@ def test_read_arrays_matches_rosbags(bag_dir: Path, msgs: dict[str, tuple[str, l
                 for part in path.split('.'):
                     val = getattr(val, part)
                 np.testing.assert_array_equal(arrays[path][i], val, err_msg=f'{topic} {path} #{i}')
+
+
+def test_sequences_of_equal_count_decode_in_bulk(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """A JointState with the same names everywhere: n x 3 columns, bit for bit; ragged ones fall back."""
+    from fleet_bag import _cdr
+
+    bag = open_bag(bag_dir)
+    layout = bag.layout('/vessel_1/named')
+    assert layout.flat
+    f, cid = bag._chan['/vessel_1/named'][0]
+    start, length = f.data_span(cid)
+    fast = _cdr.decode(f.blob, start, length, layout, {'position', 'name', 'velocity'})
+    assert fast is not None  # the bulk path, not the per-message fallback
+    want = np.array([m.position for m in msgs['/vessel_1/named'][1]])
+    assert fast['position'].shape == (N, 3)
+    np.testing.assert_array_equal(fast['position'].view(np.uint64), want.view(np.uint64))
+    assert fast['name'].tolist() == [['thetahat', 'thetahat_dot', 'kappa']] * N
+    assert fast['velocity'].shape == (N, 0)
+    f, cid = bag._chan['/vessel_1/ragged'][0]
+    start, length = f.data_span(cid)
+    assert _cdr.decode(f.blob, start, length, bag.layout('/vessel_1/ragged'), {'position'}) is None
+    rag = bag.read_arrays('/vessel_1/ragged', ['position'])['position']
+    assert [list(r) for r in rag[:4]] == [[], [1.0], [2.0, 3.0], []]
 
 
 def test_read_arrays_slow_path_and_errors(bag_dir: Path) -> None:
@@ -408,9 +439,12 @@ def test_truncated_files(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]])
         n = sum(1 for _ in bag.messages(['/vessel_1/odom']))
         assert n == bag.topics['/vessel_1/odom'].count
 
-    # cut before any message chunk: topics visible, no messages
+    # cut inside the first chunk: the run metadata and attachments (written before it) are
+    # there; the schemas and channels are inside the chunk (mcap's writer puts them there, as
+    # libmcap does for rosbag2), so no topic and no message
     bag = open_bag_bytes(tmp_path, data[: chunk_idx[0].chunk_start_offset + 10])
-    assert bag.truncated and bag.message_count == 0 and set(bag.topics) == set(msgs)
+    assert bag.truncated and bag.message_count == 0 and not bag.topics
+    assert bag.metadata == META and bag.attachments == {'scenario.yaml': SCENARIO}
 
 
 def open_bag_bytes(tmp: Path, data: bytes) -> Any:
@@ -477,6 +511,19 @@ def test_corrupted_chunk_crc_stops_there(tmp_path: Path, msgs: dict[str, tuple[s
     bag = open_bag(src)
     assert bag.truncated and 'CRC' in bag.files[0].reason
     assert bag.end_time_ns == ci[1].message_end_time
+
+
+def test_corrupted_attachment_crc_stops_there(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    src = chunked_bag(tmp_path, msgs, reps=1)
+    path = src / 'chunked_0.mcap'
+    data = bytearray(path.read_bytes())
+    at = data.index(SCENARIO)
+    data[at + 3] ^= 0x01  # one bit of the scenario attachment
+    path.write_bytes(bytes(data))
+    bag = open_bag(src)
+    assert bag.truncated and 'CRC' in bag.files[0].reason and 'scenario.yaml' in bag.files[0].reason
+    assert bag.attachments == {} and bag.message_count == 0  # nothing after the damaged record is trusted
+    assert open_bag(src, validate_crcs=False).attachments['scenario.yaml'] != SCENARIO  # read, unchecked
 
 
 def test_writer_errors(tmp_path: Path) -> None:
@@ -589,3 +636,33 @@ def test_sigkilled_writer_leaves_readable_bag(tmp_path: Path) -> None:
     t = bag.read_arrays('/clock', ['log_time_ns', 'stamp_ns'])
     np.testing.assert_array_equal(t['log_time_ns'], 10**9 + np.arange(n))
     assert np.all(t['stamp_ns'] == 10**9)
+
+
+def test_sequence_per_channel_and_one_rosbag2_record(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """As rosbag2 does: each channel counts its messages 1, 2, ...; one ``rosbag2`` record."""
+    from mcap.reader import make_reader
+
+    with (bag_dir / 'run_001_0.mcap').open('rb') as fh:
+        reader = make_reader(fh)
+        seqs: dict[str, list[int]] = {}
+        for _, ch, msg in reader.iter_messages(log_time_order=False):
+            seqs.setdefault(ch.topic, []).append(msg.sequence)
+        names = [m.name for m in reader.iter_metadata()]
+    assert set(seqs) == set(msgs)
+    for topic, seq in seqs.items():
+        assert seq == list(range(1, N + 1)), topic
+    assert names.count('rosbag2') == 1 and names.count('fleet_bag') == 1
+
+
+def test_flush_if_due(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    w = BagWriter(tmp_path / 'due', flush_interval_s=3600.0)
+    w.open()
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    w.write('/clock', BASE, cdr(msgs['/clock'][1][0]))
+    assert not w.flush_if_due()  # not due: the message stays in the open chunk
+    assert open_bag(tmp_path / 'due').message_count == 0
+    w._flush_interval = 0.0  # due at once
+    assert w.flush_if_due()
+    assert open_bag(tmp_path / 'due').message_count == 1
+    w.close()
+    assert not w.flush_if_due()  # closed: nothing to do

@@ -26,6 +26,7 @@ import importlib.util
 import operator
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -56,6 +57,7 @@ DOMAIN_REMAP = 188
 DOMAIN_PAUSE = 189
 
 WAIT_S = 120.0  # bound of every wait for a process or for messages
+QUIET_S = 2.0  # window in which a message that should not come would have arrived
 LOCK_WAIT_S = 600.0  # bound of the wait for a domain another run of these tests holds
 DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
 
@@ -64,8 +66,18 @@ TWIST = ("geometry_msgs/msg/TwistStamped", tuple(f"twist.{a}.{c}" for a in ("lin
 ACCEL = ("geometry_msgs/msg/AccelStamped", tuple(f"accel.{a}.{c}" for a in ("linear", "angular") for c in "xyz"))
 WRENCH = ("geometry_msgs/msg/WrenchStamped", tuple(f"wrench.{a}.{c}" for a in ("force", "torque") for c in "xyz"))
 
+#: thetahat, thetahat_dot, kappa: a JointState, the values in position (names in name)
+NAMED = ("sensor_msgs/msg/JointState", ("position[0]", "position[1]", "position[2]"))
+
 #: Every output of a controller (acyclic graph), with its type and float fields.
-OUTPUTS = {"alpha": TWIST, "alpha_dot": ACCEL, "tau": WRENCH, "e1": VECTOR3, "e2": VECTOR3, "thetahat": VECTOR3}
+OUTPUTS = {"alpha": TWIST, "alpha_dot": ACCEL, "tau": WRENCH, "e1": VECTOR3, "e2": VECTOR3, "thetahat": NAMED}
+
+
+def field_getter(path: str) -> Callable[[Any], Any]:
+    """Getter of a leaf path, ``position[1]`` for an element of a sequence field."""
+    base, _, index = path.partition("[")
+    get = operator.attrgetter(base)
+    return (lambda msg: get(msg)[int(index[:-1])]) if index else get
 
 #: What each follower's controller subscribes to in the paper example (B = diag(1, 0, 1), a_21 = 1).
 INPUTS = {
@@ -211,7 +223,7 @@ class Collector:
                                 history=HistoryPolicy.KEEP_LAST, depth=100_000)
         self.subs = []
         for topic, (msgtype, fields) in topics.items():
-            getters = [operator.attrgetter(f) for f in fields]
+            getters = [field_getter(f) for f in fields]
             rows = self.rows[topic]
 
             def callback(msg: Any, rows: list[Row] = rows, getters: Sequence[Callable[[Any], Any]] = getters) -> None:
@@ -231,6 +243,12 @@ class Collector:
                 pytest.fail(f"timed out after {timeout:g} s waiting for {what}; received {counts}\n{logs}")
             self.executor.spin_once(timeout_sec=0.05)
             procs.check_alive(*(n for n in watch if n != "player"))
+
+    def spin_quiet(self, seconds: float = QUIET_S) -> None:
+        """Spin for ``seconds`` (a deadline, not a count of spins): what arrives in that window arrives."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def call(self, service: str, timeout: float = 30.0) -> Any:
         from std_srvs.srv import Trigger
@@ -257,14 +275,23 @@ class Collector:
 
 
 def recorded_rows(bag_path: Path, topic: str, fields: Sequence[str]) -> list[Row]:
-    arrays = open_bag(bag_path).read_arrays(topic, ["stamp_ns", *fields])
-    cols = [arrays["stamp_ns"].tolist()] + [arrays[f].tolist() for f in fields]
+    bases = sorted({f.partition("[")[0] for f in fields})
+    arrays = open_bag(bag_path).read_arrays(topic, ["stamp_ns", *bases])
+    cols = [arrays["stamp_ns"].tolist()]
+    for f in fields:
+        base, _, index = f.partition("[")
+        cols.append(arrays[base][:, int(index[:-1])].tolist() if index else arrays[base].tolist())
     return [tuple(r) for r in zip(*cols)]
 
 
+def as_bits(rows: list[Row]) -> list[Row]:
+    """Rows with each float replaced by its float64 bit pattern (so -0.0 != 0.0)."""
+    return [(r[0], *struct.unpack(f"<{len(r) - 1}Q", struct.pack(f"<{len(r) - 1}d", *r[1:]))) for r in rows]
+
+
 def first_difference(got: list[Row], want: list[Row]) -> str:
-    for i, (g, w) in enumerate(zip(got, want)):
-        if g != w:
+    for i, (g, w, gb, wb) in enumerate(zip(got, want, as_bits(got), as_bits(want))):
+        if gb != wb:
             return f"message {i}: replayed {g} != recorded {w}"
     return f"replayed {len(got)} messages, recorded {len(want)}"
 
@@ -295,7 +322,7 @@ def assert_replay_equal(collector: Collector, bag: Path, out_ns: str, recorded_n
     for leaf, (_msgtype, fields) in OUTPUTS.items():
         got = collector.rows[f"/{out_ns}/{leaf}"]
         want = recorded_rows(bag, f"/{recorded_ns}/{leaf}", fields)
-        assert got == want, (f"/{out_ns}/{leaf} differs from the recorded /{recorded_ns}/{leaf}: "
+        assert as_bits(got) == as_bits(want), (f"/{out_ns}/{leaf} differs from the recorded /{recorded_ns}/{leaf}: "
                              f"{first_difference(got, want)}. {hint}")
 
 
@@ -436,13 +463,13 @@ def test_start_paused_play_next_resume_and_clock(ros_domain: int, procs: Process
         collector.spin_until(lambda: len(collector.rows[topic]) >= 1, f"the first message on {topic}", procs,
                              ["player"])
         assert collector.call("/player/is_paused").success  # still paused after play_next
-        for _ in range(20):
-            collector.executor.spin_once(timeout_sec=0)
-        assert collector.rows[topic] == want[:1], "play_next must publish exactly the first log-time group"
+        collector.spin_quiet()  # a second group would arrive in this window
+        assert as_bits(collector.rows[topic]) == as_bits(want[:1]), \
+            "play_next must publish exactly the first log-time group"
         assert collector.call("/player/resume").success
         collector.spin_until(lambda: len(collector.rows[topic]) >= len(want), f"all of {topic}", procs, ["player"])
         assert player.wait(timeout=WAIT_S) == 0, f"player failed:\n{procs.log('player')}"
-        assert collector.rows[topic] == want
+        assert as_bits(collector.rows[topic]) == as_bits(want)
         clock = [r[0] for r in collector.rows["/clock"]]
         assert clock, "no /clock message arrived"
         assert clock == sorted(clock) and set(clock) <= log_times, "/clock must advance through the log times"

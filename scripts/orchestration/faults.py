@@ -24,8 +24,8 @@ values are in, then the node's process gets SIGKILL. With ``--respawn`` a contro
 is started again at once, resumed from its last published values:
 
 * controller: ``initial.step`` = k, ``initial.thetahat`` = thetahat_(k-1) +
-  T thetahat_dot_(k-1) from its ``thetahat`` message of step k - 1 (vector.x,
-  vector.y): exactly the value the dead process would have used;
+  T thetahat_dot_(k-1) from its ``thetahat`` message of step k - 1 (position[0],
+  position[1]): exactly the value the dead process would have used;
 * quantizer: ``initial_sample`` = k + 1 and ``initial_memory`` = the level
   codes of its last output q(eta), q(vbar) at t_k
   (StateQuantizer.memory_for): the hysteresis memory is its output level.
@@ -390,6 +390,7 @@ class ResumeTracker:
     def create(plan: RunPlan, fqns: Sequence[str]) -> Any:
         from geometry_msgs.msg import TwistStamped, Vector3Stamped
         from rclpy.node import Node
+        from sensor_msgs.msg import JointState
 
         from fleet_ros.qos import INPUT_QOS
 
@@ -403,7 +404,9 @@ class ResumeTracker:
                 for fqn in fqns:
                     ns, _, node = fqn.strip("/").rpartition("/")
                     if node == CONTROLLER_NODE:
-                        self._watch(Vector3Stamped, f"/{ns}/thetahat", lambda m: (m.vector.x, m.vector.y, m.vector.z))
+                        # the layout table's JointState: position = (thetahat, thetahat_dot, kappa)
+                        self._watch(JointState, f"/{ns}/thetahat",
+                                    lambda m: (m.position[0], m.position[1], m.position[2]))
                     elif node == QUANTIZER_NODE:
                         self._watch(Vector3Stamped, f"/{ns}/q_eta", lambda m: (m.vector.x, m.vector.y, m.vector.z))
                         self._watch(TwistStamped, f"/{ns}/q_vbar",

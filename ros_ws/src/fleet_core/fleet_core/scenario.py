@@ -25,6 +25,7 @@ from ._validate import Vec3
 from .controller import VARIANTS, FollowerLaw, Gains
 from .errors import GraphError, ScenarioError, TrajectoryError
 from .faults import fault_problems
+from .fleet import expand_fleet
 from .graph import CommunicationGraph
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
@@ -236,6 +237,19 @@ class _Checker:
         return str(value)
 
 
+def read_number(value: Any) -> float:
+    """A number as scenario files write them: a YAML number or an arithmetic string over pi.
+
+    Raises:
+        ValueError: not a finite real number (the reason says why).
+    """
+    ck = _Checker()
+    out = ck.number(value, "value")
+    if out is None:
+        raise ValueError(ck.problems[0][1])
+    return out
+
+
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
@@ -434,15 +448,72 @@ def _follower(ck: _Checker, value: Any, path: str, quant: tuple[QuantizerSpec, .
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "faults")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults")
+
+
+def expand_document(document: Any, source: str = "<scenario>") -> Any:
+    """The document with a ``fleet:`` section expanded (:mod:`fleet_core.fleet`); else as is.
+
+    Raises:
+        ScenarioError: the fleet section is invalid (``fleet.*`` field paths).
+    """
+    if not (isinstance(document, Mapping) and "fleet" in document):
+        return document
+    ck = _Checker()
+    expanded = expand_fleet(document, ck)
+    if expanded is None or ck.problems:
+        raise ScenarioError(source, ck.problems or [("fleet", "cannot be expanded")])
+    return expanded
+
+
+_FOLLOWER_PATH = re.compile(r"^followers\[(\d+)\](.*)$")
+
+
+def _fleet_paths(problems: Sequence[tuple[str, str]]) -> list[tuple[str, str]]:
+    """Problems of an expanded fleet, named by the fleet fields they come from.
+
+    ``followers[3].gains.C1`` comes from ``fleet.template.gains.C1`` (or its
+    spread), ``graph.*`` from ``fleet.graph``; one line per template field and
+    reason, listing the followers it concerns.
+    """
+    merged: dict[tuple[str, str], list[str]] = {}
+    for path, reason in problems:
+        m = _FOLLOWER_PATH.match(path)
+        if m:
+            key = (f"fleet.template{m.group(2)}", reason)
+            merged.setdefault(key, []).append(f"followers[{m.group(1)}]")
+        elif path == "graph" or path.startswith("graph."):
+            merged.setdefault(("fleet.graph", reason), [])
+        else:
+            merged.setdefault((path, reason), [])
+    out = []
+    for (path, reason), where in merged.items():
+        if where:
+            shown = ", ".join(where[:3]) + (f" and {len(where) - 3} more" if len(where) > 3 else "")
+            reason = f"{reason} (in {shown} after expansion)"
+        out.append((path, reason))
+    return out
 
 
 def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
     """Validate a parsed YAML document and build the :class:`Scenario`.
 
+    A ``fleet:`` section is expanded first; the scenario's ``document`` is
+    then the expanded one (what runs).
+
     Raises:
         ScenarioError: listing every problem found, each with its field path.
     """
+    if not (isinstance(document, Mapping) and "fleet" in document):
+        return _parse_expanded(document, source)
+    expanded = expand_document(document, source)
+    try:
+        return _parse_expanded(expanded, source)
+    except ScenarioError as exc:
+        raise ScenarioError(source, _fleet_paths(exc.problems)) from None
+
+
+def _parse_expanded(document: Any, source: str) -> Scenario:
     ck = _Checker()
     doc = ck.mapping(document, "", _TOP_REQUIRED, _TOP_OPTIONAL)
     if doc is None:
@@ -454,7 +525,7 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
     if not isinstance(description, str):
         ck.fail("description", "expected a string")
     period = ck.number(doc["control_period"], "control_period", positive=True) if "control_period" in doc else None
-    if period is not None and abs(period * NS - round(period * NS)) > 1e-6:
+    if period is not None and (abs(period * NS - round(period * NS)) > 1e-6 or round(period * NS) < 1):
         ck.fail("control_period", f"must be a whole number of nanoseconds (stamps are k*T), got {period}")
     duration = ck.number(doc["duration"], "duration", positive=True) if "duration" in doc else None
     if period is not None and duration is not None and duration < period:
@@ -534,6 +605,10 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
     )
 
 
+#: A scenario is a page of YAML; a file far larger is not one (and is not read into memory).
+MAX_FILE_BYTES = 16 * 1024 * 1024
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario YAML file.
 
@@ -543,11 +618,21 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     p = Path(path)
     try:
+        if p.exists() and not p.is_file():  # a directory, a FIFO, /dev/zero: nothing to read
+            raise ScenarioError(str(p), [("<file>", "not a regular file")])
+        if p.exists() and p.stat().st_size > MAX_FILE_BYTES:
+            raise ScenarioError(str(p), [("<file>", f"{p.stat().st_size} bytes: larger than any scenario "
+                                                    f"({MAX_FILE_BYTES} bytes at most)")])
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(str(p), [("<file>", f"cannot read: {exc.strerror or exc}")]) from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(p), [("<file>", f"not a UTF-8 text file (byte {exc.start}): "
+                                                "a scenario is a YAML text file")]) from exc
     try:
         document = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ScenarioError(str(p), [("<file>", f"not valid YAML: {exc}")]) from exc
+    except RecursionError as exc:
+        raise ScenarioError(str(p), [("<file>", "YAML nested too deeply")]) from exc
     return parse_scenario(document, source=str(p))

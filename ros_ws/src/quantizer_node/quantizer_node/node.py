@@ -48,7 +48,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("initial_sample", 0, "first sample index k to quantize (a respawned quantizer resumes after its "
                                    "last published sample); earlier states are ignored", 0, 2**62),
     ParamSpec("publish", "on_change", f"free mode: {' or '.join(PUBLISH_MODES)} (lockstep always publishes every step)"),
-    ParamSpec("heartbeat_period", 1.0, "free mode, on_change: seconds between re-publications of unchanged values",
+    ParamSpec("heartbeat_period", 1.0, "free mode, on_change: seconds between re-publications of unchanged values (the controllers' "
+              "max_input_age must exceed it)",
               1e-3, 3600.0),
     *timing_params(clocked=False),
 )

@@ -40,7 +40,7 @@ from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
 from fleet_ros.delay import subscribe
 from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
-from fleet_ros.outputs import StampedOut
+from fleet_ros.outputs import NamedOut, StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
@@ -69,8 +69,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
-    ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] "
-              "(it is still held)", 1e-3, 3600.0, read_only=False),
+    ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] (it is "
+              "still held); must exceed the quantizers' heartbeat_period", 1e-3, 3600.0, read_only=False),
     *timing_params(),
 )
 
@@ -135,7 +135,7 @@ class VesselControllerNode(Node):
         self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", STEP_QOS, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", STEP_QOS, pns)
-        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", STEP_QOS, pns)
+        self.out_thetahat = NamedOut(self, "thetahat", STEP_QOS, pns)  # the layout table's JointState
 
         self.subs: list[Any] = [
             self._sub(Vector3Stamped, "q_eta", from_vector3, lambda s, v: setattr(s, "own_qe", v)),
@@ -164,7 +164,7 @@ class VesselControllerNode(Node):
         self.out_tau = StampedOut(self, WrenchStamped, "tau", qos, pns, self.body_frame)
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", qos, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", qos, pns)
-        self.out_thetahat = StampedOut(self, Vector3Stamped, "thetahat", qos, pns)
+        self.out_thetahat = NamedOut(self, "thetahat", qos, pns)  # the layout table's JointState
         self.pub_stamps = self.create_publisher(DiagnosticArray, "input_stamps", qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")
