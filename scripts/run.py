@@ -16,11 +16,18 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
+import shutil
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import _paths  # noqa: F401  (source checkout on sys.path)
+
+if TYPE_CHECKING:
+    from orchestration.multihost import RunSetup
+    from orchestration.rundir import RunPlan
+    from orchestration.supervisor import DomainLock
 
 EXIT_BAD_INPUT = 2
 
@@ -54,6 +61,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--prepare-only", action="store_true",
                    help="write the run directory (parameter files, nodes.yaml) and exit, to start it by hand "
                         "or with the launch file")
+    p.add_argument("--hosts", metavar="per-vessel|FILE",
+                   help="emulated hosts: one network namespace per host joined by a bridge (root only); "
+                        "per-vessel or a hosts file (orchestration/hosts.py)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:key=value,...",
+                   help="a fault, as in the scenario's faults: list (repeatable), e.g. loss:host=all,percent=5")
+    p.add_argument("--respawn", action="store_true",
+                   help="start a killed controller or quantizer again, resumed from its last published values")
+    p.add_argument("--unlimited-shore", action="store_true",
+                   help="with --hosts: no loss or rate limit on the supervisor's host (recorder, monitor) and on "
+                        "the traffic to and from it (the recorder is a probe, not part of the fleet's network)")
+    p.add_argument("--no-monitor", action="store_true", help="do not start the graph monitor (intruder check)")
     p.add_argument("--no-report", action="store_true", help="skip the offline check and figures after the run")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--allow-large", action="store_true",
@@ -102,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         for problem in problems:
             print(f"error: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from fleet_core.faults import parse_cli_fault, parse_faults
     from fleet_core.scenario import load_scenario, steps_for
 
     try:
@@ -113,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
             fr = scenario.free_running.with_overrides(
                 publish=args.publish, heartbeat_period=args.heartbeat, max_input_age=args.max_input_age)
             scenario = scenario.with_free_running(fr)
-    except ValueError as exc:  # ScenarioError, or free_running overrides that do not fit together
+        faults = parse_faults(scenario.document.get("faults")) + parse_faults(
+            [parse_cli_fault(f) for f in args.fault], "--fault")
+    except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
@@ -126,8 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
 
     from orchestration.rundir import prepare_run
-    from orchestration.supervisor import DomainLock, RunError, Supervisor
-    from orchestration.verify import verify_bag
+    from orchestration.supervisor import DomainLock, RunError
 
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
@@ -143,6 +163,21 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
                        visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
+    if not args.no_monitor:
+        from orchestration.graph_monitor import add_monitor
+
+        # an intruder fails a lockstep run; a free-running one is reported and goes on
+        plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
+    from orchestration.multihost import RunSetup
+
+    setup = RunSetup(plan, grouping=args.group, hosts_spec=args.hosts, faults=faults, respawn=args.respawn,
+                     unlimited_shore=args.unlimited_shore)
+    problems = setup.check()
+    if problems:
+        shutil.rmtree(plan.run_dir)  # made a moment ago by prepare_run: nothing is left half-started
+        for problem in problems:
+            print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print(f"run directory: {run_dir}", file=sys.stderr)
     if args.prepare_only:
         print(f"prepared {len(plan.nodes)} nodes; start them with\n"
@@ -154,7 +189,36 @@ def main(argv: list[str] | None = None) -> int:
     except RunError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    try:
+        return _run(args, plan, setup, lock)
+    finally:
+        for problem in setup.close():
+            print(f"error: {problem}", file=sys.stderr)
+        lock.release()
+
+
+def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainLock) -> int:
+    """Start the hosts (if any), the supervisor and the nodes; check the bag; the caller cleans up."""
+    from orchestration.netns import NetworkError, NotPermittedError
+    from orchestration.supervisor import Supervisor
+    from orchestration.verify import verify_bag
+
+    if args.hosts is not None:
+        args.discovery = "SUBNET"
     env = dict(os.environ)
+    try:
+        setup.start(env)
+    except NotPermittedError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except NetworkError as exc:
+        print(f"error: setting up the hosts failed: {exc}", file=sys.stderr)
+        return 1
+    for line in setup.describe():
+        print(line, file=sys.stderr)
+    for k in ("FASTDDS_BUILTIN_TRANSPORTS", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+        if k in env:
+            os.environ[k] = env[k]
     env.update({"ROS_DOMAIN_ID": str(lock.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": args.discovery,
                 "PYTHONUNBUFFERED": "1"})
     if args.static_peers:
@@ -164,16 +228,16 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     if args.static_peers:
         os.environ["ROS_STATIC_PEERS"] = args.static_peers
-    print(f"to watch it from another terminal:\n  export ROS_DOMAIN_ID={lock.domain} "
-          f"ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
+    inside = setup.watch_prefix()  # multi-host: a shell on the supervisor's host
+    print(f"to watch it from another terminal:\n" + (f"  {inside} bash\n" if inside else "")
+          + f"  export ROS_DOMAIN_ID={lock.domain} ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
+          + (" FASTDDS_BUILTIN_TRANSPORTS=UDPv4" if inside else "")
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
     sup = Supervisor(plan, grouping=args.group, env=env,
-                     progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL)
-    try:
-        outcome = sup.run()
-    finally:
-        lock.release()
+                     progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL,
+                     wrap=setup.wrap, on_poll=setup.driver)
+    outcome = sup.run()
     for note in outcome.bag_report:
         print(f"warning: {note}", file=sys.stderr)
     print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)

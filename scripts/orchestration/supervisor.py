@@ -133,8 +133,15 @@ class Supervisor:
     def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
                  progress: Callable[[str], None] | None = None,
                  monitor: Callable[["Supervisor"], None] | None = None,
-                 early_signals: list[int] | None = None) -> None:
+                 early_signals: list[int] | None = None,
+                 wrap: Callable[[Child], list[str]] | None = None,
+                 on_poll: Callable[["Supervisor", Any, Any], str | None] | None = None) -> None:
         self.plan = plan
+        # multi-host runs (orchestration.netns): the argv prefix that starts a child on its host
+        self.wrap = wrap
+        # faults and respawns (orchestration.faults): called on every turn of the run loop;
+        # a returned string fails the run
+        self.on_poll = on_poll
         self.children = plan_children(plan, grouping)
         self.env = env
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -148,15 +155,23 @@ class Supervisor:
 
     def _start_children(self) -> None:
         for c in self.children:
-            c.log = open(c.log_path, "wb")  # noqa: SIM115 - closed in _stop_children
-            # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
-            # a recorder still closes its bag) when this process dies, even by SIGKILL
-            # (fleet_ros.node_support.die_with_parent): no preexec_fn in a parent with DDS threads
-            env = dict(self.env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
-            c.proc = subprocess.Popen(
-                c.argv, stdin=subprocess.DEVNULL, stdout=c.log, stderr=subprocess.STDOUT,
-                env=env, process_group=0, cwd=self.plan.run_dir,
-            )
+            self.start_child(c)
+
+    def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
+        """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
+        if c.log is not None:
+            c.log.close()
+        c.log = open(c.log_path, "ab" if c.proc is not None else "wb")  # noqa: SIM115 - closed in _stop_children
+        # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
+        # a recorder still closes its bag) when this process dies, even by SIGKILL
+        # (fleet_ros.node_support.die_with_parent): no preexec_fn in a parent with DDS threads
+        env = dict(self.env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
+        # multi-host runs: the prefix starts it on its host (ip netns exec execs it: same PID)
+        prefix = self.wrap(c) if self.wrap is not None else []
+        c.proc = subprocess.Popen(
+            [*prefix, *c.argv, *(extra_args or [])], stdin=subprocess.DEVNULL, stdout=c.log,
+            stderr=subprocess.STDOUT, env=env, process_group=0, cwd=self.plan.run_dir,
+        )
 
     def pids(self) -> dict[str, int]:
         """PIDs of the running child processes by process name."""
@@ -181,6 +196,7 @@ class Supervisor:
         others = [c for c in order if c not in recorders]
         for group in (others, recorders):
             self._signal_all(group, signal.SIGINT)
+            self._signal_all(group, signal.SIGCONT)  # a stopped process (a silenced leader) must see it
             if group is others:
                 for c in others:
                     if c.proc is not None:
@@ -316,6 +332,10 @@ class Supervisor:
             spin_for(executor, 0.05)
             if self.stop_signal is not None and clock.stop_ns is None:
                 clock.request_stop()  # the nodes stop ticking; the drain delivers the rest
+            failed = self.on_poll(self, clock, executor) if self.on_poll is not None else None
+            if failed:
+                clock.finished = True
+                return failed
             failure = self._dead_child_failure(
                 f"at fleet time {clock.fleet_now() / 1e9:.2f} s" if clock.started else "before the start")
             if failure is not None:
@@ -351,6 +371,10 @@ class Supervisor:
             if self.stop_signal is not None:
                 lockstep.finished = True
                 return None
+            failed = self.on_poll(self, lockstep, executor) if self.on_poll is not None else None
+            if failed:
+                lockstep.finished = True
+                return failed
             dead = self._dead_child()
             if dead is not None:
                 lockstep.finished = True

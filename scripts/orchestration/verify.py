@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from fleet_bag import BagError, open_bag
+from fleet_ros.topics import INTRUDERS_TOPIC
 
 from .rundir import RunPlan
 
@@ -58,7 +59,9 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
 
 def _verify_free(plan: RunPlan, bag: Any, bag_dir: Path) -> tuple[bool, list[str]]:
     """Free-running run: every topic of the run recorded (the offline check does the rest)."""
-    missing = [t for t, _ in plan.topology.topics() if t not in bag.topics or not bag.topics[t].count]
+    # the graph monitor's reports are events: a clean run has none
+    missing = [t for t, _ in plan.topology.topics()
+               if t != INTRUDERS_TOPIC and (t not in bag.topics or not bag.topics[t].count)]
     total = sum(t.count for t in bag.topics.values())
     summary = (f"bag {bag_dir}: {total} messages on {len(bag.topics)} topics; "
                + ("every topic of the run is recorded" if not missing else f"{len(missing)} topic(s) without messages"))

@@ -24,6 +24,7 @@ import yaml
 from ._validate import Vec3
 from .controller import VARIANTS, FollowerLaw, Gains
 from .errors import GraphError, ScenarioError, TrajectoryError
+from .faults import fault_problems
 from .fleet import expand_fleet
 from .graph import CommunicationGraph
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
@@ -447,7 +448,7 @@ def _follower(ck: _Checker, value: Any, path: str, quant: tuple[QuantizerSpec, .
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults")
 
 
 def expand_document(document: Any, source: str = "<scenario>") -> Any:
@@ -584,6 +585,9 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
                 except GraphError as exc:
                     ck.fail("graph", str(exc))
 
+    if "faults" in doc:  # the faults of a run (fleet_core.faults); orchestration applies them
+        for fpath, reason in fault_problems(doc["faults"], "faults"):
+            ck.fail(fpath, reason)
     free_running, free_problems = parse_free_running(
         doc.get("free_running"), [f.name for f in followers if f is not None])
     for fpath, reason in free_problems:

@@ -16,6 +16,7 @@ NODE_KINDS = {
     "recorder": "fleet_bringup.recorder:RecorderNode",
     "lockstep": "fleet_bringup.lockstep:LockstepNode",
     "fleet_clock": "fleet_bringup.fleet_clock:FleetClockNode",
+    "monitor": "fleet_bringup.monitor:GraphMonitorNode",
 }
 
 

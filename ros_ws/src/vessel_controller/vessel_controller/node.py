@@ -38,6 +38,7 @@ from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
+from fleet_ros.delay import subscribe
 from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
 from fleet_ros.outputs import NamedOut, StampedOut
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
@@ -63,6 +64,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("gains.varsigma", 1.0, "varsigma_i, c_theta = gamma varsigma (> 0)", 1e-12, 1e12),
     ParamSpec("gains.gamma", 0.1, "adaptation gain gamma_i (> 0)", 1e-12, 1e12),
     ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
+    ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "
+                                 "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
@@ -106,7 +109,8 @@ class VesselControllerNode(Node):
         self.period_ns = round(self.period * 1e9)
         self.thetahat = cfg.thetahat0
         self.steps = int(values["steps"])
-        self.k = 0
+        self.first_step = int(values["initial.step"])
+        self.k = self.first_step
         self.sweep = 1  # next sweep of the neighbour iteration at step k
         self.iterate: tuple[Vec3, Vec3] = (ZERO3, ZERO3)
         self.pending: dict[int, _Step] = {}
@@ -182,7 +186,7 @@ class VesselControllerNode(Node):
         self.stale: set[int] = set()
         self.prev_tick_ns: int | None = None
         self.prev_thetahat_dot = 0.0
-        self.subs = [self.create_subscription(mt, topic, self._holder(i, topic, conv), INPUT_QOS)
+        self.subs = [subscribe(self, mt, topic, self._holder(i, topic, conv), INPUT_QOS)  # emulated delay, if set
                      for i, (mt, topic, conv) in enumerate(slots)]
         # one reusable message for the per-tick input stamps
         self.stamps_msg = DiagnosticArray()
@@ -222,6 +226,10 @@ class VesselControllerNode(Node):
 
     def on_tick(self, t: int) -> None:
         """One control instant at fleet time t from the inputs held: never waits."""
+        if not self.was_ready:
+            # only a respawned controller gets here (the fleet clock starts a run once every controller
+            # is ready): no control from inputs it has never received; the plant holds the last tau
+            return
         if self.prev_tick_ns is not None:
             # explicit Euler over the time that really elapsed since the previous tick
             self.thetahat = self.thetahat + ns_to_seconds(t - self.prev_tick_ns) * self.prev_thetahat_dot
@@ -304,6 +312,8 @@ class VesselControllerNode(Node):
             except MessageError as exc:
                 self.get_logger().error(f"ignored message on {topic}: {exc}")
                 return
+            if k < self.first_step:
+                return  # history replayed to a resumed controller
             if k < self.k:
                 self.get_logger().error(f"ignored message on {topic} for step {k}: step {self.k} is under way")
                 return
@@ -316,7 +326,7 @@ class VesselControllerNode(Node):
             if k == self.k:
                 self.advance()
 
-        return self.create_subscription(msg_type, topic, callback, INPUT_QOS)
+        return subscribe(self, msg_type, topic, callback, INPUT_QOS)  # emulated link delay, when configured
 
     def advance(self) -> None:
         """Run as much of step k as the inputs received allow."""
