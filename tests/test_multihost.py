@@ -191,7 +191,9 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     # change superseded before the recorder acknowledged it can be missing from the bag)
     for ns, (t, err) in rep.series["free"].items():
         late = err[t >= 4.0]
-        assert len(late) > 100, f"{ns}: {len(late)} samples after 4 s"
+        # 200 samples are due in [4, 6] s; a loaded host misses ticks and a lagging recorder samples: a
+        # quarter of them is enough to judge the tracking
+        assert len(late) > 50, f"{ns}: {len(late)} samples after 4 s"
         lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
         assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
     meta = open_bag(run_dir / "bag").metadata
