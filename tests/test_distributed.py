@@ -276,7 +276,11 @@ def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureReques
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--rate", "2", "--group", "node", "--no-report"]
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=args) as live, RosProbe(domain) as probe:
+        # the recorder holds step 20 completely (so it has matched every publisher) before the kill
+        recorded = probe.latest_step("/lockstep/recorded", scenario.period_ns)
         children = _wait_for_step(live, probe, scenario, 20)
+        probe.spin_until(lambda: recorded() >= 20 or not live.running(), 120.0,
+                         what=lambda: f"the recorder at step 20\n{live.describe()}")
         # one process per node: leader, 3 x (vessel_sim, quantizer, controller), recorder, graph monitor
         assert len(children) == 12, [c.cmdline for c in children]
         victim = live.node_process("vessel_controller", "__ns:=/vessel_2")
