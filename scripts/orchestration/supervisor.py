@@ -184,40 +184,33 @@ class Supervisor:
         return None
 
     def _stop_children(self) -> list[str]:
-        """SIGINT every child, the recorder once the others are gone; SIGKILL what outlives the grace period.
+        """SIGINT every child, the recorder once the others are gone; SIGKILL what outlives its grace period.
 
-        The recorder goes last so that it receives whatever the other nodes
-        published up to their exit.
+        The recorder goes last, with a grace period of its own, so that it
+        receives whatever the other nodes published up to their exit and closes
+        its bag even when another node was slow to stop.
         """
         notes: list[str] = []
-        order = sorted(self.children, key=lambda c: any(n.executable == "recorder" for n in c.nodes))
-        deadline = time.monotonic() + GRACE_S
-        recorders = [c for c in order if any(n.executable == "recorder" for n in c.nodes)]
-        others = [c for c in order if c not in recorders]
+        recorders = [c for c in self.children if any(n.executable == "recorder" for n in c.nodes)]
+        others = [c for c in self.children if c not in recorders]
         for group in (others, recorders):
             self._signal_all(group, signal.SIGINT)
             self._signal_all(group, signal.SIGCONT)  # a stopped process (a silenced leader) must see it
-            if group is others:
-                for c in others:
-                    if c.proc is not None:
-                        try:
-                            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-                        except subprocess.TimeoutExpired:
-                            pass
-        for c in order:
-            if c.proc is None:
-                continue
-            try:
-                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                notes.append(f"{c.name} did not stop within {GRACE_S:g} s of SIGINT: killed")
+            deadline = time.monotonic() + GRACE_S
+            for c in group:
+                if c.proc is None:
+                    continue
                 try:
-                    os.killpg(c.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                c.proc.wait(timeout=10)
-            if c.log is not None:
-                c.log.close()
+                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    notes.append(f"{c.name} did not stop within {GRACE_S:g} s of SIGINT: killed")
+                    try:
+                        os.killpg(c.proc.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    c.proc.wait(timeout=10)
+                if c.log is not None:
+                    c.log.close()
         return notes
 
     @staticmethod
