@@ -228,7 +228,6 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
     if scenario_file is not None:
         notes += compare_scenario(scenario, Path(scenario_file), bag_path)
     names = tuple(f.name for f in scenario.followers)
-    g = scenario.graph
     sweeps = _graph_sweeps(bag, scenario, bag_path)
     cyclic = sweeps > 1
     topics = run_topics(names, cyclic=cyclic)

@@ -167,7 +167,7 @@ def _spread_rules(ck: Checker, value: Any, template: Mapping[str, Any]
         path = f"fleet.spread.{key}"
         base, found = _leaf(template, str(key))
         if not found:
-            ck.fail(path, f"no such field in fleet.template (e.g. theta, initial.eta, gains.C1)")
+            ck.fail(path, "no such field in fleet.template (e.g. theta, initial.eta, gains.C1)")
             ok = False
             continue
         is_matrix = isinstance(base, list) and bool(base) and all(isinstance(r, list) for r in base)
