@@ -164,12 +164,18 @@ def test_topics_and_types_match_the_topic_table(live_run: Any) -> None:
     run_topics = dict(topo.topics())
     with RosProbe(domain) as probe:
         probe.wait_for_nodes(expected_node_fqns(scenario) | {"/lockstep"}, DISCOVERY_TIMEOUT_S)
+        def unpublished() -> list[str]:
+            # a topic shows in the graph as soon as any endpoint of it is discovered (a subscriber
+            # may come first): wait until each has its publisher too, then compare
+            return sorted(t for t in run_topics if not probe.node.get_publishers_info_by_topic(t))
+
         def all_run_topics() -> dict[str, list[str]] | None:
             topics = probe.topics()
-            return topics if set(run_topics) <= set(topics) else None
+            return topics if set(run_topics) <= set(topics) and not unpublished() else None
 
         graph = probe.spin_until(all_run_topics, DISCOVERY_TIMEOUT_S,
-                                 what=lambda: f"topics {sorted(set(run_topics) - set(probe.topics()))}")
+                                 what=lambda: f"topics {sorted(set(run_topics) - set(probe.topics()))}, "
+                                              f"publishers of {unpublished()}")
         for topic, types in graph.items():
             if topic in INFRA_PUBLISHED:
                 continue
