@@ -24,7 +24,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
-from fleet_ros.convert import MessageError, clock_msg, step_of
+from fleet_ros.convert import MessageError, step_of_ns
+from fleet_ros.outputs import subscribe_stamped
+from fleet_ros.wire import clock_wire
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, declare, main_for
 from fleet_ros.qos import CLOCK_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC, TICK_TOPIC
@@ -74,14 +76,16 @@ class LockstepNode(Node):
         self.started_wall: float | None = None
         self.created_wall = time.monotonic()
         self.last_progress_wall = self.created_wall
+        self.clock_wire = clock_wire()
         self.pub_tick = self.create_publisher(Clock, TICK_TOPIC, STEP_QOS)
         self.pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
         self.subs = []
         for i, ns in enumerate(self.followers):
-            self.subs.append(self.create_subscription(
-                TwistStamped, f"/{ns}/q_vbar", lambda m, i=i: self._mark(self.sampled, i, m.header.stamp), INPUT_QOS))
+            self.subs.append(subscribe_stamped(self, TwistStamped, f"/{ns}/q_vbar", INPUT_QOS,
+                                               lambda stamp, _v, i=i: self._mark(self.sampled, i, stamp), self._ignored))
         if self.record:
-            self.subs.append(self.create_subscription(Clock, RECORDER_PROGRESS_TOPIC, self._on_recorded, INPUT_QOS))
+            self.subs.append(subscribe_stamped(self, Clock, RECORDER_PROGRESS_TOPIC, INPUT_QOS, self._on_recorded,
+                                               self._ignored, wire=clock_wire()))
         # pacing needs a fine timer; otherwise it only watches for a stuck run
         self.timer = self.create_timer(0.005 if self.rate > 0 else 0.1, self._on_timer)
 
@@ -99,9 +103,12 @@ class LockstepNode(Node):
                 self.clock_every = int(p.value)
         return SetParametersResult(successful=True)
 
-    def _mark(self, table: list[int], i: int, stamp: object) -> None:
+    def _ignored(self, reason: str) -> None:
+        self.get_logger().error(f"ignored {reason}")
+
+    def _mark(self, table: list[int], i: int, stamp_ns: int) -> None:
         try:
-            k = step_of(stamp, self.period_ns)  # type: ignore[arg-type]
+            k = step_of_ns(stamp_ns, self.period_ns)
         except MessageError as exc:
             self.get_logger().error(str(exc))
             return
@@ -109,13 +116,13 @@ class LockstepNode(Node):
             table[i] = k
         self.try_advance()
 
-    def _on_recorded(self, msg: Clock) -> None:
-        self._mark_recorded(msg)
+    def _on_recorded(self, stamp_ns: int, _values: tuple[float, ...]) -> None:
+        self._mark_recorded(stamp_ns)
         self.try_advance()
 
-    def _mark_recorded(self, msg: Clock) -> None:
+    def _mark_recorded(self, stamp_ns: int) -> None:
         try:
-            self.recorded = max(self.recorded, step_of(msg.clock, self.period_ns))
+            self.recorded = max(self.recorded, step_of_ns(stamp_ns, self.period_ns))
         except MessageError as exc:
             self.get_logger().error(str(exc))
 
@@ -173,7 +180,7 @@ class LockstepNode(Node):
             if self.rate > 0 and now < self.started_wall + k * self.period / self.rate:
                 self.last_progress_wall = now  # waiting for the pace is not being stuck
                 return  # the 5 ms timer, or the next message, retries
-            msg = clock_msg(k, self.period_ns)
+            msg = self.clock_wire.encode(k * self.period_ns, ())
             # /clock serves use_sim_time clocks and tools, not the handshake: in a
             # fast unpaced run every 10th step keeps sim time fresh at a fraction
             # of the cost (each node's TimeSource takes every /clock message)

@@ -1,23 +1,21 @@
-"""Messages <-> the core's tuples of floats, and step index <-> stamp.
+"""Stamps <-> step indices, and the messages the nodes still build as objects.
 
 Every value crosses a topic as a float64 field, so the conversion is exact:
 this is what makes the distributed run bit-identical to the in-process one.
-Which field holds which value is :mod:`fleet_core.layouts` (the one table).
+The per-step values travel as serialized CDR (:mod:`fleet_ros.wire`); which
+field holds which value is :mod:`fleet_core.layouts` (the one table).
 Stamps are integer nanoseconds ``k * period_ns`` (sim time t_k).
 """
 
 from __future__ import annotations
 
 import math
-from operator import attrgetter
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 
 from fleet_core.errors import FleetError
-from fleet_core.layouts import ACCEL, LAYOUTS, TWIST, VECTOR3, WRENCH
 
 Vec3 = tuple[float, float, float]
 
@@ -33,45 +31,17 @@ def stamp_of(k: int, period_ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def step_of(stamp: Time, period_ns: int) -> int:
-    """Step index of a stamp; raises MessageError if it is not a multiple of T."""
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+def step_of_ns(ns: int, period_ns: int) -> int:
+    """Step index of a stamp [ns]; raises MessageError if it is not a multiple of T."""
     k, rem = divmod(ns, period_ns)
     if rem:
-        raise MessageError(f"stamp {stamp.sec}.{stamp.nanosec:09d} is not a multiple of the control period")
+        raise MessageError(f"stamp {ns // 1_000_000_000}.{ns % 1_000_000_000:09d} is not a multiple of the control period")
     return k
 
 
 def type_name(msg_type: Any) -> str:
     """``pkg/msg/Name`` of a generated message class (e.g. geometry_msgs/msg/Vector3Stamped)."""
     return f"{msg_type.__module__.split('.', 1)[0]}/msg/{msg_type.__name__}"
-
-
-#: message type -> a getter of its three values (attrgetter of the layout's field paths)
-_GETTERS = {name: attrgetter(*layout.fields) for name, layout in LAYOUTS.items()}
-_VECTOR3, _TWIST, _ACCEL, _WRENCH = (_GETTERS[t] for t in (VECTOR3, TWIST, ACCEL, WRENCH))
-
-
-def _finite(values: Vec3, what: str) -> Vec3:
-    if not (math.isfinite(values[0]) and math.isfinite(values[1]) and math.isfinite(values[2])):
-        raise MessageError(f"{what}: non-finite value {values}")
-    return values
-
-
-def from_vector3(msg: Vector3Stamped) -> Vec3:
-    return _finite(_VECTOR3(msg), "Vector3Stamped")
-
-
-def from_twist(msg: TwistStamped) -> Vec3:
-    return _finite(_TWIST(msg), "TwistStamped")
-
-
-def from_accel(msg: AccelStamped) -> Vec3:
-    return _finite(_ACCEL(msg), "AccelStamped")
-
-
-def from_wrench(msg: WrenchStamped) -> Vec3:
-    return _finite(_WRENCH(msg), "WrenchStamped")
 
 
 def clock_msg(k: int, period_ns: int) -> Clock:

@@ -84,7 +84,8 @@ def from_env(node: Any) -> ReceiveDelay | None:
     return delay
 
 
-def subscribe(node: Any, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: Any) -> Any:
+def subscribe(node: Any, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: Any, *,
+              raw: bool = False) -> Any:
     """``node.create_subscription``, through the emulated receive delay when one is configured."""
     delay = from_env(node)
-    return node.create_subscription(msg_type, topic, delay.wrap(callback) if delay else callback, qos)
+    return node.create_subscription(msg_type, topic, delay.wrap(callback) if delay else callback, qos, raw=raw)

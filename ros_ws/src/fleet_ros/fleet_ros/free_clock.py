@@ -43,19 +43,6 @@ def time_ns_of(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def stamped_value(node: Node, msg: Any, convert: Callable[[Any], tuple[float, float, float]],
-                  what: str) -> tuple[tuple[float, float, float], int] | None:
-    """(value, stamp [ns]) of a stamped message, or None (logged) when it is malformed."""
-    from .convert import MessageError
-
-    try:
-        value = convert(msg)
-    except MessageError as exc:
-        node.get_logger().error(f"ignored {what}: {exc}")
-        return None
-    return value, time_ns_of(msg.header.stamp)
-
-
 class FleetTime:
     """Fleet time of this process: the system clock minus the start instant.
 

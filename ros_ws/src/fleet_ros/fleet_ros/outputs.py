@@ -1,87 +1,72 @@
-"""Publishers of the fleet's stamped 3-vectors, each reusing one message object.
+"""Publishers and subscriptions of the fleet's stamped values, on serialized CDR.
 
-Building a stamped message from scratch costs more in rclpy than publishing
-it; a publisher here keeps one message, writes the stamp and the three
-values into it and publishes (rclpy serializes on publish, so reuse is safe).
-Which field gets which value is :mod:`fleet_core.layouts`.
+A publisher here writes the stamp and the values into the bytes of its
+message type (:mod:`fleet_ros.wire`) and publishes those; a subscription
+takes the bytes (``raw=True``) and reads them back: no message object is
+built on either side, which halves rclpy's cost per message. Which field
+gets which value is :mod:`fleet_core.layouts`.
 """
 
 from __future__ import annotations
 
-from operator import attrgetter
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS
-
-from .convert import WORLD_FRAME, type_name
+from .convert import WORLD_FRAME, MessageError
+from .delay import subscribe
+from .wire import StampedWire, layout_wire, named_wire
 
 Vec3 = tuple[float, float, float]
 
 
 class StampedOut:
-    """Publishes (stamp t_k, 3-vector) on one topic of one message type."""
+    """Publishes (stamp, values) on one topic through a :class:`StampedWire`."""
 
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, period_ns: int,
-                 frame: str = WORLD_FRAME) -> None:
-        self.publisher = node.create_publisher(msg_type, topic, qos)
-        self.msg = msg_type()
-        self.msg.header.frame_id = frame
-        self._stamp = self.msg.header.stamp
+                 frame: str = WORLD_FRAME, *, wire: StampedWire | None = None) -> None:
+        self.wire = wire or layout_wire(msg_type, frame)
+        self.publisher = node.create_publisher(self.wire.msg_type, topic, qos)
+        self._publish = self.publisher.publish
+        self._encode = self.wire.encode
         self.period_ns = period_ns
-        layout = LAYOUTS.get(type_name(msg_type))
-        if layout is None:  # pragma: no cover - programming error
-            raise TypeError(f"unsupported message type {msg_type}")
-        slots: list[Any] = []
-        for path in layout.fields:  # e.g. twist.linear.x -> (msg.twist.linear, "x")
-            parent, _, leaf = path.rpartition(".")
-            slots += [attrgetter(parent)(self.msg), leaf]
-        self._slots = tuple(slots)
 
-    def publish(self, k: int, value: Vec3) -> None:
+    def publish(self, k: int, value: Sequence[float]) -> None:
         """Publish ``value`` stamped t_k (lockstep: stamps are whole periods)."""
-        self.publish_at(k * self.period_ns, value)
+        self._publish(self._encode(k * self.period_ns, value))
 
-    def publish_at(self, ns: int, value: Vec3) -> None:
+    def publish_at(self, ns: int, value: Sequence[float]) -> None:
         """Publish ``value`` stamped ``ns`` nanoseconds (free-running mode: fleet time)."""
-        stamp = self._stamp
-        stamp.sec = ns // 1_000_000_000
-        stamp.nanosec = ns % 1_000_000_000
-        a, an, b, bn, c, cn = self._slots
-        setattr(a, an, value[0])
-        setattr(b, bn, value[1])
-        setattr(c, cn, value[2])
-        self.publisher.publish(self.msg)
+        self._publish(self._encode(ns, value))
 
 
-class NamedOut:
-    """Publishes (stamp t_k, named values) of a named quantity of fleet_core.layouts (a JointState).
-
-    ``name`` is set once from the layout table; each publish writes the stamp and
-    ``position`` (float64[], so the values cross exactly).
-    """
+class NamedOut(StampedOut):
+    """Publishes (stamp, named values) of a named quantity of fleet_core.layouts (a JointState:
+    ``name`` from the layout table, ``position`` = the values, float64 so they cross exactly)."""
 
     def __init__(self, node: Node, leaf: str, qos: QoSProfile, period_ns: int) -> None:
-        from sensor_msgs.msg import JointState
+        wire = named_wire(leaf)
+        super().__init__(node, wire.msg_type, leaf, qos, period_ns, wire=wire)
 
-        quantity = FOLLOWER_QUANTITIES[leaf]
-        if not quantity.named:  # pragma: no cover - programming error
-            raise TypeError(f"{leaf} is not a named quantity")
-        self.publisher = node.create_publisher(JointState, leaf, qos)
-        self.msg = JointState()
-        self.msg.name = list(quantity.values)
-        self._stamp = self.msg.header.stamp
-        self.period_ns = period_ns
 
-    def publish(self, k: int, value: tuple[float, ...]) -> None:
-        """Publish ``value`` (in the order of the names) stamped t_k."""
-        self.publish_at(k * self.period_ns, value)
+def subscribe_stamped(node: Node, msg_type: Any, topic: str, qos: QoSProfile,
+                      callback: Callable[[int, tuple[float, ...]], None],
+                      on_error: Callable[[str], None], *, frame: str = WORLD_FRAME,
+                      wire: StampedWire | None = None) -> Any:
+    """Subscribe to ``topic``; ``callback(stamp_ns, values)`` per valid message, ``on_error(reason)`` otherwise
+    (a malformed or non-finite message; the reason names the topic). Through the emulated receive delay, if set.
+    ``frame``: the frame_id the publisher writes (its messages then take the wire's fast path)."""
+    wire = wire or layout_wire(msg_type, frame)
+    decode = wire.decode
 
-    def publish_at(self, ns: int, value: tuple[float, ...]) -> None:
-        """Publish ``value`` stamped ``ns`` nanoseconds (free-running mode: fleet time)."""
-        self._stamp.sec = ns // 1_000_000_000
-        self._stamp.nanosec = ns % 1_000_000_000
-        self.msg.position = list(value)
-        self.publisher.publish(self.msg)
+    def on_message(data: bytes) -> None:
+        try:
+            ns, values = decode(data, f"message on {topic}")
+        except MessageError as exc:
+            on_error(str(exc))
+            return
+        callback(ns, values)
+
+    return subscribe(node, wire.msg_type, topic, on_message, qos, raw=True)

@@ -21,9 +21,10 @@ from rosgraph_msgs.msg import Clock
 from fleet_core.params import leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.convert import MessageError, step_of, yaw_quaternion
+from fleet_ros.convert import MessageError, step_of_ns, yaw_quaternion
 from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.outputs import StampedOut
+from fleet_ros.outputs import StampedOut, subscribe_stamped
+from fleet_ros.wire import clock_wire
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
 from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, VIS_QOS
 from fleet_ros.topics import TICK_TOPIC
@@ -72,15 +73,17 @@ class LeaderNode(Node):
             self.ticker = FreeTicker(self, clock_of(values), self.on_free_tick, horizon_ns=horizon_of(values))
             self.publish_at(0)
         else:
-            self.sub_tick = self.create_subscription(Clock, TICK_TOPIC, self.on_tick, INPUT_QOS)
+            self.sub_tick = subscribe_stamped(self, Clock, TICK_TOPIC, INPUT_QOS, self.on_tick,
+                                              lambda reason: self.get_logger().error(f"ignored tick: {reason}"),
+                                              wire=clock_wire())
 
     def on_free_tick(self, t_ns: int) -> None:
         if not self.get_parameter("silent").value:
             self.publish_at(t_ns)
 
-    def on_tick(self, msg: Clock) -> None:
+    def on_tick(self, stamp_ns: int, _values: tuple[float, ...]) -> None:
         try:
-            k = step_of(msg.clock, self.period_ns)
+            k = step_of_ns(stamp_ns, self.period_ns)
         except MessageError as exc:
             self.get_logger().error(f"ignored tick: {exc}")
             return

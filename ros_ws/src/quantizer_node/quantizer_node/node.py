@@ -22,9 +22,6 @@ sample, for comparison.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
@@ -32,9 +29,9 @@ from fleet_core.params import quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
 from fleet_core.timing import PUBLISH_MODES, seconds_to_ns
-from fleet_ros.convert import MessageError, from_twist, from_vector3, step_of
-from fleet_ros.free_clock import FleetTime, is_free, stamped_value, timing_params
-from fleet_ros.outputs import StampedOut
+from fleet_ros.convert import MessageError, step_of_ns
+from fleet_ros.free_clock import FleetTime, is_free, timing_params
+from fleet_ros.outputs import StampedOut, subscribe_stamped
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS
 
@@ -84,18 +81,18 @@ class QuantizerNode(Node):
             self.current: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
             self.published = 0
             self.fleet = FleetTime(self)
-            self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta_free, INPUT_QOS)
-            self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar_free, INPUT_QOS)
             if self.on_change:
                 self.heartbeat_ns = seconds_to_ns(float(values["heartbeat_period"]))
                 self.heartbeat = self.create_timer(float(values["heartbeat_period"]), self.on_heartbeat)
-        else:
-            self.sub_eta = self.create_subscription(Vector3Stamped, "eta", self.on_eta, INPUT_QOS)
-            self.sub_vbar = self.create_subscription(TwistStamped, "vbar", self.on_vbar, INPUT_QOS)
+        on_eta, on_vbar = (self.on_eta_free, self.on_vbar_free) if self.free else (self.on_eta, self.on_vbar)
+        self.sub_eta = subscribe_stamped(self, Vector3Stamped, "eta", INPUT_QOS, on_eta,
+                                         lambda reason: self.get_logger().error(f"ignored eta: {reason}"))
+        self.sub_vbar = subscribe_stamped(self, TwistStamped, "vbar", INPUT_QOS, on_vbar,
+                                          lambda reason: self.get_logger().error(f"ignored vbar: {reason}"))
 
-    def _step(self, stamp: object, what: str) -> int | None:
+    def _step(self, stamp_ns: int, what: str) -> int | None:
         try:
-            k = step_of(stamp, self.period_ns)  # type: ignore[arg-type]
+            k = step_of_ns(stamp_ns, self.period_ns)
         except MessageError as exc:
             self.get_logger().error(f"ignored {what}: {exc}")
             return None
@@ -106,22 +103,16 @@ class QuantizerNode(Node):
             return None
         return k
 
-    def on_eta(self, msg: Vector3Stamped) -> None:
-        k = self._step(msg.header.stamp, "eta")
+    def on_eta(self, stamp_ns: int, eta: tuple[float, ...]) -> None:
+        k = self._step(stamp_ns, "eta")
         if k is not None:
-            try:
-                self.eta[k] = from_vector3(msg)
-            except MessageError as exc:
-                self.get_logger().error(f"ignored eta: {exc}")
+            self.eta[k] = eta  # type: ignore[assignment]
             self.advance()
 
-    def on_vbar(self, msg: TwistStamped) -> None:
-        k = self._step(msg.header.stamp, "vbar")
+    def on_vbar(self, stamp_ns: int, vbar: tuple[float, ...]) -> None:
+        k = self._step(stamp_ns, "vbar")
         if k is not None:
-            try:
-                self.vbar[k] = from_twist(msg)
-            except MessageError as exc:
-                self.get_logger().error(f"ignored vbar: {exc}")
+            self.vbar[k] = vbar  # type: ignore[assignment]
             self.advance()
 
     def quantize(self, eta: tuple[float, float, float], vbar: tuple[float, float, float],
@@ -149,23 +140,19 @@ class QuantizerNode(Node):
 
     # --- free-running mode -------------------------------------------------------
 
-    def _sample(self, table: dict[int, tuple[float, float, float]], msg: Any,
-                convert: Callable[[Any], tuple[float, float, float]], what: str) -> None:
-        got = stamped_value(self, msg, convert, what)
-        if got is None:
-            return
-        value, stamp = got
+    def _sample(self, table: dict[int, tuple[float, float, float]], stamp: int, value: tuple[float, ...],
+                what: str) -> None:
         if stamp <= self.last_ns:
             self.get_logger().error(f"ignored {what} stamped {stamp} ns: sample {self.last_ns} ns is quantized already")
             return
-        table[stamp] = value
+        table[stamp] = value  # type: ignore[assignment]
         self.quantize_ready()
 
-    def on_eta_free(self, msg: Vector3Stamped) -> None:
-        self._sample(self.eta, msg, from_vector3, "eta")
+    def on_eta_free(self, stamp_ns: int, eta: tuple[float, ...]) -> None:
+        self._sample(self.eta, stamp_ns, eta, "eta")
 
-    def on_vbar_free(self, msg: TwistStamped) -> None:
-        self._sample(self.vbar, msg, from_twist, "vbar")
+    def on_vbar_free(self, stamp_ns: int, vbar: tuple[float, ...]) -> None:
+        self._sample(self.vbar, stamp_ns, vbar, "vbar")
 
     def quantize_ready(self) -> None:
         """Quantize every sample whose eta and vbar are both in, oldest first."""

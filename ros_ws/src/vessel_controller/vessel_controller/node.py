@@ -37,10 +37,9 @@ from rclpy.node import Node
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
-from fleet_ros.convert import MessageError, from_accel, from_twist, from_vector3, step_of
-from fleet_ros.delay import subscribe
-from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
-from fleet_ros.outputs import NamedOut, StampedOut
+from fleet_ros.convert import MessageError, step_of_ns
+from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
+from fleet_ros.outputs import NamedOut, StampedOut, subscribe_stamped
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
@@ -138,22 +137,22 @@ class VesselControllerNode(Node):
         self.out_thetahat = NamedOut(self, "thetahat", STEP_QOS, pns)  # the layout table's JointState
 
         self.subs: list[Any] = [
-            self._sub(Vector3Stamped, "q_eta", from_vector3, lambda s, v: setattr(s, "own_qe", v)),
-            self._sub(TwistStamped, "q_vbar", from_twist, lambda s, v: setattr(s, "own_qv", v)),
+            self._sub(Vector3Stamped, "q_eta", lambda s, v: setattr(s, "own_qe", v)),
+            self._sub(TwistStamped, "q_vbar", lambda s, v: setattr(s, "own_qv", v)),
         ]
         suffix = "_sweep" if self.cyclic else ""
         for j, nb in enumerate(cfg.neighbours):
             self.subs += [
-                self._sub(Vector3Stamped, f"/{nb}/q_eta", from_vector3, lambda s, v, j=j: s.nq_e.__setitem__(j, v)),
-                self._sub(TwistStamped, f"/{nb}/q_vbar", from_twist, lambda s, v, j=j: s.nq_v.__setitem__(j, v)),
-                self._sub(TwistStamped, f"/{nb}/alpha{suffix}", from_twist, lambda s, v, j=j: s.alpha[j].append(v)),
-                self._sub(AccelStamped, f"/{nb}/alpha_dot{suffix}", from_accel,
+                self._sub(Vector3Stamped, f"/{nb}/q_eta", lambda s, v, j=j: s.nq_e.__setitem__(j, v)),
+                self._sub(TwistStamped, f"/{nb}/q_vbar", lambda s, v, j=j: s.nq_v.__setitem__(j, v)),
+                self._sub(TwistStamped, f"/{nb}/alpha{suffix}", lambda s, v, j=j: s.alpha[j].append(v)),
+                self._sub(AccelStamped, f"/{nb}/alpha_dot{suffix}",
                           lambda s, v, j=j: s.alpha_dot[j].append(v)),
             ]
         if cfg.receives_leader:
             self.subs += [
-                self._sub(Vector3Stamped, "/leader/p0", from_vector3, lambda s, v: setattr(s, "p0", v)),
-                self._sub(TwistStamped, "/leader/p0_dot", from_twist, lambda s, v: setattr(s, "p0_dot", v)),
+                self._sub(Vector3Stamped, "/leader/p0", lambda s, v: setattr(s, "p0", v)),
+                self._sub(TwistStamped, "/leader/p0_dot", lambda s, v: setattr(s, "p0_dot", v)),
             ]
 
     # --- free-running mode -------------------------------------------------------
@@ -169,14 +168,13 @@ class VesselControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")
         # input slots, in the order the kernels take them (README, input_stamps)
-        slots: list[tuple[Any, str, Callable[[Any], Vec3]]] = [
-            (Vector3Stamped, f"{ns}/q_eta", from_vector3), (TwistStamped, f"{ns}/q_vbar", from_twist)]
+        slots: list[tuple[Any, str]] = [(Vector3Stamped, f"{ns}/q_eta"), (TwistStamped, f"{ns}/q_vbar")]
         for nb in cfg.neighbours:
-            slots += [(Vector3Stamped, f"/{nb}/q_eta", from_vector3), (TwistStamped, f"/{nb}/q_vbar", from_twist),
-                      (TwistStamped, f"/{nb}/alpha", from_twist), (AccelStamped, f"/{nb}/alpha_dot", from_accel)]
+            slots += [(Vector3Stamped, f"/{nb}/q_eta"), (TwistStamped, f"/{nb}/q_vbar"),
+                      (TwistStamped, f"/{nb}/alpha"), (AccelStamped, f"/{nb}/alpha_dot")]
         if cfg.receives_leader:
-            slots += [(Vector3Stamped, "/leader/p0", from_vector3), (TwistStamped, "/leader/p0_dot", from_twist)]
-        self.input_topics = [topic for _, topic, _ in slots]
+            slots += [(Vector3Stamped, "/leader/p0"), (TwistStamped, "/leader/p0_dot")]
+        self.input_topics = [topic for _, topic in slots]
         self.held: list[Vec3] = [ZERO3] * len(slots)
         self.held_ns: list[int] = [-1] * len(slots)
         # what readiness needs: every q and the leader (the neighbours' alpha comes with their first tick)
@@ -186,8 +184,8 @@ class VesselControllerNode(Node):
         self.stale: set[int] = set()
         self.prev_tick_ns: int | None = None
         self.prev_thetahat_dot = 0.0
-        self.subs = [subscribe(self, mt, topic, self._holder(i, topic, conv), INPUT_QOS)  # emulated delay, if set
-                     for i, (mt, topic, conv) in enumerate(slots)]
+        self.subs = [subscribe_stamped(self, mt, topic, INPUT_QOS, self._holder(i), self._ignored)
+                     for i, (mt, topic) in enumerate(slots)]
         # one reusable message for the per-tick input stamps
         self.stamps_msg = DiagnosticArray()
         self.stamps_status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id=ns.strip("/"))
@@ -206,13 +204,15 @@ class VesselControllerNode(Node):
                 self.max_age_ns = seconds_to_ns(float(p.value))
         return SetParametersResult(successful=True)
 
-    def _holder(self, i: int, topic: str, convert: Callable[[Any], Vec3]) -> Callable[[Any], None]:
+    def _ignored(self, reason: str) -> None:
+        self.get_logger().error(f"ignored {reason}")
+
+    def _holder(self, i: int) -> Callable[[int, tuple[float, ...]], None]:
         held, held_ns = self.held, self.held_ns
 
-        def callback(msg: Any) -> None:
-            got = stamped_value(self, msg, convert, f"message on {topic}")
-            if got is not None and got[1] >= held_ns[i]:  # the newest wins
-                held[i], held_ns[i] = got
+        def callback(stamp_ns: int, value: tuple[float, ...]) -> None:
+            if stamp_ns >= held_ns[i]:  # the newest wins
+                held[i], held_ns[i] = value, stamp_ns  # type: ignore[assignment]
             if not self.was_ready and self.ready:
                 self.was_ready = True
                 self.publish_diagnostics()
@@ -303,12 +303,10 @@ class VesselControllerNode(Node):
 
     # --- lockstep mode -------------------------------------------------------------
 
-    def _sub(self, msg_type: Any, topic: str, convert: Callable[[Any], Vec3],
-             store: Callable[[_Step, Vec3], None]) -> Any:
-        def callback(msg: Any) -> None:
+    def _sub(self, msg_type: Any, topic: str, store: Callable[[_Step, Vec3], None]) -> Any:
+        def callback(stamp_ns: int, value: Any) -> None:
             try:
-                k = step_of(msg.header.stamp, self.period_ns)
-                value = convert(msg)
+                k = step_of_ns(stamp_ns, self.period_ns)
             except MessageError as exc:
                 self.get_logger().error(f"ignored message on {topic}: {exc}")
                 return
@@ -326,7 +324,7 @@ class VesselControllerNode(Node):
             if k == self.k:
                 self.advance()
 
-        return subscribe(self, msg_type, topic, callback, INPUT_QOS)  # emulated link delay, when configured
+        return subscribe_stamped(self, msg_type, topic, INPUT_QOS, callback, self._ignored)
 
     def advance(self) -> None:
         """Run as much of step k as the inputs received allow."""

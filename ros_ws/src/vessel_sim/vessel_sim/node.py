@@ -25,9 +25,9 @@ from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.convert import MessageError, from_wrench, odometry_msg, step_of, yaw_quaternion
-from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, stamped_value, timing_params
-from fleet_ros.outputs import StampedOut
+from fleet_ros.convert import MessageError, odometry_msg, step_of_ns, yaw_quaternion
+from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
+from fleet_ros.outputs import StampedOut, subscribe_stamped
 from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
 from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, VIS_QOS
 
@@ -83,17 +83,18 @@ class VesselSimNode(Node):
             self.pub_odom = self.create_publisher(Odometry, "odom", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = "world"
+        # the controller writes tau in this vessel's body frame
+        self.sub_tau = subscribe_stamped(self, WrenchStamped, "tau", INPUT_QOS,
+                                         self.on_tau_free if self.free else self.on_tau,
+                                         lambda reason: self.get_logger().error(f"ignored tau: {reason}"),
+                                         frame=self.body_frame)
         if self.free:
-            self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau_free, INPUT_QOS)
             self.ticker = FreeTicker(self, clock_of(values), self.on_tick, horizon_ns=horizon_of(values))
-        else:
-            self.sub_tau = self.create_subscription(WrenchStamped, "tau", self.on_tau, INPUT_QOS)
         self.publish_state()
 
-    def on_tau(self, msg: WrenchStamped) -> None:
+    def on_tau(self, stamp_ns: int, tau: tuple[float, ...]) -> None:
         try:
-            k = step_of(msg.header.stamp, self.period_ns)
-            tau = from_wrench(msg)
+            k = step_of_ns(stamp_ns, self.period_ns)
         except MessageError as exc:
             self.get_logger().error(f"ignored tau: {exc}")
             return
@@ -115,10 +116,9 @@ class VesselSimNode(Node):
 
     # --- free-running mode -------------------------------------------------------
 
-    def on_tau_free(self, msg: WrenchStamped) -> None:
-        got = stamped_value(self, msg, from_wrench, "tau")
-        if got is not None and got[1] >= self.tau_stamp:  # the newest wins; a reordered older one is dropped
-            self.tau_held, self.tau_stamp = got
+    def on_tau_free(self, stamp_ns: int, tau: tuple[float, ...]) -> None:
+        if stamp_ns >= self.tau_stamp:  # the newest wins; a reordered older one is dropped
+            self.tau_held, self.tau_stamp = tau, stamp_ns  # type: ignore[assignment]
 
     def on_tick(self, t_ns: int) -> None:
         """Integrate [previous tick, now] under the tau held, publish the state at now."""

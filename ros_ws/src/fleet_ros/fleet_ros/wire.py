@@ -1,0 +1,203 @@
+"""The fleet's stamped messages as serialized CDR, without rclpy message objects on the way.
+
+Why by hand: rclpy converts every message it publishes from a Python object
+to a C struct and then to CDR, and every message it delivers back the other
+way; for the fleet's small fixed messages that conversion costs about as much
+as DDS itself (measured: 33 us per publish and 33 us per delivery with
+objects, 18 and 15 us with bytes, ``scripts/bench_wire.py``). rclpy publishes
+``bytes`` as they are (``Publisher.publish``) and hands them over as they
+came (``create_subscription(raw=True)``); what it lacks is the thin layer
+that writes and reads the stamp and the three values in those bytes, which
+is this module.
+
+No CDR rule is written here: :class:`StampedWire` asks rclpy to serialize
+one template message (the node's frame_id, marker values) and finds where
+the stamp and the values sit in it. Encoding is then one ``struct.pack`` of
+the template's constant bytes and the new stamp and values, which gives the
+bytes rclpy would have produced (:mod:`tests.test_wire` compares them).
+Decoding reads the stamp and values at the template's offsets and takes
+them only when encoding them again gives the very bytes received (same
+length, frame_id, padding and every other field), which holds for every
+message of the fleet's own nodes; anything else (another frame_id,
+another DDS vendor's padding or byte order, a user's ``ros2 topic pub``) is
+deserialized by rclpy and read through the layout table, so every valid
+message is read right and a malformed one is a :class:`MessageError`.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Sequence
+from operator import attrgetter
+from typing import Any
+
+from rclpy.serialization import deserialize_message, serialize_message
+
+from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS
+
+from .convert import WORLD_FRAME, MessageError, type_name
+from .free_clock import time_ns_of
+
+Vec3 = tuple[float, float, float]
+
+#: Marker values written into the template: patterns that no constant byte run of a small message repeats.
+_SEC_MARK = 0x3C5A_1E2D
+_NSEC_MARK = 0x2B4E_6F17  # < 10^9, as nanosec must be
+_VALUE_MARKS = (1.2345678912345678e-300, -9.876543219876543e+299, 3.1415926535897932e+123)
+
+
+def _deserializes(blob: bytes, msg_type: Any) -> bool:
+    try:
+        deserialize_message(blob, msg_type)
+    except Exception:  # noqa: BLE001 - Fast CDR: not enough bytes
+        return False
+    return True
+
+
+def _offset(blob: bytes, pattern: bytes, what: str) -> int:
+    at = blob.find(pattern)
+    if at < 0 or blob.find(pattern, at + 1) >= 0:  # pragma: no cover - a marker must be unique
+        raise TypeError(f"cannot locate {what} in the serialized template")
+    return at
+
+
+class StampedWire:
+    """Serialized CDR of one message type with a fixed frame: a stamp [ns] and ``n`` float64 values.
+
+    ``fill(msg, values)`` writes the values into a message object (the layout
+    table's fields, or a JointState's ``position``); ``read(msg)`` reads them
+    back, for the slow path. ``stamp_path`` is where the builtin_interfaces/Time
+    sits (``header.stamp``; ``clock`` for rosgraph_msgs/Clock).
+    """
+
+    def __init__(self, msg_type: Any, n: int, fill: Callable[[Any, Sequence[float]], None],
+                 read: Callable[[Any], tuple[float, ...]], *, frame: str | None = None,
+                 stamp_path: str = "header.stamp", prepare: Callable[[Any], None] | None = None) -> None:
+        self.msg_type = msg_type
+        self.n = n
+        self._read = read
+        self._stamp = attrgetter(stamp_path)
+        template = msg_type()
+        if frame is not None:
+            template.header.frame_id = frame
+        if prepare is not None:
+            prepare(template)
+        stamp = self._stamp(template)
+        stamp.sec, stamp.nanosec = _SEC_MARK, _NSEC_MARK
+        fill(template, _VALUE_MARKS[:n])
+        blob = bytes(serialize_message(template))
+        # rclpy's serializer may report its size estimate, longer than the message (JointState: 8 bytes of
+        # slack): the message ends where the shortest prefix that still deserializes ends
+        while len(blob) > 4 and _deserializes(blob[:-1], msg_type):
+            blob = blob[:-1]
+        # (offset, struct code) of every variable field, in byte order
+        fields = [(_offset(blob, struct.pack("<i", _SEC_MARK), "the stamp's sec"), "i"),
+                  (_offset(blob, struct.pack("<I", _NSEC_MARK), "the stamp's nanosec"), "I")]
+        fields += [(_offset(blob, struct.pack("<d", m), f"value {i}"), "d") for i, m in enumerate(_VALUE_MARKS[:n])]
+        order = sorted(range(len(fields)), key=lambda j: fields[j][0])
+        if order[:2] != [0, 1]:  # pragma: no cover - every stamped type of the fleet starts with its stamp
+            raise TypeError(f"{type_name(msg_type)}: the stamp is not the first variable field")
+        # encode: constant runs as "Ns" arguments between the variable fields
+        fmt, consts, pos = ["<"], [], 0
+        for j in order:
+            at, code = fields[j]
+            fmt.append(f"{at - pos}s{code}")
+            consts.append(blob[pos:at])
+            pos = at + struct.calcsize(code)
+        fmt.append(f"{len(blob) - pos}s")
+        consts.append(blob[pos:])
+        self._pack = struct.Struct("".join(fmt)).pack
+        self._consts = consts
+        #: value index of each variable field after the stamp, in byte order
+        self._value_order = [j - 2 for j in order[2:]]
+        # decode: one unpack from the stamp on, the constant runs skipped; they are compared instead
+        self._start = fields[0][0]
+        dfmt, pos = ["<"], self._start
+        for j in order:
+            at, code = fields[j]
+            dfmt.append(f"{at - pos}x{code}")
+            pos = at + struct.calcsize(code)
+        self._unpack = struct.Struct("".join(dfmt)).unpack_from
+        self._length = len(blob)
+        self._inverse = [self._value_order.index(i) for i in range(n)]
+
+    def encode(self, ns: int, values: Sequence[float]) -> bytes:
+        """The CDR of the message stamped ``ns`` nanoseconds carrying ``values``."""
+        sec, nsec = divmod(ns, 1_000_000_000)
+        c = self._consts
+        args: list[Any] = [c[0], sec, c[1], nsec]
+        for j, i in enumerate(self._value_order):
+            args += [c[j + 2], values[i]]
+        args.append(c[-1])
+        return self._pack(*args)
+
+    def decode(self, data: bytes, what: str) -> tuple[int, tuple[float, ...]]:
+        """(stamp [ns], values) of a serialized message; MessageError when it is malformed or non-finite."""
+        values: tuple[float, ...] | None = None
+        if len(data) == self._length:
+            got = self._unpack(data, self._start)
+            ns = got[0] * 1_000_000_000 + got[1]
+            vals = got[2:]
+            values = tuple(vals[k] for k in self._inverse)
+            # the fast path holds only for the template's layout: every other byte must be the template's
+            if self.encode(ns, values) != data:
+                values = None
+        if values is None:
+            try:
+                msg = deserialize_message(data, self.msg_type)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises bare RuntimeError/TypeError on bad CDR
+                raise MessageError(f"{what}: not a {type_name(self.msg_type)}: {exc}") from exc
+            ns = time_ns_of(self._stamp(msg))
+            values = self._read(msg)
+            if len(values) != self.n:
+                raise MessageError(f"{what}: expected {self.n} values, got {len(values)}")
+        for v in values:
+            if not math.isfinite(v):
+                raise MessageError(f"{what}: non-finite value {values}")
+        return ns, values
+
+
+def layout_wire(msg_type: Any, frame: str = WORLD_FRAME) -> StampedWire:
+    """The wire of a 3-vector message type of the layout table (fleet_core.layouts), frame_id ``frame``."""
+    layout = LAYOUTS.get(type_name(msg_type))
+    if layout is None:  # pragma: no cover - programming error
+        raise TypeError(f"unsupported message type {msg_type}")
+    getter = attrgetter(*layout.fields)
+    paths = [path.rpartition(".") for path in layout.fields]  # e.g. twist.linear.x -> (twist.linear, x)
+
+    def fill(msg: Any, values: Sequence[float]) -> None:
+        for (parent, _, leaf), v in zip(paths, values):
+            setattr(attrgetter(parent)(msg), leaf, v)
+
+    return StampedWire(msg_type, 3, fill, getter, frame=frame)
+
+
+def named_wire(leaf: str) -> StampedWire:
+    """The wire of a named quantity of the layout table (a JointState: name = the names, position = the values)."""
+    from sensor_msgs.msg import JointState
+
+    quantity = FOLLOWER_QUANTITIES[leaf]
+    if not quantity.named:  # pragma: no cover - programming error
+        raise TypeError(f"{leaf} is not a named quantity")
+    names = list(quantity.values)
+
+    def prepare(msg: Any) -> None:
+        msg.name = names
+
+    def fill(msg: Any, values: Sequence[float]) -> None:
+        msg.position = [float(v) for v in values]
+
+    def read(msg: Any) -> tuple[float, ...]:
+        if list(msg.name) != names:
+            raise MessageError(f"{leaf}: names {list(msg.name)}, expected {names}")
+        return tuple(msg.position)
+
+    return StampedWire(JointState, len(names), fill, read, prepare=prepare)
+
+
+def clock_wire() -> StampedWire:
+    """The wire of rosgraph_msgs/Clock (a stamp, no values)."""
+    from rosgraph_msgs.msg import Clock
+
+    return StampedWire(Clock, 0, lambda msg, values: None, lambda msg: (), stamp_path="clock")

@@ -1,0 +1,139 @@
+"""fleet_ros.wire: the nodes' serialized CDR against rclpy's and rosbags' serializers, bit for bit.
+
+The fast path must give exactly the bytes rclpy would publish for the same
+message object (so a recorded bag reads the same whatever published it), and
+read back exactly the stamp and values it wrote (-0.0, subnormals and the
+largest doubles included, compared as uint64). A message laid out in any
+other way (another frame_id, extra fields set, a foreign serializer's
+padding) must still read right through the slow path; a malformed or
+non-finite one is a MessageError naming the topic.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
+
+from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS  # noqa: E402
+from fleet_ros.convert import MessageError, type_name  # noqa: E402
+from fleet_ros.wire import clock_wire, layout_wire, named_wire  # noqa: E402
+
+TYPES = (Vector3Stamped, TwistStamped, AccelStamped, WrenchStamped)
+#: values whose bits are easy to lose: signed zero, a subnormal, the extremes
+HARD = ((-0.0, 5e-324, 1.7976931348623157e308), (0.1, -2.5, 3.0e-9), (0.0, -1.7976931348623157e308, -5e-324))
+STAMPS_NS = (0, 1, 123_456_789_012, 2**31 * 1_000_000_000 - 1)
+
+
+def bits(values: tuple[float, ...]) -> list[int]:
+    return np.asarray(values, dtype=np.float64).view(np.uint64).tolist()
+
+
+def message(msg_type: type, ns: int, values: tuple[float, ...], frame: str) -> object:
+    msg = msg_type()
+    msg.header.frame_id = frame
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    for path, v in zip(LAYOUTS[type_name(msg_type)].fields, values):
+        parent, _, leaf = path.rpartition(".")
+        obj = msg
+        for part in parent.split("."):
+            obj = getattr(obj, part)
+        setattr(obj, leaf, v)
+    return msg
+
+
+@pytest.mark.parametrize("msg_type", TYPES, ids=lambda t: t.__name__)
+@pytest.mark.parametrize("frame", ["world", "vessel_1/base_link", ""])
+def test_encode_is_rclpy_serialization_and_decodes_to_the_same_bits(msg_type: type, frame: str) -> None:
+    wire = layout_wire(msg_type, frame)
+    for ns in STAMPS_NS:
+        for values in HARD:
+            data = wire.encode(ns, values)
+            assert data == bytes(serialize_message(message(msg_type, ns, values, frame)))
+            got_ns, got = wire.decode(data, "t")
+            assert got_ns == ns and bits(got) == bits(values)
+            # and rclpy reads the same message from these bytes
+            back = deserialize_message(data, msg_type)
+            assert back.header.frame_id == frame
+            assert back.header.stamp.sec * 1_000_000_000 + back.header.stamp.nanosec == ns
+
+
+def test_other_layouts_take_the_slow_path_and_read_right() -> None:
+    wire = layout_wire(TwistStamped, "world")
+    values = (-0.0, 1.25, -7.5)
+    # another frame_id: other length, other offsets
+    other = message(TwistStamped, 42, values, "a_much_longer_frame_name")
+    ns, got = wire.decode(bytes(serialize_message(other)), "t")
+    assert ns == 42 and bits(got) == bits(values)
+    # a field outside the layout set: the bytes differ from ours, the values do not
+    other = message(TwistStamped, 43, values, "world")
+    other.twist.linear.z = 9.0
+    data = bytes(serialize_message(other))
+    assert data != wire.encode(43, values)
+    ns, got = wire.decode(data, "t")
+    assert ns == 43 and bits(got) == bits(values)
+    # padding written differently by another serializer: same message, other bytes
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    foreign = store.serialize_cdr(store.deserialize_cdr(wire.encode(44, values), type_name(TwistStamped)),
+                                  type_name(TwistStamped))
+    ns, got = wire.decode(bytes(foreign), "t")
+    assert ns == 44 and bits(got) == bits(values)
+
+
+def test_malformed_and_non_finite_messages_are_named_errors() -> None:
+    wire = layout_wire(WrenchStamped, "vessel_2/base_link")
+    good = wire.encode(7, (1.0, 2.0, 3.0))
+    for bad in (good[:-3], b"", b"\x00\x01\x00\x00" + b"\xff" * 8):
+        with pytest.raises(MessageError, match="on /vessel_2/tau: not a geometry_msgs/msg/WrenchStamped"):
+            wire.decode(bad, "message on /vessel_2/tau")
+    for value in (float("nan"), float("inf"), -float("inf")):
+        data = wire.encode(7, (1.0, value, 3.0))
+        with pytest.raises(MessageError, match="on /vessel_2/tau: non-finite"):
+            wire.decode(data, "message on /vessel_2/tau")
+    # a non-finite value in another layout (slow path) is refused the same way
+    other = message(WrenchStamped, 7, (1.0, 2.0, float("nan")), "elsewhere")
+    with pytest.raises(MessageError, match="non-finite"):
+        wire.decode(bytes(serialize_message(other)), "message on /vessel_2/tau")
+
+
+def test_named_values_are_a_joint_state_that_rosbags_reads() -> None:
+    from rosbags.typesys import Stores, get_typestore
+
+    wire = named_wire("thetahat")
+    names = list(FOLLOWER_QUANTITIES["thetahat"].values)
+    values = (-0.0, 0.3, 5e-324)
+    data = wire.encode(10_000_000, values)
+    # the exact message length (rclpy's serializer reports a longer estimate for a JointState)
+    store_msg = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(data, "sensor_msgs/msg/JointState")
+    assert list(store_msg.name) == names and bits(tuple(store_msg.position)) == bits(values)
+    assert len(store_msg.velocity) == 0 and len(store_msg.effort) == 0
+    back = deserialize_message(data, JointState)
+    assert list(back.name) == names and bits(tuple(back.position)) == bits(values)
+    ns, got = wire.decode(data, "t")
+    assert ns == 10_000_000 and bits(got) == bits(values)
+    # other names are not the quantity
+    other = JointState(name=["a", "b", "c"], position=[1.0, 2.0, 3.0])
+    with pytest.raises(MessageError, match="names"):
+        wire.decode(bytes(serialize_message(other)), "t")
+
+
+def test_clock_wire_carries_only_the_stamp() -> None:
+    from rosgraph_msgs.msg import Clock
+
+    wire = clock_wire()
+    for ns in STAMPS_NS:
+        data = wire.encode(ns, ())
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+        assert data == bytes(serialize_message(msg))
+        assert wire.decode(data, "t") == (ns, ())
+    assert struct.unpack_from("<iI", wire.encode(3_000_000_001, ()), 4) == (3, 1)
