@@ -28,10 +28,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from fleet_bag import BagWriter, QosSpec
-from fleet_ros.convert import clock_msg
 from fleet_ros.node_support import COMMON_PARAMS, ConfigError, ParamSpec, declare, main_for
 from fleet_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, DIAGNOSTICS_READ_QOS, RECORD_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, RECORDER_PROGRESS_TOPIC
+from fleet_ros.wire import clock_wire
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("output", "", "bag directory to create (must not exist)"),
@@ -116,11 +116,15 @@ class RecorderNode(Node):
         #: before this reader had them: a depth-1 topic while the recorder was starved of CPU)
         self.lost: dict[str, int] = {}
         self.complete = -1
+        # per-step topics not yet past the complete step: the minimum is recomputed only when
+        # the last of them moves on (once a step, not on every message)
+        self.behind = len(self.last_step)
         self.steps = int(values["steps"])
         self.progress_every = int(values["progress_every"])
         self.reported = -1
         if per_step:  # lockstep: the step master bounds the recorder's lag by this progress
             self.pub_progress = self.create_publisher(Clock, RECORDER_PROGRESS_TOPIC, STEP_QOS)
+            self.progress_wire = clock_wire()
             # wall-clock timer: after the last tick no /clock arrives to drive a sim-time one
             self.progress_timer = self.create_timer(0.05, self._on_timer,
                                                     clock=RosClock(clock_type=ClockType.STEADY_TIME))
@@ -169,8 +173,13 @@ class RecorderNode(Node):
                 elif k != prev + 1:
                     self.anomalies.append(f"{topic}: step {k} after step {prev}")
                 last_step[topic] = k
-                if prev == self.complete:
-                    self._update_complete()
+                complete = self.complete
+                if prev <= complete < k:
+                    self.behind -= 1
+                    if not self.behind:
+                        self._update_complete()
+                elif k <= complete < prev:  # moved back (an anomaly, recorded above)
+                    self.behind += 1
 
         return on_message
 
@@ -184,6 +193,7 @@ class RecorderNode(Node):
 
     def _update_complete(self) -> None:
         complete = min(self.last_step.values(), default=-1)
+        self.behind = sum(1 for s in self.last_step.values() if s <= complete)
         if complete > self.complete:
             old, self.complete = self.complete, complete
             if (complete // self.progress_every != old // self.progress_every
@@ -192,7 +202,7 @@ class RecorderNode(Node):
 
     def _report_progress(self) -> None:
         self.reported = self.complete
-        self.pub_progress.publish(clock_msg(self.complete, self.period_ns))
+        self.pub_progress.publish(self.progress_wire.encode(self.complete * self.period_ns, ()))
 
     def _report_ready(self) -> None:
         """/diagnostics: ready once the first message of every ready topic is in."""
