@@ -56,6 +56,8 @@ def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, monkeypat
     from orchestration.rundir import prepare_run
 
     plan = prepare_run(load_scenario(ROOT / "scenarios" / "paper_example.yaml"), tmp_path / "run", steps=10)
+    for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.delenv(k, raising=False)
     for name, mod in _fake_launch_modules(plan.run_dir).items():
         monkeypatch.setitem(sys.modules, name, mod)
     spec = importlib.util.spec_from_file_location("fleet_launch", LAUNCH)
@@ -76,7 +78,10 @@ def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, monkeypat
     expected = [*doc["nodes"], doc["lockstep"]]
     assert [(n.kwargs["namespace"], n.kwargs["name"]) for n in nodes] == \
         [(e["namespace"], e["name"]) for e in expected]
+    profile = str(plan.run_dir / "fastdds_profile.xml")
     for node, entry in zip(nodes, expected):
+        assert node.kwargs["additional_env"] == {"FASTRTPS_DEFAULT_PROFILES_FILE": profile,
+                                                 "FASTDDS_DEFAULT_PROFILES_FILE": profile}
         assert node.kwargs["package"] == entry["package"]
         assert node.kwargs["executable"] == entry["executable"]
         params = Path(node.kwargs["parameters"][0])

@@ -17,7 +17,8 @@ from fleet_core.faults import Fault
 
 from . import hosts as hosts_mod
 from .faults import FaultDriver, LinkSetup, apply_link_faults, check_faults, faults_metadata, record_in_metadata
-from .netns import DDS_ENV, FASTDDS_PROFILE, FleetNetwork, NotPermittedError, check_permitted
+from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
+from .netns import DDS_ENV, FleetNetwork, NotPermittedError, check_permitted
 from .rundir import RunPlan
 from .supervisor import Child, plan_children
 
@@ -77,10 +78,9 @@ class RunSetup:
             exempt = self.host_of[self.plan.lockstep.fqn] if self.unlimited_shore else None
             self.link = apply_link_faults(self.net, self.faults, exempt_host=exempt)
             env.update(DDS_ENV)
-            profile = self.plan.run_dir / "fastdds_profile.xml"
-            profile.write_text(FASTDDS_PROFILE, encoding="utf-8")
-            # Fast DDS 2.x (the Jazzy wheels) reads FASTRTPS_..., 3.x FASTDDS_...
-            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
+            profile = write_profile(self.plan.run_dir, LOSSY_LINK_PROFILE)
+            for k in PROFILE_ENV:
+                env[k] = str(profile)
         record_in_metadata(self.plan, faults_metadata(self.faults, self.host_of, self.link, self.respawn))
         if self.link is not None and self.plan.mode != "free":
             self.link.apply()  # lockstep: the links are bad from the first packet on

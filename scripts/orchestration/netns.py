@@ -254,29 +254,3 @@ class FleetNetwork:
         ip("-n", h.netns, "link", "set", HOST_IFACE, state)
         if up:  # a link that went down lost its routes: the multicast route comes back
             ip("-n", h.netns, "route", "replace", "224.0.0.0/4", "dev", HOST_IFACE)
-
-
-#: Fast DDS profile of multi-host runs. The default heartbeat period of a
-#: reliable writer is 3 s: a lost packet is then only repaired up to 3 s
-#: later, and with a few per cent loss nearly every lockstep step would wait
-#: for that. 20 ms heartbeats and immediate NACK responses repair a loss
-#: within a few tens of ms (QoS policies stay those of fleet_ros.qos).
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns="http://www.eprosima.com">
-  <profiles>
-    <data_writer profile_name="fleet_lossy_link_writer" is_default_profile="true">
-      <times>
-        <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
-        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
-        <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
-      </times>
-    </data_writer>
-    <data_reader profile_name="fleet_lossy_link_reader" is_default_profile="true">
-      <times>
-        <initialAcknackDelay><sec>0</sec><nanosec>5000000</nanosec></initialAcknackDelay>
-        <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
-      </times>
-    </data_reader>
-  </profiles>
-</dds>
-"""

@@ -32,6 +32,8 @@ from fleet_ros.topics import (
     SAMPLE_LEAVES, STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
 )
 
+from .fastdds import SAME_HOST_PROFILE, write_profile
+
 
 @dataclass(frozen=True)
 class NodeEntry:
@@ -128,6 +130,7 @@ def prepare_run(
     run_dir.mkdir(parents=True, exist_ok=False)
     (run_dir / "params").mkdir()
     (run_dir / "logs").mkdir()
+    write_profile(run_dir, SAME_HOST_PROFILE)  # --hosts replaces it with the lossy-link one
     K = scenario.steps if steps is None else int(steps)
     names = [f.name for f in scenario.followers]
     g = scenario.graph

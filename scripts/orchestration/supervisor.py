@@ -29,6 +29,7 @@ from typing import IO, Any
 
 from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_module
 
+from .fastdds import PROFILE_ENV, use_profile
 from .rundir import NodeEntry, RunPlan
 
 GROUPINGS = ("node", "vessel", "all")
@@ -143,7 +144,8 @@ class Supervisor:
         # a returned string fails the run
         self.on_poll = on_poll
         self.children = plan_children(plan, grouping)
-        self.env = env
+        self.env = dict(env)
+        use_profile(self.env, plan.run_dir)  # the run's Fast DDS profile, unless the user named one
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
         self.stop_signal: int | None = None
         self.monitor = monitor
@@ -245,6 +247,8 @@ class Supervisor:
         if self.early_signals:
             self.stop_signal = self.early_signals[0]
         lock_params = str(self.plan.run_dir / self.plan.lockstep.params_file)
+        # this process's own participant (the step master) with the children's Fast DDS profile
+        os.environ.update({k: self.env[k] for k in PROFILE_ENV if k in self.env})
         rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
                    signal_handler_options=SignalHandlerOptions.NO)
         start = time.monotonic()

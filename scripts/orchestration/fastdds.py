@@ -1,0 +1,87 @@
+"""The Fast DDS profiles of a run: one file, ``<run>/fastdds_profile.xml``, read by every process.
+
+QoS policies stay those of ``fleet_ros.qos`` (rmw_fastrtps applies them over a
+default profile); a profile only tunes how the reliable protocol runs.
+
+Same host (the default). A reliable writer attaches a HEARTBEAT to a DATA
+("piggyback") whenever its history is full, and every reader answers a
+HEARTBEAT with an ACKNACK. The fleet's writers keep the last STEP_DEPTH
+samples for late joiners, so after STEP_DEPTH steps their history is always
+full: from then on every sample costs a HEARTBEAT and an ACKNACK per reader
+on top of the DATA, which more than doubled the DDS threads' CPU per step
+(measured: 2.7 ms of 7.6 ms per step, process per node;
+``scripts/bench_distributed.py``). The profile turns the piggyback off and
+sends the periodic heartbeat every 100 ms instead of every 3 s, so a sample
+the shared-memory transport drops is still repaired within 0.1 s.
+
+Across hosts (``--hosts``, lossy links): heartbeats every 20 ms and no NACK
+response delay, so a lost packet is repaired within tens of milliseconds
+(the default 3 s would make nearly every lockstep step wait for a repair).
+
+A profile the user names in FASTRTPS_DEFAULT_PROFILES_FILE /
+FASTDDS_DEFAULT_PROFILES_FILE wins: the run then uses theirs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, MutableMapping
+from pathlib import Path
+
+PROFILE_NAME = "fastdds_profile.xml"
+#: Fast DDS 2.x (the Jazzy wheels) reads FASTRTPS_..., 3.x FASTDDS_...
+PROFILE_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+SAME_HOST_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <data_writer profile_name="fleet_same_host_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+      </times>
+      <qos>
+        <disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>
+      </qos>
+    </data_writer>
+  </profiles>
+</dds>
+"""
+
+LOSSY_LINK_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <data_writer profile_name="fleet_lossy_link_writer" is_default_profile="true">
+      <times>
+        <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
+        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+        <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
+      </times>
+    </data_writer>
+    <data_reader profile_name="fleet_lossy_link_reader" is_default_profile="true">
+      <times>
+        <initialAcknackDelay><sec>0</sec><nanosec>5000000</nanosec></initialAcknackDelay>
+        <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
+      </times>
+    </data_reader>
+  </profiles>
+</dds>
+"""
+
+
+def user_profile(env: Mapping[str, str]) -> str | None:
+    """The profile file the user named, if any."""
+    return next((env[k] for k in PROFILE_ENV if env.get(k)), None)
+
+
+def write_profile(run_dir: Path, text: str) -> Path:
+    """Write ``text`` as the run's profile (replacing the one prepare_run wrote)."""
+    path = run_dir / PROFILE_NAME
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def use_profile(env: MutableMapping[str, str], run_dir: Path) -> None:
+    """Point ``env`` at the run's profile, unless it names a profile of the user's already."""
+    path = run_dir / PROFILE_NAME
+    if user_profile(env) is None and path.is_file():
+        for k in PROFILE_ENV:
+            env[k] = str(path)
