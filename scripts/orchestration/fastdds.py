@@ -31,9 +31,18 @@ PROFILE_NAME = "fastdds_profile.xml"
 #: Fast DDS 2.x (the Jazzy wheels) reads FASTRTPS_..., 3.x FASTDDS_...
 PROFILE_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
-SAME_HOST_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+def _profile(*elements: str) -> str:
+    """A Fast DDS XML profiles file holding ``elements`` (data_writer / data_reader profiles)."""
+    body = "".join(elements)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns="http://www.eprosima.com">
   <profiles>
+{body}  </profiles>
+</dds>
+"""
+
+
+SAME_HOST_PROFILE = _profile("""\
     <data_writer profile_name="fleet_same_host_writer" is_default_profile="true">
       <times>
         <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
@@ -42,13 +51,9 @@ SAME_HOST_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
         <disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>
       </qos>
     </data_writer>
-  </profiles>
-</dds>
-"""
+""")
 
-LOSSY_LINK_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns="http://www.eprosima.com">
-  <profiles>
+LOSSY_LINK_PROFILE = _profile("""\
     <data_writer profile_name="fleet_lossy_link_writer" is_default_profile="true">
       <times>
         <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
@@ -56,15 +61,14 @@ LOSSY_LINK_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
         <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
       </times>
     </data_writer>
+""", """\
     <data_reader profile_name="fleet_lossy_link_reader" is_default_profile="true">
       <times>
         <initialAcknackDelay><sec>0</sec><nanosec>5000000</nanosec></initialAcknackDelay>
         <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
       </times>
     </data_reader>
-  </profiles>
-</dds>
-"""
+""")
 
 
 def user_profile(env: Mapping[str, str]) -> str | None:
