@@ -2,10 +2,13 @@
 """Benchmark of the distributed system (issue figures; not a test).
 
 For each grouping it runs the paper example with recording on, and prints
-steps per second, stepping wall time (after start-up), real-time factor and
-the largest resident memory of any node process. It also measures the one-way
-topic latency between two processes (ping-pong, reliable QoS, EventsExecutor)
-and prints the ratio of the time per step to (critical-path hops x latency).
+steps per second, stepping wall time (after start-up), real-time factor,
+the largest resident memory of any node process, and the CPU per step
+while stepping (every process, this one included, by process and by
+thread kind: Python, Fast DDS shared-memory receive, Fast DDS events).
+It also measures the one-way topic latency between two processes
+(ping-pong, reliable QoS, EventsExecutor) and prints the ratio of the time
+per step to (critical-path hops x latency).
 
     python scripts/bench_distributed.py                 # full horizon, node and vessel grouping
     python scripts/bench_distributed.py --steps 3000 --groups node vessel all
@@ -20,7 +23,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -62,17 +64,60 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks
 
 
-def process_monitor() -> tuple[dict[str, float], dict[str, float], Callable[[Any], None]]:
-    """(peak RSS [MB], CPU [s], monitor): the supervisor calls monitor once a second; it fills both per process."""
-    peak: dict[str, float] = {}
-    cpu: dict[str, float] = {}
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds (utime + stime) of each kind of thread of a process: python (the main thread and
+    any other Python thread), dds.shm, dds.ev, dds.udp (Fast DDS's receive and event threads)."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            comm = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        kind = comm.rsplit(".", 1)[0] if comm.startswith("dds.") else "python"
+        out[kind] = out.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / ticks
+    return out
 
-    def monitor(sup: Any) -> None:
-        for name, pid in sup.pids().items():
-            peak[name] = max(peak.get(name, 0.0), rss_mb(pid))
-            cpu[name] = cpu_s(pid)
 
-    return peak, cpu, monitor
+class ProcessMonitor:
+    """Called by the supervisor once a second: peak RSS and CPU per process, and CPU samples
+    (step, CPU by process and thread kind, this process included) for the CPU per step while stepping."""
+
+    def __init__(self) -> None:
+        self.peak: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self.samples: list[tuple[int, dict[tuple[str, str], float]]] = []
+
+    def __call__(self, sup: Any) -> None:
+        sample: dict[tuple[str, str], float] = {}
+        for name, pid in [("supervisor", os.getpid()), *sup.pids().items()]:
+            if name != "supervisor":
+                self.peak[name] = max(self.peak.get(name, 0.0), rss_mb(pid))
+                self.cpu[name] = cpu_s(pid)
+            for kind, seconds in thread_cpu_s(pid).items():
+                sample[(name, kind)] = seconds
+        self.samples.append((int(sup.current_step), sample))
+
+    def cpu_per_step(self, steps: int) -> tuple[float, dict[str, float], dict[str, float]] | None:
+        """(total, by process, by thread kind) CPU [s] per step between 15 % and 85 % of the run
+        (start-up and shut-down excluded); None when the run was too short for two samples there."""
+        inside = [(k, s) for k, s in self.samples if 0.15 * steps <= k <= 0.85 * steps]
+        if len(inside) < 2 or inside[-1][0] == inside[0][0]:
+            return None
+        (k0, a), (k1, b) = inside[0], inside[-1]
+        n = k1 - k0
+        by_proc: dict[str, float] = {}
+        by_kind: dict[str, float] = {}
+        for key, seconds in b.items():
+            d = (seconds - a.get(key, 0.0)) / n
+            by_proc[key[0]] = by_proc.get(key[0], 0.0) + d
+            by_kind[key[1]] = by_kind.get(key[1], 0.0) + d
+        return sum(by_proc.values()), by_proc, by_kind
 
 
 def measure_latency(domain: int, rounds: int) -> float:
@@ -162,21 +207,22 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for group in args.groups:
             plan = prepare_run(scenario, Path(tmp) / group, steps=steps, record=True)
-            peak, cpu, monitor = process_monitor()
+            monitor = ProcessMonitor()
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()
             ok, lines = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
             if outcome.status != 0 or not ok:
                 print(f"{group}: run failed: {outcome.message}\n" + "\n".join(lines))
                 return 1
-            results[group] = (outcome.stepping_s, peak, cpu)
+            results[group] = (outcome.stepping_s, monitor)
     latency = measure_latency(args.domain, args.latency_rounds)
     hops = critical_path_hops(scenario)
     T = scenario.control_period
     print(f"scenario {scenario.name}: {steps} steps, recording on, {os.cpu_count()} cores")
     print(f"one-way latency between two processes: {latency * 1e6:.0f} us (median of {args.latency_rounds})")
     print(f"critical path: {hops} hops per step -> {hops * latency * 1e6:.0f} us")
-    for group, (stepping, peak, cpu) in results.items():
+    for group, (stepping, monitor) in results.items():
+        peak, cpu = monitor.peak, monitor.cpu
         per_step = stepping / steps
         top = max(peak.items(), key=lambda kv: kv[1]) if peak else ("-", 0.0)
         print(f"group {group:6s}: {stepping:7.1f} s wall, {steps / stepping:6.0f} steps/s, "
@@ -186,6 +232,14 @@ def main() -> int:
               + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peak.items())))
         print("    CPU seconds per process (sampled once a second): "
               + ", ".join(f"{k} {v:.1f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1])))
+        steady = monitor.cpu_per_step(steps)
+        if steady is not None:
+            total, by_proc, by_kind = steady
+            print(f"    CPU per step while stepping (15-85 % of the run, every process): {total * 1e6:.0f} us; "
+                  "by thread kind: " + ", ".join(f"{k} {v * 1e6:.0f}" for k, v in
+                                                 sorted(by_kind.items(), key=lambda kv: -kv[1]) if v > 0)
+                  + "; by process: " + ", ".join(f"{k} {v * 1e6:.0f}" for k, v in
+                                                 sorted(by_proc.items(), key=lambda kv: -kv[1])))
     return 0
 
 

@@ -56,13 +56,33 @@ def test_encode_is_rclpy_serialization_and_decodes_to_the_same_bits(msg_type: ty
     for ns in STAMPS_NS:
         for values in HARD:
             data = wire.encode(ns, values)
-            assert data == bytes(serialize_message(message(msg_type, ns, values, frame)))
+            expected = message(msg_type, ns, values, frame)
+            # rclpy's own bytes, but for the padding it leaves uninitialised (ours is zero)
+            theirs = bytes(serialize_message(expected))
+            assert len(data) == len(theirs)
+            assert deserialize_message(data, msg_type) == expected
             got_ns, got = wire.decode(data, "t")
             assert got_ns == ns and bits(got) == bits(values)
             # and rclpy reads the same message from these bytes
             back = deserialize_message(data, msg_type)
             assert back.header.frame_id == frame
             assert back.header.stamp.sec * 1_000_000_000 + back.header.stamp.nanosec == ns
+
+
+def test_every_process_writes_the_same_bytes_with_zero_padding() -> None:
+    """Two wires of one type (two processes) give identical bytes: padding carries nothing and is zero."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from geometry_msgs.msg import TwistStamped; from fleet_ros.wire import layout_wire; "
+            "sys.stdout.write(layout_wire(TwistStamped).encode(123, (1.0, -0.0, 2.5)).hex())")
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    mine = layout_wire(TwistStamped).encode(123, (1.0, -0.0, 2.5))
+    assert bytes.fromhex(other.stdout) == mine
+    # after the stamp, the frame_id "world" + NUL (body bytes 8..18); the 6 bytes up to the first
+    # float64 (body byte 24) are padding, zero
+    assert mine[4 + 8:4 + 18] == struct.pack("<I", 6) + b"world\0"
+    assert mine[4 + 18:4 + 24] == bytes(6)
 
 
 def test_other_layouts_take_the_slow_path_and_read_right() -> None:
@@ -134,6 +154,6 @@ def test_clock_wire_carries_only_the_stamp() -> None:
         data = wire.encode(ns, ())
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
-        assert data == bytes(serialize_message(msg))
+        assert data == bytes(serialize_message(msg))  # no padding in a Clock: the very same bytes
         assert wire.decode(data, "t") == (ns, ())
     assert struct.unpack_from("<iI", wire.encode(3_000_000_001, ()), 4) == (3, 1)

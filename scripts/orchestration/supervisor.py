@@ -152,6 +152,8 @@ class Supervisor:
         # signals caught by the caller before run() installed its own handlers
         self.early_signals = early_signals if early_signals is not None else []
         self.recorded_steps = 0
+        #: lockstep: the step the run is at, as of the last progress line
+        self.current_step = 0
 
     # --- processes ----------------------------------------------------------------
 
@@ -247,7 +249,9 @@ class Supervisor:
         if self.early_signals:
             self.stop_signal = self.early_signals[0]
         lock_params = str(self.plan.run_dir / self.plan.lockstep.params_file)
-        # this process's own participant (the step master) with the children's Fast DDS profile
+        # this process's own participant (the step master) with the children's Fast DDS profile;
+        # the caller's environment is back as it was after the run
+        saved_env = {k: os.environ.get(k) for k in PROFILE_ENV}
         os.environ.update({k: self.env[k] for k in PROFILE_ENV if k in self.env})
         rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -288,6 +292,11 @@ class Supervisor:
             rclpy.try_shutdown()
             for s, h in old_handlers.items():
                 signal.signal(s, h)
+            for k, v in saved_env.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         wall = time.monotonic() - start
         interrupted = self.stop_signal is not None and failure is None
         if failure is not None:
@@ -382,9 +391,10 @@ class Supervisor:
             now = time.monotonic()
             if now - last_print >= 1.0:
                 last_print = now
+                done = lockstep.next_tick
+                self.current_step = done  # for the monitor (benchmarks: CPU per step while stepping)
                 if self.monitor is not None:
                     self.monitor(self)
-                done = lockstep.next_tick
                 # real-time factor over the last few seconds, so a new --rate shows at once
                 window.append((now, done))
                 while len(window) > 2 and now - window[0][0] > 5.0:

@@ -15,6 +15,14 @@ tick would inherit the offset; so when the smallest lateness of the last
 ``REANCHOR_WINDOW`` ticks exceeds ``REANCHOR_FRACTION`` of the period (a
 persistent offset, not jitter), the ticker re-anchors: the periodic timer
 is replaced by a one-shot at the next due tick, as at the start.
+
+Watchdog: rclpy's EventsExecutor can miss a timer created inside a callback
+(the one-shot, or the periodic timer the one-shot creates; the same bug is
+open in rclcpp, ros2/rclcpp#2803, and was seen here once: a leader that
+never ticked). A timer made with the node, before spinning, checks every
+WATCHDOG_PERIOD_S whether a started, unfinished ticker went WATCHDOG_PERIODS
+periods (at least WATCHDOG_QUIET_S) past its first due tick or its last tick
+without a tick, and if so arms it again (logged, counted in ``lost_timers``).
 """
 
 from __future__ import annotations
@@ -36,6 +44,11 @@ NEVER_NS = 2**62
 #: later than REANCHOR_FRACTION of the period.
 REANCHOR_WINDOW = 10
 REANCHOR_FRACTION = 0.1
+#: The watchdog's period [s], and how long without a tick it takes as a lost timer: this many
+#: periods, at least WATCHDOG_QUIET_S (a starved CPU delays ticks; it does not lose timers).
+WATCHDOG_PERIOD_S = 0.25
+WATCHDOG_PERIODS = 10
+WATCHDOG_QUIET_S = 1.0
 
 
 def time_ns_of(stamp: Any) -> int:
@@ -94,7 +107,11 @@ class FreeTicker:
         self._oneshot: Any = None
         self.ticks = 0
         self.reanchors = 0
+        self.lost_timers = 0
         self._late_run = 0  # consecutive ticks later than REANCHOR_FRACTION of the period
+        self._due_ns = 0  # fleet time of the first tick of the last arming
+        self._last_tick_ns = 0
+        self.watchdog = node.create_timer(WATCHDOG_PERIOD_S, self._watch)
 
     @property
     def end_ns(self) -> int:
@@ -105,6 +122,7 @@ class FreeTicker:
         """A one-shot timer at the next due tick (it then starts the periodic timer)."""
         now = self.fleet.now()
         first = self.clock.due(self.clock.next_tick(now))
+        self._due_ns = first
         self._oneshot = self.node.create_timer(max(first - now, 0) / 1e9, self._first)
 
     def _first(self) -> None:
@@ -121,6 +139,7 @@ class FreeTicker:
                 self.timer.cancel()
             return
         self.ticks += 1
+        self._last_tick_ns = t
         self.on_tick(t)
         late = t - self.clock.due(self.clock.tick_of(t))
         self._late_run = self._late_run + 1 if late > REANCHOR_FRACTION * self.clock.period_ns else 0
@@ -131,6 +150,26 @@ class FreeTicker:
             self.node.destroy_timer(self.timer)
             self.timer = None
             self._arm()
+
+    def _watch(self) -> None:
+        """Arm again when a started, unfinished ticker has not ticked for WATCHDOG_PERIODS periods."""
+        if not self.fleet.started:
+            return
+        now = self.fleet.now()
+        quiet = max(WATCHDOG_PERIODS * self.clock.period_ns, round(WATCHDOG_QUIET_S * 1e9))
+        since = now - max(self._last_tick_ns, self._due_ns)
+        if now > self.end_ns or since < quiet:
+            return
+        self.lost_timers += 1
+        self.node.get_logger().warning(
+            f"no tick for {since / 1e9:.3f} s at fleet time "
+            f"{now / 1e9:.3f} s: the executor lost the timer; arming it again")
+        for timer in (self._oneshot, self.timer):
+            if timer is not None:
+                timer.cancel()
+                self.node.destroy_timer(timer)
+        self._oneshot = self.timer = None
+        self._arm()
 
 
 def timing_params(*, clocked: bool = True) -> tuple[Any, ...]:

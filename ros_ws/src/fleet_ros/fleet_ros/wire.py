@@ -11,8 +11,10 @@ that writes and reads the stamp and the three values in those bytes, which
 is this module.
 
 No CDR rule is written here: :class:`StampedWire` asks rclpy to serialize
-one template message (the node's frame_id, marker values) and finds where
-the stamp and the values sit in it. Encoding is then one ``struct.pack`` of
+one template message (the node's frame_id, marker values), finds where the
+stamp and the values sit in it and zeroes the bytes that carry nothing
+(rclpy leaves alignment padding uninitialised, which would make two
+processes write different bytes for the same message). Encoding is then one ``struct.pack`` of
 the template's constant bytes and the new stamp and values, which gives the
 bytes rclpy would have produced (:mod:`tests.test_wire` compares them).
 Decoding reads the stamp and values at the template's offsets and takes
@@ -26,9 +28,12 @@ message is read right and a malformed one is a :class:`MessageError`.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import struct
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable, Iterator, Sequence
 from operator import attrgetter
 from typing import Any
 
@@ -53,6 +58,45 @@ def _deserializes(blob: bytes, msg_type: Any) -> bool:
     except Exception:  # noqa: BLE001 - Fast CDR: not enough bytes
         return False
     return True
+
+
+def _zero_padding(blob: bytes, msg_type: Any, variable: list[tuple[int, int]]) -> bytes:
+    """``blob`` with every byte that carries nothing set to zero.
+
+    rclpy's serializer leaves alignment padding uninitialised, so two processes
+    would serialize the same message to different bytes. A byte carries nothing
+    when zeroing it leaves the deserialized message equal; found by trying,
+    once per wire, so no CDR alignment rule is needed here.
+    """
+    reference = deserialize_message(blob, msg_type)
+    out = bytearray(blob)
+    with _quiet_stderr():  # a zeroed count makes the C typesupport print its complaint
+        for p in range(len(blob)):
+            if any(a <= p < b for a, b in variable) or not out[p]:
+                continue
+            probe = bytearray(out)
+            probe[p] = 0
+            try:
+                same = deserialize_message(bytes(probe), msg_type) == reference
+            except Exception:  # noqa: BLE001 - a length or count byte: it carries something
+                same = False
+            if same:
+                out[p] = 0
+    return bytes(out)
+
+
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """File descriptor 2 to /dev/null for a moment (messages printed by C code, not Python)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _offset(blob: bytes, pattern: bytes, what: str) -> int:
@@ -95,6 +139,7 @@ class StampedWire:
         fields = [(_offset(blob, struct.pack("<i", _SEC_MARK), "the stamp's sec"), "i"),
                   (_offset(blob, struct.pack("<I", _NSEC_MARK), "the stamp's nanosec"), "I")]
         fields += [(_offset(blob, struct.pack("<d", m), f"value {i}"), "d") for i, m in enumerate(_VALUE_MARKS[:n])]
+        blob = _zero_padding(blob, msg_type, [(at, at + struct.calcsize(code)) for at, code in fields])
         order = sorted(range(len(fields)), key=lambda j: fields[j][0])
         if order[:2] != [0, 1]:  # pragma: no cover - every stamped type of the fleet starts with its stamp
             raise TypeError(f"{type_name(msg_type)}: the stamp is not the first variable field")

@@ -1,0 +1,81 @@
+"""FreeTicker's watchdog: a timer the executor lost is armed again; a healthy one is left alone.
+
+In-process, one node, no other process: the ticker is started by handing its
+FleetTime a /fleet/start message directly, and a lost timer is made by
+cancelling the ticker's timers behind its back (what the EventsExecutor bug
+does, ros2/rclcpp#2803). Every wait is bounded by a deadline.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import pytest
+
+pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
+
+from ros_harness import claim_domain, wait_until  # noqa: E402
+
+
+def _ticker(period_s: float) -> tuple[Any, Any, Any, list[int]]:
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    from fleet_core.timing import NodeClock
+    from fleet_ros.free_clock import FreeTicker
+    from fleet_ros.node_support import make_executor
+
+    rclpy.init()
+    node = rclpy.create_node("ticker_probe")
+    ticks: list[int] = []
+    ticker = FreeTicker(node, NodeClock(period_ns=round(period_s * 1e9)), ticks.append)
+    executor = make_executor()
+    executor.add_node(node)
+    start = Clock()
+    start.clock.sec, start.clock.nanosec = divmod(time.time_ns(), 1_000_000_000)
+    ticker.fleet._start(start)  # as if /fleet/start had arrived: fleet time 0 is now
+    return node, ticker, executor, ticks
+
+
+def _spin(executor: Any, until: Any, timeout: float, what: str) -> Any:
+    from fleet_ros.node_support import spin_for
+
+    def poll() -> Any:
+        spin_for(executor, 0.02)
+        return until()
+
+    return wait_until(poll, timeout, interval=0.0, what=what)
+
+
+@pytest.fixture
+def domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
+    d = claim_domain(211, request.node.nodeid)
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return d
+
+
+def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: int) -> None:
+    import rclpy
+
+    from fleet_ros.free_clock import WATCHDOG_QUIET_S
+
+    node, ticker, executor, ticks = _ticker(0.01)
+    try:
+        # healthy: ticks come, the watchdog (every 0.25 s) has nothing to do
+        _spin(executor, lambda: len(ticks) >= 150, 30, "150 ticks (1.5 s: past the watchdog's quiet limit)")
+        assert ticker.lost_timers == 0
+        # lost: the periodic timer stops behind the ticker's back
+        ticker.timer.cancel()
+        lost_at = len(ticks)
+        _spin(executor, lambda: ticker.lost_timers >= 1, 30, "the watchdog to notice the lost timer")
+        assert len(ticks) == lost_at  # nothing ticked in between
+        _spin(executor, lambda: len(ticks) >= lost_at + 20, 30, "ticks again after the watchdog armed the ticker")
+        # ticks resumed on the grid: the stamps are fleet times past the quiet interval
+        assert ticks[lost_at] - ticks[lost_at - 1] >= WATCHDOG_QUIET_S * 1e9
+        assert ticker.lost_timers == 1
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
