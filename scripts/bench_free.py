@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 import _paths  # noqa: F401
-from bench_distributed import process_monitor
+from bench_distributed import ProcessMonitor
 
 #: The issue's targets, per vessel grouping.
 TARGET_P99_AGE_MS = 5.0
@@ -57,7 +57,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="fleet-bench-free-") as tmp:
         for group in args.groups:
             plan = prepare_run(scenario, Path(tmp) / group, mode="free", record=True)
-            peak, cpu, monitor = process_monitor()
+            monitor = ProcessMonitor()
+            peak, cpu = monitor.peak, monitor.cpu
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()
             if outcome.status != 0:

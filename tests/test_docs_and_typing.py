@@ -1,4 +1,4 @@
-"""The README mirrors the code, and the ROS-free packages stay mypy --strict clean."""
+"""The README mirrors the code, the ROS-free packages stay mypy --strict clean, every script starts."""
 
 from __future__ import annotations
 
@@ -34,3 +34,12 @@ def test_package_is_mypy_strict_clean(package: str) -> None:
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "scripts").glob("*.py") if p.name != "_paths.py"))
+def test_every_script_starts_and_prints_its_usage(script: str) -> None:
+    """Each script imports what it needs and answers --help (a renamed helper breaks a benchmark at once)."""
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--help"], capture_output=True,
+                         text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, f"{script} --help: exit {out.returncode}\n{out.stderr[-2000:]}"
+    assert "usage" in out.stdout.lower(), f"{script} --help printed no usage:\n{out.stdout[:500]}"
