@@ -8,9 +8,9 @@ Same host (the default). A reliable writer attaches a HEARTBEAT to a DATA
 HEARTBEAT with an ACKNACK. The fleet's writers keep the last STEP_DEPTH
 samples for late joiners, so after STEP_DEPTH steps their history is always
 full: from then on every sample costs a HEARTBEAT and an ACKNACK per reader
-on top of the DATA, which more than doubled the DDS threads' CPU per step
-(measured: 2.7 ms of 7.6 ms per step, process per node;
-``scripts/bench_distributed.py``). The profile turns the piggyback off and
+on top of the DATA (measured, process per node: Fast DDS's receive and event
+threads took 2.7 ms of the 7.6 ms of CPU per step, 1.6 ms with this
+profile; ``scripts/bench_distributed.py``). The profile turns the piggyback off and
 sends the periodic heartbeat every 100 ms instead of every 3 s, so a sample
 the shared-memory transport drops is still repaired within 0.1 s.
 
@@ -18,8 +18,12 @@ Across hosts (``--hosts``, lossy links): heartbeats every 20 ms and no NACK
 response delay, so a lost packet is repaired within tens of milliseconds
 (the default 3 s would make nearly every lockstep step wait for a repair).
 
-A profile the user names in FASTRTPS_DEFAULT_PROFILES_FILE /
-FASTDDS_DEFAULT_PROFILES_FILE wins: the run then uses theirs.
+Same-host runs: a profile the user names in FASTRTPS_DEFAULT_PROFILES_FILE
+(the variable Fast DDS 2.x, in the Jazzy wheels, reads) or
+FASTDDS_DEFAULT_PROFILES_FILE (3.x) wins, and the run uses theirs. ``--hosts``
+runs always use the lossy-link profile (their links need it). Fast DDS reads
+its profiles once per process, so a process that runs several runs (a
+benchmark) keeps the first run's profile for its own participant.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from pathlib import Path
 PROFILE_NAME = "fastdds_profile.xml"
 #: Fast DDS 2.x (the Jazzy wheels) reads FASTRTPS_..., 3.x FASTDDS_...
 PROFILE_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
 
 def _profile(*elements: str) -> str:
     """A Fast DDS XML profiles file holding ``elements`` (data_writer / data_reader profiles)."""

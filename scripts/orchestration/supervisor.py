@@ -253,8 +253,14 @@ class Supervisor:
         # the caller's environment is back as it was after the run
         saved_env = {k: os.environ.get(k) for k in PROFILE_ENV}
         os.environ.update({k: self.env[k] for k in PROFILE_ENV if k in self.env})
-        rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
-                   signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
+                       signal_handler_options=SignalHandlerOptions.NO)
+        except BaseException:
+            self._restore_env(saved_env)
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+            raise
         start = time.monotonic()
         lockstep = None
         executor = None
@@ -292,11 +298,7 @@ class Supervisor:
             rclpy.try_shutdown()
             for s, h in old_handlers.items():
                 signal.signal(s, h)
-            for k, v in saved_env.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+            self._restore_env(saved_env)
         wall = time.monotonic() - start
         interrupted = self.stop_signal is not None and failure is None
         if failure is not None:
@@ -319,6 +321,14 @@ class Supervisor:
         outcome.bag_report = notes
         self.recorded_steps = recorded
         return outcome
+
+    @staticmethod
+    def _restore_env(saved: dict[str, str | None]) -> None:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
     def _dead_child_failure(self, when: str) -> str | None:
         dead = self._dead_child()

@@ -13,7 +13,6 @@ import math
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from rosgraph_msgs.msg import Clock
 
 from fleet_core.errors import FleetError
 
@@ -42,10 +41,6 @@ def step_of_ns(ns: int, period_ns: int) -> int:
 def type_name(msg_type: Any) -> str:
     """``pkg/msg/Name`` of a generated message class (e.g. geometry_msgs/msg/Vector3Stamped)."""
     return f"{msg_type.__module__.split('.', 1)[0]}/msg/{msg_type.__name__}"
-
-
-def clock_msg(k: int, period_ns: int) -> Clock:
-    return Clock(clock=stamp_of(k, period_ns))
 
 
 def yaw_quaternion(psi: float) -> tuple[float, float]:

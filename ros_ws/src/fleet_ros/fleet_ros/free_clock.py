@@ -23,6 +23,9 @@ never ticked). A timer made with the node, before spinning, checks every
 WATCHDOG_PERIOD_S whether a started, unfinished ticker went WATCHDOG_PERIODS
 periods (at least WATCHDOG_QUIET_S) past its first due tick or its last tick
 without a tick, and if so arms it again (logged, counted in ``lost_timers``).
+A round that itself comes late (the whole process was stalled: SIGSTOP, a
+starved CPU) only notes the time: after a stall the periodic timer is overdue
+too and fires on its own. The watchdog stops with the ticker's end.
 """
 
 from __future__ import annotations
@@ -111,6 +114,7 @@ class FreeTicker:
         self._late_run = 0  # consecutive ticks later than REANCHOR_FRACTION of the period
         self._due_ns = 0  # fleet time of the first tick of the last arming
         self._last_tick_ns = 0
+        self._last_watch = time.monotonic()
         self.watchdog = node.create_timer(WATCHDOG_PERIOD_S, self._watch)
 
     @property
@@ -153,12 +157,18 @@ class FreeTicker:
 
     def _watch(self) -> None:
         """Arm again when a started, unfinished ticker has not ticked for WATCHDOG_PERIODS periods."""
-        if not self.fleet.started:
+        mono = time.monotonic()
+        stalled = mono - self._last_watch > 2 * WATCHDOG_PERIOD_S
+        self._last_watch = mono
+        if not self.fleet.started or stalled:
             return
         now = self.fleet.now()
+        if now > self.end_ns:
+            self.watchdog.cancel()
+            return
         quiet = max(WATCHDOG_PERIODS * self.clock.period_ns, round(WATCHDOG_QUIET_S * 1e9))
         since = now - max(self._last_tick_ns, self._due_ns)
-        if now > self.end_ns or since < quiet:
+        if since < quiet:
             return
         self.lost_timers += 1
         self.node.get_logger().warning(

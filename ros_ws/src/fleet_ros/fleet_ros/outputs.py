@@ -19,9 +19,6 @@ from .convert import WORLD_FRAME, MessageError
 from .delay import subscribe
 from .wire import StampedWire, layout_wire, named_wire
 
-Vec3 = tuple[float, float, float]
-
-
 class StampedOut:
     """Publishes (stamp, values) on one topic through a :class:`StampedWire`."""
 
@@ -54,10 +51,12 @@ class NamedOut(StampedOut):
 def subscribe_stamped(node: Node, msg_type: Any, topic: str, qos: QoSProfile,
                       callback: Callable[[int, tuple[float, ...]], None],
                       on_error: Callable[[str], None], *, frame: str = WORLD_FRAME,
-                      wire: StampedWire | None = None) -> Any:
+                      wire: StampedWire | None = None, delayed: bool = False) -> Any:
     """Subscribe to ``topic``; ``callback(stamp_ns, values)`` per valid message, ``on_error(reason)`` otherwise
-    (a malformed or non-finite message; the reason names the topic). Through the emulated receive delay, if set.
-    ``frame``: the frame_id the publisher writes (its messages then take the wire's fast path)."""
+    (a malformed or non-finite message; the reason starts "message on <topic>: ").
+    ``frame``: the frame_id the publisher writes (its messages then take the wire's fast path).
+    ``delayed``: through the emulated receive delay of fleet_ros.delay, when one is configured (the
+    controllers' inputs: what a controller receives from the network)."""
     wire = wire or layout_wire(msg_type, frame)
     decode = wire.decode
 
@@ -69,4 +68,6 @@ def subscribe_stamped(node: Node, msg_type: Any, topic: str, qos: QoSProfile,
             return
         callback(ns, values)
 
-    return subscribe(node, wire.msg_type, topic, on_message, qos, raw=True)
+    if delayed:
+        return subscribe(node, wire.msg_type, topic, on_message, qos, raw=True)
+    return node.create_subscription(wire.msg_type, topic, on_message, qos, raw=True)

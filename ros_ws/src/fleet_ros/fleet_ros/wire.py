@@ -2,9 +2,9 @@
 
 Why by hand: rclpy converts every message it publishes from a Python object
 to a C struct and then to CDR, and every message it delivers back the other
-way; for the fleet's small fixed messages that conversion costs about as much
-as DDS itself (measured: 33 us per publish and 33 us per delivery with
-objects, 18 and 15 us with bytes, ``scripts/bench_wire.py``). rclpy publishes
+way; for the fleet's small fixed messages that conversion costs about half
+as much again as DDS itself (measured: 31 us of CPU per publish and 29 us
+per delivery with objects, 20 and 19 us with bytes, ``scripts/bench_wire.py``). rclpy publishes
 ``bytes`` as they are (``Publisher.publish``) and hands them over as they
 came (``create_subscription(raw=True)``); what it lacks is the thin layer
 that writes and reads the stamp and the three values in those bytes, which
@@ -29,6 +29,7 @@ message is read right and a malformed one is a :class:`MessageError`.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import struct
@@ -43,8 +44,6 @@ from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS
 
 from .convert import WORLD_FRAME, MessageError, type_name
 from .free_clock import time_ns_of
-
-Vec3 = tuple[float, float, float]
 
 #: Marker values written into the template: patterns that no constant byte run of a small message repeats.
 _SEC_MARK = 0x3C5A_1E2D
@@ -109,6 +108,9 @@ def _offset(blob: bytes, pattern: bytes, what: str) -> int:
 class StampedWire:
     """Serialized CDR of one message type with a fixed frame: a stamp [ns] and ``n`` float64 values.
 
+    Immutable once built, so one wire per (type, frame) serves a whole process
+    (the factories below cache them).
+
     ``fill(msg, values)`` writes the values into a message object (the layout
     table's fields, or a JointState's ``position``); ``read(msg)`` reads them
     back, for the slow path. ``stamp_path`` is where the builtin_interfaces/Time
@@ -133,8 +135,9 @@ class StampedWire:
         blob = bytes(serialize_message(template))
         # rclpy's serializer may report its size estimate, longer than the message (JointState: 8 bytes of
         # slack): the message ends where the shortest prefix that still deserializes ends
-        while len(blob) > 4 and _deserializes(blob[:-1], msg_type):
-            blob = blob[:-1]
+        with _quiet_stderr():
+            while len(blob) > 4 and _deserializes(blob[:-1], msg_type):
+                blob = blob[:-1]
         # (offset, struct code) of every variable field, in byte order
         fields = [(_offset(blob, struct.pack("<i", _SEC_MARK), "the stamp's sec"), "i"),
                   (_offset(blob, struct.pack("<I", _NSEC_MARK), "the stamp's nanosec"), "I")]
@@ -203,6 +206,7 @@ class StampedWire:
         return ns, values
 
 
+@functools.lru_cache(maxsize=None)
 def layout_wire(msg_type: Any, frame: str = WORLD_FRAME) -> StampedWire:
     """The wire of a 3-vector message type of the layout table (fleet_core.layouts), frame_id ``frame``."""
     layout = LAYOUTS.get(type_name(msg_type))
@@ -218,6 +222,7 @@ def layout_wire(msg_type: Any, frame: str = WORLD_FRAME) -> StampedWire:
     return StampedWire(msg_type, 3, fill, getter, frame=frame)
 
 
+@functools.lru_cache(maxsize=None)
 def named_wire(leaf: str) -> StampedWire:
     """The wire of a named quantity of the layout table (a JointState: name = the names, position = the values)."""
     from sensor_msgs.msg import JointState
@@ -241,6 +246,7 @@ def named_wire(leaf: str) -> StampedWire:
     return StampedWire(JointState, len(names), fill, read, prepare=prepare)
 
 
+@functools.lru_cache(maxsize=None)
 def clock_wire() -> StampedWire:
     """The wire of rosgraph_msgs/Clock (a stamp, no values)."""
     from rosgraph_msgs.msg import Clock

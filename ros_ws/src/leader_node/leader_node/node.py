@@ -74,7 +74,7 @@ class LeaderNode(Node):
             self.publish_at(0)
         else:
             self.sub_tick = subscribe_stamped(self, Clock, TICK_TOPIC, INPUT_QOS, self.on_tick,
-                                              lambda reason: self.get_logger().error(f"ignored tick: {reason}"),
+                                              lambda reason: self.get_logger().error(f"ignored {reason}"),
                                               wire=clock_wire())
 
     def on_free_tick(self, t_ns: int) -> None:

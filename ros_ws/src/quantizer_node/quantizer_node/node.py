@@ -86,9 +86,9 @@ class QuantizerNode(Node):
                 self.heartbeat = self.create_timer(float(values["heartbeat_period"]), self.on_heartbeat)
         on_eta, on_vbar = (self.on_eta_free, self.on_vbar_free) if self.free else (self.on_eta, self.on_vbar)
         self.sub_eta = subscribe_stamped(self, Vector3Stamped, "eta", INPUT_QOS, on_eta,
-                                         lambda reason: self.get_logger().error(f"ignored eta: {reason}"))
+                                         lambda reason: self.get_logger().error(f"ignored {reason}"))
         self.sub_vbar = subscribe_stamped(self, TwistStamped, "vbar", INPUT_QOS, on_vbar,
-                                          lambda reason: self.get_logger().error(f"ignored vbar: {reason}"))
+                                          lambda reason: self.get_logger().error(f"ignored {reason}"))
 
     def _step(self, stamp_ns: int, what: str) -> int | None:
         try:

@@ -184,7 +184,8 @@ class VesselControllerNode(Node):
         self.stale: set[int] = set()
         self.prev_tick_ns: int | None = None
         self.prev_thetahat_dot = 0.0
-        self.subs = [subscribe_stamped(self, mt, topic, INPUT_QOS, self._holder(i), self._ignored)
+        self.subs = [subscribe_stamped(self, mt, topic, INPUT_QOS, self._holder(i), self._ignored,
+                                       delayed=True)
                      for i, (mt, topic) in enumerate(slots)]
         # one reusable message for the per-tick input stamps
         self.stamps_msg = DiagnosticArray()
@@ -324,7 +325,7 @@ class VesselControllerNode(Node):
             if k == self.k:
                 self.advance()
 
-        return subscribe_stamped(self, msg_type, topic, INPUT_QOS, callback, self._ignored)
+        return subscribe_stamped(self, msg_type, topic, INPUT_QOS, callback, self._ignored, delayed=True)
 
     def advance(self) -> None:
         """Run as much of step k as the inputs received allow."""

@@ -86,7 +86,7 @@ class VesselSimNode(Node):
         # the controller writes tau in this vessel's body frame
         self.sub_tau = subscribe_stamped(self, WrenchStamped, "tau", INPUT_QOS,
                                          self.on_tau_free if self.free else self.on_tau,
-                                         lambda reason: self.get_logger().error(f"ignored tau: {reason}"),
+                                         lambda reason: self.get_logger().error(f"ignored {reason}"),
                                          frame=self.body_frame)
         if self.free:
             self.ticker = FreeTicker(self, clock_of(values), self.on_tick, horizon_ns=horizon_of(values))
