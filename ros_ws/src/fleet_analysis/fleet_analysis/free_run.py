@@ -21,7 +21,6 @@ Definitions: fleet_core.timing and README "Free-running mode".
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -41,6 +40,7 @@ from fleet_core.scenario import Scenario
 from fleet_core.timing import NS, NodeClock, graph_levels, ns_to_seconds
 
 from .invariants import InvariantResult
+from .loading import BagRun, recording_report
 
 #: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts).
 LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
@@ -81,14 +81,9 @@ class ControllerTicks:
 
 
 @dataclass
-class FreeRun:
+class FreeRun(BagRun):
     """A recorded free-running run."""
 
-    path: Path
-    bag_path: Path
-    bag: Bag = field(repr=False)
-    scenario: Scenario = field(repr=False)
-    names: tuple[str, ...]
     stop_ns: int
     streams: dict[str, Stream] = field(repr=False)
     controllers: dict[str, ControllerTicks] = field(repr=False)
@@ -166,13 +161,11 @@ def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
     except BagError as exc:
         raise FreeRunError(str(exc)) from exc
     stop_ns = int(stop[0]) if len(stop) else int(max(s.stamps.max(initial=0) for s in streams.values()))
-    lost: dict[str, int] = {}
-    raw = bag.metadata.get("recording_report")
-    if raw:
-        try:
-            lost = {str(k): int(v) for k, v in (json.loads(raw).get("lost") or {}).items()}
-        except (ValueError, AttributeError, TypeError):
-            lost = {}
+    report, _ = recording_report(bag)
+    try:
+        lost = {str(k): int(v) for k, v in ((report or {}).get("lost") or {}).items()}
+    except (ValueError, AttributeError, TypeError):
+        lost = {}
     return FreeRun(path, bag_path, bag, scenario, names, stop_ns, streams, controllers, sizes,
                    truncated=bag.truncated, lost=lost)
 

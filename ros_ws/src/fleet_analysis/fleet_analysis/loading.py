@@ -65,14 +65,35 @@ def run_topics(names: tuple[str, ...], *, cyclic: bool) -> dict[str, tuple[str, 
 
 
 @dataclass
-class RecordedRun:
-    """A recorded run over its ``steps`` complete steps (index k = step k)."""
+class BagRun:
+    """What every recorded run has, lockstep or free-running: where it is, its bag, its scenario."""
 
     path: Path
     bag_path: Path
     bag: Bag = field(repr=False)
     scenario: Scenario = field(repr=False)
     names: tuple[str, ...]
+
+
+def recording_report(bag: Bag) -> tuple[dict[str, Any] | None, str | None]:
+    """The recorder's ``recording_report`` metadata (complete steps, anomalies, DDS losses) and, when it
+    is there but unreadable, a note saying so."""
+    raw = bag.metadata.get("recording_report")
+    if not raw:
+        return None, None
+    try:
+        report = json.loads(raw)
+    except json.JSONDecodeError:
+        return None, "the recorder's recording_report metadata is not JSON (ignored)"
+    if not isinstance(report, dict):
+        return None, "the recorder's recording_report metadata is not a JSON object (ignored)"
+    return report, None
+
+
+@dataclass
+class RecordedRun(BagRun):
+    """A recorded run over its ``steps`` complete steps (index k = step k)."""
+
     steps: int
     expected_steps: int | None
     t: NDArray[np.float64] = field(repr=False)
@@ -283,13 +304,9 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
             alpha_dot_sweep[i] = values[f"/{ns}/alpha_dot_sweep"][:K * (sweeps - 1)].reshape(K, sweeps - 1, 3)
     sizes = {topic: serialized_sizes(bag, topic) for topic in bag.topics}
     expected = bag.metadata.get("steps")
-    report = None
-    raw_report = bag.metadata.get("recording_report")
-    if raw_report:
-        try:
-            report = json.loads(raw_report)
-        except json.JSONDecodeError:
-            notes.append("the recorder's recording_report metadata is not JSON (ignored)")
+    report, problem = recording_report(bag)
+    if problem:
+        notes.append(problem)
     if report and report.get("anomaly_count"):
         notes.append(f"the recorder logged {report['anomaly_count']} sequence anomalies: "
                      + "; ".join(str(a) for a in report.get("anomalies", [])[:3]))

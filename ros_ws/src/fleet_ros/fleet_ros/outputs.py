@@ -59,10 +59,11 @@ def subscribe_stamped(node: Node, msg_type: Any, topic: str, qos: QoSProfile,
     controllers' inputs: what a controller receives from the network)."""
     wire = wire or layout_wire(msg_type, frame)
     decode = wire.decode
+    what = f"message on {topic}"  # once, not per message
 
     def on_message(data: bytes) -> None:
         try:
-            ns, values = decode(data, f"message on {topic}")
+            ns, values = decode(data, what)
         except MessageError as exc:
             on_error(str(exc))
             return
