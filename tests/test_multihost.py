@@ -33,6 +33,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -189,13 +190,22 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     assert rep is not None
     # (the bag's invariants are not asserted: q topics keep only their last sample, so over a slow link a
     # change superseded before the recorder acknowledged it can be missing from the bag)
+    # The links carry the traffic: the streams a controller takes every tick arrive fresh. Measured p99 50-64 ms
+    # (5 % loss: a lost sample waits for the next 20 ms heartbeat's repair), also beside a busy core; a link
+    # filled by the reliable protocol itself (heartbeat piggyback, then repairs of the queue's drops) held
+    # them at 1.1 s, the writers' 100-sample history (scripts/orchestration/fastdds.py).
+    for kind in ("p0", "p0_dot", "alpha", "alpha_dot"):
+        p99_ms = float(np.percentile(rep.ages["message"][kind], 99)) / 1e6
+        assert p99_ms < 250.0, f"{kind}: p99 input age {p99_ms:.1f} ms: the links are congested"
     for ns, (t, err) in rep.series["free"].items():
         late = err[t >= 4.0]
-        # 200 samples are due in [4, 6] s; a loaded host misses ticks and a lagging recorder samples: a
-        # quarter of them is enough to judge the tracking
-        assert len(late) > 50, f"{ns}: {len(late)} samples after 4 s"
+        # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks
+        assert len(late) >= 180, f"{ns}: {len(late)} samples after 4 s"
         lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
-        assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
+        # margin 50 % over the lockstep (in-process) error: measured ratio 0.93-1.01 with the links
+        # uncongested, idle or beside a busy core; 1.1-4.7 when they were congested
+        bound = 1.5 * float(lock_err[lock_t >= 4.0].max())
+        assert late.max() < bound, f"{ns}: max error after 4 s {late.max():.4f} m, bound {bound:.4f} m"
     meta = open_bag(run_dir / "bag").metadata
     assert "loss 5 % on host all" in meta["faults"] and "rate 1000 kbit/s on host all" in meta["faults"], meta
 

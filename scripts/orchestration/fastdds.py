@@ -16,7 +16,15 @@ the shared-memory transport drops is still repaired within 0.1 s.
 
 Across hosts (``--hosts``, lossy links): heartbeats every 20 ms and no NACK
 response delay, so a lost packet is repaired within tens of milliseconds
-(the default 3 s would make nearly every lockstep step wait for a repair).
+(the default 3 s would make nearly every lockstep step wait for a repair),
+and no heartbeat piggyback either: with it, every DATA of a full history
+carried a HEARTBEAT that every reader answered with an ACKNACK, which
+doubled the packets on a follower's link. On a 1000 kbit/s link (free-running
+paper example, 5 % loss) that filled the link, the queue dropped packets,
+the repairs of those filled it further, and the controllers' inputs reached
+1.1 s of age (the writers' 100-sample history, then GAPs); without the
+piggyback the same run keeps them at 2 ms (p50) / 50 ms (p99), also beside a
+busy core (tests/test_multihost.py measures it).
 
 Same-host runs: a profile the user names in FASTRTPS_DEFAULT_PROFILES_FILE
 (the variable Fast DDS 2.x, in the Jazzy wheels, reads) or
@@ -65,6 +73,9 @@ LOSSY_LINK_PROFILE = _profile("""\
         <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
         <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
       </times>
+      <qos>
+        <disable_heartbeat_piggyback>true</disable_heartbeat_piggyback>
+      </qos>
     </data_writer>
 """, """\
     <data_reader profile_name="fleet_lossy_link_reader" is_default_profile="true">
