@@ -1,5 +1,7 @@
 """Make the workspace packages importable when a script runs from a source checkout.
 
+The one place that edits ``sys.path`` (every entry point of scripts/ imports it).
+
 In the project venv the packages are installed; this only adds the source
 directories (first) so a checkout that was edited but not re-bootstrapped
 still runs its own code. On a colcon install, the sourced overlay wins.
@@ -15,5 +17,3 @@ for pkg in sorted((ROOT / "ros_ws" / "src").glob("*/setup.py")):
     path = str(pkg.parent)
     if path not in sys.path:
         sys.path.insert(0, path)
-if str(ROOT / "scripts") not in sys.path:
-    sys.path.insert(0, str(ROOT / "scripts"))

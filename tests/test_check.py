@@ -249,9 +249,9 @@ def test_text_output_and_no_rclpy(run_dir: Path) -> None:
     for ns in NAMES:
         assert f"/{ns}/tau" in out
     probe = subprocess.run(
-        [sys.executable, "-c", "import sys; run, scripts = sys.argv[1:3]; sys.argv = ['check', run]; sys.path.insert(0, scripts);"
-         "import _paths; from fleet_analysis.cli import main; rc = main();"
-         "assert 'rclpy' not in sys.modules, 'rclpy imported'; raise SystemExit(rc)", str(run_dir), str(SCRIPTS)],
+        [sys.executable, "-c", "import sys; run, scripts = sys.argv[1:3]; sys.argv = ['check', run]; sys.path[:0] = scripts.split(\":\");"
+         "from fleet_analysis.cli import main; rc = main();"
+         "assert 'rclpy' not in sys.modules, 'rclpy imported'; raise SystemExit(rc)", str(run_dir), ":".join(str(d) for d in sorted((REPO / "ros_ws" / "src").glob("*")))],
         capture_output=True, text=True, timeout=CLI_TIMEOUT_S, cwd=REPO)
     assert probe.returncode == 0, probe.stderr
 

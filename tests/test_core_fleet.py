@@ -194,8 +194,7 @@ def test_simulate_expand_cli(tmp_path):
 
 
 def test_runs_that_do_not_fit_are_refused_before_starting(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(REPO / "scripts"))
-    from orchestration.capacity import distributed_need, distributed_processes, inprocess_need
+    from fleet_bringup.capacity import distributed_need, distributed_processes, inprocess_need
 
     assert distributed_processes(10, "node") == (33, 32)      # 3 x 10 + leader + recorder, + supervisor
     assert distributed_processes(10, "vessel")[0] == 13

@@ -2,7 +2,7 @@
 
 Reference figures, from one full run of the paper example (31,416 steps,
 t in [0, 100 pi], RK4, hysteresis chi0 = 0.02, delta = 0.05;
-``python3 scripts/bench_core.py --figures --repeat 1``):
+``python3 benchmarks/bench_core.py --figures --repeat 1``):
 
 * RMS |p_i - p0| over t in [50, 100 pi]: 0.0219, 0.0219, 0.0222 (followers 1-3);
   every 10 s window after t = 50 s has an RMS between 0.017 and 0.028; the

@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_readme_generated_sections_are_up_to_date() -> None:
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "gen_docs.py"), "--check"],
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "gen_docs.py"), "--check"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
 
@@ -36,10 +36,22 @@ def test_package_is_mypy_strict_clean(package: str) -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "scripts").glob("*.py") if p.name != "_paths.py"))
+ENTRY_POINTS = sorted(f"{d}/{p.name}" for d in ("scripts", "benchmarks", "tools") for p in (ROOT / d).glob("*.py")
+                      if p.name not in ("_paths.py", "benchlib.py"))
+
+
+@pytest.mark.parametrize("script", ENTRY_POINTS)
 def test_every_script_starts_and_prints_its_usage(script: str) -> None:
-    """Each script imports what it needs and answers --help (a renamed helper breaks a benchmark at once)."""
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--help"], capture_output=True,
+    """Each entry point, benchmark and tool imports what it needs and answers --help (a renamed helper breaks
+    a benchmark at once)."""
+    out = subprocess.run([sys.executable, str(ROOT / script), "--help"], capture_output=True,
                          text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 0, f"{script} --help: exit {out.returncode}\n{out.stderr[-2000:]}"
     assert "usage" in out.stdout.lower(), f"{script} --help printed no usage:\n{out.stdout[:500]}"
+
+
+def test_scripts_hold_only_entry_points() -> None:
+    """scripts/ keeps the user's commands, each a thin wrapper of a package's main (the logic lives in ros_ws)."""
+    for path in (ROOT / "scripts").glob("*.py"):
+        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        assert len(lines) <= 25, f"{path.name}: {len(lines)} lines; its logic belongs in a package"

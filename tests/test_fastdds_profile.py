@@ -16,9 +16,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
 
-from orchestration.fastdds import (  # noqa: E402
+from fleet_bringup.fastdds import (  # noqa: E402
     LOSSY_LINK_PROFILE, PROFILE_ENV, PROFILE_NAME, SAME_HOST_PROFILE, use_profile, user_profile, write_profile,
 )
 
@@ -61,8 +60,8 @@ def test_both_profiles_parse_and_a_broken_one_is_caught(tmp_path: Path, request:
 def test_every_run_gets_the_same_host_profile_unless_the_user_names_one(tmp_path: Path,
                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     from fleet_core.scenario import load_scenario
-    from orchestration.rundir import prepare_run
-    from orchestration.supervisor import Supervisor
+    from fleet_bringup.rundir import prepare_run
+    from fleet_bringup.supervisor import Supervisor
 
     plan = prepare_run(load_scenario(ROOT / "scenarios" / "paper_example.yaml"), tmp_path / "run", steps=5)
     profile = plan.run_dir / PROFILE_NAME

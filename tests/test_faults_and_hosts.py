@@ -7,8 +7,6 @@ hysteresis quantizer from its last output.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +18,7 @@ from fleet_core.params import quantizer_from_parameters, quantizer_parameters
 from fleet_core.quantizers import HysteresisQuantizer
 from fleet_core.scenario import parse_scenario
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from orchestration.hosts import HostsError, from_document, host_names, per_vessel  # noqa: E402
+from fleet_bringup.hosts import HostsError, from_document, host_names, per_vessel
 
 NODES = [("/leader/leader", "leader"), ("/vessel_1/vessel_sim", "vessel_1"), ("/vessel_1/controller", "vessel_1"),
          ("/vessel_2/vessel_sim", "vessel_2"), ("/vessel_2/controller", "vessel_2"), ("/recorder", "recorder"),

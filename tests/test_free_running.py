@@ -150,7 +150,7 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
         probe.node.create_subscription(WrenchStamped, "/vessel_1/tau", lambda m: taus.append(m.header.stamp.sec),
                                        INPUT_QOS)
         probe.spin_until(lambda: len(taus) >= 100, 120, what=lambda: f"the fleet running\n{live.describe()}")
-        recorder = live.node_process("fleet_bringup.recorder")
+        recorder = live.node_process("fleet_runtime.recorder")
         os.kill(recorder.pid, signal.SIGSTOP)
         try:  # the stimulus: 80 control ticks (0.8 s) without the recorder
             frozen_at = len(taus)

@@ -52,8 +52,7 @@ def _fake_launch_modules(run_dir: Path) -> dict[str, types.ModuleType]:
 
 def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from fleet_core.scenario import load_scenario
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from orchestration.rundir import prepare_run
+    from fleet_bringup.rundir import prepare_run
 
     plan = prepare_run(load_scenario(ROOT / "scenarios" / "paper_example.yaml"), tmp_path / "run", steps=10)
     for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):

@@ -48,11 +48,11 @@ def test_topic_table_types_are_the_layouts() -> None:
 
 
 def test_fleet_analysis_does_not_import_fleet_ros() -> None:
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); import _paths; "
+    code = ("import sys; sys.path[:0] = sys.argv[1].split(\":\"); "
             "import fleet_analysis.cli, fleet_analysis.series, fleet_analysis.report; "
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('fleet_ros', 'rclpy')); "
             "assert not bad, bad")
-    proc = subprocess.run([sys.executable, "-c", code, str(REPO / "scripts")], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", code, ":".join(str(d) for d in sorted((REPO / "ros_ws" / "src").glob("*")))], capture_output=True, text=True,
                           timeout=120, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     assert "fleet_ros" not in (REPO / "ros_ws/src/fleet_analysis/package.xml").read_text(encoding="utf-8")

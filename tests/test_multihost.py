@@ -47,8 +47,7 @@ from ros_harness import (  # noqa: E402
     EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, EXIT_SIGINT, PAPER_SCENARIO, REPO_ROOT, LiveRun, claim_domain, run_cli, wait_until,
 )
 
-sys.path.insert(0, str(REPO_ROOT / "scripts"))
-from orchestration.netns import FleetNetwork, ip, list_namespaces, sweep_stale  # noqa: E402
+from fleet_bringup.netns import FleetNetwork, ip, list_namespaces, sweep_stale  # noqa: E402
 
 pytestmark = [
     pytest.mark.timeout(400),
@@ -193,7 +192,7 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     # The links carry the traffic: the streams a controller takes every tick arrive fresh. Measured p99 50-64 ms
     # (5 % loss: a lost sample waits for the next 20 ms heartbeat's repair), also beside a busy core; a link
     # filled by the reliable protocol itself (heartbeat piggyback, then repairs of the queue's drops) held
-    # them at 1.1 s, the writers' 100-sample history (scripts/orchestration/fastdds.py).
+    # them at 1.1 s, the writers' 100-sample history (fleet_bringup/fastdds.py).
     for kind in ("p0", "p0_dot", "alpha", "alpha_dot"):
         p99_ms = float(np.percentile(rep.ages["message"][kind], 99)) / 1e6
         assert p99_ms < 250.0, f"{kind}: p99 input age {p99_ms:.1f} ms: the links are congested"
@@ -258,8 +257,8 @@ def test_bad_hosts_and_faults_are_refused(tmp_path: Path, netns_tag: str) -> Non
 
 
 def test_hosts_need_root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from orchestration.multihost import RunSetup
-    from orchestration.rundir import prepare_run
+    from fleet_bringup.multihost import RunSetup
+    from fleet_bringup.rundir import prepare_run
 
     plan = prepare_run(load_scenario(PAPER_SCENARIO), tmp_path / "run", steps=10)
     monkeypatch.setattr(os, "geteuid", lambda: 1000)

@@ -46,7 +46,7 @@ SCRIPTS = REPO / "scripts"
 SCENARIO = REPO / "scenarios" / "paper_example.yaml"
 FIXTURE = REPO / "tests" / "fixtures" / "paper_example_3s"
 RECORD_STEPS = 250
-REGENERATE = "python scripts/make_fixture.py"
+REGENERATE = "python tools/make_fixture.py"
 
 #: One domain per test (and one for the recording); nothing else of ours uses them.
 DOMAIN_BAD_INPUT = 180
@@ -311,7 +311,7 @@ def fixture_hint(source: str) -> str:
 
 
 def _load_make_fixture() -> Any:
-    spec = importlib.util.spec_from_file_location("make_fixture", SCRIPTS / "make_fixture.py")
+    spec = importlib.util.spec_from_file_location("make_fixture", REPO / "tools" / "make_fixture.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -61,11 +61,7 @@ def run_cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
 
 
 def test_write_report_writes_figures_and_markdown(run_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        from report import write_report  # the module scripts/run.py imports
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    from fleet_analysis.report import write_report  # what run calls after a run
     md = write_report(run_dir)
     assert md == run_dir / "report" / "report.md"
     assert str(md) in capsys.readouterr().out  # it says where the report is
@@ -144,11 +140,7 @@ def test_report_bad_input(tmp_path: Path) -> None:
     proc = run_cli(junk.parent)
     assert proc.returncode == 2 and "bag_0.mcap" in proc.stderr and "not an MCAP file" in proc.stderr
     # write_report (what run.py calls) does not raise: the report says why
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        from report import write_report
-    finally:
-        sys.path.remove(str(SCRIPTS))
+    from fleet_analysis.report import write_report
     md = write_report(junk.parent)
     assert md == junk.parent / "report" / "report.md"
     assert "could not be checked" in md.read_text(encoding="utf-8")

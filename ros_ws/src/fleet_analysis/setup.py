@@ -20,6 +20,8 @@ setup(
     entry_points={
         'console_scripts': [
             'check = fleet_analysis.cli:main',
+            'report = fleet_analysis.report:main',
+            'study = fleet_analysis.study_cli:main',
         ],
     },
 )

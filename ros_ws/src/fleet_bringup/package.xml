@@ -3,7 +3,7 @@
 <package format="3">
   <name>fleet_bringup</name>
   <version>0.1.0</version>
-  <description>Lockstep clock, recorder, node container and launch file of the fleet.</description>
+  <description>Bringing up a run: run directory and parameter files from a scenario, process supervision, emulated hosts and faults, Fast DDS profiles, the launch file, the run and simulate commands.</description>
   <maintainer email="fleet@example.com">fleet</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,6 +13,8 @@
   <exec_depend>fleet_core</exec_depend>
   <exec_depend>fleet_ros</exec_depend>
   <exec_depend>fleet_bag</exec_depend>
+  <exec_depend>fleet_runtime</exec_depend>
+  <exec_depend>fleet_analysis</exec_depend>
   <exec_depend>vessel_sim</exec_depend>
   <exec_depend>quantizer_node</exec_depend>
   <exec_depend>vessel_controller</exec_depend>

@@ -16,16 +16,13 @@ setup(
     zip_safe=True,
     maintainer='fleet',
     maintainer_email='fleet@example.com',
-    description='Lockstep clock, recorder, node container and launch file of the fleet.',
+    description='Bringing up a run: run directory and parameter files from a scenario, process supervision, '
+                'emulated hosts and faults, Fast DDS profiles, the launch file, and the run and simulate commands.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'lockstep = fleet_bringup.lockstep:main',
-            'fleet_clock = fleet_bringup.fleet_clock:main',
-            'recorder = fleet_bringup.recorder:main',
-            'container = fleet_bringup.container:main',
-            'play = fleet_bringup.player:main',
-            'monitor = fleet_bringup.monitor:main',
+            'run = fleet_bringup.run_cli:main',
+            'simulate = fleet_bringup.simulate_cli:main',
         ],
     },
 )

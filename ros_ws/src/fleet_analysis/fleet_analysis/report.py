@@ -70,7 +70,7 @@ def render_markdown(rep: CheckReport, figs: Sequence[FigureInfo], run_dir: Path)
     ]
     lines += [f"Note: {n}" for n in r.notes]
     setup = [(label, r.bag.metadata[key]) for key, label in RUN_SETUP_KEYS if r.bag.metadata.get(key)]
-    if setup:  # multi-host runs and faults (scripts/orchestration/faults.py writes these)
+    if setup:  # multi-host runs and faults (fleet_bringup/faults.py writes these)
         lines += ["", "## Hosts, links and faults", ""]
         lines += [f"- {label}: " + "; ".join(f"`{part.strip()}`" for part in value.split(";")) for label, value in setup]
     lines += ["", "## Invariants", "", "| invariant | result | detail |", "|---|---|---|"]

@@ -1,1 +1,1 @@
-"""Lockstep clock, recorder, node container and launch file of the fleet."""
+"""Orchestration of fleet runs: run directories, processes, the lockstep, verification."""

@@ -1,7 +1,7 @@
 """Faults of a run: bad links and misbehaving processes, as declared data.
 
 Declared in the scenario's ``faults:`` list or with ``run.py --fault``; no
-ROS, no networking here (``scripts/orchestration/faults.py`` applies them).
+ROS, no networking here (``fleet_bringup/faults.py`` applies them).
 Each entry is a mapping with a ``kind``:
 
 ======================  ==========================================  =============================================

@@ -13,10 +13,10 @@ NODE_KINDS = {
     "quantizer_node": "quantizer_node.node:QuantizerNode",
     "vessel_controller": "vessel_controller.node:VesselControllerNode",
     "leader_node": "leader_node.node:LeaderNode",
-    "recorder": "fleet_bringup.recorder:RecorderNode",
-    "lockstep": "fleet_bringup.lockstep:LockstepNode",
-    "fleet_clock": "fleet_bringup.fleet_clock:FleetClockNode",
-    "monitor": "fleet_bringup.monitor:GraphMonitorNode",
+    "recorder": "fleet_runtime.recorder:RecorderNode",
+    "lockstep": "fleet_runtime.lockstep:LockstepNode",
+    "fleet_clock": "fleet_runtime.fleet_clock:FleetClockNode",
+    "monitor": "fleet_runtime.monitor:GraphMonitorNode",
 }
 
 

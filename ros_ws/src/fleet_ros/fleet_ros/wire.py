@@ -4,7 +4,7 @@ Why by hand: rclpy converts every message it publishes from a Python object
 to a C struct and then to CDR, and every message it delivers back the other
 way; for the fleet's small fixed messages that conversion costs about half
 as much again as DDS itself (measured: 31 us of CPU per publish and 29 us
-per delivery with objects, 20 and 19 us with bytes, ``scripts/bench_wire.py``). rclpy publishes
+per delivery with objects, 20 and 19 us with bytes, ``benchmarks/bench_wire.py``). rclpy publishes
 ``bytes`` as they are (``Publisher.publish``) and hands them over as they
 came (``create_subscription(raw=True)``); what it lacks is the thin layer
 that writes and reads the stamp and the three values in those bytes, which

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """bench_bag_writer: CPU per message of fleet_bag.BagWriter.write, the recorder's per-message cost.
 
-    python scripts/bench_bag_writer.py [--messages 300000] [--topics 36] [--repeat 3]
+    python benchmarks/bench_bag_writer.py [--messages 300000] [--topics 36] [--repeat 3]
 
 Writes ``--messages`` serialized geometry_msgs/Vector3Stamped (52 bytes, frame
 "world", as the fleet's per-step topics) round-robin over ``--topics`` topics
@@ -17,7 +17,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import _paths  # noqa: F401  (source checkout on sys.path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,8 +10,8 @@ It also measures the one-way topic latency between two processes
 (ping-pong, reliable QoS, EventsExecutor) and prints the ratio of the time
 per step to (critical-path hops x latency).
 
-    python scripts/bench_distributed.py                 # full horizon, node and vessel grouping
-    python scripts/bench_distributed.py --steps 3000 --groups node vessel all
+    python benchmarks/bench_distributed.py                 # full horizon, node and vessel grouping
+    python benchmarks/bench_distributed.py --steps 3000 --groups node vessel all
 """
 
 from __future__ import annotations
@@ -24,9 +24,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
-import _paths  # noqa: F401
+from benchlib import ProcessMonitor
 
 ECHO = r"""
 import sys, rclpy
@@ -42,82 +41,6 @@ print("ready", flush=True)
 while rclpy.ok():
     spin_for(ex, 0.1)
 """
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return 0.0
-
-
-def cpu_s(pid: int) -> float:
-    """utime + stime of a process and its reaped children [s]."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    ticks = os.sysconf("SC_CLK_TCK")
-    return (int(fields[11]) + int(fields[12])) / ticks
-
-
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds (utime + stime) of each kind of thread of a process: python (the main thread and
-    any other Python thread), dds.shm, dds.ev, dds.udp (Fast DDS's receive and event threads)."""
-    ticks = os.sysconf("SC_CLK_TCK")
-    out: dict[str, float] = {}
-    try:
-        tasks = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return out
-    for tid in tasks:
-        try:
-            comm = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
-            fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        kind = comm.rsplit(".", 1)[0] if comm.startswith("dds.") else "python"
-        out[kind] = out.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / ticks
-    return out
-
-
-class ProcessMonitor:
-    """Called by the supervisor once a second: peak RSS and CPU per process, and CPU samples
-    (step, CPU by process and thread kind, this process included) for the CPU per step while stepping."""
-
-    def __init__(self) -> None:
-        self.peak: dict[str, float] = {}
-        self.cpu: dict[str, float] = {}
-        self.samples: list[tuple[int, dict[tuple[str, str], float]]] = []
-
-    def __call__(self, sup: Any) -> None:
-        sample: dict[tuple[str, str], float] = {}
-        for name, pid in [("supervisor", os.getpid()), *sup.pids().items()]:
-            if name != "supervisor":
-                self.peak[name] = max(self.peak.get(name, 0.0), rss_mb(pid))
-                self.cpu[name] = cpu_s(pid)
-            for kind, seconds in thread_cpu_s(pid).items():
-                sample[(name, kind)] = seconds
-        self.samples.append((int(sup.current_step), sample))
-
-    def cpu_per_step(self, steps: int) -> tuple[float, dict[str, float], dict[str, float]] | None:
-        """(total, by process, by thread kind) CPU [s] per step between 15 % and 85 % of the run
-        (start-up and shut-down excluded); None when the run was too short for two samples there."""
-        inside = [(k, s) for k, s in self.samples if 0.15 * steps <= k <= 0.85 * steps]
-        if len(inside) < 2 or inside[-1][0] == inside[0][0]:
-            return None
-        (k0, a), (k1, b) = inside[0], inside[-1]
-        n = k1 - k0
-        by_proc: dict[str, float] = {}
-        by_kind: dict[str, float] = {}
-        for key, seconds in b.items():
-            d = (seconds - a.get(key, 0.0)) / n
-            by_proc[key[0]] = by_proc.get(key[0], 0.0) + d
-            by_kind[key[1]] = by_kind.get(key[1], 0.0) + d
-        return sum(by_proc.values()), by_proc, by_kind
 
 
 def measure_latency(domain: int, rounds: int) -> float:
@@ -194,9 +117,9 @@ def main() -> int:
     args = ap.parse_args()
 
     from fleet_core.scenario import load_scenario
-    from orchestration.rundir import prepare_run
-    from orchestration.supervisor import Supervisor
-    from orchestration.verify import verify_bag
+    from fleet_bringup.rundir import prepare_run
+    from fleet_bringup.supervisor import Supervisor
+    from fleet_bringup.verify import verify_bag
 
     scenario = load_scenario(args.scenario)
     steps = args.steps or scenario.steps

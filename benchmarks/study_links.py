@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """study_links: what bad links do to the free-running fleet (the robustness table), and a partition.
 
-    python scripts/study_links.py                        # the full table: 100 pi s per cell (hours)
-    python scripts/study_links.py --duration 8 --window-start 4 --loss 0 20 --rates 64 16   # a short check
-    python scripts/study_links.py --partition --duration 60    # a 10 s partition of vessel_2 at t = 30 s
+    python benchmarks/study_links.py                        # the full table: 100 pi s per cell (hours)
+    python benchmarks/study_links.py --duration 8 --window-start 4 --loss 0 20 --rates 64 16   # a short check
+    python benchmarks/study_links.py --partition --duration 60    # a 10 s partition of vessel_2 at t = 30 s
 
 Table: every cell is one run of ``run.py --mode free --hosts per-vessel
 --unlimited-shore --group vessel`` with ``loss P %`` and ``rate R kbit/s`` on
@@ -48,7 +48,6 @@ from typing import Any
 
 import numpy as np
 
-import _paths  # noqa: F401  (source checkout on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = {

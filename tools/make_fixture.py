@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """make_fixture: (re)record the small paper-example run that tests/test_replay.py replays.
 
-    python scripts/make_fixture.py [--steps 300] [--domain D] [--out tests/fixtures/paper_example_3s]
+    python tools/make_fixture.py [--steps 300] [--domain D] [--out tests/fixtures/paper_example_3s]
 
 It runs ``scripts/run.py scenarios/paper_example.yaml --steps 300 --group all
 --no-report`` (3 s of sim time) into a temporary run directory and copies the
@@ -127,7 +127,7 @@ def make_fixture(out: Path, steps: int, domain: int | None) -> int:
             if (run_dir / "version.txt").is_file() else ""
         info = {
             "fixture": "paper example, recorded by scripts/run.py, replayed by tests/test_replay.py",
-            "regenerate": "python scripts/make_fixture.py" + (f" --steps {steps}" if steps != 300 else ""),
+            "regenerate": "python tools/make_fixture.py" + (f" --steps {steps}" if steps != 300 else ""),
             "scenario": "scenarios/paper_example.yaml",
             "steps": steps,
             "group": "all",

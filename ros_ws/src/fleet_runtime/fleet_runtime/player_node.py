@@ -1,4 +1,4 @@
-"""The player node: publishes a planned bag in log-time order; see :mod:`fleet_bringup.player`."""
+"""The player node: publishes a planned bag in log-time order; see :mod:`fleet_runtime.player`."""
 
 from __future__ import annotations
 

@@ -8,8 +8,8 @@ transient against the lockstep run, each node's period jitter and deadline
 misses, the age of every input kind at use, q messages and bytes actually
 sent, CPU per process, and the issue's targets (met or not).
 
-    python scripts/bench_free.py                           # full paper horizon, per node and per vessel
-    python scripts/bench_free.py --duration 60 --groups vessel --publish every_step
+    python benchmarks/bench_free.py                           # full paper horizon, per node and per vessel
+    python benchmarks/bench_free.py --duration 60 --groups vessel --publish every_step
 """
 
 from __future__ import annotations
@@ -20,8 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-import _paths  # noqa: F401
-from bench_distributed import ProcessMonitor
+from benchlib import ProcessMonitor
 
 #: The issue's targets, per vessel grouping.
 TARGET_P99_AGE_MS = 5.0
@@ -43,8 +42,8 @@ def main() -> int:
     from fleet_analysis.check import analyse_free_run
     from fleet_analysis.free_run import _pct, format_free
     from fleet_core.scenario import load_scenario
-    from orchestration.rundir import prepare_run
-    from orchestration.supervisor import Supervisor
+    from fleet_bringup.rundir import prepare_run
+    from fleet_bringup.supervisor import Supervisor
 
     scenario = load_scenario(args.scenario)
     if args.duration:

@@ -6,8 +6,8 @@ is set to N (default base: scenarios/fleet_100_tree.yaml, a ternary tree), and
 the fleet is run in each grouping (``--groups``): ``inprocess`` (the
 fleet_core simulator, in a fresh child process so its peak RSS is its own)
 and the distributed lockstep groupings ``node``, ``vessel`` and ``all`` of
-scripts/run.py (recording on, as scripts/bench_distributed.py). A
-configuration that does not fit this machine (orchestration/capacity.py) is
+scripts/run.py (recording on, as benchmarks/bench_distributed.py). A
+configuration that does not fit this machine (fleet_bringup/capacity.py) is
 reported as such and not started. Prints one row per (N, grouping), writes
 the rows as JSON (``--json``) and a plot of each figure against N (``--plot``).
 
@@ -15,8 +15,8 @@ Distributed runs start ROS nodes: run this inside a private network namespace
 (see the README), e.g.
 
     unshare -n bash -c 'ip link set lo up; export FASTDDS_BUILTIN_TRANSPORTS=UDPv4; \\
-        python scripts/bench_scale.py --sizes 10 30 --groups inprocess vessel all --steps 500'
-    python scripts/bench_scale.py --sizes 10 30 100 --groups inprocess   # full horizon, no ROS
+        python benchmarks/bench_scale.py --sizes 10 30 --groups inprocess vessel all --steps 500'
+    python benchmarks/bench_scale.py --sizes 10 30 100 --groups inprocess   # full horizon, no ROS
 
 ``--steps`` caps the distributed runs (default 500: figures are rates, so a
 short run measures them); the in-process runs use ``--inprocess-steps``
@@ -37,7 +37,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import _paths  # noqa: F401
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -81,10 +80,10 @@ def run_inprocess(base: Path, n: int, steps: int | None, record: str) -> dict[st
 
 
 def run_distributed(base: Path, n: int, group: str, steps: int, domain: int, tmp: Path) -> dict[str, Any]:
-    from bench_distributed import cpu_s, rss_mb
-    from orchestration.rundir import prepare_run
-    from orchestration.supervisor import Supervisor
-    from orchestration.verify import verify_bag
+    from benchlib import cpu_s, rss_mb
+    from fleet_bringup.rundir import prepare_run
+    from fleet_bringup.supervisor import Supervisor
+    from fleet_bringup.verify import verify_bag
 
     sc = scenario_for(base, n)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
@@ -171,7 +170,7 @@ def write_outputs(args: argparse.Namespace, rows: list[dict[str, Any]]) -> int:
 
 
 def measure(args: argparse.Namespace, rows: list[dict[str, Any]]) -> None:
-    from orchestration.capacity import distributed_need, inprocess_need
+    from fleet_bringup.capacity import distributed_need, inprocess_need
 
     with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
         for n in args.sizes:

@@ -10,8 +10,8 @@ side (process CPU, DDS threads included) and the wall time per message, then
 a ping-pong: the one-way latency (median round trip / 2) and the CPU per
 round trip of the pinging side.
 
-    python scripts/bench_wire.py                 # both encodings, 20,000 messages
-    python scripts/bench_wire.py --messages 50000 --domain 230
+    python benchmarks/bench_wire.py                 # both encodings, 20,000 messages
+    python benchmarks/bench_wire.py --messages 50000 --domain 230
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ import subprocess
 import sys
 import time
 
-import _paths  # noqa: F401
 
 ACK_EVERY = 100
 

@@ -1,6 +1,6 @@
 """container: several fleet nodes in one process, on one executor.
 
-    python -m fleet_bringup.container --node vessel_sim@/vessel_1/vessel_sim \\
+    python -m fleet_runtime.container --node vessel_sim@/vessel_1/vessel_sim \\
         --node vessel_controller@/vessel_1/controller --ros-args --params-file a.yaml ...
 
 Each ``--node KIND@/namespace/name`` creates one node; parameter files are

@@ -10,7 +10,7 @@ samples for late joiners, so after STEP_DEPTH steps their history is always
 full: from then on every sample costs a HEARTBEAT and an ACKNACK per reader
 on top of the DATA (measured, process per node: Fast DDS's receive and event
 threads took 2.7 ms of the 7.6 ms of CPU per step, 1.6 ms with this
-profile; ``scripts/bench_distributed.py``). The profile turns the piggyback off and
+profile; ``benchmarks/bench_distributed.py``). The profile turns the piggyback off and
 sends the periodic heartbeat every 100 ms instead of every 3 s, so a sample
 the shared-memory transport drops is still repaired within 0.1 s.
 

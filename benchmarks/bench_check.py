@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import _paths  # noqa: F401  (source checkout on sys.path)
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET_S = 5.0

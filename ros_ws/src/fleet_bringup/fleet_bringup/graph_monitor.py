@@ -1,4 +1,4 @@
-"""The graph monitor of a run (fleet_bringup.monitor), added to a prepared plan.
+"""The graph monitor of a run (fleet_runtime.monitor), added to a prepared plan.
 
 run.py adds it by default (``--no-monitor`` leaves it out). It lives beside
 rundir.prepare_run, not in it: the monitor is a guard of the run, not part
@@ -25,7 +25,7 @@ def add_monitor(plan: RunPlan, *, fail_on_intruder: bool, period: float = 0.2) -
         "use_sim_time": False, "control_topics": list(expected), "expected_publishers": list(expected.values()),
         "period": float(period), "fail_on_intruder": bool(fail_on_intruder),
     })
-    entry = NodeEntry("fleet_bringup", "monitor", "/", MONITOR_NODE, f"params/{fname}", MONITOR_NODE)
+    entry = NodeEntry("fleet_runtime", "monitor", "/", MONITOR_NODE, f"params/{fname}", MONITOR_NODE)
     nodes_yaml = plan.run_dir / "nodes.yaml"
     doc = yaml.safe_load(nodes_yaml.read_text(encoding="utf-8"))
     doc["nodes"].append(dataclasses.asdict(entry))

@@ -14,9 +14,9 @@ the largest absolute difference of eta and v between the two over the whole
 run: the error of the fixed-step integrator against the reference
 (INTERPRETATION section 6). DOP853 is slow: expect minutes for the full horizon.
 
-    python3 scripts/bench_core.py                    # timing, 3 runs
-    python3 scripts/bench_core.py --compare-dop853   # + RK4 vs DOP853
-    python3 scripts/bench_core.py --figures --repeat 1  # + RMS/max |p-p0|, thetahat, q changes/s
+    python3 benchmarks/bench_core.py                    # timing, 3 runs
+    python3 benchmarks/bench_core.py --compare-dop853   # + RK4 vs DOP853
+    python3 benchmarks/bench_core.py --figures --repeat 1  # + RMS/max |p-p0|, thetahat, q changes/s
 """
 
 from __future__ import annotations
@@ -30,16 +30,13 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
-for _pkg in sorted((REPO / "ros_ws" / "src").glob("*")):
-    if _pkg.is_dir() and str(_pkg) not in sys.path:
-        sys.path.insert(0, str(_pkg))
 
-import numpy as np  # noqa: E402
-import yaml  # noqa: E402
+import numpy as np
+import yaml
 
-from fleet_core.metrics import metrics_table, run_metrics  # noqa: E402
-from fleet_core.scenario import Scenario, parse_scenario  # noqa: E402
-from fleet_core.simulator import SimulationResult, simulate  # noqa: E402
+from fleet_core.metrics import metrics_table, run_metrics
+from fleet_core.scenario import Scenario, parse_scenario
+from fleet_core.simulator import SimulationResult, simulate
 
 
 def _load_document(path: Path) -> dict[str, Any]:

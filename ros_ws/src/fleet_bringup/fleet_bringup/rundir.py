@@ -199,7 +199,7 @@ def prepare_run(
                     f"steps={K}", f"control_period={scenario.control_period!r}", f"mode={mode}"]
         ready = ([t for t, _ in topics if t.rsplit("/", 1)[-1] in SAMPLE_LEAVES + ("p0", "p0_dot")]
                  if free else [])
-        nodes.append(add("fleet_bringup", "recorder", "/", RECORDER_NODE, "recorder", {
+        nodes.append(add("fleet_runtime", "recorder", "/", RECORDER_NODE, "recorder", {
             "control_period": scenario.control_period,
             "output": str(bag_dir.resolve()),
             "topics": [t for t, _ in topics], "types": [ty for _, ty in topics],
@@ -212,14 +212,14 @@ def prepare_run(
             "ready_topics": _nonempty(ready),
         }))
     if free:
-        lockstep = add("fleet_bringup", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {
+        lockstep = add("fleet_runtime", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {
             "use_sim_time": False, "control_period": scenario.control_period, "duration": K * T,
             "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
             "recorder": f"/{RECORDER_NODE}" if record else "", "start_lead": fr.start_lead,
             "drain": max(0.5, 2 * fr.controller_offset * T),
         })
     else:
-        lockstep = add("fleet_bringup", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
+        lockstep = add("fleet_runtime", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
             "use_sim_time": False, "control_period": scenario.control_period, "steps": K, "followers": names,
             "rate": float(rate), "record": record, "recorder_window": recorder_window,
             "step_timeout": float(step_timeout),

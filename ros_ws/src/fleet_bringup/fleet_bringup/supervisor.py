@@ -110,7 +110,7 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
         return Child(label, (n,), argv, logs / f"{label}.log")
 
     def container(label: str, nodes: list[NodeEntry]) -> Child:
-        argv = [py, "-m", "fleet_bringup.container"]
+        argv = [py, "-m", "fleet_runtime.container"]
         for n in nodes:
             argv += ["--node", f"{n.executable}@{n.fqn}"]
         argv.append("--ros-args")
@@ -138,9 +138,9 @@ class Supervisor:
                  wrap: Callable[[Child], list[str]] | None = None,
                  on_poll: Callable[["Supervisor", Any, Any], str | None] | None = None) -> None:
         self.plan = plan
-        # multi-host runs (orchestration.netns): the argv prefix that starts a child on its host
+        # multi-host runs (fleet_bringup.netns): the argv prefix that starts a child on its host
         self.wrap = wrap
-        # faults and respawns (orchestration.faults): called on every turn of the run loop;
+        # faults and respawns (fleet_bringup.faults): called on every turn of the run loop;
         # a returned string fails the run
         self.on_poll = on_poll
         self.children = plan_children(plan, grouping)
@@ -235,9 +235,9 @@ class Supervisor:
         from fleet_ros.node_support import make_executor, spin_for
 
         if self.plan.mode == "free":
-            from fleet_bringup.fleet_clock import FleetClockNode as MasterNode
+            from fleet_runtime.fleet_clock import FleetClockNode as MasterNode
         else:
-            from fleet_bringup.lockstep import LockstepNode as MasterNode
+            from fleet_runtime.lockstep import LockstepNode as MasterNode
 
         old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 

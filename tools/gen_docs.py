@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Regenerate the README sections that mirror the code: topic table and node parameters.
 
-    python scripts/gen_docs.py --write    # update README.md in place
-    python scripts/gen_docs.py --check    # exit 1 if README.md is out of date (a test runs this)
+    python tools/gen_docs.py --write    # update README.md in place
+    python tools/gen_docs.py --check    # exit 1 if README.md is out of date (a test runs this)
 
 Sections sit between ``<!-- BEGIN GENERATED: name -->`` and
 ``<!-- END GENERATED: name -->`` markers.
@@ -16,7 +16,6 @@ import re
 import sys
 from pathlib import Path
 
-import _paths  # noqa: F401
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -25,10 +24,10 @@ NODE_MODULES = [
     ("quantizer_node", "/<vessel>/quantizer", "quantizer_node.node"),
     ("vessel_controller", "/<vessel>/controller", "vessel_controller.node"),
     ("leader_node", "/leader/leader", "leader_node.node"),
-    ("lockstep (fleet_bringup)", "/lockstep", "fleet_bringup.lockstep"),
-    ("recorder (fleet_bringup)", "/recorder", "fleet_bringup.recorder"),
-    ("monitor (fleet_bringup)", "/monitor", "fleet_bringup.monitor"),
-    ("fleet_clock (fleet_bringup, free-running mode)", "/fleet_clock", "fleet_bringup.fleet_clock"),
+    ("lockstep (fleet_runtime)", "/lockstep", "fleet_runtime.lockstep"),
+    ("recorder (fleet_runtime)", "/recorder", "fleet_runtime.recorder"),
+    ("monitor (fleet_runtime)", "/monitor", "fleet_runtime.monitor"),
+    ("fleet_clock (fleet_bringup, free-running mode)", "/fleet_clock", "fleet_runtime.fleet_clock"),
 ]
 
 
@@ -100,7 +99,7 @@ def main() -> int:
         README.write_text(new, encoding="utf-8")
         return 0
     if new != text:
-        print("README.md is out of date: run python scripts/gen_docs.py --write", file=sys.stderr)
+        print("README.md is out of date: run python tools/gen_docs.py --write", file=sys.stderr)
         return 1
     print("README.md generated sections are up to date")
     return 0

@@ -2,8 +2,8 @@
 
 No node here: :func:`plan_playback` checks a bag against :class:`PlayOptions`
 (topic selection, remapping, flow control) and says what the player
-(:mod:`fleet_bringup.player_node`) will publish; every problem is a
-:class:`PlaybackError` naming the culprit. See :mod:`fleet_bringup.player`.
+(:mod:`fleet_runtime.player_node`) will publish; every problem is a
+:class:`PlaybackError` naming the culprit. See :mod:`fleet_runtime.player`.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Faults applied to a live run: bad links (nftables, tbf, netem or emulated delay) and process faults.
 
 Link faults are set once, before any node starts, inside the hosts'
-namespaces (orchestration.netns), so deleting the namespaces removes them:
+namespaces (fleet_bringup.netns), so deleting the namespaces removes them:
 
 * loss P %: an nftables table ``inet fleet`` in the host's namespace drops
   ``numgen random mod 100 < P`` of the packets leaving and of those arriving

@@ -1,6 +1,6 @@
 """player: publishes a recorded bag's messages in log-time order, like ``ros2 bag play --clock``.
 
-    python -m fleet_bringup.player BAG [--topics T ...] [--exclude T ...] [--remap FROM:=TO ...]
+    python -m fleet_runtime.player BAG [--topics T ...] [--exclude T ...] [--remap FROM:=TO ...]
         [--rate R] [--clock] [--start-paused] [--wait-subscribers N]
         [--sync TOPIC [--window W] [--sync-recorded TOPIC] [--sync-type pkg/msg/Name]]
         [--timeout S] [--depth N] [--ros-args ...]

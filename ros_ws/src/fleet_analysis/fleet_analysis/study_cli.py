@@ -1,0 +1,87 @@
+"""study STUDY.yaml: run a scenario over a grid / seeded random draws of its fields.
+
+Every point runs in-process (fleet_core, no ROS), in local processes by
+default or on a Dask cluster (--scheduler tcp://HOST:8786). The table (one
+CSV row per point: its parameters and figures) goes to --out (default
+out/<study file name>/ beside the study file), with the plots the study file asks for.
+Rerunning the same command skips the points already in the table. A study
+file with a claims: section (studies/paper_claims.yaml) also gets its claims
+table written to <out>/claims.md, and with --readme into that README file.
+
+Exit status: 0 done (failed or diverged points are rows, not failures);
+1 some point failed with an error other than divergence; 2 bad study file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="study", description=__doc__.split("\n")[0])
+    ap.add_argument("study", type=Path)
+    ap.add_argument("--out", type=Path, help="output directory (default: out/<name> beside the study file)")
+    ap.add_argument("--workers", type=int, help="local processes (default: the CPU count)")
+    ap.add_argument("--scheduler", help="address of a Dask scheduler (dask.distributed) to run the points on")
+    ap.add_argument("--only", nargs="+", help="run only these studies of a multi-study file")
+    ap.add_argument("--retry-failed", action="store_true", help="rerun points whose row holds an error")
+    ap.add_argument("--limit", type=int, help="run at most this many new points per study, then stop")
+    ap.add_argument("--readme", type=Path, help="write the claims table into this README (between its markers)")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    args = ap.parse_args(argv)
+
+    from fleet_analysis.claims import evaluate_claims, claims_markdown, update_readme
+    from fleet_analysis.study import StudyError, load_study, plot_study, printer, run_study
+    from fleet_core.errors import ScenarioError
+
+    try:
+        doc, studies = load_study(args.study)
+        if args.only:
+            unknown = set(args.only) - {s.name for s in studies}
+            if unknown:
+                raise StudyError(f"--only: no such study {sorted(unknown)} (have {[s.name for s in studies]})")
+            studies = [s for s in studies if s.name in args.only]
+    except (StudyError, ScenarioError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or args.study.parent / "out" / args.study.stem
+    say = (lambda line: None) if args.quiet else printer()
+    runs = {}
+    failed = 0
+    for study in studies:
+        try:
+            run = run_study(study, out, workers=args.workers, scheduler=args.scheduler, progress=say,
+                            retry_failed=args.retry_failed, limit=args.limit)
+        except StudyError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        runs[study.name] = run
+        failed += sum(1 for r in run.rows if r["error"] and r["diverged"] != "True")
+        for png in plot_study(run, out):
+            say(f"  plot {png}")
+        print(f"{study.name}: {len(run.rows)} rows in {run.table} ({run.ran} run now, {run.skipped} kept)")
+    if "claims" in doc:
+        if args.only or args.limit:
+            print("claims: not evaluated (--only / --limit ran part of the study)")
+        else:
+            try:
+                claims = evaluate_claims(doc["claims"], runs)
+            except StudyError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
+            md = claims_markdown(claims, doc)
+            (out / "claims.md").write_text(md, encoding="utf-8")
+            print(md)
+            print(f"claims table written to {out / 'claims.md'}")
+            if args.readme:
+                update_readme(args.readme, md)
+                print(f"and into {args.readme}")
+    if failed:
+        print(f"{failed} point(s) failed with an error (see the error column)", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,257 @@
+"""run SCENARIO: the distributed fleet on ROS 2, in lockstep sim time or free-running, recorded to MCAP.
+
+--mode lockstep (default): sim time, a step barrier, bit-identical to the
+in-process simulator. --mode free: every node on its own clock in fleet
+time, quantized states sent only when they change (README, "Free-running
+mode"). Every node is its own process by default (--group vessel: one
+process per vessel; --group all: one process). Each run gets a run directory with the
+generated parameter files, one log per process and the bag. Exit status: 0
+done, 1 a node failed or got stuck, 2 bad input (nothing was started),
+130/143 interrupted (the bag holds every completed step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import os
+import shutil
+import signal
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from fleet_bringup.multihost import RunSetup
+    from fleet_bringup.rundir import RunPlan
+    from fleet_bringup.supervisor import DomainLock
+
+EXIT_BAD_INPUT = 2
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="run", description=__doc__.split("\n")[0])
+    p.add_argument("scenario", type=Path, help="scenario YAML file")
+    p.add_argument("--group", choices=("node", "vessel", "all"), default="node",
+                   help="processes: one per node (default), one per vessel, or one for all nodes")
+    p.add_argument("--mode", choices=("lockstep", "free"), default="lockstep",
+                   help="lockstep (sim time, step barrier; default) or free (own clocks, publish on change)")
+    p.add_argument("--publish", choices=("on_change", "every_step"),
+                   help="free mode: how quantizers publish (default: the scenario's free_running.publish, on_change)")
+    p.add_argument("--heartbeat", type=float, metavar="S",
+                   help="free mode: seconds between re-publications of an unchanged q (free_running.heartbeat_period)")
+    p.add_argument("--max-input-age", type=float, metavar="S",
+                   help="free mode: inputs older than this at use are reported stale (free_running.max_input_age)")
+    p.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    p.add_argument("--steps", type=int, help="override the number of control steps")
+    p.add_argument("--rate", type=float, default=0.0,
+                   help="pace to this real-time factor (1.0 = real time; default 0 = as fast as possible)")
+    p.add_argument("--run-dir", type=Path, help="run directory to create (default runs/<scenario>-<time>)")
+    p.add_argument("--domain", type=int, help="ROS_DOMAIN_ID (default: a free one on this machine)")
+    p.add_argument("--discovery", choices=("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"), default="LOCALHOST",
+                   help="ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
+    p.add_argument("--static-peers", default="", help="ROS_STATIC_PEERS, for runs across machines")
+    p.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--visualize", type=int, default=0, metavar="N",
+                   help="publish pose and path topics every N steps (for RViz / Foxglove)")
+    p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
+    p.add_argument("--prepare-only", action="store_true",
+                   help="write the run directory (parameter files, nodes.yaml) and exit, to start it by hand "
+                        "or with the launch file")
+    p.add_argument("--hosts", metavar="per-vessel|FILE",
+                   help="emulated hosts: one network namespace per host joined by a bridge (root only); "
+                        "per-vessel or a hosts file (fleet_bringup/hosts.py)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:key=value,...",
+                   help="a fault, as in the scenario's faults: list (repeatable), e.g. loss:host=all,percent=5")
+    p.add_argument("--respawn", action="store_true",
+                   help="start a killed controller or quantizer again, resumed from its last published values")
+    p.add_argument("--unlimited-shore", action="store_true",
+                   help="with --hosts: no loss or rate limit on the supervisor's host (recorder, monitor) and on "
+                        "the traffic to and from it (the recorder is a probe, not part of the fleet's network)")
+    p.add_argument("--no-monitor", action="store_true", help="do not start the graph monitor (intruder check)")
+    p.add_argument("--no-report", action="store_true", help="skip the offline check and figures after the run")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--allow-large", action="store_true",
+                   help="run even if the bag or the series of the check would not fit this machine")
+    return p.parse_args(argv)
+
+
+#: A signal that arrives before the supervisor takes over (during imports and
+#: preparation) is remembered here and ends the run before any node starts.
+EARLY_SIGNAL: list[int] = []
+
+
+def _early_signal(signum: int, _frame: object) -> None:
+    EARLY_SIGNAL.append(signum)
+
+
+def check_options(args: argparse.Namespace) -> list[str]:
+    """Problems with option values, checked before anything is written or started."""
+    problems = []
+    if args.steps is not None and args.steps < 1:
+        problems.append(f"--steps: must be >= 1, got {args.steps}")
+    if not 0 <= args.rate <= 1e6:
+        problems.append(f"--rate: must lie in [0, 1e6], got {args.rate}")
+    if args.domain is not None and not 0 <= args.domain <= 232:
+        problems.append(f"--domain: must lie in 0..232 (Fast DDS port range), got {args.domain}")
+    if not 0.1 <= args.step_timeout <= 1e6:
+        problems.append(f"--step-timeout: must lie in [0.1, 1e6] s, got {args.step_timeout}")
+    if not 0 <= args.visualize <= 1_000_000:
+        problems.append(f"--visualize: must lie in 0..1000000, got {args.visualize}")
+    if args.mode != "free":
+        for flag, value in (("--publish", args.publish), ("--heartbeat", args.heartbeat),
+                            ("--max-input-age", args.max_input_age)):
+            if value is not None:
+                problems.append(f"{flag}: only with --mode free")
+    elif args.rate:
+        problems.append("--rate: the free-running mode runs in real time (fleet time is wall-clock time)")
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _early_signal)
+    args = parse_args(argv)
+    problems = check_options(args)
+    if problems:
+        for problem in problems:
+            print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from fleet_core.faults import parse_cli_fault, parse_faults
+    from fleet_core.scenario import load_scenario, steps_for
+
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            scenario = scenario.with_duration(args.duration)
+        steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
+        if args.mode == "free":
+            fr = scenario.free_running.with_overrides(
+                publish=args.publish, heartbeat_period=args.heartbeat, max_input_age=args.max_input_age)
+            scenario = scenario.with_free_running(fr)
+        faults = parse_faults(scenario.document.get("faults")) + parse_faults(
+            [parse_cli_fault(f) for f in args.fault], "--fault")
+    except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    from fleet_bringup.capacity import distributed_need
+
+    need = distributed_need(scenario.N, args.group, record=not args.no_record)
+    if not need.fits and not args.prepare_only:
+        for problem in need.problems:
+            print(f"error: this run does not fit this machine: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    from fleet_bringup.rundir import prepare_run
+    from fleet_bringup.supervisor import DomainLock, RunError
+
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
+    if run_dir.exists():
+        print(f"error: run directory {run_dir} exists already", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from fleet_core.budget import estimate, refusal_message, refusals
+
+    est = estimate(scenario, steps)
+    why = refusals(est, memory=not (args.no_report or args.no_record), bag_dir=None if args.no_record else run_dir)
+    if why and not args.allow_large:
+        print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
+                       visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
+    if not args.no_monitor:
+        from fleet_bringup.graph_monitor import add_monitor
+
+        # an intruder fails a lockstep run; a free-running one is reported and goes on
+        plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
+    from fleet_bringup.multihost import RunSetup
+
+    setup = RunSetup(plan, grouping=args.group, hosts_spec=args.hosts, faults=faults, respawn=args.respawn,
+                     unlimited_shore=args.unlimited_shore)
+    problems = setup.check()
+    if problems:
+        shutil.rmtree(plan.run_dir)  # made a moment ago by prepare_run: nothing is left half-started
+        for problem in problems:
+            print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"run directory: {run_dir}", file=sys.stderr)
+    if args.prepare_only:
+        print(f"prepared {len(plan.nodes)} nodes; start them with\n"
+              f"  ros2 launch fleet_bringup fleet.launch.py run_dir:={run_dir.resolve()}", file=sys.stderr)
+        return 0
+
+    try:
+        lock = DomainLock(args.domain)
+    except RunError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        return _run(args, plan, setup, lock)
+    finally:
+        for problem in setup.close():
+            print(f"error: {problem}", file=sys.stderr)
+        lock.release()
+
+
+def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainLock) -> int:
+    """Start the hosts (if any), the supervisor and the nodes; check the bag; the caller cleans up."""
+    from fleet_bringup.netns import NetworkError, NotPermittedError
+    from fleet_bringup.supervisor import Supervisor
+    from fleet_bringup.verify import verify_bag
+
+    if args.hosts is not None:
+        args.discovery = "SUBNET"
+    env = dict(os.environ)
+    try:
+        setup.start(env)
+    except NotPermittedError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except NetworkError as exc:
+        print(f"error: setting up the hosts failed: {exc}", file=sys.stderr)
+        return 1
+    for line in setup.describe():
+        print(line, file=sys.stderr)
+    for k in ("FASTDDS_BUILTIN_TRANSPORTS", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+        if k in env:
+            os.environ[k] = env[k]
+    env.update({"ROS_DOMAIN_ID": str(lock.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": args.discovery,
+                "PYTHONUNBUFFERED": "1"})
+    if args.static_peers:
+        env["ROS_STATIC_PEERS"] = args.static_peers
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; it would override the discovery range
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    if args.static_peers:
+        os.environ["ROS_STATIC_PEERS"] = args.static_peers
+    inside = setup.watch_prefix()  # multi-host: a shell on the supervisor's host
+    print(f"to watch it from another terminal:\n" + (f"  {inside} bash\n" if inside else "")
+          + f"  export ROS_DOMAIN_ID={lock.domain} ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
+          + (" FASTDDS_BUILTIN_TRANSPORTS=UDPv4" if inside else "")
+          + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
+          + "\n  ros2 topic list", file=sys.stderr, flush=True)
+    sup = Supervisor(plan, grouping=args.group, env=env,
+                     progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL,
+                     wrap=setup.wrap, on_poll=setup.driver)
+    outcome = sup.run()
+    for note in outcome.bag_report:
+        print(f"warning: {note}", file=sys.stderr)
+    print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)
+    ok = True
+    if plan.bag_dir is not None and (plan.bag_dir.exists() or not outcome.interrupted):
+        steps_in_bag = min(outcome.completed_steps, getattr(sup, "recorded_steps", outcome.completed_steps))
+        ok, lines = verify_bag(plan, steps_in_bag, plan.bag_dir, exact=outcome.status == 0)
+        for line in lines:
+            print(line, file=sys.stderr)
+        if outcome.status == 0 and not args.no_report:
+            from fleet_analysis.report import write_report  # the offline check and the figures
+
+            write_report(plan.run_dir)
+    if outcome.status == 0 and not ok:
+        return 1
+    return outcome.status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""simulate SCENARIO: the in-process simulator (no ROS), with the run's figures.
+
+Runs the same kernels as the distributed system, in one process, and prints
+per follower the RMS and max of |p_i - p0| over t >= --window-start, the
+final thetahat, peak |tau| and the quantizer output changes per second.
+Exit status 2 on a bad scenario (nothing runs), 1 if the closed loop diverges.
+``--expand`` prints the scenario with its ``fleet:`` section expanded (the
+followers and graph that run) and stops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="simulate", description=__doc__.split("\n")[0])
+    ap.add_argument("scenario", type=Path)
+    ap.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    ap.add_argument("--window-start", type=float, default=50.0, help="start of the steady-state window [s]")
+    ap.add_argument("--save", type=Path, help="write every time series to this .npz file")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--expand", action="store_true",
+                    help="print the validated scenario with its fleet: section expanded, run nothing")
+    ap.add_argument("--allow-large", action="store_true",
+                    help="run even if the series would take most of this machine's memory")
+    args = ap.parse_args(argv)
+
+    from fleet_core.budget import estimate, refusal_message, refusals
+    from fleet_core.errors import DivergenceError, ScenarioError
+    from fleet_core.metrics import metrics_dict, metrics_table, run_metrics
+    from fleet_core.scenario import load_scenario
+    from fleet_core.simulator import simulate
+
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            scenario = scenario.with_duration(args.duration)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.expand:
+        print(scenario.to_yaml(), end="")
+        return 0
+    est = estimate(scenario)
+    why = refusals(est, memory=True)
+    if why and not args.allow_large:
+        print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        result = simulate(scenario)
+    except DivergenceError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    wall = time.perf_counter() - t0
+    metrics = run_metrics(
+        [f.name for f in scenario.followers], result.t, result["eta"], result["p0"], result["thetahat"],
+        result["tau"], result["q_eta"], result["q_vbar"], scenario.control_period,
+        theta=[f.theta for f in scenario.followers], window_start=args.window_start,
+    )
+    if args.save:
+        result.save(args.save)
+    K = len(result.t)
+    if args.json:
+        print(json.dumps({"scenario": scenario.name, "steps": K, "wall_s": wall,
+                          "followers": metrics_dict(metrics)}, indent=2))
+    else:
+        print(f"{scenario.name}: {K} steps, t in [0, {K * scenario.control_period:.2f}] s, "
+              f"{wall:.2f} s wall ({K / wall:.0f} steps/s)")
+        print(metrics_table(metrics, args.window_start))
+        if args.save:
+            print(f"series saved to {args.save}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

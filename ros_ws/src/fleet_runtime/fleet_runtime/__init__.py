@@ -1,0 +1,1 @@
+"""Lockstep clock, recorder, node container and launch file of the fleet."""

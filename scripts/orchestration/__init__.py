@@ -1,1 +1,0 @@
-"""Orchestration of fleet runs: run directories, processes, the lockstep, verification."""
