@@ -1,20 +1,26 @@
-"""The launch file starts exactly the nodes of nodes.yaml with their parameter files.
+"""The launch file starts exactly the nodes the run command would, with their parameter files.
 
 launch and launch_ros are not installable here, so this test stands in minimal
-fakes for the few classes the launch file uses and checks what it builds.
+fakes for the few classes the launch file uses and checks what it builds: from
+a prepared run directory (run_dir:=) and from a scenario (scenario:=, for each
+mode and group), and that bad arguments are refused naming the argument.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import signal
 import sys
 import types
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "ros_ws" / "src" / "fleet_bringup" / "launch" / "fleet.launch.py"
+SCENARIO = ROOT / "scenarios" / "paper_example.yaml"
+PROFILE_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
 class _Recorder:
@@ -22,7 +28,7 @@ class _Recorder:
         self.args, self.kwargs = args, kwargs
 
 
-def _fake_launch_modules(run_dir: Path) -> dict[str, types.ModuleType]:
+def _fake_launch_modules() -> dict[str, types.ModuleType]:
     launch = types.ModuleType("launch")
     launch.LaunchDescription = _Recorder  # type: ignore[attr-defined]
     actions = types.ModuleType("launch.actions")
@@ -38,8 +44,8 @@ def _fake_launch_modules(run_dir: Path) -> dict[str, types.ModuleType]:
         def __init__(self, name: str) -> None:
             self.name = name
 
-        def perform(self, context: object) -> str:
-            return str(run_dir)
+        def perform(self, context: dict[str, str]) -> str:
+            return context[self.name]  # a KeyError for an undeclared argument, as launch would fail
 
     subs.LaunchConfiguration = LaunchConfiguration  # type: ignore[attr-defined]
     launch_ros = types.ModuleType("launch_ros")
@@ -50,37 +56,52 @@ def _fake_launch_modules(run_dir: Path) -> dict[str, types.ModuleType]:
             "launch_ros": launch_ros, "launch_ros.actions": ros_actions}
 
 
-def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    from fleet_core.scenario import load_scenario
-    from fleet_bringup.rundir import prepare_run
-
-    plan = prepare_run(load_scenario(ROOT / "scenarios" / "paper_example.yaml"), tmp_path / "run", steps=10)
-    for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+@pytest.fixture
+def launch_file(monkeypatch):  # type: ignore[no-untyped-def]
+    """launch(**arguments): the actions the launch file builds (the declared defaults fill the rest)."""
+    for k in PROFILE_ENV:
         monkeypatch.delenv(k, raising=False)
-    for name, mod in _fake_launch_modules(plan.run_dir).items():
+    for name, mod in _fake_launch_modules().items():
         monkeypatch.setitem(sys.modules, name, mod)
     spec = importlib.util.spec_from_file_location("fleet_launch", LAUNCH)
     assert spec and spec.loader
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     desc = module.generate_launch_description()
-    opaque = desc.args[0][1]
-    built = opaque.kwargs["function"](context=None)
-    nodes = [a for a in built if type(a).__name__ == "_Recorder"]
-    # the last action shuts the launch down when the lockstep node exits
+    *declared, opaque = desc.args[0]
+    defaults = {d.args[0]: d.kwargs["default_value"] for d in declared}
+
+    def launch(**arguments: str) -> list[_Recorder]:
+        assert set(arguments) <= set(defaults), "an undeclared launch argument"
+        return opaque.kwargs["function"](context={**defaults, **arguments})  # type: ignore[no-any-return]
+
+    return launch
+
+
+def _check_shutdown(built: list[_Recorder]) -> list[_Recorder]:
+    """The processes; the last action shuts the launch down when the lockstep node (last process) exits."""
+    procs = [a for a in built if type(a).__name__ == "_Recorder"]
     handler = built[-1]
     assert type(handler).__name__ == "RegisterEventHandler"
     on_exit = handler.args[0]
-    assert on_exit.kwargs["target_action"] is nodes[-1]
+    assert on_exit.kwargs["target_action"] is procs[-1]
     assert type(on_exit.kwargs["on_exit"][0].kwargs["event"]).__name__ == "Shutdown"
+    return procs
+
+
+def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
+    from fleet_core.scenario import load_scenario
+    from fleet_bringup.rundir import prepare_run
+
+    plan = prepare_run(load_scenario(SCENARIO), tmp_path / "run", steps=10)
+    nodes = _check_shutdown(launch_file(run_dir=str(plan.run_dir)))
     doc = yaml.safe_load((plan.run_dir / "nodes.yaml").read_text())
     expected = [*doc["nodes"], doc["lockstep"]]
     assert [(n.kwargs["namespace"], n.kwargs["name"]) for n in nodes] == \
         [(e["namespace"], e["name"]) for e in expected]
     profile = str(plan.run_dir / "fastdds_profile.xml")
     for node, entry in zip(nodes, expected):
-        assert node.kwargs["additional_env"] == {"FASTRTPS_DEFAULT_PROFILES_FILE": profile,
-                                                 "FASTDDS_DEFAULT_PROFILES_FILE": profile}
+        assert node.kwargs["additional_env"] == {k: profile for k in PROFILE_ENV}
         assert node.kwargs["package"] == entry["package"]
         assert node.kwargs["executable"] == entry["executable"]
         params = Path(node.kwargs["parameters"][0])
@@ -91,3 +112,113 @@ def test_launch_file_builds_every_node_from_nodes_yaml(tmp_path: Path, monkeypat
     for entry in expected:
         setup = (ROOT / "ros_ws" / "src" / entry["package"] / "setup.py").read_text()
         assert f"'{entry['executable']} = " in setup
+
+
+def _run_cli_prepare(run_dir: Path, *options: str) -> None:
+    """run --prepare-only (restoring the signal handlers its main installs)."""
+    from fleet_bringup.run_cli import main
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert main([str(SCENARIO), "--run-dir", str(run_dir), "--prepare-only", *options]) == 0
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
+
+
+def _tree(run_dir: Path) -> dict[str, str]:
+    """Every file of a prepared run directory, with the directory's own path taken out."""
+    return {str(p.relative_to(run_dir)): p.read_text().replace(str(run_dir), "<run>")
+            for p in sorted(run_dir.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "free"])
+@pytest.mark.parametrize("group", ["node", "vessel", "all"])
+def test_scenario_launch_prepares_what_run_prepares(tmp_path: Path, launch_file, mode: str,  # type: ignore[no-untyped-def]
+                                                    group: str) -> None:
+    from fleet_bringup.fastdds import use_profile
+    from fleet_bringup.supervisor import plan_children
+    from fleet_bringup.launch_plan import _prepared, processes
+
+    options = ["--mode", mode, "--group", group, "--steps", "10"] + (["--rate", "2"] if mode == "lockstep" else [])
+    _run_cli_prepare(tmp_path / "cli", *options)
+    built = launch_file(scenario=str(SCENARIO), run_dir=str(tmp_path / "launch"), mode=mode, group=group,
+                        steps="10", **({"rate": "2"} if mode == "lockstep" else {}))
+    procs = _check_shutdown(built)
+    # the same run directory: scenario, graph, nodes.yaml, every parameter file, the Fast DDS profile
+    assert _tree(tmp_path / "launch") == _tree(tmp_path / "cli")
+    run_dir = (tmp_path / "launch").resolve()
+    env: dict[str, str] = {}
+    use_profile(env, run_dir)
+    assert env and all(p.kwargs["additional_env"] == env for p in procs)
+    # the same processes as the supervisor starts, the lockstep node last (the supervisor hosts it itself)
+    nodes, lockstep = _prepared(run_dir)
+    children = [c.nodes for c in plan_children(types.SimpleNamespace(run_dir=run_dir, nodes=nodes), group)]
+    assert len(procs) == len(children) + 1
+    for proc, child, grouped in zip(procs, children, processes(run_dir, nodes, group)):
+        assert grouped.nodes == child
+        assert proc.kwargs["parameters"] == [str(run_dir / n.params_file) for n in child]
+        if grouped.container:
+            assert (proc.kwargs["package"], proc.kwargs["executable"]) == ("fleet_runtime", "container")
+            assert "name" not in proc.kwargs and "namespace" not in proc.kwargs  # no remap of every node
+            assert proc.kwargs["arguments"] == [a for n in child for a in ("--node", f"{n.executable}@{n.fqn}")]
+        else:
+            (n,) = child
+            assert {k: proc.kwargs[k] for k in ("package", "executable", "namespace", "name")} == \
+                {"package": n.package, "executable": n.executable, "namespace": n.namespace, "name": n.name}
+    assert group != "node" or len(children) == len(nodes)
+    assert group != "all" or len(children) == 1
+    last = procs[-1].kwargs
+    assert (last["executable"], last["name"]) == (lockstep.executable, lockstep.name)
+    assert lockstep.executable == ("lockstep" if mode == "lockstep" else "fleet_clock")
+    assert last["parameters"] == [str(run_dir / lockstep.params_file)]
+
+
+def test_scenario_launch_options(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
+    """record, monitor and duration reach the run directory as run's --no-record, --no-monitor, --duration."""
+    _run_cli_prepare(tmp_path / "cli", "--no-record", "--no-monitor", "--duration", "2.5")
+    launch_file(scenario=str(SCENARIO), run_dir=str(tmp_path / "launch"), record="false", monitor="false",
+                duration="2.5")
+    assert _tree(tmp_path / "launch") == _tree(tmp_path / "cli")
+    assert not any("recorder" in name or "monitor" in name for name in _tree(tmp_path / "launch"))
+
+
+@pytest.mark.parametrize(("arguments", "named"), [
+    ({"scenario": "no_such.yaml"}, "scenario:=no_such.yaml"),
+    ({"scenario": str(ROOT / "README.md")}, "scenario:="),
+    ({"mode": "fast"}, "mode: expected one of lockstep, free, got 'fast'"),
+    ({"group": "fleet"}, "group: expected one of node, vessel, all"),
+    ({"steps": "0"}, "steps: must be >= 1, got 0"),
+    ({"steps": "ten"}, "steps: expected an integer, got 'ten'"),
+    ({"rate": "-1"}, "rate: must lie in [0, 1e6]"),
+    ({"record": "maybe"}, "record: expected true or false"),
+    ({"publish": "every_step"}, "publish: only with mode:=free"),
+    ({"mode": "free", "rate": "1"}, "rate: the free-running mode runs in real time"),
+    ({"step_timeout": "0"}, "step_timeout: must lie in"),
+    ({"mode": "free", "publish": "often"}, "publish: expected one of on_change, every_step"),
+])
+def test_bad_arguments_are_refused_naming_them(tmp_path: Path, launch_file, arguments: dict[str, str],  # type: ignore[no-untyped-def]
+                                              named: str) -> None:
+    from fleet_bringup.launch_plan import LaunchArgumentError
+
+    arguments = {"scenario": str(SCENARIO), **arguments}
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_file(run_dir=str(tmp_path / "run"), **arguments)
+    assert named in str(err.value)
+    assert not (tmp_path / "run").exists()  # nothing was written
+
+
+def test_run_dir_arguments_are_refused_naming_them(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
+    from fleet_bringup.launch_plan import LaunchArgumentError
+
+    with pytest.raises(LaunchArgumentError, match=r"give scenario:=<file> .* or run_dir:=<dir>"):
+        launch_file()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(LaunchArgumentError, match=r"run_dir:=.*empty: holds no nodes.yaml"):
+        launch_file(run_dir=str(tmp_path / "empty"))
+    with pytest.raises(LaunchArgumentError, match=r"run_dir:=.*empty: exists already"):
+        launch_file(scenario=str(SCENARIO), run_dir=str(tmp_path / "empty"))
+    _run_cli_prepare(tmp_path / "prepared", "--steps", "10")
+    with pytest.raises(LaunchArgumentError, match=r"^steps: only with scenario:="):
+        launch_file(run_dir=str(tmp_path / "prepared"), steps="20")
+    assert len(_check_shutdown(launch_file(run_dir=str(tmp_path / "prepared"), group="all"))) == 2

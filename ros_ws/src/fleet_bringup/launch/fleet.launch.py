@@ -1,23 +1,60 @@
-"""Start a prepared run on a full ROS 2 install.
+"""Start a run on a full ROS 2 install: from a scenario, or a prepared run directory.
 
+    ros2 launch fleet_bringup fleet.launch.py scenario:=scenarios/paper_example.yaml steps:=50
+    ros2 launch fleet_bringup fleet.launch.py scenario:=scenarios/paper_example.yaml mode:=free group:=vessel
     python3 scripts/run.py scenarios/paper_example.yaml --prepare-only --run-dir /tmp/run1
     ros2 launch fleet_bringup fleet.launch.py run_dir:=/tmp/run1
 
-Reads ``<run_dir>/nodes.yaml`` (written by ``scripts/run.py``) and starts every
-node, and the lockstep node, with its generated parameter file: the same
-graph, topics and parameters as ``scripts/run.py`` starts itself. When the
-lockstep node exits (all steps done and, if recording, the recorder holds
-them all) the launch shuts down, which stops every node and closes the bag.
-Every node gets the run's Fast DDS profile (``<run_dir>/fastdds_profile.xml``,
-see README "Throughput") unless FASTRTPS_DEFAULT_PROFILES_FILE names one.
+With ``scenario:=`` the launch first prepares the run directory exactly as
+the ``run`` command does before it supervises (fleet_bringup.launch_plan:
+the same scenario checks, overrides, parameter files, nodes.yaml, graph
+monitor and Fast DDS profile); with only ``run_dir:=`` it starts the run
+directory prepared there (``run --prepare-only``). Either way it then starts
+every node of ``<run_dir>/nodes.yaml`` and the lockstep node (the fleet clock
+in free mode) with its generated parameter file: the same graph, topics and
+parameters as ``run`` starts itself. ``group:=vessel|all`` puts the nodes of a
+vessel, or all nodes, into one ``fleet_runtime container`` process, grouped
+as ``run --group`` groups them. When the lockstep node exits (all steps done
+and, if recording, the recorder holds them all) the launch shuts down, which
+stops every node and closes the bag (``<run_dir>/bag``; check it with
+``scripts/check.py <run_dir>``). Every node gets the run's Fast DDS profile
+(``<run_dir>/fastdds_profile.xml``, see README "Throughput") unless
+FASTRTPS_DEFAULT_PROFILES_FILE or FASTDDS_DEFAULT_PROFILES_FILE names one.
+The domain and discovery range are the environment's (ROS_DOMAIN_ID,
+ROS_AUTOMATIC_DISCOVERY_RANGE). Bad arguments are refused before anything
+is written or started, with an error naming the argument. Emulated hosts,
+faults and respawns, and the offline check after the run, are the ``run``
+command's (a scenario with faults is refused here).
+
+Launch arguments (``ros2 launch fleet_bringup fleet.launch.py -s`` lists them):
+
+    scenario:=FILE          scenario YAML file: prepare a run directory from it and start it
+    run_dir:=DIR            with scenario:=, the run directory to create (default
+                            runs/<scenario>-<time>, must not exist); alone, a prepared
+                            run directory to start
+    mode:=lockstep|free     lockstep (default; sim time, step barrier) or free
+    group:=node|vessel|all  one process per node (default), per vessel, or one for all
+    duration:=S             override the scenario duration [s]
+    steps:=N                override the number of control steps
+    rate:=X                 lockstep: real-time factor (default 0 = as fast as possible)
+    record:=true|false      record the bag (default true)
+    publish:=on_change|every_step   free mode: how quantizers publish (default: the scenario's)
+    heartbeat:=S            free mode: re-publication period of an unchanged q
+    max_input_age:=S        free mode: inputs older than this at use are reported stale
+    visualize:=N            publish pose and path topics every N steps (default 0 = none)
+    step_timeout:=S         lockstep: seconds without step progress before failing (default 30)
+    monitor:=true|false     start the graph monitor (default true)
+    allow_large:=true|false prepare even a run that would not fit this machine (default false)
+
+All but scenario, run_dir and group shape a new run directory and are
+refused with only run_dir:= (a prepared directory keeps its own).
 Needs a full ROS 2 install and a colcon build (launch_ros looks executables
 up in ``<prefix>/lib/<package>``).
 """
 
 import os
-from pathlib import Path
+import sys
 
-import yaml
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
@@ -25,23 +62,30 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from fleet_bringup.launch_plan import ARGUMENTS, launch_plan
+
 
 def _nodes(context, *args, **kwargs):
-    run_dir = Path(LaunchConfiguration("run_dir").perform(context)).resolve()
-    doc = yaml.safe_load((run_dir / "nodes.yaml").read_text())
-    profile = run_dir / "fastdds_profile.xml"
-    env = {}
-    if profile.is_file() and not (os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")
-                                  or os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")):
-        env = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile), "FASTDDS_DEFAULT_PROFILES_FILE": str(profile)}
+    plan = launch_plan({k: LaunchConfiguration(k).perform(context) for k in ARGUMENTS}, os.environ)
+    run_dir = plan.run_dir
+    print(f"run directory: {run_dir}", file=sys.stderr)
     actions = []
-    for entry in [*doc["nodes"], doc["lockstep"]]:
-        actions.append(Node(
-            package=entry["package"], executable=entry["executable"],
-            namespace=entry["namespace"], name=entry["name"],
-            parameters=[str(run_dir / entry["params_file"])], output="screen", additional_env=env,
-        ))
-    lockstep = actions[-1]
+    for proc in plan.processes:
+        params = [str(run_dir / n.params_file) for n in proc.nodes]
+        if proc.container:
+            arguments = []
+            for n in proc.nodes:
+                arguments += ["--node", f"{n.executable}@{n.fqn}"]
+            actions.append(Node(package="fleet_runtime", executable="container", arguments=arguments,
+                                parameters=params, output="screen", additional_env=plan.env))
+        else:
+            (n,) = proc.nodes
+            actions.append(Node(package=n.package, executable=n.executable, namespace=n.namespace, name=n.name,
+                                parameters=params, output="screen", additional_env=plan.env))
+    n = plan.lockstep
+    lockstep = Node(package=n.package, executable=n.executable, namespace=n.namespace, name=n.name,
+                    parameters=[str(run_dir / n.params_file)], output="screen", additional_env=plan.env)
+    actions.append(lockstep)
     actions.append(RegisterEventHandler(OnProcessExit(
         target_action=lockstep, on_exit=[EmitEvent(event=Shutdown(reason="lockstep finished"))])))
     return actions
@@ -49,6 +93,7 @@ def _nodes(context, *args, **kwargs):
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument("run_dir", description="run directory prepared by scripts/run.py --prepare-only"),
+        *(DeclareLaunchArgument(k, default_value=default, description=text)
+          for k, (default, text) in ARGUMENTS.items()),
         OpaqueFunction(function=_nodes),
     ])
