@@ -40,7 +40,8 @@ def main() -> int:
     args = ap.parse_args()
 
     from fleet_analysis.check import analyse_free_run
-    from fleet_analysis.free_run import _pct, format_free
+    from fleet_analysis.free_measures import percentiles
+    from fleet_analysis.free_report import format_free
     from fleet_core.scenario import load_scenario
     from fleet_bringup.rundir import prepare_run
     from fleet_bringup.supervisor import Supervisor
@@ -71,10 +72,10 @@ def main() -> int:
             print("CPU per process [% of one core over the run] and peak RSS [MB]: "
                   + ", ".join(f"{k} {100 * v / outcome.stepping_s:.0f} % {peak.get(k, 0):.0f} MB"
                               for k, v in sorted(cpu.items(), key=lambda kv: -kv[1])))
-            p99 = max(_pct(a / 1e6)["p99"] for a in rep.ages["message"].values() if len(a))
-            p99_info = {k: _pct(v / 1e6)["p99"] for k, v in rep.ages["information"].items()}
+            p99 = max(percentiles(a / 1e6)["p99"] for a in rep.ages["message"].values() if len(a))
+            p99_info = {k: percentiles(v / 1e6)["p99"] for k, v in rep.ages["information"].items()}
             fresh = [k for k in rep.ages["message"] if k not in rep.ages["information"]]
-            p99_fresh = max(_pct(rep.ages["message"][k] / 1e6)["p99"] for k in fresh)
+            p99_fresh = max(percentiles(rep.ages["message"][k] / 1e6)["p99"] for k in fresh)
             misses = max(t.miss_fraction for t in rep.timing)
             ratio = max(d["rms_ratio"] for d in rep.tracking.values())
             q_eta = max(c["q_eta_messages"] / c["samples"] for c in rep.quantizer_counts.values())

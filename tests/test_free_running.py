@@ -38,7 +38,7 @@ def _check(run_dir: Path) -> Any:
 
 
 def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, request: Any) -> None:
-    from fleet_analysis import free_run
+    from fleet_analysis import free_invariants
 
     domain = claim_domain(201, request.node.nodeid)
     run_dir = tmp_path / "free"
@@ -76,14 +76,14 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     bad_values = tau.values.copy()
     bad_values.view(np.uint64)[len(bad_values) // 2, 0] ^= np.uint64(1)
     run.streams["/vessel_2/tau"] = replace(tau, values=bad_values)
-    inv_d, _, _ = free_run.check_controllers(run)
+    inv_d, _, _ = free_invariants.check_controllers(run)
     assert not inv_d.passed and "/vessel_2/tau" in inv_d.reason
     run.streams["/vessel_2/tau"] = tau
     q = run.streams["/vessel_1/q_eta"]
     change = 1 + int(np.flatnonzero((q.values[1:] != q.values[:-1]).any(axis=1))[0])  # not a heartbeat
     run.streams["/vessel_1/q_eta"] = replace(q, stamps=np.delete(q.stamps, change),
                                              values=np.delete(q.values, change, axis=0))
-    inv_b, _, when = free_run.check_quantizers(run)
+    inv_b, _, when = free_invariants.check_quantizers(run)
     assert not inv_b.passed and "is not in the bag" in inv_b.reason and when == q.stamps[change]
 
 

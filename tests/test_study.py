@@ -1,4 +1,4 @@
-"""Studies (fleet_analysis.study, claims, scripts/study.py): points, local pool vs Dask, resume, failures."""
+"""Studies (fleet_analysis.study_file, study, claims, scripts/study.py): points, local pool vs Dask, resume, failures."""
 
 from __future__ import annotations
 
@@ -11,9 +11,8 @@ import pytest
 import yaml
 
 from fleet_analysis.claims import evaluate_claim, update_readme
-from fleet_analysis.study import (
-    FIGURES, StudyError, edit_document, load_study, parse_path, points, run_point, run_study,
-)
+from fleet_analysis.study import run_point, run_study
+from fleet_analysis.study_file import FIGURES, StudyError, edit_document, load_study, parse_path, points
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper_example.yaml"

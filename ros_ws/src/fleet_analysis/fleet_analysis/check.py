@@ -247,17 +247,18 @@ def analyse(path: Path | str, *, scenario_file: Path | None = None,
 def analyse_free_run(path: Path | str, *, scenario_file: Path | None = None,
                      window_start: float = DEFAULT_WINDOW_START) -> Any:
     """The free-running check of a run or bag (a FreeReport), or None when it was not recorded free-running."""
-    from . import free_run
+    from .free_load import FreeRunError, is_free_bag
+    from .free_report import analyse_free
 
     given, bag_path, bag = open_run_bag(path)
-    if not free_run.is_free_bag(bag):
+    if not is_free_bag(bag):
         return None
     scenario = recorded_scenario(bag, bag_path)
     notes = compare_scenario(scenario, Path(scenario_file), bag_path) if scenario_file is not None else []
     try:
-        rep = free_run.analyse_free(given, bag_path, bag, scenario,
-                                    {t: serialized_sizes(bag, t) for t in bag.topics}, window_start=window_start)
-    except (free_run.FreeRunError, BagError) as exc:
+        rep = analyse_free(given, bag_path, bag, scenario,
+                           {t: serialized_sizes(bag, t) for t in bag.topics}, window_start=window_start)
+    except (FreeRunError, BagError) as exc:
         raise CheckInputError(str(exc)) from exc
     rep.run.notes.extend(notes)
     return rep

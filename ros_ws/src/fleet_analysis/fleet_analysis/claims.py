@@ -22,7 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .study import FIGURES, StudyError, StudyRun, cell_text
+from .study import StudyRun, cell_text
+from .study_file import FIGURES, StudyError
 
 TESTS = ("increasing", "decreasing", "at_most", "smallest", "no_divergence")
 BEGIN = "<!-- BEGIN GENERATED: claims -->"
@@ -39,7 +40,7 @@ class ClaimResult:
 
 def _num(text: str) -> float:
     """A cell as a number (pi expressions such as ``2*pi/3`` included); NaN if it is none."""
-    from fleet_core.scenario import read_number
+    from fleet_core.scenario_fields import read_number
 
     try:
         return read_number(text)

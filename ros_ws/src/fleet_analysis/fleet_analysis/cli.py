@@ -45,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         free = analyse_free_run(args.path, scenario_file=args.scenario, window_start=args.window_start)
         if free is not None:  # a free-running bag (the mode is read from the bag)
-            from .free_run import format_free, to_dict_free
+            from .free_report import format_free, to_dict_free
 
             print(json.dumps(to_dict_free(free), indent=1) if args.json else format_free(free))
             return int(free.exit_code)

@@ -120,7 +120,7 @@ def build_report(path: Path | str, *, out_dir: Path | None = None,
     out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
     free = analyse_free_run(path, window_start=window_start)
     if free is not None:  # a free-running bag: its own figures and report
-        from .free_run import free_report_markdown, make_free_figures, to_dict_free
+        from .free_report import free_report_markdown, make_free_figures, to_dict_free
 
         out.mkdir(parents=True, exist_ok=True)
         free_figs = make_free_figures(free, out)

@@ -32,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from fleet_analysis.claims import evaluate_claims, claims_markdown, update_readme
-    from fleet_analysis.study import StudyError, load_study, plot_study, printer, run_study
+    from fleet_analysis.study import plot_study, printer, run_study
+    from fleet_analysis.study_file import StudyError, load_study
     from fleet_core.errors import ScenarioError
 
     try:

@@ -11,6 +11,8 @@ Modules, one concept each:
 * :mod:`fleet_core.controller`: the controller (20)-(26) of one follower;
 * :mod:`fleet_core.integrators`: one control period under zero-order hold;
 * :mod:`fleet_core.scenario`: validated scenario files;
+* :mod:`fleet_core.scenario_fields`: field paths of their problems, and their numbers;
+* :mod:`fleet_core.scenario_sections`: their quantizer, leader, disturbance, model and gains sections;
 * :mod:`fleet_core.simulator`: the in-process sampled-data simulator;
 * :mod:`fleet_core.metrics`: figures of merit of a run.
 """

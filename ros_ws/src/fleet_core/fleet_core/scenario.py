@@ -3,17 +3,16 @@
 The loader checks everything before anything runs and reports every problem
 with its field path (``followers[2].M``, list indices from 0) in one
 :class:`~fleet_core.errors.ScenarioError`. Numbers may be written as YAML
-numbers or as arithmetic strings over ``pi`` (``"100*pi"``, ``"pi/6"``).
-The README documents every field.
+numbers or as arithmetic strings over ``pi`` (``"100*pi"``, ``"pi/6"``;
+:mod:`fleet_core.scenario_fields`); the sections are read by
+:mod:`fleet_core.scenario_sections`. The README documents every field.
 """
 
 from __future__ import annotations
 
-import ast
 import math
-import operator
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -23,21 +22,21 @@ import yaml
 
 from ._validate import Vec3
 from .controller import VARIANTS, FollowerLaw, Gains
-from .errors import GraphError, ScenarioError, TrajectoryError
+from .errors import GraphError, ScenarioError
 from .faults import fault_problems
 from .fleet import expand_fleet
 from .graph import CommunicationGraph
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
-from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
-from .quantizers import COMPONENTS, QUANTIZER_KINDS, QuantizerSpec
-from .signals import SinusoidSignal, SinusoidTerm
+from .leader import Trajectory
+from .quantizers import QuantizerSpec
+from .scenario_fields import FieldChecker, join_path
+from .scenario_sections import parse_disturbance, parse_gains, parse_leader, parse_model, parse_quantizer
+from .signals import SinusoidSignal
 from .timing import FreeRunning, parse_free_running
 from .vessel import VesselModel
 
 T = TypeVar("T")
 
-LEADER_KINDS = ("sinusoid", "line", "circle", "waypoints")
-DISTURBANCE_KINDS = ("none", "sinusoid")
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 MAX_SUBSTEPS = 100_000
 #: Stamps are integer nanoseconds k * T, so T must be a whole number of ns.
@@ -123,321 +122,29 @@ def steps_for(duration: float, period: float) -> int:
     return max(1, math.ceil(duration / period - 1e-9))
 
 
-# --- numbers --------------------------------------------------------------------
-
-_BINOPS: dict[type, Callable[[float, float], float]] = {
-    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
-    ast.Div: operator.truediv, ast.Pow: operator.pow,
-}
-
-
-def _eval_expr(node: ast.AST) -> float:
-    if isinstance(node, ast.Expression):
-        return _eval_expr(node.body)
-    if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
-        return float(node.value)
-    if isinstance(node, ast.Name) and node.id == "pi":
-        return math.pi
-    if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-        return _BINOPS[type(node.op)](_eval_expr(node.left), _eval_expr(node.right))
-    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-        value = _eval_expr(node.operand)
-        return -value if isinstance(node.op, ast.USub) else value
-    raise ValueError("only numbers, pi and + - * / ** are allowed")
-
-
-class _Checker:
-    """Collects (path, reason) problems while reading a document."""
-
-    def __init__(self) -> None:
-        self.problems: list[tuple[str, str]] = []
-
-    def fail(self, path: str, reason: str) -> None:
-        self.problems.append((path, reason))
-
-    def mapping(self, value: Any, path: str, required: Sequence[str], optional: Sequence[str] = ()) -> dict[str, Any] | None:
-        if not isinstance(value, Mapping):
-            self.fail(path or "<document>", f"expected a mapping, got {type(value).__name__}")
-            return None
-        for key in required:
-            if key not in value:
-                self.fail(_join(path, key), "missing")
-        allowed = set(required) | set(optional)
-        for key in value:
-            if key not in allowed:
-                self.fail(_join(path, str(key)), f"unknown key (allowed: {', '.join(sorted(allowed))})")
-        return dict(value)
-
-    def number(self, value: Any, path: str, *, positive: bool = False, unit_interval: bool = False) -> float | None:
-        if isinstance(value, bool) or value is None:
-            self.fail(path, f"expected a number, got {value!r}")
-            return None
-        if isinstance(value, (int, float)):
-            try:
-                out = float(value)
-            except OverflowError:
-                self.fail(path, "number too large for a float")
-                return None
-        elif isinstance(value, str):
-            try:
-                result = _eval_expr(ast.parse(value, mode="eval"))
-            except (SyntaxError, ValueError, ZeroDivisionError, OverflowError, TypeError, RecursionError) as exc:
-                self.fail(path, f"cannot read {value!r} as a number: {exc}")
-                return None
-            if not isinstance(result, float):  # e.g. (-8)**0.5 is complex
-                self.fail(path, f"cannot read {value!r} as a number: not a real number")
-                return None
-            out = result
-        else:
-            self.fail(path, f"expected a number, got {type(value).__name__}")
-            return None
-        if not math.isfinite(out):
-            self.fail(path, f"must be finite, got {out}")
-            return None
-        if positive and not out > 0:
-            self.fail(path, f"must be > 0, got {out}")
-            return None
-        if unit_interval and not 0 < out < 1:
-            self.fail(path, f"must lie in (0, 1), got {out}")
-            return None
-        return out
-
-    def vector(self, value: Any, path: str, size: int | None = None, *, positive: bool = False) -> list[float] | None:
-        if not isinstance(value, (list, tuple)):
-            self.fail(path, f"expected a list of {size if size else 'some'} numbers, got {type(value).__name__}")
-            return None
-        if size is not None and len(value) != size:
-            self.fail(path, f"expected {size} numbers, got {len(value)}")
-            return None
-        out = [self.number(x, f"{path}[{j}]", positive=positive) for j, x in enumerate(value)]
-        if any(x is None for x in out):
-            return None
-        return [x for x in out if x is not None]
-
-    def matrix(self, value: Any, path: str, rows: int | None, cols: int | None) -> np.ndarray | None:
-        if not isinstance(value, (list, tuple)) or not all(isinstance(r, (list, tuple)) for r in value):
-            self.fail(path, "expected a list of rows")
-            return None
-        if rows is not None and len(value) != rows:
-            self.fail(path, f"expected {rows} rows, got {len(value)}")
-            return None
-        width = cols if cols is not None else len(value)
-        data = []
-        for j, row in enumerate(value):
-            vec = self.vector(row, f"{path}[{j}]", width)
-            if vec is None:
-                return None
-            data.append(vec)
-        return np.array(data, dtype=np.float64)
-
-    def choice(self, value: Any, path: str, options: Sequence[str]) -> str | None:
-        if value not in options:
-            self.fail(path, f"unknown {value!r}, expected one of: {', '.join(options)}")
-            return None
-        return str(value)
-
-
-def read_number(value: Any) -> float:
-    """A number as scenario files write them: a YAML number or an arithmetic string over pi.
-
-    Raises:
-        ValueError: not a finite real number (the reason says why).
-    """
-    ck = _Checker()
-    out = ck.number(value, "value")
-    if out is None:
-        raise ValueError(ck.problems[0][1])
-    return out
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-# --- parts ------------------------------------------------------------------------
-
-_QUANT_PARAMS = {"identity": (), "uniform": ("step",), "logarithmic": ("u_min", "delta"), "hysteresis": ("chi0", "delta")}
-
-
-def _quantizer(ck: _Checker, value: Any, path: str) -> tuple[QuantizerSpec, ...] | None:
-    if not isinstance(value, Mapping) or "kind" not in value:
-        ck.fail(_join(path, "kind") if isinstance(value, Mapping) else path,
-                "missing" if isinstance(value, Mapping) else "expected a mapping with a kind")
-        return None
-    kind = ck.choice(value["kind"], _join(path, "kind"), QUANTIZER_KINDS)
-    if kind is None:
-        return None
-    names = _QUANT_PARAMS[kind]
-    doc = ck.mapping(value, path, ("kind", *names))
-    if doc is None or any(n not in doc for n in names):
-        return None
-    per_component: dict[str, list[float]] = {}
-    for n in names:
-        raw, p = doc[n], _join(path, n)
-        if isinstance(raw, (list, tuple)):
-            vec = ck.vector(raw, p, 6, positive=True)
-        else:
-            num = ck.number(raw, p, positive=True)
-            vec = None if num is None else [num] * 6
-        if vec is None:
-            return None
-        if n == "delta" and not all(0 < d < 1 for d in vec):
-            ck.fail(p, f"must lie in (0, 1), got {raw}")
-            return None
-        per_component[n] = vec
-    return tuple(
-        QuantizerSpec(kind=kind, **{n: per_component[n][c] for n in names})
-        for c in range(len(COMPONENTS))
-    )
-
-
-def _terms(ck: _Checker, value: Any, path: str) -> SinusoidSignal | None:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        ck.fail(path, "expected three components, each a list of sinusoid terms")
-        return None
-    comps: list[tuple[SinusoidTerm, ...]] = []
-    ok = True
-    for c, terms in enumerate(value):
-        cpath = f"{path}[{c}]"
-        if not isinstance(terms, (list, tuple)):
-            ck.fail(cpath, "expected a list of terms")
-            ok = False
-            continue
-        out = []
-        for j, term in enumerate(terms):
-            tpath = f"{cpath}[{j}]"
-            doc = ck.mapping(term, tpath, ("amplitude", "frequency"), ("phase", "function"))
-            if doc is None:
-                ok = False
-                continue
-            amp = ck.number(doc.get("amplitude"), _join(tpath, "amplitude")) if "amplitude" in doc else None
-            freq = ck.number(doc.get("frequency"), _join(tpath, "frequency")) if "frequency" in doc else None
-            phase = ck.number(doc.get("phase", 0.0), _join(tpath, "phase"))
-            func = ck.choice(doc.get("function", "sin"), _join(tpath, "function"), ("sin", "cos"))
-            if amp is None or freq is None or phase is None or func is None:
-                ok = False
-                continue
-            out.append(SinusoidTerm(amp, freq, phase, func))
-        comps.append(tuple(out))
-    if not ok:
-        return None
-    return SinusoidSignal((comps[0], comps[1], comps[2]))
-
-
-def _leader(ck: _Checker, value: Any, path: str) -> Trajectory | None:
-    if not isinstance(value, Mapping) or "kind" not in value:
-        ck.fail(path, "expected a mapping with a kind")
-        return None
-    kind = ck.choice(value["kind"], _join(path, "kind"), LEADER_KINDS)
-    if kind == "sinusoid":
-        doc = ck.mapping(value, path, ("kind", "components"))
-        sig = _terms(ck, doc["components"], _join(path, "components")) if doc and "components" in doc else None
-        return SinusoidTrajectory(sig) if sig else None
-    if kind == "line":
-        doc = ck.mapping(value, path, ("kind", "start", "velocity"))
-        if not doc or "start" not in doc or "velocity" not in doc:
-            return None
-        start = ck.vector(doc["start"], _join(path, "start"), 3)
-        vel = ck.vector(doc["velocity"], _join(path, "velocity"), 3)
-        return LineTrajectory(tuple(start), tuple(vel)) if start and vel else None  # type: ignore[arg-type]
-    if kind == "circle":
-        doc = ck.mapping(value, path, ("kind", "center", "radius", "rate"), ("phase",))
-        if not doc or any(k not in doc for k in ("center", "radius", "rate")):
-            return None
-        center = ck.vector(doc["center"], _join(path, "center"), 2)
-        radius = ck.number(doc["radius"], _join(path, "radius"), positive=True)
-        rate = ck.number(doc["rate"], _join(path, "rate"))
-        phase = ck.number(doc.get("phase", 0.0), _join(path, "phase"))
-        if rate == 0.0:
-            ck.fail(_join(path, "rate"), "must be non-zero")
-            return None
-        if center is None or radius is None or rate is None or phase is None:
-            return None
-        return CircleTrajectory((center[0], center[1]), radius, rate, phase)
-    if kind == "waypoints":
-        doc = ck.mapping(value, path, ("kind", "times", "points"))
-        if not doc or "times" not in doc or "points" not in doc:
-            return None
-        times = ck.vector(doc["times"], _join(path, "times"))
-        points = ck.matrix(doc["points"], _join(path, "points"), len(times) if times else None, 3)
-        if times is None or points is None:
-            return None
-        try:
-            return WaypointTrajectory(tuple(times), tuple(tuple(float(x) for x in p) for p in points))  # type: ignore[misc]
-        except TrajectoryError as exc:
-            ck.fail(path, str(exc))
-    return None
-
-
-def _disturbance(ck: _Checker, value: Any, path: str) -> SinusoidSignal | None:
-    if not isinstance(value, Mapping) or "kind" not in value:
-        ck.fail(path, "expected a mapping with a kind")
-        return None
-    kind = ck.choice(value["kind"], _join(path, "kind"), DISTURBANCE_KINDS)
-    if kind == "none":
-        ck.mapping(value, path, ("kind",))
-        return SinusoidSignal.zero()
-    if kind == "sinusoid":
-        doc = ck.mapping(value, path, ("kind", "components"))
-        if doc and "components" in doc:
-            return _terms(ck, doc["components"], _join(path, "components"))
-    return None
-
-
-def _model(ck: _Checker, doc: Mapping[str, Any], path: str) -> VesselModel | None:
-    M = ck.matrix(doc["M"], _join(path, "M"), 3, 3) if "M" in doc else None
-    cor = ck.vector(doc["coriolis"], _join(path, "coriolis"), 3) if "coriolis" in doc else None
-    damp = ck.mapping(doc["damping"], _join(path, "damping"), ("d11", "d")) if "damping" in doc else None
-    d11 = ck.vector(damp["d11"], _join(path, "damping.d11"), 2) if damp and "d11" in damp else None
-    d = ck.vector(damp["d"], _join(path, "damping.d"), 3) if damp and "d" in damp else None
-    if M is not None:
-        if not np.array_equal(M, M.T):
-            ck.fail(_join(path, "M"), "must be symmetric (m23 = m32)")
-            M = None
-        elif float(np.linalg.eigvalsh(M).min()) <= 0.0:
-            ck.fail(_join(path, "M"), f"must be positive definite (eigenvalues {np.linalg.eigvalsh(M).round(6).tolist()})")
-            M = None
-    if M is None or cor is None or d11 is None or d is None:
-        return None
-    return VesselModel.from_arrays(M, cor, d11, d)
-
-
-def _gains(ck: _Checker, value: Any, path: str) -> Gains | None:
-    keys = ("C1", "C2", "d_K", "d_1", "varsigma", "gamma")
-    doc = ck.mapping(value, path, keys)
-    if doc is None or any(k not in doc for k in keys):
-        return None
-    C1 = ck.vector(doc["C1"], _join(path, "C1"), 3, positive=True)
-    C2 = ck.vector(doc["C2"], _join(path, "C2"), 3, positive=True)
-    scal = {k: ck.number(doc[k], _join(path, k), positive=True) for k in keys[2:]}
-    if C1 is None or C2 is None or any(v is None for v in scal.values()):
-        return None
-    return Gains(C1=tuple(C1), C2=tuple(C2), **scal)  # type: ignore[arg-type]
-
-
 _FOLLOWER_KEYS = ("name", "M", "coriolis", "damping", "theta", "initial", "gains")
 
 
-def _follower(ck: _Checker, value: Any, path: str, quant: tuple[QuantizerSpec, ...] | None,
+def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpec, ...] | None,
               dist: SinusoidSignal | None) -> FollowerSpec | None:
     doc = ck.mapping(value, path, _FOLLOWER_KEYS, ("quantizer", "disturbance"))
     if doc is None:
         return None
     name = doc.get("name")
     if "name" in doc and (not isinstance(name, str) or not NAME_RE.match(name)):
-        ck.fail(_join(path, "name"), f"must match {NAME_RE.pattern} (it becomes a ROS namespace), got {name!r}")
+        ck.fail(join_path(path, "name"), f"must match {NAME_RE.pattern} (it becomes a ROS namespace), got {name!r}")
         name = None
-    model = _model(ck, doc, path)
-    theta = ck.number(doc["theta"], _join(path, "theta")) if "theta" in doc else None
-    init = ck.mapping(doc["initial"], _join(path, "initial"), ("eta", "v", "thetahat")) if "initial" in doc else None
-    eta0 = ck.vector(init["eta"], _join(path, "initial.eta"), 3) if init and "eta" in init else None
-    v0 = ck.vector(init["v"], _join(path, "initial.v"), 3) if init and "v" in init else None
-    th0 = ck.number(init["thetahat"], _join(path, "initial.thetahat")) if init and "thetahat" in init else None
-    gains = _gains(ck, doc["gains"], _join(path, "gains")) if "gains" in doc else None
+    model = parse_model(ck, doc, path)
+    theta = ck.number(doc["theta"], join_path(path, "theta")) if "theta" in doc else None
+    init = ck.mapping(doc["initial"], join_path(path, "initial"), ("eta", "v", "thetahat")) if "initial" in doc else None
+    eta0 = ck.vector(init["eta"], join_path(path, "initial.eta"), 3) if init and "eta" in init else None
+    v0 = ck.vector(init["v"], join_path(path, "initial.v"), 3) if init and "v" in init else None
+    th0 = ck.number(init["thetahat"], join_path(path, "initial.thetahat")) if init and "thetahat" in init else None
+    gains = parse_gains(ck, doc["gains"], join_path(path, "gains")) if "gains" in doc else None
     if "quantizer" in doc:
-        quant = _quantizer(ck, doc["quantizer"], _join(path, "quantizer"))
+        quant = parse_quantizer(ck, doc["quantizer"], join_path(path, "quantizer"))
     if "disturbance" in doc:
-        dist = _disturbance(ck, doc["disturbance"], _join(path, "disturbance"))
+        dist = parse_disturbance(ck, doc["disturbance"], join_path(path, "disturbance"))
     parts = (name, model, theta, eta0, v0, th0, gains, quant, dist)
     if any(p is None for p in parts):
         return None
@@ -459,7 +166,7 @@ def expand_document(document: Any, source: str = "<scenario>") -> Any:
     """
     if not (isinstance(document, Mapping) and "fleet" in document):
         return document
-    ck = _Checker()
+    ck = FieldChecker()
     expanded = expand_fleet(document, ck)
     if expanded is None or ck.problems:
         raise ScenarioError(source, ck.problems or [("fleet", "cannot be expanded")])
@@ -514,7 +221,7 @@ def parse_scenario(document: Any, source: str = "<scenario>") -> Scenario:
 
 
 def _parse_expanded(document: Any, source: str) -> Scenario:
-    ck = _Checker()
+    ck = FieldChecker()
     doc = ck.mapping(document, "", _TOP_REQUIRED, _TOP_OPTIONAL)
     if doc is None:
         raise ScenarioError(source, ck.problems)
@@ -552,9 +259,9 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
         if cdoc and "variant" in cdoc:
             variant = ck.choice(cdoc["variant"], "controller.variant", VARIANTS) or "paper"
 
-    quant = _quantizer(ck, doc["quantizer"], "quantizer") if "quantizer" in doc else None
-    leader = _leader(ck, doc["leader"], "leader") if "leader" in doc else None
-    dist = _disturbance(ck, doc["disturbance"], "disturbance") if "disturbance" in doc else None
+    quant = parse_quantizer(ck, doc["quantizer"], "quantizer") if "quantizer" in doc else None
+    leader = parse_leader(ck, doc["leader"], "leader") if "leader" in doc else None
+    dist = parse_disturbance(ck, doc["disturbance"], "disturbance") if "disturbance" in doc else None
 
     followers: list[FollowerSpec | None] = []
     raw_followers = doc.get("followers")

@@ -1,0 +1,180 @@
+"""The report of a free-running run: analysis, text, JSON, figures and markdown.
+
+:func:`analyse_free` loads the bag (:mod:`.free_load`), checks the
+invariants (:mod:`.free_invariants`) and takes the measures
+(:mod:`.free_measures`) into one :class:`FreeReport`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from fleet_bag import Bag
+from fleet_core.metrics import DEFAULT_WINDOW_START
+from fleet_core.scenario import Scenario
+from fleet_core.timing import NS
+
+from .free_invariants import check_invariants
+from .free_load import FreeRun, load_free
+from .free_measures import NodeTiming, WireStats, input_ages, percentiles, timing_table, tracking, wire_stats
+from .invariants import InvariantResult
+
+
+@dataclass
+class FreeReport:
+    run: FreeRun = field(repr=False)
+    invariants: list[InvariantResult]
+    quantizer_counts: dict[str, dict[str, int]]
+    timing: list[NodeTiming]
+    ages: dict[str, dict[str, NDArray[np.int64]]] = field(repr=False)
+    wire: list[WireStats]
+    tracking: dict[str, dict[str, float]]
+    window: str
+    series: dict[str, Any] = field(repr=False)
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if all(r.passed for r in self.invariants) else 1
+
+
+def analyse_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario, sizes: dict[str, NDArray[np.int64]], *,
+                 window_start: float = DEFAULT_WINDOW_START) -> FreeReport:
+    run = load_free(path, bag_path, bag, scenario, sizes)
+    invariants, counts, run = check_invariants(run)
+    track, used, series = tracking(run, window_start)
+    return FreeReport(run, invariants, counts, timing_table(run), input_ages(run), wire_stats(run),
+                      track, used, series)
+
+
+def _ms(d: dict[str, float]) -> str:
+    return f"{d['p50']:.3f} / {d['p99']:.3f} / {d['max']:.3f}"
+
+
+def format_free(rep: FreeReport) -> str:
+    run = rep.run
+    dur = run.stop_ns / NS
+    fr = run.scenario.free_running
+    lines = [f"free-running run {run.bag_path}: {len(run.names)} followers, {dur:.2f} s of fleet time, "
+             f"quantizers publish {fr.publish} (heartbeat {fr.heartbeat_period:g} s), "
+             f"max_input_age {fr.max_input_age:g} s" + (" (bag truncated)" if run.truncated else ""), ""]
+    lines.append(f"tracking |p_i - p0| ({rep.window}): free-running vs lockstep (in-process, bit-identical to lockstep)")
+    lines.append("  follower   RMS free   max free   RMS lockstep   max lockstep   RMS ratio")
+    for ns, d in rep.tracking.items():
+        lines.append(f"  {ns:10s} {d['rms']:9.5f}  {d['max']:9.5f}  {d['lockstep_rms']:13.5f}  "
+                     f"{d['lockstep_max']:13.5f}  {d['rms_ratio']:9.3f}")
+    lines += ["", "node timers: period jitter |dt - period| and lateness (ms, p50 / p99 / max); deadline misses "
+              "(ticks > period/2 late, or skipped)"]
+    for nt in rep.timing:
+        lines.append(f"  {nt.node:24s} ticks {nt.ticks:7d}  jitter {_ms(nt.jitter_ms)}  lateness {_ms(nt.lateness_ms)}"
+                     f"  misses {nt.deadline_misses + nt.skipped} ({100 * nt.miss_fraction:.3f} %)")
+    lines += ["", "input age at use (ms, p50 / p99 / max): message age; for q also the age of the information"]
+    for kind, ages in rep.ages["message"].items():
+        extra = ""
+        if kind in rep.ages["information"]:
+            extra = f"   information {_ms(percentiles(rep.ages['information'][kind] / 1e6))}"
+        lines.append(f"  {kind:10s} message {_ms(percentiles(ages / 1e6))}{extra}")
+    lines += ["", f"on the wire over {dur:.2f} s (per second; every_step = publishing every plant sample):",
+              "  topic                        msgs/s   bytes/s   every_step msgs/s   bytes/s   share of messages"]
+    for w in rep.wire:
+        if w.topic.rsplit("/", 1)[-1] not in ("q_eta", "q_vbar"):
+            continue
+        share = w.messages / w.every_step_messages if w.every_step_messages else math.nan
+        lines.append(f"  {w.topic:28s} {w.messages / dur:7.1f}  {w.bytes / dur:8.0f}  {w.every_step_messages / dur:17.1f}"
+                     f"  {w.every_step_bytes / dur:8.0f}   {100 * share:6.1f} %")
+    total = sum(w.bytes for w in rep.wire)
+    total_es = sum(w.every_step_bytes for w in rep.wire)
+    lines.append(f"  all topics: {sum(w.messages for w in rep.wire) / dur:.0f} msgs/s, {total / dur:.0f} bytes/s "
+                 f"(every-step q: {total_es / dur:.0f} bytes/s)")
+    lines += ["", "quantizer messages: changes + heartbeats (samples)"]
+    for ns, c in rep.quantizer_counts.items():
+        lines.append(f"  {ns}: q_eta {c['q_eta_messages']} ({c['q_eta_changes']} changes, {c['q_eta_heartbeats']} "
+                     f"repeats), q_vbar {c['q_vbar_messages']} ({c['q_vbar_changes']} changes, "
+                     f"{c['q_vbar_heartbeats']} repeats), of {c['samples']} samples")
+    stale = {ns: ct.stale_ticks for ns, ct in run.controllers.items() if ct.stale_ticks}
+    if stale:
+        lines.append("stale inputs at: " + ", ".join(f"{ns} {n} ticks" for ns, n in stale.items()))
+    lines += ["", "invariants:"]
+    for r in rep.invariants:
+        lines.append(f"  [{'PASS' if r.passed else 'FAIL'}] {r.name}: {r.reason}")
+    for note in run.notes:
+        lines.append(f"note: {note}")
+    return "\n".join(lines)
+
+
+def to_dict_free(rep: FreeReport) -> dict[str, Any]:
+    run = rep.run
+    dur = run.stop_ns / NS
+    return {
+        "mode": "free", "bag": str(run.bag_path), "duration_s": dur, "window": rep.window,
+        "tracking": rep.tracking,
+        "timing": [{"node": t.node, "ticks": t.ticks, "period_ms": t.period_ms, "jitter_ms": t.jitter_ms,
+                    "lateness_ms": t.lateness_ms, "deadline_misses": t.deadline_misses + t.skipped,
+                    "miss_fraction": t.miss_fraction} for t in rep.timing],
+        "input_age_ms": {kind: {k: {**percentiles(v / 1e6)} for k, v in ages.items()} for kind, ages in rep.ages.items()},
+        "wire": [{"topic": w.topic, "messages_per_s": w.messages / dur, "bytes_per_s": w.bytes / dur,
+                  "every_step_messages_per_s": w.every_step_messages / dur,
+                  "every_step_bytes_per_s": w.every_step_bytes / dur} for w in rep.wire],
+        "quantizer_counts": rep.quantizer_counts,
+        "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
+        "exit_code": rep.exit_code,
+    }
+
+
+def _save(plt: Any, fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def make_free_figures(rep: FreeReport, out_dir: Path) -> list[Path]:
+    """Tracking error free vs lockstep, and a histogram of input ages (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    s = rep.series
+    fig, axes = plt.subplots(len(rep.run.names), 1, figsize=(8, 2.2 * len(rep.run.names)), sharex=True, squeeze=False)
+    for ax, (i, ns) in zip(axes[:, 0], enumerate(rep.run.names)):
+        t, err = s["free"][ns]
+        ax.plot(s["lockstep_t"], s["lockstep_err"][:, i], lw=0.8, label="lockstep")
+        ax.plot(t, err, lw=0.8, label="free-running", alpha=0.8)
+        ax.set_ylabel(f"{ns}\n|p - p0|")
+        ax.set_yscale("log")
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle("tracking error: free-running vs lockstep")
+    paths.append(_save(plt, fig, out_dir / "fig_free_tracking.png"))
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    bins = np.logspace(-3, 4, 80).tolist()
+    for which, style in (("message", "-"), ("information", "--")):
+        for kind, ages in rep.ages[which].items():
+            if len(ages):
+                ax.hist(np.maximum(ages / 1e6, 1e-3), bins=bins, histtype="step", ls=style, label=f"{kind} ({which})")
+    ax.set_xscale("log")
+    ax.set_xlabel("age at use [ms]")
+    ax.set_ylabel("controller ticks")
+    ax.legend(fontsize=7)
+    ax.set_title("input ages at use")
+    paths.append(_save(plt, fig, out_dir / "fig_free_input_ages.png"))
+    return paths
+
+
+def free_report_markdown(rep: FreeReport, figures: list[Path]) -> str:
+    text = format_free(rep)
+    body = "\n".join(f"![{p.stem}]({p.name})" for p in figures)
+    return f"# Free-running run {rep.run.bag_path.parent.name}\n\n```\n{text}\n```\n\n{body}\n"
+
+
+def scenario_document(run: FreeRun) -> str:
+    return yaml.safe_dump(dict(run.scenario.document), sort_keys=False)
