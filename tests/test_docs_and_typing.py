@@ -1,7 +1,9 @@
-"""The README mirrors the code, the ROS-free packages stay mypy --strict clean, every script starts."""
+"""The docs mirror the code and link to what exists, the README stays a front door, the ROS-free packages stay
+mypy --strict clean, every script starts."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -11,18 +13,51 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_readme_generated_sections_are_up_to_date() -> None:
+def test_interfaces_generated_sections_are_up_to_date() -> None:
     proc = subprocess.run([sys.executable, str(ROOT / "tools" / "gen_docs.py"), "--check"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
 
 
-def test_readme_topic_table_lists_every_topic() -> None:
+def test_interfaces_topic_table_lists_every_topic() -> None:
     from fleet_ros.topics import TOPIC_TABLE
 
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    text = (ROOT / "docs" / "interfaces.md").read_text(encoding="utf-8")
     for t in TOPIC_TABLE:
         assert f"| `{t.name}` | `{t.type}` |" in text
+
+
+def test_readme_is_a_front_door_of_at_most_300_lines() -> None:
+    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 300, f"README.md has {len(lines)} lines; the details belong in docs/"
+
+
+DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "benchmarks").glob("*.md")),
+             *sorted((ROOT / "ros_ws" / "src").glob("*/README.md"))]
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+
+
+@pytest.mark.parametrize("doc", DOC_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_relative_link_points_at_an_existing_file(doc: Path) -> None:
+    """Every relative Markdown link of the README, docs/*.md and the package READMEs names a file or folder of
+    the repository (an anchor after '#' is not checked; web and mail links are not followed)."""
+    text = re.sub(r"```.*?```", "", doc.read_text(encoding="utf-8"), flags=re.S)
+    missing = []
+    for target in LINK.findall(text):
+        if re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("#"):
+            continue
+        path = target.split("#", 1)[0]
+        if not (doc.parent / path).exists():
+            missing.append(target)
+    assert not missing, f"{doc.relative_to(ROOT)} links to missing files: {missing}"
+
+
+def test_docs_exist_and_the_readme_links_every_page() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    pages = sorted(p.name for p in (ROOT / "docs").glob("*.md"))
+    assert pages, "docs/ holds no pages"
+    for name in pages:
+        assert f"(docs/{name})" in readme, f"README.md does not link docs/{name}"
 
 
 @pytest.mark.parametrize("package", ["fleet_core", "fleet_bag", "fleet_analysis"])

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Regenerate the README sections that mirror the code: topic table and node parameters.
+"""Regenerate the sections of docs/interfaces.md that mirror the code: topics, frames, node parameters.
 
-    python tools/gen_docs.py --write    # update README.md in place
-    python tools/gen_docs.py --check    # exit 1 if README.md is out of date (a test runs this)
+    python tools/gen_docs.py --write    # update docs/interfaces.md in place
+    python tools/gen_docs.py --check    # exit 1 if docs/interfaces.md is out of date (a test runs this)
 
 Sections sit between ``<!-- BEGIN GENERATED: name -->`` and
 ``<!-- END GENERATED: name -->`` markers.
@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+INTERFACES = Path(__file__).resolve().parent.parent / "docs" / "interfaces.md"
 
 NODE_MODULES = [
     ("vessel_sim", "/<vessel>/vessel_sim", "vessel_sim.node"),
@@ -27,7 +27,7 @@ NODE_MODULES = [
     ("lockstep (fleet_runtime)", "/lockstep", "fleet_runtime.lockstep"),
     ("recorder (fleet_runtime)", "/recorder", "fleet_runtime.recorder"),
     ("monitor (fleet_runtime)", "/monitor", "fleet_runtime.monitor"),
-    ("fleet_clock (fleet_bringup, free-running mode)", "/fleet_clock", "fleet_runtime.fleet_clock"),
+    ("fleet_clock (fleet_runtime, free-running mode)", "/fleet_clock", "fleet_runtime.fleet_clock"),
 ]
 
 
@@ -83,7 +83,7 @@ def render(text: str) -> str:
     for name, make in SECTIONS.items():
         pattern = re.compile(rf"(<!-- BEGIN GENERATED: {name} -->).*?(<!-- END GENERATED: {name} -->)", re.S)
         if not pattern.search(text):
-            raise SystemExit(f"README.md has no GENERATED: {name} markers")
+            raise SystemExit(f"docs/interfaces.md has no GENERATED: {name} markers")
         text = pattern.sub(lambda m: m.group(1) + "\n" + make() + "\n" + m.group(2), text)
     return text
 
@@ -93,15 +93,15 @@ def main() -> int:
     ap.add_argument("--write", action="store_true")
     ap.add_argument("--check", action="store_true")
     args = ap.parse_args()
-    text = README.read_text(encoding="utf-8")
+    text = INTERFACES.read_text(encoding="utf-8")
     new = render(text)
     if args.write:
-        README.write_text(new, encoding="utf-8")
+        INTERFACES.write_text(new, encoding="utf-8")
         return 0
     if new != text:
-        print("README.md is out of date: run python tools/gen_docs.py --write", file=sys.stderr)
+        print("docs/interfaces.md is out of date: run python tools/gen_docs.py --write", file=sys.stderr)
         return 1
-    print("README.md generated sections are up to date")
+    print("docs/interfaces.md generated sections are up to date")
     return 0
 
 
