@@ -24,6 +24,7 @@ import yaml
 
 from fleet_bag import BagWriter, QosSpec, open_bag
 from fleet_analysis import check as chk
+from fleet_analysis.verdict import EXIT_PARTIAL
 from fleet_core.metrics import run_metrics, tracking_error
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.scenario import load_scenario
@@ -370,13 +371,18 @@ def test_truncated_bag_is_checked_up_to_its_last_complete_step(run_dir: Path, tm
     cut = tmp_path / "bag" / "bag_0.mcap"  # a killed recorder: no metadata.yaml, no summary, a cut chunk
     cut.write_bytes(data[: int(len(data) * 0.6)])
     code, doc = check_json(tmp_path / "bag")
-    assert code == 0, doc
+    # every step in the bag holds, but the run went on past the cut: PARTIAL, its own exit status
+    assert code == EXIT_PARTIAL, doc
     assert doc["truncated"] and 0 < doc["steps"] < STEPS
-    assert doc["passed"]
+    assert doc["passed"] and not doc["complete"]
+    assert doc["checked"].startswith(f"steps 0..{doc['steps'] - 1}") and doc["unchecked"].startswith(
+        f"steps {doc['steps']}..{STEPS - 1}"), doc
+    assert doc["verdict"].startswith("PARTIAL"), doc
     assert f"checked steps 0..{doc['steps'] - 1}" in doc["ends"] and "cut short" in doc["ends"]
     assert "bag_0.mcap is truncated" in doc["truncation"]
     proc = run_cli(tmp_path / "bag")
-    assert proc.returncode == 0 and "the bag is cut short" in proc.stdout
+    assert proc.returncode == EXIT_PARTIAL and "the bag is cut short" in proc.stdout
+    assert "result: PARTIAL: every invariant holds on steps 0.." in proc.stdout, proc.stdout
 
 
 # ---------------------------------------------------------------- bad input: exit 2

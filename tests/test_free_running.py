@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fleet_analysis.verdict import EXIT_PARTIAL
 from ros_harness import EXIT_OK, PAPER_SCENARIO, LiveRun, RosProbe, claim_domain, run_cli
 
 pytest.importorskip("rclpy")
@@ -50,6 +51,7 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     assert "every topic of the run is recorded" in result.stderr, result.describe()
     rep = _check(run_dir)
     assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline  # every tick was checked
 
     # bounded tracking error after the transient, close to the lockstep run's
     for ns, (t, err) in rep.series["free"].items():
@@ -128,6 +130,7 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
         assert live.stop(signal.SIGINT) == 130, live.describe()
     rep = _check(run_dir)
     assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
     stale = {ns: ct.stale_ticks for ns, ct in rep.run.controllers.items()}
     assert stale["vessel_1"] > 0 and stale["vessel_3"] > 0, stale  # b_i > 0: they use p0
     assert stale["vessel_2"] == 0, stale  # no leader input: nothing stale
@@ -163,3 +166,6 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
     assert all(r.passed for r in rep.invariants), [r.reason for r in rep.invariants]
     assert all("incomplete recording" in r.reason for r in rep.invariants), [r.reason for r in rep.invariants]
     assert any(n.startswith("incomplete recording") for n in rep.run.notes), rep.run.notes
+    # the invariants hold on the part checked, and the verdict says the rest was not: PARTIAL, exit 3
+    assert not rep.verdict.complete and rep.exit_code == EXIT_PARTIAL, rep.verdict.headline
+    assert rep.verdict.headline.startswith("PARTIAL") and "NOT checked: t = " in rep.verdict.headline

@@ -21,15 +21,13 @@ from fleet_bag import BagError
 from fleet_core.metrics import DEFAULT_WINDOW_START, FollowerMetrics, run_metrics, tracking_error
 
 from . import invariants as inv
+from .verdict import EXIT_BAD_INPUT, EXIT_INVARIANT, EXIT_OK, EXIT_PARTIAL, Verdict
 from .loading import (CheckInputError, RecordedRun, compare_scenario, load_recorded, open_run_bag, recorded_scenario,
                       serialized_sizes)
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_INVARIANT", "EXIT_OK", "CheckInputError", "CheckReport", "RecordedRun",
+__all__ = ["EXIT_BAD_INPUT", "EXIT_INVARIANT", "EXIT_OK", "EXIT_PARTIAL", "Verdict", "CheckInputError", "CheckReport", "RecordedRun",
            "analyse", "load_recorded"]
 
-EXIT_OK = 0
-EXIT_INVARIANT = 1
-EXIT_BAD_INPUT = 2
 
 
 @dataclass
@@ -119,8 +117,25 @@ class CheckReport:
         return all(r.passed for r in self.invariants)
 
     @property
+    def verdict(self) -> Verdict:
+        """Checked: every complete step in the bag; not checked: the planned steps past them, or the rest of a
+        bag cut short (whose end is unknown)."""
+        r = self.run
+        T = r.period
+        checked = (f"steps 0..{r.steps - 1} (t = 0..{(r.steps - 1) * T:.2f} s)" if r.steps
+                   else "no complete step")
+        planned = r.expected_steps
+        unchecked = None
+        if planned is not None and r.steps < planned:
+            unchecked = (f"steps {r.steps}..{planned - 1} (t = {r.steps * T:.2f}..{(planned - 1) * T:.2f} s)"
+                         + (": the bag is cut short" if r.truncated else ": not in the recording"))
+        elif r.truncated:
+            unchecked = "whatever the run did after the bag was cut short"
+        return Verdict.of(self.invariants, checked, unchecked)
+
+    @property
     def exit_code(self) -> int:
-        return EXIT_OK if self.passed else EXIT_INVARIANT
+        return self.verdict.exit_code
 
     def ends(self) -> str:
         """Where the checked data ends, in words."""

@@ -7,7 +7,9 @@ messages and bytes per topic, and what the quantized topics would cost if
 published only on change against the raw state topics. It evaluates the
 invariants of :mod:`fleet_analysis.invariants` (a)-(d).
 
-Exit status: 0 every invariant holds, 1 an invariant fails, 2 bad input
+Exit status: 0 every invariant holds on the whole run, 1 an invariant fails, 2 bad input,
+3 every invariant holds on the part checked but part of the run was not checked
+(fleet_analysis.verdict)
 (missing path, unreadable or truncated-to-nothing MCAP, topics missing,
 recorded scenario different from ``--scenario``). A bag cut short (killed
 recorder) is checked up to its last complete step; the report says where
@@ -30,7 +32,8 @@ from .formatting import format_text, to_dict
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="check", description=__doc__.split("\n")[0],
-                                epilog="exit status: 0 all invariants hold, 1 an invariant fails, 2 bad input")
+                                epilog="exit status: 0 every invariant holds on the whole run, 1 an invariant fails, 2 bad input, "
+                                "3 every invariant holds on the part checked, but part of the run was not checked")
     p.add_argument("path", type=Path, metavar="RUN_OR_BAG", help="run directory (holding bag/), bag directory or .mcap")
     p.add_argument("--scenario", type=Path, metavar="FILE",
                    help="scenario YAML the bag must have been recorded from (exit 2 if it differs)")

@@ -80,9 +80,7 @@ def format_text(rep: CheckReport) -> str:
     if raw_b:
         lines.append(f"  all followers: {_human_bytes(raw_b / dur)}/s raw state vs {_human_bytes(q_b / dur)}/s "
                      f"quantized on change ({q_b / raw_b:.2%} of the bytes)")
-    failed = [res.name for res in rep.invariants if not res.passed]
-    lines += ["", ("result: every invariant holds" if not failed else f"result: FAILED: {', '.join(failed)}")
-              + f" ({sum(rep.timings.values()):.2f} s)"]
+    lines += ["", f"result: {rep.verdict.headline} ({sum(rep.timings.values()):.2f} s)"]
     return "\n".join(lines)
 
 
@@ -104,6 +102,10 @@ def to_dict(rep: CheckReport) -> dict[str, Any]:
         "alpha_sweeps": r.sweeps,
         "notes": list(r.notes),
         "passed": rep.passed,
+        "complete": rep.verdict.complete,
+        "checked": rep.verdict.checked,
+        "unchecked": rep.verdict.unchecked,
+        "verdict": rep.verdict.headline,
         "exit_code": rep.exit_code,
         "invariants": {res.name: res.as_dict() for res in rep.invariants},
         "window_start": rep.window_start,

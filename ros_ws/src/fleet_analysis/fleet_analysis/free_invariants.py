@@ -204,4 +204,5 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     for res in (inv_b2, inv_d2):
         res.reason = f"{res.reason} [checked up to {first / NS:.3f} s of {run.stop_ns / NS:.3f} s: incomplete recording]"
     run.notes.append(note)
+    run.checked_until_ns = first
     return [inv_b2, inv_d2], counts, run

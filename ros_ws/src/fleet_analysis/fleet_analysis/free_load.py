@@ -76,6 +76,8 @@ class FreeRun(BagRun):
     notes: list[str] = field(default_factory=list)
     #: samples the recorder's DDS readers reported lost, per topic (recording_report)
     lost: dict[str, int] = field(default_factory=dict)
+    #: fleet time [ns] the invariants were checked up to, when a recording gap cut them short (None: all of it)
+    checked_until_ns: int | None = None
 
 
 def is_free_bag(bag: Bag) -> bool:

@@ -25,6 +25,7 @@ from .free_invariants import check_invariants
 from .free_load import FreeRun, load_free
 from .free_measures import NodeTiming, WireStats, input_ages, percentiles, timing_table, tracking, wire_stats
 from .invariants import InvariantResult
+from .verdict import Verdict
 
 
 @dataclass
@@ -40,8 +41,21 @@ class FreeReport:
     series: dict[str, Any] = field(repr=False)
 
     @property
+    def verdict(self) -> Verdict:
+        """Checked: fleet time 0 up to the stop, or up to the first recording gap; a cut bag leaves the rest unknown."""
+        run = self.run
+        end = run.stop_ns / NS
+        if run.checked_until_ns is not None:
+            until = run.checked_until_ns / NS
+            return Verdict.of(self.invariants, f"t = 0..{until:.3f} s",
+                              f"t = {until:.3f}..{end:.3f} s (incomplete recording: samples lost)")
+        if run.truncated:
+            return Verdict.of(self.invariants, f"t = 0..{end:.3f} s", "the rest of the run (the bag is cut short)")
+        return Verdict.of(self.invariants, f"t = 0..{end:.3f} s", None)
+
+    @property
     def exit_code(self) -> int:
-        return 0 if all(r.passed for r in self.invariants) else 1
+        return self.verdict.exit_code
 
 
 def analyse_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario, sizes: dict[str, NDArray[np.int64]], *,
@@ -105,6 +119,7 @@ def format_free(rep: FreeReport) -> str:
         lines.append(f"  [{'PASS' if r.passed else 'FAIL'}] {r.name}: {r.reason}")
     for note in run.notes:
         lines.append(f"note: {note}")
+    lines += ["", f"result: {rep.verdict.headline}"]
     return "\n".join(lines)
 
 
@@ -123,6 +138,8 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
                   "every_step_bytes_per_s": w.every_step_bytes / dur} for w in rep.wire],
         "quantizer_counts": rep.quantizer_counts,
         "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
+        "complete": rep.verdict.complete, "checked": rep.verdict.checked, "unchecked": rep.verdict.unchecked,
+        "verdict": rep.verdict.headline,
         "exit_code": rep.exit_code,
     }
 
@@ -173,7 +190,8 @@ def make_free_figures(rep: FreeReport, out_dir: Path) -> list[Path]:
 def free_report_markdown(rep: FreeReport, figures: list[Path]) -> str:
     text = format_free(rep)
     body = "\n".join(f"![{p.stem}]({p.name})" for p in figures)
-    return f"# Free-running run {rep.run.bag_path.parent.name}\n\n```\n{text}\n```\n\n{body}\n"
+    return (f"# Free-running run {rep.run.bag_path.parent.name}\n\nCheck: **{rep.verdict.headline}**\n\n"
+            f"```\n{text}\n```\n\n{body}\n")
 
 
 def scenario_document(run: FreeRun) -> str:

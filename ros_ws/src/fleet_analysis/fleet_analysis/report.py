@@ -44,9 +44,7 @@ RUN_SETUP_KEYS = (("hosts", "hosts"), ("links", "links"), ("faults", "faults"))
 
 def announce(md: Path, rep: CheckReport) -> None:
     """Print where the report is and the check's verdict."""
-    failed = [res.name for res in rep.invariants if not res.passed]
-    print(f"report: {md} ({len(list(md.parent.glob('fig*.png')))} figures; "
-          + ("every invariant holds" if not failed else f"invariants FAILED: {', '.join(failed)}") + ")")
+    print(f"report: {md} ({len(list(md.parent.glob('fig*.png')))} figures; {rep.verdict.headline})")
 
 
 def _f(x: float, digits: int = 4) -> str:
@@ -56,9 +54,7 @@ def _f(x: float, digits: int = 4) -> str:
 def render_markdown(rep: CheckReport, figs: Sequence[FigureInfo], run_dir: Path) -> str:
     r = rep.run
     sc = r.scenario
-    failed = [res for res in rep.invariants if not res.passed]
-    verdict = "**all invariants hold**" if not failed else \
-        "**FAILED: " + ", ".join(res.name for res in failed) + "**"
+    verdict = f"**{rep.verdict.headline}**"
     version = r.bag.metadata.get("software_version", "?")
     total_bytes = sum(t.bytes for t in rep.topics)
     lines = [
@@ -162,8 +158,10 @@ def write_report(run_dir: Path | str, *, out_dir: Path | None = None,
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="report", description="Write <run>/report/: report.md, check.json and the "
                                 "PNG figures (Figs. 5-13) of a recorded run.",
-                                epilog="exit status: 0 report written and every invariant holds, 1 report written "
-                                "but an invariant fails, 2 bad input (nothing written)")
+                                epilog="exit status: 0 report written and every invariant holds on the whole run, 1 "
+                                "report written but an invariant fails, 2 bad input (nothing written), 3 report "
+                                "written, every invariant holds on the part checked but part of the run was not "
+                                "checked (fleet_analysis.verdict)")
     p.add_argument("run", type=Path, metavar="RUN", help="run directory (holding bag/), bag directory or .mcap")
     p.add_argument("--out", type=Path, help="output directory (default RUN/report)")
     p.add_argument("--window-start", type=float, default=DEFAULT_WINDOW_START, metavar="S",
