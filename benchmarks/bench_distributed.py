@@ -31,7 +31,7 @@ ECHO = r"""
 import sys, rclpy
 from geometry_msgs.msg import Vector3Stamped
 from fleet_ros.qos import STEP_QOS
-from fleet_ros.node_support import make_executor, spin_for
+from fleet_ros.node_main import make_executor, spin_for
 rclpy.init()
 node = rclpy.create_node("bench_echo")
 pub = node.create_publisher(Vector3Stamped, "/bench/pong", STEP_QOS)
@@ -48,7 +48,7 @@ def measure_latency(domain: int, rounds: int) -> float:
     import rclpy
     from geometry_msgs.msg import Vector3Stamped
 
-    from fleet_ros.node_support import make_executor, spin_for
+    from fleet_ros.node_main import make_executor, spin_for
     from fleet_ros.qos import STEP_QOS
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

@@ -38,7 +38,7 @@ def child(role: str, encoding: str, n: int) -> None:
     import rclpy
     from geometry_msgs.msg import Vector3Stamped
 
-    from fleet_ros.node_support import make_executor, spin_for
+    from fleet_ros.node_main import make_executor, spin_for
     from fleet_ros.qos import INPUT_QOS, STEP_QOS
     from fleet_ros.wire import layout_wire
 

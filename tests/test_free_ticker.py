@@ -23,8 +23,8 @@ def _ticker(period_s: float) -> tuple[Any, Any, Any, list[int]]:
     from rosgraph_msgs.msg import Clock
 
     from fleet_core.timing import NodeClock
-    from fleet_ros.free_clock import FreeTicker
-    from fleet_ros.node_support import make_executor
+    from fleet_ros.free_ticker import FreeTicker
+    from fleet_ros.node_main import make_executor
 
     rclpy.init()
     node = rclpy.create_node("ticker_probe")
@@ -39,7 +39,7 @@ def _ticker(period_s: float) -> tuple[Any, Any, Any, list[int]]:
 
 
 def _spin(executor: Any, until: Any, timeout: float, what: str) -> Any:
-    from fleet_ros.node_support import spin_for
+    from fleet_ros.node_main import spin_for
 
     def poll() -> Any:
         spin_for(executor, 0.02)
@@ -59,7 +59,7 @@ def domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> i
 def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: int) -> None:
     import rclpy
 
-    from fleet_ros.free_clock import WATCHDOG_QUIET_S
+    from fleet_ros.free_ticker import WATCHDOG_QUIET_S
 
     node, ticker, executor, ticks = _ticker(0.01)
     try:

@@ -65,7 +65,7 @@ def test_odometry_view_of_a_vessel_state() -> None:
     import pytest
 
     pytest.importorskip("rclpy", reason="needs the ROS 2 venv")
-    from fleet_ros.convert import odometry_msg
+    from fleet_ros.visualization import odometry_msg
 
     eta, v = (1.25, -3.5, 0.7), (0.4, -0.05, 0.125)
     msg = odometry_msg(7 * 10_000_000, eta, v, "vessel_2/base_link")

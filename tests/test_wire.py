@@ -23,7 +23,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS  # noqa: E402
-from fleet_ros.convert import MessageError, type_name  # noqa: E402
+from fleet_ros.stamps import MessageError, type_name  # noqa: E402
 from fleet_ros.wire import clock_wire, layout_wire, named_wire  # noqa: E402
 
 TYPES = (Vector3Stamped, TwistStamped, AccelStamped, WrenchStamped)

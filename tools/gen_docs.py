@@ -26,7 +26,7 @@ NODE_MODULES = [
     ("leader_node", "/leader/leader", "leader_node.node"),
     ("lockstep (fleet_runtime)", "/lockstep", "fleet_runtime.lockstep"),
     ("recorder (fleet_runtime)", "/recorder", "fleet_runtime.recorder"),
-    ("monitor (fleet_runtime)", "/monitor", "fleet_runtime.monitor"),
+    ("monitor (fleet_runtime)", "/monitor", "fleet_runtime.graph_monitor"),
     ("fleet_clock (fleet_bringup, free-running mode)", "/fleet_clock", "fleet_runtime.fleet_clock"),
 ]
 

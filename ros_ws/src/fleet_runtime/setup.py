@@ -25,7 +25,7 @@ setup(
             'recorder = fleet_runtime.recorder:main',
             'container = fleet_runtime.container:main',
             'play = fleet_runtime.player:main',
-            'monitor = fleet_runtime.monitor:main',
+            'monitor = fleet_runtime.graph_monitor:main',
         ],
     },
 )

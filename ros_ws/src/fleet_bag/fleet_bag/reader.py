@@ -1,6 +1,6 @@
 """Reading rosbag2 MCAP bags (directories or single .mcap files): the public API.
 
-Each MCAP file is scanned once by ``_scan.McapScan`` (mcap's stream reader plus the thin
+Each MCAP file is scanned once by ``_mcap_scan.McapScan`` (mcap's stream reader plus the thin
 layer it lacks: a cut tail, chunk-index offsets, a numpy view of the chunks). Messages are
 then served in log-time order (:meth:`Bag.messages`, rosbags objects;
 :meth:`Bag.raw_messages`, CDR bytes) or in bulk as numpy columns (:meth:`Bag.read_arrays`,
@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _cdr
-from ._scan import MSG_HEADER, McapScan
+from ._mcap_scan import MSG_HEADER, McapScan
 from .errors import BagContentError, BagCorruptError, BagNotFoundError
 from .qos import Qos, qos_list_from_yaml, safe_load_yaml
 from .typesupport import jazzy_typestore

@@ -168,7 +168,7 @@ class Supervisor:
         c.log = open(c.log_path, "ab" if c.proc is not None else "wb")  # noqa: SIM115 - closed in _stop_children
         # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
         # a recorder still closes its bag) when this process dies, even by SIGKILL
-        # (fleet_ros.node_support.die_with_parent): no preexec_fn in a parent with DDS threads
+        # (fleet_ros.node_main.die_with_parent): no preexec_fn in a parent with DDS threads
         env = dict(self.env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
         # multi-host runs: the prefix starts it on its host (ip netns exec execs it: same PID)
         prefix = self.wrap(c) if self.wrap is not None else []
@@ -232,7 +232,7 @@ class Supervisor:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
-        from fleet_ros.node_support import make_executor, spin_for
+        from fleet_ros.node_main import make_executor, spin_for
 
         if self.plan.mode == "free":
             from fleet_runtime.fleet_clock import FleetClockNode as MasterNode

@@ -1,7 +1,7 @@
 """Which quantity goes into which message field: the one table of the message layouts.
 
 Pure Python (no rclpy, no message classes): the nodes' converters
-(``fleet_ros.convert``, ``fleet_ros.outputs``), the topic table
+(``fleet_ros.wire``, ``fleet_ros.stamped_io``), the topic table
 (``fleet_ros.topics``), the recorder's and player's checks and the offline
 analysis (``fleet_analysis``) all read it, so a field moves in one place.
 

@@ -16,7 +16,7 @@ NODE_KINDS = {
     "recorder": "fleet_runtime.recorder:RecorderNode",
     "lockstep": "fleet_runtime.lockstep:LockstepNode",
     "fleet_clock": "fleet_runtime.fleet_clock:FleetClockNode",
-    "monitor": "fleet_runtime.monitor:GraphMonitorNode",
+    "monitor": "fleet_runtime.graph_monitor:GraphMonitorNode",
 }
 
 

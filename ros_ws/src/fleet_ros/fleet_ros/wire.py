@@ -42,8 +42,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS
 
-from .convert import WORLD_FRAME, MessageError, type_name
-from .free_clock import time_ns_of
+from .stamps import WORLD_FRAME, MessageError, time_ns_of, type_name
 
 #: Marker values written into the template: patterns that no constant byte run of a small message repeats.
 _SEC_MARK = 0x3C5A_1E2D

@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 from rclpy.node import Node
 
-from fleet_ros.node_support import profiled, run_nodes
+from fleet_ros.node_main import profiled, run_nodes
 from fleet_ros.registry import NODE_KINDS
 
 

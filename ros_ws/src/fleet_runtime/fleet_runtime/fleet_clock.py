@@ -23,7 +23,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from fleet_core.timing import NS, seconds_to_ns
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, declare, main_for
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC, START_TOPIC, STOP_TOPIC
 

@@ -24,10 +24,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
-from fleet_ros.convert import MessageError, step_of_ns
-from fleet_ros.outputs import subscribe_stamped
+from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.stamped_io import subscribe_stamped
 from fleet_ros.wire import clock_wire
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, declare, main_for
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, declare
 from fleet_ros.qos import CLOCK_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC, TICK_TOPIC
 

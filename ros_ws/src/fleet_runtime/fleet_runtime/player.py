@@ -84,7 +84,7 @@ from collections.abc import Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from fleet_ros.node_support import ros_session
+from fleet_ros.node_main import ros_session
 
 from .playback import (EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, PlaybackError, PlaybackPlan, PlannedTopic,
                        PlayOptions, open_for_playback, parse_remap, plan_playback)

@@ -28,7 +28,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from fleet_bag import BagWriter, QosSpec
-from fleet_ros.node_support import COMMON_PARAMS, ConfigError, ParamSpec, declare, main_for
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ConfigError, ParamSpec, declare
 from fleet_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, DIAGNOSTICS_READ_QOS, RECORD_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, RECORDER_PROGRESS_TOPIC
 from fleet_ros.wire import clock_wire

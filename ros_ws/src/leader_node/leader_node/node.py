@@ -13,20 +13,21 @@ publishes nothing (a leader that goes quiet, for fault studies:
 
 from __future__ import annotations
 
-from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
-from nav_msgs.msg import Path
+from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from fleet_core.params import leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.convert import MessageError, step_of_ns, yaw_quaternion
-from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.outputs import StampedOut, subscribe_stamped
+from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
+from fleet_ros.stamped_io import StampedOut, subscribe_stamped
 from fleet_ros.wire import clock_wire
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
-from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, VIS_QOS
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare, sinusoid_params
+from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS
+from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 from fleet_ros.topics import TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
@@ -40,9 +41,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("trajectory.phase0", 0.0, "circle: phase at t = 0 [rad]"),
     ParamSpec("trajectory.times", [0.0, 1.0], "waypoints: strictly increasing times [s]"),
     ParamSpec("trajectory.points", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "waypoints: (x, y, psi) per time, flattened"),
-    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
-              0, 1000000),
-    ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
+    *VISUALIZATION_PARAMS,
     ParamSpec("silent", False, "free mode: publish nothing while true (fault injection: a leader that goes quiet)",
               read_only=False),
     *timing_params(),
@@ -62,12 +61,7 @@ class LeaderNode(Node):
         qos = FREE_QOS if self.free else STEP_QOS
         self.out_p0 = StampedOut(self, Vector3Stamped, "p0", qos, self.period_ns)
         self.out_p0_dot = StampedOut(self, TwistStamped, "p0_dot", qos, self.period_ns)
-        self.visualization_period = int(values["visualization_period"])
-        if self.visualization_period:
-            self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
-            self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
-        self.path = Path()
-        self.path.header.frame_id = "world"
+        self.view = PoseView(self, values)
         self.next_k = 0
         if self.free:
             self.ticker = FreeTicker(self, clock_of(values), self.on_free_tick, horizon_ns=horizon_of(values))
@@ -101,20 +95,7 @@ class LeaderNode(Node):
         p0 = self.trajectory.p0(t)
         self.out_p0.publish_at(ns, p0)
         self.out_p0_dot.publish_at(ns, self.trajectory.p0_dot(t))
-        vis = self.visualization_period
-        if vis and k % vis == 0:
-            pose = PoseStamped()
-            pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-            pose.header.frame_id = "world"
-            pose.pose.position.x, pose.pose.position.y = p0[0], p0[1]
-            pose.pose.orientation.z, pose.pose.orientation.w = yaw_quaternion(p0[2])
-            self.pub_pose.publish(pose)
-            self.path.header.stamp = pose.header.stamp
-            self.path.poses.append(pose)
-            keep = int(self.get_parameter("path_length").value)
-            if len(self.path.poses) > keep:
-                del self.path.poses[: len(self.path.poses) - keep]
-            self.pub_path.publish(self.path)
+        self.view.publish(k, ns, p0)
 
 
 main = main_for(LeaderNode)

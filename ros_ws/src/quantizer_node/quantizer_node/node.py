@@ -29,10 +29,11 @@ from fleet_core.params import quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
 from fleet_core.timing import PUBLISH_MODES, seconds_to_ns
-from fleet_ros.convert import MessageError, step_of_ns
-from fleet_ros.free_clock import FleetTime, is_free, timing_params
-from fleet_ros.outputs import StampedOut, subscribe_stamped
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
+from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.free_ticker import FleetTime, is_free, timing_params
+from fleet_ros.stamped_io import StampedOut, subscribe_stamped
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare
 from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS
 
 PARAMS = COMMON_PARAMS + (
@@ -69,7 +70,7 @@ class QuantizerNode(Node):
         self.free = bool(build_config(self, is_free, values))
         publish = str(values["publish"])
         if publish not in PUBLISH_MODES:
-            from fleet_ros.node_support import ConfigError
+            from fleet_ros.node_params import ConfigError
 
             raise ConfigError(f"{self.get_fully_qualified_name()}: publish: expected one of {PUBLISH_MODES}, got {publish!r}")
         self.on_change = self.free and publish == "on_change"

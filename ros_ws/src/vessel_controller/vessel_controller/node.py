@@ -37,10 +37,11 @@ from rclpy.node import Node
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
-from fleet_ros.convert import MessageError, step_of_ns
-from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.outputs import NamedOut, StampedOut, subscribe_stamped
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for
+from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
+from fleet_ros.stamped_io import NamedOut, StampedOut, subscribe_stamped
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
 

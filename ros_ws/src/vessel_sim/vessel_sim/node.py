@@ -15,8 +15,7 @@ published stamped 0 before the start.
 
 from __future__ import annotations
 
-from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
-from nav_msgs.msg import Odometry, Path
+from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 
 from fleet_core.integrators import integrate_period
@@ -25,11 +24,13 @@ from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.convert import MessageError, odometry_msg, step_of_ns, yaw_quaternion
-from fleet_ros.free_clock import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.outputs import StampedOut, subscribe_stamped
-from fleet_ros.node_support import COMMON_PARAMS, ParamSpec, build_config, declare, main_for, sinusoid_params
-from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, VIS_QOS
+from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
+from fleet_ros.stamped_io import StampedOut, subscribe_stamped
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare, sinusoid_params
+from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS
+from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
@@ -45,9 +46,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("integrator.rtol", 1e-10, "DOP853 relative tolerance", 1e-14, 1e-2),
     ParamSpec("disturbance.kind", "none", "none or sinusoid: xi(t) as a sum of sinusoids per component"),
     *sinusoid_params("disturbance", "m/s^2 or rad/s^2"),
-    ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
-              0, 1000000),
-    ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
+    *VISUALIZATION_PARAMS,
     *timing_params(),
 )
 
@@ -76,13 +75,7 @@ class VesselSimNode(Node):
         self.out_eta = StampedOut(self, Vector3Stamped, "eta", qos, pns)
         self.out_vbar = StampedOut(self, TwistStamped, "vbar", qos, pns)
         self.out_v = StampedOut(self, TwistStamped, "v", qos, pns, self.body_frame)
-        self.visualization_period = int(values["visualization_period"])
-        if self.visualization_period:
-            self.pub_pose = self.create_publisher(PoseStamped, "pose", VIS_QOS)
-            self.pub_path = self.create_publisher(Path, "path", VIS_QOS)
-            self.pub_odom = self.create_publisher(Odometry, "odom", VIS_QOS)
-        self.path = Path()
-        self.path.header.frame_id = "world"
+        self.view = PoseView(self, values, odom_child_frame=self.body_frame)
         # the controller writes tau in this vessel's body frame
         self.sub_tau = subscribe_stamped(self, WrenchStamped, "tau", INPUT_QOS,
                                          self.on_tau_free if self.free else self.on_tau,
@@ -154,24 +147,7 @@ class VesselSimNode(Node):
         self.out_v.publish_at(ns, v)
         self.out_eta.publish_at(ns, eta)
         self.out_vbar.publish_at(ns, earth_velocity_kernel(s[2], v))
-        vis = self.visualization_period
-        if vis and self.k % vis == 0:
-            self.publish_visualization(eta, v, ns)
-
-    def publish_visualization(self, eta: tuple[float, float, float], v: tuple[float, float, float], ns: int) -> None:
-        self.pub_odom.publish(odometry_msg(ns, eta, v, self.body_frame))
-        pose = PoseStamped()
-        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-        pose.header.frame_id = "world"
-        pose.pose.position.x, pose.pose.position.y = eta[0], eta[1]
-        pose.pose.orientation.z, pose.pose.orientation.w = yaw_quaternion(eta[2])
-        self.pub_pose.publish(pose)
-        self.path.header.stamp = pose.header.stamp
-        self.path.poses.append(pose)
-        keep = int(self.get_parameter("path_length").value)
-        if len(self.path.poses) > keep:
-            del self.path.poses[: len(self.path.poses) - keep]
-        self.pub_path.publish(self.path)
+        self.view.publish(self.k, ns, eta, v)
 
 
 main = main_for(VesselSimNode)

@@ -39,6 +39,7 @@ from rosgraph_msgs.msg import Clock
 
 from fleet_core.timing import NodeClock
 from .qos import LATCHED_QOS
+from .stamps import time_ns_of
 from .topics import START_TOPIC, STOP_TOPIC
 
 #: No stop time known yet.
@@ -52,11 +53,6 @@ REANCHOR_FRACTION = 0.1
 WATCHDOG_PERIOD_S = 0.25
 WATCHDOG_PERIODS = 10
 WATCHDOG_QUIET_S = 1.0
-
-
-def time_ns_of(stamp: Any) -> int:
-    """Integer nanoseconds of a builtin_interfaces/Time."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class FleetTime:
@@ -183,8 +179,8 @@ class FreeTicker:
 
 
 def timing_params(*, clocked: bool = True) -> tuple[Any, ...]:
-    """The ``timing.*`` parameters of a fleet node (ParamSpec rows, see node_support)."""
-    from .node_support import ParamSpec
+    """The ``timing.*`` parameters of a fleet node (ParamSpec rows, see node_params)."""
+    from .node_params import ParamSpec
 
     rows = [
         ParamSpec("timing.mode", "lockstep", "lockstep (ticks of /lockstep/tick, stamps k*T) or free (own clock, "

@@ -24,7 +24,8 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from fleet_ros.node_support import ConfigError, ParamSpec, declare, main_for
+from fleet_ros.node_main import main_for
+from fleet_ros.node_params import ConfigError, ParamSpec, declare
 from fleet_ros.topics import INTRUDERS_TOPIC
 
 PARAMS = (

@@ -15,7 +15,7 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from .convert import WORLD_FRAME, MessageError
+from .stamps import WORLD_FRAME, MessageError
 from .delay import subscribe
 from .wire import StampedWire, layout_wire, named_wire
 

@@ -22,7 +22,7 @@ pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh 
 
 CHILD = r"""
 import os, signal, sys, time
-from fleet_ros.node_support import die_with_parent
+from fleet_ros.node_main import die_with_parent
 got = []
 signal.signal(signal.SIGINT, lambda s, f: got.append(s))
 stop = []

@@ -1,0 +1,95 @@
+"""The declared parameters of a fleet node: a table of ParamSpec rows, declared and checked.
+
+Parameters are declared from a table of :class:`ParamSpec` (name, default,
+description, range, read-only), so ``ros2 param describe`` documents each one
+and ranges are enforced by rclpy. Cross-parameter checks (array lengths, a
+positive definite M) run once after declaration by rebuilding the node's core
+configuration; a failure raises :class:`ConfigError`, which the node's ``main``
+(:mod:`fleet_ros.node_main`) turns into a clear message and exit status 2
+before the node joins the run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.node import Node
+
+from fleet_core.errors import FleetError
+
+
+class ConfigError(FleetError, ValueError):
+    """A node's parameters are inconsistent; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter.
+
+    ``low``/``high`` become a FloatingPointRange or IntegerRange (inclusive);
+    ``read_only`` parameters fix the physics of a run and cannot change once
+    the node is up (``ros2 param set`` is refused with a reason).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | int | None = None
+    high: float | int | None = None
+    read_only: bool = True
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.low is not None and self.high is not None:
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=0)]
+            elif isinstance(self.default, float):
+                d.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
+        return d
+
+
+#: Parameters every fleet node has besides use_sim_time.
+COMMON_PARAMS = (
+    ParamSpec("control_period", 0.01, "control period T [s]; stamps are k*T", 1e-6, 3600.0),
+)
+
+
+def sinusoid_params(prefix: str, unit: str) -> tuple[ParamSpec, ...]:
+    """The parallel per-term arrays of a sum-of-sinusoids signal (fleet_core.params)."""
+    return (
+        ParamSpec(f"{prefix}.component", [0], "sinusoid, per term: component 0 (x), 1 (y) or 2 (psi)"),
+        ParamSpec(f"{prefix}.amplitude", [0.0], f"sinusoid, per term: amplitude [{unit}]"),
+        ParamSpec(f"{prefix}.frequency", [0.0], "sinusoid, per term: angular frequency [rad/s]"),
+        ParamSpec(f"{prefix}.phase", [0.0], "sinusoid, per term: phase [rad]"),
+        ParamSpec(f"{prefix}.function", ["sin"], "sinusoid, per term: sin or cos"),
+    )
+
+
+def declare(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare every spec on ``node`` and return the values (overrides applied).
+
+    Raises:
+        ConfigError: an override (parameter file, --ros-args -p) has the wrong
+            type or lies outside the declared range; the message names it.
+    """
+    specs = list(specs)
+    try:
+        node.declare_parameters("", [(s.name, s.default, s.descriptor()) for s in specs])
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        raise ConfigError(f"{node.get_fully_qualified_name()}: invalid parameter: {exc}") from exc
+    return {s.name: node.get_parameter(s.name).value for s in specs}
+
+
+def build_config(node: Node, build: Callable[[dict[str, Any]], Any], values: dict[str, Any]) -> Any:
+    """Rebuild the core configuration from parameters; wrap failures in ConfigError."""
+    try:
+        return build(values)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ConfigError(f"{node.get_fully_qualified_name()}: invalid parameters: {exc}") from exc

@@ -1,0 +1,47 @@
+"""Stamps <-> step indices, and what every message of the fleet shares: the world frame, the type name,
+the error of a malformed one.
+
+Every value crosses a topic as a float64 field, so the conversion is exact:
+this is what makes the distributed run bit-identical to the in-process one.
+The per-step values travel as serialized CDR (:mod:`fleet_ros.wire`); which
+field holds which value is :mod:`fleet_core.layouts` (the one table); the
+messages built as objects for RViz are :mod:`fleet_ros.visualization`.
+Stamps are integer nanoseconds ``k * period_ns`` (sim time t_k).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from builtin_interfaces.msg import Time
+
+from fleet_core.errors import FleetError
+
+WORLD_FRAME = "world"
+
+
+class MessageError(FleetError, ValueError):
+    """A received message is malformed (non-finite values, bad stamp)."""
+
+
+def stamp_of(k: int, period_ns: int) -> Time:
+    ns = k * period_ns
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_ns_of(stamp: Any) -> int:
+    """Integer nanoseconds of a builtin_interfaces/Time."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def step_of_ns(ns: int, period_ns: int) -> int:
+    """Step index of a stamp [ns]; raises MessageError if it is not a multiple of T."""
+    k, rem = divmod(ns, period_ns)
+    if rem:
+        raise MessageError(f"stamp {ns // 1_000_000_000}.{ns % 1_000_000_000:09d} is not a multiple of the control period")
+    return k
+
+
+def type_name(msg_type: Any) -> str:
+    """``pkg/msg/Name`` of a generated message class (e.g. geometry_msgs/msg/Vector3Stamped)."""
+    return f"{msg_type.__module__.split('.', 1)[0]}/msg/{msg_type.__name__}"
