@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 import yaml
 
+from fleet_bringup import machine
 from fleet_core import budget
 from fleet_core.errors import ScenarioError
 from fleet_core.scenario import load_scenario
@@ -113,19 +114,21 @@ def test_estimate_of_the_paper_example_by_hand() -> None:
     # 3 x 11 per-step topics + p0, p0_dot, tick; the recorded full bag has 1,138,784 (+ sparse /clock)
     assert est.messages == 31416 * 36
     assert est.bag_bytes == 31416 * 36 * 112
-    assert budget.refusals(est, bag_dir=Path("/tmp")) == []  # the paper example fits any machine
+    # the paper example fits any machine
+    assert budget.refusals(est, available_memory=machine.available_memory(), bag_dir=Path("/tmp"),
+                           free_disk=machine.free_disk(Path("/tmp"))) == []
 
 
-def test_refusals_name_what_does_not_fit(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_refusals_name_what_does_not_fit(tmp_path: Path) -> None:
     sc = load_scenario(PAPER)
-    monkeypatch.setattr(budget, "available_memory", lambda: 10_000_000)  # 10 MB
-    monkeypatch.setattr(budget, "free_disk", lambda path: 50_000_000)  # 50 MB
-    why = budget.refusals(budget.estimate(sc), bag_dir=tmp_path / "run")
+    # 10 MB of memory, 50 MB of free disk
+    why = budget.refusals(budget.estimate(sc), available_memory=10_000_000, bag_dir=tmp_path / "run",
+                          free_disk=50_000_000)
     assert len(why) == 2
     assert "memory" in why[0] and "10 MB" in why[0]
     assert "bag needs about 127 MB" in why[1] and "50 MB free" in why[1]
-    assert budget.refusals(budget.estimate(sc), memory=False) == []
-    too_many = budget.refusals(budget.estimate(sc, budget.MAX_STEPS + 1), memory=False)
+    assert budget.refusals(budget.estimate(sc), available_memory=None) == []
+    too_many = budget.refusals(budget.estimate(sc, budget.MAX_STEPS + 1), available_memory=None)
     assert too_many == [f"{budget.MAX_STEPS + 1:,} steps is more than {budget.MAX_STEPS:,}"]
 
 

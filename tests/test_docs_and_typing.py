@@ -25,7 +25,7 @@ def test_readme_topic_table_lists_every_topic() -> None:
         assert f"| `{t.name}` | `{t.type}` |" in text
 
 
-@pytest.mark.parametrize("package", ["fleet_core", "fleet_bag", "fleet_analysis"])
+@pytest.mark.parametrize("package", ["fleet_core", "fleet_bag", "fleet_analysis", "fleet_bringup"])
 def test_package_is_mypy_strict_clean(package: str) -> None:
     pytest.importorskip("mypy")
     proc = subprocess.run(

@@ -257,12 +257,14 @@ def test_bad_hosts_and_faults_are_refused(tmp_path: Path, netns_tag: str) -> Non
 
 
 def test_hosts_need_root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from fleet_bringup.multihost import RunSetup
+    from fleet_bringup.multihost import HostsAndFaults
+    from fleet_bringup.processes import plan_children
     from fleet_bringup.rundir import prepare_run
 
     plan = prepare_run(load_scenario(PAPER_SCENARIO), tmp_path / "run", steps=10)
     monkeypatch.setattr(os, "geteuid", lambda: 1000)
-    problems = RunSetup(plan, grouping="node", hosts_spec="per-vessel", faults=(), respawn=False).check()
+    problems = HostsAndFaults(plan, children=plan_children(plan, "node"), grouping="node", hosts_spec="per-vessel",
+                              faults=(), respawn=False).check()
     assert problems == ["--hosts: multi-host runs create network namespaces: run as root (CAP_NET_ADMIN)"]
 
 

@@ -1,8 +1,11 @@
-"""Will a run fit this machine? Checked before anything starts.
+"""The processes of a run: will they fit this machine? Checked before anything starts.
 
-Estimates, from the follower count alone, what a run needs (processes, DDS
-participants, memory) and compares it with what the machine offers
-(``/proc/meminfo`` MemAvailable, RLIMIT_NPROC). The per-process figure is the
+Estimates, from the follower count and the grouping alone, what a run's
+processes need (processes, DDS participants, their resident memory) and
+compares it with what the machine offers (fleet_bringup.machine: MemAvailable,
+RLIMIT_NPROC). fleet_core.budget is the other half: the size of the run's
+data (series in memory, bag on disk) from its horizon; the run command checks
+both in one pre-flight step (fleet_bringup.preflight). The per-process figure is the
 resident memory measured for one rclpy node process on the reference machine
 (71-85 MB, README "Speed of the distributed system"); the in-process figure
 is the recorded series (float64 per value) plus the interpreter.
@@ -10,10 +13,11 @@ is the recorded series (float64 per value) plus the interpreter.
 
 from __future__ import annotations
 
-import resource
 from dataclasses import dataclass
 
-from fleet_core.budget import available_memory, series_bytes
+from fleet_core.budget import series_bytes
+
+from .machine import available_memory_mb, process_limit
 
 #: Resident memory of one node process [MB] (the largest measured, README figures).
 MB_PER_PROCESS = 85.0
@@ -42,12 +46,6 @@ class Need:
         return not self.problems
 
 
-def available_memory_mb() -> float:
-    """MemAvailable of /proc/meminfo [MB] (inf where there is none)."""
-    avail = available_memory()
-    return float("inf") if avail is None else avail / 2**20
-
-
 def distributed_processes(followers: int, grouping: str, record: bool = True) -> tuple[int, int]:
     """(processes, nodes) of a run: 3 nodes per follower, the leader, the recorder, and the
     supervisor process (it hosts /lockstep, or the fleet clock in free-running mode)."""
@@ -63,16 +61,17 @@ def distributed_processes(followers: int, grouping: str, record: bool = True) ->
 
 def distributed_need(followers: int, grouping: str, record: bool = True,
                      available_mb: float | None = None) -> Need:
+    """What the processes of a distributed run need (``available_mb`` None: read this machine's)."""
     procs, nodes = distributed_processes(followers, grouping, record)
     memory = procs * MB_PER_PROCESS + nodes * MB_PER_HOSTED_NODE
     avail = available_memory_mb() if available_mb is None else available_mb
-    problems = []
+    problems: list[str] = []
     if procs - 1 > MAX_PARTICIPANTS:  # the supervisor's own participant counted in
         problems.append(f"{procs} processes ({grouping} grouping, {followers} followers) exceed the "
                         f"~{MAX_PARTICIPANTS} DDS participants one domain holds on one host; "
                         f"use --group vessel or --group all")
-    soft, _ = resource.getrlimit(resource.RLIMIT_NPROC)
-    if soft != resource.RLIM_INFINITY and procs > soft:
+    soft = process_limit()
+    if soft is not None and procs > soft:
         problems.append(f"{procs} processes exceed this user's process limit ({soft})")
     if memory > MEMORY_SHARE * avail:
         problems.append(f"needs about {memory:,.0f} MB of memory ({procs} processes of ~{MB_PER_PROCESS:.0f} MB), "
@@ -85,7 +84,7 @@ def inprocess_need(followers: int, steps: int, record: str = "all",
     """Memory of an in-process run: its series (fleet_core.budget.series_bytes) plus the interpreter."""
     memory = MB_INTERPRETER + series_bytes(followers, steps, record) / 2**20
     avail = available_memory_mb() if available_mb is None else available_mb
-    problems = ()
+    problems: tuple[str, ...] = ()
     if memory > MEMORY_SHARE * avail:
         problems = (f"recording {followers} followers over {steps} steps needs about {memory:,.0f} MB, "
                     f"{avail:,.0f} MB are available",)

@@ -1,32 +1,42 @@
-"""run.py's hosts, faults and respawn options, bundled so run.py only calls four methods.
+"""run's --hosts, --fault, --respawn and --unlimited-shore options, bundled so run only calls four methods.
 
-``RunSetup.check()`` (before anything starts: problems are bad input, exit
-2), ``start(env)`` (namespaces, links, metadata; the supervisor joins its
-host), ``wrap`` / ``driver`` (the supervisor's hooks) and ``close()`` (always:
-every namespace, link and rule goes).
+``HostsAndFaults.check()`` (before anything starts: problems are bad input,
+exit 2), ``start()`` (namespaces, links, metadata; the supervisor joins its
+host; returns the environment the hosts' processes need), ``wrap`` /
+``driver`` (the supervisor's hooks) and ``close()`` (always: every namespace,
+link and rule goes).
 """
 
 from __future__ import annotations
 
 import shutil
 import sys
-from collections.abc import MutableMapping, Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
 
 from fleet_core.faults import Fault
 
 from . import hosts as hosts_mod
-from .faults import FaultDriver, LinkSetup, apply_link_faults, check_faults, faults_metadata, record_in_metadata
 from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
+from .fault_driver import FaultDriver
+from .fault_plan import check_faults, faults_metadata, record_in_metadata
+from .link_faults import LinkSetup, apply_link_faults
 from .netns import DDS_ENV, FleetNetwork, NotPermittedError, check_permitted
+from .processes import Child
 from .rundir import RunPlan
-from .supervisor import Child, plan_children
 
 
-class RunSetup:
-    def __init__(self, plan: RunPlan, *, grouping: str, hosts_spec: str | None, faults: Sequence[Fault],
-                 respawn: bool, unlimited_shore: bool = False) -> None:
+class HostsAndFaults:
+    """The emulated hosts, the faults and the respawn of one run; see the module docstring.
+
+    ``children``: the run's processes (fleet_bringup.processes.plan_children,
+    planned once by the caller and given to the supervisor too); ``grouping``
+    names their grouping in the problems.
+    """
+
+    def __init__(self, plan: RunPlan, *, children: Sequence[Child], grouping: str, hosts_spec: str | None,
+                 faults: Sequence[Fault], respawn: bool, unlimited_shore: bool = False) -> None:
         self.plan = plan
+        self.children = tuple(children)
         self.grouping = grouping
         self.hosts_spec = hosts_spec
         self.faults = tuple(faults)
@@ -39,12 +49,12 @@ class RunSetup:
 
     @property
     def all_nodes(self) -> list[tuple[str, str]]:
-        return [(n.fqn, n.group) for n in (*self.plan.nodes, self.plan.lockstep)]
+        return [(n.fqn, n.group) for n in (*self.plan.nodes, self.plan.clock_node)]
 
     def check(self) -> list[str]:
         """Every problem of the options for this plan (nothing is created)."""
         problems: list[str] = []
-        children = plan_children(self.plan, self.grouping)
+        children = self.children
         host_names: list[str] | None = None
         if self.hosts_spec is not None:
             try:
@@ -70,12 +80,17 @@ class RunSetup:
         problems += check_faults(self.faults, self.plan, children, hosts=host_names, respawn=self.respawn)
         return problems
 
-    def start(self, env: MutableMapping[str, str], log: Any = None) -> None:
-        """Create the hosts and links, record what was set up, and put this process on its host."""
+    def start(self, log: Callable[[str], None] | None = None) -> dict[str, str]:
+        """Create the hosts and links, record what was set up, and put this process on its host.
+
+        Returns the environment variables the run's processes need for the hosts (none without
+        --hosts): UDPv4 only, discovery on the subnet, the lossy-link Fast DDS profile.
+        """
+        env: dict[str, str] = {}
         if self.host_of is not None:
             self.net = FleetNetwork(hosts_mod.host_names(self.host_of))
             self.net.create()
-            exempt = self.host_of[self.plan.lockstep.fqn] if self.unlimited_shore else None
+            exempt = self.host_of[self.plan.clock_node.fqn] if self.unlimited_shore else None
             self.link = apply_link_faults(self.net, self.faults, exempt_host=exempt)
             env.update(DDS_ENV)
             profile = write_profile(self.plan.run_dir, LOSSY_LINK_PROFILE)
@@ -89,7 +104,8 @@ class RunSetup:
                                       log=log or (lambda line: print(line, file=sys.stderr, flush=True)),
                                       link=self.link)
         if self.net is not None and self.host_of is not None:
-            self.net.enter(self.host_of[self.plan.lockstep.fqn])
+            self.net.enter(self.host_of[self.plan.clock_node.fqn])
+        return env
 
     def wrap(self, child: Child) -> list[str]:
         if self.net is None or self.host_of is None:
@@ -102,7 +118,7 @@ class RunSetup:
         """``ip netns exec <ns>`` of the supervisor's host ('' without --hosts)."""
         if self.net is None or self.host_of is None:
             return ""
-        return " ".join(self.net.exec_prefix(self.host_of[self.plan.lockstep.fqn]))
+        return " ".join(self.net.exec_prefix(self.host_of[self.plan.clock_node.fqn]))
 
     def describe(self) -> list[str]:
         """Lines for the terminal: where everything runs, what the links do."""

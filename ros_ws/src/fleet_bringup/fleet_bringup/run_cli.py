@@ -18,13 +18,15 @@ import os
 import shutil
 import signal
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from fleet_bringup.multihost import RunSetup
+    from fleet_bringup.domain_lock import DomainLock
+    from fleet_bringup.multihost import HostsAndFaults
+    from fleet_bringup.processes import Child
     from fleet_bringup.rundir import RunPlan
-    from fleet_bringup.supervisor import DomainLock
 
 EXIT_BAD_INPUT = 2
 
@@ -135,40 +137,35 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
-    from fleet_bringup.capacity import distributed_need
-
-    need = distributed_need(scenario.N, args.group, record=not args.no_record)
-    if not need.fits and not args.prepare_only:
-        for problem in need.problems:
-            print(f"error: this run does not fit this machine: {problem}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-
+    from fleet_bringup.domain_lock import DomainBusyError, DomainLock
+    from fleet_bringup.preflight import preflight
+    from fleet_bringup.processes import plan_children
     from fleet_bringup.rundir import prepare_run
-    from fleet_bringup.supervisor import DomainLock, RunError
 
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
+    refused = preflight(scenario, steps, source=str(args.scenario), grouping=args.group, record=not args.no_record,
+                        check_after=not (args.no_report or args.no_record), run_dir=run_dir,
+                        processes=not args.prepare_only, size=not args.allow_large)
+    if refused:
+        for problem in refused:
+            print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if run_dir.exists():
         print(f"error: run directory {run_dir} exists already", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    from fleet_core.budget import estimate, refusal_message, refusals
-
-    est = estimate(scenario, steps)
-    why = refusals(est, memory=not (args.no_report or args.no_record), bag_dir=None if args.no_record else run_dir)
-    if why and not args.allow_large:
-        print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
                        visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
     if not args.no_monitor:
-        from fleet_bringup.graph_monitor import add_monitor
+        from fleet_bringup.plan_monitor import add_monitor
 
         # an intruder fails a lockstep run; a free-running one is reported and goes on
         plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
-    from fleet_bringup.multihost import RunSetup
+    from fleet_bringup.multihost import HostsAndFaults
 
-    setup = RunSetup(plan, grouping=args.group, hosts_spec=args.hosts, faults=faults, respawn=args.respawn,
-                     unlimited_shore=args.unlimited_shore)
+    children = plan_children(plan, args.group)  # the processes, planned once: checked here, started by the supervisor
+    setup = HostsAndFaults(plan, children=children, grouping=args.group, hosts_spec=args.hosts, faults=faults,
+                           respawn=args.respawn, unlimited_shore=args.unlimited_shore)
     problems = setup.check()
     if problems:
         shutil.rmtree(plan.run_dir)  # made a moment ago by prepare_run: nothing is left half-started
@@ -183,18 +180,33 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         lock = DomainLock(args.domain)
-    except RunError as exc:
+    except DomainBusyError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     try:
-        return _run(args, plan, setup, lock)
+        return _run(args, plan, children, setup, lock)
     finally:
         for problem in setup.close():
             print(f"error: {problem}", file=sys.stderr)
         lock.release()
 
 
-def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainLock) -> int:
+def run_environment(base: Mapping[str, str], hosts_env: Mapping[str, str], *, domain: int, discovery: str,
+                    static_peers: str) -> dict[str, str]:
+    """The environment of the run's processes, set in one place: ``base`` (this process's), what the
+    hosts need (fleet_bringup.multihost), the ROS domain and discovery. The supervisor's own
+    participant takes the DDS and ROS variables over for the run (supervisor.PARTICIPANT_ENV)."""
+    env = dict(base)
+    env.update(hosts_env)
+    env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": discovery, "PYTHONUNBUFFERED": "1"})
+    if static_peers:
+        env["ROS_STATIC_PEERS"] = static_peers
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; it would override the discovery range
+    return env
+
+
+def _run(args: argparse.Namespace, plan: RunPlan, children: list[Child], setup: HostsAndFaults,
+         lock: DomainLock) -> int:
     """Start the hosts (if any), the supervisor and the nodes; check the bag; the caller cleans up."""
     from fleet_bringup.netns import NetworkError, NotPermittedError
     from fleet_bringup.supervisor import Supervisor
@@ -202,9 +214,8 @@ def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainL
 
     if args.hosts is not None:
         args.discovery = "SUBNET"
-    env = dict(os.environ)
     try:
-        setup.start(env)
+        hosts_env = setup.start()
     except NotPermittedError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -213,25 +224,15 @@ def _run(args: argparse.Namespace, plan: RunPlan, setup: RunSetup, lock: DomainL
         return 1
     for line in setup.describe():
         print(line, file=sys.stderr)
-    for k in ("FASTDDS_BUILTIN_TRANSPORTS", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
-        if k in env:
-            os.environ[k] = env[k]
-    env.update({"ROS_DOMAIN_ID": str(lock.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": args.discovery,
-                "PYTHONUNBUFFERED": "1"})
-    if args.static_peers:
-        env["ROS_STATIC_PEERS"] = args.static_peers
-    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; it would override the discovery range
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    if args.static_peers:
-        os.environ["ROS_STATIC_PEERS"] = args.static_peers
+    env = run_environment(os.environ, hosts_env, domain=lock.domain, discovery=args.discovery,
+                          static_peers=args.static_peers)
     inside = setup.watch_prefix()  # multi-host: a shell on the supervisor's host
     print(f"to watch it from another terminal:\n" + (f"  {inside} bash\n" if inside else "")
           + f"  export ROS_DOMAIN_ID={lock.domain} ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
           + (" FASTDDS_BUILTIN_TRANSPORTS=UDPv4" if inside else "")
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
-    sup = Supervisor(plan, grouping=args.group, env=env,
+    sup = Supervisor(plan, children=children, env=env,
                      progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL,
                      wrap=setup.wrap, on_poll=setup.driver)
     outcome = sup.run()

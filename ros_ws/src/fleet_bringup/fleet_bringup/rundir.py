@@ -24,12 +24,13 @@ from typing import Any
 import yaml
 
 from fleet_core import __version__
+from fleet_core.layouts import SAMPLE_LEAVES
 from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
 from fleet_core.scenario import Scenario
 from fleet_core.timing import RUN_MODES, graph_levels
 from fleet_ros.topics import (
     CONTROLLER_NODE, FLEET_CLOCK_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE,
-    SAMPLE_LEAVES, STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
+    STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
 )
 
 from .fastdds import SAME_HOST_PROFILE, write_profile
@@ -58,8 +59,9 @@ class RunPlan:
     steps: int
     topology: Topology
     nodes: tuple[NodeEntry, ...]
-    #: the node the supervisor hosts: the step master (lockstep) or the fleet clock (free mode)
-    lockstep: NodeEntry
+    #: the node the supervisor hosts: the step master (lockstep) or the fleet clock (free mode);
+    #: nodes.yaml keeps it under ``lockstep`` (the launch file reads that key)
+    clock_node: NodeEntry
     bag_dir: Path | None
     alpha_sweeps: int
     mode: str = "lockstep"
@@ -212,19 +214,19 @@ def prepare_run(
             "ready_topics": _nonempty(ready),
         }))
     if free:
-        lockstep = add("fleet_runtime", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {
+        clock_node = add("fleet_runtime", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {
             "use_sim_time": False, "control_period": scenario.control_period, "duration": K * T,
             "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
             "recorder": f"/{RECORDER_NODE}" if record else "", "start_lead": fr.start_lead,
             "drain": max(0.5, 2 * fr.controller_offset * T),
         })
     else:
-        lockstep = add("fleet_runtime", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
+        clock_node = add("fleet_runtime", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
             "use_sim_time": False, "control_period": scenario.control_period, "steps": K, "followers": names,
             "rate": float(rate), "record": record, "recorder_window": recorder_window,
             "step_timeout": float(step_timeout),
         })
     doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version, "mode": mode},
-           "nodes": [asdict(n) for n in nodes], "lockstep": asdict(lockstep)}
+           "nodes": [asdict(n) for n in nodes], "lockstep": asdict(clock_node)}
     (run_dir / "nodes.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), lockstep, bag_dir, sweeps, mode)
+    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), clock_node, bag_dir, sweeps, mode)

@@ -36,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     from fleet_core.scenario import load_scenario
     from fleet_core.simulator import simulate
 
+    from .machine import available_memory
+
     try:
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
@@ -47,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         print(scenario.to_yaml(), end="")
         return 0
     est = estimate(scenario)
-    why = refusals(est, memory=True)
+    why = refusals(est, available_memory=available_memory())
     if why and not args.allow_large:
         print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return 2

@@ -1,8 +1,9 @@
-"""The supervisor of a run: starts the node processes, drives the lockstep, stops cleanly.
+"""The supervisor of a run: hosts the step master, runs the loop that drives the run, stops cleanly.
 
-It hosts the lockstep node itself (so it always knows the step), starts every
-other node as a child process in its own process group (grouped one node, one
-vessel or everything per process), and watches them. It ends the run
+It hosts the lockstep node itself (or, free-running, the fleet clock: so it
+always knows the step), starts every other node as a child process
+(fleet_bringup.processes: planned once per run, grouped one node, one vessel
+or everything per process), and watches them. It ends the run
 
 * normally, once the lockstep has finished and the recorder holds every step;
 * on SIGINT/SIGTERM, after the recorder has caught up with the completed steps;
@@ -10,52 +11,29 @@ vessel or everything per process), and watches them. It ends the run
   timeout, naming the node and showing the tail of its log.
 
 In every case it stops all children (SIGINT, then SIGKILL after a grace
-period), so the recorder closes its bag and no process is left behind, and it
-then checks the bag: every message of every completed step must be there.
+period), so the recorder closes its bag and no process is left behind; the
+caller then checks the bag (fleet_bringup.verify): every message of every
+completed step must be there.
 """
 
 from __future__ import annotations
 
-import fcntl
 import os
 import signal
-import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import IO, Any
-
-from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_module
+from typing import Any
 
 from .fastdds import PROFILE_ENV, use_profile
-from .rundir import NodeEntry, RunPlan
+from .processes import Child, dead_child, plan_children, start_child, stop_children
+from .rundir import RunPlan
 
-GROUPINGS = ("node", "vessel", "all")
-GRACE_S = 10.0
-DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
-
-
-class RunError(RuntimeError):
-    """The run failed; the message says which node and why."""
-
-
-@dataclass
-class Child:
-    name: str
-    nodes: tuple[NodeEntry, ...]
-    argv: list[str]
-    log_path: Path
-    proc: subprocess.Popen[bytes] | None = None
-    log: IO[bytes] | None = None
-
-    def tail(self, lines: int = 20) -> str:
-        try:
-            text = self.log_path.read_text(encoding="utf-8", errors="replace")
-        except OSError:
-            return "(no log)"
-        return "\n".join(text.splitlines()[-lines:]) or "(empty log)"
+#: The variables of the children's environment that this process's own DDS participant (the step
+#: master) takes over for the run: the Fast DDS profile and transports, and the ROS domain and discovery.
+PARTICIPANT_ENV = (*PROFILE_ENV, "FASTDDS_BUILTIN_TRANSPORTS", "ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                   "ROS_STATIC_PEERS")
 
 
 @dataclass
@@ -69,69 +47,11 @@ class RunOutcome:
     bag_report: list[str] = field(default_factory=list)
 
 
-class DomainLock:
-    """Holds an flock on a ROS_DOMAIN_ID so concurrent runs on one machine never share one."""
-
-    def __init__(self, domain: int | None) -> None:
-        DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
-        candidates = [domain] if domain is not None else list(range(120, 200))
-        for d in candidates:
-            f = open(DOMAIN_LOCK_DIR / f"{d}.lock", "w")  # noqa: SIM115 - held for the run
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                f.close()
-                if domain is not None:
-                    # an explicitly chosen domain is the user's call, even if busy here
-                    self.domain, self._file = domain, None
-                    return
-                continue
-            self.domain, self._file = d, f
-            return
-        raise RunError("no free ROS_DOMAIN_ID in 120..199 on this machine")
-
-    def release(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-
-
-def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
-    """The processes of a run for a grouping mode."""
-    if grouping not in GROUPINGS:
-        raise ValueError(f"grouping: expected one of {GROUPINGS}, got {grouping!r}")
-    py = sys.executable
-    logs = plan.run_dir / "logs"
-
-    def single(n: NodeEntry) -> Child:
-        argv = [py, "-m", node_module(n.executable), "--ros-args", "-r", f"__ns:={n.namespace}",
-                "-r", f"__node:={n.name}", "--params-file", str(plan.run_dir / n.params_file)]
-        label = n.fqn.strip("/").replace("/", ".")
-        return Child(label, (n,), argv, logs / f"{label}.log")
-
-    def container(label: str, nodes: list[NodeEntry]) -> Child:
-        argv = [py, "-m", "fleet_runtime.container"]
-        for n in nodes:
-            argv += ["--node", f"{n.executable}@{n.fqn}"]
-        argv.append("--ros-args")
-        for n in nodes:
-            argv += ["--params-file", str(plan.run_dir / n.params_file)]
-        return Child(label, tuple(nodes), argv, logs / f"{label}.log")
-
-    if grouping == "node":
-        return [single(n) for n in plan.nodes]
-    if grouping == "all":
-        return [container("all", list(plan.nodes))]
-    groups: dict[str, list[NodeEntry]] = {}
-    for n in plan.nodes:
-        groups.setdefault(n.group, []).append(n)
-    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()]
-
-
 class Supervisor:
     """Runs one plan; see the module docstring."""
 
-    def __init__(self, plan: RunPlan, *, grouping: str = "node", env: dict[str, str],
+    def __init__(self, plan: RunPlan, *, grouping: str = "node", children: Sequence[Child] | None = None,
+                 env: dict[str, str],
                  progress: Callable[[str], None] | None = None,
                  monitor: Callable[["Supervisor"], None] | None = None,
                  early_signals: list[int] | None = None,
@@ -140,10 +60,11 @@ class Supervisor:
         self.plan = plan
         # multi-host runs (fleet_bringup.netns): the argv prefix that starts a child on its host
         self.wrap = wrap
-        # faults and respawns (fleet_bringup.faults): called on every turn of the run loop;
+        # faults and respawns (fleet_bringup.fault_driver): called on every turn of the run loop;
         # a returned string fails the run
         self.on_poll = on_poll
-        self.children = plan_children(plan, grouping)
+        # the processes, as the caller planned them (run_cli: once, for its checks too), or for ``grouping``
+        self.children = list(children) if children is not None else plan_children(plan, grouping)
         self.env = dict(env)
         use_profile(self.env, plan.run_dir)  # the run's Fast DDS profile, unless the user named one
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -163,68 +84,11 @@ class Supervisor:
 
     def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
         """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
-        if c.log is not None:
-            c.log.close()
-        c.log = open(c.log_path, "ab" if c.proc is not None else "wb")  # noqa: SIM115 - closed in _stop_children
-        # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
-        # a recorder still closes its bag) when this process dies, even by SIGKILL
-        # (fleet_ros.node_support.die_with_parent): no preexec_fn in a parent with DDS threads
-        env = dict(self.env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
-        # multi-host runs: the prefix starts it on its host (ip netns exec execs it: same PID)
-        prefix = self.wrap(c) if self.wrap is not None else []
-        c.proc = subprocess.Popen(
-            [*prefix, *c.argv, *(extra_args or [])], stdin=subprocess.DEVNULL, stdout=c.log,
-            stderr=subprocess.STDOUT, env=env, process_group=0, cwd=self.plan.run_dir,
-        )
+        start_child(c, env=self.env, cwd=self.plan.run_dir, wrap=self.wrap, extra_args=extra_args)
 
     def pids(self) -> dict[str, int]:
         """PIDs of the running child processes by process name."""
         return {c.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
-
-    def _dead_child(self) -> Child | None:
-        for c in self.children:
-            if c.proc is not None and c.proc.poll() is not None:
-                return c
-        return None
-
-    def _stop_children(self) -> list[str]:
-        """SIGINT every child, the recorder once the others are gone; SIGKILL what outlives its grace period.
-
-        The recorder goes last, with a grace period of its own, so that it
-        receives whatever the other nodes published up to their exit and closes
-        its bag even when another node was slow to stop.
-        """
-        notes: list[str] = []
-        recorders = [c for c in self.children if any(n.executable == "recorder" for n in c.nodes)]
-        others = [c for c in self.children if c not in recorders]
-        for group in (others, recorders):
-            self._signal_all(group, signal.SIGINT)
-            self._signal_all(group, signal.SIGCONT)  # a stopped process (a silenced leader) must see it
-            deadline = time.monotonic() + GRACE_S
-            for c in group:
-                if c.proc is None:
-                    continue
-                try:
-                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    notes.append(f"{c.name} did not stop within {GRACE_S:g} s of SIGINT: killed")
-                    try:
-                        os.killpg(c.proc.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-                    c.proc.wait(timeout=10)
-                if c.log is not None:
-                    c.log.close()
-        return notes
-
-    @staticmethod
-    def _signal_all(children: list[Child], sig: int) -> None:
-        for c in children:
-            if c.proc is not None and c.proc.poll() is None:
-                try:
-                    os.killpg(c.proc.pid, sig)
-                except ProcessLookupError:
-                    pass
 
     # --- the run ------------------------------------------------------------------
 
@@ -232,8 +96,12 @@ class Supervisor:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
+        from rclpy.utilities import try_shutdown
+
         from fleet_ros.node_support import make_executor, spin_for
 
+        # the step master: the lockstep node, or free-running the fleet clock (duck-typed alike)
+        MasterNode: Any
         if self.plan.mode == "free":
             from fleet_runtime.fleet_clock import FleetClockNode as MasterNode
         else:
@@ -248,11 +116,13 @@ class Supervisor:
             signal.signal(s, on_signal)
         if self.early_signals:
             self.stop_signal = self.early_signals[0]
-        lock_params = str(self.plan.run_dir / self.plan.lockstep.params_file)
-        # this process's own participant (the step master) with the children's Fast DDS profile;
-        # the caller's environment is back as it was after the run
-        saved_env = {k: os.environ.get(k) for k in PROFILE_ENV}
-        os.environ.update({k: self.env[k] for k in PROFILE_ENV if k in self.env})
+        lock_params = str(self.plan.run_dir / self.plan.clock_node.params_file)
+        # this process's own participant (the step master) in the children's domain, with their Fast DDS
+        # profile and transports; the caller's environment is back as it was after the run
+        saved_env = {k: os.environ.get(k) for k in (*PARTICIPANT_ENV, "ROS_LOCALHOST_ONLY")}
+        os.environ.update({k: self.env[k] for k in PARTICIPANT_ENV if k in self.env})
+        if "ROS_LOCALHOST_ONLY" not in self.env:  # deprecated; it would override the discovery range
+            os.environ.pop("ROS_LOCALHOST_ONLY", None)
         try:
             rclpy.init(args=["supervisor", "--ros-args", "--params-file", lock_params],
                        signal_handler_options=SignalHandlerOptions.NO)
@@ -262,13 +132,13 @@ class Supervisor:
                 signal.signal(s, h)
             raise
         start = time.monotonic()
-        lockstep = None
-        executor = None
+        lockstep: Any = None
+        executor: Any = None
         failure: str | None = None
         stepping = 0.0
         completed = 0
         try:
-            lockstep = MasterNode(node_name=self.plan.lockstep.name, namespace="/")
+            lockstep = MasterNode(node_name=self.plan.clock_node.name, namespace="/")
             executor = make_executor()
             executor.add_node(lockstep)
             if self.stop_signal is None:  # interrupted before anything started: start nothing
@@ -291,11 +161,11 @@ class Supervisor:
                     spin_for(executor, 0.05)
                 recorded = lockstep.recorded + 1
         finally:
-            notes = self._stop_children()
+            notes = stop_children(self.children)
             if executor is not None and lockstep is not None:
                 executor.remove_node(lockstep)
                 lockstep.destroy_node()
-            rclpy.try_shutdown()
+            try_shutdown()
             for s, h in old_handlers.items():
                 signal.signal(s, h)
             self._restore_env(saved_env)
@@ -331,7 +201,7 @@ class Supervisor:
                 os.environ[k] = v
 
     def _dead_child_failure(self, when: str) -> str | None:
-        dead = self._dead_child()
+        dead = dead_child(self.children)
         if dead is None:
             return None
         code = dead.proc.returncode if dead.proc else None
@@ -391,7 +261,7 @@ class Supervisor:
             if failed:
                 lockstep.finished = True
                 return failed
-            dead = self._dead_child()
+            dead = dead_child(self.children)
             if dead is not None:
                 lockstep.finished = True
                 code = dead.proc.returncode if dead.proc else None

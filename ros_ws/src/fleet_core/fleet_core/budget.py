@@ -1,11 +1,17 @@
-"""What a run of K steps will cost this machine, before it starts.
+"""The size of a run of K steps (series in memory, bag on disk), before it starts: pure arithmetic.
 
 A scenario file is valid for any horizon, but ``duration: 1e9`` is 1e11 steps:
 days of run time, terabytes of series and bag. :func:`estimate` computes, from
 the scenario alone, the memory the in-process simulator (and the offline check)
 holds for the series and the size of the bag a recorded run writes;
-:func:`refusals` compares them with what the machine has. The commands refuse
-such a run, printing the estimate, unless asked with ``--allow-large``.
+:func:`refusals` compares them with what the machine has, figures the caller
+reads (fleet_bringup.machine) and passes in. The commands refuse such a run,
+printing the estimate, unless asked with ``--allow-large``.
+
+This is about the run's data, for any kind of run. What a distributed run
+needs besides (processes, DDS participants, their resident memory) is
+fleet_bringup.capacity; the run command checks both in one pre-flight step
+(fleet_bringup.preflight).
 
 The per-message bag size is calibrated on the paper example's full bag (31,416
 steps, 1,138,784 messages, 128.0 MB: 112 bytes a message with the MCAP record,
@@ -15,8 +21,6 @@ its index entry and the chunk overhead).
 from __future__ import annotations
 
 import math
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,53 +76,29 @@ def estimate(scenario: Scenario, steps: int | None = None) -> RunEstimate:
     return RunEstimate(K, series, messages * BAG_BYTES_PER_MESSAGE, messages)
 
 
-def refusals(est: RunEstimate, *, memory: bool = True, bag_dir: Path | None = None) -> list[str]:
+def refusals(est: RunEstimate, *, available_memory: int | None = None, bag_dir: Path | None = None,
+             free_disk: int | None = None) -> list[str]:
     """Why a run of this size is absurd for this machine ([] if it is not).
 
-    ``memory``: the series are held in memory (the simulator; the check after a run);
-    ``bag_dir``: a bag is written there (its free disk space counts).
+    ``available_memory`` [bytes]: the series are held in memory (the simulator; the check
+    after a run) and this much is available (None: not held, or not known);
+    ``bag_dir``: a bag is written there, on a disk with ``free_disk`` bytes free (None: not known).
     """
     out = []
     if est.steps > MAX_STEPS:
         out.append(f"{_count(est.steps)} steps is more than {MAX_STEPS:,}")
-    if memory:
-        avail = available_memory()
+    if available_memory is not None:
+        avail = available_memory
         need = est.series_bytes + (est.bag_bytes if bag_dir is not None else 0)
-        if avail is not None and need > SHARE * avail:
+        if need > SHARE * avail:
             out.append(f"the series{' and the bag read back by the check' if bag_dir is not None else ''} "
                        f"need about {_size(need)}, more than half of the {_size(avail)} of memory available")
     if bag_dir is not None:
-        free = free_disk(bag_dir)
+        free = free_disk
         if free is not None and est.bag_bytes > SHARE * free:
             out.append(f"the bag needs about {_size(est.bag_bytes)}, more than half of the {_size(free)} free "
                        f"on the disk of {bag_dir}")
     return out
-
-
-def available_memory() -> int | None:
-    """MemAvailable of /proc/meminfo [bytes] (None where there is none)."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError):
-        return None
-
-
-def free_disk(path: Path) -> int | None:
-    """Free bytes on the file system that will hold ``path`` (its nearest existing parent)."""
-    p = Path(path).absolute()
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    try:
-        return shutil.disk_usage(p).free
-    except OSError:
-        return None
 
 
 def _count(n: int) -> str:

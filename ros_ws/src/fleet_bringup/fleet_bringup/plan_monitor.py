@@ -1,4 +1,4 @@
-"""The graph monitor of a run (fleet_runtime.monitor), added to a prepared plan.
+"""Adding the graph monitor of a run (fleet_runtime.monitor) to a prepared plan.
 
 run.py adds it by default (``--no-monitor`` leaves it out). It lives beside
 rundir.prepare_run, not in it: the monitor is a guard of the run, not part

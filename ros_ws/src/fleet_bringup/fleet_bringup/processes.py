@@ -1,0 +1,146 @@
+"""The node processes of a run: which nodes share a process (the grouping), and starting and stopping them.
+
+Every node runs as a child process in its own process group, one node, one
+vessel or everything per process (:data:`GROUPINGS`); a process of several
+nodes is a fleet_runtime.container. :func:`plan_children` plans the processes
+once per run; the supervisor (fleet_bringup.supervisor) starts them, watches
+them and stops them: SIGINT, then SIGKILL after a grace period, the recorder
+last, so it closes its bag and no process is left behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_module
+
+from .rundir import NodeEntry, RunPlan
+
+GROUPINGS = ("node", "vessel", "all")
+GRACE_S = 10.0
+
+
+@dataclass
+class Child:
+    """One node process: its nodes, its command line, its log, and (once started) the process."""
+
+    name: str
+    nodes: tuple[NodeEntry, ...]
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return "(no log)"
+        return "\n".join(text.splitlines()[-lines:]) or "(empty log)"
+
+
+def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
+    """The processes of a run for a grouping mode."""
+    if grouping not in GROUPINGS:
+        raise ValueError(f"grouping: expected one of {GROUPINGS}, got {grouping!r}")
+    py = sys.executable
+    logs = plan.run_dir / "logs"
+
+    def single(n: NodeEntry) -> Child:
+        argv = [py, "-m", node_module(n.executable), "--ros-args", "-r", f"__ns:={n.namespace}",
+                "-r", f"__node:={n.name}", "--params-file", str(plan.run_dir / n.params_file)]
+        label = n.fqn.strip("/").replace("/", ".")
+        return Child(label, (n,), argv, logs / f"{label}.log")
+
+    def container(label: str, nodes: list[NodeEntry]) -> Child:
+        argv = [py, "-m", "fleet_runtime.container"]
+        for n in nodes:
+            argv += ["--node", f"{n.executable}@{n.fqn}"]
+        argv.append("--ros-args")
+        for n in nodes:
+            argv += ["--params-file", str(plan.run_dir / n.params_file)]
+        return Child(label, tuple(nodes), argv, logs / f"{label}.log")
+
+    if grouping == "node":
+        return [single(n) for n in plan.nodes]
+    if grouping == "all":
+        return [container("all", list(plan.nodes))]
+    groups: dict[str, list[NodeEntry]] = {}
+    for n in plan.nodes:
+        groups.setdefault(n.group, []).append(n)
+    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()]
+
+
+def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None = None,
+                extra_args: list[str] | None = None) -> None:
+    """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
+    if c.log is not None:
+        c.log.close()
+    c.log = open(c.log_path, "ab" if c.proc is not None else "wb")  # noqa: SIM115 - closed in stop_children
+    # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
+    # a recorder still closes its bag) when this process dies, even by SIGKILL
+    # (fleet_ros.node_support.die_with_parent): no preexec_fn in a parent with DDS threads
+    child_env = dict(env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
+    # multi-host runs: the prefix starts it on its host (ip netns exec execs it: same PID)
+    prefix = wrap(c) if wrap is not None else []
+    c.proc = subprocess.Popen(
+        [*prefix, *c.argv, *(extra_args or [])], stdin=subprocess.DEVNULL, stdout=c.log,
+        stderr=subprocess.STDOUT, env=child_env, process_group=0, cwd=cwd,
+    )
+
+
+def dead_child(children: Sequence[Child]) -> Child | None:
+    """The first started child that has exited (None: all are running)."""
+    for c in children:
+        if c.proc is not None and c.proc.poll() is not None:
+            return c
+    return None
+
+
+def stop_children(children: Sequence[Child]) -> list[str]:
+    """SIGINT every child, the recorder once the others are gone; SIGKILL what outlives its grace period.
+
+    The recorder goes last, with a grace period of its own, so that it
+    receives whatever the other nodes published up to their exit and closes
+    its bag even when another node was slow to stop.
+    """
+    notes: list[str] = []
+    recorders = [c for c in children if any(n.executable == "recorder" for n in c.nodes)]
+    others = [c for c in children if c not in recorders]
+    for group in (others, recorders):
+        signal_all(group, signal.SIGINT)
+        signal_all(group, signal.SIGCONT)  # a stopped process (a silenced leader) must see it
+        deadline = time.monotonic() + GRACE_S
+        for c in group:
+            if c.proc is None:
+                continue
+            try:
+                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                notes.append(f"{c.name} did not stop within {GRACE_S:g} s of SIGINT: killed")
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                c.proc.wait(timeout=10)
+            if c.log is not None:
+                c.log.close()
+    return notes
+
+
+def signal_all(children: Sequence[Child], sig: int) -> None:
+    """Send ``sig`` to the process group of every running child."""
+    for c in children:
+        if c.proc is not None and c.proc.poll() is None:
+            try:
+                os.killpg(c.proc.pid, sig)
+            except ProcessLookupError:
+                pass
