@@ -60,7 +60,7 @@ def test_docs_exist_and_the_readme_links_every_page() -> None:
         assert f"(docs/{name})" in readme, f"README.md does not link docs/{name}"
 
 
-@pytest.mark.parametrize("package", ["fleet_core", "fleet_bag", "fleet_analysis"])
+@pytest.mark.parametrize("package", ["fleet_core", "fleet_bag", "fleet_analysis", "fleet_bringup"])
 def test_package_is_mypy_strict_clean(package: str) -> None:
     pytest.importorskip("mypy")
     proc = subprocess.run(

@@ -137,7 +137,7 @@ def _tree(run_dir: Path) -> dict[str, str]:
 def test_scenario_launch_prepares_what_run_prepares(tmp_path: Path, launch_file, mode: str,  # type: ignore[no-untyped-def]
                                                     group: str) -> None:
     from fleet_bringup.fastdds import use_profile
-    from fleet_bringup.supervisor import plan_children
+    from fleet_bringup.processes import plan_children
     from fleet_bringup.launch_plan import _prepared, processes
 
     options = ["--mode", mode, "--group", group, "--steps", "10"] + (["--rate", "2"] if mode == "lockstep" else [])

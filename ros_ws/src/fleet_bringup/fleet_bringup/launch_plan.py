@@ -148,31 +148,26 @@ def prepare(args: argparse.Namespace) -> RunPlan:
     if faults:
         raise LaunchArgumentError([f"scenario:={args.scenario}: has faults, which only the run command's "
                                    "supervisor applies (run it with the run command)"])
-    from .capacity import distributed_need
+    from .preflight import preflight
 
-    need = distributed_need(scenario.N, args.group, record=not args.no_record)
-    if not need.fits:
-        raise LaunchArgumentError([f"group:={args.group}: this run does not fit this machine: {p}"
-                                   for p in need.problems])
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
+    # the run command's one pre-flight step; the launch runs no offline check afterwards (as run --no-report)
+    refused = preflight(scenario, steps, source=str(args.scenario), grouping=args.group, record=not args.no_record,
+                        check_after=False, run_dir=run_dir, size=not args.allow_large)
+    if refused:
+        raise LaunchArgumentError([f"group:={args.group}: {p}" if p.startswith("this run does not fit")
+                                   else f"scenario:={args.scenario}: {p} (allow_large:=true runs it anyway)"
+                                   for p in refused])
     if run_dir.exists():
         raise LaunchArgumentError([f"run_dir:={run_dir}: exists already (with scenario:= it is the run "
                                    "directory to create)"])
-    from fleet_core.budget import estimate, refusal_message, refusals
-
-    est = estimate(scenario, steps)
-    # the launch runs no offline check afterwards (as run --no-report)
-    why = refusals(est, memory=False, bag_dir=None if args.no_record else run_dir)
-    if why and not args.allow_large:
-        raise LaunchArgumentError([f"scenario:={args.scenario}: {refusal_message(str(args.scenario), est, why)} "
-                                   "(allow_large:=true runs it anyway)"])
     from .rundir import prepare_run
 
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
                        visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
     if not args.no_monitor:
-        from .graph_monitor import add_monitor
+        from .plan_monitor import add_monitor
 
         plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
     return plan
@@ -192,8 +187,8 @@ class _Nodes:
 
 
 def processes(run_dir: Path, nodes: list[NodeEntry], group: str) -> tuple[Process, ...]:
-    """The processes of ``nodes`` for ``group``, as the supervisor groups them (supervisor.plan_children)."""
-    from .supervisor import plan_children
+    """The processes of ``nodes`` for ``group``, as the supervisor groups them (processes.plan_children)."""
+    from .processes import plan_children
 
     children = plan_children(cast(RunPlan, _Nodes(run_dir, tuple(nodes))), group)
     return tuple(Process(c.nodes, container=c.argv[1:3] == ["-m", "fleet_runtime.container"]) for c in children)
