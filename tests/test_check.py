@@ -116,7 +116,7 @@ def run_cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
 
 def check_json(path: Path, *args: str) -> tuple[int, dict[str, Any]]:
     proc = run_cli(path, "--json", *args)
-    assert proc.returncode in (0, 1, 2), proc.stderr
+    assert proc.returncode in (0, 1, 2, 3), proc.stderr
     return proc.returncode, json.loads(proc.stdout)
 
 

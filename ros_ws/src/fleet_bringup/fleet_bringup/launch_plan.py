@@ -126,22 +126,14 @@ def parse_arguments(values: Mapping[str, str]) -> argparse.Namespace:
 def prepare(args: argparse.Namespace) -> RunPlan:
     """The run directory of ``args.scenario``, prepared as ``run`` prepares it before it supervises."""
     from fleet_core.faults import parse_faults
-    from fleet_core.scenario import load_scenario, steps_for
 
-    from .run_cli import check_options
+    from .run_cli import check_options, run_scenario
 
     problems = [_launch_name(p) for p in check_options(args)]
     if problems:
         raise LaunchArgumentError(problems)
     try:
-        scenario = load_scenario(args.scenario)
-        if args.duration is not None:
-            scenario = scenario.with_duration(args.duration)
-        steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
-        if args.mode == "free":
-            fr = scenario.free_running.with_overrides(
-                publish=args.publish, heartbeat_period=args.heartbeat, max_input_age=args.max_input_age)
-            scenario = scenario.with_free_running(fr)
+        scenario, steps = run_scenario(args)
         faults = parse_faults(scenario.document.get("faults"))
     except (OSError, ValueError) as exc:  # ScenarioError, FaultError, overrides that do not fit together
         raise LaunchArgumentError([f"scenario:={args.scenario}: {_launch_name(str(exc))}"]) from exc
@@ -203,7 +195,7 @@ def launch_plan(values: Mapping[str, str], environ: Mapping[str, str]) -> Launch
     args = parse_arguments(values)
     if args.scenario is not None:
         plan = prepare(args)
-        run_dir, nodes, lockstep = plan.run_dir, list(plan.nodes), plan.lockstep
+        run_dir, nodes, lockstep = plan.run_dir, list(plan.nodes), plan.clock_node
     elif args.run_dir is None:
         raise LaunchArgumentError(["scenario: give scenario:=<file> (a run to prepare) or "
                                    "run_dir:=<dir> (a prepared run directory)"])

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from fleet_core.scenario import Scenario
     from fleet_bringup.domain_lock import DomainLock
     from fleet_bringup.multihost import HostsAndFaults
     from fleet_bringup.processes import Child
@@ -110,6 +111,24 @@ def check_options(args: argparse.Namespace) -> list[str]:
     return problems
 
 
+def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
+    """The scenario of a run with the options' overrides (duration, steps, free-running), and its steps.
+
+    Raises OSError or ValueError (ScenarioError, overrides that do not fit together); shared by the
+    launch file's planner (fleet_bringup.launch_plan)."""
+    from fleet_core.scenario import load_scenario, steps_for
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration)
+    steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
+    if args.mode == "free":
+        fr = scenario.free_running.with_overrides(
+            publish=args.publish, heartbeat_period=args.heartbeat, max_input_age=args.max_input_age)
+        scenario = scenario.with_free_running(fr)
+    return scenario, steps
+
+
 def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _early_signal)
@@ -120,17 +139,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
     from fleet_core.faults import parse_cli_fault, parse_faults
-    from fleet_core.scenario import load_scenario, steps_for
 
     try:
-        scenario = load_scenario(args.scenario)
-        if args.duration is not None:
-            scenario = scenario.with_duration(args.duration)
-        steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
-        if args.mode == "free":
-            fr = scenario.free_running.with_overrides(
-                publish=args.publish, heartbeat_period=args.heartbeat, max_input_age=args.max_input_age)
-            scenario = scenario.with_free_running(fr)
+        scenario, steps = run_scenario(args)
         faults = parse_faults(scenario.document.get("faults")) + parse_faults(
             [parse_cli_fault(f) for f in args.fault], "--fault")
     except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
