@@ -79,7 +79,7 @@ def test_write_report_writes_figures_and_markdown(run_dir: Path, capsys: pytest.
     for title in ("(a) every q message", "(b) recorded q", "(c) no step missing", "(d) controller outputs"):
         row = next(line for line in text.splitlines() if line.startswith(f"| {title}"))
         assert "| pass |" in row
-    assert "**all invariants hold**" in text
+    assert "**every invariant holds on the whole run" in text
     # metrics table: one row per follower with the check's numbers
     for tr, m in zip(doc["tracking"], doc["metrics"]):
         row = next(line for line in text.splitlines() if line.startswith(f"| {tr['name']} | {tr['rms_window']:.4g} |"))
@@ -123,7 +123,7 @@ def test_report_of_a_tampered_bag_says_fail(run_dir: Path, tmp_path: Path) -> No
             w.write(topic, t, raw)
     proc = run_cli(dst)
     assert proc.returncode == 1, proc.stderr
-    assert "invariants FAILED: control_law" in proc.stdout
+    assert "FAILED: control_law" in proc.stdout
     text = (tmp_path / "report" / "report.md").read_text(encoding="utf-8")
     assert "**FAILED: control_law**" in text
     row = next(line for line in text.splitlines() if line.startswith("| (d) controller outputs"))
@@ -153,4 +153,4 @@ def test_run_py_writes_the_report_after_a_run(tmp_path: Path) -> None:
     md = d / "report" / "report.md"
     assert f"report: {md}" in proc.stdout + proc.stderr
     assert md.is_file() and len(list(md.parent.glob("fig*.png"))) == 9
-    assert "**all invariants hold**" in md.read_text(encoding="utf-8")
+    assert "**every invariant holds on the whole run" in md.read_text(encoding="utf-8")
