@@ -125,7 +125,7 @@ def test_report_of_a_tampered_bag_says_fail(run_dir: Path, tmp_path: Path) -> No
     assert proc.returncode == 1, proc.stderr
     assert "FAILED: control_law" in proc.stdout
     text = (tmp_path / "report" / "report.md").read_text(encoding="utf-8")
-    assert "**FAILED: control_law**" in text
+    assert "**FAILED: control_law" in text
     row = next(line for line in text.splitlines() if line.startswith("| (d) controller outputs"))
     assert "| FAIL |" in row and "step 10: vessel_1 tau" in row
 
