@@ -61,7 +61,8 @@ def measure_latency(domain: int, rounds: int) -> float:
         node = rclpy.create_node("bench_ping")
         got: list[int] = []
         pub = node.create_publisher(Vector3Stamped, "/bench/ping", STEP_QOS)
-        node.create_subscription(Vector3Stamped, "/bench/pong", lambda m: got.append(m.header.stamp.sec), STEP_QOS)
+        node.create_subscription(Vector3Stamped, "/bench/pong", lambda m: got.append(int(m.header.stamp.sec)),  # type: ignore[attr-defined]
+                                 STEP_QOS)
         ex = make_executor()
         ex.add_node(node)
         deadline = time.monotonic() + 30
@@ -79,9 +80,9 @@ def measure_latency(domain: int, rounds: int) -> float:
                     raise RuntimeError("latency probe: no echo within 5 s")
             if i >= 50:
                 samples.append((time.perf_counter() - t0) / 2)
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return statistics.median(samples)
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.try_shutdown()  # type: ignore[attr-defined]
+        return float(statistics.median(samples))
     finally:
         os.killpg(echo.pid, 9)
         echo.wait(timeout=10)
@@ -104,7 +105,7 @@ def critical_path_hops(scenario) -> int:  # type: ignore[no-untyped-def]
             for k, _ in g.in_neighbours(i):
                 level[i] = max(level[i], level[k] + 1)
         depth = max(level)
-    return 1 + depth + 3
+    return int(1 + depth + 3)
 
 
 def main() -> int:

@@ -140,12 +140,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="run nothing: merge the rows of earlier --json files (for --plot / --json)")
     args = ap.parse_args(args_in)
     if args.from_json:
-        rows = [r for path in args.from_json for r in json.loads(path.read_text(encoding="utf-8"))]
-        for r in rows:
+        merged: list[dict[str, Any]] = [r for path in args.from_json
+                                        for r in json.loads(path.read_text(encoding="utf-8"))]
+        for r in merged:
             print(f"{r['N']:>4} {r['grouping']:9} " + (r["error"] if "error" in r else
                   f"{r['steps_per_s']:.0f} steps/s, {r['real_time_factor']:.2f}x real time, "
                   f"{r['cpu_ms_per_step']:.2f} ms CPU/step, peak RSS {r['peak_rss_mb']:.0f} MB"))
-        return write_outputs(args, rows)
+        return write_outputs(args, merged)
 
     rows: list[dict[str, Any]] = []
     print(f"bench_scale: base {args.base.name}, {os.cpu_count()} cores, python {sys.version.split()[0]}; "

@@ -365,6 +365,26 @@ def test_duplicated_message_fails_step_sequence(run_dir: Path, tmp_path: Path) -
                for v in res["violations"])
 
 
+def test_the_completeness_rule_by_hand() -> None:
+    """TopicSteps.shortfall, the one rule check (c) and the run's bag verification share."""
+    from fleet_analysis.invariants import TopicSteps
+
+    def steps(*k: int, plant: bool = False, per_step: int = 1) -> TopicSteps:
+        return TopicSteps("/v/x", np.array(k, dtype=np.int64), 0, per_step=per_step, plant=plant)
+
+    assert steps(0, 1, 2).shortfall(3, exact=True) == ""
+    assert steps(0, 1, 2, 3).shortfall(3, exact=False) == ""      # the beginnings of step 3 may follow
+    assert steps(0, 1, 2, 3).shortfall(3, exact=True) == "/v/x: 4 messages, expected 3 for steps 0..2"
+    assert steps(0, 2).shortfall(3, exact=False) == (
+        "/v/x: 2 messages, expected 3 for steps 0..2 (message 1 is step 2, expected step 1 (missing step(s) 1))")
+    assert steps(0, 1, 1, 2).shortfall(3, exact=False).endswith("(duplicated step(s) 1))")
+    assert steps(0, 1, 2, plant=True).shortfall(2, exact=True) == ""   # states t_0..t_2 close steps 0 and 1
+    assert steps(0, 1, plant=True).shortfall(2, exact=True) == "/v/x: 2 messages, expected 3 for steps 0..1"
+    assert steps(0, 0, 1, 1, per_step=2).shortfall(2, exact=True) == ""  # two sweep iterates per step
+    off = TopicSteps("/v/x", np.array([0, 1], dtype=np.int64), 1)
+    assert off.shortfall(2, exact=True) == "/v/x: 1 message(s) stamped off the step grid"
+
+
 def test_truncated_bag_is_checked_up_to_its_last_complete_step(run_dir: Path, tmp_path: Path) -> None:
     data = (run_dir / "bag" / "bag_0.mcap").read_bytes()
     (tmp_path / "bag").mkdir()

@@ -71,6 +71,16 @@ def test_package_is_mypy_strict_clean(package: str) -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+@pytest.mark.parametrize("folder", ["scripts", "benchmarks", "tools"])
+def test_entry_points_are_mypy_strict_clean(folder: str) -> None:
+    """The user's commands, the benchmarks and the developer tools are typed as strictly as the packages."""
+    pytest.importorskip("mypy")
+    files = sorted(str(p) for p in (ROOT / folder).glob("*.py"))
+    proc = subprocess.run([sys.executable, "-m", "mypy", "--config-file", str(ROOT / "mypy.ini"), *files],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
 ENTRY_POINTS = sorted(f"{d}/{p.name}" for d in ("scripts", "benchmarks", "tools") for p in (ROOT / d).glob("*.py")
                       if p.name not in ("_paths.py", "benchlib.py"))
 

@@ -151,3 +151,21 @@ def test_code_of_refuses_values_outside_the_output_set() -> None:
         q.code_of(0.03)
     with pytest.raises(QuantizerError, match="not an output"):
         q.code_of(0.001)
+
+
+def test_a_rate_limit_comes_on_at_one_instant_and_never_on_exempt_traffic() -> None:
+    """Until the last rule every packet takes the unlimited class; the exemption's filter precedes the catch-all
+    (with the limited class as htb's default, the recorder's traffic crossed it before its filter existed)."""
+    from fleet_bringup.link_faults import shaping_commands
+
+    cmds = shaping_commands("eth0", 1000, "10.0.0.5", "dst")
+    assert cmds[0][-2:] == ["default", "10"], cmds[0]
+    assert ["rate", "10gbit"] == cmds[1][-2:]
+    assert "1000kbit" in cmds[2]
+    exempt, catch_all = cmds[-2], cmds[-1]
+    assert exempt[exempt.index("dst") + 1] == "10.0.0.5/32" and exempt[-1] == "1:10"
+    assert catch_all[catch_all.index("match"):] == ["match", "u32", "0", "0", "flowid", "1:20"]
+    assert exempt[exempt.index("prio") + 1] < catch_all[catch_all.index("prio") + 1]
+    assert not any(c[-1] == "1:20" for c in cmds[:-1] if c[1] == "filter")
+    assert shaping_commands("eth0", 64, None, "dst") == [
+        ["tc", "qdisc", "add", "dev", "eth0", "root", "tbf", "rate", "64kbit", "burst", "1600", "latency", "100ms"]]

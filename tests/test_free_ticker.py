@@ -48,12 +48,16 @@ def _spin(executor: Any, until: Any, timeout: float, what: str) -> Any:
     return wait_until(poll, timeout, interval=0.0, what=what)
 
 
-@pytest.fixture
-def domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
-    d = claim_domain(211, request.node.nodeid)
+def _claim(base: int, request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
+    d = claim_domain(base, request.node.nodeid)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return d
+
+
+@pytest.fixture
+def domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
+    return _claim(211, request, monkeypatch)
 
 
 def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: int) -> None:
@@ -79,3 +83,53 @@ def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: in
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+@pytest.fixture
+def clock_domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
+    return _claim(212, request, monkeypatch)
+
+
+def test_the_fleet_clock_starts_only_once_every_timed_node_can_hear_it(clock_domain: int) -> None:
+    """/fleet/start waits for the start and stop subscriptions of every node that counts fleet time: a node
+    whose reader matched late got fleet time 0 late (a leader 1.2-1.6 s late on a busy machine)."""
+    import rclpy
+
+    from fleet_ros.free_ticker import FleetTime
+    from fleet_runtime.fleet_clock import FleetClockNode
+
+    rclpy.init(args=["--ros-args", "-p", "timed:=['/ghost/leader']", "-p", "startup_timeout:=1.5"])
+    clock = FleetClockNode()
+    executor = make_executor_for(clock)
+    ghost = None
+    try:
+        # nobody subscribes: the clock does not start, and its timeout names the node it waits for
+        _spin(executor, lambda: clock.finished, 30, "the startup timeout")
+        assert not clock.started
+        assert clock.failure is not None and "/ghost/leader (its /fleet/start or /fleet/stop subscription is " \
+            "not matched)" in clock.failure, clock.failure
+        # a second clock, and the node it waits for: it starts once the node's FleetTime is matched
+        executor.remove_node(clock)
+        clock.destroy_node()
+        clock = FleetClockNode()
+        executor.add_node(clock)
+        ghost = rclpy.create_node("leader", namespace="/ghost")
+        fleet = FleetTime(ghost)
+        executor.add_node(ghost)
+        _spin(executor, lambda: fleet.started, 30, "the ghost leader to get /fleet/start")
+        assert clock.started and not clock.unmatched
+        assert fleet.epoch_ns == clock.epoch_ns
+    finally:
+        for n in (clock, ghost):
+            if n is not None:
+                executor.remove_node(n)
+                n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def make_executor_for(node: Any) -> Any:
+    from fleet_ros.node_main import make_executor
+
+    executor = make_executor()
+    executor.add_node(node)
+    return executor

@@ -24,6 +24,7 @@ Needs root and iproute2 (CI runs as root); each ROS test on its own domain.
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import re
 import shutil
@@ -175,24 +176,29 @@ def test_intruder_publishing_tau_is_named_and_fails_the_run(
 def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
         tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
     from fleet_analysis.check import analyse_free_run
+    from fleet_analysis.free_report import format_free
+    from fleet_analysis.links import measured_links
 
     domain = claim_domain(229, request.node.nodeid)
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [
         "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--unlimited-shore",
-        "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=1000",
+        "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=1500",
         "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet",
     ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
     assert result.returncode == EXIT_OK, result.describe()
-    assert "vessel_1: rate 1000 kbit/s each direction (htb; not on traffic with shore)" in result.stderr
+    assert "vessel_1: rate 1500 kbit/s each direction (htb; not on traffic with shore)" in result.stderr
     rep = analyse_free_run(run_dir)
     assert rep is not None
     # (the bag's invariants are not asserted: q topics keep only their last sample, so over a slow link a
     # change superseded before the recorder acknowledged it can be missing from the bag)
-    # The links carry the traffic: the streams a controller takes every tick arrive fresh. Measured p99 50-64 ms
-    # (5 % loss: a lost sample waits for the next 20 ms heartbeat's repair), also beside a busy core; a link
-    # filled by the reliable protocol itself (heartbeat piggyback, then repairs of the queue's drops) held
-    # them at 1.1 s, the writers' 100-sample history (fleet_bringup/fastdds.py).
+    # The links carry the traffic: the streams a controller takes every tick arrive fresh. Measured p99 40-80 ms
+    # (5 % loss: a lost sample waits for the next 20 ms heartbeat's repair), also beside two busy cores.
+    # The limit leaves headroom on purpose: the leader's link carries about 960 kbit/s (tcpdump: per reader
+    # 200 DATA/s of 223 B and 100 HEARTBEAT/s of 154 B, two readers), 64 % of 1500 kbit/s. At 1000 kbit/s it
+    # ran at the limit: on a busy machine a burst filled the queue, the repairs of its drops filled it further
+    # and the inputs aged to 1.4 s (1 run in 10); where the fleet breaks down is the robustness study's
+    # question (the robustness table, docs/running.md), not this test's.
     for kind in ("p0", "p0_dot", "alpha", "alpha_dot"):
         p99_ms = float(np.percentile(rep.ages["message"][kind], 99)) / 1e6
         assert p99_ms < 250.0, f"{kind}: p99 input age {p99_ms:.1f} ms: the links are congested"
@@ -205,8 +211,27 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
         # uncongested, idle or beside a busy core; 1.1-4.7 when they were congested
         bound = 1.5 * float(lock_err[lock_t >= 4.0].max())
         assert late.max() < bound, f"{ns}: max error after 4 s {late.max():.4f} m, bound {bound:.4f} m"
-    meta = open_bag(run_dir / "bag").metadata
-    assert "loss 5 % on host all" in meta["faults"] and "rate 1000 kbit/s on host all" in meta["faults"], meta
+    bag = open_bag(run_dir / "bag")
+    meta = bag.metadata
+    assert "loss 5 % on host all" in meta["faults"] and "rate 1500 kbit/s on host all" in meta["faults"], meta
+    # the faults' measured effect, as the bag holds it (/fleet/links, read from the kernel's counters)
+    links = {link.host: link for link in measured_links(bag)}
+    assert set(links) == {"leader", "vessel_1", "vessel_2", "vessel_3"}, sorted(links)
+    for host, link in links.items():
+        for d in ("tx", "rx"):
+            n = link.number(f"loss.{d}.packets") or 0.0
+            assert n >= 200, f"{host} {d}: only {n:.0f} packets met the loss rule"
+            # binomial: within 4 standard deviations of the configured 5 % (+ 0.5 % for the rule's integer
+            # percent), about 0.4 % at the leader's 3000 packets
+            band = 4 * math.sqrt(0.05 * 0.95 / n) * 100 + 0.5
+            measured = link.loss_percent(d)
+            assert measured is not None and abs(measured - 5.0) < band, f"{host} {d}: loss {measured} %, band {band:.2f}"
+            carried = link.carried_kbit(d)
+            assert carried is not None and carried <= 1500 * 1.05, f"{host} {d}: carried {carried} kbit/s"
+    print("\n".join(line for link in links.values() for line in link.lines))
+    # the leader's link carries the fleet's stream (about 960 kbit/s while it runs), below its limit
+    assert (links["leader"].carried_kbit("tx") or 0) > 300, links["leader"].lines
+    assert "loss configured 5 %, measured" in format_free(rep) and "rate limit 1500 kbit/s, carried" in format_free(rep)
 
 
 def test_ctrl_c_removes_the_hosts(tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
@@ -234,6 +259,7 @@ def _refused(tmp_path: Path, args: list[str], *needles: str) -> None:
     result = run_cli(PAPER_SCENARIO, ["--run-dir", str(run_dir), "--steps", "10", "--no-report", *args],
                      domain=None, timeout=120.0, cwd=tmp_path)
     assert result.returncode == EXIT_BAD_INPUT, result.describe()
+    assert "Traceback" not in result.stderr, result.describe()
     for needle in needles:
         assert needle in result.stderr, result.describe()
     assert not run_dir.exists(), "a refused run left its run directory"
@@ -243,6 +269,10 @@ def test_bad_hosts_and_faults_are_refused(tmp_path: Path, netns_tag: str) -> Non
     hosts = tmp_path / "hosts.yaml"
     hosts.write_text(yaml.safe_dump({"hosts": {"boat_a": ["vessel_1", "vessel_9"], "boat_b": ["vessel_1"],
                                                 "Bad": ["leader"]}}))
+    binary = tmp_path / "hosts.bin"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff" * 64)
+    _refused(tmp_path, ["--hosts", str(binary)], f"hosts file {binary}: not a UTF-8 text file (byte 0)")
+    _refused(tmp_path, ["--hosts", str(tmp_path)], f"hosts file {tmp_path}: not a regular file")
     _refused(tmp_path, ["--hosts", str(hosts)], "vessel_9", "is no node or group of this run",
              "/vessel_1/controller is already on host boat_a", "hosts.Bad", "node /vessel_2/controller is on no host")
     _refused(tmp_path, ["--hosts", "per-vessel", "--group", "all"], "--group all: process all holds nodes on hosts")

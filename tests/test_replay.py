@@ -93,7 +93,7 @@ Row = tuple[Any, ...]  # (stamp_ns, float fields ...)
 # ------------------------------------------------------------------------------ processes
 @contextlib.contextmanager
 def domain_lock(domain: int) -> Iterator[int]:
-    """Hold the machine-wide lock of ``domain`` (as scripts/run.py's DomainLock) for a test."""
+    """Hold the machine-wide lock of ``domain`` (as fleet_bringup.domain_lock.DomainLock does for a run) for a test."""
     DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
     with open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w") as f:
         deadline = time.monotonic() + LOCK_WAIT_S

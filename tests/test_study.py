@@ -91,6 +91,27 @@ def test_study_file_errors_named(tmp_path):
     assert proc.returncode == 2 and "nope.yaml" in proc.stderr
 
 
+def test_cli_refuses_points_that_do_not_fit_the_base_before_running_any(tmp_path):
+    """A value out of range or a field path the base lacks: exit 2, every bad point named, nothing run."""
+    cases = {
+        "value": ({"quantizer.delta": [0.05, 1.5, 2.0]},
+                  ["2 of its points do not fit the base scenario",
+                   "point 1 (quantizer.delta=1.5): ", "quantizer.delta: must lie in (0, 1)", "point 2 (quantizer.delta=2.0)"]),
+        "path": ({"quantizer.delat": [0.05]}, ["1 of its points do not fit", "point 0 (quantizer.delat=0.05)",
+                                               "delat"]),
+    }
+    for name, (grid, needles) in cases.items():
+        out = tmp_path / f"out_{name}"
+        path = write_study(tmp_path, dict(STUDY, grid=grid, plots=[]), f"{name}.yaml")
+        proc = subprocess.run([sys.executable, str(REPO / "scripts" / "study.py"), str(path), "--out", str(out),
+                               "--workers", "1"], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        assert proc.stderr.startswith("error: small: ") and "Traceback" not in proc.stderr, proc.stderr
+        for needle in needles:
+            assert needle in proc.stderr, proc.stderr
+        assert not out.exists(), "a refused study wrote its output"
+
+
 def test_run_point_rows_and_divergence():
     doc = yaml.safe_load(PAPER.read_text())
     row = run_point(doc, [("duration", 0.2, False)], 0.0)

@@ -7,6 +7,7 @@ from dataclasses import asdict
 from typing import Any
 
 from .check import CheckReport
+from .links import link_lines, links_dict
 
 
 def _human_bytes(n: float) -> str:
@@ -35,6 +36,7 @@ def format_text(rep: CheckReport) -> str:
         f"  {rep.ends()}",
     ]
     lines += [f"  {n}" for n in r.notes]
+    lines += link_lines(r.bag)
     lines += ["", "Invariants:"]
     for res in rep.invariants:
         mark = "PASS" if res.passed else ("FAIL" if res.checked else "SKIP")
@@ -120,4 +122,5 @@ def to_dict(rep: CheckReport) -> dict[str, Any]:
                                "on_change_per_s": c.on_change_per_s, "on_change_bytes_per_s": c.on_change_bytes_per_s,
                                "fraction": c.ratio} for c in rep.quant_cost],
         "timings_s": rep.timings,
+        "links": links_dict(r.bag),
     }

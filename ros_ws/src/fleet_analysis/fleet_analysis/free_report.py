@@ -23,6 +23,7 @@ from fleet_core.timing import NS
 
 from .free_invariants import check_invariants
 from .free_load import FreeRun, load_free
+from .links import link_lines, links_dict
 from .free_measures import NodeTiming, WireStats, input_ages, percentiles, timing_table, tracking, wire_stats
 from .invariants import InvariantResult
 from .verdict import Verdict
@@ -77,7 +78,8 @@ def format_free(rep: FreeReport) -> str:
     fr = run.scenario.free_running
     lines = [f"free-running run {run.bag_path}: {len(run.names)} followers, {dur:.2f} s of fleet time, "
              f"quantizers publish {fr.publish} (heartbeat {fr.heartbeat_period:g} s), "
-             f"max_input_age {fr.max_input_age:g} s" + (" (bag truncated)" if run.truncated else ""), ""]
+             f"max_input_age {fr.max_input_age:g} s" + (" (bag truncated)" if run.truncated else "")]
+    lines += [*link_lines(run.bag), ""]
     lines.append(f"tracking |p_i - p0| ({rep.window}): free-running vs lockstep (in-process, bit-identical to lockstep)")
     lines.append("  follower   RMS free   max free   RMS lockstep   max lockstep   RMS ratio")
     for ns, d in rep.tracking.items():
@@ -137,6 +139,7 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
                   "every_step_messages_per_s": w.every_step_messages / dur,
                   "every_step_bytes_per_s": w.every_step_bytes / dur} for w in rep.wire],
         "quantizer_counts": rep.quantizer_counts,
+        "links": links_dict(run.bag),
         "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
         "complete": rep.verdict.complete, "checked": rep.verdict.checked, "unchecked": rep.verdict.unchecked,
         "verdict": rep.verdict.headline,

@@ -194,6 +194,25 @@ class TopicSteps:
         full = self.valid_prefix() // self.per_step
         return max(0, full - 1) if self.plant else full
 
+    def shortfall(self, steps: int, *, exact: bool) -> str:
+        """The completeness rule of a bag, in one place: what keeps this topic from holding steps
+        0..steps-1 (a plant's states t_0..t_steps) in order, once each; "" when it holds them.
+
+        ``exact``: nothing beyond them either (a finished run); otherwise the
+        beginnings of a later step (an interrupted run) may follow. The
+        recording's own check, (c), and the run's verification of its bag
+        (fleet_bringup.verify) both use it.
+        """
+        if self.off_grid:
+            return f"{self.topic}: {self.off_grid} message(s) stamped off the step grid"
+        want = len(self.expected(steps))
+        n = len(self.steps)
+        if self.valid_prefix() >= want and (not exact or n == want):
+            return ""
+        problem = describe_sequence_problem(self)
+        return (f"{self.topic}: {n} messages, expected {want} for steps 0..{steps - 1}"
+                + (f" ({problem.split(': ', 1)[1]})" if problem else ""))
+
     def reached_steps(self) -> int:
         """Steps this topic reaches: its highest step + 1 (a plant's state t_(k+1) closes step k)."""
         if not len(self.steps):

@@ -22,6 +22,7 @@ from fleet_core.metrics import DEFAULT_WINDOW_START
 from .check import EXIT_BAD_INPUT, CheckInputError, CheckReport, analyse, analyse_free_run
 from .figures import FigureInfo, make_figures
 from .formatting import to_dict
+from .links import measured_links
 
 REPORT_DIR = "report"
 REPORT_NAME = "report.md"
@@ -66,9 +67,11 @@ def render_markdown(rep: CheckReport, figs: Sequence[FigureInfo], run_dir: Path)
     ]
     lines += [f"Note: {n}" for n in r.notes]
     setup = [(label, r.bag.metadata[key]) for key, label in RUN_SETUP_KEYS if r.bag.metadata.get(key)]
-    if setup:  # multi-host runs and faults (fleet_bringup/faults.py writes these)
+    measured = [line for link in measured_links(r.bag) for line in link.lines]
+    if setup or measured:  # multi-host runs and faults (fleet_bringup.fault_plan and multihost write these)
         lines += ["", "## Hosts, links and faults", ""]
         lines += [f"- {label}: " + "; ".join(f"`{part.strip()}`" for part in value.split(";")) for label, value in setup]
+        lines += [f"- measured: {line}" for line in measured]
     lines += ["", "## Invariants", "", "| invariant | result | detail |", "|---|---|---|"]
     for res in rep.invariants:
         mark = "pass" if res.passed else ("FAIL" if res.checked else "not checked")

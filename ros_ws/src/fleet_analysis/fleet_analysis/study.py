@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .study_file import FIGURES, Point, Study, StudyError, edit_document, points
+from .study_file import FIGURES, Point, Study, StudyError, point_document, points
 
 
 # --- one point -------------------------------------------------------------------------
@@ -52,10 +52,7 @@ def run_point(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, 
     row: dict[str, Any] = {k: "" for k in FIGURES}
     t0 = time.perf_counter()
     try:
-        doc: dict[str, Any] = dict(base_document)
-        for path, value, scale in edits:
-            doc = edit_document(doc, path, value, scale=scale)
-        scenario = parse_scenario(doc, source="study point")
+        scenario = parse_scenario(point_document(base_document, edits), source="study point")
         row["steps"] = scenario.steps
         result = simulate(scenario, record="metrics")
     except DivergenceError as exc:

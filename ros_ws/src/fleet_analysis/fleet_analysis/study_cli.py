@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from fleet_analysis.claims import evaluate_claims, claims_markdown, update_readme
     from fleet_analysis.study import plot_study, printer, run_study
-    from fleet_analysis.study_file import StudyError, load_study
+    from fleet_analysis.study_file import StudyError, check_points, load_study
     from fleet_core.errors import ScenarioError
 
     try:
@@ -43,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
             if unknown:
                 raise StudyError(f"--only: no such study {sorted(unknown)} (have {[s.name for s in studies]})")
             studies = [s for s in studies if s.name in args.only]
+        for study in studies:  # every point of every study fits its base, or nothing runs
+            check_points(study)
     except (StudyError, ScenarioError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

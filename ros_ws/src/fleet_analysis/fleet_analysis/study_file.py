@@ -52,7 +52,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from fleet_core.yaml_file import YamlFileError, read_yaml
 
 #: The figures of a point, in the order of the CSV columns.
 FIGURES = (
@@ -244,8 +245,7 @@ def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str,
         raise StudyError(f"{name}.base: missing (the scenario file the study starts from)")
     base = (root / base_raw).resolve()
     load_scenario(base)  # a bad base is reported now, with its field paths (ScenarioError)
-    with open(base, encoding="utf-8") as fh:
-        base_document = yaml.safe_load(fh)
+    base_document = read_yaml(base, "scenario")  # read as load_scenario just did
     fixed = doc.get("set", {})
     if not isinstance(fixed, Mapping):
         raise StudyError(f"{name}.set: expected a mapping path: value")
@@ -288,9 +288,9 @@ def load_study(path: str | Path) -> tuple[dict[str, Any], list[Study]]:
     """
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise StudyError(f"{p}: cannot read: {exc}") from None
+        doc = read_yaml(p, "study file")
+    except YamlFileError as exc:
+        raise StudyError(f"{p}: {exc}") from None
     if not isinstance(doc, Mapping):
         raise StudyError(f"{p}: expected a mapping")
     root = p.resolve().parent
@@ -334,3 +334,38 @@ def points(study: Study) -> list[Point]:
             out.append(Point(len(out), tuple((ax.name, label) for ax, _, label in chosen), tuple(edits),
                              _key(study.base_document, edits)))
     return out
+
+
+def point_document(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, bool]]) -> dict[str, Any]:
+    """The scenario document of one point: the base with the point's edits applied in order."""
+    doc: dict[str, Any] = dict(base_document)
+    for path, value, scale in edits:
+        doc = edit_document(doc, path, value, scale=scale)
+    return doc
+
+
+def check_points(study: Study, *, shown: int = 8) -> None:
+    """Refuse a study any of whose points does not fit its base scenario, before one runs.
+
+    Every point's document is built and validated as its run would (a field
+    path the base lacks, a value out of range: named, with the point's
+    parameters); a point that only fails when simulated (it diverges) is
+    a result, not bad input, and is not looked for here.
+
+    Raises:
+        StudyError: naming up to ``shown`` bad points and how many there are.
+    """
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import parse_scenario
+
+    bad: list[str] = []
+    for point in points(study):
+        try:
+            parse_scenario(point_document(study.base_document, point.edits), source="point")
+        except (StudyError, ScenarioError) as exc:
+            where = ", ".join(f"{name}={label}" for name, label in point.values) or "the fixed settings"
+            bad.append(f"point {point.index} ({where}): {' '.join(str(exc).split())}")
+    if bad:
+        more = f"\n  ... and {len(bad) - shown} more" if len(bad) > shown else ""
+        raise StudyError(f"{study.name}: {len(bad)} of its points do not fit the base scenario "
+                         f"{study.base}:\n  " + "\n  ".join(bad[:shown]) + more)

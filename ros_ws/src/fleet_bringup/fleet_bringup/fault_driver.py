@@ -104,7 +104,7 @@ class FaultDriver:
         now_t = self.run_time(lockstep)
         # free-running: once /fleet/start is out (every node discovered, first samples exchanged), before
         # fleet time 0, so that changing the qdiscs costs no sample of the run
-        if self.link is not None and self.link.actions and (not self.free or lockstep.started):
+        if self.link is not None and self.link.pending and (not self.free or lockstep.started):
             try:
                 self.link.apply()
             except NetworkError as exc:

@@ -22,7 +22,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
+from fleet_core.yaml_file import YamlFileError, read_yaml
 
 from .netns import valid_host_name
 
@@ -46,12 +46,9 @@ def per_vessel(nodes: Iterable[tuple[str, str]]) -> dict[str, str]:
 
 def load_hosts_file(path: Path) -> Any:
     try:
-        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise HostsError(f"hosts file {path}: cannot read: {exc.strerror or exc}") from exc
-    except yaml.YAMLError as exc:
-        raise HostsError(f"hosts file {path}: not valid YAML: {exc}") from exc
-    return doc
+        return read_yaml(path, "hosts file")
+    except YamlFileError as exc:
+        raise HostsError(f"hosts file {path}: {exc}") from exc
 
 
 def from_document(doc: Any, nodes: Iterable[tuple[str, str]], source: str = "hosts file") -> dict[str, str]:

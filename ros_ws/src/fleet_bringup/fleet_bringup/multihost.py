@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import shutil
 import sys
+import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from fleet_core.faults import Fault
 
@@ -19,7 +21,7 @@ from . import hosts as hosts_mod
 from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
 from .fault_driver import FaultDriver
 from .fault_plan import check_faults, faults_metadata, record_in_metadata
-from .link_faults import LinkSetup, apply_link_faults
+from .link_faults import LinkSetup, apply_link_faults, measure_links
 from .netns import DDS_ENV, FleetNetwork, NotPermittedError, check_permitted
 from .processes import Child
 from .rundir import RunPlan
@@ -46,6 +48,8 @@ class HostsAndFaults:
         self.net: FleetNetwork | None = None
         self.link: LinkSetup | None = None
         self.driver: FaultDriver | None = None
+        #: what the links did, as lines (links_message fills it at the end of the run)
+        self.measured: list[str] = []
 
     @property
     def all_nodes(self) -> list[tuple[str, str]]:
@@ -132,6 +136,26 @@ class HostsAndFaults:
             lines.append(f"  {h} {self.net.host(h).address}: {', '.join(nodes)}")
         lines += [f"  link {x}" for x in (self.link.lines if self.link else [])]
         return lines
+
+    def links_message(self) -> Any:
+        """What every faulty link did, as the /fleet/links DiagnosticArray (None without link rules).
+
+        Read from the kernel's counters now: the supervisor asks once the fleet
+        has stopped, while the namespaces exist. ``measured`` keeps the lines.
+        """
+        if self.net is None or self.link is None or self.link.applied_at is None:
+            return None
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        counts, problems = measure_links(self.net, self.link)
+        self.measured = [line for c in counts for line in c.lines()] + [f"warning: {p}" for p in problems]
+        msg = DiagnosticArray()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
+        msg.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name=f"link {c.host}", hardware_id=c.host,
+                                       message="; ".join(c.lines()),
+                                       values=[KeyValue(key=k, value=v) for k, v in c.values().items()])
+                      for c in counts]
+        return msg
 
     def close(self) -> list[str]:
         """Remove every namespace (and with them every link, qdisc and rule); problems as lines."""

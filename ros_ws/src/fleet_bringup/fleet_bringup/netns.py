@@ -214,8 +214,12 @@ class FleetNetwork:
             raise NetworkError(f"{' '.join(argv)} on {host}: {done.stderr.strip() or done.returncode}")
         return done
 
+    def switch_prefix(self) -> list[str]:
+        """argv prefix that runs a command in the switch's namespace."""
+        return ["ip", "netns", "exec", self.switch]
+
     def run_on_switch(self, *argv: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-        cmd = ["ip", "netns", "exec", self.switch, *argv]
+        cmd = [*self.switch_prefix(), *argv]
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
         if check and done.returncode != 0:
             raise NetworkError(f"{' '.join(argv)} on the switch: {done.stderr.strip() or done.returncode}")

@@ -105,17 +105,21 @@ def dead_child(children: Sequence[Child]) -> Child | None:
     return None
 
 
-def stop_children(children: Sequence[Child]) -> list[str]:
+def stop_children(children: Sequence[Child], before_recorder: Callable[[], list[str]] | None = None) -> list[str]:
     """SIGINT every child, the recorder once the others are gone; SIGKILL what outlives its grace period.
 
     The recorder goes last, with a grace period of its own, so that it
     receives whatever the other nodes published up to their exit and closes
-    its bag even when another node was slow to stop.
+    its bag even when another node was slow to stop. ``before_recorder`` runs
+    in between (the links' counters go out then, so the bag holds them);
+    its lines join the notes.
     """
     notes: list[str] = []
     recorders = [c for c in children if any(n.executable == "recorder" for n in c.nodes)]
     others = [c for c in children if c not in recorders]
     for group in (others, recorders):
+        if group is recorders and before_recorder is not None:
+            notes += before_recorder()  # the fleet is down, the recorder still takes messages
         signal_all(group, signal.SIGINT)
         signal_all(group, signal.SIGCONT)  # a stopped process (a silenced leader) must see it
         deadline = time.monotonic() + GRACE_S

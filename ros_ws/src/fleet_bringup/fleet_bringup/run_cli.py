@@ -238,15 +238,17 @@ def _run(args: argparse.Namespace, plan: RunPlan, children: list[Child], setup: 
     env = run_environment(os.environ, hosts_env, domain=lock.domain, discovery=args.discovery,
                           static_peers=args.static_peers)
     inside = setup.watch_prefix()  # multi-host: a shell on the supervisor's host
-    print(f"to watch it from another terminal:\n" + (f"  {inside} bash\n" if inside else "")
+    print("to watch it from another terminal:\n" + (f"  {inside} bash\n" if inside else "")
           + f"  export ROS_DOMAIN_ID={lock.domain} ROS_AUTOMATIC_DISCOVERY_RANGE={args.discovery}"
           + (" FASTDDS_BUILTIN_TRANSPORTS=UDPv4" if inside else "")
           + (f" ROS_STATIC_PEERS={args.static_peers}" if args.static_peers else "")
           + "\n  ros2 topic list", file=sys.stderr, flush=True)
     sup = Supervisor(plan, children=children, env=env,
                      progress=(lambda line: None) if args.quiet else None, early_signals=EARLY_SIGNAL,
-                     wrap=setup.wrap, on_poll=setup.driver)
+                     wrap=setup.wrap, on_poll=setup.driver, link_report=setup.links_message)
     outcome = sup.run()
+    for line in setup.measured:
+        print(f"link {line}", file=sys.stderr)
     for note in outcome.bag_report:
         print(f"warning: {note}", file=sys.stderr)
     print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)

@@ -218,6 +218,8 @@ def prepare_run(
             "use_sim_time": False, "control_period": scenario.control_period, "duration": K * T,
             "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
             "recorder": f"/{RECORDER_NODE}" if record else "", "start_lead": fr.start_lead,
+            # every node counts fleet time from /fleet/start; the recorder records /fleet/start and /fleet/stop
+            "timed": [n.fqn for n in nodes],
             "drain": max(0.5, 2 * fr.controller_offset * T),
         })
     else:

@@ -56,13 +56,17 @@ class Supervisor:
                  monitor: Callable[["Supervisor"], None] | None = None,
                  early_signals: list[int] | None = None,
                  wrap: Callable[[Child], list[str]] | None = None,
-                 on_poll: Callable[["Supervisor", Any, Any], str | None] | None = None) -> None:
+                 on_poll: Callable[["Supervisor", Any, Any], str | None] | None = None,
+                 link_report: Callable[[], Any] | None = None) -> None:
         self.plan = plan
         # multi-host runs (fleet_bringup.netns): the argv prefix that starts a child on its host
         self.wrap = wrap
         # faults and respawns (fleet_bringup.fault_driver): called on every turn of the run loop;
         # a returned string fails the run
         self.on_poll = on_poll
+        # multi-host runs with link faults: the /fleet/links message (DiagnosticArray, or None), asked for once
+        # the fleet has stopped and published before the recorder stops
+        self.link_report = link_report
         # the processes, as the caller planned them (run_cli: once, for its checks too), or for ``grouping``
         self.children = list(children) if children is not None else plan_children(plan, grouping)
         self.env = dict(env)
@@ -134,11 +138,13 @@ class Supervisor:
         start = time.monotonic()
         lockstep: Any = None
         executor: Any = None
+        links_pub: Any = None
         failure: str | None = None
         stepping = 0.0
         completed = 0
         try:
             lockstep = MasterNode(node_name=self.plan.clock_node.name, namespace="/")
+            links_pub = self._links_publisher(lockstep)
             executor = make_executor()
             executor.add_node(lockstep)
             if self.stop_signal is None:  # interrupted before anything started: start nothing
@@ -161,7 +167,7 @@ class Supervisor:
                     spin_for(executor, 0.05)
                 recorded = lockstep.recorded + 1
         finally:
-            notes = stop_children(self.children)
+            notes = stop_children(self.children, before_recorder=lambda: self._publish_links(links_pub))
             if executor is not None and lockstep is not None:
                 executor.remove_node(lockstep)
                 lockstep.destroy_node()
@@ -191,6 +197,33 @@ class Supervisor:
         outcome.bag_report = notes
         self.recorded_steps = recorded
         return outcome
+
+    @staticmethod
+    def _links_publisher(master: Any) -> Any:
+        """The /fleet/links publisher, on the step master from the start (the recorder matches it early)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from fleet_ros.qos import LATCHED_QOS
+        from fleet_ros.topics import LINKS_TOPIC
+
+        return master.create_publisher(DiagnosticArray, LINKS_TOPIC, LATCHED_QOS)
+
+    def _publish_links(self, publisher: Any) -> list[str]:
+        """Publish what the links did, and wait (bounded) until the recorder has it; problems as notes."""
+        if self.link_report is None or publisher is None:
+            return []
+        from rclpy.duration import Duration
+
+        try:
+            msg = self.link_report()
+            if msg is None:
+                return []
+            publisher.publish(msg)
+            if not publisher.wait_for_all_acked(Duration(seconds=5)):
+                return ["the links' counters (/fleet/links) were not acknowledged within 5 s: the bag may lack them"]
+        except Exception as exc:  # noqa: BLE001 - the children must be stopped whatever happens here
+            return [f"the links' counters could not be published: {exc}"]
+        return []
 
     @staticmethod
     def _restore_env(saved: dict[str, str | None]) -> None:

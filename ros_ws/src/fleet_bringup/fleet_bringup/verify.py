@@ -1,4 +1,7 @@
-"""Checks that a run's bag holds every message of every completed step."""
+"""Checks that a run's bag holds every message of every completed step.
+
+The rule itself is fleet_analysis.invariants.TopicSteps.shortfall, which the offline check uses too.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from fleet_analysis.invariants import TopicSteps
 from fleet_bag import BagError, open_bag
-from fleet_ros.topics import INTRUDERS_TOPIC
+from fleet_core.layouts import SAMPLE_LEAVES, SWEEP_LEAVES
+from fleet_ros.topics import INTRUDERS_TOPIC, LINKS_TOPIC
 
 from .rundir import RunPlan
 
@@ -28,8 +33,7 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
         return _verify_free(plan, bag, bag_dir)
     ok = True
     period_ns = plan.scenario.period_ns
-    expected = plan.expected_counts(completed_steps)
-    for topic, want in expected.items():
+    for topic, want in plan.expected_counts(completed_steps).items():
         info = bag.topics.get(topic)
         if want == 0:
             continue
@@ -37,17 +41,16 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
             ok = False
             lines.append(f"missing topic {topic}")
             continue
-        stamps = bag.read_arrays(topic, ["stamp_ns"])["stamp_ns"][:want] if info.count else np.zeros(0)
-        steps = stamps // period_ns
-        if topic.endswith("_sweep"):
-            sweeps = max(1, plan.alpha_sweeps - 1)
-            ref = np.repeat(np.arange(completed_steps), sweeps)
-        else:
-            ref = np.arange(want)
-        if (info.count < want or (exact and info.count != want) or len(steps) != len(ref)
-                or not np.array_equal(steps, ref)):
+        stamps = np.asarray(bag.read_arrays(topic, ["stamp_ns"])["stamp_ns"] if info.count else np.zeros(0),
+                            dtype=np.int64)
+        leaf = topic.rsplit("/", 1)[-1]
+        steps = TopicSteps(topic, stamps // period_ns, int(np.count_nonzero(stamps % period_ns)),
+                           per_step=max(1, plan.alpha_sweeps - 1) if leaf in SWEEP_LEAVES else 1,
+                           plant=leaf in SAMPLE_LEAVES)
+        problem = steps.shortfall(completed_steps, exact=exact)
+        if problem:
             ok = False
-            lines.append(f"{topic}: {info.count} messages, expected {want} for steps 0..{completed_steps - 1}")
+            lines.append(problem)
     total = sum(t.count for t in bag.topics.values())
     summary = (f"bag {bag_dir}: {total} messages on {len(bag.topics)} topics; "
                + ("every message of every completed step is present"
@@ -59,9 +62,9 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
 
 def _verify_free(plan: RunPlan, bag: Any, bag_dir: Path) -> tuple[bool, list[str]]:
     """Free-running run: every topic of the run recorded (the offline check does the rest)."""
-    # the graph monitor's reports are events: a clean run has none
+    # the graph monitor's reports are events: a clean run has none; the links' counters exist with link faults only
     missing = [t for t, _ in plan.topology.topics()
-               if t != INTRUDERS_TOPIC and (t not in bag.topics or not bag.topics[t].count)]
+               if t not in (INTRUDERS_TOPIC, LINKS_TOPIC) and (t not in bag.topics or not bag.topics[t].count)]
     total = sum(t.count for t in bag.topics.values())
     summary = (f"bag {bag_dir}: {total} messages on {len(bag.topics)} topics; "
                + ("every topic of the run is recorded" if not missing else f"{len(missing)} topic(s) without messages"))

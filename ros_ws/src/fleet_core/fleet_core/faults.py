@@ -1,7 +1,7 @@
 """Faults of a run: bad links and misbehaving processes, as declared data.
 
 Declared in the scenario's ``faults:`` list or with ``run.py --fault``; no
-ROS, no networking here (``fleet_bringup/faults.py`` applies them).
+ROS, no networking here (fleet_bringup.link_faults and fleet_bringup.fault_driver apply them).
 Each entry is a mapping with a ``kind``:
 
 ======================  ==========================================  =============================================
@@ -52,6 +52,10 @@ _FIELDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "kill": (("node", "at"), ()),
     "leader_silent": (("start", "end"), ()),
 }
+
+#: Where a multi-host run records what its faulty links did (measured at the end of the run, one
+#: diagnostic_msgs/DiagnosticArray): fleet_bringup publishes it, fleet_analysis reads it from the bag.
+LINKS_TOPIC = "/fleet/links"
 
 
 class FaultError(FleetError, ValueError):

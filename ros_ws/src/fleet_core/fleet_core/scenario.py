@@ -34,6 +34,7 @@ from .scenario_sections import parse_disturbance, parse_gains, parse_leader, par
 from .signals import SinusoidSignal
 from .timing import FreeRunning, parse_free_running
 from .vessel import VesselModel
+from .yaml_file import YamlFileError, read_yaml
 
 T = TypeVar("T")
 
@@ -313,7 +314,6 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
 
 
 #: A scenario is a page of YAML; a file far larger is not one (and is not read into memory).
-MAX_FILE_BYTES = 16 * 1024 * 1024
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -325,21 +325,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     p = Path(path)
     try:
-        if p.exists() and not p.is_file():  # a directory, a FIFO, /dev/zero: nothing to read
-            raise ScenarioError(str(p), [("<file>", "not a regular file")])
-        if p.exists() and p.stat().st_size > MAX_FILE_BYTES:
-            raise ScenarioError(str(p), [("<file>", f"{p.stat().st_size} bytes: larger than any scenario "
-                                                    f"({MAX_FILE_BYTES} bytes at most)")])
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(str(p), [("<file>", f"cannot read: {exc.strerror or exc}")]) from exc
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(str(p), [("<file>", f"not a UTF-8 text file (byte {exc.start}): "
-                                                "a scenario is a YAML text file")]) from exc
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(str(p), [("<file>", f"not valid YAML: {exc}")]) from exc
-    except RecursionError as exc:
-        raise ScenarioError(str(p), [("<file>", "YAML nested too deeply")]) from exc
+        document = read_yaml(p, "scenario")
+    except YamlFileError as exc:
+        raise ScenarioError(str(p), [("<file>", str(exc))]) from exc
     return parse_scenario(document, source=str(p))

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from fleet_core.faults import LINKS_TOPIC as LINKS_TOPIC  # measured link faults (fleet_analysis reads it too)
 from fleet_core.layouts import ACCEL, JOINT_STATE, SAMPLE_LEAVES, TWIST, VECTOR3, WRENCH  # noqa: F401  (the one layout table)
 
 POSE = "geometry_msgs/msg/PoseStamped"
@@ -135,6 +136,12 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/fleet/stop", CLOCK, "fleet_clock", "every node, recorder",
               "free-running mode: clock = the fleet time after which no node ticks (end of run or Ctrl-C)",
               per_step=False, modes=("free",)),
+    TopicInfo(LINKS_TOPIC, DIAGNOSTICS, "lockstep", "recorder, check, report",
+              "multi-host runs with loss or rate faults: once, when the fleet has stopped, one status per host: "
+              "the configured fault and what its link did (packets the loss rule saw and dropped, bytes, packets "
+              "and queue drops through the rate limit, per direction tx / rx)", per_step=False, modes=("lockstep",)),
+    TopicInfo(LINKS_TOPIC, DIAGNOSTICS, "fleet_clock", "recorder, check, report",
+              "as in lockstep mode", per_step=False, modes=("free",)),
     TopicInfo("/diagnostics", DIAGNOSTICS, "controllers, recorder", "fleet_clock, recorder, rqt_robot_monitor",
               "free-running mode: node status (inputs held, stale inputs with their age), 1 Hz and on change",
               per_step=False, modes=("free",)),

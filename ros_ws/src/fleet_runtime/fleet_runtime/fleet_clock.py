@@ -32,6 +32,9 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("duration", 1.0, "fleet time [s] at which the run ends", 1e-6, 1e9),
     ParamSpec("controllers", [""], "fully qualified names of the controllers that must be ready"),
     ParamSpec("recorder", "", "fully qualified name of the recorder that must be ready ('' when not recording)"),
+    ParamSpec("timed", [""], "fully qualified names of the nodes that must hear /fleet/start and /fleet/stop "
+              "(every node counting fleet time, and the recorder): both go out once both writers matched each "
+              "one's subscription"),
     ParamSpec("start_lead", 0.5, "seconds between publishing /fleet/start and fleet time 0", 1e-3, 60.0),
     ParamSpec("drain", 0.5, "seconds after /fleet/stop before the run is over (last deliveries)", 0.0, 60.0),
     ParamSpec("startup_timeout", 60.0, "seconds for every node to come up and report ready", 0.1, 1e6),
@@ -58,6 +61,9 @@ class FleetClockNode(Node):
         #: latest status message of every node it waits for ("" until one arrived)
         self.status: dict[str, str] = {name: "" for name in waiting}
         self.ready: set[str] = set()
+        self.timed = [n for n in values["timed"] if n]
+        #: timed nodes whose start or stop subscription is not matched yet (checked until none is)
+        self.unmatched: list[str] = list(self.timed)
         #: stale inputs reported by each controller while running
         self.stale: dict[str, str] = {}
         self.epoch_ns: int | None = None
@@ -103,13 +109,30 @@ class FleetClockNode(Node):
         for name, message in self.status.items():
             if name not in self.ready:
                 out.append(f"{name} ({message or 'no status yet: not up, or not discovered'})")
+        out += [f"{name} (its /fleet/start or /fleet/stop subscription is not matched)" for name in self.unmatched
+                if name not in self.status or name in self.ready]
         return ", ".join(out) or "nothing"
+
+    def _match_timed(self) -> bool:
+        """Have the start and stop writers matched every timed node's subscription? (updates ``unmatched``)"""
+        if not self.unmatched:
+            return True
+        if (self.pub_start.get_subscription_count() < len(self.timed)
+                or self.pub_stop.get_subscription_count() < len(self.timed)):
+            return False
+        having = None
+        for topic in (START_TOPIC, STOP_TOPIC):
+            names = {f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                     for i in self.get_subscriptions_info_by_topic(topic)}
+            having = names if having is None else having & names
+        self.unmatched = [n for n in self.timed if n not in (having or set())]
+        return not self.unmatched
 
     def _on_timer(self) -> None:
         if self.finished:
             return
         if not self.started:
-            if len(self.ready) == len(self.status):
+            if len(self.ready) == len(self.status) and self._match_timed():
                 self.epoch_ns = time.time_ns() + self.lead_ns
                 self.started_wall = time.monotonic() + self.lead_ns / NS
                 self.pub_start.publish(Clock(clock=_time(self.epoch_ns)))
