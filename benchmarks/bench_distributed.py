@@ -113,11 +113,14 @@ def main() -> int:
     ap.add_argument("--scenario", type=Path, default=Path(__file__).parent.parent / "scenarios" / "paper_example.yaml")
     ap.add_argument("--steps", type=int, help="control steps (default: the whole horizon, 31,416)")
     ap.add_argument("--groups", nargs="+", default=["node", "vessel"], choices=("node", "vessel", "all"))
+    ap.add_argument("--recording", nargs="+", default=["subscriber"], choices=("subscriber", "parts"),
+                    help="how the bag is recorded (run.py --recording); each is measured for each group")
     ap.add_argument("--domain", type=int, default=231)
     ap.add_argument("--latency-rounds", type=int, default=2000)
     args = ap.parse_args()
 
     from fleet_core.scenario import load_scenario
+    from fleet_bringup.parts import merge_parts
     from fleet_bringup.rundir import prepare_run
     from fleet_bringup.supervisor import Supervisor
     from fleet_bringup.verify import verify_bag
@@ -129,16 +132,20 @@ def main() -> int:
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     results = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
-        for group in args.groups:
-            plan = prepare_run(scenario, Path(tmp) / group, steps=steps, record=True)
-            monitor = ProcessMonitor()
-            sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
-            outcome = sup.run()
-            ok, lines = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
-            if outcome.status != 0 or not ok:
-                print(f"{group}: run failed: {outcome.message}\n" + "\n".join(lines))
-                return 1
-            results[group] = (outcome.stepping_s, monitor)
+        for recording in args.recording:
+            for group in args.groups:
+                label = group if len(args.recording) == 1 else f"{group}/{recording}"
+                plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-"), steps=steps, record=True,
+                                   recording=recording)
+                monitor = ProcessMonitor()
+                sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
+                outcome = sup.run()
+                merged, lines = merge_parts(plan) if recording == "parts" else (True, [])
+                ok, more = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
+                if outcome.status != 0 or not ok or not merged:
+                    print(f"{label}: run failed: {outcome.message}\n" + "\n".join(lines + more))
+                    return 1
+                results[label] = (outcome.stepping_s, monitor)
     latency = measure_latency(args.domain, args.latency_rounds)
     hops = critical_path_hops(scenario)
     T = scenario.control_period
@@ -149,7 +156,7 @@ def main() -> int:
         peak, cpu = monitor.peak, monitor.cpu
         per_step = stepping / steps
         top = max(peak.items(), key=lambda kv: kv[1]) if peak else ("-", 0.0)
-        print(f"group {group:6s}: {stepping:7.1f} s wall, {steps / stepping:6.0f} steps/s, "
+        print(f"group {group:15s}: {stepping:7.1f} s wall, {steps / stepping:6.0f} steps/s, "
               f"{steps * T / stepping:5.1f}x real time, {per_step * 1e6:6.0f} us/step, "
               f"ratio to hops x latency {per_step / (hops * latency):4.1f}, "
               f"peak RSS {top[1]:.0f} MB ({top[0]}), all: "

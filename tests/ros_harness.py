@@ -1,6 +1,6 @@
 """Shared helpers for the tests that start real ROS 2 runs (``scripts/run.py``).
 
-* :func:`claim_domain` -- every test runs on its own ROS_DOMAIN_ID in 190..229
+* :func:`claim_domain` -- every test runs on its own ROS_DOMAIN_ID in 160..229
   (checked: in range and not used twice in one pytest session).
 * :func:`run_cli` -- run the CLI to completion as a subprocess, with a deadline.
 * :class:`LiveRun` -- a run started in the background (e.g. ``--rate 0.5`` and a
@@ -42,7 +42,7 @@ for _pkg in sorted((REPO_ROOT / "ros_ws" / "src").glob("*")):
     if _pkg.is_dir() and str(_pkg) not in sys.path:
         sys.path.insert(0, str(_pkg))
 
-DOMAIN_RANGE = range(190, 230)
+DOMAIN_RANGE = range(160, 230)
 #: Exit statuses of scripts/run.py.
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM

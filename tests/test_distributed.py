@@ -9,7 +9,7 @@
   message naming it and its log tail, and leaves no process behind; a bad
   scenario is refused (exit 2) before anything starts.
 
-Every test has its own ROS_DOMAIN_ID (190..229, see ros_harness.claim_domain).
+Every test has its own ROS_DOMAIN_ID (160..229, see ros_harness.claim_domain).
 Needs the project venv (``scripts/bootstrap.sh && . scripts/env.sh``).
 """
 
@@ -187,6 +187,40 @@ def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp
     assert not run.truncated
     assert_bit_identical(run, reference, steps)
     assert_complete_bag(run_dir, scenario, steps)
+
+
+def test_recording_by_parts_gives_the_same_bag(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    """--recording parts: every process records what it publishes, merged after the run. The bag is bit-identical
+    to the in-process simulator, complete, and holds on every topic the very bytes the subscribing recorder
+    records (it lacks only the recorder's own /lockstep/recorded); the parts are gone once merged."""
+    domain = claim_domain(213, request.node.nodeid)
+    scenario = load_scenario(PAPER_SCENARIO)
+    steps = 300
+    bags = {}
+    for recording in ("parts", "subscriber"):
+        run_dir = tmp_path / recording
+        result = run_cli(PAPER_SCENARIO, ["--steps", str(steps), "--group", "vessel", "--domain", str(domain),
+                                          "--run-dir", str(run_dir), "--no-report", "--recording", recording],
+                         domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+        assert result.returncode == EXIT_OK, result.describe()
+        assert_nothing_left(run_dir)
+        bags[recording] = open_bag(run_dir / "bag")
+        if recording == "parts":  # the supervisor, the leader, 3 vessels and the graph monitor: one part each
+            assert re.search(r"bag: merged \d+ parts \(\d+ messages, recorded where they were published\)",
+                             result.stderr), result.describe()
+    parts_dir = tmp_path / "parts"
+    assert not (parts_dir / "parts").exists(), "the parts were not removed after the merge"
+    run = load_run(parts_dir)
+    assert not run.truncated
+    assert_bit_identical(run, simulate(scenario, steps=steps), steps)
+    assert_complete_bag(parts_dir, scenario, steps)
+    parts, sub = bags["parts"], bags["subscriber"]
+    assert set(sub.topics) - set(parts.topics) == {"/lockstep/recorded"}, sorted(set(sub.topics) ^ set(parts.topics))
+    assert set(parts.topics) <= set(sub.topics)
+    for topic in parts.topics:
+        assert [d for _, _, d in parts.raw_messages([topic])] == [d for _, _, d in sub.raw_messages([topic])], topic
+    assert parts.metadata["recording"] == "parts" and parts.metadata["scenario"] == sub.metadata["scenario"]
+    assert set(parts.attachments) == set(sub.attachments)
 
 
 def test_cyclic_example_distributed_is_bit_identical(tmp_path: Path, request: pytest.FixtureRequest) -> None:

@@ -16,6 +16,7 @@ if str(_PKG) not in sys.path:
 
 from fleet_bag import (  # noqa: E402
     BagContentError,
+    BagError,
     BagCorruptError,
     BagNotFoundError,
     BagWriter,
@@ -666,3 +667,57 @@ def test_flush_if_due(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) ->
     assert open_bag(tmp_path / 'due').message_count == 1
     w.close()
     assert not w.flush_if_due()  # closed: nothing to do
+
+
+def test_merge_round_trip_in_log_time_order(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """Parts written by several processes (each its own topics, one topic in two parts as after a restart) merge
+    into one bag: every message once, bytes unchanged, log-time order, ties in the parts' order; a truncated part
+    contributes what it holds."""
+    from fleet_bag import merge_bags
+
+    topics = list(msgs)
+    split = {0: topics[: len(topics) // 2], 1: topics[len(topics) // 2:]}
+    parts = []
+    for p, names in split.items():
+        with BagWriter(tmp_path / f'part{p}', chunk_size=1024) as w:  # small chunks: a cut keeps some
+            for topic in names:
+                w.add_topic(topic, msgs[topic][0], QOS.get(topic, QosSpec()))
+            for i in range(N):
+                for topic in names:  # equal log times in both parts: part 0's go first
+                    w.write(topic, BASE + i * 10_000_000, cdr(msgs[topic][1][i]))
+        parts.append(tmp_path / f'part{p}')
+    # a restarted process: the second half of topics[0]'s messages in a third part
+    restarted = topics[0]
+    with BagWriter(tmp_path / 'part2') as w:
+        w.add_topic(restarted, msgs[restarted][0])
+        for i in range(N):
+            w.write(restarted, BASE + i * 10_000_000 + 5, cdr(msgs[restarted][1][i]))
+    parts.append(tmp_path / 'part2')
+    summary = merge_bags(parts, tmp_path / 'merged', metadata={'k': 'v'}, attachments={'a.txt': b'x'})
+    assert [s.messages for s in summary] == [N * len(split[0]), N * len(split[1]), N]
+    assert not any(s.truncated for s in summary)
+    bag = open_bag(tmp_path / 'merged')
+    assert bag.metadata['k'] == 'v' and bag.attachments['a.txt'] == b'x'
+    assert set(bag.topics) == set(topics)
+    assert bag.topics[restarted].count == 2 * N
+    got = list(bag.raw_messages())
+    times = [t for _, t, _ in got]
+    assert times == sorted(times)
+    first = [topic for topic, t, _ in got if t == BASE]
+    assert first == split[0] + split[1]
+    for topic in topics:
+        want = [cdr(m) for m in msgs[topic][1]]
+        have = [d for tp, _, d in got if tp == topic]
+        assert (have[::2] if topic == restarted else have) == want
+    assert bag.topics[topics[0]].offered_qos == tuple(open_bag(parts[0]).topics[topics[0]].offered_qos) + tuple(
+        q for q in open_bag(parts[2]).topics[topics[0]].offered_qos
+        if q not in open_bag(parts[0]).topics[topics[0]].offered_qos)
+    # a part cut mid-run (its process killed): what it holds is merged, and the summary says it was cut
+    data = (parts[1] / 'part1_0.mcap').read_bytes()
+    (parts[1] / 'metadata.yaml').unlink()
+    (parts[1] / 'part1_0.mcap').write_bytes(data[: len(data) // 2])
+    cut = merge_bags(parts, tmp_path / 'merged_cut')
+    assert cut[1].truncated and 0 < cut[1].messages < N * len(split[1])
+    assert cut[1].end_ns is not None and cut[1].end_ns < BASE + (N - 1) * 10_000_000
+    with pytest.raises(BagError):
+        merge_bags(parts, tmp_path / 'merged_cut')  # exists: nothing overwritten

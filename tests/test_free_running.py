@@ -56,11 +56,13 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     # bounded tracking error after the transient, close to the lockstep run's
     for ns, (t, err) in rep.series["free"].items():
         late = err[t >= 4.0]
-        # 200 samples are due in [4, 6] s; a loaded host misses ticks and a lagging recorder samples: a
-        # quarter of them is enough to judge the tracking
-        assert len(late) > 50, f"{ns}: too few samples after 4 s"
+        # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks
+        assert len(late) >= 180, f"{ns}: {len(late)} samples after 4 s"
         lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
-        assert late.max() < 2.0 * lock_err[lock_t >= 4.0].max() + 0.05, f"{ns}: {late.max()}"
+        # margin 50 % over the lockstep (in-process) error, as tests/test_multihost.py: measured ratio 0.9-1.2,
+        # idle or beside two busy cores
+        bound = 1.5 * float(lock_err[lock_t >= 4.0].max())
+        assert late.max() < bound, f"{ns}: max error after 4 s {late.max():.4f} m, bound {bound:.4f} m"
 
     # the quantizers sent fewer messages than samples, each one a change or a heartbeat
     for ns, c in rep.quantizer_counts.items():

@@ -14,7 +14,7 @@ context in the run's domain checks
   ``describe`` / ``set``): the values of the generated params file, the
   descriptions, and a refused change of a read-only parameter.
 
-Each test starts its own run on its own ROS_DOMAIN_ID (190..229).
+Each test starts its own run on its own ROS_DOMAIN_ID (160..229).
 """
 
 from __future__ import annotations

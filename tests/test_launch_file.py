@@ -153,7 +153,7 @@ def test_scenario_launch_prepares_what_run_prepares(tmp_path: Path, launch_file,
     assert env and all(p.kwargs["additional_env"] == env for p in procs)
     # the same processes as the supervisor starts, the lockstep node last (the supervisor hosts it itself)
     nodes, lockstep = _prepared(run_dir)
-    children = [c.nodes for c in plan_children(types.SimpleNamespace(run_dir=run_dir, nodes=nodes), group)]
+    children = [c.nodes for c in plan_children(types.SimpleNamespace(run_dir=run_dir, nodes=nodes, recorder_runs=True), group)]
     assert len(procs) == len(children) + 1
     for proc, child, grouped in zip(procs, children, processes(run_dir, nodes, group)):
         assert grouped.nodes == child

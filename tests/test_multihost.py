@@ -190,8 +190,9 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     assert "vessel_1: rate 1500 kbit/s each direction (htb; not on traffic with shore)" in result.stderr
     rep = analyse_free_run(run_dir)
     assert rep is not None
-    # (the bag's invariants are not asserted: q topics keep only their last sample, so over a slow link a
-    # change superseded before the recorder acknowledged it can be missing from the bag)
+    # (the bag's invariants are not asserted: q topics keep only their last sample, so a change superseded
+    # before the subscribing recorder had it can be missing from the bag; recorded by parts, the next test
+    # asserts them over the whole run)
     # The links carry the traffic: the streams a controller takes every tick arrive fresh. Measured p99 40-80 ms
     # (5 % loss: a lost sample waits for the next 20 ms heartbeat's repair), also beside two busy cores.
     # The limit leaves headroom on purpose: the leader's link carries about 960 kbit/s (tcpdump: per reader
@@ -232,6 +233,40 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     # the leader's link carries the fleet's stream (about 960 kbit/s while it runs), below its limit
     assert (links["leader"].carried_kbit("tx") or 0) > 300, links["leader"].lines
     assert "loss configured 5 %, measured" in format_free(rep) and "rate limit 1500 kbit/s, carried" in format_free(rep)
+
+
+def test_recording_by_parts_crosses_no_link_and_verifies_the_whole_run(
+        tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
+    """--recording parts over lossy, rate-limited links, the shore's link limited too: no recording traffic
+    crosses a link, so nothing is missed, and check verifies every tick of the run, (b) and (d) included (the
+    subscribing recorder can miss a superseded q there: the test above cannot assert them)."""
+    from fleet_analysis.check import analyse_free_run
+    from fleet_analysis.links import measured_links
+
+    domain = claim_domain(214, request.node.nodeid)
+    run_dir = tmp_path / "free"
+    result = run_cli(PAPER_SCENARIO, [
+        "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--recording", "parts",
+        "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=1500",
+        "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet",
+    ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert "shore: rate 1500 kbit/s each direction (tbf)" in result.stderr, result.stderr
+    assert "bag: merged" in result.stderr and not (run_dir / "parts").exists(), result.stderr
+    rep = analyse_free_run(run_dir)
+    assert rep is not None
+    verdict = rep.verdict
+    assert verdict.complete and rep.run.checked_until_ns is None and not rep.run.truncated, verdict.headline
+    failed = [r.name for r in rep.invariants if not r.passed]
+    assert not failed, (failed, [r.reason for r in rep.invariants])
+    # the shore's link carries the fleet clock, the monitor's discovery and the controllers' 1 Hz diagnostics:
+    # far less than the recording would (every topic, a few Mbit/s)
+    shore = {link.host: link for link in measured_links(open_bag(run_dir / "bag"))}["shore"]
+    assert (shore.carried_kbit("rx") or 0) < 200, shore.lines
+    for ns, (t, err) in rep.series["free"].items():
+        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
+        bound = 1.5 * float(lock_err[lock_t >= 4.0].max())  # the margin of the test above
+        assert err[t >= 4.0].max() < bound, f"{ns}: max error after 4 s {err[t >= 4.0].max():.4f} m, bound {bound:.4f}"
 
 
 def test_ctrl_c_removes_the_hosts(tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:

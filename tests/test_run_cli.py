@@ -7,7 +7,7 @@
 * Bad input (``--domain`` outside 0..232, ``--steps 0``, ...) exits with
   status 2 before anything is created or started.
 
-Each test has its own ROS_DOMAIN_ID (190..229).
+Each test has its own ROS_DOMAIN_ID (160..229).
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>fleet_core</exec_depend>
+  <exec_depend>fleet_bag</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

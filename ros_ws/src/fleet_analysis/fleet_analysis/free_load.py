@@ -24,7 +24,7 @@ from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
 from fleet_core.scenario import Scenario
 from fleet_core.timing import NS
 
-from .loading import BagRun, recording_report
+from .loading import BagRun, cut_parts, recording_report
 
 #: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts).
 LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
@@ -78,6 +78,10 @@ class FreeRun(BagRun):
     lost: dict[str, int] = field(default_factory=dict)
     #: fleet time [ns] the invariants were checked up to, when a recording gap cut them short (None: all of it)
     checked_until_ns: int | None = None
+    #: why the rest was not checked (with checked_until_ns)
+    unchecked_why: str = ""
+    #: recorded by parts: process -> end [ns] of its part, for parts their process could not close (killed)
+    cut_parts: dict[str, int] = field(default_factory=dict)
 
 
 def is_free_bag(bag: Bag) -> bool:
@@ -153,4 +157,4 @@ def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
     except (ValueError, AttributeError, TypeError):
         lost = {}
     return FreeRun(path, bag_path, bag, scenario, names, stop_ns, streams, controllers, sizes,
-                   truncated=bag.truncated, lost=lost)
+                   truncated=bag.truncated, lost=lost, cut_parts=cut_parts(report))

@@ -1,6 +1,7 @@
 """fleet_bag: rosbag2 (Jazzy, MCAP) recording and fast reading, pure Python (no rclpy)."""
 
 from .errors import BagContentError, BagCorruptError, BagError, BagNotFoundError, BagWriteError
+from .merge import PartSummary, merge_bags
 from .qos import QosSpec
 from .reader import Bag, McapFileInfo, TopicInfo, open_bag
 from .writer import BagWriter
@@ -14,7 +15,9 @@ __all__ = [
     'BagWriteError',
     'BagWriter',
     'McapFileInfo',
+    'PartSummary',
     'QosSpec',
     'TopicInfo',
+    'merge_bags',
     'open_bag',
 ]

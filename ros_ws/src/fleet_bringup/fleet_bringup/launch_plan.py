@@ -167,6 +167,10 @@ def prepare(args: argparse.Namespace) -> RunPlan:
 
 def _prepared(run_dir: Path) -> tuple[list[NodeEntry], NodeEntry]:
     doc = yaml.safe_load((run_dir / "nodes.yaml").read_text(encoding="utf-8"))
+    if (doc.get("run") or {}).get("recording") == "parts":
+        raise LaunchArgumentError([f"run_dir:={run_dir}: prepared with --recording parts, whose processes each "
+                                   "record a part that run.py merges after the run; start it with run.py, or "
+                                   "prepare it with the default recording"])
     return [NodeEntry(**e) for e in doc["nodes"]], NodeEntry(**doc["lockstep"])
 
 
@@ -176,6 +180,8 @@ class _Nodes:
 
     run_dir: Path
     nodes: tuple[NodeEntry, ...]
+    #: the launch file records by subscription (a run directory recorded by parts is refused)
+    recorder_runs: bool = True
 
 
 def processes(run_dir: Path, nodes: list[NodeEntry], group: str) -> tuple[Process, ...]:

@@ -69,12 +69,14 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
             argv += ["--params-file", str(plan.run_dir / n.params_file)]
         return Child(label, tuple(nodes), argv, logs / f"{label}.log")
 
+    # recording by parts: the recorder node's params file holds the bag's metadata, but it does not run
+    nodes = [n for n in plan.nodes if plan.recorder_runs or n.executable != "recorder"]
     if grouping == "node":
-        return [single(n) for n in plan.nodes]
+        return [single(n) for n in nodes]
     if grouping == "all":
-        return [container("all", list(plan.nodes))]
+        return [container("all", nodes)]
     groups: dict[str, list[NodeEntry]] = {}
-    for n in plan.nodes:
+    for n in nodes:
         groups.setdefault(n.group, []).append(n)
     return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()]
 

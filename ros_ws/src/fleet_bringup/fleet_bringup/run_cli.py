@@ -55,6 +55,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
     p.add_argument("--static-peers", default="", help="ROS_STATIC_PEERS, for runs across machines")
     p.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--recording", choices=("subscriber", "parts"), default="subscriber",
+                   help="subscriber: the recorder node subscribes to every topic (default); parts: every process "
+                        "records what it publishes, merged into the bag after the run (docs/running.md)")
     p.add_argument("--visualize", type=int, default=0, metavar="N",
                    help="publish pose and path topics every N steps (for RViz / Foxglove)")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
@@ -166,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: run directory {run_dir} exists already", file=sys.stderr)
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
-                       visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
+                       visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode,
+                       recording=args.recording)
     if not args.no_monitor:
         from fleet_bringup.plan_monitor import add_monitor
 
@@ -220,6 +224,7 @@ def _run(args: argparse.Namespace, plan: RunPlan, children: list[Child], setup: 
          lock: DomainLock) -> int:
     """Start the hosts (if any), the supervisor and the nodes; check the bag; the caller cleans up."""
     from fleet_bringup.netns import NetworkError, NotPermittedError
+    from fleet_bringup.parts import merge_parts, recorded_by_parts
     from fleet_bringup.supervisor import Supervisor
     from fleet_bringup.verify import verify_bag
 
@@ -253,6 +258,11 @@ def _run(args: argparse.Namespace, plan: RunPlan, children: list[Child], setup: 
         print(f"warning: {note}", file=sys.stderr)
     print(("error: " if outcome.status == 1 else "") + outcome.message, file=sys.stderr)
     ok = True
+    if recorded_by_parts(plan):
+        merged, lines = merge_parts(plan)
+        for line in lines:
+            print(line, file=sys.stderr)
+        ok = merged
     if plan.bag_dir is not None and (plan.bag_dir.exists() or not outcome.interrupted):
         steps_in_bag = min(outcome.completed_steps, getattr(sup, "recorded_steps", outcome.completed_steps))
         ok, lines = verify_bag(plan, steps_in_bag, plan.bag_dir, exact=outcome.status == 0)

@@ -36,6 +36,10 @@ from fleet_ros.topics import (
 from .fastdds import SAME_HOST_PROFILE, write_profile
 
 
+#: How a run records its bag (RunPlan.recording).
+RECORDINGS = ("subscriber", "parts")
+
+
 @dataclass(frozen=True)
 class NodeEntry:
     """One node of the run."""
@@ -65,6 +69,14 @@ class RunPlan:
     bag_dir: Path | None
     alpha_sweeps: int
     mode: str = "lockstep"
+    #: how the bag is recorded: "subscriber" (the recorder node subscribes to every topic) or "parts" (every
+    #: process records what it publishes, merged after the run: fleet_ros.recording, fleet_bringup.parts)
+    recording: str = "subscriber"
+
+    @property
+    def recorder_runs(self) -> bool:
+        """Does the recorder node run? (Recording, and by subscription; its params file exists either way.)"""
+        return self.bag_dir is not None and self.recording == "subscriber"
 
     def expected_counts(self, completed_steps: int) -> dict[str, int]:
         """Messages each per-step topic must hold after ``completed_steps`` steps (none in free mode)."""
@@ -117,6 +129,7 @@ def _nonempty(values: list[str]) -> list[str]:
 def prepare_run(
     scenario: Scenario, run_dir: Path, *, steps: int | None = None, rate: float = 0.0, record: bool = True,
     visualization_period: int = 0, step_timeout: float = 30.0, recorder_window: int = 50, mode: str = "lockstep",
+    recording: str = "subscriber",
 ) -> RunPlan:
     """Write the run directory of ``scenario`` and return the plan.
 
@@ -127,6 +140,9 @@ def prepare_run(
     """
     if mode not in RUN_MODES:
         raise ValueError(f"mode: expected one of {RUN_MODES}, got {mode!r}")
+    if recording not in RECORDINGS:
+        raise ValueError(f"recording: expected one of {RECORDINGS}, got {recording!r}")
+    subscribed = record and recording == "subscriber"
     free = mode == "free"
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=False)
@@ -217,18 +233,19 @@ def prepare_run(
         clock_node = add("fleet_runtime", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {
             "use_sim_time": False, "control_period": scenario.control_period, "duration": K * T,
             "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
-            "recorder": f"/{RECORDER_NODE}" if record else "", "start_lead": fr.start_lead,
+            "recorder": f"/{RECORDER_NODE}" if subscribed else "", "start_lead": fr.start_lead,
             # every node counts fleet time from /fleet/start; the recorder records /fleet/start and /fleet/stop
-            "timed": [n.fqn for n in nodes],
+            "timed": [n.fqn for n in nodes if subscribed or n.name != RECORDER_NODE],
             "drain": max(0.5, 2 * fr.controller_offset * T),
         })
     else:
         clock_node = add("fleet_runtime", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {
             "use_sim_time": False, "control_period": scenario.control_period, "steps": K, "followers": names,
-            "rate": float(rate), "record": record, "recorder_window": recorder_window,
+            "rate": float(rate), "record": subscribed, "recorder_window": recorder_window,
             "step_timeout": float(step_timeout),
         })
-    doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version, "mode": mode},
+    doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version, "mode": mode,
+                   "recording": recording if record else "none"},
            "nodes": [asdict(n) for n in nodes], "lockstep": asdict(clock_node)}
     (run_dir / "nodes.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), clock_node, bag_dir, sweeps, mode)
+    return RunPlan(run_dir, scenario, K, topo, tuple(nodes), clock_node, bag_dir, sweeps, mode, recording)

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .fastdds import PROFILE_ENV, use_profile
+from .parts import SUPERVISOR_PART, part_env
 from .processes import Child, dead_child, plan_children, start_child, stop_children
 from .rundir import RunPlan
 
@@ -88,7 +89,8 @@ class Supervisor:
 
     def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
         """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
-        start_child(c, env=self.env, cwd=self.plan.run_dir, wrap=self.wrap, extra_args=extra_args)
+        start_child(c, env={**self.env, **part_env(self.plan, c.name)}, cwd=self.plan.run_dir, wrap=self.wrap,
+                    extra_args=extra_args)
 
     def pids(self) -> dict[str, int]:
         """PIDs of the running child processes by process name."""
@@ -103,6 +105,7 @@ class Supervisor:
         from rclpy.utilities import try_shutdown
 
         from fleet_ros.node_main import make_executor, spin_for
+        from fleet_ros.recording import close_part, open_part
 
         # the step master: the lockstep node, or free-running the fleet clock (duck-typed alike)
         MasterNode: Any
@@ -143,6 +146,8 @@ class Supervisor:
         stepping = 0.0
         completed = 0
         try:
+            # recording by parts: the step master's topics go into the supervisor's own part
+            open_part(part_env(self.plan, SUPERVISOR_PART))
             lockstep = MasterNode(node_name=self.plan.clock_node.name, namespace="/")
             links_pub = self._links_publisher(lockstep)
             executor = make_executor()
@@ -157,9 +162,10 @@ class Supervisor:
             else:
                 failure = self._drive(lockstep, executor, start, spin_for)
                 completed = lockstep.completed_steps
-                recorded = lockstep.recorded + 1
+                # recording by parts: each process recorded its messages as it published them
+                recorded = lockstep.recorded + 1 if self.plan.recorder_runs else completed
                 stepping = (time.monotonic() - lockstep.started_wall) if lockstep.started_wall else 0.0
-            if (self.plan.mode != "free" and self.stop_signal is not None and self.plan.bag_dir is not None
+            if (self.plan.mode != "free" and self.stop_signal is not None and self.plan.recorder_runs
                     and failure is None):
                 # let the recorder catch up with the steps that did complete
                 deadline = time.monotonic() + 10.0
@@ -171,6 +177,7 @@ class Supervisor:
             if executor is not None and lockstep is not None:
                 executor.remove_node(lockstep)
                 lockstep.destroy_node()
+            close_part()
             try_shutdown()
             for s, h in old_handlers.items():
                 signal.signal(s, h)
@@ -204,9 +211,10 @@ class Supervisor:
         from diagnostic_msgs.msg import DiagnosticArray
 
         from fleet_ros.qos import LATCHED_QOS
+        from fleet_ros.recording import recorded_publisher
         from fleet_ros.topics import LINKS_TOPIC
 
-        return master.create_publisher(DiagnosticArray, LINKS_TOPIC, LATCHED_QOS)
+        return recorded_publisher(master, DiagnosticArray, LINKS_TOPIC, LATCHED_QOS)
 
     def _publish_links(self, publisher: Any) -> list[str]:
         """Publish what the links did, and wait (bounded) until the recorder has it; problems as notes."""

@@ -25,6 +25,7 @@ from rclpy.task import Future
 
 from .node_params import ConfigError
 from .registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV
+from .recording import close_part, open_part
 
 EXIT_CONFIG_ERROR = 2
 #: A future nobody completes: bounds spin_until_future_complete by its timeout.
@@ -127,6 +128,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     status = 0
     with ros_session(args) as stop:
         try:
+            open_part()  # run.py --recording parts: this process records what it publishes
             for factory in factories:
                 nodes.append(factory())
             spin(nodes, should_stop=lambda: bool(stop) or any(getattr(n, "finished", False) for n in nodes))
@@ -142,6 +144,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
                 if closer is not None:
                     closer()
                 n.destroy_node()
+            close_part()
     return status
 
 

@@ -18,6 +18,7 @@ from rclpy.qos import QoSProfile
 from .stamps import WORLD_FRAME, MessageError
 from .delay import subscribe
 from .wire import StampedWire, layout_wire, named_wire
+from .recording import recorded_publisher
 
 class StampedOut:
     """Publishes (stamp, values) on one topic through a :class:`StampedWire`."""
@@ -25,7 +26,7 @@ class StampedOut:
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, period_ns: int,
                  frame: str = WORLD_FRAME, *, wire: StampedWire | None = None) -> None:
         self.wire = wire or layout_wire(msg_type, frame)
-        self.publisher = node.create_publisher(self.wire.msg_type, topic, qos)
+        self.publisher = recorded_publisher(node, self.wire.msg_type, topic, qos)
         self._publish = self.publisher.publish
         self._encode = self.wire.encode
         self.period_ns = period_ns

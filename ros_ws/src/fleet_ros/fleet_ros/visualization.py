@@ -21,6 +21,7 @@ from rclpy.node import Node
 from .node_params import ParamSpec
 from .qos import VIS_QOS
 from .stamps import WORLD_FRAME, stamp_of
+from .recording import recorded_publisher
 
 Vec3 = tuple[float, float, float]
 
@@ -62,10 +63,10 @@ class PoseView:
         self.period = int(values["visualization_period"])
         self.odom_child_frame = odom_child_frame
         if self.period:
-            self.pub_pose = node.create_publisher(PoseStamped, "pose", VIS_QOS)
-            self.pub_path = node.create_publisher(Path, "path", VIS_QOS)
+            self.pub_pose = recorded_publisher(node, PoseStamped, "pose", VIS_QOS)
+            self.pub_path = recorded_publisher(node, Path, "path", VIS_QOS)
             if odom_child_frame is not None:
-                self.pub_odom = node.create_publisher(Odometry, "odom", VIS_QOS)
+                self.pub_odom = recorded_publisher(node, Odometry, "odom", VIS_QOS)
         self.path = Path()
         self.path.header.frame_id = WORLD_FRAME
 

@@ -27,6 +27,7 @@ from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC, START_TOPIC, STOP_TOPIC
+from fleet_ros.recording import recorded_publisher
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("duration", 1.0, "fleet time [s] at which the run ends", 1e-6, 1e9),
@@ -73,8 +74,8 @@ class FleetClockNode(Node):
         self.failure: str | None = None
         self.created_wall = time.monotonic()
         self.started_wall: float | None = None
-        self.pub_start = self.create_publisher(Clock, START_TOPIC, LATCHED_QOS)
-        self.pub_stop = self.create_publisher(Clock, STOP_TOPIC, LATCHED_QOS)
+        self.pub_start = recorded_publisher(self, Clock, START_TOPIC, LATCHED_QOS)
+        self.pub_stop = recorded_publisher(self, Clock, STOP_TOPIC, LATCHED_QOS)
         self.sub_diag = self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                                                  DIAGNOSTICS_QOS)
         self.timer = self.create_timer(0.02, self._on_timer)

@@ -27,6 +27,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import ConfigError, ParamSpec, declare
 from fleet_ros.topics import INTRUDERS_TOPIC
+from fleet_ros.recording import recorded_publisher
 
 PARAMS = (
     ParamSpec("control_topics", [""], "topics to watch (fleet control topics of the run)"),
@@ -68,7 +69,7 @@ class GraphMonitorNode(Node):
         self.finished = False
         self.exit_status = 0
         self.fail_deadline: float | None = None
-        self.pub = self.create_publisher(DiagnosticArray, INTRUDERS_TOPIC, REPORT_QOS)
+        self.pub = recorded_publisher(self, DiagnosticArray, INTRUDERS_TOPIC, REPORT_QOS)
         self.timer = self.create_timer(float(values["period"]), self.look)
 
     def intruders(self) -> list[tuple[str, str]]:

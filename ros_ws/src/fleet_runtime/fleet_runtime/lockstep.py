@@ -31,6 +31,7 @@ from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, declare
 from fleet_ros.qos import CLOCK_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, RECORDER_PROGRESS_TOPIC, TICK_TOPIC
+from fleet_ros.recording import recorded_publisher
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("steps", 1, "number of control steps K of the run", 1, 2**62),
@@ -78,8 +79,8 @@ class LockstepNode(Node):
         self.created_wall = time.monotonic()
         self.last_progress_wall = self.created_wall
         self.clock_wire = clock_wire()
-        self.pub_tick = self.create_publisher(Clock, TICK_TOPIC, STEP_QOS)
-        self.pub_clock = self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+        self.pub_tick = recorded_publisher(self, Clock, TICK_TOPIC, STEP_QOS)
+        self.pub_clock = recorded_publisher(self, Clock, CLOCK_TOPIC, CLOCK_QOS)
         self.subs = []
         for i, ns in enumerate(self.followers):
             self.subs.append(subscribe_stamped(self, TwistStamped, f"/{ns}/q_vbar", INPUT_QOS,

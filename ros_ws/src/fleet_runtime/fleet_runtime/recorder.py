@@ -24,12 +24,12 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.clock import ClockType
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from fleet_bag import BagWriter, QosSpec
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ConfigError, ParamSpec, declare
+from fleet_ros.recording import qos_spec
 from fleet_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, DIAGNOSTICS_READ_QOS, RECORD_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, RECORDER_PROGRESS_TOPIC
 from fleet_ros.wire import clock_wire
@@ -50,24 +50,11 @@ PARAMS = COMMON_PARAMS + (
 
 _STAMP = struct.Struct("<iI")
 
-_REL = {ReliabilityPolicy.RELIABLE: "reliable", ReliabilityPolicy.BEST_EFFORT: "best_effort"}
-_DUR = {DurabilityPolicy.TRANSIENT_LOCAL: "transient_local", DurabilityPolicy.VOLATILE: "volatile"}
-_HIST = {HistoryPolicy.KEEP_LAST: "keep_last", HistoryPolicy.KEEP_ALL: "keep_all"}
-
 
 def get_message(msgtype: str) -> Any:
     """The Python class of ``pkg/msg/Name`` (rosidl_runtime_py is not in the PyPI wheels)."""
     pkg, kind, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-
-
-def qos_spec(profile: QoSProfile) -> QosSpec:
-    return QosSpec(
-        reliability=_REL.get(profile.reliability, "reliable"),
-        durability=_DUR.get(profile.durability, "volatile"),
-        history=_HIST.get(profile.history, "keep_last"),
-        depth=int(profile.depth),
-    )
 
 
 class RecorderNode(Node):

@@ -44,6 +44,7 @@ from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
+from fleet_ros.recording import recorded_publisher
 
 Vec3 = tuple[float, float, float]
 
@@ -165,8 +166,8 @@ class VesselControllerNode(Node):
         self.out_e1 = StampedOut(self, Vector3Stamped, "e1", qos, pns)
         self.out_e2 = StampedOut(self, Vector3Stamped, "e2", qos, pns)
         self.out_thetahat = NamedOut(self, "thetahat", qos, pns)  # the layout table's JointState
-        self.pub_stamps = self.create_publisher(DiagnosticArray, "input_stamps", qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        self.pub_stamps = recorded_publisher(self, DiagnosticArray, "input_stamps", qos)
+        self.pub_diag = recorded_publisher(self, DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")
         # input slots, in the order the kernels take them (README, input_stamps)
         slots: list[tuple[Any, str]] = [(Vector3Stamped, f"{ns}/q_eta"), (TwistStamped, f"{ns}/q_vbar")]
