@@ -35,6 +35,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, help="fleet time [s] (default: the scenario's, 100 pi for the paper)")
     ap.add_argument("--groups", nargs="+", default=["node", "vessel"], choices=("node", "vessel", "all"))
     ap.add_argument("--publish", choices=("on_change", "every_step"), default="on_change")
+    ap.add_argument("--recording", choices=("subscriber", "parts"), default="subscriber",
+                    help="how the bag is recorded (run.py --recording)")
     ap.add_argument("--domain", type=int, default=230)
     ap.add_argument("--window-start", type=float, default=50.0)
     args = ap.parse_args()
@@ -43,6 +45,7 @@ def main() -> int:
     from fleet_analysis.free_measures import percentiles
     from fleet_analysis.free_report import format_free
     from fleet_core.scenario import load_scenario
+    from fleet_bringup.parts import merge_parts
     from fleet_bringup.rundir import prepare_run
     from fleet_bringup.supervisor import Supervisor
 
@@ -56,18 +59,19 @@ def main() -> int:
     status = 0
     with tempfile.TemporaryDirectory(prefix="fleet-bench-free-") as tmp:
         for group in args.groups:
-            plan = prepare_run(scenario, Path(tmp) / group, mode="free", record=True)
+            plan = prepare_run(scenario, Path(tmp) / group, mode="free", record=True, recording=args.recording)
             monitor = ProcessMonitor()
             peak, cpu = monitor.peak, monitor.cpu
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()
-            if outcome.status != 0:
-                print(f"{group}: run failed: {outcome.message}")
+            merged, lines = merge_parts(plan) if args.recording == "parts" else (True, [])
+            if outcome.status != 0 or not merged:
+                print(f"{group}: run failed: {outcome.message}\n" + "\n".join(lines))
                 return 1
             rep = analyse_free_run(plan.run_dir, window_start=args.window_start)
             dur = rep.run.stop_ns / 1e9
             print(f"=== group {group}: {scenario.name}, {dur:.1f} s free-running, publish {args.publish}, "
-                  f"{os.cpu_count()} cores, recording on")
+                  f"{os.cpu_count()} cores, recording on ({args.recording})")
             print(format_free(rep))
             print("CPU per process [% of one core over the run] and peak RSS [MB]: "
                   + ", ".join(f"{k} {100 * v / outcome.stepping_s:.0f} % {peak.get(k, 0):.0f} MB"
@@ -89,6 +93,8 @@ def main() -> int:
                   f"-> {'met' if ratio <= TARGET_RMS_RATIO else 'NOT met'}")
             print(f"  q(eta) messages <= {100 * TARGET_Q_ETA_SHARE:g} % of ticks: worst {100 * q_eta:.1f} % "
                   f"-> {'met' if q_eta <= TARGET_Q_ETA_SHARE else 'NOT met'}")
+            print(f"  check covers the whole run and passes: {rep.verdict.headline} "
+                  f"-> {'met' if rep.verdict.complete and rep.exit_code == 0 else 'NOT met'}")
             status = max(status, rep.exit_code)
     return status
 

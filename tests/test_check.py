@@ -385,31 +385,33 @@ def test_the_completeness_rule_by_hand() -> None:
     assert off.shortfall(2, exact=True) == "/v/x: 1 message(s) stamped off the step grid"
 
 
-def test_a_bag_whose_part_was_cut_is_checked_up_to_the_cut(run_dir: Path, tmp_path: Path) -> None:
-    """Recorded by parts (run.py --recording parts), a killed process leaves its part cut: the recording_report
-    says where it ends; check verifies the run up to there and says PARTIAL (exit 3), naming the process, even
-    though the bag itself is whole (here: the messages after the cut of vessel_2's controller are dropped)."""
+def test_a_part_its_process_could_not_close_is_named_and_the_run_checked_whole(run_dir: Path, tmp_path: Path) -> None:
+    """Recorded by parts (run.py --recording parts), a killed process leaves its part unclosed; a part records
+    every message before publishing it, so the bag still holds all the process sent: check names the part in a
+    note and verifies the whole run. A message missing all the same is a failure of (c), not a gap."""
     period = load_scenario(SCENARIO).period_ns
-    cut_ns = 120 * period
-    ctrl = {f"/vessel_2/{leaf}" for leaf in ("tau", "alpha", "alpha_dot", "e1", "e2", "thetahat")}
-    out = tmp_path / "bag"
-    rewrite_bag(run_dir / "bag", out)
-    bag = open_bag(out)
-    meta = dict(bag.metadata, recording="parts", recording_report=json.dumps({"recording": "parts", "lost": {}, "parts": {
-        "vessel_2.controller": {"messages": 1, "truncated": True, "end_ns": cut_ns},
-        "vessel_1": {"messages": 1, "truncated": False, "end_ns": 300 * period}}}))
-    cut = tmp_path / "cut"
-    with BagWriter(cut, metadata=meta, attachments=dict(bag.attachments)) as w:
-        for name, info in bag.topics.items():
-            w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef, type_hash=info.type_hash)
-        for topic, t, raw in bag.raw_messages():
-            if not (topic in ctrl and t > cut_ns):
-                w.write(topic, t, raw)
-    code, doc = check_json(cut)
-    assert code == EXIT_PARTIAL, doc["verdict"]
-    assert doc["steps"] <= 121 and doc["steps"] >= 119, doc["ends"]
-    assert "vessel_2.controller" in doc["ends"] and "was killed" in doc["ends"], doc["ends"]
-    assert all(res["passed"] for res in doc["invariants"].values()), doc["invariants"]
+    bag = open_bag(run_dir / "bag")
+    report = {"recording": "parts", "lost": {}, "parts": {
+        "vessel_2.controller": {"messages": 1500, "truncated": True, "end_ns": 120 * period},
+        "vessel_2.controller.1": {"messages": 1500, "truncated": False, "end_ns": 299 * period}}}
+    meta = dict(bag.metadata, recording="parts", recording_report=json.dumps(report))
+
+    def with_report(dst: Path, drop: Callable[[str, int], bool] = lambda t, n: False) -> Path:
+        with BagWriter(dst, metadata=meta, attachments=dict(bag.attachments)) as w:
+            for name, info in bag.topics.items():
+                w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
+                            type_hash=info.type_hash)
+            for topic, t, raw in bag.raw_messages():
+                if not drop(topic, t):
+                    w.write(topic, t, raw)
+        return dst
+
+    code, doc = check_json(with_report(tmp_path / "whole"))
+    assert code == 0, doc["verdict"]
+    assert doc["complete"] and doc["steps"] == 300, doc["ends"]
+    assert any("vessel_2.controller was not closed" in n and "holds every message" in n for n in doc["notes"]), doc
+    code, doc = check_json(with_report(tmp_path / "holed", lambda t, n: t == "/vessel_2/tau" and n == 121 * period))
+    assert code == 1 and not doc["invariants"]["step_sequence"]["passed"], doc["verdict"]
 
 
 def test_truncated_bag_is_checked_up_to_its_last_complete_step(run_dir: Path, tmp_path: Path) -> None:

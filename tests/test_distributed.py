@@ -192,7 +192,8 @@ def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp
 def test_recording_by_parts_gives_the_same_bag(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """--recording parts: every process records what it publishes, merged after the run. The bag is bit-identical
     to the in-process simulator, complete, and holds on every topic the very bytes the subscribing recorder
-    records (it lacks only the recorder's own /lockstep/recorded); the parts are gone once merged."""
+    records (it lacks only the recorder's own /lockstep/recorded, and holds every best-effort /clock message,
+    some of which a subscriber can miss); the parts are gone once merged."""
     domain = claim_domain(213, request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     steps = 300
@@ -218,7 +219,11 @@ def test_recording_by_parts_gives_the_same_bag(tmp_path: Path, request: pytest.F
     assert set(sub.topics) - set(parts.topics) == {"/lockstep/recorded"}, sorted(set(sub.topics) ^ set(parts.topics))
     assert set(parts.topics) <= set(sub.topics)
     for topic in parts.topics:
-        assert [d for _, _, d in parts.raw_messages([topic])] == [d for _, _, d in sub.raw_messages([topic])], topic
+        mine, theirs = ([d for _, _, d in b.raw_messages([topic])] for b in (parts, sub))
+        if topic == "/clock":  # best effort: the subscribing recorder may miss some; a part records each one
+            assert set(theirs) <= set(mine) and len(mine) == len(set(mine)) >= len(theirs), (len(mine), len(theirs))
+        else:
+            assert mine == theirs, topic
     assert parts.metadata["recording"] == "parts" and parts.metadata["scenario"] == sub.metadata["scenario"]
     assert set(parts.attachments) == set(sub.attachments)
 

@@ -598,7 +598,7 @@ from fleet_bag import BagWriter
 from fleet_bag.typesupport import jazzy_typestore
 ts = jazzy_typestore(); T = ts.types
 raw = bytes(ts.serialize_cdr(T['rosgraph_msgs/msg/Clock'](clock=T['builtin_interfaces/msg/Time'](sec=1, nanosec=0)), 'rosgraph_msgs/msg/Clock'))
-w = BagWriter({out!r}, metadata={{'scenario': 'killed'}}, attachments={{'scenario.yaml': b'a: 1'}}, chunk_size=4096, flush_interval_s=0.05)
+w = BagWriter({out!r}, metadata={{'scenario': 'killed'}}, attachments={{'scenario.yaml': b'a: 1'}}, chunk_size=4096, flush_interval_s=0.05, chunked={chunked!r})
 w.open()
 w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
 i = 0
@@ -607,19 +607,23 @@ while True:
     i += 1
     if i == 20000:
         print('ready', flush=True)
+        if not {chunked!r}:
+            time.sleep(60)  # unchunked: every message written so far must survive the kill
     if i % 1000 == 0:
         time.sleep(0.001)
 '''
 
 
-def test_sigkilled_writer_leaves_readable_bag(tmp_path: Path) -> None:
+@pytest.mark.parametrize('chunked', [True, False], ids=['chunked', 'unchunked'])
+def test_sigkilled_writer_leaves_readable_bag(tmp_path: Path, chunked: bool) -> None:
+    """Chunked: at most the open chunk is lost. Unchunked (a process's part, fleet_ros.recording): nothing."""
     import os
     import signal
     import subprocess
 
     out = tmp_path / 'killed'
     proc = subprocess.Popen(
-        [sys.executable, '-c', _KILL_SCRIPT.format(pkg=str(_PKG), out=str(out))],
+        [sys.executable, '-c', _KILL_SCRIPT.format(pkg=str(_PKG), out=str(out), chunked=chunked)],
         stdout=subprocess.PIPE, text=True,
     )
     try:
@@ -633,7 +637,10 @@ def test_sigkilled_writer_leaves_readable_bag(tmp_path: Path) -> None:
     assert bag.truncated
     assert bag.metadata == {'scenario': 'killed'} and bag.attachments == {'scenario.yaml': b'a: 1'}
     n = bag.topics['/clock'].count
-    assert n >= 19000  # at most one 4 KiB chunk (~90 messages) / 50 ms lost
+    if chunked:
+        assert n >= 19000  # at most one 4 KiB chunk (~90 messages) / 50 ms lost
+    else:
+        assert n == 20000  # every message written before the kill
     t = bag.read_arrays('/clock', ['log_time_ns', 'stamp_ns'])
     np.testing.assert_array_equal(t['log_time_ns'], 10**9 + np.arange(n))
     assert np.all(t['stamp_ns'] == 10**9)

@@ -188,20 +188,6 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     part of the run before the first one, and the report says where it ends.
     Without reported losses every discrepancy fails.
     """
-    if run.cut_parts:  # recorded by parts, a process killed: its last published messages may be missing
-        name = min(run.cut_parts, key=lambda k: run.cut_parts[k])
-        end = run.cut_parts[name]
-        if end < run.stop_ns:
-            cut = truncated_at(run, end)
-            inv_b, counts, _ = check_quantizers(cut)
-            inv_d, _, _ = check_controllers(cut)
-            for res in (inv_b, inv_d):
-                res.reason = f"{res.reason} [checked up to {end / NS:.3f} s of {run.stop_ns / NS:.3f} s: a part was cut]"
-            run.notes.append(f"incomplete recording: the part of process {name} ends at {end / NS:.3f} s (the "
-                             "process was killed), so the invariants are checked up to there")
-            run.checked_until_ns = end
-            run.unchecked_why = f"the part of process {name} was cut: it was killed"
-            return [inv_b, inv_d], counts, run
     inv_b, counts, tb = check_quantizers(run)
     inv_d, _, td = check_controllers(run)
     first = min(tb, td)

@@ -24,7 +24,7 @@ from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
 from fleet_core.scenario import Scenario
 from fleet_core.timing import NS
 
-from .loading import BagRun, cut_parts, recording_report
+from .loading import BagRun, cut_part_notes, recording_report
 
 #: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts).
 LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
@@ -80,8 +80,7 @@ class FreeRun(BagRun):
     checked_until_ns: int | None = None
     #: why the rest was not checked (with checked_until_ns)
     unchecked_why: str = ""
-    #: recorded by parts: process -> end [ns] of its part, for parts their process could not close (killed)
-    cut_parts: dict[str, int] = field(default_factory=dict)
+
 
 
 def is_free_bag(bag: Bag) -> bool:
@@ -157,4 +156,4 @@ def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
     except (ValueError, AttributeError, TypeError):
         lost = {}
     return FreeRun(path, bag_path, bag, scenario, names, stop_ns, streams, controllers, sizes,
-                   truncated=bag.truncated, lost=lost, cut_parts=cut_parts(report))
+                   truncated=bag.truncated, lost=lost, notes=cut_part_notes(report))

@@ -90,10 +90,16 @@ def recording_report(bag: Bag) -> tuple[dict[str, Any] | None, str | None]:
     return report, None
 
 
+def cut_part_notes(report: Mapping[str, Any] | None) -> list[str]:
+    """A note per part its process could not close (recorded by parts, the process killed)."""
+    return [f"the part of process {name} was not closed (the process was killed; its last message at "
+            f"{end / 1e9:.3f} s): a part records each message before it is published, so it holds every "
+            "message that left the process" for name, end in cut_parts(report).items()]
+
+
 def cut_parts(report: Mapping[str, Any] | None) -> dict[str, int]:
     """Parts of a bag recorded by parts (fleet_bringup.parts) that their process could not close (it was
-    killed): process -> log time of the part's last message. What that process published after it, up to
-    fleet_ros.recording.FLUSH_S, is not in the bag."""
+    killed): process -> log time of the part's last message."""
     out: dict[str, int] = {}
     parts = (report or {}).get("parts")
     if not isinstance(parts, Mapping):
@@ -285,21 +291,11 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
     period_ns = scenario.period_ns
     values: dict[str, NDArray[np.float64]] = {}
     topic_steps: list[inv.TopicSteps] = []
-    # recorded by parts, one of them cut (its process killed): the bag is checked up to that part's end
-    cut = cut_parts(recording_report(bag)[0])
-    cut_ns = min(cut.values()) if cut else None
-    if cut:
-        name = min(cut, key=lambda k: cut[k])
-        truncation = (f"the part of process {name} ends at t = {cut_ns / 1e9:.3f} s: the process was killed, "
-                      "so the bag may lack what it published last; checked up to there" if cut_ns is not None else "")
     try:
         for topic in wanted:
             leaf = topic.rsplit("/", 1)[-1]
             fields = topics[topic][1]
             arr = bag.read_arrays(topic, ["stamp_ns", *fields])
-            if cut_ns is not None:
-                keep = np.asarray(arr["stamp_ns"]) <= cut_ns
-                arr = {k: np.asarray(v)[keep] for k, v in arr.items()}
             stamps = np.asarray(arr["stamp_ns"], dtype=np.int64)
             topic_steps.append(inv.TopicSteps(
                 topic, stamps // period_ns, int(np.count_nonzero(stamps % period_ns)),
@@ -332,6 +328,7 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
     report, problem = recording_report(bag)
     if problem:
         notes.append(problem)
+    notes += cut_part_notes(report)
     if report and report.get("anomaly_count"):
         notes.append(f"the recorder logged {report['anomaly_count']} sequence anomalies: "
                      + "; ".join(str(a) for a in report.get("anomalies", [])[:3]))
@@ -341,7 +338,7 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         t=np.arange(K, dtype=np.float64) * scenario.control_period, series=series, sweeps=sweeps,
         alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep, topic_steps=topic_steps,
         reached_steps=inv.reached_steps(topic_steps), sizes=sizes,
-        truncated=bag.truncated or bool(cut), truncation=truncation, recorder_report=report, notes=notes,
+        truncated=bag.truncated, truncation=truncation, recorder_report=report, notes=notes,
     )
 
 

@@ -80,6 +80,8 @@ class BagWriter:
         flush_interval_s: :meth:`flush_if_due` flushes when the last flush is older (None: never).
         fsync: fsync the MCAP file on every flush and close, and metadata.yaml on close.
         ros_distro: ``ros_distro`` written to metadata.yaml.
+        chunked: False: no chunks; every message goes to the operating system as it is written,
+            so a killed process loses none (a part of fleet_ros.recording: read once, by the merge).
 
     """
 
@@ -93,6 +95,7 @@ class BagWriter:
         flush_interval_s: float | None = 1.0,
         fsync: bool = True,
         ros_distro: str = 'jazzy',
+        chunked: bool = True,
     ) -> None:
         self.path = Path(path)
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
@@ -107,6 +110,9 @@ class BagWriter:
         self._chunk_size = chunk_size
         self._flush_interval = flush_interval_s if flush_interval_s else float('inf')
         self._fsync = fsync
+        #: False: every message is its own record, handed to the OS as it is written (a killed process
+        #: loses none; for short-lived files such as a process's part, merged into a chunked bag later)
+        self._chunked = chunked
         self._ros_distro = ros_distro
         self._file: IO[bytes] | None = None
         self._mcap: Any = None
@@ -149,7 +155,8 @@ class BagWriter:
             self._file = self.mcap_path.open('xb')  # a BufferedWriter, emptied by flush()
         except OSError as exc:
             raise BagWriteError(self.mcap_path, f'cannot create MCAP file: {exc}') from exc
-        self._mcap = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.NONE)
+        self._mcap = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.NONE,
+                            use_chunking=self._chunked)
         with self._io('cannot write MCAP header'):
             self._mcap.start(profile='ros2', library=f'fleet_bag {_VERSION}')
             if self._metadata:
@@ -252,6 +259,8 @@ class BagWriter:
         try:  # (a try block, not self._io(): this is the recorder's per-message path)
             self._mcap.add_message(cid, log_time_ns, data,
                                    log_time_ns if publish_time_ns is None else publish_time_ns, seq)
+            if not self._chunked:
+                self._file.flush()  # type: ignore[union-attr]  # to the OS: it survives the process
         except OSError as exc:
             raise BagWriteError(self.mcap_path, f'write failed: {exc}') from exc
         if self._start is None or log_time_ns < self._start:
@@ -279,7 +288,8 @@ class BagWriter:
         with self._io('flush failed'):
             # mcap-python has no public call that closes a chunk early (libmcap's C++ writer
             # has closeLastChunk); its chunk finaliser is name-mangled, hence this access.
-            self._mcap._Writer__finalize_chunk()
+            if self._chunked:
+                self._mcap._Writer__finalize_chunk()
             self._flush_file()
 
     def flush_if_due(self) -> bool:

@@ -6,8 +6,9 @@ master's topics) records what it publishes into ``<run>/parts/<process>/``
 parts are merged into ``<run>/bag`` (fleet_bag.merge_bags) with the run's
 metadata and attachments, the ones the recorder node would have written (its
 parameter file still holds them), and the parts are removed. A part its
-process could not close (killed) is merged up to its last flushed chunk, and
-the run says so.
+process could not close (killed) is merged up to its last message (parts
+have no chunks: each message reaches the operating system as it is written),
+and the run says so.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 import yaml
 
 from fleet_bag import BagError, merge_bags, open_bag
-from fleet_ros.recording import FLUSH_S, PART_ENV
+from fleet_ros.recording import PART_ENV
 
 from .rundir import RunPlan
 
@@ -75,7 +76,7 @@ def merge_parts(plan: RunPlan) -> tuple[bool, list[str]]:
     for s in summary:
         if s.truncated:
             end = f"its last message at {s.end_ns / 1e9:.3f} s" if s.end_ns is not None else "no message"
-            lines.append(f"part {s.path.name} was not closed (its process was killed): merged up to {end}; it "
-                         f"lacks at most the last {FLUSH_S:g} s that process published")
+            lines.append(f"part {s.path.name} was not closed (its process was killed): merged up to {end}, "
+                         "the last message it sent (a part records each message before publishing it)")
     shutil.rmtree(parts_dir)
     return True, lines

@@ -10,9 +10,13 @@ message is recorded when it is published (a slow link or a busy recorder
 can no longer lose one), and the recorder's CPU is spread over the
 processes that publish.
 
-A process killed mid-run loses what it published since its part was last
-flushed: at most FLUSH_S seconds (the open chunk is closed, written and
-fsynced at least that often, on the next write). node_main opens the part
+A part has no chunks: every message is handed to the operating system as
+it is written (one write call, about 3 us), before it is published, so a
+process killed mid-run (SIGKILL) has recorded every message that left it (at
+most one more, which it recorded and did not send); the file is fsynced
+every FLUSH_S, which bounds what a crash of the machine itself could lose. The
+merge reads the parts once and writes the run's chunked, indexed bag.
+node_main opens the part
 when the environment names it (PART_ENV) and closes it at exit; a process
 started again (a respawn) writes a new part beside the old one.
 """
@@ -35,9 +39,8 @@ from .stamps import type_name
 
 #: The directory of this process's part (set per process by the supervisor).
 PART_ENV = "FLEET_RECORD_PART"
-#: A killed process loses at most this much of its recording [s].
+#: fsync period of a part [s]: what a crash of the machine (not of the process) could lose.
 FLUSH_S = 0.5
-CHUNK_BYTES = 64 * 1024
 
 _STAMP = struct.Struct("<iI")
 _REL = {ReliabilityPolicy.RELIABLE: "reliable", ReliabilityPolicy.BEST_EFFORT: "best_effort"}
@@ -60,7 +63,7 @@ class Part:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.writer = BagWriter(path, chunk_size=CHUNK_BYTES, flush_interval_s=FLUSH_S)
+        self.writer = BagWriter(path, flush_interval_s=FLUSH_S, chunked=False)
         self.writer.open()
         self._write = self.writer.write
         self._due = self.writer.flush_if_due
@@ -135,8 +138,10 @@ class RecordedPublisher:
 
     def publish(self, msg: Any) -> None:
         data = msg if isinstance(msg, bytes) else serialize_message(msg)
-        self._publish(data)
+        # recorded first: a process killed in between has recorded a message nobody received, never the
+        # reverse, so its part holds every message that left it
         self._part.write(self.topic, data)  # type: ignore[union-attr]
+        self._publish(data)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.publisher, name)
