@@ -183,6 +183,7 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [
         "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--unlimited-shore",
+        "--recording", "subscriber",  # the subscribing recorder over hosts (the default there is parts)
         "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=1500",
         "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet",
     ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
@@ -246,7 +247,7 @@ def test_recording_by_parts_crosses_no_link_and_verifies_the_whole_run(
     domain = claim_domain(214, request.node.nodeid)
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [
-        "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--recording", "parts",
+        "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel",  # parts: the default
         "--fault", "loss:host=all,percent=5", "--fault", "rate:host=all,kbit=1500",
         "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet",
     ], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)

@@ -127,9 +127,10 @@ class FaultDriver:
         elif pending:
             k = pending[0]
             # the cut: every node is done with step k - 1 and the recorder holds it all (what the
-            # victim published but the recorder has not received yet would die with it)
+            # victim published but the recorder has not received yet would die with it); recorded by
+            # parts, the victim's part holds all it published already
             if (lockstep.next_tick == k.step and lockstep.step_complete(k.step - 1)
-                    and (self.plan.bag_dir is None or lockstep.recorded >= k.step - 1)):
+                    and (not self.plan.recorder_runs or lockstep.recorded >= k.step - 1)):
                 return self._kill(sup, k, lockstep)
         return None
 

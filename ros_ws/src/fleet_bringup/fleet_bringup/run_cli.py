@@ -55,9 +55,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)")
     p.add_argument("--static-peers", default="", help="ROS_STATIC_PEERS, for runs across machines")
     p.add_argument("--no-record", action="store_true", help="do not record a bag")
-    p.add_argument("--recording", choices=("subscriber", "parts"), default="subscriber",
-                   help="subscriber: the recorder node subscribes to every topic (default); parts: every process "
-                        "records what it publishes, merged into the bag after the run (docs/running.md)")
+    p.add_argument("--recording", choices=("subscriber", "parts"),
+                   help="subscriber: the recorder node subscribes to every topic; parts: every process records "
+                        "what it publishes, merged into the bag after the run (default: parts with --hosts, "
+                        "so no recording crosses a link; subscriber otherwise)")
     p.add_argument("--visualize", type=int, default=0, metavar="N",
                    help="publish pose and path topics every N steps (for RViz / Foxglove)")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
@@ -170,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
                        visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode,
-                       recording=args.recording)
+                       recording=args.recording or ("parts" if args.hosts else "subscriber"))
     if not args.no_monitor:
         from fleet_bringup.plan_monitor import add_monitor
 
