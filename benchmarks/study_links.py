@@ -6,8 +6,11 @@
     python benchmarks/study_links.py --partition --duration 60    # a 10 s partition of vessel_2 at t = 30 s
 
 Table: every cell is one run of ``run.py --mode free --hosts per-vessel
---unlimited-shore --group vessel`` with ``loss P %`` and ``rate R kbit/s`` on
-every host link (each direction), for two ways of sending the states:
+--unlimited-shore --group vessel`` (recorded by parts, the default across
+hosts: no recording crosses a link) with ``loss P %`` and ``rate R kbit/s`` on
+every host link (each direction), for two ways of sending the states; each
+cell also shows the loss measured on the links (all hosts and directions) and
+the highest rate a link carried (the bag's ``/fleet/links``):
 
 * ``quantized``: ``scenarios/paper_example.yaml`` (hysteresis quantizer),
   q published only when it changes (plus the 1 s heartbeat);
@@ -103,11 +106,25 @@ def tracking_of(run_dir: Path, window_start: float) -> dict[str, Any]:
     lock = [v["lockstep_rms"] for v in rep.tracking.values()]
     q_bytes = sum(w.bytes for w in rep.wire if w.topic.endswith(("/q_eta", "/q_vbar")))
     seconds = rep.run.stop_ns / 1e9 or math.nan
-    return {"rms": float(np.mean(rms)), "lockstep_rms": float(np.mean(lock)),
+    measured = measured_faults(rep.run.bag)
+    return {**measured, "rms": float(np.mean(rms)), "lockstep_rms": float(np.mean(lock)),
             "ratio": float(np.mean(rms) / np.mean(lock)) if np.mean(lock) else math.nan,
             "per_follower": rep.tracking, "window": rep.window,
             "q_bytes_per_s_per_vessel": q_bytes / seconds / max(1, len(rep.tracking)),
             "invariants": [r.passed for r in rep.invariants], "series": rep.series}
+
+
+def measured_faults(bag: Any) -> dict[str, Any]:
+    """What the links did (the bag's /fleet/links): the measured loss over every host and direction, and the
+    highest rate a host's link carried (its busiest direction), beside the configured fault."""
+    from fleet_analysis.links import measured_links
+
+    links = measured_links(bag)
+    seen = sum(link.number(f"loss.{d}.packets") or 0.0 for link in links for d in ("tx", "rx"))
+    dropped = sum(link.number(f"loss.{d}.dropped") or 0.0 for link in links for d in ("tx", "rx"))
+    carried = [c for link in links for d in ("tx", "rx") if (c := link.carried_kbit(d)) is not None]
+    return {"measured_loss": 100.0 * dropped / seen if seen else None,
+            "carried_kbit_max": max(carried) if carried else None}
 
 
 def reference_rms(duration: float | None, window_start: float) -> float:
@@ -171,7 +188,10 @@ def render_table(results: list[dict[str, Any]], args: argparse.Namespace, limit:
             for r in args.rates:
                 c = next(x for x in cells if x["kbit"] == r)
                 if "rms" in c:
-                    shown.append(f"{'x ' if c['broken'] else ''}{c['rms']:.4f} ({c['ratio']:.2f}x)")
+                    measured = (f"; measured loss {c['measured_loss']:.1f} %" if c.get("measured_loss") is not None
+                                else "") + (f", busiest link {c['carried_kbit_max']:.0f} kbit/s"
+                                            if c.get("carried_kbit_max") is not None else "")
+                    shown.append(f"{'x ' if c['broken'] else ''}{c['rms']:.4f} ({c['ratio']:.2f}x{measured})")
                 else:
                     shown.append(f"x failed (exit {c['status']})")
             broken = [c["kbit"] for c in cells if c["broken"]]

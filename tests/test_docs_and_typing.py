@@ -100,3 +100,13 @@ def test_scripts_hold_only_entry_points() -> None:
     for path in (ROOT / "scripts").glob("*.py"):
         lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
         assert len(lines) <= 25, f"{path.name}: {len(lines)} lines; its logic belongs in a package"
+
+
+@pytest.mark.parametrize("package", sorted(p.name for p in (ROOT / "ros_ws" / "src").iterdir()
+                                           if (p / "README.md").is_file()))
+def test_every_package_readme_lists_exactly_its_modules(package: str) -> None:
+    """A package README's module table names every module of the package and no module that is gone."""
+    src = ROOT / "ros_ws" / "src" / package
+    modules = {p.name for p in (src / package).glob("*.py") if p.name != "__init__.py"}
+    listed = set(re.findall(r"^\| `([\w.]+\.py)` \|", (src / "README.md").read_text(encoding="utf-8"), re.M))
+    assert listed == modules, f"{package}/README.md: missing {sorted(modules - listed)}, gone {sorted(listed - modules)}"

@@ -72,9 +72,12 @@ def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: in
         assert ticker.lost_timers == 0
         # lost: the periodic timer stops behind the ticker's back
         ticker.timer.cancel()
-        lost_at = len(ticks)
+        cancelled_at = len(ticks)
         _spin(executor, lambda: ticker.lost_timers >= 1, 30, "the watchdog to notice the lost timer")
-        assert len(ticks) == lost_at  # nothing ticked in between
+        lost_at = len(ticks)
+        # nothing ticked in between, but for a timer event the executor had taken before the cancel (seen
+        # once in five runs beside a busy core)
+        assert lost_at - cancelled_at <= 1, (cancelled_at, lost_at)
         _spin(executor, lambda: len(ticks) >= lost_at + 20, 30, "ticks again after the watchdog armed the ticker")
         # ticks resumed on the grid: the stamps are fleet times past the quiet interval
         assert ticks[lost_at] - ticks[lost_at - 1] >= WATCHDOG_QUIET_S * 1e9
