@@ -57,15 +57,16 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 Edit = Callable[[str, int, bytes], list[bytes]]
 
 
-def rewrite_bag(src: Path, dst: Path, edit: Edit | None = None, *, drop_topics: Iterable[str] = ()) -> Path:
+def rewrite_bag(src: Path, dst: Path, edit: Edit | None = None, *, drop_topics: Iterable[str] = (),
+                metadata: dict[str, str] | None = None) -> Path:
     """Copy the bag at ``src`` to a new bag ``dst`` message by message.
 
     ``edit(topic, index_on_topic, cdr)`` returns the messages to write instead
-    (``[]`` drops it, two entries duplicate it).
+    (``[]`` drops it, two entries duplicate it); ``metadata`` entries are added to the copy's.
     """
     bag = open_bag(src)
     drop = set(drop_topics)
-    with BagWriter(dst, metadata=dict(bag.metadata), attachments=dict(bag.attachments)) as w:
+    with BagWriter(dst, metadata={**bag.metadata, **(metadata or {})}, attachments=dict(bag.attachments)) as w:
         for name, info in bag.topics.items():
             if name not in drop:
                 w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
@@ -390,27 +391,17 @@ def test_a_part_its_process_could_not_close_is_named_and_the_run_checked_whole(r
     every message before publishing it, so the bag still holds all the process sent: check names the part in a
     note and verifies the whole run. A message missing all the same is a failure of (c), not a gap."""
     period = load_scenario(SCENARIO).period_ns
-    bag = open_bag(run_dir / "bag")
     report = {"recording": "parts", "lost": {}, "parts": {
         "vessel_2.controller": {"messages": 1500, "truncated": True, "end_ns": 120 * period},
         "vessel_2.controller.1": {"messages": 1500, "truncated": False, "end_ns": 299 * period}}}
-    meta = dict(bag.metadata, recording="parts", recording_report=json.dumps(report))
-
-    def with_report(dst: Path, drop: Callable[[str, int], bool] = lambda t, n: False) -> Path:
-        with BagWriter(dst, metadata=meta, attachments=dict(bag.attachments)) as w:
-            for name, info in bag.topics.items():
-                w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
-                            type_hash=info.type_hash)
-            for topic, t, raw in bag.raw_messages():
-                if not drop(topic, t):
-                    w.write(topic, t, raw)
-        return dst
-
-    code, doc = check_json(with_report(tmp_path / "whole"))
+    meta = {"recording": "parts", "recording_report": json.dumps(report)}
+    code, doc = check_json(rewrite_bag(run_dir / "bag", tmp_path / "whole", metadata=meta))
     assert code == 0, doc["verdict"]
     assert doc["complete"] and doc["steps"] == 300, doc["ends"]
     assert any("vessel_2.controller was not closed" in n and "holds every message" in n for n in doc["notes"]), doc
-    code, doc = check_json(with_report(tmp_path / "holed", lambda t, n: t == "/vessel_2/tau" and n == 121 * period))
+    holed = rewrite_bag(run_dir / "bag", tmp_path / "holed", metadata=meta,
+                        edit=lambda t, n, raw: [] if (t == "/vessel_2/tau" and n == 121) else [raw])
+    code, doc = check_json(holed)
     assert code == 1 and not doc["invariants"]["step_sequence"]["passed"], doc["verdict"]
 
 

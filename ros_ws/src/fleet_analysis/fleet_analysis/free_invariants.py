@@ -205,5 +205,4 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
         res.reason = f"{res.reason} [checked up to {first / NS:.3f} s of {run.stop_ns / NS:.3f} s: incomplete recording]"
     run.notes.append(note)
     run.checked_until_ns = first
-    run.unchecked_why = "incomplete recording: samples lost"
     return [inv_b2, inv_d2], counts, run

@@ -78,8 +78,6 @@ class FreeRun(BagRun):
     lost: dict[str, int] = field(default_factory=dict)
     #: fleet time [ns] the invariants were checked up to, when a recording gap cut them short (None: all of it)
     checked_until_ns: int | None = None
-    #: why the rest was not checked (with checked_until_ns)
-    unchecked_why: str = ""
 
 
 

@@ -49,7 +49,7 @@ class FreeReport:
         if run.checked_until_ns is not None:
             until = run.checked_until_ns / NS
             return Verdict.of(self.invariants, f"t = 0..{until:.3f} s",
-                              f"t = {until:.3f}..{end:.3f} s ({run.unchecked_why or 'incomplete recording'})")
+                              f"t = {until:.3f}..{end:.3f} s (incomplete recording: samples lost)")
         if run.truncated:
             return Verdict.of(self.invariants, f"t = 0..{end:.3f} s", "the rest of the run (the bag is cut short)")
         return Verdict.of(self.invariants, f"t = 0..{end:.3f} s", None)
