@@ -8,9 +8,7 @@ catch what it is about. Bad input must exit 2 with a message naming the file.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 import subprocess
 import sys
 from collections import Counter
