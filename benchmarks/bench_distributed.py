@@ -115,6 +115,9 @@ def main() -> int:
     ap.add_argument("--groups", nargs="+", default=["node", "vessel"], choices=("node", "vessel", "all"))
     ap.add_argument("--recording", nargs="+", default=["subscriber"], choices=("subscriber", "parts"),
                     help="how the bag is recorded (run.py --recording); each is measured for each group")
+    ap.add_argument("--derived", nargs="+", default=["on"], choices=("on", "off"),
+                    help="publish the derived values e1, e2, thetahat, v (run.py --[no-]publish-derived); each is "
+                         "measured for each group and recording")
     ap.add_argument("--domain", type=int, default=231)
     ap.add_argument("--latency-rounds", type=int, default=2000)
     args = ap.parse_args()
@@ -132,24 +135,26 @@ def main() -> int:
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     results = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
-        for recording in args.recording:
-            for group in args.groups:
-                label = group if len(args.recording) == 1 else f"{group}/{recording}"
-                plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-"), steps=steps, record=True,
-                                   recording=recording)
-                monitor = ProcessMonitor()
-                sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
-                outcome = sup.run()
-                merged, lines = merge_parts(plan) if recording == "parts" else (True, [])
-                ok, more = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
-                if outcome.status != 0 or not ok or not merged:
-                    print(f"{label}: run failed: {outcome.message}\n" + "\n".join(lines + more))
-                    return 1
-                results[label] = (outcome.stepping_s, monitor)
+        runs = [(r, d, g) for r in args.recording for d in args.derived for g in args.groups]
+        for recording, derived, group in runs:
+            label = "/".join([group] + ([recording] if len(args.recording) > 1 else [])
+                             + ([f"derived {derived}"] if len(args.derived) > 1 else []))
+            plan = prepare_run(scenario.with_publish_derived(derived == "on"), Path(tmp) / label.replace(
+                "/", "-").replace(" ", "_"), steps=steps, record=True, recording=recording)
+            monitor = ProcessMonitor()
+            sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
+            outcome = sup.run()
+            merged, lines = merge_parts(plan) if recording == "parts" else (True, [])
+            ok, more = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
+            if outcome.status != 0 or not ok or not merged:
+                print(f"{label}: run failed: {outcome.message}\n" + "\n".join(lines + more))
+                return 1
+            results[label] = (outcome.stepping_s, monitor)
     latency = measure_latency(args.domain, args.latency_rounds)
     hops = critical_path_hops(scenario)
     T = scenario.control_period
-    print(f"scenario {scenario.name}: {steps} steps, recording on, {os.cpu_count()} cores")
+    print(f"scenario {scenario.name}: {steps} steps, recording on, {os.cpu_count()} cores, derived values "
+          + " / ".join(args.derived))
     print(f"one-way latency between two processes: {latency * 1e6:.0f} us (median of {args.latency_rounds})")
     print(f"critical path: {hops} hops per step -> {hops * latency * 1e6:.0f} us")
     for group, (stepping, monitor) in results.items():

@@ -37,6 +37,8 @@ def main() -> int:
     ap.add_argument("--publish", choices=("on_change", "every_step"), default="on_change")
     ap.add_argument("--recording", choices=("subscriber", "parts"), default="subscriber",
                     help="how the bag is recorded (run.py --recording)")
+    ap.add_argument("--derived", choices=("on", "off"), default="on",
+                    help="publish the derived values e1, e2, thetahat, v (run.py --[no-]publish-derived)")
     ap.add_argument("--domain", type=int, default=230)
     ap.add_argument("--window-start", type=float, default=50.0)
     args = ap.parse_args()
@@ -53,6 +55,7 @@ def main() -> int:
     if args.duration:
         scenario = scenario.with_duration(args.duration)
     scenario = scenario.with_free_running(scenario.free_running.with_overrides(publish=args.publish))
+    scenario = scenario.with_publish_derived(args.derived == "on")
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -71,7 +74,7 @@ def main() -> int:
             rep = analyse_free_run(plan.run_dir, window_start=args.window_start)
             dur = rep.run.stop_ns / 1e9
             print(f"=== group {group}: {scenario.name}, {dur:.1f} s free-running, publish {args.publish}, "
-                  f"{os.cpu_count()} cores, recording on ({args.recording})")
+                  f"{os.cpu_count()} cores, recording on ({args.recording}), derived values {args.derived}")
             print(format_free(rep))
             print("CPU per process [% of one core over the run] and peak RSS [MB]: "
                   + ", ".join(f"{k} {100 * v / outcome.stepping_s:.0f} % {peak.get(k, 0):.0f} MB"

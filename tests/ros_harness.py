@@ -564,7 +564,7 @@ def topology_of_scenario(scenario: Any, *, visualization: bool = False) -> Any:
     names = [f.name for f in scenario.followers]
     neighbours = [[names[k] for k, _ in g.in_neighbours(i)] for i in range(g.N)]
     return topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=not g.is_acyclic,
-                       visualization=visualization)
+                       visualization=visualization, derived=scenario.publish_derived)
 
 
 def expected_node_fqns(scenario: Any, *, record: bool = True, monitor: bool = True) -> set[str]:

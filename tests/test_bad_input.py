@@ -159,6 +159,14 @@ def test_commands_exit_2_without_traceback(name: str, tmp_path: Path) -> None:
     assert not run_dir.exists()
 
 
+def test_respawn_without_the_derived_topics_is_refused(tmp_path: Path) -> None:
+    """--respawn resumes a controller from its last published thetahat: refused with --no-publish-derived."""
+    run_dir = tmp_path / "run"
+    proc = cli("run.py", PAPER, "--respawn", "--no-publish-derived", "--run-dir", run_dir, "--prepare-only")
+    assert_refused(proc, "--respawn", "thetahat", "--no-publish-derived")
+    assert not run_dir.exists()
+
+
 def test_absurd_runs_are_refused_with_the_estimate(tmp_path: Path) -> None:
     huge = write(tmp_path, "huge", changed(lambda d: d.update(duration=1e9)))
     proc = cli("simulate.py", huge)

@@ -56,15 +56,16 @@ Edit = Callable[[str, int, bytes], list[bytes]]
 
 
 def rewrite_bag(src: Path, dst: Path, edit: Edit | None = None, *, drop_topics: Iterable[str] = (),
-                metadata: dict[str, str] | None = None) -> Path:
+                metadata: dict[str, str] | None = None, attachments: dict[str, bytes] | None = None) -> Path:
     """Copy the bag at ``src`` to a new bag ``dst`` message by message.
 
     ``edit(topic, index_on_topic, cdr)`` returns the messages to write instead
-    (``[]`` drops it, two entries duplicate it); ``metadata`` entries are added to the copy's.
+    (``[]`` drops it, two entries duplicate it); ``metadata`` and ``attachments`` entries replace the copy's.
     """
     bag = open_bag(src)
     drop = set(drop_topics)
-    with BagWriter(dst, metadata={**bag.metadata, **(metadata or {})}, attachments=dict(bag.attachments)) as w:
+    with BagWriter(dst, metadata={**bag.metadata, **(metadata or {})},
+                   attachments={**bag.attachments, **(attachments or {})}) as w:
         for name, info in bag.topics.items():
             if name not in drop:
                 w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
@@ -401,6 +402,44 @@ def test_a_part_its_process_could_not_close_is_named_and_the_run_checked_whole(r
                         edit=lambda t, n, raw: [] if (t == "/vessel_2/tau" and n == 121) else [raw])
     code, doc = check_json(holed)
     assert code == 1 and not doc["invariants"]["step_sequence"]["passed"], doc["verdict"]
+
+
+def without_derived(run_dir: Path, dst: Path, edit: Edit | None = None) -> Path:
+    """The run's bag as a run with ``publish_derived: false`` records it: no e1, e2, thetahat, v topics, and the
+    recorded scenario says so."""
+    bag = open_bag(run_dir / "bag")
+    doc = yaml.safe_load(bag.attachments["scenario.yaml"].decode())
+    doc["publish_derived"] = False
+    return rewrite_bag(run_dir / "bag", dst, edit, attachments={"scenario.yaml": yaml.safe_dump(doc).encode()},
+                       drop_topics=[f"/{ns}/{leaf}" for ns in NAMES for leaf in ("e1", "e2", "thetahat", "v")])
+
+
+def test_a_run_without_the_derived_topics_is_checked_whole_and_derives_them_bit_for_bit(
+        run_dir: Path, tmp_path: Path) -> None:
+    """publish_derived false: check derives e1, e2 and the thetahat chain from the recorded inputs, the very bits
+    the controllers computed (the in-process simulator's), and v from eta and vbar; (d) still covers every step's
+    tau, alpha and alpha_dot, so a forged tau fails it."""
+    from fleet_core.simulator import simulate
+
+    out = without_derived(run_dir, tmp_path / "bag")
+    code, doc = check_json(out)
+    assert code == 0 and doc["complete"] and doc["steps"] == STEPS, doc["verdict"]
+    law = doc["invariants"]["control_law"]
+    assert "e1, e2, thetahat were not published" in law["reason"]
+    assert set(law["details"]["mismatches"]) == {"alpha", "alpha_dot", "tau"}
+    run = chk.load_recorded(out)
+    ref = simulate(run.scenario, steps=STEPS)
+    for name in ("e1", "e2", "thetahat", "thetahat_dot", "tau", "alpha"):
+        assert same_bits(run[name], ref[name]), name
+    assert np.abs(run["v"] - ref["v"]).max() < 1e-14
+    forged = without_derived(run_dir, tmp_path / "forged",
+                             set_field(run_dir / "bag", "/vessel_2/tau", 123, "wrench.force.y", lambda x: x + 1e-9))
+    code, doc = check_json(forged)
+    assert code == 1 and doc["invariants"]["control_law"]["details"]["mismatches"]["tau"] == 1, doc["verdict"]
+    # a bag that lacks them while its scenario says they were published is incomplete, not derived
+    holed = rewrite_bag(run_dir / "bag", tmp_path / "holed", drop_topics=["/vessel_1/e1"])
+    proc = run_cli(holed)
+    assert proc.returncode == 2 and "/vessel_1/e1" in proc.stderr, proc.stderr
 
 
 def test_truncated_bag_is_checked_up_to_its_last_complete_step(run_dir: Path, tmp_path: Path) -> None:

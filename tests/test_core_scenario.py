@@ -119,6 +119,17 @@ def test_unknown_key(doc):
     assert_problem(probs, "followers[0].mass", "unknown key")
 
 
+def test_publish_derived(doc):
+    """publish_derived: true by default, a bool or a named error; with_publish_derived flips it in the document."""
+    sc = parse_scenario(doc)
+    assert sc.publish_derived is True
+    off = sc.with_publish_derived(False)
+    assert off.publish_derived is False and off.document["publish_derived"] is False
+    assert parse_scenario(dict(off.document)).publish_derived is False
+    doc["publish_derived"] = "no"
+    assert_problem(problems_of(doc), "publish_derived", "expected true or false, got 'no'")
+
+
 def test_wrong_shape(doc):
     doc["followers"][1]["M"] = [[1, 0, 0], [0, 1, 0]]      # 2 x 3
     doc["followers"][0]["initial"]["eta"] = [0.8, 1.0]

@@ -167,6 +167,16 @@ def assert_nothing_left(run_dir: Path) -> None:
 # --- runs to the end ---------------------------------------------------------------------
 
 
+def finished_run(scenario: Path, steps: int, group: str, domain: int, tmp_path: Path, *extra: str) -> tuple[Path, Any]:
+    """``run.py scenario --steps steps --group group`` into tmp_path/run, finished with exit 0, nothing left."""
+    run_dir = tmp_path / "run"
+    result = run_cli(scenario, ["--steps", str(steps), "--group", group, "--domain", str(domain),
+                                "--run-dir", str(run_dir), *extra], domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert_nothing_left(run_dir)
+    return run_dir, result
+
+
 @pytest.mark.parametrize(("group", "domain"), [("node", 190), ("vessel", 191), ("all", 192)])
 def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp_path: Path,
                                                     request: pytest.FixtureRequest) -> None:
@@ -187,6 +197,28 @@ def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp
     assert not run.truncated
     assert_bit_identical(run, reference, steps)
     assert_complete_bag(run_dir, scenario, steps)
+
+
+def test_a_run_without_the_derived_topics_checks_whole_and_derives_them_bit_for_bit(
+        tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    """--no-publish-derived: no e1, e2, thetahat or v is published (nor recorded); the bag holds every other
+    per-step topic complete, check covers every step, and the values it derives are the in-process simulator's
+    bit for bit (v = J(psi)^T vbar to rounding)."""
+    domain = claim_domain(174, request.node.nodeid)
+    scenario = load_scenario(PAPER_SCENARIO).with_publish_derived(False)
+    steps = 300
+    run_dir, result = finished_run(PAPER_SCENARIO, steps, "all", domain, tmp_path, "--no-publish-derived")
+    assert "every invariant holds on the whole run" in result.stdout + result.stderr, result.describe()
+    assert_complete_bag(run_dir, scenario, steps)  # the recorded scenario says publish_derived: false
+    bag = open_bag(run_dir / "bag")
+    derived = {f"/{ns}/{leaf}" for ns in ("vessel_1", "vessel_2", "vessel_3") for leaf in ("e1", "e2", "thetahat", "v")}
+    assert not derived & set(bag.topics), sorted(derived & set(bag.topics))
+    run = load_run(run_dir)
+    reference = simulate(scenario, steps=steps)
+    differ = [d for name in ALL_SERIES if name != "v"
+              and (d := bits_differ(name, run.series[name], reference.series[name]))]
+    assert not differ, "\n".join(differ)
+    assert np.abs(run.series["v"] - reference.series["v"]).max() < 1e-13
 
 
 def test_recording_by_parts_gives_the_same_bag(tmp_path: Path, request: pytest.FixtureRequest) -> None:
@@ -233,12 +265,7 @@ def test_cyclic_example_distributed_is_bit_identical(tmp_path: Path, request: py
     scenario = load_scenario(CYCLIC_SCENARIO)
     assert not scenario.graph.is_acyclic and scenario.graph.jacobi_sweeps() > 1
     steps = 100
-    run_dir = tmp_path / "run"
-    result = run_cli(CYCLIC_SCENARIO, ["--steps", str(steps), "--group", "vessel", "--domain", str(domain),
-                                       "--run-dir", str(run_dir), "--no-report"],
-                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
-    assert result.returncode == EXIT_OK, result.describe()
-    assert_nothing_left(run_dir)
+    run_dir, _ = finished_run(CYCLIC_SCENARIO, steps, "vessel", domain, tmp_path, "--no-report")
 
     run = load_run(run_dir)
     assert_bit_identical(run, simulate(scenario, steps=steps), steps)

@@ -38,6 +38,19 @@ def _check(run_dir: Path) -> Any:
     return rep
 
 
+def assert_a_flipped_tau_bit_fails(run: Any, topic: str, column: int) -> None:
+    """(d) fails on ``run`` with the lowest bit of one tau component flipped mid-run (``run`` is restored)."""
+    from fleet_analysis import free_invariants
+
+    tau = run.streams[topic]
+    bad_values = tau.values.copy()
+    bad_values.view(np.uint64)[len(bad_values) // 2, column] ^= np.uint64(1)
+    run.streams[topic] = replace(tau, values=bad_values)
+    inv_d, _, _ = free_invariants.check_controllers(run)
+    run.streams[topic] = tau
+    assert not inv_d.passed and topic in inv_d.reason, inv_d.reason
+
+
 def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, request: Any) -> None:
     from fleet_analysis import free_invariants
 
@@ -76,19 +89,33 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
 
     # the check can fail: one bit of one tau, and one dropped q change
     run = rep.run
-    tau = run.streams["/vessel_2/tau"]
-    bad_values = tau.values.copy()
-    bad_values.view(np.uint64)[len(bad_values) // 2, 0] ^= np.uint64(1)
-    run.streams["/vessel_2/tau"] = replace(tau, values=bad_values)
-    inv_d, _, _ = free_invariants.check_controllers(run)
-    assert not inv_d.passed and "/vessel_2/tau" in inv_d.reason
-    run.streams["/vessel_2/tau"] = tau
+    assert_a_flipped_tau_bit_fails(run, "/vessel_2/tau", 0)
     q = run.streams["/vessel_1/q_eta"]
     change = 1 + int(np.flatnonzero((q.values[1:] != q.values[:-1]).any(axis=1))[0])  # not a heartbeat
     run.streams["/vessel_1/q_eta"] = replace(q, stamps=np.delete(q.stamps, change),
                                              values=np.delete(q.values, change, axis=0))
     inv_b, _, when = free_invariants.check_quantizers(run)
     assert not inv_b.passed and "is not in the bag" in inv_b.reason and when == q.stamps[change]
+
+
+def test_a_free_run_without_the_derived_topics_checks_every_tick(tmp_path: Path, request: Any) -> None:
+    """--no-publish-derived in the free-running mode: e1, e2, thetahat, v are neither published nor recorded;
+    (d) recomputes tau, alpha and alpha_dot of every tick with thetahat stepped over the ticks' times, and a
+    flipped bit of tau fails it."""
+    domain = claim_domain(175, request.node.nodeid)
+    run_dir = tmp_path / "free"
+    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "3", "--group", "all", "--no-publish-derived",
+                                      "--run-dir", str(run_dir), "--domain", str(domain)],
+                     domain=domain, timeout=240)
+    assert result.returncode == EXIT_OK, result.describe()
+    rep = _check(run_dir)
+    assert not {t for t in rep.run.bag.topics if t.rsplit("/", 1)[-1] in ("e1", "e2", "thetahat", "v")}
+    assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
+    assert "e1, e2, thetahat not published" in rep.invariants[1].reason
+    ticks = sum(len(c.ticks) for c in rep.run.controllers.values())
+    assert f"{ticks} controller ticks recomputed" in rep.invariants[1].reason, (ticks, rep.invariants[1].reason)
+    assert_a_flipped_tau_bit_fails(rep.run, "/vessel_3/tau", 1)
 
 
 def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_path: Path, request: Any) -> None:

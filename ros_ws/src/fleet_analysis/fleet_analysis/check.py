@@ -230,7 +230,7 @@ def evaluate(run: RecordedRun) -> tuple[list[inv.InvariantResult], dict[str, flo
         t0 = time.perf_counter()
         results["control_law"] = inv.check_control_law(run.scenario, s, sweeps=run.sweeps,
                                                        alpha_sweep=run.alpha_sweep,
-                                                       alpha_dot_sweep=run.alpha_dot_sweep)
+                                                       alpha_dot_sweep=run.alpha_dot_sweep, derived=run.derived)
         timings["control_law"] = time.perf_counter() - t0
     return [results[name] for name in inv.INVARIANTS], timings
 

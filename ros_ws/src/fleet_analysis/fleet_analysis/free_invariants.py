@@ -126,7 +126,9 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
             vals = stream.values[idx] if len(stream.stamps) else np.zeros((len(s), 3))
             vals[s < 0] = 0.0
             held.append([tuple(r) for r in vals.tolist()])  # type: ignore[misc]
-        outs = {leaf: run.streams[f"/{ns}/{leaf}"] for leaf in ("alpha", "alpha_dot", "e1", "e2", "thetahat", "tau")}
+        # the outputs recorded (without publish_derived: alpha, alpha_dot and tau; e1, e2, thetahat are derived)
+        outs = {leaf: run.streams[f"/{ns}/{leaf}"] for leaf in ("alpha", "alpha_dot", "e1", "e2", "thetahat", "tau")
+                if f"/{ns}/{leaf}" in run.streams}
         for leaf, st in outs.items():
             n = min(len(st.stamps), J)
             same = st.stamps[:n] == ct.ticks[:n]
@@ -153,7 +155,7 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
             out = law.control(qe, qv, e1, alpha, alpha_dot, thetahat)
             want = {"alpha": alpha, "alpha_dot": alpha_dot, "e1": e1, "e2": out.e2,
                     "thetahat": (thetahat, out.thetahat_dot, out.kappa), "tau": out.tau}
-            bad = [leaf for leaf, value in want.items()
+            bad = [leaf for leaf, value in want.items() if leaf in rec
                    if np.array(value, dtype=np.float64).view(np.uint64).tolist()
                    != np.array(rec[leaf][j], dtype=np.float64).view(np.uint64).tolist()]
             if bad:
@@ -165,7 +167,9 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
     problems.sort()
     return InvariantResult(
         "(d) control law from the inputs held (free-running)", not problems,
-        f"{checked} controller ticks recomputed bit for bit (tau, alpha, alpha_dot, e1, e2, thetahat, kappa)"
+        f"{checked} controller ticks recomputed bit for bit ("
+        + ("tau, alpha, alpha_dot, e1, e2, thetahat, kappa)" if run.scenario.publish_derived else
+           "tau, alpha, alpha_dot; e1, e2, thetahat not published, thetahat stepped over the ticks' times)")
         if not problems else "; ".join(m for _, m in problems[:6]), violations=[m for _, m in problems[:5]],
     ), checked, problems[0][0] if problems else NO_VIOLATION
 

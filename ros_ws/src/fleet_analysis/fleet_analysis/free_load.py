@@ -20,13 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet_bag import Bag, BagError
-from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
+from fleet_core.layouts import DERIVED_LEAVES, FOLLOWER_QUANTITIES, LEADER_QUANTITIES
 from fleet_core.scenario import Scenario
 from fleet_core.timing import NS
 
 from .loading import BagRun, cut_part_notes, recording_report
 
-#: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts).
+#: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts); a run
+#: with publish_derived false has none of DERIVED_LEAVES.
 LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
                ("eta", "vbar", "v", "q_eta", "q_vbar", "alpha", "alpha_dot", "e1", "e2", "thetahat", "tau")}
 LEADER_FIELDS = {f"/leader/{leaf}": q.fields for leaf, q in LEADER_QUANTITIES.items()}
@@ -134,7 +135,8 @@ def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
     ``sizes``: serialized size of every message per topic (the checker reads them from the chunk index).
     """
     names = tuple(f.name for f in scenario.followers)
-    topics = [f"/{ns}/{leaf}" for ns in names for leaf in LEAF_FIELDS] + list(LEADER_FIELDS)
+    leaves = [leaf for leaf in LEAF_FIELDS if scenario.publish_derived or leaf not in DERIVED_LEAVES]
+    topics = [f"/{ns}/{leaf}" for ns in names for leaf in leaves] + list(LEADER_FIELDS)
     stamp_topics = [f"/{ns}/input_stamps" for ns in names]
     missing = [t for t in topics + stamp_topics if t not in bag.topics]
     if missing:

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fleet_core.controller import ZERO3
+from fleet_core.layouts import DERIVED_LEAVES
 from fleet_core.quantizers import COMPONENTS, StateQuantizer
 from fleet_core.scenario import Scenario
 
@@ -290,12 +291,13 @@ def check_step_sequence(topics: Sequence[TopicSteps], *, partial_last_step_ok: b
         return InvariantResult("step_sequence", False,
                                f"{n_bad} problem(s): per-step topics with missing, duplicated or out-of-order steps",
                                viol, details)
+    samples = list(dict.fromkeys(ts.topic.rsplit("/", 1)[-1] for ts in topics if ts.plant))
     sweep = [ts for ts in topics if ts.per_step > 1]
     sweep_note = (f"; {len(sweep)} alpha sweep topics {sweep[0].per_step} iterates per step" if sweep else "")
     partial = f"; the partial step {steps} is left out" if reached > steps else ""
     return InvariantResult("step_sequence", True,
                            f"all {len(topics)} per-step topics hold steps 0..{steps - 1} once each "
-                           f"(the samples eta, vbar, v, q_eta, q_vbar 0..{steps}{sweep_note}){partial}", [], details)
+                           f"(the samples {', '.join(samples)} 0..{steps}{sweep_note}){partial}", [], details)
 
 
 # --------------------------------------------------------------------- (d)
@@ -313,6 +315,11 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     when b_i > 0; its recorded thetahat_k. Returns e1, alpha, alpha_dot, e2,
     tau (K, N, 3), thetahat_dot, kappa (K, N) and, with sweeps > 1,
     ``alpha_sweep`` / ``alpha_dot_sweep`` (K, N, S-1, 3).
+
+    A run that did not publish thetahat (``publish_derived: false``) has no
+    ``thetahat`` in ``series``: it is then rebuilt as the controller steps it,
+    thetahat_0 from the scenario and thetahat_(k+1) = thetahat_k + T
+    thetahat_dot_k (the same operations, so the same bits), and returned too.
     """
     qe = series["q_eta"]
     K, N = qe.shape[:2]
@@ -324,7 +331,11 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     qv_l = series["q_vbar"].tolist()
     al_l = series["alpha"].tolist()
     ald_l = series["alpha_dot"].tolist()
-    th_l = series["thetahat"].tolist()
+    rebuild = "thetahat" not in series
+    T = scenario.control_period
+    th_now = [f.thetahat0 for f in scenario.followers]  # the thetahat chain, when it is rebuilt
+    th_l = series["thetahat"].tolist() if not rebuild else []
+    out_th = array("d")
     p0_l = series["p0"].tolist()
     p0d_l = series["p0_dot"].tolist()
     cyclic = sweeps > 1
@@ -346,7 +357,11 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
         vk = qv_l[k]
         alk = al_l[k]
         aldk = ald_l[k]
-        thk = th_l[k]
+        if rebuild:
+            thk = list(th_now)
+            out_th.extend(thk)
+        else:
+            thk = th_l[k]
         for i, law, nb, lead, znb in plan:
             qe_i = qk[i]
             qv_i = vk[i]
@@ -371,6 +386,8 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
             put_e2(out.e2)
             put_tau(out.tau)
             put_thk((out.thetahat_dot, out.kappa))
+            if rebuild:
+                th_now[i] = thk[i] + T * out.thetahat_dot  # explicit Euler, as vessel_controller steps it
 
     def vec(x: array[float], *shape: int) -> NDArray[np.float64]:
         return np.frombuffer(x, dtype=np.float64).reshape(*shape) if len(x) else np.zeros(shape)
@@ -379,6 +396,8 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     res = {"e1": vec(out_e1, K, N, 3), "alpha": vec(out_al, K, N, 3), "alpha_dot": vec(out_ald, K, N, 3),
            "e2": vec(out_e2, K, N, 3), "tau": vec(out_tau, K, N, 3),
            "thetahat_dot": np.ascontiguousarray(thk_arr[:, :, 0]), "kappa": np.ascontiguousarray(thk_arr[:, :, 1])}
+    if rebuild:
+        res["thetahat"] = vec(out_th, K, N)
     if cyclic:
         res["alpha_sweep"] = vec(out_sw, K, N, sweeps - 1, 3)
         res["alpha_dot_sweep"] = vec(out_swd, K, N, sweeps - 1, 3)
@@ -392,11 +411,18 @@ CONTROL_OUTPUTS = (("e1", "e1"), ("alpha", "alpha"), ("alpha_dot", "alpha_dot"),
 
 def check_control_law(scenario: Scenario, series: Mapping[str, NDArray[np.float64]], *, sweeps: int = 1,
                       alpha_sweep: Mapping[int, NDArray[np.float64]] | None = None,
-                      alpha_dot_sweep: Mapping[int, NDArray[np.float64]] | None = None) -> InvariantResult:
-    """(d) Controller outputs equal the law recomputed offline, and thetahat follows explicit Euler."""
+                      alpha_dot_sweep: Mapping[int, NDArray[np.float64]] | None = None,
+                      derived: Mapping[str, NDArray[np.float64]] | None = None) -> InvariantResult:
+    """(d) Controller outputs equal the law recomputed offline, and thetahat follows explicit Euler.
+
+    ``derived``: the law's outputs recomputed already (:func:`recompute_control`) for a run that did not
+    publish e1, e2 and thetahat; then the recorded outputs (tau, alpha, alpha_dot and the sweeps) are
+    compared with it, and the derived ones, which are that recomputation, are not compared with themselves.
+    """
     names = [f.name for f in scenario.followers]
     K, N = series["q_eta"].shape[:2]
-    ref = recompute_control(scenario, series, sweeps=sweeps, alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep)
+    ref = derived if derived is not None else recompute_control(
+        scenario, series, sweeps=sweeps, alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep)
     viol: list[str] = []
     counts: dict[str, int] = {}
     firsts: list[tuple[int, str]] = []
@@ -419,7 +445,9 @@ def check_control_law(scenario: Scenario, series: Mapping[str, NDArray[np.float6
                 viol.append(f"step {kk}: {names[ii]} {topic}{sub} recorded {_fmt(rec[tuple(row)])}, "
                             f"law gives {_fmt(exp[tuple(row)])} ({n} sample(s) differ, max |diff| {maxdiff:.3g})")
 
-    for key, leaf in CONTROL_OUTPUTS:
+    outputs = CONTROL_OUTPUTS if derived is None else [(k, leaf) for k, leaf in CONTROL_OUTPUTS
+                                                       if leaf.split(".")[0] not in DERIVED_LEAVES]
+    for key, leaf in outputs:
         compare(key, leaf, series[key], ref[key])
     if sweeps > 1:
         assert alpha_sweep is not None and alpha_dot_sweep is not None
@@ -431,9 +459,11 @@ def check_control_law(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     thd = series["thetahat_dot"]
     T = scenario.control_period
     th0 = np.array([f.thetahat0 for f in scenario.followers], dtype=np.float64)
-    if K:
+    # a derived thetahat chain is the recomputation's own: there is nothing recorded to compare it with
+    K_th = K if derived is None else 0
+    if K_th:
         compare("thetahat(0)", "thetahat.x", th[:1], th0[None, :])
-    if K > 1:
+    if K_th > 1:
         diff = bits_differ(th[1:], th[:-1] + T * thd[:-1])
         n = int(diff.sum())
         counts["thetahat_update"] = n
@@ -452,6 +482,11 @@ def check_control_law(scenario: Scenario, series: Mapping[str, NDArray[np.float6
                                f"{total} recorded value(s) differ from the recomputed law ({', '.join(what)}); "
                                f"first at step {firsts[0][0]} ({firsts[0][1]})", viol, details)
     sweep_note = f" and the {sweeps - 1} alpha sweep iterates per step" if sweeps > 1 else ""
+    if derived is not None:
+        return InvariantResult("control_law", True,
+                               f"tau, alpha, alpha_dot{sweep_note} of {N} controllers over {K} steps equal the law "
+                               "recomputed bit for bit, with thetahat stepped from thetahat_0 by the Euler update "
+                               "(e1, e2, thetahat were not published: derived by this recomputation)", [], details)
     return InvariantResult("control_law", True,
                            f"tau, alpha, alpha_dot, e1, e2, thetahat_dot, kappa{sweep_note} of {N} controllers over "
                            f"{K} steps equal the recomputed law bit for bit; thetahat follows thetahat_0 and the "

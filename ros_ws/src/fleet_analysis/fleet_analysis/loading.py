@@ -21,10 +21,11 @@ from numpy.typing import NDArray
 
 from fleet_bag import Bag, BagError, open_bag
 from fleet_core.errors import ScenarioError
-from fleet_core.layouts import (FOLLOWER_QUANTITIES, LAYOUTS, LEADER_QUANTITIES, SAMPLE_LEAVES, STEP_LEAVES,
-                                SWEEP_LEAVES, VECTOR3)
+from fleet_core.layouts import (DERIVED_LEAVES, FOLLOWER_QUANTITIES, LAYOUTS, LEADER_QUANTITIES, SAMPLE_LEAVES,
+                                STEP_LEAVES, SWEEP_LEAVES, VECTOR3)
 from fleet_core.scenario import Scenario, load_scenario, parse_scenario
 from fleet_core.simulator import VECTOR_SERIES
+from fleet_core.vessel import body_velocity
 
 from . import invariants as inv
 
@@ -48,10 +49,13 @@ def bag_path_of(path: Path) -> Path:
     return p
 
 
-def run_topics(names: tuple[str, ...], *, cyclic: bool) -> dict[str, tuple[str, tuple[str, ...]]]:
-    """topic -> (message type, value fields) of every topic the check reads, per-step ones first."""
+def run_topics(names: tuple[str, ...], *, cyclic: bool, derived: bool = True) -> dict[str, tuple[str, tuple[str, ...]]]:
+    """topic -> (message type, value fields) of every topic the check reads, per-step ones first
+    (``derived``: the run published DERIVED_LEAVES)."""
     out: dict[str, tuple[str, tuple[str, ...]]] = {}
     for leaf in STEP_LEAVES:
+        if leaf in DERIVED_LEAVES and not derived:
+            continue
         q = FOLLOWER_QUANTITIES[leaf]
         out.update({f"/{ns}/{leaf}": (q.msgtype, q.fields) for ns in names})
     out.update({f"/leader/{leaf}": (q.msgtype, q.fields) for leaf, q in LEADER_QUANTITIES.items()})
@@ -132,6 +136,10 @@ class RecordedRun(BagRun):
     truncation: str
     recorder_report: dict[str, Any] | None
     notes: list[str]
+    #: a run without the derived topics (publish_derived false): the control law recomputed from the
+    #: recorded inputs (fleet_analysis.invariants.recompute_control), whose e1, e2, thetahat, thetahat_dot,
+    #: kappa stand in the series; None when the run published them
+    derived: dict[str, NDArray[np.float64]] | None = field(default=None, repr=False)
 
     def __getitem__(self, name: str) -> NDArray[np.float64]:
         return self.series[name]
@@ -272,7 +280,7 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
     names = tuple(f.name for f in scenario.followers)
     sweeps = _graph_sweeps(bag, scenario, bag_path)
     cyclic = sweeps > 1
-    topics = run_topics(names, cyclic=cyclic)
+    topics = run_topics(names, cyclic=cyclic, derived=scenario.publish_derived)
     wanted = list(topics)
     missing = [t for t in wanted if t not in bag.topics]
     truncation = _truncation(bag)
@@ -311,10 +319,12 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
                               + (f" ({truncation})" if truncation else ""))
     series: dict[str, NDArray[np.float64]] = {}
     for name in VECTOR_SERIES:  # each recorded on the topic of the same leaf
-        series[name] = np.stack([values[f"/{ns}/{name}"][:K] for ns in names], axis=1)
-    th = np.stack([values[f"/{ns}/thetahat"][:K] for ns in names], axis=1)
-    for j, name in enumerate(FOLLOWER_QUANTITIES["thetahat"].values):  # thetahat, thetahat_dot, kappa
-        series[name] = np.ascontiguousarray(th[:, :, j])
+        if f"/{names[0]}/{name}" in topics:
+            series[name] = np.stack([values[f"/{ns}/{name}"][:K] for ns in names], axis=1)
+    if scenario.publish_derived:
+        th = np.stack([values[f"/{ns}/thetahat"][:K] for ns in names], axis=1)
+        for j, name in enumerate(FOLLOWER_QUANTITIES["thetahat"].values):  # thetahat, thetahat_dot, kappa
+            series[name] = np.ascontiguousarray(th[:, :, j])
     for leaf in LEADER_QUANTITIES:
         series[leaf] = values[f"/leader/{leaf}"][:K]
     alpha_sweep: dict[int, NDArray[np.float64]] = {}
@@ -323,6 +333,8 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         for i, ns in enumerate(names):
             alpha_sweep[i] = values[f"/{ns}/alpha_sweep"][:K * (sweeps - 1)].reshape(K, sweeps - 1, 3)
             alpha_dot_sweep[i] = values[f"/{ns}/alpha_dot_sweep"][:K * (sweeps - 1)].reshape(K, sweeps - 1, 3)
+    derived = None if scenario.publish_derived else derive_values(scenario, series, sweeps, alpha_sweep,
+                                                                   alpha_dot_sweep)
     sizes = {topic: serialized_sizes(bag, topic) for topic in bag.topics}
     expected = bag.metadata.get("steps")
     report, problem = recording_report(bag)
@@ -338,8 +350,26 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         t=np.arange(K, dtype=np.float64) * scenario.control_period, series=series, sweeps=sweeps,
         alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep, topic_steps=topic_steps,
         reached_steps=inv.reached_steps(topic_steps), sizes=sizes,
-        truncated=bag.truncated, truncation=truncation, recorder_report=report, notes=notes,
+        truncated=bag.truncated, truncation=truncation, recorder_report=report, notes=notes, derived=derived,
     )
+
+
+def derive_values(scenario: Scenario, series: dict[str, NDArray[np.float64]], sweeps: int,
+                  alpha_sweep: Mapping[int, NDArray[np.float64]],
+                  alpha_dot_sweep: Mapping[int, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
+    """The values a run did not publish (DERIVED_LEAVES), put into ``series`` from its recorded inputs.
+
+    e1, e2, thetahat, thetahat_dot, kappa: the control law recomputed from the inputs each controller was
+    allowed to see, the thetahat chain stepped as the controller steps it (the same kernels and operations,
+    so the very bits a publishing run records); v = J(psi)^T vbar from the plant's samples (to a few ulps).
+    Returns the recomputation, which check (d) then compares with the recorded tau, alpha and alpha_dot.
+    """
+    ref = inv.recompute_control(scenario, series, sweeps=sweeps, alpha_sweep=alpha_sweep,
+                                alpha_dot_sweep=alpha_dot_sweep)
+    for name in ("e1", "e2", "thetahat", "thetahat_dot", "kappa"):
+        series[name] = ref[name]
+    series["v"] = body_velocity(series["eta"], series["vbar"])
+    return ref
 
 
 def _values(arr: Mapping[str, Any], fields: tuple[str, ...], n: int, topic: str, bag_path: Path) -> NDArray[np.float64]:

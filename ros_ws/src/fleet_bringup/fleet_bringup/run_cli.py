@@ -59,6 +59,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="subscriber: the recorder node subscribes to every topic; parts: every process records "
                         "what it publishes, merged into the bag after the run (default: parts with --hosts, "
                         "so no recording crosses a link; subscriber otherwise)")
+    p.add_argument("--publish-derived", action=argparse.BooleanOptionalAction, default=None,
+                   help="publish (or not) the values nothing in the fleet reads: e1, e2, thetahat, v; without them "
+                        "check and report derive them from the recorded inputs (default: the scenario's "
+                        "publish_derived, true)")
     p.add_argument("--visualize", type=int, default=0, metavar="N",
                    help="publish pose and path topics every N steps (for RViz / Foxglove)")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
@@ -125,6 +129,8 @@ def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration)
+    if getattr(args, "publish_derived", None) is not None and args.publish_derived != scenario.publish_derived:
+        scenario = scenario.with_publish_derived(args.publish_derived)
     steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
     if args.mode == "free":
         fr = scenario.free_running.with_overrides(
@@ -150,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
             [parse_cli_fault(f) for f in args.fault], "--fault")
     except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.respawn and not scenario.publish_derived:
+        print("error: --respawn: a respawned controller resumes from its last published thetahat, which "
+              "publish_derived false (--no-publish-derived) does not publish", file=sys.stderr)
         return EXIT_BAD_INPUT
 
     from fleet_bringup.domain_lock import DomainBusyError, DomainLock

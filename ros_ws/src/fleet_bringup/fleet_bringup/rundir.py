@@ -158,7 +158,7 @@ def prepare_run(
     # the recorder's lag must stay inside every publisher's history depth
     recorder_window = max(1, min(recorder_window, STEP_DEPTH // 2 - 2, SWEEP_DEPTH // (2 * sweeps) - 2))
     topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
-                       visualization=visualization_period > 0, mode=mode)
+                       visualization=visualization_period > 0, mode=mode, derived=scenario.publish_derived)
     (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
     graph_doc = {
         "followers": names, "adjacency": g.A.tolist(), "leader_weights": g.b.tolist(),

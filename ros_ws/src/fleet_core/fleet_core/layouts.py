@@ -64,6 +64,9 @@ class Quantity:
     sample: bool = False
     #: False for the neighbour-iteration topics (S - 1 messages a step on cyclic graphs only)
     per_step: bool = True
+    #: True for the values check and report derive from the other topics when a run does not publish them
+    #: (the scenario's ``publish_derived: false``): nothing else in the fleet reads them
+    derived: bool = False
 
     @property
     def named(self) -> bool:
@@ -89,7 +92,7 @@ FOLLOWER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
     Quantity("vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
              "Earth-frame velocity vbar = J(psi) v (world axes)", sample=True),
     Quantity("v", TWIST, ("surge", "sway", "yaw rate"), VEL_UNITS, BODY,
-             "body velocity v (1): surge, sway along the hull axes, yaw rate", sample=True),
+             "body velocity v (1): surge, sway along the hull axes, yaw rate", sample=True, derived=True),
     Quantity("q_eta", VECTOR3, POSE3, POSE_UNITS, WORLD, "quantized pose q(eta) (44)", sample=True),
     Quantity("q_vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "quantized Earth-frame velocity q(vbar) (44)",
              sample=True),
@@ -101,10 +104,11 @@ FOLLOWER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
              "neighbour-iteration iterates of alpha_dot (cyclic graphs)", per_step=False),
     Quantity("tau", WRENCH, ("surge force", "sway force", "yaw moment"), ("N", "N", "N m"), BODY,
              "control input tau (20), in the BODY frame (hull axes), held over [t_k, t_k+T)"),
-    Quantity("e1", VECTOR3, POSE3, POSE_UNITS, WORLD, "tracking error e1 (22), world axes"),
-    Quantity("e2", VECTOR3, EARTH_VEL, VEL_UNITS, WORLD, "velocity error e2 = q(vbar) - alpha (23), world axes"),
+    Quantity("e1", VECTOR3, POSE3, POSE_UNITS, WORLD, "tracking error e1 (22), world axes", derived=True),
+    Quantity("e2", VECTOR3, EARTH_VEL, VEL_UNITS, WORLD, "velocity error e2 = q(vbar) - alpha (23), world axes",
+             derived=True),
     Quantity("thetahat", JOINT_STATE, ("thetahat", "thetahat_dot", "kappa"), ("1", "1/s", "1/s per unit of gamma"), "",
-             "adaptive estimate thetahat used at t_k, thetahat_dot (21), kappa (25): scalars, no frame"),
+             "adaptive estimate thetahat used at t_k, thetahat_dot (21), kappa (25): scalars, no frame", derived=True),
 )}
 #: The leader's quantities (topics /leader/<leaf>).
 LEADER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
@@ -118,3 +122,5 @@ SAMPLE_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.value
 STEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if q.per_step)
 #: Follower leaves of the neighbour iteration (cyclic graphs).
 SWEEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if not q.per_step)
+#: Follower leaves a run publishes only with ``publish_derived: true`` (check and report derive them otherwise).
+DERIVED_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if q.derived)

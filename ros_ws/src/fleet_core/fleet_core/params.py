@@ -124,6 +124,7 @@ def plant_parameters(scenario: Scenario, i: int) -> Params:
         "integrator.substeps": scenario.integrator.substeps,
         "integrator.rtol": scenario.integrator.rtol,
         **_signal_parameters("disturbance", f.disturbance),
+        "publish_derived": scenario.publish_derived,
     }
 
 
@@ -196,6 +197,7 @@ def controller_parameters(scenario: Scenario, i: int) -> Params:
         "initial.thetahat": f.thetahat0,
         "variant": scenario.variant,
         "alpha_sweeps": sweeps,
+        "publish_derived": scenario.publish_derived,
     }
 
 

@@ -79,6 +79,9 @@ class Scenario:
     document: Mapping[str, Any] = field(repr=False)
     #: settings of the free-running mode (section ``free_running:``; defaults when absent)
     free_running: FreeRunning = field(default_factory=FreeRunning)
+    #: whether the nodes publish the values nothing in the fleet reads (fleet_core.layouts.DERIVED_LEAVES:
+    #: e1, e2, thetahat, v); without them check and report derive them from the recorded inputs
+    publish_derived: bool = True
 
     @property
     def N(self) -> int:
@@ -110,6 +113,12 @@ class Scenario:
         doc = dict(self.document)
         doc["duration"] = float(duration)
         return parse_scenario(doc, source=f"{self.name} (duration {duration})")
+
+    def with_publish_derived(self, publish: bool) -> "Scenario":
+        """The same scenario with or without the derived topics (``run.py --[no-]publish-derived``)."""
+        doc = dict(self.document)
+        doc["publish_derived"] = bool(publish)
+        return parse_scenario(doc, source=f"{self.name} (publish_derived {str(publish).lower()})")
 
     def with_free_running(self, free_running: FreeRunning) -> "Scenario":
         """The same scenario with other free-running settings (command-line overrides)."""
@@ -156,7 +165,7 @@ def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpe
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults", "publish_derived")
 
 
 def expand_document(document: Any, source: str = "<scenario>") -> Any:
@@ -293,6 +302,9 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
                 except GraphError as exc:
                     ck.fail("graph", str(exc))
 
+    publish_derived = doc.get("publish_derived", True)
+    if not isinstance(publish_derived, bool):
+        ck.fail("publish_derived", f"expected true or false, got {publish_derived!r}")
     if "faults" in doc:  # the faults of a run (fleet_core.faults); orchestration applies them
         for fpath, reason in fault_problems(doc["faults"], "faults"):
             ck.fail(fpath, reason)
@@ -309,7 +321,7 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
         name=str(name), description=str(description),
         followers=tuple(f for f in followers if f is not None), graph=graph, leader=leader,
         control_period=period, duration=duration, integrator=integ, variant=variant,
-        document=dict(doc), free_running=free_running,
+        document=dict(doc), free_running=free_running, publish_derived=bool(publish_derived),
     )
 
 

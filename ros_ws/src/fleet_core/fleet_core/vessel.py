@@ -113,6 +113,25 @@ def earth_velocity(eta: object, v: object) -> NDArray[np.float64]:
     return np.array(earth_velocity_kernel(eta_t[2], as_vec3(v, "v")))
 
 
+def body_velocity(eta: NDArray[np.float64], vbar: NDArray[np.float64]) -> NDArray[np.float64]:
+    """v = J(psi)^T vbar (eq. 2 solved for v), row by row over arrays of shape (..., 3).
+
+    The body velocity of recorded samples whose v was not published: vbar was
+    rounded once on its way from v, so this v agrees with the plant's to a few ulps.
+    """
+    eta_a = np.asarray(eta, dtype=np.float64)
+    vbar_a = np.asarray(vbar, dtype=np.float64)
+    if eta_a.shape != vbar_a.shape or eta_a.shape[-1:] != (3,):
+        raise ValueError(f"eta and vbar: expected two arrays of the same shape (..., 3), got {eta_a.shape} "
+                         f"and {vbar_a.shape}")
+    c, s = np.cos(eta_a[..., 2]), np.sin(eta_a[..., 2])
+    out = np.empty_like(vbar_a)
+    out[..., 0] = c * vbar_a[..., 0] + s * vbar_a[..., 1]
+    out[..., 1] = -s * vbar_a[..., 0] + c * vbar_a[..., 1]
+    out[..., 2] = vbar_a[..., 2]
+    return out
+
+
 # --- kernels on Python floats ------------------------------------------------
 
 

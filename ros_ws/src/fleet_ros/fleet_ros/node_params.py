@@ -61,6 +61,12 @@ COMMON_PARAMS = (
 )
 
 
+#: Whether a node publishes its derived values (fleet_core.layouts.DERIVED_LEAVES; the scenario's publish_derived).
+PUBLISH_DERIVED = ParamSpec(
+    "publish_derived", True, "publish the values nothing in the fleet reads (controller: e1, e2, thetahat; plant: "
+    "v); false saves their messages, and check and report derive them from the recorded inputs")
+
+
 def sinusoid_params(prefix: str, unit: str) -> tuple[ParamSpec, ...]:
     """The parallel per-term arrays of a sum-of-sinusoids signal (fleet_core.params)."""
     return (

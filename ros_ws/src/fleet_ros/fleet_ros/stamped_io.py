@@ -40,6 +40,17 @@ class StampedOut:
         self._publish(self._encode(ns, value))
 
 
+class Unpublished:
+    """Stands in for the StampedOut of a derived value that the run does not publish (``publish_derived``
+    false): the node computes it anyway (the control law needs it) and hands it here, where it ends."""
+
+    def publish(self, k: int, value: Sequence[float]) -> None:
+        pass
+
+    def publish_at(self, ns: int, value: Sequence[float]) -> None:
+        pass
+
+
 class NamedOut(StampedOut):
     """Publishes (stamp, named values) of a named quantity of fleet_core.layouts (a JointState:
     ``name`` from the layout table, ``position`` = the values, float64 so they cross exactly)."""

@@ -12,7 +12,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fleet_core.faults import LINKS_TOPIC as LINKS_TOPIC  # measured link faults (fleet_analysis reads it too)
-from fleet_core.layouts import ACCEL, JOINT_STATE, SAMPLE_LEAVES, TWIST, VECTOR3, WRENCH  # noqa: F401  (the one layout table)
+from fleet_core.layouts import (ACCEL, DERIVED_LEAVES, JOINT_STATE, SAMPLE_LEAVES, TWIST, VECTOR3,  # noqa: F401
+                                WRENCH)  # (the one layout table)
 
 POSE = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
@@ -61,6 +62,10 @@ CONTROL_LEAVES = ("tau", "q_eta", "q_vbar", "alpha", "alpha_dot", "alpha_sweep",
                   "tick", "start", "stop")
 
 
+#: The rows of DERIVED_LEAVES say so.
+DERIVED_NOTE = "; not published with publish_derived false (check and report derive it)"
+
+
 @dataclass(frozen=True)
 class TopicInfo:
     """One row of the topic table (``{ns}`` stands for a follower namespace)."""
@@ -81,7 +86,8 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/{ns}/vbar", TWIST, "vessel_sim", "quantizer, recorder",
               "raw Earth-frame velocity vbar = J(psi) v: twist.linear.x/y [m/s], twist.angular.z = r [rad/s]"),
     TopicInfo("/{ns}/v", TWIST, "vessel_sim", "recorder",
-              "body velocity v: linear.x surge, linear.y sway [m/s], angular.z yaw rate [rad/s]; frame {ns}/base_link"),
+              "body velocity v: linear.x surge, linear.y sway [m/s], angular.z yaw rate [rad/s]; frame {ns}/base_link"
+              + DERIVED_NOTE),
     TopicInfo("/{ns}/q_eta", VECTOR3, "quantizer", "own and out-neighbours' controller, recorder",
               "q(eta), same layout as eta"),
     TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, lockstep, recorder",
@@ -97,10 +103,11 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "graphs with cycles only: iterates 1..S-1 of alpha_dot", per_step=False, modes=("lockstep",)),
     TopicInfo("/{ns}/tau", WRENCH, "controller", "vessel_sim, recorder",
               "control input tau (20): wrench.force.x surge [N], force.y sway [N], torque.z yaw [N m]; held over [t_k, t_k+T)"),
-    TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta"),
-    TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar"),
+    TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta" + DERIVED_NOTE),
+    TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar" + DERIVED_NOTE),
     TopicInfo("/{ns}/thetahat", JOINT_STATE, "controller", "recorder",
-              "name = [thetahat, thetahat_dot, kappa], position = thetahat used at t_k, thetahat_dot (21), kappa (25)"),
+              "name = [thetahat, thetahat_dot, kappa], position = thetahat used at t_k, thetahat_dot (21), kappa (25)"
+              + DERIVED_NOTE),
     TopicInfo("/{ns}/input_stamps", DIAGNOSTICS, "controller", "recorder, check",
               "free-running mode: per tick, the stamp [ns of fleet time] of every input the controller used "
               "(status.values: key = input topic, value = stamp; level WARN and message naming stale inputs); "
@@ -162,16 +169,22 @@ class Topology:
     cyclic: bool
     visualization: bool
     mode: str = "lockstep"
+    #: the run publishes the derived values (DERIVED_LEAVES; the scenario's publish_derived)
+    derived: bool = True
+
+    def _left_out(self, info: TopicInfo) -> bool:
+        """A row of the table this run does not have (other mode, no cycle, no visualization, no derived)."""
+        leaf = info.name.rsplit("/", 1)[-1]
+        return (self.mode not in info.modes
+                or (leaf.endswith("_sweep") and not self.cyclic)
+                or (leaf in ("pose", "path", "odom") and not self.visualization)
+                or ("{ns}" in info.name and leaf in DERIVED_LEAVES and not self.derived))
 
     def topics(self) -> list[tuple[str, str]]:
         """(name, type) of every topic of the run, in a stable order."""
         out: list[tuple[str, str]] = []
         for info in TOPIC_TABLE:
-            if self.mode not in info.modes:
-                continue
-            if info.name.endswith("_sweep") and not self.cyclic:
-                continue
-            if info.name.endswith(("/pose", "/path", "/odom")) and not self.visualization:
+            if self._left_out(info):
                 continue
             if "{ns}" in info.name:
                 out.extend((info.name.format(ns=ns), info.type) for ns in self.followers)
@@ -185,7 +198,7 @@ class Topology:
         if self.mode != "lockstep":
             return names
         for info in TOPIC_TABLE:
-            if not info.per_step or self.mode not in info.modes:
+            if not info.per_step or self._left_out(info):
                 continue
             if "{ns}" in info.name:
                 names.extend(info.name.format(ns=ns) for ns in self.followers)
@@ -226,6 +239,6 @@ class Topology:
 
 
 def topology_of(names: Sequence[str], neighbours: Sequence[Sequence[str]], receives_leader: Sequence[bool],
-                *, cyclic: bool, visualization: bool = False, mode: str = "lockstep") -> Topology:
+                *, cyclic: bool, visualization: bool = False, mode: str = "lockstep", derived: bool = True) -> Topology:
     return Topology(tuple(names), tuple(tuple(n) for n in neighbours), tuple(receives_leader),
-                    cyclic, visualization, mode)
+                    cyclic, visualization, mode, derived)

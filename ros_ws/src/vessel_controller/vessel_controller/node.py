@@ -39,9 +39,9 @@ from fleet_core.params import ControllerConfig, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.stamped_io import NamedOut, StampedOut, subscribe_stamped
+from fleet_ros.stamped_io import NamedOut, StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare
+from fleet_ros.node_params import COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
 from fleet_ros.recording import recorded_publisher
@@ -72,6 +72,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
     ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] (it is "
               "still held); must exceed the quantizers' heartbeat_period", 1e-3, 3600.0, read_only=False),
+    PUBLISH_DERIVED,
     *timing_params(),
 )
 
@@ -134,9 +135,7 @@ class VesselControllerNode(Node):
             self.out_alpha_sweep = StampedOut(self, TwistStamped, "alpha_sweep", SWEEP_QOS, pns)
             self.out_alpha_dot_sweep = StampedOut(self, AccelStamped, "alpha_dot_sweep", SWEEP_QOS, pns)
         self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
-        self.out_e1 = StampedOut(self, Vector3Stamped, "e1", STEP_QOS, pns)
-        self.out_e2 = StampedOut(self, Vector3Stamped, "e2", STEP_QOS, pns)
-        self.out_thetahat = NamedOut(self, "thetahat", STEP_QOS, pns)  # the layout table's JointState
+        self._derived_outputs(bool(values["publish_derived"]), STEP_QOS)
 
         self.subs: list[Any] = [
             self._sub(Vector3Stamped, "q_eta", lambda s, v: setattr(s, "own_qe", v)),
@@ -157,15 +156,25 @@ class VesselControllerNode(Node):
                 self._sub(TwistStamped, "/leader/p0_dot", lambda s, v: setattr(s, "p0_dot", v)),
             ]
 
+    def _derived_outputs(self, publish: bool, qos: Any) -> None:
+        """e1, e2 and thetahat: published, or (publish_derived false) computed and dropped."""
+        self.out_e1: StampedOut | Unpublished
+        self.out_e2: StampedOut | Unpublished
+        self.out_thetahat: StampedOut | Unpublished
+        if not publish:
+            self.out_e1 = self.out_e2 = self.out_thetahat = Unpublished()
+            return
+        self.out_e1 = StampedOut(self, Vector3Stamped, "e1", qos, self.period_ns)
+        self.out_e2 = StampedOut(self, Vector3Stamped, "e2", qos, self.period_ns)
+        self.out_thetahat = NamedOut(self, "thetahat", qos, self.period_ns)  # the layout table's JointState
+
     # --- free-running mode -------------------------------------------------------
 
     def _init_free(self, values: dict[str, Any], qos: Any) -> None:
         cfg = self.cfg
         pns = self.period_ns
         self.out_tau = StampedOut(self, WrenchStamped, "tau", qos, pns, self.body_frame)
-        self.out_e1 = StampedOut(self, Vector3Stamped, "e1", qos, pns)
-        self.out_e2 = StampedOut(self, Vector3Stamped, "e2", qos, pns)
-        self.out_thetahat = NamedOut(self, "thetahat", qos, pns)  # the layout table's JointState
+        self._derived_outputs(bool(values["publish_derived"]), qos)
         self.pub_stamps = recorded_publisher(self, DiagnosticArray, "input_stamps", qos)
         self.pub_diag = recorded_publisher(self, DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")

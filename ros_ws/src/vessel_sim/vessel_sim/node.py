@@ -26,9 +26,9 @@ from fleet_core.vessel import earth_velocity_kernel, require_finite_state
 from fleet_core.timing import ns_to_seconds
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.stamped_io import StampedOut, subscribe_stamped
+from fleet_ros.stamped_io import StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare, sinusoid_params
+from fleet_ros.node_params import COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, declare, sinusoid_params
 from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 
@@ -47,6 +47,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("disturbance.kind", "none", "none or sinusoid: xi(t) as a sum of sinusoids per component"),
     *sinusoid_params("disturbance", "m/s^2 or rad/s^2"),
     *VISUALIZATION_PARAMS,
+    PUBLISH_DERIVED,
     *timing_params(),
 )
 
@@ -74,7 +75,9 @@ class VesselSimNode(Node):
         qos = FREE_QOS if self.free else STEP_QOS
         self.out_eta = StampedOut(self, Vector3Stamped, "eta", qos, pns)
         self.out_vbar = StampedOut(self, TwistStamped, "vbar", qos, pns)
-        self.out_v = StampedOut(self, TwistStamped, "v", qos, pns, self.body_frame)
+        # v is derived (v = J(psi)^T vbar): published only with publish_derived
+        self.out_v: StampedOut | Unpublished = (StampedOut(self, TwistStamped, "v", qos, pns, self.body_frame)
+                                                if values["publish_derived"] else Unpublished())
         self.view = PoseView(self, values, odom_child_frame=self.body_frame)
         # the controller writes tau in this vessel's body frame
         self.sub_tau = subscribe_stamped(self, WrenchStamped, "tau", INPUT_QOS,
