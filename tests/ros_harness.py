@@ -608,3 +608,21 @@ def record_paper_run(run_dir: Path, domain: int, steps: int, *extra: str,
         capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO_ROOT)
     assert proc.returncode == 0, f"run.py failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
     return proc
+
+
+# --- checks shared by the free-running tests -----------------------------------------------
+
+
+def assert_free_run_tracks(rep: Any, *, settle_s: float = 4.0, min_samples: int = 180, margin: float = 1.5) -> None:
+    """Every follower of a free-running check report (fleet_analysis.check.analyse_free_run) tracks.
+
+    After ``settle_s`` each follower has at least ``min_samples`` plant samples and a tracking error below
+    ``margin`` times the lockstep (in-process) run's largest error after ``settle_s``.
+    """
+    for ns, (t, err) in rep.series["free"].items():
+        late = err[t >= settle_s]
+        assert len(late) >= min_samples, f"{ns}: {len(late)} samples after {settle_s:g} s"
+        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
+        bound = margin * float(lock_err[lock_t >= settle_s].max())
+        assert late.max() < bound, (f"{ns}: max error after {settle_s:g} s {late.max():.4f} m, "
+                                    f"bound {bound:.4f} m")

@@ -167,6 +167,17 @@ def assert_nothing_left(run_dir: Path) -> None:
 # --- runs to the end ---------------------------------------------------------------------
 
 
+def lockstep_run(scenario: Path, steps: int, domain: int, tmp_path: Path) -> tuple[Path, Any]:
+    """A lockstep run of ``steps`` steps, one process per vessel, to its end; (run directory, load_run of it)."""
+    run_dir = tmp_path / "run"
+    result = run_cli(scenario, ["--steps", str(steps), "--group", "vessel", "--domain", str(domain),
+                                "--run-dir", str(run_dir), "--no-report"],
+                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert_nothing_left(run_dir)
+    return run_dir, load_run(run_dir)
+
+
 @pytest.mark.parametrize(("group", "domain"), [("node", 190), ("vessel", 191), ("all", 192)])
 def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp_path: Path,
                                                     request: pytest.FixtureRequest) -> None:
@@ -233,14 +244,7 @@ def test_cyclic_example_distributed_is_bit_identical(tmp_path: Path, request: py
     scenario = load_scenario(CYCLIC_SCENARIO)
     assert not scenario.graph.is_acyclic and scenario.graph.jacobi_sweeps() > 1
     steps = 100
-    run_dir = tmp_path / "run"
-    result = run_cli(CYCLIC_SCENARIO, ["--steps", str(steps), "--group", "vessel", "--domain", str(domain),
-                                       "--run-dir", str(run_dir), "--no-report"],
-                     domain=domain, timeout=RUN_TIMEOUT_S, cwd=tmp_path)
-    assert result.returncode == EXIT_OK, result.describe()
-    assert_nothing_left(run_dir)
-
-    run = load_run(run_dir)
+    run_dir, run = lockstep_run(CYCLIC_SCENARIO, steps, domain, tmp_path)
     assert_bit_identical(run, simulate(scenario, steps=steps), steps)
     # the recorded scenario is the full one; the bag says how many steps were asked for
     assert run.expected_steps == steps
@@ -395,3 +399,21 @@ def test_visualize_adds_odometry_derived_exactly_from_the_state(tmp_path: Path,
             q = m.pose.pose.orientation
             assert (q.x, q.y) == (0.0, 0.0)
             assert abs(2 * np.arctan2(q.z, q.w) - state[eta[2]][k]) < 1e-12
+
+
+def test_model_error_distributed_is_bit_identical(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    """plant_model and thrusters reach vessel_sim through its parameters: the lockstep run equals simulate()."""
+    domain = claim_domain(187, request.node.nodeid)
+    doc = yaml.safe_load(PAPER_SCENARIO.read_text(encoding="utf-8"))
+    doc["followers"][0]["thrusters"] = {"saturation": [50, 50, 20], "lag": 0.05}
+    doc["followers"][1]["plant_model"] = {"M": {"scale": 1.3}, "damping": {"scale": 0.7}}
+    path = tmp_path / "model_error.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    scenario = load_scenario(path)
+    steps = 300
+    _, run = lockstep_run(path, steps, domain, tmp_path)
+    reference = simulate(scenario, steps=steps)
+    assert_bit_identical(run, reference, steps)
+    # and the model error did act: not the run of the plain paper example
+    plain = simulate(load_scenario(PAPER_SCENARIO), steps=steps)
+    assert bits_differ("eta", reference.series["eta"], plain.series["eta"]) is not None

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from fleet_analysis.verdict import EXIT_PARTIAL
-from ros_harness import EXIT_OK, PAPER_SCENARIO, LiveRun, RosProbe, claim_domain, run_cli
+from ros_harness import EXIT_OK, PAPER_SCENARIO, LiveRun, RosProbe, assert_free_run_tracks, claim_domain, run_cli
 
 pytest.importorskip("rclpy")
 
@@ -54,15 +54,10 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline  # every tick was checked
 
     # bounded tracking error after the transient, close to the lockstep run's
-    for ns, (t, err) in rep.series["free"].items():
-        late = err[t >= 4.0]
-        # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks
-        assert len(late) >= 180, f"{ns}: {len(late)} samples after 4 s"
-        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
-        # margin 50 % over the lockstep (in-process) error, as tests/test_multihost.py: measured ratio 0.9-1.2,
-        # idle or beside two busy cores
-        bound = 1.5 * float(lock_err[lock_t >= 4.0].max())
-        assert late.max() < bound, f"{ns}: max error after 4 s {late.max():.4f} m, bound {bound:.4f} m"
+    # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks
+    # margin 50 % over the lockstep (in-process) error, as tests/test_multihost.py: measured ratio 0.9-1.2,
+    # idle or beside two busy cores
+    assert_free_run_tracks(rep, settle_s=4.0, min_samples=180, margin=1.5)
 
     # the quantizers sent fewer messages than samples, each one a change or a heartbeat
     for ns, c in rep.quantizer_counts.items():

@@ -45,7 +45,7 @@ from fleet_core.scenario import load_scenario  # noqa: E402
 from fleet_core.simulator import simulate  # noqa: E402
 
 from ros_harness import (  # noqa: E402
-    EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, EXIT_SIGINT, PAPER_SCENARIO, REPO_ROOT, LiveRun, claim_domain, run_cli, wait_until,
+    EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, EXIT_SIGINT, PAPER_SCENARIO, REPO_ROOT, LiveRun, assert_free_run_tracks, claim_domain, run_cli, wait_until,
 )
 
 from fleet_bringup.netns import FleetNetwork, ip, list_namespaces, sweep_stale  # noqa: E402
@@ -204,15 +204,10 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     for kind in ("p0", "p0_dot", "alpha", "alpha_dot"):
         p99_ms = float(np.percentile(rep.ages["message"][kind], 99)) / 1e6
         assert p99_ms < 250.0, f"{kind}: p99 input age {p99_ms:.1f} ms: the links are congested"
-    for ns, (t, err) in rep.series["free"].items():
-        late = err[t >= 4.0]
-        # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks
-        assert len(late) >= 180, f"{ns}: {len(late)} samples after 4 s"
-        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
-        # margin 50 % over the lockstep (in-process) error: measured ratio 0.93-1.01 with the links
-        # uncongested, idle or beside a busy core; 1.1-4.7 when they were congested
-        bound = 1.5 * float(lock_err[lock_t >= 4.0].max())
-        assert late.max() < bound, f"{ns}: max error after 4 s {late.max():.4f} m, bound {bound:.4f} m"
+    # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks
+    # margin 50 % over the lockstep (in-process) error: measured ratio 0.93-1.01 with the links
+    # uncongested, idle or beside a busy core; 1.1-4.7 when they were congested
+    assert_free_run_tracks(rep, settle_s=4.0, min_samples=180, margin=1.5)
     bag = open_bag(run_dir / "bag")
     meta = bag.metadata
     assert "loss 5 % on host all" in meta["faults"] and "rate 1500 kbit/s on host all" in meta["faults"], meta

@@ -21,6 +21,7 @@ INTERFACES = Path(__file__).resolve().parent.parent / "docs" / "interfaces.md"
 
 NODE_MODULES = [
     ("vessel_sim", "/<vessel>/vessel_sim", "vessel_sim.node"),
+    ("plant_adapter (vessel_sim, followers with an outside plant)", "/<vessel>/plant_adapter", "vessel_sim.adapter"),
     ("quantizer_node", "/<vessel>/quantizer", "quantizer_node.node"),
     ("vessel_controller", "/<vessel>/controller", "vessel_controller.node"),
     ("leader_node", "/leader/leader", "leader_node.node"),

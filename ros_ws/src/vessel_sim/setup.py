@@ -19,7 +19,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'vessel_sim = vessel_sim.node:main'
+            'vessel_sim = vessel_sim.node:main',
+            'plant_adapter = vessel_sim.adapter:main'
         ],
     },
 )

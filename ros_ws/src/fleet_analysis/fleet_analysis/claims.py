@@ -48,7 +48,7 @@ def _num(text: str) -> float:
         return math.nan
 
 
-def _fmt(text: str) -> str:
+def format_cell(text: str) -> str:
     """Numbers to 3 significant digits; pi expressions and words as written."""
     x = _num(text)
     return text if math.isnan(x) or "pi" in text else f"{x:.3g}"
@@ -67,10 +67,10 @@ def _series(rows: Sequence[Mapping[str, str]], x: str, y: str) -> list[tuple[flo
 
 def _point_text(r: Mapping[str, str], y: str) -> str:
     if r["diverged"] == "True":
-        return f"diverged at t = {_fmt(r['diverged_at_s'])} s"
+        return f"diverged at t = {format_cell(r['diverged_at_s'])} s"
     if r["error"]:
         return "failed"
-    return _fmt(r[y])
+    return format_cell(r[y])
 
 
 def evaluate_claim(spec: Mapping[str, Any], runs: Mapping[str, StudyRun]) -> ClaimResult:
@@ -102,7 +102,7 @@ def evaluate_claim(spec: Mapping[str, Any], runs: Mapping[str, StudyRun]) -> Cla
                 (b > a if test == "increasing" else b < a) for a, b in zip(ys, ys[1:]))
             holds = holds and ok
             parts.append((f"{by} {label}: " if by else "")
-                         + ", ".join(f"{_fmt(xt)} -> {_point_text(r, y)}" for _, xt, r in ser))
+                         + ", ".join(f"{format_cell(xt)} -> {_point_text(r, y)}" for _, xt, r in ser))
     elif test == "at_most":
         limit = float(spec["value"])
         vals = [(r, _num(r[y])) for r in rows]
@@ -122,14 +122,14 @@ def evaluate_claim(spec: Mapping[str, Any], runs: Mapping[str, StudyRun]) -> Cla
         if bad and x_name:
             firsts = sorted(bad, key=lambda r: _num(r[x_name]))
             parts.append(f"{len(bad)} of {len(rows)} diverge: " + ", ".join(
-                f"{x_name} {_fmt(r[x_name])} (t = {_fmt(r['diverged_at_s'])} s)" for r in firsts))
+                f"{x_name} {format_cell(r[x_name])} (t = {format_cell(r['diverged_at_s'])} s)" for r in firsts))
         else:
             parts.append(f"{len(bad)} of {len(rows)} diverge")
         if x_name:
             fine = sorted((r for r in rows if r["diverged"] != "True"), key=lambda r: _num(r[x_name]))
             if fine:
                 parts.append(f"{y} where it does not: "
-                             + ", ".join(f"{_fmt(r[x_name])} -> {_fmt(r[y])}" for r in fine))
+                             + ", ".join(f"{format_cell(r[x_name])} -> {format_cell(r[y])}" for r in fine))
     return ClaimResult(claim, str(study), "; ".join(parts), holds)
 
 
@@ -149,9 +149,6 @@ def claims_markdown(results: Sequence[ClaimResult], doc: Mapping[str, Any]) -> s
 
 def update_readme(path: Path, table: str) -> None:
     """Replace the text between the claims markers of a README (both must be there)."""
-    text = path.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise StudyError(f"{path}: has no {BEGIN} ... {END} markers to write the claims table between")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    path.write_text(f"{head}{BEGIN}\n{table}{END}{tail}", encoding="utf-8")
+    from .tables import replace_between
+
+    replace_between(path, BEGIN, END, table)

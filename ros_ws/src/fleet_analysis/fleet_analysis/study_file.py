@@ -171,6 +171,8 @@ class Study:
     count: int
     window_start: float
     plots: tuple[Mapping[str, str], ...]
+    #: the columns (parameters, figures) of its Markdown result table (fleet_analysis.tables); () for none
+    table: tuple[str, ...] = ()
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -236,7 +238,7 @@ def _values(name: str, paths: tuple[str, ...], scale: bool, spec: Mapping[str, A
 def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str, Any]) -> Study:
     from fleet_core.scenario import load_scenario
 
-    allowed = {"name", "base", "set", "grid", "random", "window_start", "plots", "description"}
+    allowed = {"name", "base", "set", "grid", "random", "window_start", "plots", "description", "table"}
     unknown = set(doc) - allowed
     if unknown:
         raise StudyError(f"{name}: unknown keys {sorted(unknown)} (allowed: {', '.join(sorted(allowed))})")
@@ -275,8 +277,15 @@ def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str,
                 raise StudyError(f"{name}.plots: {key} {p[key]!r} is not a parameter ({', '.join(names)})")
         if p["y"] not in FIGURES:
             raise StudyError(f"{name}.plots: y {p['y']!r} is not a figure ({', '.join(FIGURES)})")
+    table = doc.get("table", []) or []
+    if not isinstance(table, list) or not all(isinstance(c, str) for c in table):
+        raise StudyError(f"{name}.table: expected a list of columns (parameters and figures)")
+    for c in table:
+        if c not in names and c not in FIGURES:
+            raise StudyError(f"{name}.table: {c!r} is neither a parameter ({', '.join(names)}) nor a figure "
+                             f"({', '.join(FIGURES)})")
     return Study(str(doc.get("name", name)), base, base_document, tuple((str(k), v) for k, v in fixed.items()),
-                 grid, random, seed, count, window, tuple(plots))
+                 grid, random, seed, count, window, tuple(plots), tuple(table))
 
 
 def load_study(path: str | Path) -> tuple[dict[str, Any], list[Study]]:

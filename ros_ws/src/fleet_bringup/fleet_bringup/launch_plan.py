@@ -140,6 +140,10 @@ def prepare(args: argparse.Namespace) -> RunPlan:
     if faults:
         raise LaunchArgumentError([f"scenario:={args.scenario}: has faults, which only the run command's "
                                    "supervisor applies (run it with the run command)"])
+    outside = [spec.path for spec in scenario.outside_plants()]
+    if outside:
+        raise LaunchArgumentError([f"scenario:={args.scenario}: {', '.join(outside)}: outside plants are started "
+                                   "by the run command only (run it with run --mode free)"])
     from .preflight import preflight
 
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -171,7 +175,10 @@ def _prepared(run_dir: Path) -> tuple[list[NodeEntry], NodeEntry]:
         raise LaunchArgumentError([f"run_dir:={run_dir}: prepared with --recording parts, whose processes each "
                                    "record a part that run.py merges after the run; start it with run.py, or "
                                    "prepare it with the default recording"])
-    return [NodeEntry(**e) for e in doc["nodes"]], NodeEntry(**doc["lockstep"])
+    nodes = [NodeEntry(**e) for e in doc["nodes"]]
+    if any(n.command is not None for n in nodes):
+        raise LaunchArgumentError([f"run_dir:={run_dir}: has an outside plant, which only run.py starts"])
+    return nodes, NodeEntry(**doc["lockstep"])
 
 
 @dataclass(frozen=True)

@@ -55,8 +55,11 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
     logs = plan.run_dir / "logs"
 
     def single(n: NodeEntry) -> Child:
-        argv = [py, "-m", node_module(n.executable), "--ros-args", "-r", f"__ns:={n.namespace}",
-                "-r", f"__node:={n.name}", "--params-file", str(plan.run_dir / n.params_file)]
+        if n.command is not None:  # an outside plant: its own command line, in the follower's namespace
+            argv = [*n.command, "--ros-args", "-r", f"__ns:={n.namespace}"]
+        else:
+            argv = [py, "-m", node_module(n.executable), "--ros-args", "-r", f"__ns:={n.namespace}",
+                    "-r", f"__node:={n.name}", "--params-file", str(plan.run_dir / n.params_file)]
         label = n.fqn.strip("/").replace("/", ".")
         return Child(label, (n,), argv, logs / f"{label}.log")
 
@@ -73,12 +76,15 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
     nodes = [n for n in plan.nodes if plan.recorder_runs or n.executable != "recorder"]
     if grouping == "node":
         return [single(n) for n in nodes]
+    # an outside plant is a process of its own in every grouping (it cannot join a container)
+    outside = [single(n) for n in nodes if n.command is not None]
+    nodes = [n for n in nodes if n.command is None]
     if grouping == "all":
-        return [container("all", nodes)]
+        return [container("all", nodes), *outside]
     groups: dict[str, list[NodeEntry]] = {}
     for n in nodes:
         groups.setdefault(n.group, []).append(n)
-    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()]
+    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + outside
 
 
 def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None = None,

@@ -151,6 +151,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from fleet_bringup.outside_plant import outside_plant_problems
+
+    problems = outside_plant_problems(scenario, args.mode)  # followers[i].plant: the mode, the programs
+    if problems:
+        for problem in problems:
+            print(f"error: {args.scenario}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
     from fleet_bringup.domain_lock import DomainBusyError, DomainLock
     from fleet_bringup.preflight import preflight

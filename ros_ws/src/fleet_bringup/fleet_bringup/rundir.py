@@ -29,11 +29,12 @@ from fleet_core.params import controller_parameters, leader_parameters, plant_pa
 from fleet_core.scenario import Scenario
 from fleet_core.timing import RUN_MODES, graph_levels
 from fleet_ros.topics import (
-    CONTROLLER_NODE, FLEET_CLOCK_NODE, LEADER_NODE, LOCKSTEP_NODE, PLANT_NODE, QUANTIZER_NODE, RECORDER_NODE,
-    STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
+    ADAPTER_NODE, CONTROLLER_NODE, FLEET_CLOCK_NODE, LEADER_NODE, LOCKSTEP_NODE, OUTSIDE_PLANT, PLANT_NODE,
+    QUANTIZER_NODE, RECORDER_NODE, STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
 )
 
 from .fastdds import SAME_HOST_PROFILE, write_profile
+from .outside_plant import OUTSIDE_PLANT_MODE, OutsidePlantError, plant_command
 
 
 #: How a run records its bag (RunPlan.recording).
@@ -50,6 +51,10 @@ class NodeEntry:
     name: str
     params_file: str
     group: str  # the vessel it belongs to, or its own name for singletons
+    #: an outside plant (docs/plant_contract.md): its command line ('--ros-args -r __ns:=...' follows it) and
+    #: working directory (where the run was started); a fleet node has none (None, '')
+    command: list[str] | None = None
+    cwd: str = ""
 
     @property
     def fqn(self) -> str:
@@ -142,6 +147,10 @@ def prepare_run(
         raise ValueError(f"mode: expected one of {RUN_MODES}, got {mode!r}")
     if recording not in RECORDINGS:
         raise ValueError(f"recording: expected one of {RECORDINGS}, got {recording!r}")
+    outside = {f.name: f.outside_plant for f in scenario.followers if f.outside_plant is not None}
+    if outside and mode != OUTSIDE_PLANT_MODE:  # the run command refuses it before (outside_plant_problems)
+        raise OutsidePlantError(f"{next(iter(outside.values())).path}: an outside plant runs only in the "
+                                "free-running mode")
     subscribed = record and recording == "subscriber"
     free = mode == "free"
     run_dir = Path(run_dir).resolve()
@@ -158,7 +167,7 @@ def prepare_run(
     # the recorder's lag must stay inside every publisher's history depth
     recorder_window = max(1, min(recorder_window, STEP_DEPTH // 2 - 2, SWEEP_DEPTH // (2 * sweeps) - 2))
     topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
-                       visualization=visualization_period > 0, mode=mode)
+                       visualization=visualization_period > 0, mode=mode, outside_plants=list(outside))
     (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
     graph_doc = {
         "followers": names, "adjacency": g.A.tolist(), "leader_weights": g.b.tolist(),
@@ -197,9 +206,18 @@ def prepare_run(
                      {**leader_parameters(scenario), "visualization_period": visualization_period,
                       **timing("leader")}))
     for i, ns in enumerate(names):
-        nodes.append(add("vessel_sim", "vessel_sim", f"/{ns}", PLANT_NODE, ns,
-                         {**plant_parameters(scenario, i), "visualization_period": visualization_period,
-                          **timing(f"{ns}/{PLANT_NODE}")}))
+        spec = outside.get(ns)
+        if spec is None:
+            nodes.append(add("vessel_sim", "vessel_sim", f"/{ns}", PLANT_NODE, ns,
+                             {**plant_parameters(scenario, i), "visualization_period": visualization_period,
+                              **timing(f"{ns}/{PLANT_NODE}")}))
+        else:  # the outside program, in the follower's namespace, and the adapter of its odometry
+            nodes.append(NodeEntry(spec.package, spec.executable or OUTSIDE_PLANT, f"/{ns}", OUTSIDE_PLANT, ns, "",
+                                   command=plant_command(spec), cwd=str(Path.cwd())))
+            nodes.append(add("vessel_sim", ADAPTER_NODE, f"/{ns}", ADAPTER_NODE, ns,
+                             {"control_period": scenario.control_period, "odom_topic": spec.odom_topic,
+                              "stamps": spec.stamps, "frame_id": spec.frame_id,
+                              "child_frame_id": spec.child_frame_id, **timing(None)}))
         qparams = quantizer_parameters(scenario, i)
         if free:
             qparams.update({"publish": fr.publish, "heartbeat_period": fr.heartbeat_period, **timing(None)})
@@ -235,7 +253,7 @@ def prepare_run(
             "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
             "recorder": f"/{RECORDER_NODE}" if subscribed else "", "start_lead": fr.start_lead,
             # every node counts fleet time from /fleet/start; the recorder records /fleet/start and /fleet/stop
-            "timed": [n.fqn for n in nodes if subscribed or n.name != RECORDER_NODE],
+            "timed": [n.fqn for n in nodes if (subscribed or n.name != RECORDER_NODE) and n.command is None],
             "drain": max(0.5, 2 * fr.controller_offset * T),
         })
     else:

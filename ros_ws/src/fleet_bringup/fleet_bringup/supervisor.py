@@ -24,6 +24,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from .fastdds import PROFILE_ENV, use_profile
@@ -89,7 +90,10 @@ class Supervisor:
 
     def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
         """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
-        start_child(c, env={**self.env, **part_env(self.plan, c.name)}, cwd=self.plan.run_dir, wrap=self.wrap,
+        # an outside plant runs where the run was started (relative paths of its command line mean what they
+        # meant there); the fleet's nodes in the run directory
+        cwd = Path(c.nodes[0].cwd) if c.nodes[0].cwd else self.plan.run_dir
+        start_child(c, env={**self.env, **part_env(self.plan, c.name)}, cwd=cwd, wrap=self.wrap,
                     extra_args=extra_args)
 
     def pids(self) -> dict[str, int]:

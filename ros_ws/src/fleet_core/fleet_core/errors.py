@@ -35,6 +35,10 @@ class ParameterError(FleetError, ValueError):
     """A flat ROS parameter set (fleet_core.params) is inconsistent; names the parameter."""
 
 
+class PlantError(FleetError, ValueError):
+    """A state sample of an outside plant (fleet_core.odometry) cannot be read as eta, v."""
+
+
 class DivergenceError(FleetError, ArithmeticError):
     """The closed loop diverged: a state left the floats, or a quantizer's levels ran out."""
 

@@ -24,6 +24,7 @@ from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajec
 from .quantizers import QuantizerSpec, StateQuantizer
 from .scenario import Scenario
 from .signals import SinusoidSignal, SinusoidTerm
+from .thrusters import NO_LIMIT, Thrusters
 from .vessel import VesselModel
 
 ParamValue = Union[bool, int, float, str, list[float], list[int], list[str]]
@@ -111,26 +112,52 @@ class PlantConfig:
     v0: Vec3
     integrator: IntegratorSpec
     control_period: float
+    #: thrusters between tau_cmd and the hull (None: tau applied as commanded)
+    thrusters: Thrusters | None = None
+
+
+def _thruster_parameters(thrusters: Thrusters | None) -> Params:
+    """thrusters.* (none at all without thrusters: the parameter file is as it was); 0 stands for no limit."""
+    if thrusters is None:
+        return {}
+    return {"thrusters.saturation": [0.0 if s == NO_LIMIT else float(s) for s in thrusters.saturation],
+            "thrusters.lag": float(thrusters.lag)}
+
+
+def _thrusters_from_parameters(p: Mapping[str, ParamValue]) -> Thrusters | None:
+    if "thrusters.saturation" not in p and "thrusters.lag" not in p:
+        return None
+    sat = _vec(p, "thrusters.saturation") if "thrusters.saturation" in p else (0.0, 0.0, 0.0)
+    if any(s < 0 for s in sat):
+        raise ParameterError(f"thrusters.saturation: limits must be > 0 (0: none), got {list(sat)}")
+    lag = float(p.get("thrusters.lag", 0.0))  # type: ignore[arg-type]
+    if lag < 0:
+        raise ParameterError(f"thrusters.lag: must be >= 0 s, got {lag}")
+    if all(s == 0.0 for s in sat) and lag == 0.0:
+        return None
+    return Thrusters((sat[0] or NO_LIMIT, sat[1] or NO_LIMIT, sat[2] or NO_LIMIT), lag)
 
 
 def plant_parameters(scenario: Scenario, i: int) -> Params:
     f = scenario.followers[i]
     return {
         "control_period": scenario.control_period,
-        **_model_parameters(f.model),
+        **_model_parameters(f.plant_model or f.model),  # the true model (the controller's, unless plant_model)
         "theta": f.theta,
         "initial.eta": list(f.eta0), "initial.v": list(f.v0),
         "integrator.method": scenario.integrator.method,
         "integrator.substeps": scenario.integrator.substeps,
         "integrator.rtol": scenario.integrator.rtol,
         **_signal_parameters("disturbance", f.disturbance),
+        **_thruster_parameters(f.thrusters),
     }
 
 
 def plant_from_parameters(p: Mapping[str, ParamValue]) -> PlantConfig:
     plant = Plant(_model_from_parameters(p), float(p["theta"]), _signal_from_parameters("disturbance", p))  # type: ignore[arg-type]
     spec = IntegratorSpec(str(p["integrator.method"]), int(p["integrator.substeps"]), float(p["integrator.rtol"]))  # type: ignore[arg-type]
-    return PlantConfig(plant, _vec(p, "initial.eta"), _vec(p, "initial.v"), spec, float(p["control_period"]))  # type: ignore[arg-type]
+    return PlantConfig(plant, _vec(p, "initial.eta"), _vec(p, "initial.v"), spec, float(p["control_period"]),  # type: ignore[arg-type]
+                       _thrusters_from_parameters(p))
 
 
 # --- quantizer (quantizer_node) -----------------------------------------------------

@@ -30,8 +30,10 @@ from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import Trajectory
 from .quantizers import QuantizerSpec
 from .scenario_fields import FieldChecker, join_path
-from .scenario_sections import parse_disturbance, parse_gains, parse_leader, parse_model, parse_quantizer
+from .scenario_sections import (OutsidePlant, parse_disturbance, parse_gains, parse_leader, parse_model,
+                                parse_outside_plant, parse_plant_model, parse_quantizer, parse_thrusters)
 from .signals import SinusoidSignal
+from .thrusters import Thrusters
 from .timing import FreeRunning, parse_free_running
 from .vessel import VesselModel
 from .yaml_file import YamlFileError, read_yaml
@@ -57,10 +59,18 @@ class FollowerSpec:
     gains: Gains
     quantizer: tuple[QuantizerSpec, ...]
     disturbance: SinusoidSignal
+    #: the plant is an outside program (``plant:``, distributed free-running runs only; in-process runs
+    #: simulate the model above)
+    outside_plant: OutsidePlant | None = None
+    #: model error: the plant's true model where it differs from the controller's ``model`` (``plant_model:``;
+    #: None: the same), and thrusters between tau_cmd and the hull (``thrusters:``; None: tau as commanded)
+    plant_model: VesselModel | None = None
+    thrusters: Thrusters | None = None
 
     @property
     def plant(self) -> Plant:
-        return Plant(self.model, self.theta, self.disturbance)
+        """The plant as it is: the true model (``plant_model``, else ``model``), the true theta, xi."""
+        return Plant(self.plant_model or self.model, self.theta, self.disturbance)
 
 
 @dataclass(frozen=True)
@@ -111,6 +121,10 @@ class Scenario:
         doc["duration"] = float(duration)
         return parse_scenario(doc, source=f"{self.name} (duration {duration})")
 
+    def outside_plants(self) -> list[OutsidePlant]:
+        """The followers' outside plants (``followers[i].plant``), in follower order."""
+        return [f.outside_plant for f in self.followers if f.outside_plant is not None]
+
     def with_free_running(self, free_running: FreeRunning) -> "Scenario":
         """The same scenario with other free-running settings (command-line overrides)."""
         doc = dict(self.document)
@@ -128,7 +142,7 @@ _FOLLOWER_KEYS = ("name", "M", "coriolis", "damping", "theta", "initial", "gains
 
 def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpec, ...] | None,
               dist: SinusoidSignal | None) -> FollowerSpec | None:
-    doc = ck.mapping(value, path, _FOLLOWER_KEYS, ("quantizer", "disturbance"))
+    doc = ck.mapping(value, path, _FOLLOWER_KEYS, ("quantizer", "disturbance", "plant", "plant_model", "thrusters"))
     if doc is None:
         return None
     name = doc.get("name")
@@ -146,12 +160,18 @@ def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpe
         quant = parse_quantizer(ck, doc["quantizer"], join_path(path, "quantizer"))
     if "disturbance" in doc:
         dist = parse_disturbance(ck, doc["disturbance"], join_path(path, "disturbance"))
+    outside = parse_outside_plant(ck, doc["plant"], join_path(path, "plant")) if "plant" in doc else None
+    plant_model = (parse_plant_model(ck, doc["plant_model"], join_path(path, "plant_model"), model)
+                   if "plant_model" in doc and model is not None else None)
+    thrusters = parse_thrusters(ck, doc["thrusters"], join_path(path, "thrusters")) if "thrusters" in doc else None
     parts = (name, model, theta, eta0, v0, th0, gains, quant, dist)
-    if any(p is None for p in parts):
+    optional = {"plant": outside, "plant_model": plant_model, "thrusters": thrusters}
+    if any(p is None for p in parts) or any(key in doc and v is None for key, v in optional.items()):
         return None
     return FollowerSpec(
         name=str(name), model=model, theta=theta, eta0=tuple(eta0), v0=tuple(v0),  # type: ignore[arg-type]
         thetahat0=th0, gains=gains, quantizer=quant, disturbance=dist,  # type: ignore[arg-type]
+        outside_plant=outside, plant_model=plant_model, thrusters=thrusters,
     )
 
 

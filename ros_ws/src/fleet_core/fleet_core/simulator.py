@@ -152,6 +152,9 @@ def _simulate(
     graph = scenario.graph
     laws = [scenario.law(i) for i in range(n)]
     plants = [f.plant for f in scenario.followers]
+    # model error: thrusters between tau and the hull (None: tau as commanded), their applied tau from rest
+    thrusters = [f.thrusters for f in scenario.followers]
+    applied: list[Vec3] = [ZERO3] * n
     quants = [StateQuantizer(f.quantizer) for f in scenario.followers]
     neighbours = [[k for k, _ in graph.in_neighbours(i)] for i in range(n)]
     order = graph.topological_order()
@@ -221,7 +224,11 @@ def _simulate(
                 put_e2(out.e2)
                 put_thd((out.thetahat_dot,))
             thetahat[i] = thetahat[i] + T * out.thetahat_dot
-            states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
+            th = thrusters[i]
+            if th is None:
+                states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
+            else:
+                states[i], applied[i] = th.integrate(plants[i], states[i], applied[i], out.tau, t, T, spec)
             require_finite_state(states[i], names[i], k, t)
         if progress is not None and (k % every == 0 or k == K - 1):
             progress(k + 1, K)

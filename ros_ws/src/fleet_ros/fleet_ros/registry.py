@@ -10,6 +10,7 @@ from __future__ import annotations
 #: runs one alone, the container creates the class. The one registry of the nodes.
 NODE_KINDS = {
     "vessel_sim": "vessel_sim.node:VesselSimNode",
+    "plant_adapter": "vessel_sim.adapter:PlantAdapterNode",
     "quantizer_node": "quantizer_node.node:QuantizerNode",
     "vessel_controller": "vessel_controller.node:VesselControllerNode",
     "leader_node": "leader_node.node:LeaderNode",

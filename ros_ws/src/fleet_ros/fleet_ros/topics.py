@@ -48,6 +48,10 @@ SWEEP_DEPTH = 2000
 
 #: Node names inside a follower namespace, and of the singletons.
 PLANT_NODE = "vessel_sim"
+#: A follower with an outside plant (the scenario's ``plant:``): the adapter node, and the name the run gives
+#: the outside program's process (its own node names are its own).
+ADAPTER_NODE = "plant_adapter"
+OUTSIDE_PLANT = "plant"
 QUANTIZER_NODE = "quantizer"
 CONTROLLER_NODE = "controller"
 LEADER_NODE = "leader"
@@ -73,11 +77,14 @@ class TopicInfo:
     per_step: bool = True
     #: run modes in which the topic exists (see fleet_core.timing.RUN_MODES)
     modes: tuple[str, ...] = ("lockstep", "free")
+    #: only for followers with an outside plant, and not recorded (its QoS is the outside program's)
+    outside: bool = False
 
 
 TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/{ns}/eta", VECTOR3, "vessel_sim", "quantizer, recorder",
-              "raw pose eta = (x [m], y [m], psi [rad], unwrapped) in vector.x/y/z; frame world"),
+              "raw pose eta = (x [m], y [m], psi [rad], unwrapped) in vector.x/y/z; frame world (eta, vbar, v: "
+              "plant_adapter's, from /{ns}/plant/odom, for a follower with an outside plant)"),
     TopicInfo("/{ns}/vbar", TWIST, "vessel_sim", "quantizer, recorder",
               "raw Earth-frame velocity vbar = J(psi) v: twist.linear.x/y [m/s], twist.angular.z = r [rad/s]"),
     TopicInfo("/{ns}/v", TWIST, "vessel_sim", "recorder",
@@ -95,7 +102,7 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               modes=("lockstep",)),
     TopicInfo("/{ns}/alpha_dot_sweep", ACCEL, "controller", "out-neighbours' controllers, recorder",
               "graphs with cycles only: iterates 1..S-1 of alpha_dot", per_step=False, modes=("lockstep",)),
-    TopicInfo("/{ns}/tau", WRENCH, "controller", "vessel_sim, recorder",
+    TopicInfo("/{ns}/tau", WRENCH, "controller", "vessel_sim or the outside plant, recorder",
               "control input tau (20): wrench.force.x surge [N], force.y sway [N], torque.z yaw [N m]; held over [t_k, t_k+T)"),
     TopicInfo("/{ns}/e1", VECTOR3, "controller", "recorder", "e1 (22), layout of eta"),
     TopicInfo("/{ns}/e2", VECTOR3, "controller", "recorder", "e2 (23), layout of vbar"),
@@ -113,6 +120,11 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "visualisation: pose in world (x, y [m], yaw quaternion), twist in {ns}/base_link (surge, sway "
               "[m/s], yaw rate [rad/s]), child_frame_id {ns}/base_link, every visualization_period steps",
               per_step=False),
+    TopicInfo("/{ns}/plant/odom", ODOMETRY, "the outside plant", "plant_adapter",
+              "free-running mode, a follower with an outside plant (docs/plant_contract.md): its state, pose in "
+              "world (x, y [m], yaw quaternion), twist in {ns}/base_link (surge, sway [m/s], yaw rate [rad/s]), "
+              "child_frame_id {ns}/base_link, stamped, at least once a control period; not recorded (eta, vbar, v "
+              "are)", per_step=False, modes=("free",), outside=True),
     TopicInfo("/leader/p0", VECTOR3, "leader", "controllers with b_i > 0, recorder",
               "leader output p0(t_k), layout of eta"),
     TopicInfo("/leader/p0_dot", TWIST, "leader", "controllers with b_i > 0, recorder",
@@ -162,19 +174,23 @@ class Topology:
     cyclic: bool
     visualization: bool
     mode: str = "lockstep"
+    #: followers whose plant is an outside program (free mode only): vessel_sim's visualisation topics go
+    outside_plants: tuple[str, ...] = ()
 
     def topics(self) -> list[tuple[str, str]]:
         """(name, type) of every topic of the run, in a stable order."""
         out: list[tuple[str, str]] = []
         for info in TOPIC_TABLE:
-            if self.mode not in info.modes:
+            if self.mode not in info.modes or info.outside:
                 continue
             if info.name.endswith("_sweep") and not self.cyclic:
                 continue
-            if info.name.endswith(("/pose", "/path", "/odom")) and not self.visualization:
+            visual = info.name.endswith(("/pose", "/path", "/odom"))
+            if visual and not self.visualization:
                 continue
             if "{ns}" in info.name:
-                out.extend((info.name.format(ns=ns), info.type) for ns in self.followers)
+                out.extend((info.name.format(ns=ns), info.type) for ns in self.followers
+                           if not (visual and info.publisher == PLANT_NODE and ns in self.outside_plants))
             else:
                 out.append((info.name, info.type))
         return out
@@ -226,6 +242,7 @@ class Topology:
 
 
 def topology_of(names: Sequence[str], neighbours: Sequence[Sequence[str]], receives_leader: Sequence[bool],
-                *, cyclic: bool, visualization: bool = False, mode: str = "lockstep") -> Topology:
+                *, cyclic: bool, visualization: bool = False, mode: str = "lockstep",
+                outside_plants: Sequence[str] = ()) -> Topology:
     return Topology(tuple(names), tuple(tuple(n) for n in neighbours), tuple(receives_leader),
-                    cyclic, visualization, mode)
+                    cyclic, visualization, mode, tuple(outside_plants))

@@ -11,6 +11,11 @@ tick to now under that tau, over the time that really elapsed (a late tick
 integrates a longer interval: the sea does not wait), then publishes the
 state stamped with the fleet time of the tick. The initial state is
 published stamped 0 before the start.
+
+Model error: its M, coriolis and damping parameters are the plant's true
+model (a scenario's ``plant_model:``, else the controller's); with
+``thrusters.*`` set, tau passes a saturation and a first-order lag before it
+acts (fleet_core.thrusters), in both modes.
 """
 
 from __future__ import annotations
@@ -46,6 +51,10 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("integrator.rtol", 1e-10, "DOP853 relative tolerance", 1e-14, 1e-2),
     ParamSpec("disturbance.kind", "none", "none or sinusoid: xi(t) as a sum of sinusoids per component"),
     *sinusoid_params("disturbance", "m/s^2 or rad/s^2"),
+    ParamSpec("thrusters.saturation", [0.0, 0.0, 0.0], "model error: |tau_j| <= limit per component (surge [N], "
+                                                        "sway [N], yaw [N m]); 0: no limit"),
+    ParamSpec("thrusters.lag", 0.0, "model error: thruster time constant T_lag [s] of "
+                                    "T_lag d(tau_applied)/dt = tau_cmd - tau_applied (0: none)", 0.0, 3600.0),
     *VISUALIZATION_PARAMS,
     *timing_params(),
 )
@@ -66,6 +75,7 @@ class VesselSimNode(Node):
         self.t_ns = 0  # free mode: fleet time of the state held
         self.tau_held = (0.0, 0.0, 0.0)  # free mode: the newest tau received (zero before the first)
         self.tau_stamp = -1
+        self.applied = (0.0, 0.0, 0.0)  # thrusters (model error): the tau they apply, from rest
         self.finished = False  # set on divergence: the process then exits with exit_status
         self.exit_status = 0
         ns = self.get_namespace().strip("/")
@@ -94,9 +104,8 @@ class VesselSimNode(Node):
         if k != self.k:
             self.get_logger().error(f"ignored tau for step {k}: holding the state of step {self.k}")
             return
-        c = self.config
         t = sample_time(k, self.period)
-        self.state = integrate_period(c.plant, self.state, tau, t, self.period, c.integrator)  # type: ignore[arg-type]
+        self.integrate(tau, t, self.period)
         try:
             require_finite_state(self.state, self.get_fully_qualified_name(), k, t)  # type: ignore[arg-type]
         except DivergenceError as exc:
@@ -117,15 +126,13 @@ class VesselSimNode(Node):
         """Integrate [previous tick, now] under the tau held, publish the state at now."""
         if self.finished or t_ns <= self.t_ns:
             return
-        c = self.config
         t0 = ns_to_seconds(self.t_ns)
         # a late tick integrates the whole interval, in pieces no longer than the period, so
         # the integration error does not grow with the lateness (RK4 over 0.3 s would)
         pieces = -(-(t_ns - self.t_ns) // self.period_ns)
         h = ns_to_seconds(t_ns - self.t_ns) / pieces
         for j in range(pieces):
-            self.state = integrate_period(c.plant, self.state, self.tau_held, t0 + j * h, h,  # type: ignore[arg-type]
-                                          c.integrator)
+            self.integrate(self.tau_held, t0 + j * h, h)
         try:
             require_finite_state(self.state, self.get_fully_qualified_name(), self.k, t0)  # type: ignore[arg-type]
         except DivergenceError as exc:
@@ -138,6 +145,15 @@ class VesselSimNode(Node):
         self.publish_state()
 
     # --- both modes ----------------------------------------------------------------
+
+    def integrate(self, tau: tuple[float, ...], t0: float, h: float) -> None:
+        """The state at t0 + h under tau held (through the thrusters, when the plant has them)."""
+        c = self.config
+        if c.thrusters is None:
+            self.state = integrate_period(c.plant, self.state, tau, t0, h, c.integrator)  # type: ignore[arg-type]
+        else:
+            self.state, self.applied = c.thrusters.integrate(c.plant, self.state, self.applied,  # type: ignore[arg-type]
+                                                             tau, t0, h, c.integrator)  # type: ignore[arg-type]
 
     def publish_state(self) -> None:
         s = self.state

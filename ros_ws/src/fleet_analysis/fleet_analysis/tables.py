@@ -1,0 +1,48 @@
+"""A study's result table as Markdown (a study's ``table:`` columns), and generated sections of a doc.
+
+``table: [parameter or figure, ...]`` in a study lists the columns; one row
+per point in the study's table order, numbers to 3 significant digits (as
+the claims table). ``study --readme FILE`` writes it into FILE between
+``<!-- BEGIN GENERATED: table <study> -->`` and its END marker, when FILE has
+them (the claims table has markers of its own, fleet_analysis.claims).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from .study import StudyRun
+from .study_file import StudyError
+
+
+def _cell(text: str) -> str:
+    from .claims import format_cell
+
+    return format_cell(text).replace("|", "/")
+
+
+def study_table(run: StudyRun, columns: Sequence[str]) -> str:
+    """The Markdown table of ``columns`` over every row of the study."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for row in run.rows:
+        lines.append("| " + " | ".join(_cell(row.get(c, "")) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_markers(study: str) -> tuple[str, str]:
+    return f"<!-- BEGIN GENERATED: table {study} -->", f"<!-- END GENERATED: table {study} -->"
+
+
+def replace_between(path: Path, begin: str, end: str, text: str, *, required: bool = True) -> bool:
+    """Replace what lies between ``begin`` and ``end`` in the file; False (or StudyError if ``required``)
+    when the file lacks the markers."""
+    content = path.read_text(encoding="utf-8")
+    if begin not in content or end not in content:
+        if required:
+            raise StudyError(f"{path}: has no {begin} ... {end} markers to write the table between")
+        return False
+    head, rest = content.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    path.write_text(f"{head}{begin}\n{text}{end}{tail}", encoding="utf-8")
+    return True
