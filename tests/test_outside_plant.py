@@ -118,6 +118,12 @@ def test_the_outside_plant_is_a_process_of_its_own_in_the_followers_namespace(tm
     fqns = {n.fqn for c in children for n in c.nodes}
     assert "/vessel_2/plant_adapter" in fqns and "/vessel_2/vessel_sim" not in fqns
     assert "/vessel_1/vessel_sim" in fqns and "/vessel_1/plant_adapter" not in fqns
+    # with --hosts per-vessel it runs on the follower's host, like the vessel_sim it replaces
+    from fleet_bringup.hosts import per_vessel
+
+    host_of = per_vessel([(n.fqn, n.group) for n in plan.nodes])
+    assert host_of["/vessel_2/plant"] == host_of["/vessel_2/plant_adapter"] == host_of["/vessel_2/controller"]
+    assert host_of["/vessel_2/plant"] != host_of["/vessel_1/vessel_sim"]
     clock = yaml.safe_load((plan.run_dir / plan.clock_node.params_file).read_text())["/fleet_clock"]["ros__parameters"]
     assert "/vessel_2/plant_adapter" in clock["timed"] and "/vessel_2/plant" not in clock["timed"]
     topics = {t for t, _ in plan.topology.topics()}

@@ -212,8 +212,8 @@ def prepare_run(
                              {**plant_parameters(scenario, i), "visualization_period": visualization_period,
                               **timing(f"{ns}/{PLANT_NODE}")}))
         else:  # the outside program, in the follower's namespace, and the adapter of its odometry
-            nodes.append(NodeEntry(spec.package, spec.executable or OUTSIDE_PLANT, f"/{ns}", OUTSIDE_PLANT, ns, "",
-                                   command=plant_command(spec), cwd=str(Path.cwd())))
+            nodes.append(NodeEntry(spec.package, spec.executable or OUTSIDE_PLANT, f"/{ns}", OUTSIDE_PLANT,
+                                   params_file="", group=ns, command=plant_command(spec), cwd=str(Path.cwd())))
             nodes.append(add("vessel_sim", ADAPTER_NODE, f"/{ns}", ADAPTER_NODE, ns,
                              {"control_period": scenario.control_period, "odom_topic": spec.odom_topic,
                               "stamps": spec.stamps, "frame_id": spec.frame_id,
