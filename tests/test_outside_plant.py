@@ -189,3 +189,13 @@ def test_free_run_with_an_outside_plant_tracks_and_checks(tmp_path: Path, reques
     # the outside plant integrates the same model, so the built-in plant's bound holds: 50 % over the
     # in-process (lockstep) error after 4 s, as tests/test_free_running.py
     assert_free_run_tracks(rep, settle_s=4.0, min_samples=180, margin=1.5)
+
+
+def test_simulate_notes_that_it_stands_the_model_in_for_the_outside_plant(tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from fleet_bringup.simulate_cli import main
+
+    scenario = _scenario_with_plant(tmp_path, [sys.executable, PLANT_SCRIPT])
+    assert main([str(scenario), "--duration", "0.5"]) == 0
+    assert "note: followers[1].plant: an outside plant runs only in a distributed free-running run" in \
+        capsys.readouterr().err

@@ -53,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     if why and not args.allow_large:
         print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return 2
+    for spec in scenario.outside_plants():  # in-process, the follower's model stands in for its outside plant
+        print(f"note: {spec.path}: an outside plant runs only in a distributed free-running run; simulated "
+              "here with the follower's model (plant_model and thrusters, if given)", file=sys.stderr)
     t0 = time.perf_counter()
     try:
         result = simulate(scenario)
