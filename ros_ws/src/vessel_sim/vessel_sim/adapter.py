@@ -85,7 +85,9 @@ class PlantAdapterNode(Node):
         self.dropped: dict[str, int] = {}
         self.out_eta = StampedOut(self, Vector3Stamped, "eta", FREE_QOS, self.period_ns)
         self.out_vbar = StampedOut(self, TwistStamped, "vbar", FREE_QOS, self.period_ns)
-        self.out_v = StampedOut(self, TwistStamped, "v", FREE_QOS, self.period_ns, self.child_frame)
+        # v in the fleet's name of the body frame, as vessel_sim writes it (the plant may name it otherwise)
+        body = f"{ns}/base_link" if ns else "base_link"
+        self.out_v = StampedOut(self, TwistStamped, "v", FREE_QOS, self.period_ns, body)
         self.fleet = FleetTime(self)
         self.sub_odom = self.create_subscription(Odometry, str(values["odom_topic"]), self.on_odom, ODOM_QOS)
         self.report = self.create_timer(1.0, self.report_drops)
