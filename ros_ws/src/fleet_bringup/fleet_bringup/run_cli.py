@@ -161,6 +161,13 @@ def main(argv: list[str] | None = None) -> int:
         print("error: --respawn: a respawned controller resumes from its last published thetahat, which "
               "publish_derived false (--no-publish-derived) does not publish", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from fleet_bringup.outside_plant import outside_plant_problems
+
+    problems = outside_plant_problems(scenario, args.mode)  # followers[i].plant: the mode, the programs
+    if problems:
+        for problem in problems:
+            print(f"error: {args.scenario}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
     from fleet_bringup.domain_lock import DomainBusyError, DomainLock
     from fleet_bringup.preflight import preflight
