@@ -46,6 +46,9 @@ REQUIREMENTS=(
     types-PyYAML
     dask
     distributed
+    foxglove-sdk
+    websockets
+    protobuf
 )
 WANT_PY="3.11"
 

@@ -3,7 +3,7 @@
 <package format="3">
   <name>fleet_runtime</name>
   <version>0.1.0</version>
-  <description>The run's own nodes: lockstep and free-running fleet clocks, recorder, graph monitor, bag player, node container.</description>
+  <description>The run's own nodes: lockstep and free-running fleet clocks, recorder, graph monitor, live view, bag player, node container.</description>
   <maintainer email="fleet@example.com">fleet</maintainer>
   <license>Apache-2.0</license>
 
@@ -18,6 +18,9 @@
   <exec_depend>vessel_controller</exec_depend>
   <exec_depend>leader_node</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <!-- the live view (live_view.py): foxglove-sdk from PyPI -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer='fleet',
     maintainer_email='fleet@example.com',
-    description="The run's own nodes: lockstep and free-running fleet clocks, recorder, graph monitor, "
+    description="The run's own nodes: lockstep and free-running fleet clocks, recorder, graph monitor, live view, "
                 "bag player, and the container that hosts several nodes in one process.",
     license='Apache-2.0',
     entry_points={
@@ -26,6 +26,7 @@ setup(
             'container = fleet_runtime.container:main',
             'play = fleet_runtime.player:main',
             'monitor = fleet_runtime.graph_monitor:main',
+            'live_view = fleet_runtime.live_view:main',
         ],
     },
 )

@@ -29,7 +29,7 @@ from .netns import valid_host_name
 PER_VESSEL = "per-vessel"
 SHORE = "shore"
 #: Nodes of the run that are not part of the fleet (they go to shore unless placed).
-INFRA_NODES = ("/lockstep", "/fleet_clock", "/recorder", "/monitor")
+INFRA_NODES = ("/lockstep", "/fleet_clock", "/recorder", "/monitor", "/live_view")
 
 
 class HostsError(ValueError):

@@ -25,6 +25,9 @@ from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_mod
 from .rundir import NodeEntry, RunPlan
 
 GROUPINGS = ("node", "vessel", "all")
+#: Node kinds that always run as a process of their own, whatever the grouping: the live view's WebSocket
+#: server and its conversions must not take time from a fleet process.
+ALONE_KINDS = ("live_view",)
 GRACE_S = 10.0
 
 
@@ -71,14 +74,16 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
 
     # recording by parts: the recorder node's params file holds the bag's metadata, but it does not run
     nodes = [n for n in plan.nodes if plan.recorder_runs or n.executable != "recorder"]
+    alone = [single(n) for n in nodes if n.executable in ALONE_KINDS]
+    nodes = [n for n in nodes if n.executable not in ALONE_KINDS]
     if grouping == "node":
-        return [single(n) for n in nodes]
+        return [single(n) for n in nodes] + alone
     if grouping == "all":
-        return [container("all", nodes)]
+        return [container("all", nodes)] + alone
     groups: dict[str, list[NodeEntry]] = {}
     for n in nodes:
         groups.setdefault(n.group, []).append(n)
-    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()]
+    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + alone
 
 
 def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None = None,

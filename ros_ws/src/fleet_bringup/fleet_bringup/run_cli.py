@@ -22,6 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet_ros.topics import LIVE_VIEW_HOST, LIVE_VIEW_PORT  # pure Python, no rclpy
+
 if TYPE_CHECKING:
     from fleet_core.scenario import Scenario
     from fleet_bringup.domain_lock import DomainLock
@@ -76,6 +78,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="with --hosts: no loss or rate limit on the supervisor's host (recorder, monitor) and on "
                         "the traffic to and from it (the recorder is a probe, not part of the fleet's network)")
     p.add_argument("--no-monitor", action="store_true", help="do not start the graph monitor (intruder check)")
+    p.add_argument("--live", action="store_true",
+                   help="serve the running fleet to the Foxglove app (Foxglove WebSocket protocol; "
+                        "open ws://localhost:PORT, layout docs/foxglove_layout.json)")
+    p.add_argument("--live-port", type=int, default=LIVE_VIEW_PORT, metavar="N",
+                   help=f"--live: TCP port of the WebSocket server (default {LIVE_VIEW_PORT})")
+    p.add_argument("--live-host", default=LIVE_VIEW_HOST, metavar="ADDR",
+                   help=f"--live: address the server binds (default {LIVE_VIEW_HOST}: this machine only)")
     p.add_argument("--no-report", action="store_true", help="skip the offline check and figures after the run")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--allow-large", action="store_true",
@@ -112,6 +121,12 @@ def check_options(args: argparse.Namespace) -> list[str]:
                 problems.append(f"{flag}: only with --mode free")
     elif args.rate:
         problems.append("--rate: the free-running mode runs in real time (fleet time is wall-clock time)")
+    if args.live:
+        from fleet_bringup.plan_live import check_live
+
+        problems += check_live(args.live_host, args.live_port)
+    elif args.live_port != LIVE_VIEW_PORT or args.live_host != LIVE_VIEW_HOST:
+        problems.append("--live-port, --live-host: only with --live")
     return problems
 
 
@@ -177,6 +192,10 @@ def main(argv: list[str] | None = None) -> int:
 
         # an intruder fails a lockstep run; a free-running one is reported and goes on
         plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
+    if args.live:
+        from fleet_bringup.plan_live import add_live_view
+
+        plan = add_live_view(plan, host=args.live_host, port=args.live_port)
     from fleet_bringup.multihost import HostsAndFaults
 
     children = plan_children(plan, args.group)  # the processes, planned once: checked here, started by the supervisor

@@ -17,7 +17,7 @@ graph as ``scripts/run.py``.
 from __future__ import annotations
 
 import subprocess
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -119,6 +119,17 @@ def _nest(flat: dict[str, Any]) -> dict[str, Any]:
 def _write_params(path: Path, fqn: str, params: dict[str, Any]) -> None:
     doc = {fqn: {"ros__parameters": _nest(params)}}
     path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
+
+
+def add_node(plan: RunPlan, entry: NodeEntry, params: dict[str, Any]) -> RunPlan:
+    """The plan with one more node of the run's own (graph monitor, live view): its parameter file
+    written, nodes.yaml updated."""
+    _write_params(plan.run_dir / entry.params_file, entry.fqn, params)
+    nodes_yaml = plan.run_dir / "nodes.yaml"
+    doc = yaml.safe_load(nodes_yaml.read_text(encoding="utf-8"))
+    doc["nodes"].append(asdict(entry))
+    nodes_yaml.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return replace(plan, nodes=(*plan.nodes, entry))
 
 
 def _nonempty(values: list[str]) -> list[str]:

@@ -40,6 +40,10 @@ RECORD_QOS = INPUT_QOS
 
 CLOCK_QOS = _profile(_VOLATILE, 1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
+#: The live view's subscriptions (fleet_runtime.live_view): best effort and volatile, so a viewer never holds a
+#: publisher back (it takes what it can); a history to ride out a burst between two of its callbacks.
+LIVE_QOS = _profile(_VOLATILE, 100, reliability=ReliabilityPolicy.BEST_EFFORT)
+
 #: Visualisation topics: reliable, latched last value, small history.
 VIS_QOS = _profile(_LATCH, 10)
 

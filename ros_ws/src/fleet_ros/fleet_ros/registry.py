@@ -17,6 +17,7 @@ NODE_KINDS = {
     "lockstep": "fleet_runtime.lockstep:LockstepNode",
     "fleet_clock": "fleet_runtime.fleet_clock:FleetClockNode",
     "monitor": "fleet_runtime.graph_monitor:GraphMonitorNode",
+    "live_view": "fleet_runtime.live_view:LiveViewNode",
 }
 
 

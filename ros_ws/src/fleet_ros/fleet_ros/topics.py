@@ -54,6 +54,10 @@ LEADER_NODE = "leader"
 LOCKSTEP_NODE = "lockstep"
 RECORDER_NODE = "recorder"
 MONITOR_NODE = "monitor"
+LIVE_VIEW_NODE = "live_view"
+#: The live view's Foxglove WebSocket server (run.py --live-host / --live-port): this machine only by default.
+LIVE_VIEW_HOST = "127.0.0.1"
+LIVE_VIEW_PORT = 8765
 
 #: Leaves of the fleet control topics: each has exactly one publisher, which
 #: the graph monitor checks (an intruder publishing tau would steer a vessel).

@@ -1,0 +1,193 @@
+"""run.py --live: the running fleet served over the Foxglove WebSocket protocol (fleet_runtime.live_view).
+
+* A short paced run with ``--live`` on a free port: a plain WebSocket client
+  (``websockets``, subprotocol ``foxglove.sdk.v1``, the Foxglove WebSocket protocol as foxglove-sdk 0.30 names it) reads the server's
+  ``serverInfo`` and ``advertise`` messages, subscribes to the leader's and
+  vessel_1's pose channels and decodes the binary message data frames with
+  the protobuf schema the server advertised (foxglove.PoseInFrame). The
+  leader's pose equals p0 of the scenario at its timestamp, and vessel_1's
+  pose equals the eta the bag holds at its timestamp.
+* Bad ``--live-port`` / ``--live-host`` values exit with status 2 before
+  anything is written or started (no rclpy: these need no domain).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import math
+import socket
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import websockets
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from fleet_analysis.series import load_run
+from fleet_core.scenario import load_scenario
+
+from ros_harness import EXIT_BAD_INPUT, EXIT_OK, PAPER_SCENARIO, LiveRun, claim_domain, run_cli
+
+pytestmark = pytest.mark.timeout(300)
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+#: Opcode of a binary "message data" frame: opcode (1 byte), subscription id (u32), log time (u64), payload.
+MESSAGE_DATA = 0x01
+CONNECT_TIMEOUT_S = 60.0
+RECEIVE_TIMEOUT_S = 30.0
+#: The paced run: 8 s of sim time at real time (800 steps), long enough to connect and receive.
+RUN_ARGS = ("--duration", "8", "--rate", "1", "--no-report")
+POSE_TOPICS = ("/leader/pose", "/vessel_1/pose")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def message_class(channel: dict[str, Any]) -> Any:
+    """The protobuf class of an advertised channel, built from the FileDescriptorSet it carries."""
+    assert channel["encoding"] == "protobuf", channel
+    assert channel["schemaEncoding"] == "protobuf", channel
+    files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
+    pool = descriptor_pool.DescriptorPool()
+    for f in files.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+
+
+async def _connect(port: int) -> Any:
+    """Connect, retrying (bounded) while the run is still starting its live view."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + CONNECT_TIMEOUT_S
+    while True:
+        try:
+            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
+        except OSError:
+            if loop.time() >= deadline:
+                raise
+            await asyncio.sleep(0.2)  # polling interval of a bounded wait
+
+
+async def receive_poses(port: int, topics: tuple[str, ...]) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+    """serverInfo, and for each topic a few decoded messages (with the frame's log time)."""
+    ws = await _connect(port)
+    try:
+        assert ws.subprotocol == SUBPROTOCOL
+        info: dict[str, Any] = {}
+        channels: dict[str, dict[str, Any]] = {}
+        while not info or not all(t in channels for t in topics):
+            text = await asyncio.wait_for(ws.recv(), RECEIVE_TIMEOUT_S)
+            assert isinstance(text, str), "binary frame before any subscription"
+            msg = json.loads(text)
+            if msg["op"] == "serverInfo":
+                info = msg
+            elif msg["op"] == "advertise":
+                channels.update({c["topic"]: c for c in msg["channels"]})
+        subs = {i: topics[i] for i in range(len(topics))}
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
+        classes = {t: message_class(channels[t]) for t in topics}
+        got: dict[str, list[Any]] = {t: [] for t in topics}
+        while min(len(v) for v in got.values()) < 3:
+            frame = await asyncio.wait_for(ws.recv(), RECEIVE_TIMEOUT_S)
+            if isinstance(frame, str):  # channels advertised one by one as the node creates them
+                msg = json.loads(frame)
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+                continue
+            if frame[0] != MESSAGE_DATA:
+                continue
+            sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
+            topic = subs[sub_id]
+            got[topic].append(classes[topic].FromString(frame[13:]))
+        return {"info": info, "channels": channels}, got
+    finally:
+        await ws.close()
+
+
+def _xy_yaw(pose: Any) -> tuple[float, float, float]:
+    p, q = pose.pose.position, pose.pose.orientation
+    assert (q.x, q.y) == (0.0, 0.0) and p.z == 0.0
+    assert math.isclose(q.z * q.z + q.w * q.w, 1.0, rel_tol=1e-12)
+    return p.x, p.y, 2.0 * math.atan2(q.z, q.w)
+
+
+def _angle_gap(a: float, b: float) -> float:
+    return abs(math.remainder(a - b, 2.0 * math.pi))
+
+
+def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    domain = claim_domain(166, request.node.nodeid)
+    port = free_port()
+    run_dir = tmp_path / "live"
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain,
+                 args=[*RUN_ARGS, "--live", "--live-port", str(port)]) as run:
+        server, poses = asyncio.run(receive_poses(port, POSE_TOPICS))
+        assert run.wait(timeout=240) == EXIT_OK, run.describe()
+    assert server["info"]["name"] == "fleet"
+    advertised = set(server["channels"])
+    assert {"/tf", "/fleet/scene", "/fleet/rates", "/leader/pose"} <= advertised
+    for ns in ("vessel_1", "vessel_2", "vessel_3"):
+        assert {f"/{ns}/pose", f"/{ns}/tracking_error", f"/{ns}/quantizer"} <= advertised
+    assert server["channels"]["/fleet/scene"]["schemaName"] == "foxglove.SceneUpdate"
+    assert server["channels"]["/vessel_1/tracking_error"]["encoding"] == "json"
+
+    scenario = load_scenario(PAPER_SCENARIO)
+    period_ns = round(scenario.control_period * 1e9)
+    series = load_run(run_dir / "bag")
+    eta = series["eta"]  # (K + 1, N, 3): samples at t_0 .. t_K
+    for topic, msgs in poses.items():
+        for m in msgs:
+            assert m.frame_id == "world"
+            stamp_ns = m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos
+            assert stamp_ns % period_ns == 0, stamp_ns  # a sample's stamp: t_k = k T
+            k = stamp_ns // period_ns
+            x, y, yaw = _xy_yaw(m)
+            assert all(math.isfinite(v) for v in (x, y, yaw))
+            if topic == "/leader/pose":
+                # p0 of the scenario at the stamp (the leader node's own t_k may differ in the last bit)
+                want = scenario.leader.p0(k * scenario.control_period)
+                assert math.hypot(x - want[0], y - want[1]) < 1e-9, (topic, k, (x, y), want)
+            else:
+                # float64 from the very CDR the bag holds, as protobuf doubles: the same values
+                assert k < eta.shape[0], (k, eta.shape)
+                want = tuple(float(v) for v in eta[k, 0])
+                assert (x, y) == want[:2], (topic, k, (x, y), want)
+            assert _angle_gap(yaw, float(want[2])) < 1e-12, (topic, k, yaw, want)
+    # the poses move: 3 messages of a body are not all of one step
+    assert len({(m.timestamp.seconds, m.timestamp.nanos) for m in poses["/leader/pose"]}) > 1
+    assert np.isfinite(eta).all()
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--live", "--live-port", "0"], "--live-port: must lie in 1..65535, got 0"),
+    (["--live", "--live-port", "70000"], "--live-port: must lie in 1..65535, got 70000"),
+    (["--live", "--live-host", "localhost.invalid"], "--live-host: not an IP address"),
+    (["--live-port", "9000"], "--live-port, --live-host: only with --live"),
+])
+def test_bad_live_options_exit_2_before_anything_starts(tmp_path: Path, args: list[str], named: str) -> None:
+    run_dir = tmp_path / "never"
+    result = run_cli(PAPER_SCENARIO, [*args, "--run-dir", str(run_dir), "--duration", "1"], domain=None,
+                     timeout=60, cwd=tmp_path)
+    assert result.returncode == EXIT_BAD_INPUT, result.describe()
+    assert named in result.stderr, result.describe()
+    assert not run_dir.exists()
+
+
+def test_busy_live_port_exits_2_naming_it(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        run_dir = tmp_path / "never"
+        result = run_cli(PAPER_SCENARIO, ["--live", "--live-port", str(port), "--run-dir", str(run_dir),
+                                          "--duration", "1"], domain=None, timeout=60, cwd=tmp_path)
+    assert result.returncode == EXIT_BAD_INPUT, result.describe()
+    assert f"--live-port: port {port} on 127.0.0.1 is in use already" in result.stderr, result.describe()
+    assert not run_dir.exists()
