@@ -12,12 +12,22 @@ per step to (critical-path hops x latency).
 
     python benchmarks/bench_distributed.py                 # full horizon, node and vessel grouping
     python benchmarks/bench_distributed.py --steps 3000 --groups node vessel all
+    python benchmarks/bench_distributed.py --steps 6000 --groups vessel --live off on   # the cost of run.py --live
+
+With ``--live on`` the run has the live view (run.py --live) and a Foxglove
+WebSocket client in this process subscribed to every channel it serves
+(the worst case: a Foxglove app showing everything); its CPU is this
+process's (``bench``), the live view's is the process ``live_view``.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import json
 import os
+import socket
+import threading
 import statistics
 import subprocess
 import sys
@@ -88,6 +98,62 @@ def measure_latency(domain: int, rounds: int) -> float:
         echo.wait(timeout=10)
 
 
+class LiveClient:
+    """A Foxglove WebSocket client in a thread: subscribes to every advertised channel, counts the data frames."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.frames = 0
+        self.channels: set[str] = set()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self.thread.start()
+
+    async def _run(self) -> None:
+        import websockets
+
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 120.0
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=["foxglove.sdk.v1"])  # type: ignore[list-item]
+                break
+            except OSError:
+                if loop.time() > deadline or self.stop.is_set():
+                    return
+                await asyncio.sleep(0.2)  # the live view is still starting
+        async with ws:
+            next_id = 0
+            while not self.stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.5)
+                except (asyncio.TimeoutError, websockets.ConnectionClosed):
+                    if ws.state.name == "CLOSED":
+                        return
+                    continue
+                if isinstance(frame, bytes):
+                    self.frames += 1
+                    continue
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    subs = []
+                    for c in msg["channels"]:
+                        self.channels.add(c["topic"])
+                        subs.append({"id": next_id, "channelId": c["id"]})
+                        next_id += 1
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def critical_path_hops(scenario) -> int:  # type: ignore[no-untyped-def]
     """Topic hops on the longest causal chain of one step.
 
@@ -115,12 +181,15 @@ def main() -> int:
     ap.add_argument("--groups", nargs="+", default=["node", "vessel"], choices=("node", "vessel", "all"))
     ap.add_argument("--recording", nargs="+", default=["subscriber"], choices=("subscriber", "parts"),
                     help="how the bag is recorded (run.py --recording); each is measured for each group")
+    ap.add_argument("--live", nargs="+", default=["off"], choices=("off", "on"),
+                    help="without / with the live view (run.py --live) and a client subscribed to everything")
     ap.add_argument("--domain", type=int, default=231)
     ap.add_argument("--latency-rounds", type=int, default=2000)
     args = ap.parse_args()
 
     from fleet_core.scenario import load_scenario
     from fleet_bringup.parts import merge_parts
+    from fleet_bringup.plan_live import add_live_view
     from fleet_bringup.rundir import prepare_run
     from fleet_bringup.supervisor import Supervisor
     from fleet_bringup.verify import verify_bag
@@ -132,20 +201,27 @@ def main() -> int:
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     results = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
-        for recording in args.recording:
-            for group in args.groups:
-                label = group if len(args.recording) == 1 else f"{group}/{recording}"
-                plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-"), steps=steps, record=True,
-                                   recording=recording)
-                monitor = ProcessMonitor()
-                sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
-                outcome = sup.run()
-                merged, lines = merge_parts(plan) if recording == "parts" else (True, [])
-                ok, more = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
-                if outcome.status != 0 or not ok or not merged:
-                    print(f"{label}: run failed: {outcome.message}\n" + "\n".join(lines + more))
-                    return 1
-                results[label] = (outcome.stepping_s, monitor)
+        for recording, group, live in ((r, g, v) for r in args.recording for g in args.groups for v in args.live):
+            label = group + (f"/{recording}" if len(args.recording) > 1 else "") + ("/live" if live == "on" else "")
+            plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-"), steps=steps, record=True,
+                               recording=recording)
+            client = None
+            if live == "on":
+                port = free_port()
+                plan = add_live_view(plan, host="127.0.0.1", port=port)
+                client = LiveClient(port)
+            monitor = ProcessMonitor()
+            sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
+            outcome = sup.run()
+            if client is not None:
+                client.close()
+                print(f"{label}: the client received {client.frames} messages on {len(client.channels)} channels")
+            merged, lines = merge_parts(plan) if recording == "parts" else (True, [])
+            ok, more = verify_bag(plan, outcome.completed_steps, plan.bag_dir)  # type: ignore[arg-type]
+            if outcome.status != 0 or not ok or not merged:
+                print(f"{label}: run failed: {outcome.message}\n" + "\n".join(lines + more))
+                return 1
+            results[label] = (outcome.stepping_s, monitor)
     latency = measure_latency(args.domain, args.latency_rounds)
     hops = critical_path_hops(scenario)
     T = scenario.control_period

@@ -7,6 +7,8 @@
   the protobuf schema the server advertised (foxglove.PoseInFrame). The
   leader's pose equals p0 of the scenario at its timestamp, and vessel_1's
   pose equals the eta the bag holds at its timestamp.
+* Every topic the repository's Foxglove layout (docs/foxglove_layout.json)
+  shows is a channel the live view serves for the paper example.
 * Bad ``--live-port`` / ``--live-host`` values exit with status 2 before
   anything is written or started (no rclpy: these need no domain).
 """
@@ -29,6 +31,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from fleet_analysis.series import load_run
 from fleet_core.scenario import load_scenario
+from fleet_runtime.live_view import channel_topics
 
 from ros_harness import EXIT_BAD_INPUT, EXIT_OK, PAPER_SCENARIO, LiveRun, claim_domain, run_cli
 
@@ -131,10 +134,7 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
         server, poses = asyncio.run(receive_poses(port, POSE_TOPICS))
         assert run.wait(timeout=240) == EXIT_OK, run.describe()
     assert server["info"]["name"] == "fleet"
-    advertised = set(server["channels"])
-    assert {"/tf", "/fleet/scene", "/fleet/rates", "/leader/pose"} <= advertised
-    for ns in ("vessel_1", "vessel_2", "vessel_3"):
-        assert {f"/{ns}/pose", f"/{ns}/tracking_error", f"/{ns}/quantizer"} <= advertised
+    assert set(server["channels"]) == set(channel_topics(["vessel_1", "vessel_2", "vessel_3"]))
     assert server["channels"]["/fleet/scene"]["schemaName"] == "foxglove.SceneUpdate"
     assert server["channels"]["/vessel_1/tracking_error"]["encoding"] == "json"
 
@@ -163,6 +163,31 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
     # the poses move: 3 messages of a body are not all of one step
     assert len({(m.timestamp.seconds, m.timestamp.nanos) for m in poses["/leader/pose"]}) > 1
     assert np.isfinite(eta).all()
+
+
+LAYOUT = Path(__file__).resolve().parents[1] / "docs" / "foxglove_layout.json"
+
+
+def test_layout_shows_served_channels() -> None:
+    layout = json.loads(LAYOUT.read_text(encoding="utf-8"))
+    served = set(channel_topics(["vessel_1", "vessel_2", "vessel_3"]))
+    panels = layout["configById"]
+    three_d = [cfg for key, cfg in panels.items() if key.startswith("3D!")]
+    plots = {key: cfg for key, cfg in panels.items() if key.startswith("Plot!")}
+    assert len(three_d) == 1 and set(three_d[0]["topics"]) <= served
+    assert three_d[0]["topics"]["/fleet/scene"]["visible"]
+    assert set(plots) == {"Plot!tracking_error", "Plot!message_rates", "Plot!quantizer_events"}
+    shown = set()
+    for cfg in plots.values():
+        for series in cfg["paths"]:
+            topic, _, field = series["value"].partition(".")
+            assert topic in served and field, series
+            shown.add(topic)
+    assert {f"/vessel_{i}/tracking_error" for i in (1, 2, 3)} | {"/fleet/rates"} <= shown
+    # the split tree names exactly the panels configured
+    def leaves(node: object) -> list[str]:
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])  # type: ignore[index]
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
 
 
 @pytest.mark.parametrize("args, named", [

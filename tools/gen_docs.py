@@ -28,6 +28,7 @@ NODE_MODULES = [
     ("recorder (fleet_runtime)", "/recorder", "fleet_runtime.recorder"),
     ("monitor (fleet_runtime)", "/monitor", "fleet_runtime.graph_monitor"),
     ("fleet_clock (fleet_runtime, free-running mode)", "/fleet_clock", "fleet_runtime.fleet_clock"),
+    ("live_view (fleet_runtime, run.py --live)", "/live_view", "fleet_runtime.live_view"),
 ]
 
 

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from fleet_core.faults import Fault
+from fleet_ros.host_namespace import NETNS_ENV
 
 from . import hosts as hosts_mod
 from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
@@ -25,6 +26,10 @@ from .link_faults import LinkSetup, apply_link_faults, measure_links
 from .netns import DDS_ENV, FleetNetwork, NotPermittedError, check_permitted
 from .processes import Child
 from .rundir import RunPlan
+
+
+#: Node kinds whose process joins its host itself (NETNS_ENV) instead of starting inside it (ip netns exec).
+JOINS_ITS_HOST = ("live_view",)
 
 
 class HostsAndFaults:
@@ -115,7 +120,12 @@ class HostsAndFaults:
         if self.net is None or self.host_of is None:
             return []
         host = self.host_of[child.nodes[0].fqn]
-        extra = self.link.env.get(host, {}) if self.link is not None else {}
+        extra = dict(self.link.env.get(host, {}) if self.link is not None else {})
+        if any(n.executable in JOINS_ITS_HOST for n in child.nodes):
+            # started on the machine, it joins its host itself once its WebSocket server listens on the
+            # machine's side (fleet_ros.host_namespace), so a client on the machine reaches it
+            extra[NETNS_ENV] = self.net.netns_path(host)
+            return ["env", *(f"{k}={v}" for k, v in extra.items())]
         return [*self.net.exec_prefix(host), *(["env", *(f"{k}={v}" for k, v in extra.items())] if extra else [])]
 
     def watch_prefix(self) -> str:

@@ -27,13 +27,14 @@ would carry traffic between processes past the emulated network.
 
 from __future__ import annotations
 
-import ctypes
 import os
 import re
 import shutil
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+from fleet_ros.host_namespace import NamespaceError, join_namespace, leave_namespace
 
 #: Environment of every process in a multi-host run (see the module docstring).
 DDS_ENV = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
@@ -42,7 +43,6 @@ PREFIX = "fleet-"
 HOST_IFACE = "eth0"
 BRIDGE = "br0"
 MAX_HOSTS = 250
-_CLONE_NEWNET = 0x40000000
 _NAME = re.compile(r"^fleet-fl(\d+)[a-z0-9]*-")
 
 
@@ -229,26 +229,21 @@ class FleetNetwork:
         """Move the calling thread (the supervisor, before rclpy starts) into ``host``'s namespace."""
         if self._home is not None:
             raise NetworkError("already inside a host namespace")
-        libc = ctypes.CDLL(None, use_errno=True)
-        home = os.open("/proc/self/ns/net", os.O_RDONLY)
-        target = os.open(f"/run/netns/{self.host(host).netns}", os.O_RDONLY)
         try:
-            if libc.setns(target, _CLONE_NEWNET) != 0:
-                err = ctypes.get_errno()
-                os.close(home)
-                raise NetworkError(f"setns into {self.host(host).netns}: {os.strerror(err)}")
-        finally:
-            os.close(target)
-        self._home = home
+            self._home = join_namespace(self.netns_path(host))
+        except NamespaceError as exc:
+            raise NetworkError(str(exc)) from exc
 
     def leave(self) -> None:
         """Back to the namespace the process came from (no-op when not inside one)."""
         if self._home is None:
             return
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.setns(self._home, _CLONE_NEWNET)
-        os.close(self._home)
+        leave_namespace(self._home)
         self._home = None
+
+    def netns_path(self, host: str) -> str:
+        """The path of ``host``'s namespace (what setns(2) opens)."""
+        return f"/run/netns/{self.host(host).netns}"
 
     def set_link(self, host: str, up: bool) -> None:
         """Take ``host``'s link down (a partition) or up again, on both ends of the wire."""

@@ -29,7 +29,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import foxglove
@@ -39,6 +42,7 @@ from foxglove.messages import (ArrowPrimitive, Color, FrameTransform, FrameTrans
 from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 
+from fleet_ros.host_namespace import NETNS_ENV, join_namespace
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import ConfigError, ParamSpec, declare
 from fleet_ros.qos import LIVE_QOS
@@ -54,6 +58,19 @@ PARAMS = (
     ParamSpec("period", 0.05, "seconds of wall time between two updates sent to clients", 0.01, 10.0),
     ParamSpec("path_length", 2000, "poses kept in each path of the scene", 2, 1000000),
 )
+
+#: The foxglove channels (docs/foxglove_layout.json shows them): the fleet's, and each body's.
+TF_CHANNEL = "/tf"
+SCENE_CHANNEL = "/fleet/scene"
+RATES_CHANNEL = "/fleet/rates"
+VESSEL_CHANNELS = ("pose", "tracking_error", "quantizer")
+
+
+def channel_topics(followers: list[str]) -> list[str]:
+    """Every channel the live view serves for a fleet of ``followers``."""
+    return [TF_CHANNEL, SCENE_CHANNEL, RATES_CHANNEL, "/leader/pose",
+            *(f"/{ns}/{leaf}" for ns in followers for leaf in VESSEL_CHANNELS)]
+
 
 #: The watched topics of a vessel: leaf -> message type (read through fleet_ros.wire).
 VESSEL_TOPICS = {"eta": Vector3Stamped, "e1": Vector3Stamped, "q_eta": Vector3Stamped, "q_vbar": TwistStamped,
@@ -108,33 +125,34 @@ class _Track:
 
 
 class LiveViewNode(Node):
-    """Live view; see the module docstring. ``server``: a WebSocket server already started (else one is)."""
+    """Live view; see the module docstring. ``serve`` starts the WebSocket server (foxglove.start_server's
+    keywords); :func:`main` passes one that starts it in the machine's network namespace."""
 
-    def __init__(self, *, node_name: str = "live_view", namespace: str | None = None, server: Any = None) -> None:
+    def __init__(self, *, node_name: str = "live_view", namespace: str | None = None,
+                 serve: Callable[..., Any] = foxglove.start_server) -> None:
         super().__init__(node_name, namespace=namespace)
         values = declare(self, PARAMS)
         self.followers = [f for f in values["followers"] if f]
         if not self.followers:
             raise ConfigError(f"{self.get_fully_qualified_name()}: followers: no follower to show")
-        if server is None:
-            try:
-                server = foxglove.start_server(name="fleet", host=str(values["host"]), port=int(values["port"]))
-            except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
-                raise ConfigError(f"{self.get_fully_qualified_name()}: cannot serve on "
-                                  f"{values['host']}:{values['port']}: {exc}") from exc
+        try:
+            server = serve(name="fleet", host=str(values["host"]), port=int(values["port"]))
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
+            raise ConfigError(f"{self.get_fully_qualified_name()}: cannot serve on "
+                              f"{values['host']}:{values['port']}: {exc}") from exc
         self.server = server
         self.get_logger().info(f"Foxglove WebSocket server on ws://{values['host']}:{server.port}")
         n = int(values["path_length"])
         self.leader = _Track("leader", "leader", LEADER_COLOR, n)
         self.vessels = {ns: _Track(ns, f"{ns}/base_link", PALETTE[i % len(PALETTE)], n)
                         for i, ns in enumerate(self.followers)}
-        self.tf_channel = FrameTransformsChannel("/tf")
-        self.scene_channel = SceneUpdateChannel("/fleet/scene")
+        self.tf_channel = FrameTransformsChannel(TF_CHANNEL)
+        self.scene_channel = SceneUpdateChannel(SCENE_CHANNEL)
         self.error_channels = {ns: foxglove.Channel(f"/{ns}/tracking_error", schema=TRACKING_ERROR_SCHEMA)
                                for ns in self.followers}
         self.quantizer_channels = {ns: foxglove.Channel(f"/{ns}/quantizer", schema=QUANTIZER_SCHEMA)
                                    for ns in self.followers}
-        self.rates_channel = foxglove.Channel("/fleet/rates", schema=RATES_SCHEMA)
+        self.rates_channel = foxglove.Channel(RATES_CHANNEL, schema=RATES_SCHEMA)
         self.p0: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=P0_HISTORY)
         self.e1: dict[str, tuple[float, ...]] = {}
         #: messages received per (vessel, leaf), since the start and at the last rate count
@@ -253,7 +271,21 @@ class LiveViewNode(Node):
         self.server.stop()
 
 
-main = main_for(LiveViewNode)
+def main(args: list[str] | None = None) -> None:
+    """The live view's process. With NETNS_ENV set (run.py --hosts) it joins that host's network
+    namespace for ROS, but first starts a thread that stays in the machine's, which starts the server."""
+    path = os.environ.get(NETNS_ENV)
+    if not path:
+        main_for(LiveViewNode)(args)
+        return
+    machine_side = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-server")
+    machine_side.submit(lambda: None).result()  # its thread exists now, in the machine's namespace
+    join_namespace(path)  # this thread, and every thread it starts (rclpy, DDS), on the host
+
+    def serve(**kwargs: Any) -> Any:
+        return machine_side.submit(foxglove.start_server, **kwargs).result()
+
+    main_for(lambda: LiveViewNode(serve=serve))(args)
 
 
 if __name__ == "__main__":
