@@ -6,7 +6,8 @@
   vessel_1's pose channels and decodes the binary message data frames with
   the protobuf schema the server advertised (foxglove.PoseInFrame). The
   leader's pose equals p0 of the scenario at its timestamp, and vessel_1's
-  pose equals the eta the bag holds at its timestamp.
+  pose equals the eta the bag holds at its timestamp; in lockstep and in the
+  free-running mode.
 * Every topic the repository's Foxglove layout (docs/foxglove_layout.json)
   shows is a channel the live view serves for the paper example.
 * Bad ``--live-port`` / ``--live-host`` values exit with status 2 before
@@ -24,12 +25,11 @@ import struct
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from fleet_analysis.series import load_run
+from fleet_bag import open_bag
 from fleet_core.scenario import load_scenario
 from fleet_runtime.live_view import channel_topics
 
@@ -125,12 +125,14 @@ def _angle_gap(a: float, b: float) -> float:
     return abs(math.remainder(a - b, 2.0 * math.pi))
 
 
-def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(166, request.node.nodeid)
+@pytest.mark.parametrize("mode, domain", [("lockstep", 166), ("free", 167)])
+def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.FixtureRequest, mode: str,
+                                          domain: int) -> None:
+    claim_domain(domain, request.node.nodeid)
     port = free_port()
     run_dir = tmp_path / "live"
-    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain,
-                 args=[*RUN_ARGS, "--live", "--live-port", str(port)]) as run:
+    pace = RUN_ARGS if mode == "lockstep" else ("--duration", "8", "--no-report", "--mode", "free")
+    with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=[*pace, "--live", "--live-port", str(port)]) as run:
         server, poses = asyncio.run(receive_poses(port, POSE_TOPICS))
         assert run.wait(timeout=240) == EXIT_OK, run.describe()
     assert server["info"]["name"] == "fleet"
@@ -140,29 +142,30 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
 
     scenario = load_scenario(PAPER_SCENARIO)
     period_ns = round(scenario.control_period * 1e9)
-    series = load_run(run_dir / "bag")
-    eta = series["eta"]  # (K + 1, N, 3): samples at t_0 .. t_K
+    # vessel_1's eta by stamp, as the bag holds it (lockstep: sim time t_k; free-running: fleet time of a tick)
+    bag = open_bag(run_dir / "bag")
+    eta = {stamp: (m.vector.x, m.vector.y, m.vector.z) for _, stamp, m in bag.messages(["/vessel_1/eta"])}
+    assert eta
     for topic, msgs in poses.items():
         for m in msgs:
             assert m.frame_id == "world"
             stamp_ns = m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos
-            assert stamp_ns % period_ns == 0, stamp_ns  # a sample's stamp: t_k = k T
-            k = stamp_ns // period_ns
+            if mode == "lockstep":
+                assert stamp_ns % period_ns == 0, stamp_ns  # a sample's stamp: t_k = k T
             x, y, yaw = _xy_yaw(m)
             assert all(math.isfinite(v) for v in (x, y, yaw))
             if topic == "/leader/pose":
-                # p0 of the scenario at the stamp (the leader node's own t_k may differ in the last bit)
-                want = scenario.leader.p0(k * scenario.control_period)
-                assert math.hypot(x - want[0], y - want[1]) < 1e-9, (topic, k, (x, y), want)
+                # p0 of the scenario at the stamp (the leader node's own t may differ in the last bit)
+                want = scenario.leader.p0(stamp_ns / 1e9)
+                assert math.hypot(x - want[0], y - want[1]) < 1e-9, (topic, stamp_ns, (x, y), want)
             else:
                 # float64 from the very CDR the bag holds, as protobuf doubles: the same values
-                assert k < eta.shape[0], (k, eta.shape)
-                want = tuple(float(v) for v in eta[k, 0])
-                assert (x, y) == want[:2], (topic, k, (x, y), want)
-            assert _angle_gap(yaw, float(want[2])) < 1e-12, (topic, k, yaw, want)
-    # the poses move: 3 messages of a body are not all of one step
+                assert stamp_ns in eta, (stamp_ns, min(eta), max(eta))
+                want = eta[stamp_ns]
+                assert (x, y) == want[:2], (topic, stamp_ns, (x, y), want)
+            assert _angle_gap(yaw, float(want[2])) < 1e-12, (topic, stamp_ns, yaw, want)
+    # the poses move: 3 messages of a body are not all of one stamp
     assert len({(m.timestamp.seconds, m.timestamp.nanos) for m in poses["/leader/pose"]}) > 1
-    assert np.isfinite(eta).all()
 
 
 LAYOUT = Path(__file__).resolve().parents[1] / "docs" / "foxglove_layout.json"

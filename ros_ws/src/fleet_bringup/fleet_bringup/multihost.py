@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from fleet_core.faults import Fault
-from fleet_ros.host_namespace import NETNS_ENV
+from fleet_ros.host_namespace import MACHINE_NETNS_ENV, NETNS_ENV
 
 from . import hosts as hosts_mod
 from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
@@ -125,6 +125,9 @@ class HostsAndFaults:
             # started on the machine, it joins its host itself once its WebSocket server listens on the
             # machine's side (fleet_ros.host_namespace), so a client on the machine reaches it
             extra[NETNS_ENV] = self.net.netns_path(host)
+            home = self.net.home_path()  # this process is on its own host already; the child starts there too
+            if home is not None:
+                extra[MACHINE_NETNS_ENV] = home
             return ["env", *(f"{k}={v}" for k, v in extra.items())]
         return [*self.net.exec_prefix(host), *(["env", *(f"{k}={v}" for k, v in extra.items())] if extra else [])]
 

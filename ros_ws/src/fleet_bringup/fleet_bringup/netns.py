@@ -241,6 +241,12 @@ class FleetNetwork:
         leave_namespace(self._home)
         self._home = None
 
+    def home_path(self) -> str | None:
+        """A path of the namespace this process came from, while inside a host's (None: not inside one).
+
+        A child started from here starts on the host; one that must reach the machine's side opens this."""
+        return None if self._home is None else f"/proc/{os.getpid()}/fd/{self._home}"
+
     def netns_path(self, host: str) -> str:
         """The path of ``host``'s namespace (what setns(2) opens)."""
         return f"/run/netns/{self.host(host).netns}"

@@ -16,6 +16,8 @@ import os
 
 #: Set by the supervisor in the environment of a process that joins a host itself: the namespace's path.
 NETNS_ENV = "FLEET_NETNS"
+#: ... and the path of the machine's own namespace (the supervisor, inside its host, starts children there).
+MACHINE_NETNS_ENV = "FLEET_MACHINE_NETNS"
 _CLONE_NEWNET = 0x40000000
 
 

@@ -1,9 +1,9 @@
 """live_view: the running fleet, served to the Foxglove app over the Foxglove WebSocket protocol.
 
 ``run.py --live`` starts it (fleet_bringup.plan_live). It subscribes to the
-fleet's per-step topics (each vessel's eta, e1, q_eta, q_vbar and tau, the
-leader's p0) as serialized CDR (``raw=True``, read by fleet_ros.wire), keeps
-only the newest values and counts, and every ``period`` seconds of wall time
+fleet's per-step topics (each vessel's eta, q_eta and q_vbar, the leader's
+p0) as serialized CDR (``raw=True``, read by fleet_ros.wire), keeps only
+the newest values and counts, and every ``period`` seconds of wall time
 logs them to foxglove-sdk channels served by the SDK's WebSocket server
 (bound to ``host``:``port``, 127.0.0.1 by default: traffic stays on this machine):
 
@@ -13,7 +13,7 @@ logs them to foxglove-sdk channels served by the SDK's WebSocket server
 * ``/fleet/scene``: foxglove.SceneUpdate, an arrow per vessel and the
   leader, and each one's path (the last ``path_length`` poses shown);
 * ``/<vessel>/tracking_error``: JSON, ``error`` = |p_i - p0| (eq. 19, p0 of
-  the nearest stamp) and e1 (22) as ``e1_x``, ``e1_y``, ``e1_psi``;
+  the nearest stamp) and its components ``error_x``, ``error_y``, ``error_psi``;
 * ``/<vessel>/quantizer``: JSON, quantizer events (publications of q(eta)
   and q(vbar)) since the start and per second;
 * ``/fleet/rates``: JSON, messages per second of every watched topic, by vessel.
@@ -39,10 +39,10 @@ import foxglove
 from foxglove.channels import FrameTransformsChannel, PoseInFrameChannel, SceneUpdateChannel
 from foxglove.messages import (ArrowPrimitive, Color, FrameTransform, FrameTransforms, LinePrimitive, Point3, Pose,
                                PoseInFrame, Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3)
-from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
+from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
-from fleet_ros.host_namespace import NETNS_ENV, join_namespace
+from fleet_ros.host_namespace import MACHINE_NETNS_ENV, NETNS_ENV, join_namespace
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import ConfigError, ParamSpec, declare
 from fleet_ros.qos import LIVE_QOS
@@ -72,9 +72,9 @@ def channel_topics(followers: list[str]) -> list[str]:
             *(f"/{ns}/{leaf}" for ns in followers for leaf in VESSEL_CHANNELS)]
 
 
-#: The watched topics of a vessel: leaf -> message type (read through fleet_ros.wire).
-VESSEL_TOPICS = {"eta": Vector3Stamped, "e1": Vector3Stamped, "q_eta": Vector3Stamped, "q_vbar": TwistStamped,
-                 "tau": WrenchStamped}
+#: The watched topics of a vessel: leaf -> message type. Only eta is read (fleet_ros.wire), and only its newest
+#: message at each update; q(eta) and q(vbar) are counted. Every topic more is one callback more per step.
+VESSEL_TOPICS = {"eta": Vector3Stamped, "q_eta": Vector3Stamped, "q_vbar": TwistStamped}
 #: Stamps of p0 kept to find the one nearest a vessel's (lockstep: eta at t_(k+1) comes before p0 of t_(k+1)).
 P0_HISTORY = 64
 #: Seconds of wall time over which rates are counted.
@@ -88,8 +88,10 @@ PALETTE = ((0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (1.0, 0.5, 0.05), (0.58, 0.4,
 TRACKING_ERROR_SCHEMA = {
     "type": "object",
     "properties": {"t": {"type": "number", "description": "stamp of eta [s]"},
-                   "error": {"type": "number", "description": "|p_i - p0| [m, rad] (eq. 19)"},
-                   "e1_x": {"type": "number"}, "e1_y": {"type": "number"}, "e1_psi": {"type": "number"}},
+                   "error": {"type": "number", "description": "|p_i - p0| (eq. 19)"},
+                   "error_x": {"type": "number", "description": "x_i - x0 [m]"},
+                   "error_y": {"type": "number", "description": "y_i - y0 [m]"},
+                   "error_psi": {"type": "number", "description": "psi_i - psi0 [rad]"}},
 }
 QUANTIZER_SCHEMA = {
     "type": "object",
@@ -120,6 +122,8 @@ class _Track:
         self.color = Color(r=color[0], g=color[1], b=color[2], a=1.0)
         self.pose_channel = PoseInFrameChannel(f"/{name}/pose")
         self.latest: tuple[int, tuple[float, ...]] | None = None
+        #: a vessel's newest eta as received (serialized CDR), not decoded yet
+        self.raw: bytes | None = None
         self.shown_ns: int | None = None
         self.path: deque[Point3] = deque(maxlen=path_length)
 
@@ -154,7 +158,6 @@ class LiveViewNode(Node):
                                    for ns in self.followers}
         self.rates_channel = foxglove.Channel(RATES_CHANNEL, schema=RATES_SCHEMA)
         self.p0: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=P0_HISTORY)
-        self.e1: dict[str, tuple[float, ...]] = {}
         #: messages received per (vessel, leaf), since the start and at the last rate count
         self.counts: dict[tuple[str, str], int] = {(ns, leaf): 0 for ns in self.followers for leaf in VESSEL_TOPICS}
         self.counted: dict[tuple[str, str], int] = dict(self.counts)
@@ -175,19 +178,18 @@ class LiveViewNode(Node):
         self.leader.latest = sample
 
     def _receiver(self, ns: str, leaf: str, msg_type: Any) -> Any:
-        wire = layout_wire(msg_type)
-        what = follower_topic(ns, leaf)
         key = (ns, leaf)
+        if leaf != "eta":
+            def count(_data: bytes) -> None:
+                self.counts[key] += 1
+            return count
         track = self.vessels[ns]
 
-        def on_message(data: bytes) -> None:
+        def keep(data: bytes) -> None:
             self.counts[key] += 1
-            if leaf == "eta":
-                track.latest = wire.decode(data, what)
-            elif leaf == "e1":
-                self.e1[ns] = wire.decode(data, what)[1]
+            track.raw = data  # decoded at the next update, if it is still the newest
 
-        return on_message
+        return keep
 
     # --- sending: every period, what changed --------------------------------------------------
 
@@ -195,6 +197,10 @@ class LiveViewNode(Node):
         now = self.get_clock().now().nanoseconds
         if now - self.rate_clock >= RATE_WINDOW_S * 1e9:
             self._count_rates(now)
+        for ns, track in self.vessels.items():
+            if track.raw is not None:
+                track.latest = layout_wire(Vector3Stamped).decode(track.raw, follower_topic(ns, "eta"))
+                track.raw = None
         tracks = [self.leader, *self.vessels.values()]
         moved = [t for t in tracks if t.latest is not None and t.latest[0] != t.shown_ns]
         for track in moved:
@@ -243,8 +249,8 @@ class LiveViewNode(Node):
         if not self.p0:
             return
         _, p0 = min(self.p0, key=lambda s: abs(s[0] - stamp))
-        e1 = self.e1.get(ns, (math.nan,) * 3)
-        msg = {"t": stamp / 1e9, "error": math.dist(eta, p0), "e1_x": e1[0], "e1_y": e1[1], "e1_psi": e1[2]}
+        msg = {"t": stamp / 1e9, "error": math.dist(eta, p0), "error_x": eta[0] - p0[0], "error_y": eta[1] - p0[1],
+               "error_psi": eta[2] - p0[2]}
         self.error_channels[ns].log(json.dumps(msg))
 
     @staticmethod
@@ -278,6 +284,9 @@ def main(args: list[str] | None = None) -> None:
     if not path:
         main_for(LiveViewNode)(args)
         return
+    machine = os.environ.get(MACHINE_NETNS_ENV)
+    if machine:  # started by a supervisor inside its own host: over to the machine's side first
+        os.close(join_namespace(machine))
     machine_side = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live-server")
     machine_side.submit(lambda: None).result()  # its thread exists now, in the machine's namespace
     join_namespace(path)  # this thread, and every thread it starts (rclpy, DDS), on the host
