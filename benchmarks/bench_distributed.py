@@ -12,12 +12,13 @@ per step to (critical-path hops x latency).
 
     python benchmarks/bench_distributed.py                 # full horizon, node and vessel grouping
     python benchmarks/bench_distributed.py --steps 3000 --groups node vessel all
-    python benchmarks/bench_distributed.py --steps 6000 --groups vessel --live off on   # the cost of run.py --live
+    python benchmarks/bench_distributed.py --steps 6000 --groups vessel --live off idle on   # run.py --live's cost
 
-With ``--live on`` the run has the live view (run.py --live) and a Foxglove
-WebSocket client in this process subscribed to every channel it serves
-(the worst case: a Foxglove app showing everything); its CPU is this
-process's (``bench``), the live view's is the process ``live_view``.
+With ``--live idle`` the run has the live view (run.py --live) and nobody
+watching; with ``--live on`` also a Foxglove WebSocket client in this
+process subscribed to every channel it serves (the worst case: a Foxglove
+app showing everything); the client's CPU is this process's (``supervisor``
+among the processes), the live view's is the process ``live_view``.
 """
 
 from __future__ import annotations
@@ -181,8 +182,9 @@ def main() -> int:
     ap.add_argument("--groups", nargs="+", default=["node", "vessel"], choices=("node", "vessel", "all"))
     ap.add_argument("--recording", nargs="+", default=["subscriber"], choices=("subscriber", "parts"),
                     help="how the bag is recorded (run.py --recording); each is measured for each group")
-    ap.add_argument("--live", nargs="+", default=["off"], choices=("off", "on"),
-                    help="without / with the live view (run.py --live) and a client subscribed to everything")
+    ap.add_argument("--live", nargs="+", default=["off"], choices=("off", "idle", "on"),
+                    help="without the live view (run.py --live), with it and no client (idle), or with it and a "
+                         "client subscribed to everything (on)")
     ap.add_argument("--domain", type=int, default=231)
     ap.add_argument("--latency-rounds", type=int, default=2000)
     args = ap.parse_args()
@@ -202,14 +204,14 @@ def main() -> int:
     results = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for recording, group, live in ((r, g, v) for r in args.recording for g in args.groups for v in args.live):
-            label = group + (f"/{recording}" if len(args.recording) > 1 else "") + ("/live" if live == "on" else "")
+            label = group + (f"/{recording}" if len(args.recording) > 1 else "") + ("" if live == "off" else f"/live-{live}")
             plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-"), steps=steps, record=True,
                                recording=recording)
             client = None
-            if live == "on":
+            if live != "off":
                 port = free_port()
                 plan = add_live_view(plan, host="127.0.0.1", port=port)
-                client = LiveClient(port)
+                client = LiveClient(port) if live == "on" else None
             monitor = ProcessMonitor()
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()

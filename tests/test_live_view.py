@@ -6,8 +6,8 @@
   vessel_1's pose channels and decodes the binary message data frames with
   the protobuf schema the server advertised (foxglove.PoseInFrame). The
   leader's pose equals p0 of the scenario at its timestamp, and vessel_1's
-  pose equals the eta the bag holds at its timestamp; in lockstep and in the
-  free-running mode.
+  pose equals the eta the bag holds at its timestamp; in lockstep, in the
+  free-running mode, and across emulated hosts (``--hosts per-vessel``, root only).
 * Every topic the repository's Foxglove layout (docs/foxglove_layout.json)
   shows is a channel the live view serves for the paper example.
 * Bad ``--live-port`` / ``--live-host`` values exit with status 2 before
@@ -20,6 +20,8 @@ import asyncio
 import base64
 import json
 import math
+import os
+import shutil
 import socket
 import struct
 from pathlib import Path
@@ -125,13 +127,21 @@ def _angle_gap(a: float, b: float) -> float:
     return abs(math.remainder(a - b, 2.0 * math.pi))
 
 
-@pytest.mark.parametrize("mode, domain", [("lockstep", 166), ("free", 167)])
+NEEDS_ROOT = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
+                                reason="multi-host runs need root and iproute2 (CI runs as root)")
+
+
+@pytest.mark.parametrize("mode, domain", [("lockstep", 166), ("free", 167),
+                                          pytest.param("hosts", 168, marks=NEEDS_ROOT)])
 def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.FixtureRequest, mode: str,
                                           domain: int) -> None:
+    """lockstep, free-running, and lockstep --hosts per-vessel: the client, on the machine, reaches the live
+    view, whose ROS side is on the shore host."""
     claim_domain(domain, request.node.nodeid)
     port = free_port()
     run_dir = tmp_path / "live"
-    pace = RUN_ARGS if mode == "lockstep" else ("--duration", "8", "--no-report", "--mode", "free")
+    pace = {"lockstep": RUN_ARGS, "free": ("--duration", "8", "--no-report", "--mode", "free"),
+            "hosts": (*RUN_ARGS, "--hosts", "per-vessel")}[mode]
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=[*pace, "--live", "--live-port", str(port)]) as run:
         server, poses = asyncio.run(receive_poses(port, POSE_TOPICS))
         assert run.wait(timeout=240) == EXIT_OK, run.describe()
@@ -150,7 +160,7 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
         for m in msgs:
             assert m.frame_id == "world"
             stamp_ns = m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos
-            if mode == "lockstep":
+            if mode != "free":
                 assert stamp_ns % period_ns == 0, stamp_ns  # a sample's stamp: t_k = k T
             x, y, yaw = _xy_yaw(m)
             assert all(math.isfinite(v) for v in (x, y, yaw))

@@ -2,12 +2,12 @@
 
 ``--hosts per-vessel``: one host per follower (its plant, quantizer and
 controller), one for the leader, and ``shore`` for the supervisor (which
-hosts ``/lockstep``), the recorder and the graph monitor.
+hosts ``/lockstep``), the recorder, the graph monitor and the live view (``--live``).
 
 ``--hosts FILE``: a YAML mapping ``hosts: {<host>: [<entry>, ...]}`` where an
 entry is a node's fully qualified name (``/vessel_1/controller``) or a group
 name standing for all its nodes (a follower name such as ``vessel_1``, or
-``leader``). ``/lockstep`` (``/fleet_clock``), ``/recorder`` and ``/monitor`` that no host lists
+``leader``). ``/lockstep`` (``/fleet_clock``), ``/recorder``, ``/monitor`` and ``/live_view`` that no host lists
 go to ``shore``. Every other node must be on exactly one host::
 
     hosts:

@@ -21,8 +21,11 @@ logs them to foxglove-sdk channels served by the SDK's WebSocket server
 Why a viewer takes what it can: the subscriptions are best effort and
 volatile, so a slow viewer never holds a publisher back and never joins
 the step handshake; under heavy load it may miss samples, which then
-count short in the rates (the bag stays the record). Nothing is built for a
-channel no client subscribes to (``has_sinks``).
+count short in the rates (the bag stays the record). It subscribes only
+while a client subscribes to one of its channels (and for UNWATCHED_S after
+the last one left), so unwatched it costs next to nothing; the counts of
+events start with the first watch. Nothing is built for a channel no client
+subscribes to (``has_sinks``).
 """
 
 from __future__ import annotations
@@ -79,6 +82,8 @@ VESSEL_TOPICS = {"eta": Vector3Stamped, "q_eta": Vector3Stamped, "q_vbar": Twist
 P0_HISTORY = 64
 #: Seconds of wall time over which rates are counted.
 RATE_WINDOW_S = 1.0
+#: Seconds without any client subscribed after which the live view drops its subscriptions.
+UNWATCHED_S = 5.0
 
 #: Colours of the scene: the leader red, the vessels from a small palette.
 LEADER_COLOR = (0.9, 0.1, 0.1)
@@ -163,12 +168,36 @@ class LiveViewNode(Node):
         self.counted: dict[tuple[str, str], int] = dict(self.counts)
         self.rates: dict[tuple[str, str], float] = dict.fromkeys(self.counts, 0.0)
         self.rate_clock = self.get_clock().now().nanoseconds
-        self.subs = [self.create_subscription(Vector3Stamped, f"{LEADER_NS}/p0", self._on_p0, LIVE_QOS, raw=True)]
-        for ns in self.followers:
-            for leaf, msg_type in VESSEL_TOPICS.items():
-                self.subs.append(self.create_subscription(
-                    msg_type, follower_topic(ns, leaf), self._receiver(ns, leaf, msg_type), LIVE_QOS, raw=True))
+        self.channels: list[Any] = [self.tf_channel, self.scene_channel, self.rates_channel,
+                                    *(t.pose_channel for t in (self.leader, *self.vessels.values())),
+                                    *self.error_channels.values(), *self.quantizer_channels.values()]
+        #: the subscriptions, there only while a client watches (see watch)
+        self.subs: list[Any] = []
+        self.unwatched_since: int | None = None
         self.timer = self.create_timer(float(values["period"]), self.update)
+
+    def watch(self, now: int) -> bool:
+        """Subscribe while a client subscribes to any channel; unsubscribe UNWATCHED_S after the last one left.
+
+        So ``--live`` costs next to nothing until someone watches; the counts start with the first watch."""
+        watched = any(c.has_sinks() for c in self.channels)
+        if watched and not self.subs:
+            self.rate_clock, self.counted = now, dict(self.counts)  # rates count from here
+            self.subs = [self.create_subscription(Vector3Stamped, f"{LEADER_NS}/p0", self._on_p0, LIVE_QOS,
+                                                  raw=True)]
+            for ns in self.followers:
+                for leaf, msg_type in VESSEL_TOPICS.items():
+                    self.subs.append(self.create_subscription(
+                        msg_type, follower_topic(ns, leaf), self._receiver(ns, leaf), LIVE_QOS, raw=True))
+        if watched or not self.subs:
+            self.unwatched_since = None
+        elif self.unwatched_since is None:
+            self.unwatched_since = now
+        elif now - self.unwatched_since >= UNWATCHED_S * 1e9:
+            for sub in self.subs:
+                self.destroy_subscription(sub)
+            self.subs = []
+        return bool(self.subs)
 
     # --- receiving: only the newest values and the counts ---------------------------------------
 
@@ -177,7 +206,7 @@ class LiveViewNode(Node):
         self.p0.append(sample)
         self.leader.latest = sample
 
-    def _receiver(self, ns: str, leaf: str, msg_type: Any) -> Any:
+    def _receiver(self, ns: str, leaf: str) -> Any:
         key = (ns, leaf)
         if leaf != "eta":
             def count(_data: bytes) -> None:
@@ -195,6 +224,8 @@ class LiveViewNode(Node):
 
     def update(self) -> None:
         now = self.get_clock().now().nanoseconds
+        if not self.watch(now):
+            return
         if now - self.rate_clock >= RATE_WINDOW_S * 1e9:
             self._count_rates(now)
         for ns, track in self.vessels.items():
