@@ -201,11 +201,13 @@ def main() -> int:
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
     os.environ.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    results = {}
+    results: dict[str, tuple[float, ProcessMonitor]] = {}
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for recording, group, live in ((r, g, v) for r in args.recording for g in args.groups for v in args.live):
             label = group + (f"/{recording}" if len(args.recording) > 1 else "") + ("" if live == "off" else f"/live-{live}")
-            plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-"), steps=steps, record=True,
+            repeat = len([k for k in results if k.split("#")[0] == label])
+            label += f"#{repeat + 1}" if repeat else ""  # a configuration given twice (--live off on off on)
+            plan = prepare_run(scenario, Path(tmp) / label.replace("/", "-").replace("#", "-"), steps=steps, record=True,
                                recording=recording)
             client = None
             if live != "off":
