@@ -25,6 +25,9 @@ from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_mod
 from .rundir import NodeEntry, RunPlan
 
 GROUPINGS = ("node", "vessel", "all")
+#: Node kinds that always run as a process of their own, whatever the grouping: the live view's WebSocket
+#: server and its conversions must not take time from a fleet process.
+ALONE_KINDS = ("live_view",)
 GRACE_S = 10.0
 
 
@@ -74,17 +77,18 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
 
     # recording by parts: the recorder node's params file holds the bag's metadata, but it does not run
     nodes = [n for n in plan.nodes if plan.recorder_runs or n.executable != "recorder"]
+    # a process of its own in every grouping: ALONE_KINDS, and an outside plant (it cannot join a container)
+    by_itself = [n.executable in ALONE_KINDS or n.command is not None for n in nodes]
+    alone = [single(n) for n, own in zip(nodes, by_itself) if own]
+    nodes = [n for n, own in zip(nodes, by_itself) if not own]
     if grouping == "node":
-        return [single(n) for n in nodes]
-    # an outside plant is a process of its own in every grouping (it cannot join a container)
-    outside = [single(n) for n in nodes if n.command is not None]
-    nodes = [n for n in nodes if n.command is None]
+        return [single(n) for n in nodes] + alone
     if grouping == "all":
-        return [container("all", nodes), *outside]
+        return [container("all", nodes)] + alone
     groups: dict[str, list[NodeEntry]] = {}
     for n in nodes:
         groups.setdefault(n.group, []).append(n)
-    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + outside
+    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + alone
 
 
 def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None = None,

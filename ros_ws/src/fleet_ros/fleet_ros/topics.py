@@ -59,6 +59,10 @@ LEADER_NODE = "leader"
 LOCKSTEP_NODE = "lockstep"
 RECORDER_NODE = "recorder"
 MONITOR_NODE = "monitor"
+LIVE_VIEW_NODE = "live_view"
+#: The live view's Foxglove WebSocket server (run.py --live-host / --live-port): this machine only by default.
+LIVE_VIEW_HOST = "127.0.0.1"
+LIVE_VIEW_PORT = 8765
 
 #: Leaves of the fleet control topics: each has exactly one publisher, which
 #: the graph monitor checks (an intruder publishing tau would steer a vessel).
@@ -87,7 +91,7 @@ class TopicInfo:
 
 
 TOPIC_TABLE: tuple[TopicInfo, ...] = (
-    TopicInfo("/{ns}/eta", VECTOR3, "vessel_sim", "quantizer, recorder",
+    TopicInfo("/{ns}/eta", VECTOR3, "vessel_sim", "quantizer, recorder, live_view",
               "raw pose eta = (x [m], y [m], psi [rad], unwrapped) in vector.x/y/z; frame world (eta, vbar, v: "
               "plant_adapter's, from /{ns}/plant/odom, for a follower with an outside plant)"),
     TopicInfo("/{ns}/vbar", TWIST, "vessel_sim", "quantizer, recorder",
@@ -95,9 +99,9 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/{ns}/v", TWIST, "vessel_sim", "recorder",
               "body velocity v: linear.x surge, linear.y sway [m/s], angular.z yaw rate [rad/s]; frame {ns}/base_link"
               + DERIVED_NOTE),
-    TopicInfo("/{ns}/q_eta", VECTOR3, "quantizer", "own and out-neighbours' controller, recorder",
+    TopicInfo("/{ns}/q_eta", VECTOR3, "quantizer", "own and out-neighbours' controller, recorder, live_view",
               "q(eta), same layout as eta"),
-    TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, lockstep, recorder",
+    TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, lockstep, recorder, live_view",
               "q(vbar), same layout as vbar"),
     TopicInfo("/{ns}/alpha", TWIST, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
               "stabilising function alpha (24), layout of vbar"),
@@ -132,7 +136,7 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "world (x, y [m], yaw quaternion), twist in {ns}/base_link (surge, sway [m/s], yaw rate [rad/s]), "
               "child_frame_id {ns}/base_link, stamped, at least once a control period; not recorded (eta, vbar, v "
               "are)", per_step=False, modes=("free",), outside=True),
-    TopicInfo("/leader/p0", VECTOR3, "leader", "controllers with b_i > 0, recorder",
+    TopicInfo("/leader/p0", VECTOR3, "leader", "controllers with b_i > 0, recorder, live_view",
               "leader output p0(t_k), layout of eta"),
     TopicInfo("/leader/p0_dot", TWIST, "leader", "controllers with b_i > 0, recorder",
               "exact p0_dot(t_k), layout of vbar"),
