@@ -86,7 +86,11 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     run = rep.run
     assert_a_flipped_tau_bit_fails(run, "/vessel_2/tau", 0)
     q = run.streams["/vessel_1/q_eta"]
-    change = 1 + int(np.flatnonzero((q.values[1:] != q.values[:-1]).any(axis=1))[0])  # not a heartbeat
+    # a change (not a heartbeat) whose sample no other message carries: a heartbeat due right after a
+    # change repeats it with the same stamp, and then the change is still in the bag
+    stamps, count = np.unique(q.stamps, return_counts=True)
+    alone = np.isin(q.stamps, stamps[count == 1])
+    change = 1 + int(np.flatnonzero((q.values[1:] != q.values[:-1]).any(axis=1) & alone[1:])[0])
     run.streams["/vessel_1/q_eta"] = replace(q, stamps=np.delete(q.stamps, change),
                                              values=np.delete(q.values, change, axis=0))
     inv_b, _, when = free_invariants.check_quantizers(run)
