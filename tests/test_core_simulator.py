@@ -283,3 +283,87 @@ def test_five_vessel_template_tracks_with_the_frame_consistent_law():
     err = tracking_error(r["eta"], r["p0"])
     rms = np.sqrt(np.mean(err[r.t >= 50] ** 2, axis=0))
     assert rms.shape == (5,) and np.all(rms < 0.1), rms
+
+
+def _bits(a):
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
+
+
+def _same_bits(a, b):
+    assert set(a.series) == set(b.series)
+    for name in a.series:
+        assert_array_equal(_bits(a[name]), _bits(b[name]), err_msg=name)
+    assert_array_equal(_bits(a.final_state), _bits(b.final_state))
+    assert a.quantizer_memory == b.quantizer_memory
+
+
+@pytest.mark.parametrize("name, steps, edit", [
+    ("paper_example.yaml", 2000, None),
+    ("paper_example.yaml", 300, "substeps"),
+    ("paper_example.yaml", 300, "own_disturbance"),
+    ("paper_example_logarithmic.yaml", 500, None),
+    ("cyclic_example.yaml", 300, None),
+    ("fleet_10_tree.yaml", 1000, None),
+])
+def test_fleet_lanes_give_the_bits_of_one_follower_at_a_time(name, steps, edit):
+    """The plants integrated as NumPy lanes (FleetPlant) and one by one: every series bitwise equal."""
+    doc = yaml.safe_load((PAPER.parent / name).read_text(encoding="utf-8"))
+    if edit == "substeps":
+        doc["integrator"] = {"method": "rk4", "substeps": 3}
+    if edit == "own_disturbance":  # one follower with a disturbance of its own: xi(t) as lanes too
+        doc["followers"][1]["disturbance"] = {"kind": "sinusoid", "components": [
+            [{"amplitude": 0.3, "frequency": 0.07, "phase": 0.1, "function": "cos"}], [], []]}
+    sc = parse_scenario(doc)
+    one = simulate(sc, steps=steps, lanes=False)
+    many = simulate(sc, steps=steps, lanes=True)
+    _same_bits(one, many)
+    assert np.abs(one["v"]).max() > 0.1  # the run moved
+
+
+def test_fleet_lanes_diverge_where_one_follower_at_a_time_does():
+    from fleet_core.errors import DivergenceError
+
+    doc = yaml.safe_load((PAPER.parent / "five_vessels_circle.yaml").read_text(encoding="utf-8"))
+    doc["controller"]["variant"] = "paper"
+    sc = parse_scenario(doc)
+    messages = []
+    for lanes in (False, True):
+        with pytest.raises(DivergenceError) as info:
+            simulate(sc, lanes=lanes)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+
+
+def test_series_streamed_in_blocks(paper_scenario):
+    """on_block hands over every recorded row once, in order; keep=False keeps none of them."""
+    from fleet_core.metrics import MetricsAccumulator
+    from fleet_core.simulator import BLOCK_ROWS, METRICS_SERIES
+
+    steps = 2 * BLOCK_ROWS + 17
+    full = simulate(paper_scenario, steps=steps, record="metrics")
+    blocks = []
+    acc = MetricsAccumulator(3, 0.01, window_start=5.0)
+    names = [f.name for f in paper_scenario.followers]
+
+    def take(k0, block):
+        blocks.append((k0, {k: v.copy() for k, v in block.items()}))
+        acc.add(block["t"], block["eta"], block["p0"], block["thetahat"], block["tau"], block["q_eta"],
+                block["q_vbar"])
+
+    streamed = simulate(paper_scenario, steps=steps, record="metrics", keep=False, on_block=take)
+    assert streamed.series == {}
+    assert [k0 for k0, _ in blocks] == [0, BLOCK_ROWS, 2 * BLOCK_ROWS]
+    assert set(blocks[0][1]) == set(METRICS_SERIES) | {"t"}
+    for name in METRICS_SERIES:
+        assert_array_equal(_bits(np.concatenate([b[name] for _, b in blocks])), _bits(full[name]))
+    assert_array_equal(np.concatenate([b["t"] for _, b in blocks]), full.t)
+    assert_array_equal(streamed.final_state, full.final_state)
+    # the figures from blocks: counts, maxima and final values exact, the RMS to rounding
+    ref = run_metrics(names, full.t, full["eta"], full["p0"], full["thetahat"], full["tau"], full["q_eta"],
+                      full["q_vbar"], 0.01, window_start=5.0)
+    got = acc.result(names)
+    for r, g in zip(ref, got):
+        assert (g.max_tracking_error, g.final_thetahat, g.peak_abs_tau, g.q_eta_changes, g.q_vbar_changes) \
+            == (r.max_tracking_error, r.final_thetahat, r.peak_abs_tau, r.q_eta_changes, r.q_vbar_changes)
+        assert sum(r.q_vbar_changes) > 10
+        assert math.isclose(g.rms_tracking_error, r.rms_tracking_error, rel_tol=1e-13)

@@ -15,6 +15,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from fleet_core.budget import estimate, refusal_message, refusals
     from fleet_core.errors import DivergenceError, ScenarioError
-    from fleet_core.metrics import metrics_dict, metrics_table, run_metrics
+    from fleet_core.metrics import MetricsAccumulator, metrics_dict, metrics_table, run_metrics
     from fleet_core.scenario import load_scenario
     from fleet_core.simulator import simulate
 
@@ -49,22 +50,37 @@ def main(argv: list[str] | None = None) -> int:
         print(scenario.to_yaml(), end="")
         return 0
     est = estimate(scenario)
-    why = refusals(est, available_memory=available_memory())
+    # without --save the series are not held (the figures are taken block by block)
+    why = refusals(est, available_memory=available_memory() if args.save else None)
     if why and not args.allow_large:
         print(f"error: {refusal_message(str(args.scenario), est, why)}", file=sys.stderr)
         return 2
+    names = [f.name for f in scenario.followers]
+    theta = [f.theta for f in scenario.followers]
+    # Without --save no series is kept: the figures are accumulated block by
+    # block as the run goes (a hundred followers: tens of MB instead of ~1 GB).
+    acc = MetricsAccumulator(len(names), scenario.control_period, args.window_start)
+
+    def take(k0: int, block: dict[str, Any]) -> None:
+        acc.add(block["t"], block["eta"], block["p0"], block["thetahat"], block["tau"], block["q_eta"], block["q_vbar"])
+
     t0 = time.perf_counter()
     try:
-        result = simulate(scenario)
+        if args.save:
+            result = simulate(scenario)
+        else:
+            result = simulate(scenario, record="metrics", keep=False, on_block=take)
     except DivergenceError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     wall = time.perf_counter() - t0
-    metrics = run_metrics(
-        [f.name for f in scenario.followers], result.t, result["eta"], result["p0"], result["thetahat"],
-        result["tau"], result["q_eta"], result["q_vbar"], scenario.control_period,
-        theta=[f.theta for f in scenario.followers], window_start=args.window_start,
-    )
+    if args.save:
+        metrics = run_metrics(
+            names, result.t, result["eta"], result["p0"], result["thetahat"], result["tau"], result["q_eta"],
+            result["q_vbar"], scenario.control_period, theta=theta, window_start=args.window_start,
+        )
+    else:
+        metrics = acc.result(names, theta)
     if args.save:
         result.save(args.save)
     K = len(result.t)

@@ -44,36 +44,93 @@ class FollowerMetrics:
     q_vbar_changes: tuple[int, int, int]
 
 
+class MetricsAccumulator:
+    """The figures of :func:`run_metrics`, from a run given in consecutive blocks of rows.
+
+    What a long run needs of its series is a few sums, maxima and counts per
+    follower, so the in-process simulator can hand its series over block by
+    block (``simulate(keep=False, on_block=...)``) and keep none of them: a
+    hundred followers over the paper horizon in tens of megabytes instead of
+    hundreds. :func:`run_metrics` is one block of the whole run. The RMS of a
+    run given in several blocks adds one NumPy sum per block, so it may differ
+    from the one-block figure in the last bits.
+    """
+
+    def __init__(self, followers: int, period: float, window_start: float = DEFAULT_WINDOW_START) -> None:
+        n = followers
+        self.period = period
+        self.window_start = window_start
+        self.rows = 0
+        # per follower: [over t >= window_start, over every t] (the latter when the window is empty)
+        self._sq = [np.zeros(n), np.zeros(n)]
+        self._max = [np.full(n, -np.inf), np.full(n, -np.inf)]
+        self._count = [0, 0]
+        self._thetahat_last = np.full(n, np.nan)
+        self._peak_tau = np.zeros((n, 3))
+        self._ce = np.zeros((n, 3), dtype=np.int64)
+        self._cv = np.zeros((n, 3), dtype=np.int64)
+        self._q_last: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def add(self, t: NDArray[np.float64], eta: NDArray[np.float64], p0: NDArray[np.float64],
+            thetahat: NDArray[np.float64], tau: NDArray[np.float64], q_eta: NDArray[np.float64],
+            q_vbar: NDArray[np.float64]) -> None:
+        """The next rows of the run: t (k,), eta, tau, q_eta, q_vbar (k, N, 3), p0 (k, 3), thetahat (k, N)."""
+        if len(t) == 0:
+            return
+        err = tracking_error(eta, p0)
+        for which, mask in enumerate((t >= self.window_start, None)):
+            e_all = err if mask is None else err[mask]
+            if len(e_all) == 0:
+                continue
+            self._count[which] += len(e_all)
+            for i in range(err.shape[1]):
+                e = e_all[:, i]  # one contiguous copy per follower: the sum np.mean would take
+                self._sq[which][i] += float(np.sum(e * e))
+            self._max[which] = np.maximum(self._max[which], e_all.max(axis=0))
+        self._thetahat_last = np.array(thetahat[-1], dtype=np.float64)
+        self._peak_tau = np.maximum(self._peak_tau, np.abs(tau).max(axis=0))
+        if self._q_last is not None:  # the change between the previous block's last row and this one's first
+            self._ce += q_eta[0] != self._q_last[0]
+            self._cv += q_vbar[0] != self._q_last[1]
+        self._ce += quantizer_changes(q_eta)
+        self._cv += quantizer_changes(q_vbar)
+        self._q_last = (np.array(q_eta[-1]), np.array(q_vbar[-1]))
+        self.rows += len(t)
+
+    def result(self, names: Sequence[str], theta: Sequence[float] | None = None) -> list[FollowerMetrics]:
+        """The figures of the rows added so far, one entry per follower in ``names``."""
+        which = 0 if self._count[0] else 1
+        count, sq, mx = self._count[which], self._sq[which], self._max[which]
+        span = self.rows * self.period
+        ce, cv = self._ce, self._cv
+        out = []
+        for i, name in enumerate(names):
+            out.append(FollowerMetrics(
+                name=name,
+                rms_tracking_error=float(np.sqrt(sq[i] / count)),
+                max_tracking_error=float(mx[i]),
+                final_thetahat=float(self._thetahat_last[i]),
+                theta=None if theta is None else float(theta[i]),
+                peak_abs_tau=tuple(float(x) for x in self._peak_tau[i]),  # type: ignore[arg-type]
+                q_eta_changes_per_s=tuple(float(x) / span for x in ce[i]),  # type: ignore[arg-type]
+                q_vbar_changes_per_s=tuple(float(x) / span for x in cv[i]),  # type: ignore[arg-type]
+                q_eta_changes=tuple(int(x) for x in ce[i]),  # type: ignore[arg-type]
+                q_vbar_changes=tuple(int(x) for x in cv[i]),  # type: ignore[arg-type]
+            ))
+        return out
+
+
 def run_metrics(
     names: Sequence[str], t: NDArray[np.float64], eta: NDArray[np.float64], p0: NDArray[np.float64],
     thetahat: NDArray[np.float64], tau: NDArray[np.float64], q_eta: NDArray[np.float64],
     q_vbar: NDArray[np.float64], period: float, *, theta: Sequence[float] | None = None,
     window_start: float = DEFAULT_WINDOW_START,
 ) -> list[FollowerMetrics]:
-    """RMS and max of |p_i - p0| over t >= window_start, final thetahat, peak |tau|,
-    and quantizer output changes (total and per second of run time K T)."""
-    err = tracking_error(eta, p0)
-    mask = t >= window_start
-    if not np.any(mask):
-        mask = np.ones_like(t, dtype=bool)
-    span = len(t) * period
-    ce, cv = quantizer_changes(q_eta), quantizer_changes(q_vbar)
-    out = []
-    for i, name in enumerate(names):
-        e = err[mask, i]
-        out.append(FollowerMetrics(
-            name=name,
-            rms_tracking_error=float(np.sqrt(np.mean(e * e))),
-            max_tracking_error=float(e.max()),
-            final_thetahat=float(thetahat[-1, i]),
-            theta=None if theta is None else float(theta[i]),
-            peak_abs_tau=tuple(float(x) for x in np.abs(tau[:, i, :]).max(axis=0)),  # type: ignore[arg-type]
-            q_eta_changes_per_s=tuple(float(x) / span for x in ce[i]),  # type: ignore[arg-type]
-            q_vbar_changes_per_s=tuple(float(x) / span for x in cv[i]),  # type: ignore[arg-type]
-            q_eta_changes=tuple(int(x) for x in ce[i]),  # type: ignore[arg-type]
-            q_vbar_changes=tuple(int(x) for x in cv[i]),  # type: ignore[arg-type]
-        ))
-    return out
+    """RMS and max of |p_i - p0| over t >= window_start (every t if none is), final thetahat,
+    peak |tau|, and quantizer output changes (total and per second of run time K T)."""
+    acc = MetricsAccumulator(len(names), period, window_start)
+    acc.add(t, eta, p0, thetahat, tau, q_eta, q_vbar)
+    return acc.result(names, theta)
 
 
 def metrics_table(metrics: Sequence[FollowerMetrics], window_start: float = DEFAULT_WINDOW_START) -> str:

@@ -13,8 +13,9 @@ reproduces this one bit for bit.
 from __future__ import annotations
 
 import gc
+import math
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,10 +26,11 @@ from numpy.typing import NDArray
 from ._validate import Vec3
 from .controller import ZERO3, FollowerLaw
 from .errors import DivergenceError, QuantizerError
-from .integrators import integrate_period
+from .integrators import IntegratorSpec, Plant, integrate_period
 from .quantizers import StateQuantizer
 from .scenario import Scenario, parse_scenario
-from .vessel import State6, earth_velocity_kernel, require_finite_state
+from .signals import SinusoidSignal
+from .vessel import State6, VesselModel, earth_velocity_kernel, require_finite_state, rhs_kernel
 
 #: Per-step, per-follower 3-vector series, in the order they are saved.
 VECTOR_SERIES = ("eta", "v", "vbar", "q_eta", "q_vbar", "e1", "alpha", "alpha_dot", "e2", "tau")
@@ -120,14 +122,106 @@ class SimulationResult:
             )
 
 
+#: Rows of each series gathered in a flat buffer before they are copied into the
+#: run's arrays (or handed to ``on_block``).
+BLOCK_ROWS = 1024
+#: From this many followers on (and with RK4) the plants are integrated as
+#: lanes of NumPy arrays, one lane per follower (:class:`FleetPlant`): the same
+#: bits, and fewer Python operations per follower than calling the kernels one
+#: follower at a time. Below it, the arrays' per-call overhead costs more than
+#: it saves (measured: ``benchmarks/bench_core.py --lanes``).
+LANES_MIN_FOLLOWERS = 8
+
+
+def _lanes_cos(x: Any) -> Any:
+    # math.cos per lane: NumPy's own cos may differ from libm's by an ulp on some CPUs
+    return np.fromiter(map(math.cos, x.tolist()), np.float64, len(x))
+
+
+def _lanes_sin(x: Any) -> Any:
+    return np.fromiter(map(math.sin, x.tolist()), np.float64, len(x))
+
+
+class FleetPlant:
+    """The plants of a fleet as one set of lanes: NumPy arrays holding one value per follower.
+
+    :func:`fleet_core.vessel.rhs_kernel` and the RK4 of
+    :func:`fleet_core.integrators.integrate_period` are plain arithmetic on
+    their arguments; fed arrays they perform, lane by lane, the IEEE operations
+    they perform on one follower's floats, in the same order (NumPy's
+    elementwise +, -, * and / round exactly as Python's do, and sin/cos are
+    math's, per lane). So :meth:`step` gives every follower the state
+    ``integrate_period(plant_i, ...)`` would, bit for bit
+    (tests/test_core_simulator.py checks it), with one Python operation per
+    fleet instead of one per follower.
+    """
+
+    def __init__(self, plants: Sequence[Plant]) -> None:
+        def lanes(values: Sequence[float]) -> Any:
+            return np.array(values, dtype=np.float64)
+
+        models = [p.model for p in plants]
+        minvs = [p._minv for p in plants]  # type: ignore[attr-defined]  # what each plant integrates with
+        def rows(mats: Sequence[tuple[Vec3, Vec3, Vec3]]) -> Any:
+            return tuple(tuple(lanes([m[r][c] for m in mats]) for c in range(3)) for r in range(3))
+
+        model: Any = VesselModel(
+            M=rows([m.M for m in models]),
+            coriolis=tuple(lanes([m.coriolis[j] for m in models]) for j in range(3)),
+            d11=tuple(lanes([m.d11[j] for m in models]) for j in range(2)),
+            d=tuple(lanes([m.d[j] for m in models]) for j in range(3)),
+        )
+        minv: Any = rows(minvs)
+        theta: Any = lanes([p.theta for p in plants])
+        self._rhs = rhs_kernel(model, minv, theta, cos=_lanes_cos, sin=_lanes_sin)
+        first = plants[0].disturbance
+        # one xi(t) for the whole fleet (the usual case) broadcasts as floats
+        self.disturbance: Any = first if all(p.disturbance == first for p in plants) \
+            else _LaneSignal([p.disturbance for p in plants])
+
+    def step(self, states: Sequence[State6], taus: Sequence[Vec3], t: float, period: float,
+             spec: IntegratorSpec, names: Sequence[str], k: int) -> list[State6]:
+        """Every follower's state at ``t + period`` (RK4), checked finite as the one-follower path checks it."""
+        x: Any = tuple(np.array(c, dtype=np.float64) for c in zip(*states))
+        u: Any = tuple(np.array(c, dtype=np.float64) for c in zip(*taus))
+        out: Any = integrate_period(self, x, u, t, period, spec)  # type: ignore[arg-type]
+        s0, s1, s2, s3, s4, s5 = out
+        total: Any = s0 + s1 + s2 + s3 + s4 + s5  # require_finite_state's sum, per lane
+        nxt: list[State6] = list(zip(*(c.tolist() for c in out)))
+        if not np.isfinite(total).all():
+            for i, state in enumerate(nxt):
+                require_finite_state(state, names[i], k, t)
+        return nxt
+
+
+class _LaneSignal:
+    """xi(t) of followers with different disturbances: the lanes of their values."""
+
+    def __init__(self, signals: Sequence[SinusoidSignal]) -> None:
+        self.signals = list(signals)
+
+    def value(self, t: float) -> tuple[Any, Any, Any]:
+        values = [sig.value(t) for sig in self.signals]
+        return (np.array([v[0] for v in values]), np.array([v[1] for v in values]),
+                np.array([v[2] for v in values]))
+
+
 def simulate(
     scenario: Scenario, *, steps: int | None = None,
     progress: Callable[[int, int], None] | None = None, record: str = "all",
+    keep: bool = True, on_block: Callable[[int, dict[str, NDArray[np.float64]]], None] | None = None,
+    lanes: bool | None = None,
 ) -> SimulationResult:
     """Run ``scenario`` in-process for ``steps`` control steps (default: its duration).
 
     ``record="metrics"`` keeps only :data:`METRICS_SERIES`; the run itself is
-    the same either way.
+    the same either way. ``on_block(k0, series)`` receives the recorded series
+    of rows k0, k0 + 1, ... (and their times, ``series["t"]``) block by block as the run goes (for example a
+    :class:`fleet_core.metrics.MetricsAccumulator`); with ``keep=False`` the
+    result holds no series at all, so a long run of a large fleet needs no
+    memory for them. ``lanes`` forces the plants to be integrated as lanes
+    (:class:`FleetPlant`) or one by one; the default picks lanes from
+    :data:`LANES_MIN_FOLLOWERS` followers on. Both give the same bits.
     """
     if record not in RECORD_MODES:
         raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
@@ -136,15 +230,58 @@ def simulate(
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _simulate(scenario, steps, progress, record == "all")
+        return _simulate(scenario, steps, progress, record == "all", keep, on_block, lanes)
     finally:
         if was_enabled:
             gc.enable()
 
 
+def _shape(name: str, rows: int, n: int) -> tuple[int, ...]:
+    if name in VECTOR_SERIES:
+        return (rows, n, 3)
+    if name in SCALAR_SERIES:
+        return (rows, n)
+    return (rows, 3)
+
+
+class _Recorder:
+    """The series of a run: flat buffers of one block, copied into preallocated arrays and/or handed on."""
+
+    def __init__(self, names: Sequence[str], K: int, n: int, period: float, keep: bool,
+                 on_block: Callable[[int, dict[str, NDArray[np.float64]]], None] | None) -> None:
+        # array.array: one C double per value, appended from tuples without
+        # building Python objects (keeping millions of small tuples alive cost
+        # about as much as the simulation itself)
+        self.buffers = {name: array("d") for name in names}
+        self.n = n
+        self.period = period
+        self.series = {name: np.empty(_shape(name, K, n)) for name in names} if keep else {}
+        self.on_block = on_block
+        self.k0 = 0
+
+    def flush(self, k_end: int) -> None:
+        """Rows k0 .. k_end - 1 are in the buffers: store or hand them on, empty the buffers."""
+        rows = k_end - self.k0
+        # t_k of the rows, as SimulationResult.t has them
+        block: dict[str, NDArray[np.float64]] = {"t": np.arange(self.k0, k_end, dtype=np.float64) * self.period}
+        for name, buf in self.buffers.items():
+            view = np.frombuffer(buf, dtype=np.float64).reshape(_shape(name, rows, self.n))
+            if name in self.series:
+                self.series[name][self.k0:k_end] = view
+                block[name] = self.series[name][self.k0:k_end]
+            else:
+                block[name] = view.copy()
+            del view  # releases the buffer so it can be emptied
+            del buf[:]
+        if self.on_block is not None:
+            self.on_block(self.k0, block)
+        self.k0 = k_end
+
+
 def _simulate(
     scenario: Scenario, steps: int | None, progress: Callable[[int, int], None] | None,
-    record_all: bool,
+    record_all: bool, keep: bool, on_block: Callable[[int, dict[str, NDArray[np.float64]]], None] | None,
+    lanes: bool | None,
 ) -> SimulationResult:
     K = scenario.steps if steps is None else int(steps)
     T = scenario.control_period
@@ -158,22 +295,24 @@ def _simulate(
     sweeps = graph.jacobi_sweeps()
     spec = scenario.integrator
     leader = scenario.leader
+    if lanes is None:
+        lanes = n >= LANES_MIN_FOLLOWERS
+    fleet_plant = FleetPlant(plants) if lanes and spec.method == "rk4" else None
 
     states: list[State6] = [tuple(f.eta0) + tuple(f.v0) for f in scenario.followers]  # type: ignore[misc]
     thetahat = [f.thetahat0 for f in scenario.followers]
-    # Every series is recorded as flat float64 in an array.array (one C
-    # double per value): keeping millions of small tuples alive instead cost
-    # about as much as the simulation itself (allocation, then freeing them).
-    # (with record_all False the detail series stay empty and are left out)
-    rec = {name: array("d") for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
-    put_eta, put_v, put_vbar = rec["eta"].extend, rec["v"].extend, rec["vbar"].extend
-    put_qe, put_qv, put_e1 = rec["q_eta"].extend, rec["q_vbar"].extend, rec["e1"].extend
-    put_al, put_ald = rec["alpha"].extend, rec["alpha_dot"].extend
-    put_e2, put_tau = rec["e2"].extend, rec["tau"].extend
-    put_th, put_thd = rec["thetahat"].extend, rec["thetahat_dot"].extend
-    put_p0, put_p0d = rec["p0"].extend, rec["p0_dot"].extend
-    followers = range(n)
     names = [f.name for f in scenario.followers]
+    recorded = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES
+    rec = _Recorder(recorded, K, n, T, keep, on_block)
+    # (the detail series are only appended to with record_all)
+    buf = {name: rec.buffers.get(name, array("d")) for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
+    put_eta, put_v, put_vbar = buf["eta"].extend, buf["v"].extend, buf["vbar"].extend
+    put_qe, put_qv, put_e1 = buf["q_eta"].extend, buf["q_vbar"].extend, buf["e1"].extend
+    put_al, put_ald = buf["alpha"].extend, buf["alpha_dot"].extend
+    put_e2, put_tau = buf["e2"].extend, buf["tau"].extend
+    put_th, put_thd = buf["thetahat"].extend, buf["thetahat_dot"].extend
+    put_p0, put_p0d = buf["p0"].extend, buf["p0_dot"].extend
+    followers = range(n)
     every = max(1, K // 100)
 
     for k in range(K):
@@ -209,6 +348,7 @@ def _simulate(
         # Each follower's control uses values of t_k only, so controlling and
         # integrating follower by follower computes what "all controls, then
         # all plants" would, bit for bit.
+        taus = []
         for i in followers:
             qi = q[i]
             al = alphas[i]
@@ -221,24 +361,20 @@ def _simulate(
                 put_e2(out.e2)
                 put_thd((out.thetahat_dot,))
             thetahat[i] = thetahat[i] + T * out.thetahat_dot
-            states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
-            require_finite_state(states[i], names[i], k, t)
+            if fleet_plant is None:
+                states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
+                require_finite_state(states[i], names[i], k, t)
+            else:
+                taus.append(out.tau)
+        if fleet_plant is not None:
+            states = fleet_plant.step(states, taus, t, T, spec, names, k)
+        if k + 1 - rec.k0 == BLOCK_ROWS or k == K - 1:
+            rec.flush(k + 1)
         if progress is not None and (k % every == 0 or k == K - 1):
             progress(k + 1, K)
 
-    series: dict[str, NDArray[np.float64]] = {}
-    for name, values in rec.items():
-        if not record_all and name not in METRICS_SERIES:
-            continue
-        flat = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
-        if name in VECTOR_SERIES:
-            series[name] = flat.reshape(K, n, 3)
-        elif name in SCALAR_SERIES:
-            series[name] = flat.reshape(K, n)
-        else:
-            series[name] = flat.reshape(K, 3)
     return SimulationResult(
-        scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=series,
+        scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
         final_state=np.asarray(states, dtype=np.float64),
         quantizer_memory=[qz.memory() for qz in quants],
     )

@@ -126,7 +126,10 @@ def earth_velocity_kernel(psi: float, v: Vec3) -> Vec3:
 RhsKernel = Callable[[float, float, float, float, float, float, float, float, float, float], State6]
 
 
-def rhs_kernel(model: VesselModel, minv: tuple[Vec3, Vec3, Vec3], theta: float) -> RhsKernel:
+def rhs_kernel(
+    model: VesselModel, minv: tuple[Vec3, Vec3, Vec3], theta: float, *,
+    cos: Callable[[float], float] = math.cos, sin: Callable[[float], float] = math.sin,
+) -> RhsKernel:
     """The right-hand side of eq. (1) for one vessel, its constants bound once.
 
     ``f(psi, v1, v2, r, tau0, tau1, tau2, xi0, xi1, xi2)`` returns the time
@@ -138,12 +141,17 @@ def rhs_kernel(model: VesselModel, minv: tuple[Vec3, Vec3, Vec3], theta: float) 
     position (x, y) does not enter. Scalars in, a tuple out, the model's
     numbers read from the closure: this is the innermost loop of every run
     (four calls per control period with RK4).
+
+    The body is plain arithmetic on its arguments, so with NumPy arrays of one
+    value per vessel (model numbers, theta, state, tau) and an elementwise
+    ``cos``/``sin`` it computes every vessel's derivative at once, lane by lane
+    the same IEEE operations in the same order, hence the same bits
+    (fleet_core.simulator uses this for large fleets).
     """
     l1, l2, l3 = model.coriolis
     a0, a1 = model.d11
     b0, b1, b2 = model.d
     (n00, n01, n02), (n10, n11, n12), (n20, n21, n22) = minv
-    cos, sin = math.cos, math.sin
 
     def f(psi: float, v1: float, v2: float, r: float, tau0: float, tau1: float, tau2: float,
           xi0: float, xi1: float, xi2: float) -> State6:
