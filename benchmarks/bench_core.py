@@ -17,6 +17,7 @@ run: the error of the fixed-step integrator against the reference
     python3 benchmarks/bench_core.py                    # timing, 3 runs
     python3 benchmarks/bench_core.py --compare-dop853   # + RK4 vs DOP853
     python3 benchmarks/bench_core.py --figures --repeat 1  # + RMS/max |p-p0|, thetahat, q changes/s
+    python3 benchmarks/bench_core.py --lanes on         # followers as NumPy lanes (same bits)
 """
 
 from __future__ import annotations
@@ -55,9 +56,10 @@ def _unquantized(document: dict[str, Any], integrator: dict[str, Any]) -> Scenar
     return parse_scenario(doc, source=f"{doc.get('name')} (identity quantizers, {integrator})")
 
 
-def _timed(scenario: Scenario, steps: int | None) -> tuple[float, float, SimulationResult]:
+def _timed(scenario: Scenario, steps: int | None,
+           lanes: bool | None = None) -> tuple[float, float, SimulationResult]:
     t0, c0 = time.perf_counter(), time.process_time()
-    result = simulate(scenario, steps=steps)
+    result = simulate(scenario, steps=steps, lanes=lanes)
     return time.perf_counter() - t0, time.process_time() - c0, result
 
 
@@ -84,17 +86,18 @@ def figures(result: SimulationResult, window_start: float) -> None:
     print(metrics_table(ms, window_start))
 
 
-def bench(scenario: Scenario, steps: int | None, repeat: int) -> SimulationResult:
+def bench(scenario: Scenario, steps: int | None, repeat: int, lanes: bool | None = None) -> SimulationResult:
     K = scenario.steps if steps is None else steps
     simulated = K * scenario.control_period
     print(f"scenario {scenario.name}: {K} steps, T = {scenario.control_period} s, "
           f"{simulated:.2f} simulated s, integrator {scenario.integrator.method} "
-          f"(substeps {scenario.integrator.substeps}), python {sys.version.split()[0]}")
+          f"(substeps {scenario.integrator.substeps}), python {sys.version.split()[0]}, "
+          f"followers {'as NumPy lanes' if lanes else 'one at a time' if lanes is not None else 'default'}")
     walls: list[float] = []
     cpus: list[float] = []
     result: SimulationResult | None = None
     for r in range(repeat):
-        wall, cpu, result = _timed(scenario, steps)
+        wall, cpu, result = _timed(scenario, steps, lanes)
         walls.append(wall)
         cpus.append(cpu)
         print(f"  run {r + 1}: wall {wall:.3f} s, cpu {cpu:.3f} s, {K / wall:,.0f} steps/s, "
@@ -146,13 +149,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window-start", type=float, default=50.0,
                         help="start of the steady-state window of --figures and --compare-dop853 [s] "
                              "(default 50)")
+    parser.add_argument("--lanes", choices=("auto", "on", "off"), default="auto",
+                        help="step the followers as NumPy lanes (on), one at a time (off) or as simulate() "
+                             "picks (auto, the default: lanes from LANES_MIN_FOLLOWERS followers on)")
     parser.add_argument("--substeps", type=int, default=1, help="RK4 substeps for --compare-dop853")
     parser.add_argument("--rtol", type=float, default=1e-10, help="DOP853 rtol for --compare-dop853")
     args = parser.parse_args(argv)
     document = _load_document(args.scenario)
     scenario = parse_scenario(document, source=str(args.scenario))
     if args.repeat > 0 or args.figures:
-        result = bench(scenario, args.steps, max(1, args.repeat))
+        lanes = {"auto": None, "on": True, "off": False}[args.lanes]
+        result = bench(scenario, args.steps, max(1, args.repeat), lanes)
         if args.figures:
             figures(result, args.window_start)
     if args.compare_dop853:

@@ -458,3 +458,90 @@ def test_out_of_range_inputs_raise_quantizer_error_and_keep_state():
         assert not q.in_output_set(math.inf)
         assert not q.in_output_set(math.nan)
         assert not q.in_output_set(1e308)
+
+
+def test_fleet_quantizer_lanes_match_the_component_quantizers_bitwise():
+    """fleet_core.lanes.FleetQuantizer (the fast path and the bisected walks on lanes) against the
+    one-component objects: random walks, jumps across many levels, sign changes, exact thresholds."""
+    import numpy as np
+
+    from fleet_core.lanes import FleetQuantizer
+    from fleet_core.quantizers import QuantizerSpec, StateQuantizer
+
+    rng = np.random.default_rng(7)
+    h1 = QuantizerSpec("hysteresis", chi0=0.02, delta=0.05)
+    h2 = QuantizerSpec("hysteresis", chi0=0.5, delta=0.3)
+    specs = [[h1] * 6, [h1, h2, h1, h2, h1, h2], [QuantizerSpec("identity")] * 3 + [h2] * 3,
+             [QuantizerSpec("uniform", step=0.1)] * 3 + [QuantizerSpec("logarithmic", u_min=0.02, delta=0.05)] * 3]
+    specs = specs * 3
+    ref = [StateQuantizer(s) for s in specs]
+    lanes = FleetQuantizer([StateQuantizer(s) for s in specs], [f"f{i}" for i in range(len(specs))])
+    table = StateQuantizer([h1] * 6).parts[0]
+    table._grow(200)
+    thresholds = np.array(table._upper[1:] + table._lower[1:] + table._value[1:])
+    z = rng.normal(0, 0.3, (6, len(specs)))
+    moves = 0
+    for k in range(3000):
+        kind = k % 5
+        if kind == 0:
+            z = z + rng.normal(0, 0.01, z.shape)               # small steps: mostly the fast path
+        elif kind == 1:
+            z = rng.normal(0, 10.0, z.shape) * rng.choice([0.0, 1e-3, 1.0, 30.0], z.shape)   # jumps, zeros
+        elif kind == 2:
+            z = -z                                             # every sign at once
+        elif kind == 3:
+            z = rng.choice(thresholds, z.shape) * rng.choice([-1.0, 1.0], z.shape)   # exactly on a threshold
+        else:
+            z = z * rng.uniform(0.5, 1.5, z.shape)
+        got = lanes(z.copy(), k, k * 0.01)
+        want = np.empty_like(z)
+        for i, q in enumerate(ref):
+            qe, qv = q(tuple(z[:3, i].tolist()), tuple(z[3:, i].tolist()))
+            want[:, i] = qe + qv
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64)), k
+        moves += int(np.count_nonzero(got != 0))
+    assert lanes.memory() == [q.memory() for q in ref]
+    assert moves > 10000
+
+
+@pytest.mark.parametrize("huge", [1e300, float("inf"), 1e200])
+def test_fleet_quantizer_lanes_raise_where_the_component_quantizers_do(huge):
+    """A sample beyond the largest level a float holds: the same follower, step and message."""
+    import numpy as np
+
+    from fleet_core.errors import DivergenceError, QuantizerError
+    from fleet_core.lanes import FleetQuantizer
+    from fleet_core.quantizers import QuantizerSpec, StateQuantizer
+
+    spec = [QuantizerSpec("hysteresis", chi0=0.02, delta=0.05)] * 6
+    names = [f"f{i}" for i in range(4)]
+    ref = [StateQuantizer(spec) for _ in names]
+    lanes = FleetQuantizer([StateQuantizer(spec) for _ in names], names)
+    rng = np.random.default_rng(3)
+    outcomes = []
+    for k in range(40):
+        z = rng.normal(0, 1.0, (6, 4)) * 10.0 ** (k // 4)    # ever larger: the tables grow on the way
+        if k == 30:
+            z[4, 2] = huge
+        want = None
+        try:
+            for i, q in enumerate(ref):
+                try:
+                    q(tuple(z[:3, i].tolist()), tuple(z[3:, i].tolist()))
+                except QuantizerError as exc:
+                    raise DivergenceError(f"{names[i]}: quantizer at step {k} (t = {k:g} s): {exc}") from exc
+        except DivergenceError as exc:
+            want = str(exc)
+        try:
+            lanes(z, k, float(k))
+            got = None
+        except DivergenceError as exc:
+            got = str(exc)
+        assert got == want, k
+        outcomes.append(want)
+        if want:
+            break
+    if huge > 1e250:
+        assert outcomes[-1] is not None and "overflows a float" in outcomes[-1]
+    else:  # 1e200: a walk of about 4,600 levels, tables grown on the way, no error
+        assert outcomes == [None] * 40

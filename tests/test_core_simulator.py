@@ -302,11 +302,15 @@ def _same_bits(a, b):
     ("paper_example.yaml", 300, "substeps"),
     ("paper_example.yaml", 300, "own_disturbance"),
     ("paper_example_logarithmic.yaml", 500, None),
+    ("paper_example_uniform.yaml", 500, None),
+    ("paper_example_unquantized.yaml", 300, None),
     ("cyclic_example.yaml", 300, None),
+    ("five_vessels_circle.yaml", 1500, None),
     ("fleet_10_tree.yaml", 1000, None),
+    ("fleet_30_knearest.yaml", 150, None),
 ])
 def test_fleet_lanes_give_the_bits_of_one_follower_at_a_time(name, steps, edit):
-    """The plants integrated as NumPy lanes (FleetPlant) and one by one: every series bitwise equal."""
+    """Every follower a NumPy lane (fleet_core.lanes) and one follower at a time: every series bitwise equal."""
     doc = yaml.safe_load((PAPER.parent / name).read_text(encoding="utf-8"))
     if edit == "substeps":
         doc["integrator"] = {"method": "rk4", "substeps": 3}
@@ -367,3 +371,31 @@ def test_series_streamed_in_blocks(paper_scenario):
             == (r.max_tracking_error, r.final_thetahat, r.peak_abs_tau, r.q_eta_changes, r.q_vbar_changes)
         assert sum(r.q_vbar_changes) > 10
         assert math.isclose(g.rms_tracking_error, r.rms_tracking_error, rel_tol=1e-13)
+
+
+def test_simulate_many_gives_each_scenario_its_own_bits():
+    """Several study points side by side as lanes: each result is simulate() of its scenario alone."""
+    from fleet_core.simulator import lanes_compatible, simulate_many
+
+    docs = []
+    for j, (delta, c1, psi, leader_phase) in enumerate(
+            [(0.05, 1.0, 0.4, None), (0.2, 2.0, 0.0, None), (0.01, 0.5, 1.2, 0.3), (0.1, 1.0, 2.0, None)]):
+        doc = _doc()
+        doc["quantizer"]["delta"] = delta
+        for f in doc["followers"]:
+            f["gains"]["C1"] = [c * c1 for c in f["gains"]["C1"]]
+        doc["followers"][0]["initial"]["eta"][2] = psi
+        if leader_phase is not None:  # one point with a leader of its own
+            doc["leader"]["components"][0][0]["phase"] = leader_phase
+        if j == 3:  # and one with another graph
+            doc["graph"] = {"adjacency": [[0, 0, 0], [1, 0, 0], [1, 1, 0]], "leader_weights": [1, 0, 0]}
+        docs.append(doc)
+    scenarios = [parse_scenario(d) for d in docs]
+    assert lanes_compatible(scenarios, 1500)
+    many = simulate_many(scenarios, steps=1500, record="all")
+    for sc, got in zip(scenarios, many):
+        _same_bits(simulate(sc, steps=1500, lanes=False), got)
+    cyclic = parse_scenario(yaml.safe_load((PAPER.parent / "cyclic_example.yaml").read_text(encoding="utf-8")))
+    assert not lanes_compatible([scenarios[0], cyclic])
+    with pytest.raises(ValueError, match="not of one shape"):
+        simulate_many([scenarios[0], cyclic])

@@ -20,7 +20,7 @@ instant for a single follower.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -123,6 +123,10 @@ class FollowerLaw:
             model.coriolis, model.d11, model.d, gains.varsigma, gains.gamma,
             self.frame_consistent,
         )
+        # control() is plain arithmetic on its inputs but for these two: with
+        # elementwise versions and NumPy lanes of many followers' constants
+        # (fleet_core.lanes.FleetLaw) it computes them all at once, same bits
+        self._trig: tuple[Callable[[float], float], Callable[[float], float]] = (math.cos, math.sin)
 
     # --- step 1: (22) ----------------------------------------------------------
 
@@ -195,10 +199,11 @@ class FollowerLaw:
         in sigma and ``(Jq^T e2)^T M^-1 Gamma vb`` in kappa.
         """
         M, minv, cb, h, k4, (l1, l2, l3), (a0, a1), (b0, b1, b2), varsigma, gamma, fc = self._consts
+        cos, sin = self._trig
         qv0, qv1, qv2 = qv
         e10, e11, e12 = e1
-        c = math.cos(qe[2])
-        s = math.sin(qe[2])
+        c = cos(qe[2])
+        s = sin(qe[2])
         e20 = qv0 - alpha[0]
         e21 = qv1 - alpha[1]
         e22 = qv2 - alpha[2]

@@ -13,9 +13,9 @@ reproduces this one bit for bit.
 from __future__ import annotations
 
 import gc
-import math
 from array import array
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,11 +26,11 @@ from numpy.typing import NDArray
 from ._validate import Vec3
 from .controller import ZERO3, FollowerLaw
 from .errors import DivergenceError, QuantizerError
-from .integrators import IntegratorSpec, Plant, integrate_period
+from .integrators import integrate_period
+from .lanes import FleetLaw, FleetPlant, FleetQuantizer, earth_velocity_lanes, require_finite_lanes
 from .quantizers import StateQuantizer
 from .scenario import Scenario, parse_scenario
-from .signals import SinusoidSignal
-from .vessel import State6, VesselModel, earth_velocity_kernel, require_finite_state, rhs_kernel
+from .vessel import State6, earth_velocity_kernel, require_finite_state
 
 #: Per-step, per-follower 3-vector series, in the order they are saved.
 VECTOR_SERIES = ("eta", "v", "vbar", "q_eta", "q_vbar", "e1", "alpha", "alpha_dot", "e2", "tau")
@@ -125,85 +125,14 @@ class SimulationResult:
 #: Rows of each series gathered in a flat buffer before they are copied into the
 #: run's arrays (or handed to ``on_block``).
 BLOCK_ROWS = 1024
-#: From this many followers on (and with RK4) the plants are integrated as
-#: lanes of NumPy arrays, one lane per follower (:class:`FleetPlant`): the same
-#: bits, and fewer Python operations per follower than calling the kernels one
-#: follower at a time. Below it, the arrays' per-call overhead costs more than
-#: it saves (measured: ``benchmarks/bench_core.py --lanes``).
-LANES_MIN_FOLLOWERS = 8
-
-
-def _lanes_cos(x: Any) -> Any:
-    # math.cos per lane: NumPy's own cos may differ from libm's by an ulp on some CPUs
-    return np.fromiter(map(math.cos, x.tolist()), np.float64, len(x))
-
-
-def _lanes_sin(x: Any) -> Any:
-    return np.fromiter(map(math.sin, x.tolist()), np.float64, len(x))
-
-
-class FleetPlant:
-    """The plants of a fleet as one set of lanes: NumPy arrays holding one value per follower.
-
-    :func:`fleet_core.vessel.rhs_kernel` and the RK4 of
-    :func:`fleet_core.integrators.integrate_period` are plain arithmetic on
-    their arguments; fed arrays they perform, lane by lane, the IEEE operations
-    they perform on one follower's floats, in the same order (NumPy's
-    elementwise +, -, * and / round exactly as Python's do, and sin/cos are
-    math's, per lane). So :meth:`step` gives every follower the state
-    ``integrate_period(plant_i, ...)`` would, bit for bit
-    (tests/test_core_simulator.py checks it), with one Python operation per
-    fleet instead of one per follower.
-    """
-
-    def __init__(self, plants: Sequence[Plant]) -> None:
-        def lanes(values: Sequence[float]) -> Any:
-            return np.array(values, dtype=np.float64)
-
-        models = [p.model for p in plants]
-        minvs = [p._minv for p in plants]  # type: ignore[attr-defined]  # what each plant integrates with
-        def rows(mats: Sequence[tuple[Vec3, Vec3, Vec3]]) -> Any:
-            return tuple(tuple(lanes([m[r][c] for m in mats]) for c in range(3)) for r in range(3))
-
-        model: Any = VesselModel(
-            M=rows([m.M for m in models]),
-            coriolis=tuple(lanes([m.coriolis[j] for m in models]) for j in range(3)),
-            d11=tuple(lanes([m.d11[j] for m in models]) for j in range(2)),
-            d=tuple(lanes([m.d[j] for m in models]) for j in range(3)),
-        )
-        minv: Any = rows(minvs)
-        theta: Any = lanes([p.theta for p in plants])
-        self._rhs = rhs_kernel(model, minv, theta, cos=_lanes_cos, sin=_lanes_sin)
-        first = plants[0].disturbance
-        # one xi(t) for the whole fleet (the usual case) broadcasts as floats
-        self.disturbance: Any = first if all(p.disturbance == first for p in plants) \
-            else _LaneSignal([p.disturbance for p in plants])
-
-    def step(self, states: Sequence[State6], taus: Sequence[Vec3], t: float, period: float,
-             spec: IntegratorSpec, names: Sequence[str], k: int) -> list[State6]:
-        """Every follower's state at ``t + period`` (RK4), checked finite as the one-follower path checks it."""
-        x: Any = tuple(np.array(c, dtype=np.float64) for c in zip(*states))
-        u: Any = tuple(np.array(c, dtype=np.float64) for c in zip(*taus))
-        out: Any = integrate_period(self, x, u, t, period, spec)  # type: ignore[arg-type]
-        s0, s1, s2, s3, s4, s5 = out
-        total: Any = s0 + s1 + s2 + s3 + s4 + s5  # require_finite_state's sum, per lane
-        nxt: list[State6] = list(zip(*(c.tolist() for c in out)))
-        if not np.isfinite(total).all():
-            for i, state in enumerate(nxt):
-                require_finite_state(state, names[i], k, t)
-        return nxt
-
-
-class _LaneSignal:
-    """xi(t) of followers with different disturbances: the lanes of their values."""
-
-    def __init__(self, signals: Sequence[SinusoidSignal]) -> None:
-        self.signals = list(signals)
-
-    def value(self, t: float) -> tuple[Any, Any, Any]:
-        values = [sig.value(t) for sig in self.signals]
-        return (np.array([v[0] for v in values]), np.array([v[1] for v in values]),
-                np.array([v[2] for v in values]))
+#: From this many followers on (and with RK4) a run steps all followers at once
+#: as lanes of NumPy arrays (fleet_core.lanes): the same bits, and fewer Python
+#: operations per follower than calling the kernels one follower at a time.
+#: Below it, the arrays' per-call overhead (about 0.3 ms a step) costs more
+#: than it saves: ``benchmarks/bench_core.py --lanes on`` / ``--lanes off`` on
+#: scenarios/fleet_100_tree.yaml with 24 followers, 466 / 415 us a step; with
+#: 32, 539 / 580.
+LANES_MIN_FOLLOWERS = 28
 
 
 def simulate(
@@ -216,21 +145,63 @@ def simulate(
 
     ``record="metrics"`` keeps only :data:`METRICS_SERIES`; the run itself is
     the same either way. ``on_block(k0, series)`` receives the recorded series
-    of rows k0, k0 + 1, ... (and their times, ``series["t"]``) block by block as the run goes (for example a
+    of rows k0, k0 + 1, ... (and their times, ``series["t"]``) block by block
+    as the run goes (for example into a
     :class:`fleet_core.metrics.MetricsAccumulator`); with ``keep=False`` the
     result holds no series at all, so a long run of a large fleet needs no
-    memory for them. ``lanes`` forces the plants to be integrated as lanes
-    (:class:`FleetPlant`) or one by one; the default picks lanes from
-    :data:`LANES_MIN_FOLLOWERS` followers on. Both give the same bits.
+    memory for them. ``lanes`` steps all followers at once as NumPy lanes
+    (fleet_core.lanes) or one by one; the default picks lanes from
+    :data:`LANES_MIN_FOLLOWERS` followers on (RK4 only). Both give the same bits.
     """
     if record not in RECORD_MODES:
         raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
+    K = scenario.steps if steps is None else int(steps)
+    if lanes is None:
+        lanes = scenario.N >= LANES_MIN_FOLLOWERS
+    with _no_cyclic_gc():
+        if lanes and scenario.integrator.method == "rk4":
+            return _simulate_lanes([scenario], K, progress, record == "all", keep, [on_block])[0]
+        return _simulate(scenario, K, progress, record == "all", keep, on_block)
+
+
+def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) -> bool:
+    """Whether :func:`simulate_many` can run these side by side: one K, T, integrator (RK4) and law
+    variant, and acyclic graphs or cyclic ones with one Jacobi sweep count."""
+    first = scenarios[0]
+    K = {sc.steps if steps is None else int(steps) for sc in scenarios}
+    same = all(sc.control_period == first.control_period and sc.integrator == first.integrator
+               and sc.law(0).frame_consistent == first.law(0).frame_consistent for sc in scenarios)
+    acyclic = {sc.graph.is_acyclic for sc in scenarios}
+    sweeps = {sc.graph.jacobi_sweeps() for sc in scenarios}
+    return (len(K) == 1 and same and first.integrator.method == "rk4"
+            and (acyclic == {True} or (acyclic == {False} and len(sweeps) == 1)))
+
+
+def simulate_many(scenarios: Sequence[Scenario], *, steps: int | None = None,
+                  record: str = "metrics") -> list[SimulationResult]:
+    """Several scenarios side by side, their followers one set of lanes (:func:`lanes_compatible`).
+
+    Each result is bit for bit what :func:`simulate` gives for its scenario
+    alone. A DivergenceError of any follower stops them all (run the points
+    alone then, to know which one diverged).
+    """
+    if record not in RECORD_MODES:
+        raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
+    if not scenarios or not lanes_compatible(scenarios, steps):
+        raise ValueError("scenarios: not of one shape (see lanes_compatible)")
+    K = scenarios[0].steps if steps is None else int(steps)
+    with _no_cyclic_gc():
+        return _simulate_lanes(scenarios, K, None, record == "all", True, [None] * len(scenarios))
+
+
+@contextmanager
+def _no_cyclic_gc() -> Iterator[None]:
     # The kernels allocate millions of short-lived tuples, none of them
     # cyclic: the cyclic garbage collector would only spend time on them.
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _simulate(scenario, steps, progress, record == "all", keep, on_block, lanes)
+        yield
     finally:
         if was_enabled:
             gc.enable()
@@ -244,11 +215,14 @@ def _shape(name: str, rows: int, n: int) -> tuple[int, ...]:
     return (rows, 3)
 
 
+OnBlock = Callable[[int, dict[str, NDArray[np.float64]]], None]
+
+
 class _Recorder:
-    """The series of a run: flat buffers of one block, copied into preallocated arrays and/or handed on."""
+    """The series of one scenario's run, block by block: into preallocated arrays and/or handed on."""
 
     def __init__(self, names: Sequence[str], K: int, n: int, period: float, keep: bool,
-                 on_block: Callable[[int, dict[str, NDArray[np.float64]]], None] | None) -> None:
+                 on_block: OnBlock | None) -> None:
         # array.array: one C double per value, appended from tuples without
         # building Python objects (keeping millions of small tuples alive cost
         # about as much as the simulation itself)
@@ -260,30 +234,33 @@ class _Recorder:
         self.k0 = 0
 
     def flush(self, k_end: int) -> None:
-        """Rows k0 .. k_end - 1 are in the buffers: store or hand them on, empty the buffers."""
+        """Rows k0 .. k_end - 1 are in the buffers: :meth:`store` them, empty the buffers."""
         rows = k_end - self.k0
+        self.store(k_end, {name: np.frombuffer(buf, dtype=np.float64).reshape(_shape(name, rows, self.n))
+                           for name, buf in self.buffers.items()})
+        for buf in self.buffers.values():
+            del buf[:]
+
+    def store(self, k_end: int, rows: dict[str, NDArray[np.float64]]) -> None:
+        """Rows k0 .. k_end - 1 of every series (views the caller reuses: copied here)."""
         # t_k of the rows, as SimulationResult.t has them
         block: dict[str, NDArray[np.float64]] = {"t": np.arange(self.k0, k_end, dtype=np.float64) * self.period}
-        for name, buf in self.buffers.items():
-            view = np.frombuffer(buf, dtype=np.float64).reshape(_shape(name, rows, self.n))
+        for name, view in rows.items():
             if name in self.series:
                 self.series[name][self.k0:k_end] = view
                 block[name] = self.series[name][self.k0:k_end]
             else:
                 block[name] = view.copy()
-            del view  # releases the buffer so it can be emptied
-            del buf[:]
+        rows.clear()  # drop the views (a buffer that exports one cannot be emptied)
         if self.on_block is not None:
             self.on_block(self.k0, block)
         self.k0 = k_end
 
 
 def _simulate(
-    scenario: Scenario, steps: int | None, progress: Callable[[int, int], None] | None,
-    record_all: bool, keep: bool, on_block: Callable[[int, dict[str, NDArray[np.float64]]], None] | None,
-    lanes: bool | None,
+    scenario: Scenario, K: int, progress: Callable[[int, int], None] | None,
+    record_all: bool, keep: bool, on_block: OnBlock | None,
 ) -> SimulationResult:
-    K = scenario.steps if steps is None else int(steps)
     T = scenario.control_period
     n = scenario.N
     graph = scenario.graph
@@ -295,15 +272,12 @@ def _simulate(
     sweeps = graph.jacobi_sweeps()
     spec = scenario.integrator
     leader = scenario.leader
-    if lanes is None:
-        lanes = n >= LANES_MIN_FOLLOWERS
-    fleet_plant = FleetPlant(plants) if lanes and spec.method == "rk4" else None
 
     states: list[State6] = [tuple(f.eta0) + tuple(f.v0) for f in scenario.followers]  # type: ignore[misc]
     thetahat = [f.thetahat0 for f in scenario.followers]
     names = [f.name for f in scenario.followers]
-    recorded = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES
-    rec = _Recorder(recorded, K, n, T, keep, on_block)
+    rec = _Recorder(VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES,
+                    K, n, T, keep, on_block)
     # (the detail series are only appended to with record_all)
     buf = {name: rec.buffers.get(name, array("d")) for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
     put_eta, put_v, put_vbar = buf["eta"].extend, buf["v"].extend, buf["vbar"].extend
@@ -348,7 +322,6 @@ def _simulate(
         # Each follower's control uses values of t_k only, so controlling and
         # integrating follower by follower computes what "all controls, then
         # all plants" would, bit for bit.
-        taus = []
         for i in followers:
             qi = q[i]
             al = alphas[i]
@@ -361,13 +334,8 @@ def _simulate(
                 put_e2(out.e2)
                 put_thd((out.thetahat_dot,))
             thetahat[i] = thetahat[i] + T * out.thetahat_dot
-            if fleet_plant is None:
-                states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
-                require_finite_state(states[i], names[i], k, t)
-            else:
-                taus.append(out.tau)
-        if fleet_plant is not None:
-            states = fleet_plant.step(states, taus, t, T, spec, names, k)
+            states[i] = integrate_period(plants[i], states[i], out.tau, t, T, spec)
+            require_finite_state(states[i], names[i], k, t)
         if k + 1 - rec.k0 == BLOCK_ROWS or k == K - 1:
             rec.flush(k + 1)
         if progress is not None and (k % every == 0 or k == K - 1):
@@ -378,3 +346,76 @@ def _simulate(
         final_state=np.asarray(states, dtype=np.float64),
         quantizer_memory=[qz.memory() for qz in quants],
     )
+
+
+def _simulate_lanes(
+    scenarios: Sequence[Scenario], K: int, progress: Callable[[int, int], None] | None,
+    record_all: bool, keep: bool, on_blocks: Sequence[OnBlock | None],
+) -> list[SimulationResult]:
+    """The loop of :func:`_simulate` with every follower of every scenario a lane (fleet_core.lanes)."""
+    first = scenarios[0]
+    T = first.control_period
+    spec = first.integrator
+    followers = [f for sc in scenarios for f in sc.followers]
+    names = [f.name for f in followers]
+    L = len(followers)
+    counts = [sc.N for sc in scenarios]
+    offsets = np.cumsum([0] + counts).tolist()
+    law = FleetLaw([sc.law(i) for sc in scenarios for i in range(sc.N)], [sc.graph for sc in scenarios])
+    plant = FleetPlant([f.plant for f in followers])
+    quant = FleetQuantizer([StateQuantizer(f.quantizer) for f in followers], names)
+    x = tuple(np.array([(tuple(f.eta0) + tuple(f.v0))[c] for f in followers], dtype=np.float64)
+              for c in range(6))
+    thetahat = np.array([f.thetahat0 for f in followers], dtype=np.float64)
+    one_leader = all(sc.leader == first.leader for sc in scenarios)
+    recorded = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES
+    recs = [_Recorder(recorded, K, sc.N, T, keep, cb) for sc, cb in zip(scenarios, on_blocks)]
+    # one block of rows of every lane: (rows, 3, L), (rows, L); the leader's (rows, scenarios, 3)
+    blk = {name: np.empty((BLOCK_ROWS, 3, L) if name in VECTOR_SERIES else (BLOCK_ROWS, L)
+                          if name in SCALAR_SERIES else (BLOCK_ROWS, len(scenarios), 3)) for name in recorded}
+    every = max(1, K // 100)
+    k0 = 0
+
+    for k in range(K):
+        t = sample_time(k, T)
+        p0s = [(first.leader.p0(t), first.leader.p0_dot(t))] if one_leader \
+            else [(sc.leader.p0(t), sc.leader.p0_dot(t)) for sc in scenarios]
+        p = np.array([a + b for a, b in p0s], dtype=np.float64).T  # (6, 1 or scenarios)
+        if not one_leader:
+            p = np.repeat(p, counts, axis=1)
+        vbar = earth_velocity_lanes(x)
+        z = np.vstack((x[0], x[1], x[2], vbar[0], vbar[1], vbar[2]))
+        q = quant(z, k, t)
+        e = law.tracking_errors(q, p)
+        al = law.virtual_control(e)
+        out = law.control(q, e, al, thetahat)
+        r = k - k0
+        rows: dict[str, Any] = {"eta": z[:3], "q_eta": q[:3], "q_vbar": q[3:], "tau": out.tau, "thetahat": thetahat}
+        if record_all:
+            rows.update(v=x[3:], vbar=z[3:], e1=e[:3], alpha=al[:3], alpha_dot=al[3:], e2=out.e2,
+                        thetahat_dot=out.thetahat_dot)
+        for name, value in rows.items():
+            blk[name][r] = value
+        blk["p0"][r] = [a for a, _ in p0s]
+        blk["p0_dot"][r] = [b for _, b in p0s]
+        thetahat = thetahat + T * out.thetahat_dot
+        x = plant.step(x, out.tau, t, T, spec)
+        require_finite_lanes(x, names, k, t)
+        if r + 1 == BLOCK_ROWS or k == K - 1:
+            for s, rec in enumerate(recs):
+                lo, hi = offsets[s], offsets[s + 1]
+                rec.store(k + 1, {
+                    name: (b[:r + 1, :, lo:hi].transpose(0, 2, 1) if name in VECTOR_SERIES
+                           else b[:r + 1, lo:hi] if name in SCALAR_SERIES
+                           else b[:r + 1, 0 if one_leader else s])
+                    for name, b in blk.items()})
+            k0 = k + 1
+        if progress is not None and (k % every == 0 or k == K - 1):
+            progress(k + 1, K)
+
+    final = np.stack(x, axis=1)
+    memory = quant.memory()
+    return [SimulationResult(
+        scenario=sc, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
+        final_state=final[offsets[s]:offsets[s + 1]].copy(), quantizer_memory=memory[offsets[s]:offsets[s + 1]],
+    ) for s, (sc, rec) in enumerate(zip(scenarios, recs))]

@@ -116,10 +116,12 @@ def earth_velocity(eta: object, v: object) -> NDArray[np.float64]:
 # --- kernels on Python floats ------------------------------------------------
 
 
-def earth_velocity_kernel(psi: float, v: Vec3) -> Vec3:
-    """vbar = J(psi) v (eq. 2) on floats."""
-    c = math.cos(psi)
-    s = math.sin(psi)
+def earth_velocity_kernel(
+    psi: float, v: Vec3, *, cos: Callable[[float], float] = math.cos, sin: Callable[[float], float] = math.sin,
+) -> Vec3:
+    """vbar = J(psi) v (eq. 2) on floats (or, with elementwise cos/sin, on lanes: see :func:`rhs_kernel`)."""
+    c = cos(psi)
+    s = sin(psi)
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
 
 
