@@ -176,3 +176,48 @@ def test_claims_tests_and_readme(tmp_path):
     readme.write_text("a\n<!-- BEGIN GENERATED: claims -->\nold\n<!-- END GENERATED: claims -->\nb\n")
     update_readme(readme, "| new |\n")
     assert readme.read_text() == "a\n<!-- BEGIN GENERATED: claims -->\n| new |\n<!-- END GENERATED: claims -->\nb\n"
+
+
+def test_points_side_by_side_give_the_rows_of_points_one_at_a_time(monkeypatch):
+    """run_points: a group of lanes_compatible points as one simulate_many, row for row run_point's
+    (wall_s aside); an invalid point is its own error row; a group with a diverging point falls back to
+    one point at a time, so each point keeps its own row."""
+    import fleet_core.simulator
+    from fleet_analysis.study import run_points
+
+    calls = []
+    many = fleet_core.simulator.simulate_many
+    monkeypatch.setattr(fleet_core.simulator, "simulate_many", lambda scs, **kw: calls.append(len(scs)) or many(scs, **kw))
+    doc = yaml.safe_load(PAPER.read_text())
+    good = [[("duration", 2.0, False), ("quantizer.delta", d, False), ("followers[*].gains.C1", g, True)]
+            for d in (0.05, 0.1) for g in (0.5, 1, 1.5, 2, 2.5)]
+    invalid = [("duration", 2.0, False), ("quantizer.delta", 1.5, False)]
+    diverging = [("duration", 2.0, False), ("followers[*].initial.eta[2]", "pi", False)]
+
+    def rows(points, run):
+        return [{k: v for k, v in row.items() if k != "wall_s"} for row in run(points)]
+
+    alone = rows(good + [invalid, diverging], lambda pts: [run_point(doc, e, 0.0) for e in pts])
+    assert alone[-2]["error"] and alone[-1]["diverged"] is True and not any(r["error"] for r in alone[:-2])
+    assert rows(good + [invalid], lambda pts: run_points(doc, pts, 0.0)) == alone[:-1]
+    assert calls == [10]
+    assert rows(good + [invalid, diverging], lambda pts: run_points(doc, pts, 0.0)) == alone
+    assert calls == [10, 11]  # the diverging group was tried, then run one point at a time
+    assert all(row["wall_s"] > 0 for row in run_points(doc, good, 0.0))
+
+
+def test_study_in_batches_writes_the_table_of_one_point_at_a_time_and_resumes(tmp_path):
+    doc = dict(STUDY, set={"duration": 1.0}, plots=[],
+               grid={"quantizer.delta": [0.05, 0.1, 1.5],
+                     "followers[*].gains.C1": {"scale": ["followers[*].gains.C1"], "values": [1, 1.5, 2, 2.5, 3]},
+                     "followers[0].initial.eta[2]": [0, 0.5]})
+    _, (study,) = load_study(write_study(tmp_path, doc))
+    one = run_study(study, tmp_path / "one", workers=2, batch=1)
+    part = run_study(study, tmp_path / "batched", workers=2, limit=11)
+    assert part.ran == 11
+    rest = run_study(study, tmp_path / "batched", workers=2)
+    assert (rest.ran, rest.skipped) == (19, 11)
+    assert table(rest.table) == table(one.table)
+    assert sum(1 for r in table(one.table) if r["error"]) == 10
+    with pytest.raises(StudyError, match="batch: 0 points per task"):
+        run_study(study, tmp_path / "zero", batch=0)

@@ -5,14 +5,17 @@ in-process run (:func:`fleet_core.simulator.simulate`) whose figures
 (:func:`fleet_core.metrics.run_metrics`, aggregated over the followers)
 become one row of a tidy CSV table. Points run in local processes
 (:class:`concurrent.futures.ProcessPoolExecutor`) or on a Dask cluster
-(``dask.distributed``); finished points are kept in the CSV and skipped when
-the study is run again; a point that fails or diverges is a row saying so.
+(``dask.distributed``), a batch of points per task, side by side where their
+scenarios allow (:func:`run_points`); finished points are kept in the CSV and
+skipped when the study is run again; a point that fails or diverges is a row
+saying so.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import re
 import sys
@@ -21,11 +24,20 @@ import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .study_file import FIGURES, Point, Study, StudyError, point_document, points
+
+if TYPE_CHECKING:
+    from fleet_core.scenario import Scenario
+    from fleet_core.simulator import SimulationResult
+
+#: At most this many points per worker task (``run_study(batch=)``, ``study --batch``): they run side by
+#: side as NumPy lanes (:func:`run_points`), faster the more there are, each keeping its metrics series
+#: (about 11 MB a point for the full paper example) until the batch ends.
+BATCH_POINTS = 25
 
 
 # --- one point -------------------------------------------------------------------------
@@ -45,7 +57,6 @@ def run_point(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, 
     changes per second per component of q(eta) and q(vbar).
     """
     from fleet_core.errors import DivergenceError
-    from fleet_core.metrics import run_metrics
     from fleet_core.scenario import parse_scenario
     from fleet_core.simulator import simulate
 
@@ -67,6 +78,60 @@ def run_point(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, 
         if os.environ.get("FLEET_STUDY_TRACEBACK"):
             traceback.print_exc()
         return row
+    row.update(_figures(scenario, result, window_start), wall_s=time.perf_counter() - t0)
+    return row
+
+
+def run_points(base_document: Mapping[str, Any], edits: Sequence[Sequence[tuple[str, Any, bool]]],
+               window_start: float) -> list[dict[str, Any]]:
+    """The rows of several points, each what :func:`run_point` gives for it (never raises).
+
+    Points whose scenarios fit side by side
+    (:func:`fleet_core.simulator.lanes_compatible`) and together have at
+    least ``LANES_MIN_FOLLOWERS`` followers run as one
+    :func:`fleet_core.simulator.simulate_many`: each result is bit for bit the
+    point's own run, so is its row, but for ``wall_s``, the group's wall time
+    shared out evenly. A group that raises (one diverging point stops them
+    all) and every other point run one at a time, :func:`run_point`, so each
+    gets its own row or error.
+    """
+    from fleet_core.scenario import parse_scenario
+    from fleet_core.simulator import LANES_MIN_FOLLOWERS, lanes_compatible, simulate_many
+
+    rows: list[dict[str, Any] | None] = [None] * len(edits)
+    groups: list[list[tuple[int, Scenario]]] = []
+    for j, point_edits in enumerate(edits):
+        try:
+            scenario = parse_scenario(point_document(base_document, point_edits), source="study point")
+        except Exception:  # noqa: BLE001 - run_point below writes its error row
+            continue
+        # lanes_compatible compares with the first scenario only: one of a group fits them all
+        group = next((g for g in groups if lanes_compatible([g[0][1], scenario])), None)
+        if group is None:
+            groups.append([(j, scenario)])
+        else:
+            group.append((j, scenario))
+    for group in groups:
+        if len(group) < 2 or sum(sc.N for _, sc in group) < LANES_MIN_FOLLOWERS:
+            continue
+        t0 = time.perf_counter()
+        try:
+            results = simulate_many([sc for _, sc in group], record="metrics")
+        except Exception:  # noqa: BLE001 - its points run one at a time, each its own row or error
+            continue
+        figures = [_figures(sc, result, window_start) for (_, sc), result in zip(group, results)]
+        del results
+        share = (time.perf_counter() - t0) / len(group)
+        for (j, _), fig in zip(group, figures):
+            rows[j] = {**{k: "" for k in FIGURES}, **fig, "wall_s": share}
+    return [row if row is not None else run_point(base_document, point_edits, window_start)
+            for row, point_edits in zip(rows, edits)]
+
+
+def _figures(scenario: Scenario, result: SimulationResult, window_start: float) -> dict[str, Any]:
+    """The figures of a finished run (all of a row but ``wall_s`` and ``error``)."""
+    from fleet_core.metrics import run_metrics
+
     ms = run_metrics(
         [f.name for f in scenario.followers], result.t, result["eta"], result["p0"], result["thetahat"],
         result["tau"], result["q_eta"], result["q_vbar"], scenario.control_period,
@@ -74,16 +139,15 @@ def run_point(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, 
     )
     rms = [m.rms_tracking_error for m in ms]
     th_err = [abs(m.final_thetahat - (m.theta or 0.0)) for m in ms]
-    row.update(
-        rms_error_mean=float(np.mean(rms)), rms_error_max=max(rms),
+    return dict(
+        steps=scenario.steps, rms_error_mean=float(np.mean(rms)), rms_error_max=max(rms),
         max_error=max(m.max_tracking_error for m in ms),
         thetahat_error_mean=float(np.mean(th_err)), thetahat_error_max=max(th_err),
         peak_tau=max(max(m.peak_abs_tau) for m in ms),
         q_eta_changes_per_s=float(np.mean([m.q_eta_changes_per_s for m in ms])),
         q_vbar_changes_per_s=float(np.mean([m.q_vbar_changes_per_s for m in ms])),
-        diverged=False, wall_s=time.perf_counter() - t0,
+        diverged=False,
     )
-    return row
 
 
 # --- the table --------------------------------------------------------------------------
@@ -143,14 +207,20 @@ class StudyRun:
 
 def run_study(study: Study, out_dir: Path, *, workers: int | None = None, scheduler: str | None = None,
               progress: Callable[[str], None] | None = None, retry_failed: bool = False,
-              limit: int | None = None) -> StudyRun:
+              limit: int | None = None, batch: int | None = None) -> StudyRun:
     """Run the points not yet in ``out_dir/<name>.csv`` and write the whole table.
 
     ``scheduler`` is a Dask scheduler address (``tcp://host:8786``); without it
     the points run in ``workers`` local processes (default: the CPU count).
-    Each finished point is appended to the table at once, so an interrupted
-    study loses no finished point; ``limit`` stops after that many new points.
+    The points to run are split into one batch per worker, of at most
+    ``batch`` points (default :data:`BATCH_POINTS`; 1: one point per task), each batch a task
+    (:func:`run_points`). Each finished point is appended to the table at
+    once, so an interrupted study loses only the batches running; ``limit``
+    stops after that many new points.
     """
+    batch = BATCH_POINTS if batch is None else batch
+    if batch < 1:
+        raise StudyError(f"batch: {batch} points per task, expected at least 1")
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / f"{study.name}.csv"
     done = read_table(table, study)
@@ -169,7 +239,7 @@ def run_study(study: Study, out_dir: Path, *, workers: int | None = None, schedu
     finished = 0
     with open(table, "a", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
-        for point, figures in _execute(study, todo, workers, scheduler):
+        for point, figures in _execute(study, todo, workers, scheduler, batch):
             row: dict[str, Any] = {"point": point.index, "key": point.key, **dict(point.values), **figures}
             writer.writerow([cell_text(row.get(c, "")) for c in columns(study)])
             fh.flush()
@@ -186,25 +256,34 @@ def run_study(study: Study, out_dir: Path, *, workers: int | None = None, schedu
     return StudyRun(study, table, rows, finished, len(pts) - len(todo))
 
 
-def _execute(study: Study, todo: Sequence[Point], workers: int | None,
-             scheduler: str | None) -> Iterable[tuple[Point, dict[str, Any]]]:
+def _execute(study: Study, todo: Sequence[Point], workers: int | None, scheduler: str | None,
+             batch: int) -> Iterable[tuple[Point, dict[str, Any]]]:
     if not todo:
         return
+
+    def batches(tasks: int) -> list[Sequence[Point]]:
+        size = max(1, min(batch, math.ceil(len(todo) / tasks)))
+        return [todo[i:i + size] for i in range(0, len(todo), size)]
+
     if scheduler:
         from distributed import Client, as_completed
 
         with Client(scheduler) as client:  # type: ignore[no-untyped-call]
             base = client.scatter(dict(study.base_document), broadcast=True)
-            futures = {client.submit(run_point, base, p.edits, study.window_start, pure=False): p for p in todo}
+            tasks = sum(client.nthreads().values()) or 1  # type: ignore[no-untyped-call]
+            futures = {client.submit(run_points, base, [p.edits for p in b], study.window_start, pure=False): b
+                       for b in batches(tasks)}
             for fut in as_completed(futures):  # type: ignore[no-untyped-call]
-                yield futures[fut], fut.result()
+                yield from zip(futures[fut], fut.result())
         return
     from concurrent.futures import ProcessPoolExecutor, as_completed as local_completed
 
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
-        futs = {pool.submit(run_point, dict(study.base_document), p.edits, study.window_start): p for p in todo}
+    tasks = workers or os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=tasks) as pool:
+        futs = {pool.submit(run_points, dict(study.base_document), [p.edits for p in b], study.window_start): b
+                for b in batches(tasks)}
         for fut in local_completed(futs):
-            yield futs[fut], fut.result()
+            yield from zip(futs[fut], fut.result())
 
 
 # --- plots ------------------------------------------------------------------------------------

@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("study", type=Path)
     ap.add_argument("--out", type=Path, help="output directory (default: out/<name> beside the study file)")
     ap.add_argument("--workers", type=int, help="local processes (default: the CPU count)")
+    ap.add_argument("--batch", type=int, help="at most this many points per worker task, run side by side "
+                    "where their scenarios allow (default 25; 1: one point at a time)")
     ap.add_argument("--scheduler", help="address of a Dask scheduler (dask.distributed) to run the points on")
     ap.add_argument("--only", nargs="+", help="run only these studies of a multi-study file")
     ap.add_argument("--retry-failed", action="store_true", help="rerun points whose row holds an error")
@@ -55,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     for study in studies:
         try:
             run = run_study(study, out, workers=args.workers, scheduler=args.scheduler, progress=say,
-                            retry_failed=args.retry_failed, limit=args.limit)
+                            retry_failed=args.retry_failed, limit=args.limit, batch=args.batch)
         except StudyError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2

@@ -158,7 +158,7 @@ def simulate(
     K = scenario.steps if steps is None else int(steps)
     if lanes is None:
         lanes = scenario.N >= LANES_MIN_FOLLOWERS
-    with _no_cyclic_gc():
+    with _no_cyclic_gc(), _lanes_errstate():
         if lanes and scenario.integrator.method == "rk4":
             return _simulate_lanes([scenario], K, progress, record == "all", keep, [on_block])[0]
         return _simulate(scenario, K, progress, record == "all", keep, on_block)
@@ -190,8 +190,14 @@ def simulate_many(scenarios: Sequence[Scenario], *, steps: int | None = None,
     if not scenarios or not lanes_compatible(scenarios, steps):
         raise ValueError("scenarios: not of one shape (see lanes_compatible)")
     K = scenarios[0].steps if steps is None else int(steps)
-    with _no_cyclic_gc():
+    with _no_cyclic_gc(), _lanes_errstate():
         return _simulate_lanes(scenarios, K, None, record == "all", True, [None] * len(scenarios))
+
+
+def _lanes_errstate() -> np.errstate:
+    # a diverging lane overflows to inf and nan silently, as Python's floats
+    # do, until the state check names it (NumPy would also warn)
+    return np.errstate(over="ignore", invalid="ignore")
 
 
 @contextmanager
