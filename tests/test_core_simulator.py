@@ -283,3 +283,125 @@ def test_five_vessel_template_tracks_with_the_frame_consistent_law():
     err = tracking_error(r["eta"], r["p0"])
     rms = np.sqrt(np.mean(err[r.t >= 50] ** 2, axis=0))
     assert rms.shape == (5,) and np.all(rms < 0.1), rms
+
+
+def _bits(a):
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
+
+
+def _same_bits(a, b):
+    assert set(a.series) == set(b.series)
+    for name in a.series:
+        assert_array_equal(_bits(a[name]), _bits(b[name]), err_msg=name)
+    assert_array_equal(_bits(a.final_state), _bits(b.final_state))
+    assert a.quantizer_memory == b.quantizer_memory
+
+
+@pytest.mark.parametrize("name, steps, edit", [
+    ("paper_example.yaml", 2000, None),
+    ("paper_example.yaml", 300, "substeps"),
+    ("paper_example.yaml", 300, "own_disturbance"),
+    ("paper_example.yaml", 300, "plant_model"),
+    ("paper_example.yaml", 300, "thrusters"),
+    ("paper_example_logarithmic.yaml", 500, None),
+    ("paper_example_uniform.yaml", 500, None),
+    ("paper_example_unquantized.yaml", 300, None),
+    ("cyclic_example.yaml", 300, None),
+    ("five_vessels_circle.yaml", 1500, None),
+    ("fleet_10_tree.yaml", 1000, None),
+    ("fleet_30_knearest.yaml", 150, None),
+])
+def test_fleet_lanes_give_the_bits_of_one_follower_at_a_time(name, steps, edit):
+    """Every follower a NumPy lane (fleet_core.lanes) and one follower at a time: every series bitwise equal."""
+    doc = yaml.safe_load((PAPER.parent / name).read_text(encoding="utf-8"))
+    if edit == "substeps":
+        doc["integrator"] = {"method": "rk4", "substeps": 3}
+    if edit == "own_disturbance":  # one follower with a disturbance of its own: xi(t) as lanes too
+        doc["followers"][1]["disturbance"] = {"kind": "sinusoid", "components": [
+            [{"amplitude": 0.3, "frequency": 0.07, "phase": 0.1, "function": "cos"}], [], []]}
+    if edit == "plant_model":  # model error: the plants' own M and damping, lanes of their values
+        doc["followers"][2]["plant_model"] = {"M": {"scale": 1.3}, "damping": {"scale": 0.7}}
+    if edit == "thrusters":  # thrusters are stepped one follower at a time: lanes=True falls back to that
+        doc["followers"][0]["thrusters"] = {"saturation": 40, "lag": 0.05}
+    sc = parse_scenario(doc)
+    one = simulate(sc, steps=steps, lanes=False)
+    many = simulate(sc, steps=steps, lanes=True)
+    _same_bits(one, many)
+    assert np.abs(one["v"]).max() > 0.1  # the run moved
+
+
+def test_fleet_lanes_diverge_where_one_follower_at_a_time_does():
+    from fleet_core.errors import DivergenceError
+
+    doc = yaml.safe_load((PAPER.parent / "five_vessels_circle.yaml").read_text(encoding="utf-8"))
+    doc["controller"]["variant"] = "paper"
+    sc = parse_scenario(doc)
+    messages = []
+    for lanes in (False, True):
+        with pytest.raises(DivergenceError) as info:
+            simulate(sc, lanes=lanes)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+
+
+def test_series_streamed_in_blocks(paper_scenario):
+    """on_block hands over every recorded row once, in order; keep=False keeps none of them."""
+    from fleet_core.metrics import MetricsAccumulator
+    from fleet_core.simulator import BLOCK_ROWS, METRICS_SERIES
+
+    steps = 2 * BLOCK_ROWS + 17
+    full = simulate(paper_scenario, steps=steps, record="metrics")
+    blocks = []
+    acc = MetricsAccumulator(3, 0.01, window_start=5.0)
+    names = [f.name for f in paper_scenario.followers]
+
+    def take(k0, block):
+        blocks.append((k0, {k: v.copy() for k, v in block.items()}))
+        acc.add(block["t"], block["eta"], block["p0"], block["thetahat"], block["tau"], block["q_eta"],
+                block["q_vbar"])
+
+    streamed = simulate(paper_scenario, steps=steps, record="metrics", keep=False, on_block=take)
+    assert streamed.series == {}
+    assert [k0 for k0, _ in blocks] == [0, BLOCK_ROWS, 2 * BLOCK_ROWS]
+    assert set(blocks[0][1]) == set(METRICS_SERIES) | {"t"}
+    for name in METRICS_SERIES:
+        assert_array_equal(_bits(np.concatenate([b[name] for _, b in blocks])), _bits(full[name]))
+    assert_array_equal(np.concatenate([b["t"] for _, b in blocks]), full.t)
+    assert_array_equal(streamed.final_state, full.final_state)
+    # the figures from blocks: counts, maxima and final values exact, the RMS to rounding
+    ref = run_metrics(names, full.t, full["eta"], full["p0"], full["thetahat"], full["tau"], full["q_eta"],
+                      full["q_vbar"], 0.01, window_start=5.0)
+    got = acc.result(names)
+    for r, g in zip(ref, got):
+        assert (g.max_tracking_error, g.final_thetahat, g.peak_abs_tau, g.q_eta_changes, g.q_vbar_changes) \
+            == (r.max_tracking_error, r.final_thetahat, r.peak_abs_tau, r.q_eta_changes, r.q_vbar_changes)
+        assert sum(r.q_vbar_changes) > 10
+        assert math.isclose(g.rms_tracking_error, r.rms_tracking_error, rel_tol=1e-13)
+
+
+def test_simulate_many_gives_each_scenario_its_own_bits():
+    """Several study points side by side as lanes: each result is simulate() of its scenario alone."""
+    from fleet_core.simulator import lanes_compatible, simulate_many
+
+    docs = []
+    for j, (delta, c1, psi, leader_phase) in enumerate(
+            [(0.05, 1.0, 0.4, None), (0.2, 2.0, 0.0, None), (0.01, 0.5, 1.2, 0.3), (0.1, 1.0, 2.0, None)]):
+        doc = _doc()
+        doc["quantizer"]["delta"] = delta
+        for f in doc["followers"]:
+            f["gains"]["C1"] = [c * c1 for c in f["gains"]["C1"]]
+        doc["followers"][0]["initial"]["eta"][2] = psi
+        if leader_phase is not None:  # one point with a leader of its own
+            doc["leader"]["components"][0][0]["phase"] = leader_phase
+        if j == 3:  # and one with another graph
+            doc["graph"] = {"adjacency": [[0, 0, 0], [1, 0, 0], [1, 1, 0]], "leader_weights": [1, 0, 0]}
+        docs.append(doc)
+    scenarios = [parse_scenario(d) for d in docs]
+    assert lanes_compatible(scenarios, 1500)
+    many = simulate_many(scenarios, steps=1500, record="all")
+    for sc, got in zip(scenarios, many):
+        _same_bits(simulate(sc, steps=1500, lanes=False), got)
+    cyclic = parse_scenario(yaml.safe_load((PAPER.parent / "cyclic_example.yaml").read_text(encoding="utf-8")))
+    assert not lanes_compatible([scenarios[0], cyclic])
+    with pytest.raises(ValueError, match="not of one shape"):
+        simulate_many([scenarios[0], cyclic])

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import gc
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ from ._validate import Vec3
 from .controller import ZERO3, FollowerLaw
 from .errors import DivergenceError, QuantizerError
 from .integrators import integrate_period
+from .lanes import FleetLaw, FleetPlant, FleetQuantizer, earth_velocity_lanes, require_finite_lanes
 from .quantizers import StateQuantizer
 from .scenario import Scenario, parse_scenario
 from .vessel import State6, earth_velocity_kernel, require_finite_state
@@ -120,33 +122,158 @@ class SimulationResult:
             )
 
 
+#: Rows of each series gathered in a flat buffer before they are copied into the
+#: run's arrays (or handed to ``on_block``).
+BLOCK_ROWS = 1024
+#: From this many followers on (and with RK4) a run steps all followers at once
+#: as lanes of NumPy arrays (fleet_core.lanes): the same bits, and fewer Python
+#: operations per follower than calling the kernels one follower at a time.
+#: Below it, the arrays' per-call overhead (about 0.3 ms a step) costs more
+#: than it saves: ``benchmarks/bench_core.py --lanes on`` / ``--lanes off`` on
+#: scenarios/fleet_100_tree.yaml with 24 followers, 466 / 415 us a step; with
+#: 32, 539 / 580.
+LANES_MIN_FOLLOWERS = 28
+
+
 def simulate(
     scenario: Scenario, *, steps: int | None = None,
     progress: Callable[[int, int], None] | None = None, record: str = "all",
+    keep: bool = True, on_block: Callable[[int, dict[str, NDArray[np.float64]]], None] | None = None,
+    lanes: bool | None = None,
 ) -> SimulationResult:
     """Run ``scenario`` in-process for ``steps`` control steps (default: its duration).
 
     ``record="metrics"`` keeps only :data:`METRICS_SERIES`; the run itself is
-    the same either way.
+    the same either way. ``on_block(k0, series)`` receives the recorded series
+    of rows k0, k0 + 1, ... (and their times, ``series["t"]``) block by block
+    as the run goes (for example into a
+    :class:`fleet_core.metrics.MetricsAccumulator`); with ``keep=False`` the
+    result holds no series at all, so a long run of a large fleet needs no
+    memory for them. ``lanes`` steps all followers at once as NumPy lanes
+    (fleet_core.lanes) or one by one; the default picks lanes from
+    :data:`LANES_MIN_FOLLOWERS` followers on (RK4, no thrusters). Both give the same bits.
     """
     if record not in RECORD_MODES:
         raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
+    K = scenario.steps if steps is None else int(steps)
+    if lanes is None:
+        lanes = scenario.N >= LANES_MIN_FOLLOWERS
+    with _no_cyclic_gc(), _lanes_errstate():
+        if lanes and _lanes_can_run(scenario):
+            return _simulate_lanes([scenario], K, progress, record == "all", keep, [on_block])[0]
+        return _simulate(scenario, K, progress, record == "all", keep, on_block)
+
+
+def _lanes_can_run(scenario: Scenario) -> bool:
+    """RK4, and no follower with thrusters (their saturation and lag are stepped one follower at a time)."""
+    return scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
+
+
+def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) -> bool:
+    """Whether :func:`simulate_many` can run these side by side: one K, T, integrator (RK4) and law
+    variant, no thrusters, and acyclic graphs or cyclic ones with one Jacobi sweep count."""
+    first = scenarios[0]
+    if not all(_lanes_can_run(sc) for sc in scenarios):
+        return False
+    K = {sc.steps if steps is None else int(steps) for sc in scenarios}
+    same = all(sc.control_period == first.control_period and sc.integrator == first.integrator
+               and sc.law(0).frame_consistent == first.law(0).frame_consistent for sc in scenarios)
+    acyclic = {sc.graph.is_acyclic for sc in scenarios}
+    sweeps = {sc.graph.jacobi_sweeps() for sc in scenarios}
+    return (len(K) == 1 and same and first.integrator.method == "rk4"
+            and (acyclic == {True} or (acyclic == {False} and len(sweeps) == 1)))
+
+
+def simulate_many(scenarios: Sequence[Scenario], *, steps: int | None = None,
+                  record: str = "metrics") -> list[SimulationResult]:
+    """Several scenarios side by side, their followers one set of lanes (:func:`lanes_compatible`).
+
+    Each result is bit for bit what :func:`simulate` gives for its scenario
+    alone. A DivergenceError of any follower stops them all (run the points
+    alone then, to know which one diverged).
+    """
+    if record not in RECORD_MODES:
+        raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
+    if not scenarios or not lanes_compatible(scenarios, steps):
+        raise ValueError("scenarios: not of one shape (see lanes_compatible)")
+    K = scenarios[0].steps if steps is None else int(steps)
+    with _no_cyclic_gc(), _lanes_errstate():
+        return _simulate_lanes(scenarios, K, None, record == "all", True, [None] * len(scenarios))
+
+
+def _lanes_errstate() -> np.errstate:
+    # a diverging lane overflows to inf and nan silently, as Python's floats
+    # do, until the state check names it (NumPy would also warn)
+    return np.errstate(over="ignore", invalid="ignore")
+
+
+@contextmanager
+def _no_cyclic_gc() -> Iterator[None]:
     # The kernels allocate millions of short-lived tuples, none of them
     # cyclic: the cyclic garbage collector would only spend time on them.
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _simulate(scenario, steps, progress, record == "all")
+        yield
     finally:
         if was_enabled:
             gc.enable()
 
 
+def _shape(name: str, rows: int, n: int) -> tuple[int, ...]:
+    if name in VECTOR_SERIES:
+        return (rows, n, 3)
+    if name in SCALAR_SERIES:
+        return (rows, n)
+    return (rows, 3)
+
+
+OnBlock = Callable[[int, dict[str, NDArray[np.float64]]], None]
+
+
+class _Recorder:
+    """The series of one scenario's run, block by block: into preallocated arrays and/or handed on."""
+
+    def __init__(self, names: Sequence[str], K: int, n: int, period: float, keep: bool,
+                 on_block: OnBlock | None) -> None:
+        # array.array: one C double per value, appended from tuples without
+        # building Python objects (keeping millions of small tuples alive cost
+        # about as much as the simulation itself)
+        self.buffers = {name: array("d") for name in names}
+        self.n = n
+        self.period = period
+        self.series = {name: np.empty(_shape(name, K, n)) for name in names} if keep else {}
+        self.on_block = on_block
+        self.k0 = 0
+
+    def flush(self, k_end: int) -> None:
+        """Rows k0 .. k_end - 1 are in the buffers: :meth:`store` them, empty the buffers."""
+        rows = k_end - self.k0
+        self.store(k_end, {name: np.frombuffer(buf, dtype=np.float64).reshape(_shape(name, rows, self.n))
+                           for name, buf in self.buffers.items()})
+        for buf in self.buffers.values():
+            del buf[:]
+
+    def store(self, k_end: int, rows: dict[str, NDArray[np.float64]]) -> None:
+        """Rows k0 .. k_end - 1 of every series (views the caller reuses: copied here)."""
+        # t_k of the rows, as SimulationResult.t has them
+        block: dict[str, NDArray[np.float64]] = {"t": np.arange(self.k0, k_end, dtype=np.float64) * self.period}
+        for name, view in rows.items():
+            if name in self.series:
+                self.series[name][self.k0:k_end] = view
+                block[name] = self.series[name][self.k0:k_end]
+            else:
+                block[name] = view.copy()
+        rows.clear()  # drop the views (a buffer that exports one cannot be emptied)
+        if self.on_block is not None:
+            self.on_block(self.k0, block)
+        self.k0 = k_end
+
+
 def _simulate(
-    scenario: Scenario, steps: int | None, progress: Callable[[int, int], None] | None,
-    record_all: bool,
+    scenario: Scenario, K: int, progress: Callable[[int, int], None] | None,
+    record_all: bool, keep: bool, on_block: OnBlock | None,
 ) -> SimulationResult:
-    K = scenario.steps if steps is None else int(steps)
     T = scenario.control_period
     n = scenario.N
     graph = scenario.graph
@@ -164,19 +291,18 @@ def _simulate(
 
     states: list[State6] = [tuple(f.eta0) + tuple(f.v0) for f in scenario.followers]  # type: ignore[misc]
     thetahat = [f.thetahat0 for f in scenario.followers]
-    # Every series is recorded as flat float64 in an array.array (one C
-    # double per value): keeping millions of small tuples alive instead cost
-    # about as much as the simulation itself (allocation, then freeing them).
-    # (with record_all False the detail series stay empty and are left out)
-    rec = {name: array("d") for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
-    put_eta, put_v, put_vbar = rec["eta"].extend, rec["v"].extend, rec["vbar"].extend
-    put_qe, put_qv, put_e1 = rec["q_eta"].extend, rec["q_vbar"].extend, rec["e1"].extend
-    put_al, put_ald = rec["alpha"].extend, rec["alpha_dot"].extend
-    put_e2, put_tau = rec["e2"].extend, rec["tau"].extend
-    put_th, put_thd = rec["thetahat"].extend, rec["thetahat_dot"].extend
-    put_p0, put_p0d = rec["p0"].extend, rec["p0_dot"].extend
-    followers = range(n)
     names = [f.name for f in scenario.followers]
+    rec = _Recorder(VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES,
+                    K, n, T, keep, on_block)
+    # (the detail series are only appended to with record_all)
+    buf = {name: rec.buffers.get(name, array("d")) for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
+    put_eta, put_v, put_vbar = buf["eta"].extend, buf["v"].extend, buf["vbar"].extend
+    put_qe, put_qv, put_e1 = buf["q_eta"].extend, buf["q_vbar"].extend, buf["e1"].extend
+    put_al, put_ald = buf["alpha"].extend, buf["alpha_dot"].extend
+    put_e2, put_tau = buf["e2"].extend, buf["tau"].extend
+    put_th, put_thd = buf["thetahat"].extend, buf["thetahat_dot"].extend
+    put_p0, put_p0d = buf["p0"].extend, buf["p0_dot"].extend
+    followers = range(n)
     every = max(1, K // 100)
 
     for k in range(K):
@@ -230,22 +356,86 @@ def _simulate(
             else:
                 states[i], applied[i] = th.integrate(plants[i], states[i], applied[i], out.tau, t, T, spec)
             require_finite_state(states[i], names[i], k, t)
+        if k + 1 - rec.k0 == BLOCK_ROWS or k == K - 1:
+            rec.flush(k + 1)
         if progress is not None and (k % every == 0 or k == K - 1):
             progress(k + 1, K)
 
-    series: dict[str, NDArray[np.float64]] = {}
-    for name, values in rec.items():
-        if not record_all and name not in METRICS_SERIES:
-            continue
-        flat = np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)
-        if name in VECTOR_SERIES:
-            series[name] = flat.reshape(K, n, 3)
-        elif name in SCALAR_SERIES:
-            series[name] = flat.reshape(K, n)
-        else:
-            series[name] = flat.reshape(K, 3)
     return SimulationResult(
-        scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=series,
+        scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
         final_state=np.asarray(states, dtype=np.float64),
         quantizer_memory=[qz.memory() for qz in quants],
     )
+
+
+def _simulate_lanes(
+    scenarios: Sequence[Scenario], K: int, progress: Callable[[int, int], None] | None,
+    record_all: bool, keep: bool, on_blocks: Sequence[OnBlock | None],
+) -> list[SimulationResult]:
+    """The loop of :func:`_simulate` with every follower of every scenario a lane (fleet_core.lanes)."""
+    first = scenarios[0]
+    T = first.control_period
+    spec = first.integrator
+    followers = [f for sc in scenarios for f in sc.followers]
+    names = [f.name for f in followers]
+    L = len(followers)
+    counts = [sc.N for sc in scenarios]
+    offsets = np.cumsum([0] + counts).tolist()
+    law = FleetLaw([sc.law(i) for sc in scenarios for i in range(sc.N)], [sc.graph for sc in scenarios])
+    plant = FleetPlant([f.plant for f in followers])
+    quant = FleetQuantizer([StateQuantizer(f.quantizer) for f in followers], names)
+    x = tuple(np.array([(tuple(f.eta0) + tuple(f.v0))[c] for f in followers], dtype=np.float64)
+              for c in range(6))
+    thetahat = np.array([f.thetahat0 for f in followers], dtype=np.float64)
+    one_leader = all(sc.leader == first.leader for sc in scenarios)
+    recorded = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES
+    recs = [_Recorder(recorded, K, sc.N, T, keep, cb) for sc, cb in zip(scenarios, on_blocks)]
+    # one block of rows of every lane: (rows, 3, L), (rows, L); the leader's (rows, scenarios, 3)
+    blk = {name: np.empty((BLOCK_ROWS, 3, L) if name in VECTOR_SERIES else (BLOCK_ROWS, L)
+                          if name in SCALAR_SERIES else (BLOCK_ROWS, len(scenarios), 3)) for name in recorded}
+    every = max(1, K // 100)
+    k0 = 0
+
+    for k in range(K):
+        t = sample_time(k, T)
+        p0s = [(first.leader.p0(t), first.leader.p0_dot(t))] if one_leader \
+            else [(sc.leader.p0(t), sc.leader.p0_dot(t)) for sc in scenarios]
+        p = np.array([a + b for a, b in p0s], dtype=np.float64).T  # (6, 1 or scenarios)
+        if not one_leader:
+            p = np.repeat(p, counts, axis=1)
+        vbar = earth_velocity_lanes(x)
+        z = np.vstack((x[0], x[1], x[2], vbar[0], vbar[1], vbar[2]))
+        q = quant(z, k, t)
+        e = law.tracking_errors(q, p)
+        al = law.virtual_control(e)
+        out = law.control(q, e, al, thetahat)
+        r = k - k0
+        rows: dict[str, Any] = {"eta": z[:3], "q_eta": q[:3], "q_vbar": q[3:], "tau": out.tau, "thetahat": thetahat}
+        if record_all:
+            rows.update(v=x[3:], vbar=z[3:], e1=e[:3], alpha=al[:3], alpha_dot=al[3:], e2=out.e2,
+                        thetahat_dot=out.thetahat_dot)
+        for name, value in rows.items():
+            blk[name][r] = value
+        blk["p0"][r] = [a for a, _ in p0s]
+        blk["p0_dot"][r] = [b for _, b in p0s]
+        thetahat = thetahat + T * out.thetahat_dot
+        x = plant.step(x, out.tau, t, T, spec)
+        require_finite_lanes(x, names, k, t)
+        if r + 1 == BLOCK_ROWS or k == K - 1:
+            for s, rec in enumerate(recs):
+                lo, hi = offsets[s], offsets[s + 1]
+                rec.store(k + 1, {
+                    name: (b[:r + 1, :, lo:hi].transpose(0, 2, 1) if name in VECTOR_SERIES
+                           else b[:r + 1, lo:hi] if name in SCALAR_SERIES
+                           else b[:r + 1, 0 if one_leader else s])
+                    for name, b in blk.items()})
+            k0 = k + 1
+        if progress is not None and (k % every == 0 or k == K - 1):
+            progress(k + 1, K)
+
+    final = np.stack(x, axis=1)
+    memory = quant.memory()
+    return [SimulationResult(
+        scenario=sc, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
+        final_state=final[offsets[s]:offsets[s + 1]].copy(), quantizer_memory=memory[offsets[s]:offsets[s + 1]],
+    ) for s, (sc, rec) in enumerate(zip(scenarios, recs))]
