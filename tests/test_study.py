@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from fleet_analysis.claims import evaluate_claim, update_readme
-from fleet_analysis.study import run_point, run_study
+from fleet_analysis.study import pareto_front, run_point, run_study
 from fleet_analysis.study_file import FIGURES, StudyError, edit_document, load_study, parse_path, points
 
 REPO = Path(__file__).resolve().parents[1]
@@ -221,3 +221,48 @@ def test_study_in_batches_writes_the_table_of_one_point_at_a_time_and_resumes(tm
     assert sum(1 for r in table(one.table) if r["error"]) == 10
     with pytest.raises(StudyError, match="batch: 0 points per task"):
         run_study(study, tmp_path / "zero", batch=0)
+
+
+def test_pareto_front_by_hand():
+    points = [(3.0, 1.0), (1.0, 5.0), (2.0, 2.0), (2.5, 3.0), (1.0, 4.0), (4.0, 1.0)]
+    # (1, 4) beats (1, 5); (2.5, 3) is beaten by (2, 2); (4, 1) by (3, 1)
+    assert pareto_front(points) == [(1.0, 4.0), (2.0, 2.0), (3.0, 1.0)]
+    assert pareto_front([]) == []
+
+
+def test_front_plot_and_table_errors_named(tmp_path):
+    with pytest.raises(StudyError, match="a front plot takes a figure on both axes"):
+        load_study(write_study(tmp_path, dict(STUDY, plots=[{"x": "quantizer.delta", "y": "rms_error_mean",
+                                                              "front": True}])))
+    with pytest.raises(StudyError, match="unknown key 'colour'"):
+        load_study(write_study(tmp_path, dict(STUDY, plots=[{"x": "quantizer.delta", "y": "rms_error_mean",
+                                                              "colour": "red"}])))
+    with pytest.raises(StudyError, match="table_rows: front needs a plot with front: true"):
+        load_study(write_study(tmp_path, dict(STUDY, table=["rms_error_mean"], table_rows="front")))
+    with pytest.raises(StudyError, match="table_rows: expected all or front"):
+        load_study(write_study(tmp_path, dict(STUDY, table=["rms_error_mean"], table_rows="some")))
+
+
+def test_communication_sweep_plots_its_front_and_tables_the_front_rows(tmp_path):
+    doc = dict(STUDY, set={"duration": 2.0, "communication": {"preset": "lean", "alpha": {}}},
+               grid={"communication.alpha.min_interval": [0.02, 0.3, 1.0]},
+               plots=[{"x": "messages_per_s", "y": "rms_error_mean", "front": True}],
+               table=["communication.alpha.min_interval", "messages_per_s", "alpha_messages_per_s",
+                      "rms_error_mean"], table_rows="front")
+    readme = tmp_path / "page.md"
+    readme.write_text("<!-- BEGIN GENERATED: table small -->\n<!-- END GENERATED: table small -->\n")
+    done = subprocess.run([sys.executable, str(REPO / "scripts" / "study.py"), str(write_study(tmp_path, doc)),
+                           "--out", str(tmp_path / "out"), "--workers", "1", "--readme", str(readme)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "out" / "small_rms_error_mean_vs_messages_per_s.png").exists()
+    rows = table(tmp_path / "out" / "small.csv")
+    alpha = {r["communication.alpha.min_interval"]: float(r["alpha_messages_per_s"]) for r in rows}
+    # the grid sets alpha's minimum gap only (alpha_dot keeps lean's 0.1 s): a longer gap, fewer alpha messages
+    assert alpha["0.02"] >= alpha["0.3"] > alpha["1.0"]
+    # over 2 s: alpha 1 s apart, at most 3 messages; alpha_dot 0.1 s apart, at most 21
+    assert alpha["1.0"] * 2.0 <= 3 + 21
+    assert all(float(r["messages_per_s"]) > float(r["alpha_messages_per_s"]) for r in rows)
+    lines = [line for line in readme.read_text().splitlines() if line.startswith("| ")]
+    front = pareto_front([(float(r["messages_per_s"]), float(r["rms_error_mean"])) for r in rows])
+    assert len(lines) == 1 + len(front) and 1 <= len(front) <= 3

@@ -54,7 +54,8 @@ def run_point(base_document: Mapping[str, Any], edits: Sequence[tuple[str, Any, 
     followers: mean and max of the per-follower RMS |p_i - p0| over t >=
     window_start, the max of max |p_i - p0|, mean and max of |final thetahat
     - theta|, the largest |tau| component, and the mean quantizer output
-    changes per second per component of q(eta) and q(vbar).
+    changes per second per component of q(eta) and q(vbar), and the messages
+    per second a follower sent under the point's communication policy.
     """
     from fleet_core.errors import DivergenceError
     from fleet_core.scenario import parse_scenario
@@ -146,8 +147,19 @@ def _figures(scenario: Scenario, result: SimulationResult, window_start: float) 
         peak_tau=max(max(m.peak_abs_tau) for m in ms),
         q_eta_changes_per_s=float(np.mean([m.q_eta_changes_per_s for m in ms])),
         q_vbar_changes_per_s=float(np.mean([m.q_vbar_changes_per_s for m in ms])),
+        **_message_figures(result.messages, len(result.t) * scenario.control_period),
         diverged=False,
     )
+
+
+def _message_figures(messages: Mapping[str, Any], span: float) -> dict[str, float]:
+    """Messages per second per follower (mean over the followers) under the point's communication policy:
+    of every kind, of q(eta) and q(vbar), of alpha and alpha_dot."""
+    def rate(kinds: Sequence[str]) -> float:
+        return float(np.mean(sum(messages[k] for k in kinds))) / span
+
+    return dict(messages_per_s=rate(list(messages)), q_messages_per_s=rate(["q_eta", "q_vbar"]),
+                alpha_messages_per_s=rate(["alpha", "alpha_dot"]))
 
 
 # --- the table --------------------------------------------------------------------------
@@ -311,20 +323,16 @@ def plot_study(run: StudyRun, out_dir: Path) -> list[Path]:
     for spec in run.study.plots:
         x, y, by = spec["x"], spec["y"], spec.get("by")
         fig, ax = plt.subplots(figsize=(6, 4))
-        groups: dict[str, list[tuple[float, float]]] = {}
-        for row in run.rows:
-            xv, yv = _as_float(row[x]), _as_float(row[y])
-            if xv is not None and yv is not None:
-                groups.setdefault(row[by] if by else "", []).append((xv, yv))
-        for label, pts in groups.items():
-            pts.sort()
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{by} = {label}" if by else None)
+        if spec.get("front"):
+            _front_plot(ax, run.rows, x, y, by)
+        else:
+            _line_plot(ax, run.rows, x, y, by)
         ax.set_xlabel(x)
         ax.set_ylabel(y)
         if spec.get("log"):
             ax.set_yscale("log")
         ax.grid(True, alpha=0.3)
-        if by:
+        if by or spec.get("front"):
             ax.legend(fontsize=8)
         ax.set_title(run.study.name)
         fig.tight_layout()
@@ -333,6 +341,50 @@ def plot_study(run: StudyRun, out_dir: Path) -> list[Path]:
         plt.close(fig)
         written.append(out_dir / name)
     return written
+
+
+def pareto_front(points: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The points no other point beats on both coordinates (smaller is better), by increasing x."""
+    front: list[tuple[float, float]] = []
+    for px, py in sorted(points):
+        if not front or py < front[-1][1]:
+            front.append((px, py))
+    return front
+
+
+def front_rows(run: StudyRun) -> list[dict[str, str]]:
+    """The rows on the Pareto front of the study's first front plot (``front: true``), by increasing x."""
+    spec = next(p for p in run.study.plots if p.get("front"))
+    x, y = spec["x"], spec["y"]
+    points: dict[tuple[float, float], dict[str, str]] = {}
+    for row in run.rows:
+        xv, yv = _as_float(row[x]), _as_float(row[y])
+        if xv is not None and yv is not None and row.get("diverged") != "True":
+            points.setdefault((xv, yv), row)
+    return [points[p] for p in pareto_front(list(points))]
+
+
+def _line_plot(ax: Any, rows: Sequence[Mapping[str, str]], x: str, y: str, by: str | None) -> None:
+    groups: dict[str, list[tuple[float, float]]] = {}
+    for row in rows:
+        xv, yv = _as_float(row[x]), _as_float(row[y])
+        if xv is not None and yv is not None:
+            groups.setdefault(row[by] if by else "", []).append((xv, yv))
+    for label, pts in groups.items():
+        pts.sort()
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{by} = {label}" if by else None)
+
+
+def _front_plot(ax: Any, rows: Sequence[Mapping[str, str]], x: str, y: str, by: str | None) -> None:
+    groups: dict[str, list[tuple[float, float]]] = {}
+    for row in rows:
+        xv, yv = _as_float(row[x]), _as_float(row[y])
+        if xv is not None and yv is not None and row.get("diverged") != "True":
+            groups.setdefault(row[by] if by else "points", []).append((xv, yv))
+    for label, pts in groups.items():
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o", alpha=0.6, label=f"{by} = {label}" if by else label)
+    front = pareto_front([p for pts in groups.values() for p in pts])
+    ax.plot([p[0] for p in front], [p[1] for p in front], "k-", lw=1.5, label="Pareto front")
 
 
 def printer(stream: Any = sys.stderr) -> Callable[[str], None]:

@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from fleet_analysis.claims import evaluate_claims, claims_markdown, update_readme
-    from fleet_analysis.study import plot_study, printer, run_study
+    from fleet_analysis.study import front_rows, plot_study, printer, run_study
     from fleet_analysis.tables import replace_between, study_table, table_markers
     from fleet_analysis.study_file import StudyError, check_points, load_study
     from fleet_core.errors import ScenarioError
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         for png in plot_study(run, out):
             say(f"  plot {png}")
         if study.table:
-            md = study_table(run, study.table)
+            md = study_table(run, study.table, front_rows(run) if study.table_rows == "front" else None)
             (out / f"{study.name}.md").write_text(md, encoding="utf-8")
             say(f"  table {out / (study.name + '.md')}")
             if args.readme and replace_between(args.readme, *table_markers(study.name), md, required=False):

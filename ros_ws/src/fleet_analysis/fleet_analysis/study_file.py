@@ -29,6 +29,13 @@ File format::
         quantizer.kind: {choice: [logarithmic, hysteresis]}
     plots: [{x: quantizer.delta, y: rms_error_mean, by: gain_scale}]
 
+A plot draws a figure (``y``) against a parameter (``x``), a line per ``by``
+value; with ``front: true``, a figure against a figure (say
+``messages_per_s`` and ``rms_error_mean``): every point, coloured by
+``by``, and the Pareto front, the points no other point beats on both.
+``table: [columns]`` writes a Markdown table of every row, or with
+``table_rows: front`` of the rows on that front.
+
 An axis is ``path: [values]`` (the values replace the field) or ``name:
 {set|scale: [paths], values: [...], labels: [...]}`` (one value for several
 fields; ``scale`` multiplies the base values, element by element for lists;
@@ -58,7 +65,8 @@ from fleet_core.yaml_file import YamlFileError, read_yaml
 #: The figures of a point, in the order of the CSV columns.
 FIGURES = (
     "rms_error_mean", "rms_error_max", "max_error", "thetahat_error_mean", "thetahat_error_max",
-    "peak_tau", "q_eta_changes_per_s", "q_vbar_changes_per_s", "diverged", "diverged_at_s",
+    "peak_tau", "q_eta_changes_per_s", "q_vbar_changes_per_s", "messages_per_s", "q_messages_per_s",
+    "alpha_messages_per_s", "diverged", "diverged_at_s",
     "steps", "wall_s", "error",
 )
 DISTRIBUTIONS = ("uniform", "normal", "choice")
@@ -173,6 +181,8 @@ class Study:
     plots: tuple[Mapping[str, str], ...]
     #: the columns (parameters, figures) of its Markdown result table (fleet_analysis.tables); () for none
     table: tuple[str, ...] = ()
+    #: which rows that table shows: ``all``, or ``front``: the Pareto front of its first front plot
+    table_rows: str = "all"
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -238,7 +248,8 @@ def _values(name: str, paths: tuple[str, ...], scale: bool, spec: Mapping[str, A
 def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str, Any]) -> Study:
     from fleet_core.scenario import load_scenario
 
-    allowed = {"name", "base", "set", "grid", "random", "window_start", "plots", "description", "table"}
+    allowed = {"name", "base", "set", "grid", "random", "window_start", "plots", "description", "table",
+               "table_rows"}
     unknown = set(doc) - allowed
     if unknown:
         raise StudyError(f"{name}: unknown keys {sorted(unknown)} (allowed: {', '.join(sorted(allowed))})")
@@ -272,7 +283,16 @@ def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str,
         raise StudyError(f"{name}.plots: expected a list of {{x: parameter, y: figure, by: parameter}}")
     names = [a.name for a in grid + random]
     for p in plots:
-        for key in ("x", "by"):
+        extra = sorted(str(k) for k in p if k not in ("x", "y", "by", "log", "front"))
+        if extra:
+            raise StudyError(f"{name}.plots: unknown key {extra[0]!r} (allowed: x, y, by, log, front)")
+        front = p.get("front", False)
+        if not isinstance(front, bool):
+            raise StudyError(f"{name}.plots: front: expected true or false, got {front!r}")
+        if front and p["x"] not in FIGURES:
+            raise StudyError(f"{name}.plots: x {p['x']!r}: a front plot takes a figure on both axes "
+                             f"({', '.join(FIGURES)})")
+        for key in ("by",) if front else ("x", "by"):
             if key in p and p[key] not in names:
                 raise StudyError(f"{name}.plots: {key} {p[key]!r} is not a parameter ({', '.join(names)})")
         if p["y"] not in FIGURES:
@@ -284,8 +304,13 @@ def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str,
         if c not in names and c not in FIGURES:
             raise StudyError(f"{name}.table: {c!r} is neither a parameter ({', '.join(names)}) nor a figure "
                              f"({', '.join(FIGURES)})")
+    table_rows = doc.get("table_rows", "all")
+    if table_rows not in ("all", "front"):
+        raise StudyError(f"{name}.table_rows: expected all or front, got {table_rows!r}")
+    if table_rows == "front" and not any(p.get("front") for p in plots):
+        raise StudyError(f"{name}.table_rows: front needs a plot with front: true (its x and y make the front)")
     return Study(str(doc.get("name", name)), base, base_document, tuple((str(k), v) for k, v in fixed.items()),
-                 grid, random, seed, count, window, tuple(plots), tuple(table))
+                 grid, random, seed, count, window, tuple(plots), tuple(table), table_rows)
 
 
 def load_study(path: str | Path) -> tuple[dict[str, Any], list[Study]]:

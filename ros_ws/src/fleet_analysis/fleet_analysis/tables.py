@@ -9,7 +9,7 @@ them (the claims table has markers of its own, fleet_analysis.claims).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from .study import StudyRun
@@ -22,10 +22,10 @@ def _cell(text: str) -> str:
     return format_cell(text).replace("|", "/")
 
 
-def study_table(run: StudyRun, columns: Sequence[str]) -> str:
-    """The Markdown table of ``columns`` over every row of the study."""
+def study_table(run: StudyRun, columns: Sequence[str], rows: Sequence[Mapping[str, str]] | None = None) -> str:
+    """The Markdown table of ``columns`` over every row of the study (or over ``rows``)."""
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for row in run.rows:
+    for row in run.rows if rows is None else rows:
         lines.append("| " + " | ".join(_cell(row.get(c, "")) for c in columns) + " |")
     return "\n".join(lines) + "\n"
 

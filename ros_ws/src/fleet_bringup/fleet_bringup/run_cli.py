@@ -65,6 +65,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="publish (or not) the values nothing in the fleet reads: e1, e2, thetahat, v; without them "
                         "check and report derive them from the recorded inputs (default: the scenario's "
                         "publish_derived, true)")
+    p.add_argument("--communication", metavar="NAME",
+                   help="communication policy preset (fleet_core.communication.PRESETS: paper, lean), replacing "
+                        "the scenario's communication: section; the distributed modes run paper only so far")
     p.add_argument("--visualize", type=int, default=0, metavar="N",
                    help="publish pose and path topics every N steps (for RViz / Foxglove)")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
@@ -144,6 +147,8 @@ def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration)
+    if getattr(args, "communication", None) is not None:
+        scenario = scenario.with_communication(args.communication)
     if getattr(args, "publish_derived", None) is not None and args.publish_derived != scenario.publish_derived:
         scenario = scenario.with_publish_derived(args.publish_derived)
     steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
@@ -171,6 +176,11 @@ def main(argv: list[str] | None = None) -> int:
             [parse_cli_fault(f) for f in args.fault], "--fault")
     except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if not scenario.communication.is_paper:
+        print(f"error: {args.scenario}: communication: the distributed modes run the paper policy only so far "
+              f"(this run asks for {scenario.communication.preset!r} with its rules); scripts/simulate.py runs "
+              "any policy (docs/communication.md)", file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.respawn and not scenario.publish_derived:
         print("error: --respawn: a respawned controller resumes from its last published thetahat, which "

@@ -2,7 +2,9 @@
 
 Runs the same kernels as the distributed system, in one process, and prints
 per follower the RMS and max of |p_i - p0| over t >= --window-start, the
-final thetahat, peak |tau| and the quantizer output changes per second.
+final thetahat, peak |tau|, the quantizer output changes per second, and the
+messages per second each follower sends under the run's communication
+policy (``--communication``, fleet_core.communication).
 Exit status 2 on a bad scenario (nothing runs), 1 if the closed loop diverges.
 ``--expand`` prints the scenario with its ``fleet:`` section expanded (the
 followers and graph that run) and stops.
@@ -23,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", type=Path)
     ap.add_argument("--duration", type=float, help="override the scenario duration [s]")
     ap.add_argument("--window-start", type=float, default=50.0, help="start of the steady-state window [s]")
+    ap.add_argument("--communication", metavar="NAME",
+                    help="communication policy preset (paper, lean; fleet_core.communication.PRESETS), replacing "
+                         "the scenario's communication: section")
     ap.add_argument("--save", type=Path, help="write every time series to this .npz file")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--expand", action="store_true",
@@ -33,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from fleet_core.budget import estimate, refusal_message, refusals
     from fleet_core.errors import DivergenceError, ScenarioError
-    from fleet_core.metrics import MetricsAccumulator, metrics_dict, metrics_table, run_metrics
+    from fleet_core.metrics import (MetricsAccumulator, message_rates, messages_table, metrics_dict, metrics_table,
+                                    run_metrics)
     from fleet_core.scenario import load_scenario
     from fleet_core.simulator import simulate
 
@@ -43,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
             scenario = scenario.with_duration(args.duration)
+        if args.communication is not None:
+            scenario = scenario.with_communication(args.communication)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -87,13 +95,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.save:
         result.save(args.save)
     K = len(result.t)
+    span = K * scenario.control_period
+    rates = message_rates(result.messages, span)
     if args.json:
         print(json.dumps({"scenario": scenario.name, "steps": K, "wall_s": wall,
-                          "followers": metrics_dict(metrics)}, indent=2))
+                          "communication": scenario.communication.to_document(),
+                          "followers": [{**m, "messages_per_s": r} for m, r in zip(metrics_dict(metrics), rates)]},
+                         indent=2))
     else:
-        print(f"{scenario.name}: {K} steps, t in [0, {K * scenario.control_period:.2f}] s, "
+        print(f"{scenario.name}: {K} steps, t in [0, {span:.2f}] s, "
               f"{wall:.2f} s wall ({K / wall:.0f} steps/s)")
         print(metrics_table(metrics, args.window_start))
+        print()
+        print(messages_table(names, rates, scenario.communication.preset))
         if args.save:
             print(f"series saved to {args.save}")
     return 0

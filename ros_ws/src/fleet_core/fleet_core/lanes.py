@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .communication import EventRule
 from .controller import FollowerLaw
 from .errors import DivergenceError, QuantizerError
 from .graph import CommunicationGraph
@@ -396,3 +397,39 @@ class FleetQuantizer:
             if isinstance(p, HysteresisQuantizer):
                 p.restore(int(self._codes[lane]))
         return [q.memory() for q in self.quantizers]
+
+
+class LaneMessages:
+    """What :class:`fleet_core.communication.EventGate` counts, for every lane at once (one rule per lane), under
+    rules whose receivers hold the current value (``EventRule.holds_current``: every tick, or on change with no
+    minimum gap; the only rules lanes run)."""
+
+    def __init__(self, rules: Sequence[EventRule], period: float) -> None:
+        bad = [rule for rule in rules if not rule.holds_current(period)]
+        if bad:
+            raise ValueError(f"rules: lanes run only rules that hold the current value, got {bad[0]}")
+        lanes = len(rules)
+        self.every = np.array([rule.send == "every_tick" for rule in rules], dtype=bool)
+        self.all_every = bool(self.every.all())
+        self.heartbeat = np.array([rule.ticks(period)[0] for rule in rules], dtype=np.int64)
+        self.beats = bool(self.heartbeat.any())
+        self.last: Lanes | None = None
+        self.sent_at = np.zeros(lanes, dtype=np.int64)
+        self.messages = np.zeros(lanes, dtype=np.int64)
+
+    def offer(self, k: int, x: Lanes) -> None:
+        """Tick ``k``'s values of every lane, (3, lanes)."""
+        if self.all_every:
+            self.messages += 1
+            return
+        if self.last is None:
+            send = np.ones(self.messages.shape, dtype=bool)
+        else:
+            send = (x != self.last).any(axis=0)
+            send |= self.every
+            if self.beats:
+                send |= (self.heartbeat > 0) & (k - self.sent_at >= self.heartbeat)
+        self.messages += send
+        self.sent_at[send] = k
+        # unsent lanes equal their last value sent (no change): the current values stand for both
+        self.last = np.array(x)

@@ -6,7 +6,7 @@ recorded bag alike.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -153,3 +153,25 @@ def metrics_table(metrics: Sequence[FollowerMetrics], window_start: float = DEFA
 
 def metrics_dict(metrics: Sequence[FollowerMetrics]) -> list[dict[str, object]]:
     return [asdict(m) for m in metrics]
+
+
+def message_rates(messages: Mapping[str, NDArray[np.int64]], span: float) -> list[dict[str, float]]:
+    """Messages per second of run time each follower sent, per kind (fleet_core.communication.TOPIC_KINDS)
+    and in all (``"all"``), from a run's message counts ``{kind: (N,)}`` over ``span`` seconds."""
+    kinds = list(messages)
+    n = len(next(iter(messages.values()))) if messages else 0
+    out = []
+    for i in range(n):
+        rates = {kind: float(messages[kind][i]) / span for kind in kinds}
+        out.append({**rates, "all": sum(rates.values())})
+    return out
+
+
+def messages_table(names: Sequence[str], rates: Sequence[Mapping[str, float]], policy: str) -> str:
+    """A Markdown table of :func:`message_rates`, one row per follower."""
+    kinds = [k for k in (rates[0] if rates else {}) if k != "all"]
+    lines = [f"messages per second each follower sent ({policy} policy, heartbeats included):", "",
+             "| follower | " + " | ".join(kinds) + " | all |", "|---|" + "---|" * (len(kinds) + 1)]
+    for name, r in zip(names, rates):
+        lines.append(f"| {name} | " + " | ".join(f"{r[k]:.3g}" for k in kinds) + f" | {r['all']:.3g} |")
+    return "\n".join(lines)

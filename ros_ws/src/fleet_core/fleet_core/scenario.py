@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from ._validate import Vec3
+from .communication import CommunicationPolicy, parse_communication
 from .controller import VARIANTS, FollowerLaw, Gains
 from .errors import GraphError, ScenarioError
 from .faults import fault_problems
@@ -92,6 +93,9 @@ class Scenario:
     #: whether the nodes publish the values nothing in the fleet reads (fleet_core.layouts.DERIVED_LEAVES:
     #: e1, e2, thetahat, v); without them check and report derive them from the recorded inputs
     publish_derived: bool = True
+    #: which messages go out and what their receivers hold (section ``communication:``;
+    #: fleet_core.communication; the ``paper`` preset when absent)
+    communication: CommunicationPolicy = field(default_factory=CommunicationPolicy)
 
     @property
     def N(self) -> int:
@@ -129,6 +133,12 @@ class Scenario:
         doc = dict(self.document)
         doc["publish_derived"] = bool(publish)
         return parse_scenario(doc, source=f"{self.name} (publish_derived {str(publish).lower()})")
+
+    def with_communication(self, preset: str) -> "Scenario":
+        """The scenario under a named policy (fleet_core.communication.PRESETS): its section replaced by it."""
+        doc = dict(self.document)
+        doc["communication"] = {"preset": preset}
+        return parse_scenario(doc, source=f"{self.name} (communication {preset})")
 
     def outside_plants(self) -> list[OutsidePlant]:
         """The followers' outside plants (``followers[i].plant``), in follower order."""
@@ -185,7 +195,8 @@ def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpe
 
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
-_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults", "publish_derived")
+_TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults", "publish_derived",
+                 "communication")
 
 
 def expand_document(document: Any, source: str = "<scenario>") -> Any:
@@ -333,6 +344,15 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
     for fpath, reason in free_problems:
         ck.fail(fpath, reason)
 
+    communication, comm_problems = parse_communication(doc.get("communication"))
+    for cpath, reason in comm_problems:
+        ck.fail(cpath, reason)
+    if communication is not None and graph is not None and period is not None and not graph.is_acyclic:
+        for kind in ("alpha", "alpha_dot"):
+            if not communication.rule(kind).holds_current(period):
+                ck.fail(f"communication.{kind}", "must be sent every tick or on change on a graph with cycles "
+                        "(there alpha is exchanged in sweeps within a tick; fleet_core.simulator.neighbour_alpha)")
+
     if ck.problems:
         raise ScenarioError(source, ck.problems)
     assert period is not None and duration is not None and graph is not None and leader is not None
@@ -342,6 +362,7 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
         followers=tuple(f for f in followers if f is not None), graph=graph, leader=leader,
         control_period=period, duration=duration, integrator=integ, variant=variant,
         document=dict(doc), free_running=free_running, publish_derived=bool(publish_derived),
+        communication=communication or CommunicationPolicy(),
     )
 
 

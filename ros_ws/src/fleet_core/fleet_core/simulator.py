@@ -16,7 +16,7 @@ import gc
 from array import array
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,10 +24,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._validate import Vec3
+from .communication import TOPIC_KINDS, EventGate
 from .controller import ZERO3, FollowerLaw
 from .errors import DivergenceError, QuantizerError
 from .integrators import integrate_period
-from .lanes import FleetLaw, FleetPlant, FleetQuantizer, earth_velocity_lanes, require_finite_lanes
+from .lanes import (FleetLaw, FleetPlant, FleetQuantizer, LaneMessages, earth_velocity_lanes,
+                    require_finite_lanes)
 from .quantizers import StateQuantizer
 from .scenario import Scenario, parse_scenario
 from .vessel import State6, earth_velocity_kernel, require_finite_state
@@ -53,20 +55,30 @@ def sample_time(k: int, period: float) -> float:
 def neighbour_alpha(
     laws: list[FollowerLaw], neighbours: list[list[int]], order: list[int] | None, sweeps: int,
     e1: list[Vec3], e1_dot: list[Vec3],
+    send: Callable[[int, tuple[Vec3, Vec3]], tuple[Vec3, Vec3]] | None = None,
 ) -> list[tuple[Vec3, Vec3]]:
     """alpha_i and alpha_dot_i of every follower at one instant, eqs. (24), (26).
 
     Acyclic graph (``order`` given): one pass in topological order. With
     cycles: ``sweeps`` Jacobi sweeps of the neighbour iteration from zero,
     each sweep using only the in-neighbours' previous values, exactly what
-    the distributed controllers do over topics.
+    the distributed controllers do over topics. ``send(i, (alpha_i,
+    alpha_dot_i))`` (acyclic graphs only) returns what follower i's
+    out-neighbours hold of it under the run's communication policy
+    (fleet_core.communication): they compute theirs from that; without it
+    they hold the values themselves.
     """
     n = len(laws)
     if order is not None:
         out: list[tuple[Vec3, Vec3]] = [(ZERO3, ZERO3)] * n
+        held = out if send is None else [(ZERO3, ZERO3)] * n
         for i in order:
-            out[i] = laws[i].virtual_control(e1[i], e1_dot[i], [out[k] for k in neighbours[i]])
+            out[i] = laws[i].virtual_control(e1[i], e1_dot[i], [held[k] for k in neighbours[i]])
+            if send is not None:
+                held[i] = send(i, out[i])
         return out
+    if send is not None:
+        raise ValueError("send: a policy for alpha needs an acyclic graph (order)")
     cur: list[tuple[Vec3, Vec3]] = [(ZERO3, ZERO3)] * n
     for _ in range(sweeps):
         cur = [laws[i].virtual_control(e1[i], e1_dot[i], [cur[k] for k in neighbours[i]]) for i in range(n)]
@@ -88,6 +100,9 @@ class SimulationResult:
     series: dict[str, NDArray[np.float64]]
     final_state: NDArray[np.float64]
     quantizer_memory: list[list[int]]
+    #: messages each follower sent of each kind (fleet_core.communication.TOPIC_KINDS) under the run's
+    #: communication policy, heartbeats included: {kind: (N,) int64}
+    messages: dict[str, NDArray[np.int64]] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> NDArray[np.float64]:
         return self.series[name]
@@ -104,6 +119,7 @@ class SimulationResult:
             t=self.t, final_state=self.final_state,
             quantizer_memory=np.array(self.quantizer_memory, dtype=np.int64),
             scenario_yaml=np.array(self.scenario.to_yaml()), **self.series,
+            **{f"messages_{kind}": counts for kind, counts in self.messages.items()},
         )
         np.savez_compressed(p, **arrays)
         return p
@@ -119,6 +135,7 @@ class SimulationResult:
                 scenario=scenario, t=data["t"], series={n: data[n] for n in names if n in data},
                 final_state=data["final_state"],
                 quantizer_memory=data["quantizer_memory"].tolist(),
+                messages={kind: data[f"messages_{kind}"] for kind in TOPIC_KINDS if f"messages_{kind}" in data},
             )
 
 
@@ -165,13 +182,16 @@ def simulate(
 
 
 def _lanes_can_run(scenario: Scenario) -> bool:
-    """RK4, and no follower with thrusters (their saturation and lag are stepped one follower at a time)."""
-    return scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
+    """RK4, no follower with thrusters (their saturation and lag are stepped one follower at a time), and a
+    communication policy whose receivers hold the current values (a held value is stepped one at a time)."""
+    return (scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
+            and scenario.communication.holds_current(scenario.control_period))
 
 
 def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) -> bool:
     """Whether :func:`simulate_many` can run these side by side: one K, T, integrator (RK4) and law
-    variant, no thrusters, and acyclic graphs or cyclic ones with one Jacobi sweep count."""
+    variant, no thrusters, communication policies that hold the current values, and acyclic graphs or
+    cyclic ones with one Jacobi sweep count."""
     first = scenarios[0]
     if not all(_lanes_can_run(sc) for sc in scenarios):
         return False
@@ -292,6 +312,17 @@ def _simulate(
     states: list[State6] = [tuple(f.eta0) + tuple(f.v0) for f in scenario.followers]  # type: ignore[misc]
     thetahat = [f.thetahat0 for f in scenario.followers]
     names = [f.name for f in scenario.followers]
+    # the communication policy: what each follower's receivers hold of its q(eta), q(vbar), alpha, alpha_dot
+    policy = scenario.communication
+    gates = {kind: [EventGate(policy.rule(kind), T) for _ in range(n)] for kind in TOPIC_KINDS}
+    g_qe, g_qv, g_al, g_ald = (gates[kind] for kind in TOPIC_KINDS)
+    # alpha that goes out every tick is held as it is: no gate on the per-step path, K messages each
+    alpha_gated = not (policy.alpha.holds_current(T) and policy.alpha_dot.holds_current(T)
+                       and policy.alpha.send == policy.alpha_dot.send == "every_tick")
+
+    def send_alpha(i: int, al: tuple[Vec3, Vec3]) -> tuple[Vec3, Vec3]:
+        return g_al[i].offer(k, al[0]), g_ald[i].offer(k, al[1])
+
     rec = _Recorder(VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES,
                     K, n, T, keep, on_block)
     # (the detail series are only appended to with record_all)
@@ -305,6 +336,7 @@ def _simulate(
     followers = range(n)
     every = max(1, K // 100)
 
+    k = 0
     for k in range(K):
         t = sample_time(k, T)
         p0 = leader.p0(t)
@@ -316,9 +348,11 @@ def _simulate(
             v = (s[3], s[4], s[5])
             vbar = earth_velocity_kernel(s[2], v)
             try:
-                qi = quants[i](eta, vbar)
+                qe, qv = quants[i](eta, vbar)
             except QuantizerError as exc:
                 raise DivergenceError(f"{names[i]}: quantizer at step {k} (t = {t:g} s): {exc}") from exc
+            # what the controllers (its own and its out-neighbours') hold
+            qi = (g_qe[i].offer(k, qe), g_qv[i].offer(k, qv))
             q.append(qi)
             put_eta(eta)
             if record_all:
@@ -331,7 +365,8 @@ def _simulate(
             for i in followers
         ]
         e1 = [e[0] for e in errs]
-        alphas = neighbour_alpha(laws, neighbours, order, sweeps, e1, [e[1] for e in errs])
+        alphas = neighbour_alpha(laws, neighbours, order, sweeps, e1, [e[1] for e in errs],
+                                 send_alpha if alpha_gated else None)
         put_th(thetahat)
         put_p0(p0)
         put_p0d(p0_dot)
@@ -365,6 +400,8 @@ def _simulate(
         scenario=scenario, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
         final_state=np.asarray(states, dtype=np.float64),
         quantizer_memory=[qz.memory() for qz in quants],
+        messages={kind: np.array([g.messages if alpha_gated or kind.startswith("q_") else K for g in gates[kind]],
+                                 dtype=np.int64) for kind in TOPIC_KINDS},
     )
 
 
@@ -395,6 +432,9 @@ def _simulate_lanes(
                           if name in SCALAR_SERIES else (BLOCK_ROWS, len(scenarios), 3)) for name in recorded}
     every = max(1, K // 100)
     k0 = 0
+    # messages per lane of each kind, each lane under its own scenario's rule
+    counters = [LaneMessages([sc.communication.rule(kind) for sc in scenarios for _ in range(sc.N)], T)
+                for kind in TOPIC_KINDS]
 
     for k in range(K):
         t = sample_time(k, T)
@@ -409,6 +449,8 @@ def _simulate_lanes(
         e = law.tracking_errors(q, p)
         al = law.virtual_control(e)
         out = law.control(q, e, al, thetahat)
+        for counter, value in zip(counters, (q[:3], q[3:], al[:3], al[3:])):
+            counter.offer(k, value)
         r = k - k0
         rows: dict[str, Any] = {"eta": z[:3], "q_eta": q[:3], "q_vbar": q[3:], "tau": out.tau, "thetahat": thetahat}
         if record_all:
@@ -438,4 +480,5 @@ def _simulate_lanes(
     return [SimulationResult(
         scenario=sc, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
         final_state=final[offsets[s]:offsets[s + 1]].copy(), quantizer_memory=memory[offsets[s]:offsets[s + 1]],
+        messages={kind: c.messages[offsets[s]:offsets[s + 1]].copy() for kind, c in zip(TOPIC_KINDS, counters)},
     ) for s, (sc, rec) in enumerate(zip(scenarios, recs))]

@@ -1,0 +1,247 @@
+"""Communication policies: which of a follower's messages go out, and what their receivers hold.
+
+A follower sends four kinds of value to the controllers that read them
+(:data:`TOPIC_KINDS`): q(eta) and q(vbar), its quantizer's outputs (read by
+its own controller and its out-neighbours'), and alpha, alpha_dot, its
+virtual control (24), (26) (read by its out-neighbours' controllers). The
+paper sends every one of them at every tick; a policy sends each kind by an
+:class:`EventRule`, and a receiver holds the last value it was sent
+(zero-order hold). At tick k, with x the value the sender has and s the last
+one it sent (at tick k_s):
+
+* nothing goes out while ``k - k_s`` is below the rule's minimum inter-event
+  time (in ticks, :meth:`EventRule.ticks`): no policy floods a link (no Zeno
+  behaviour);
+* otherwise x goes out if it is an *event*: ``every_tick``: always (with a
+  minimum inter-event time of m ticks, every m-th tick: a lower rate);
+  ``on_change``: x differs from s in a component; ``on_delta``: a component
+  moved by more than ``max(threshold_c, relative * |s_c|)`` (send-on-delta);
+* or, failing that, if the rule's heartbeat is due (``k - k_s`` at least the
+  heartbeat, in ticks): x goes out all the same, so a receiver's value is
+  never older than the heartbeat and a silent sender is noticed;
+* the first tick always sends.
+
+The ``communication:`` section of a scenario sets the rules (on top of a
+named preset, :data:`PRESETS`): ``paper`` is the paper's scheme as the
+project runs it (q(eta), q(vbar) on change with a 1 s heartbeat; alpha,
+alpha_dot every tick: what the receivers hold is exactly what the paper's
+controllers use), ``lean`` the policy for narrow links
+(docs/communication.md says what it trades and how it was chosen).
+
+:class:`EventGate` is the rule at work for one sender and one kind: the
+in-process simulator keeps one per follower and kind.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from ._validate import Vec3
+
+#: The kinds of value a follower sends, in the order of a scenario's ``communication:`` section.
+TOPIC_KINDS = ("q_eta", "q_vbar", "alpha", "alpha_dot")
+#: How a rule decides an event (module docstring).
+SEND_MODES = ("every_tick", "on_change", "on_delta")
+#: Longest heartbeat or minimum inter-event time accepted [s].
+MAX_INTERVAL = 3600.0
+_RULE_KEYS = ("send", "threshold", "relative", "heartbeat", "min_interval")
+
+
+@dataclass(frozen=True)
+class EventRule:
+    """When one kind of value goes out (module docstring). Times in seconds, thresholds in the value's units."""
+
+    send: str = "every_tick"
+    #: on_delta: the absolute threshold per component (x, y, psi or their rates)
+    threshold: Vec3 = (0.0, 0.0, 0.0)
+    #: on_delta: the threshold relative to the last value sent, per component ``relative * |s_c|``
+    relative: float = 0.0
+    #: seconds without a message after which the current value goes out anyway (0: none)
+    heartbeat: float = 0.0
+    #: least seconds between two messages (0: none)
+    min_interval: float = 0.0
+
+    def ticks(self, period: float) -> tuple[int, int]:
+        """(heartbeat, minimum inter-event time) in whole ticks of ``period``, rounded up (0: none)."""
+        return _ticks(self.heartbeat, period), _ticks(self.min_interval, period)
+
+    def holds_current(self, period: float) -> bool:
+        """Whether a receiver always holds the sender's current value (every tick, or on change, no minimum gap)."""
+        return self.send in ("every_tick", "on_change") and _ticks(self.min_interval, period) <= 1
+
+    def to_document(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"send": self.send}
+        if self.send == "on_delta":
+            out.update(threshold=list(self.threshold), relative=self.relative)
+        out.update(heartbeat=self.heartbeat, min_interval=self.min_interval)
+        return out
+
+
+def _ticks(seconds: float, period: float) -> int:
+    # a time written as a multiple of T (0.05 s at T = 0.01 s) is that many ticks, not one more
+    return 0 if seconds <= 0 else max(1, math.ceil(seconds / period - 1e-9))
+
+
+@dataclass(frozen=True)
+class CommunicationPolicy:
+    """One :class:`EventRule` per topic kind (:data:`TOPIC_KINDS`), and the preset it started from."""
+
+    q_eta: EventRule = field(default_factory=lambda: EventRule("on_change", heartbeat=1.0))
+    q_vbar: EventRule = field(default_factory=lambda: EventRule("on_change", heartbeat=1.0))
+    alpha: EventRule = field(default_factory=EventRule)
+    alpha_dot: EventRule = field(default_factory=EventRule)
+    preset: str = "paper"
+
+    def rule(self, kind: str) -> EventRule:
+        rule: EventRule = getattr(self, kind)
+        return rule
+
+    def holds_current(self, period: float) -> bool:
+        """Whether every receiver holds its sender's current value: the paper's controllers, whatever is counted."""
+        return all(self.rule(kind).holds_current(period) for kind in TOPIC_KINDS)
+
+    @property
+    def is_paper(self) -> bool:
+        return self == PRESETS["paper"]
+
+    def to_document(self) -> dict[str, Any]:
+        """The ``communication:`` section that gives this policy (every rule written out)."""
+        return {"preset": self.preset, **{kind: self.rule(kind).to_document() for kind in TOPIC_KINDS}}
+
+
+#: Named policies (``communication: {preset: NAME}``, ``--communication NAME``).
+PRESETS: dict[str, CommunicationPolicy] = {
+    "paper": CommunicationPolicy(),
+    # chosen from the Pareto fronts of studies/communication.yaml (docs/communication.md): 8-10x fewer
+    # messages than paper at a tracking RMS 1.1-1.2x paper's in-process; a longer minimum gap on q(vbar)
+    # (the own controller's velocity feedback) destabilises the loop
+    "lean": CommunicationPolicy(
+        q_eta=EventRule("on_change", heartbeat=1.0, min_interval=0.1),
+        q_vbar=EventRule("on_delta", threshold=(0.1, 0.1, 0.1), heartbeat=1.0, min_interval=0.05),
+        alpha=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.1),
+        alpha_dot=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.1),
+        preset="lean",
+    ),
+}
+
+
+class EventGate:
+    """One sender's messages of one kind under an :class:`EventRule`: :meth:`offer` each tick's value.
+
+    ``messages`` counts what went out (heartbeats included), ``heartbeats``
+    those that went out only because the heartbeat was due.
+    """
+
+    __slots__ = ("every", "current", "threshold", "relative", "heartbeat", "gap", "held", "sent_at", "messages",
+                 "heartbeats")
+
+    def __init__(self, rule: EventRule, period: float) -> None:
+        self.heartbeat, self.gap = rule.ticks(period)
+        self.every = rule.send == "every_tick"
+        # on change with no minimum gap, what a receiver holds equals x but for the sign of a zero: it is
+        # given x itself, so the paper's controllers see the very bits they compute from
+        self.current = rule.holds_current(period)
+        self.threshold = rule.threshold if rule.send == "on_delta" else (0.0, 0.0, 0.0)
+        self.relative = rule.relative if rule.send == "on_delta" else 0.0
+        self.held: Vec3 | None = None
+        self.sent_at = 0
+        self.messages = 0
+        self.heartbeats = 0
+
+    def offer(self, k: int, x: Vec3) -> Vec3:
+        """The value receivers hold after tick ``k`` at which the sender has ``x`` (x itself if it went out)."""
+        held = self.held
+        if held is not None:
+            since = k - self.sent_at
+            if since < self.gap:
+                return held
+            if not (self.every or self.is_event(x, held)):
+                if not (self.heartbeat and since >= self.heartbeat):
+                    return x if self.current else held
+                self.heartbeats += 1
+        self.held = x
+        self.sent_at = k
+        self.messages += 1
+        return x
+
+    def is_event(self, x: Vec3, s: Vec3) -> bool:
+        """Whether ``x`` differs from the last value sent ``s`` beyond the rule's thresholds."""
+        a, r = self.threshold, self.relative
+        return (abs(x[0] - s[0]) > max(a[0], r * abs(s[0])) or abs(x[1] - s[1]) > max(a[1], r * abs(s[1]))
+                or abs(x[2] - s[2]) > max(a[2], r * abs(s[2])))
+
+
+# --- the scenario section -------------------------------------------------------------
+
+
+def parse_communication(value: Any, path: str = "communication") -> tuple[CommunicationPolicy | None,
+                                                                          list[tuple[str, str]]]:
+    """The ``communication:`` section, ``{preset: NAME, <kind>: {<rule fields>}}``, and its problems.
+
+    Each kind's fields override the preset's rule field by field (an
+    ``on_delta`` kind needs its thresholds only where the preset's send mode
+    was another). None (no section) is the ``paper`` preset.
+    """
+    if value is None:
+        return PRESETS["paper"], []
+    if not isinstance(value, Mapping):
+        return None, [(path, f"expected a mapping {{preset: NAME, <kind>: {{...}}}}, got {type(value).__name__}")]
+    problems: list[tuple[str, str]] = []
+    unknown = sorted(str(k) for k in value if k not in ("preset", *TOPIC_KINDS))
+    problems += [(f"{path}.{k}", f"unknown key (allowed: preset, {', '.join(TOPIC_KINDS)})") for k in unknown]
+    preset = value.get("preset", "paper")
+    if preset not in PRESETS:
+        problems.append((f"{path}.preset", f"unknown {preset!r}, expected one of: {', '.join(PRESETS)}"))
+        return None, problems
+    base = PRESETS[preset]
+    rules: dict[str, Any] = {}
+    for kind in TOPIC_KINDS:
+        if kind in value:
+            rule = _rule(value[kind], f"{path}.{kind}", base.rule(kind), problems)
+            if rule is not None:
+                rules[kind] = rule
+    if problems:
+        return None, problems
+    return replace(base, **rules), []
+
+
+def _rule(value: Any, path: str, base: EventRule, problems: list[tuple[str, str]]) -> EventRule | None:
+    if not isinstance(value, Mapping):
+        problems.append((path, f"expected a mapping with some of: {', '.join(_RULE_KEYS)}"))
+        return None
+    bad = sorted(str(k) for k in value if k not in _RULE_KEYS)
+    if bad:
+        problems += [(f"{path}.{k}", f"unknown key (allowed: {', '.join(_RULE_KEYS)})") for k in bad]
+        return None
+    before = len(problems)
+    send = value.get("send", base.send)
+    if send not in SEND_MODES:
+        problems.append((f"{path}.send", f"unknown {send!r}, expected one of: {', '.join(SEND_MODES)}"))
+    fields: dict[str, Any] = {"send": send}
+    if "threshold" in value:
+        raw = value["threshold"]
+        vec = raw if isinstance(raw, list) else [raw] * 3
+        if len(vec) != 3 or not all(_number(x) and x >= 0 for x in vec):
+            problems.append((f"{path}.threshold", f"expected a number >= 0 or 3 of them (x, y, psi), got {raw!r}"))
+        else:
+            fields["threshold"] = tuple(float(x) for x in vec)
+    for key, high in (("relative", 10.0), ("heartbeat", MAX_INTERVAL), ("min_interval", MAX_INTERVAL)):
+        if key in value:
+            raw = value[key]
+            if not (_number(raw) and 0 <= raw <= high):
+                problems.append((f"{path}.{key}", f"must be a number in [0, {high:g}], got {raw!r}"))
+            else:
+                fields[key] = float(raw)
+    rule = replace(base, **fields)
+    if send != "on_delta" and any(k in value for k in ("threshold", "relative")):
+        problems.append((path, f"threshold and relative apply to send: on_delta only (send is {send})"))
+    elif send == "on_delta" and rule.threshold == (0.0, 0.0, 0.0) and rule.relative == 0.0:
+        problems.append((path, "send: on_delta needs a threshold or relative above 0 (on_change sends every change)"))
+    return None if len(problems) > before else rule
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
