@@ -159,6 +159,19 @@ def test_a_graph_with_cycles_refuses_a_held_alpha() -> None:
     assert {p for p, _ in err.value.problems} == {"communication.alpha", "communication.alpha_dot"}
 
 
+def test_a_graph_with_cycles_runs_and_counts_alpha_sent_on_change() -> None:
+    doc = {**yaml.safe_load(CYCLIC.read_text(encoding="utf-8")), "duration": 2.0}
+    on_change = parse_scenario({**doc, "communication": {"alpha": {"send": "on_change", "heartbeat": 0.5},
+                                                         "alpha_dot": {"send": "on_change"}}})
+    every = simulate(parse_scenario(doc), lanes=False)
+    counted = simulate(on_change, lanes=False)
+    assert same_bits(every, counted)  # held on change is the current value: the same run
+    K = len(every.t)
+    for kind in ("alpha", "alpha_dot"):
+        changes = np.count_nonzero(np.any(np.diff(every[kind], axis=0) != 0.0, axis=2), axis=0)
+        assert (counted.messages[kind] >= 1 + changes).all() and (counted.messages[kind] <= K).all()
+
+
 # --- the simulator under a policy -----------------------------------------------------
 
 

@@ -336,7 +336,6 @@ def _simulate(
     followers = range(n)
     every = max(1, K // 100)
 
-    k = 0
     for k in range(K):
         t = sample_time(k, T)
         p0 = leader.p0(t)
@@ -366,7 +365,12 @@ def _simulate(
         ]
         e1 = [e[0] for e in errs]
         alphas = neighbour_alpha(laws, neighbours, order, sweeps, e1, [e[1] for e in errs],
-                                 send_alpha if alpha_gated else None)
+                                 send_alpha if alpha_gated and order is not None else None)
+        if alpha_gated and order is None:
+            # a graph with cycles holds the current alpha (the scenario allows no other rule there):
+            # the gates only count what the final sweep sent
+            for i in followers:
+                send_alpha(i, alphas[i])
         put_th(thetahat)
         put_p0(p0)
         put_p0d(p0_dot)
