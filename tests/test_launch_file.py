@@ -222,3 +222,16 @@ def test_run_dir_arguments_are_refused_naming_them(tmp_path: Path, launch_file) 
     with pytest.raises(LaunchArgumentError, match=r"^steps: only with scenario:="):
         launch_file(run_dir=str(tmp_path / "prepared"), steps="20")
     assert len(_check_shutdown(launch_file(run_dir=str(tmp_path / "prepared"), group="all"))) == 2
+
+
+def test_a_scenario_with_a_policy_the_nodes_do_not_run_is_refused(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
+    from fleet_bringup.launch_plan import LaunchArgumentError
+
+    doc = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
+    doc["communication"] = {"preset": "lean"}
+    lean = tmp_path / "lean.yaml"
+    lean.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    with pytest.raises(LaunchArgumentError) as err:
+        launch_file(run_dir=str(tmp_path / "run"), scenario=str(lean))
+    assert "communication: the distributed modes run the paper policy only so far" in str(err.value)
+    assert not (tmp_path / "run").exists()

@@ -140,7 +140,8 @@ def check_options(args: argparse.Namespace) -> list[str]:
 def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
     """The scenario of a run with the options' overrides (duration, steps, free-running), and its steps.
 
-    Raises OSError or ValueError (ScenarioError, overrides that do not fit together); shared by the
+    Raises OSError or ValueError (ScenarioError, overrides that do not fit together, a communication
+    policy the distributed modes do not run yet); shared by the
     launch file's planner (fleet_bringup.launch_plan)."""
     from fleet_core.scenario import load_scenario, steps_for
 
@@ -151,6 +152,10 @@ def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
         scenario = scenario.with_communication(args.communication)
     if getattr(args, "publish_derived", None) is not None and args.publish_derived != scenario.publish_derived:
         scenario = scenario.with_publish_derived(args.publish_derived)
+    if not scenario.communication.is_paper:
+        raise ValueError(f"{args.scenario}: communication: the distributed modes run the paper policy only so far "
+                         f"(this run asks for {scenario.communication.preset!r} with its rules); scripts/simulate.py "
+                         "runs any policy (docs/communication.md)")
     steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
     if args.mode == "free":
         fr = scenario.free_running.with_overrides(
@@ -176,11 +181,6 @@ def main(argv: list[str] | None = None) -> int:
             [parse_cli_fault(f) for f in args.fault], "--fault")
     except ValueError as exc:  # ScenarioError, FaultError, or free_running overrides that do not fit together
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    if not scenario.communication.is_paper:
-        print(f"error: {args.scenario}: communication: the distributed modes run the paper policy only so far "
-              f"(this run asks for {scenario.communication.preset!r} with its rules); scripts/simulate.py runs "
-              "any policy (docs/communication.md)", file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.respawn and not scenario.publish_derived:
         print("error: --respawn: a respawned controller resumes from its last published thetahat, which "
