@@ -15,7 +15,9 @@ own wall clock integrates from its previous tick to now (classical RK4 in
 pieces of at most 10 ms) and publishes ``plant/odom`` (nav_msgs/Odometry:
 pose in ``world``, twist in ``<ns>/base_link``) stamped with the system
 clock. It holds its initial state until ``/fleet/start`` (the contract's
-option) and publishes that state before it, so the fleet has its first sample.
+option) or its first tau, whichever comes first (a tau is stamped in fleet
+time, so it also says the fleet has started), and publishes that state
+before it, so the fleet has its first sample.
 
     python outside_plant.py CONFIG.yaml --ros-args -r __ns:=/vessel_2
 
@@ -94,6 +96,12 @@ class OutsidePlant(Node):
         if msg.header.frame_id != self.body:
             self.get_logger().error(f"tau in frame {msg.header.frame_id!r}, expected {self.body!r}: ignored")
             return
+        if self.start_ns is None:
+            # a tau comes only once the fleet runs, stamped in fleet time: /fleet/start is late (discovery
+            # can take a second or more); start from the state held now, not by integrating the time since
+            # fleet time 0 in one go under this tau (which made the loop diverge)
+            now = time.time_ns()
+            self.start_ns, self.t_ns = now - stamp, now
         if stamp >= self.tau_stamp:
             self.tau_stamp = stamp
             w = msg.wrench
