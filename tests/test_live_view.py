@@ -45,7 +45,9 @@ MESSAGE_DATA = 0x01
 CONNECT_TIMEOUT_S = 60.0
 RECEIVE_TIMEOUT_S = 30.0
 #: The paced run: 8 s of sim time at real time (800 steps), long enough to connect and receive.
-RUN_ARGS = ("--duration", "8", "--rate", "1", "--no-report")
+# long enough that a client that connects and subscribes while a loaded machine starts the run still sees
+# poses before the run, and with it the live view, ends (8 s of free-running was not, once in CI)
+RUN_ARGS = ("--duration", "15", "--rate", "1", "--no-report")
 POSE_TOPICS = ("/leader/pose", "/vessel_1/pose")
 
 
@@ -140,7 +142,7 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
     claim_domain(domain, request.node.nodeid)
     port = free_port()
     run_dir = tmp_path / "live"
-    pace = {"lockstep": RUN_ARGS, "free": ("--duration", "8", "--no-report", "--mode", "free"),
+    pace = {"lockstep": RUN_ARGS, "free": ("--duration", "15", "--no-report", "--mode", "free"),
             "hosts": (*RUN_ARGS, "--hosts", "per-vessel")}[mode]
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=[*pace, "--live", "--live-port", str(port)]) as run:
         server, poses = asyncio.run(receive_poses(port, POSE_TOPICS))
