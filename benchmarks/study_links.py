@@ -15,7 +15,10 @@ the highest rate a link carried (the bag's ``/fleet/links``):
 * ``quantized``: ``scenarios/paper_example.yaml`` (hysteresis quantizer),
   q published only when it changes (plus the 1 s heartbeat);
 * ``raw``: ``scenarios/paper_example_unquantized.yaml``, the states published
-  every step (``--publish every_step``).
+  every step (``--publish every_step``);
+* ``lean``: ``scenarios/paper_example.yaml`` under ``--communication lean``
+  (fleet_core.communication: every kind of message, the leader's included,
+  event-triggered, best effort).
 
 The recorder and the supervisor sit on ``shore``, whose traffic is left out
 of the faults (``--unlimited-shore``): the recorder is a probe, not part of
@@ -56,7 +59,10 @@ ROOT = Path(__file__).resolve().parents[1]
 MODES = {
     "quantized": (ROOT / "scenarios" / "paper_example.yaml", ["--publish", "on_change"]),
     "raw": (ROOT / "scenarios" / "paper_example_unquantized.yaml", ["--publish", "every_step"]),
+    "lean": (ROOT / "scenarios" / "paper_example.yaml", ["--communication", "lean"]),
 }
+LABELS = {"quantized": "paper: q on change (hysteresis)", "raw": "raw states every step",
+          "lean": "lean policy (events, best effort)"}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -105,12 +111,16 @@ def tracking_of(run_dir: Path, window_start: float) -> dict[str, Any]:
     rms = [v["rms"] for v in rep.tracking.values()]
     lock = [v["lockstep_rms"] for v in rep.tracking.values()]
     q_bytes = sum(w.bytes for w in rep.wire if w.topic.endswith(("/q_eta", "/q_vbar")))
+    sent_bytes = sum(w.bytes for w in rep.wire if w.topic.endswith(("/q_eta", "/q_vbar", "/alpha", "/alpha_dot")))
     seconds = rep.run.stop_ns / 1e9 or math.nan
     measured = measured_faults(rep.run.bag)
     return {**measured, "rms": float(np.mean(rms)), "lockstep_rms": float(np.mean(lock)),
             "ratio": float(np.mean(rms) / np.mean(lock)) if np.mean(lock) else math.nan,
             "per_follower": rep.tracking, "window": rep.window,
             "q_bytes_per_s_per_vessel": q_bytes / seconds / max(1, len(rep.tracking)),
+            "sent_bytes_per_s_per_vessel": sent_bytes / seconds / max(1, len(rep.tracking)),
+            "worst_ratio": max((v["rms"] / v["lockstep_rms"] for v in rep.tracking.values() if v["lockstep_rms"]),
+                               default=math.nan),
             "invariants": [r.passed for r in rep.invariants], "series": rep.series}
 
 
@@ -196,7 +206,7 @@ def render_table(results: list[dict[str, Any]], args: argparse.Namespace, limit:
                     shown.append(f"x failed (exit {c['status']})")
             broken = [c["kbit"] for c in cells if c["broken"]]
             verdict = f"<= {max(broken):g} kbit/s" if broken else f"not at >= {min(args.rates):g} kbit/s"
-            label = "q on change (hysteresis)" if mode == "quantized" else "raw states every step"
+            label = LABELS[mode]
             lines.append(f"| {label} | {loss:g} % | " + " | ".join(shown) + f" | {verdict} |")
     return "\n".join(lines)
 

@@ -301,3 +301,49 @@ def test_a_scenario_file_with_a_bad_section_exits_2(tmp_path: Path) -> None:
     path.write_text(yaml.safe_dump(bad), encoding="utf-8")
     done = simulate_cli(str(path))
     assert done.returncode == 2 and "communication.alpha: send: on_delta needs" in done.stderr
+
+
+# --- the leader's messages, reliability, node parameters (issue 14: every message a vessel link carries) ----
+
+
+def test_the_leader_kinds_hold_p0_and_count_its_messages() -> None:
+    every = simulate(short({"preset": "paper"}), record="metrics")
+    assert every.leader_messages == {"p0": len(every.t), "p0_dot": len(every.t)}
+    held = simulate(short({"preset": "paper", "p0": {"send": "on_delta", "threshold": 0.005, "heartbeat": 1.0},
+                           "p0_dot": {"send": "on_delta", "threshold": 0.002, "heartbeat": 1.0}}), record="metrics")
+    # the trajectory moves 0.02 m/s at most: a message about every 0.25 s (heartbeats included), not every tick
+    span = len(held.t) * T
+    assert 1.0 <= held.leader_messages["p0"] / span <= 6.0, held.leader_messages
+    assert 1.0 <= held.leader_messages["p0_dot"] / span <= 1.5, held.leader_messages
+    # the series keep the exact trajectory (tracking is measured against it); the controllers held less
+    assert np.array_equal(held["p0"].view(np.uint64), every["p0"].view(np.uint64))
+    assert not np.array_equal(held["eta"].view(np.uint64), every["eta"].view(np.uint64))
+
+
+@pytest.mark.parametrize(("section", "path"), [
+    ({"reliability": "sometimes"}, "communication.reliability"),
+    ({"reliability": "best_effort", "alpha": {"send": "on_change"}}, "communication.alpha.heartbeat"),
+    ({"p0": {"send": "on_delta"}}, "communication.p0"),
+    ({"leader": {}}, "communication.leader"),
+])
+def test_bad_reliability_and_leader_rules_are_named(section: dict[str, Any], path: str) -> None:
+    policy, problems = parse_communication(section)
+    assert policy is None and any(p == path for p, _ in problems), problems
+
+
+def test_every_preset_survives_the_node_parameters() -> None:
+    from fleet_core.params import communication_from_parameters, communication_parameters
+
+    for name, policy in PRESETS.items():
+        assert communication_from_parameters(communication_parameters(policy)) == policy, name
+    assert PRESETS["lean"].reliability == "best_effort" and PRESETS["paper"].reliability == "reliable"
+
+
+def test_free_running_overrides_reach_the_q_rules_only() -> None:
+    from fleet_core.communication import free_running_policy
+
+    lean = PRESETS["lean"]
+    beat = free_running_policy(lean, "on_change", 0.5)
+    assert beat.q_eta.heartbeat == beat.q_vbar.heartbeat == 0.5 and beat.alpha == lean.alpha
+    every = free_running_policy(lean, "every_step", 1.0)
+    assert every.q_eta == every.q_vbar == EventRule() and every.p0 == lean.p0

@@ -63,7 +63,7 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     assert result.returncode == EXIT_OK, result.describe()
     assert "every topic of the run is recorded" in result.stderr, result.describe()
     rep = _check(run_dir)
-    assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline  # every tick was checked
 
     # bounded tracking error after the transient, close to the lockstep run's
@@ -109,7 +109,7 @@ def test_a_free_run_without_the_derived_topics_checks_every_tick(tmp_path: Path,
     assert result.returncode == EXIT_OK, result.describe()
     rep = _check(run_dir)
     assert not {t for t in rep.run.bag.topics if t.rsplit("/", 1)[-1] in ("e1", "e2", "thetahat", "v")}
-    assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
     assert "e1, e2, thetahat not published" in rep.invariants[1].reason
     ticks = sum(len(c.ticks) for c in rep.run.controllers.values())
@@ -157,7 +157,7 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
         assert max_age < age <= max_age + 0.15, f"reported at age {age} s: {message}"
         assert live.stop(signal.SIGINT) == 130, live.describe()
     rep = _check(run_dir)
-    assert [r.passed for r in rep.invariants] == [True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
     stale = {ns: ct.stale_ticks for ns, ct in rep.run.controllers.items()}
     assert stale["vessel_1"] > 0 and stale["vessel_3"] > 0, stale  # b_i > 0: they use p0

@@ -224,14 +224,27 @@ def test_run_dir_arguments_are_refused_naming_them(tmp_path: Path, launch_file) 
     assert len(_check_shutdown(launch_file(run_dir=str(tmp_path / "prepared"), group="all"))) == 2
 
 
-def test_a_scenario_with_a_policy_the_nodes_do_not_run_is_refused(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
-    from fleet_bringup.launch_plan import LaunchArgumentError
+def test_a_scenario_with_a_policy_hands_every_node_its_rules(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
+    from fleet_core.communication import PRESETS
+    from fleet_core.params import communication_from_parameters
 
     doc = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
     doc["communication"] = {"preset": "lean"}
     lean = tmp_path / "lean.yaml"
     lean.write_text(yaml.safe_dump(doc), encoding="utf-8")
-    with pytest.raises(LaunchArgumentError) as err:
-        launch_file(run_dir=str(tmp_path / "run"), scenario=str(lean))
-    assert "communication: the distributed modes run the paper policy only so far" in str(err.value)
-    assert not (tmp_path / "run").exists()
+    launch_file(run_dir=str(tmp_path / "run"), scenario=str(lean))
+    files = {p.name: yaml.safe_load(p.read_text(encoding="utf-8")) for p in (tmp_path / "run" / "params").iterdir()}
+    for name in ("leader.leader.yaml", "vessel_1.quantizer.yaml", "vessel_2.controller.yaml"):
+        params = _flat(next(iter(files[name].values()))["ros__parameters"])
+        assert communication_from_parameters(params) == PRESETS["lean"], name
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:  # type: ignore[type-arg]
+    """A ROS parameter file's nested mapping as dotted names."""
+    out: dict = {}  # type: ignore[type-arg]
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out

@@ -98,10 +98,8 @@ def test_prepare_only_writes_loadable_parameter_files(tmp_path: Path, request: p
     (["--steps", "0"], 218, "--steps"),
     (["--duration", "0"], 219, "duration"),
     (["--rate", "-1"], 220, "--rate"),
-    (["--communication", "lean"], 161, "communication: the distributed modes run the paper policy only"),
     (["--communication", "leaner"], 162, "communication.preset: unknown 'leaner'"),
-], ids=["domain-233", "domain-minus-1", "steps-0", "duration-0", "rate-negative", "communication-lean",
-        "communication-unknown"])
+], ids=["domain-233", "domain-minus-1", "steps-0", "duration-0", "rate-negative", "communication-unknown"])
 def test_bad_input_exits_2_before_anything_starts(args: list[str], domain: int, mentions: str, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:
     claim_domain(domain, request.node.nodeid)

@@ -2,11 +2,23 @@
 
 * (b) replays each quantizer over every plant sample, with its memory, and
   checks that every published q is the quantizer's value at the sample it is
-  stamped with, and that no change went unpublished;
+  stamped with, and replays the communication policy's rule for the kind
+  (fleet_core.communication; the tick of a sample is its stamp // T): every
+  message is one the rule sends (an event, a heartbeat, never before the
+  minimum inter-event time) and no message the rule sends is missing; a
+  message repeated with its stamp and value (the best-effort start,
+  fleet_ros.prestart) is one message;
 * (d) recomputes, from exactly the inputs each controller held, every e1, alpha,
   alpha_dot, e2, tau, thetahat, thetahat_dot and kappa with the
   :mod:`fleet_core.controller` kernels, bit for bit, and the thetahat chain
-  (explicit Euler over the real interval between ticks).
+  (explicit Euler over the real interval between ticks); alpha and alpha_dot
+  as (b) does q: the rule replayed over the controller's ticks gives exactly
+  the messages recorded;
+* (p) the leader's messages: every p0, p0_dot is the trajectory at its stamp,
+  bit for bit, and none came sooner than its rule's minimum inter-event time
+  after the one before (the leader's ticks are not recorded, so a missing
+  event of the leader is not detectable here: its followers' (d) shows what
+  they held).
 
 Definitions: fleet_core.timing and README "Free-running mode".
 """
@@ -16,7 +28,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from numpy.typing import NDArray
 
+from fleet_core.communication import CommunicationPolicy, EventGate, EventRule, free_running_policy
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.timing import NS, ns_to_seconds
@@ -36,7 +50,7 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
     """
     problems: list[tuple[int, str]] = []
     counts: dict[str, dict[str, int]] = {}
-    publish = run.scenario.free_running.publish
+    policy = run_policy(run)
     for i, ns in enumerate(run.names):
         eta, vbar = run.streams[f"/{ns}/eta"], run.streams[f"/{ns}/vbar"]
         if not np.array_equal(eta.stamps, vbar.stamps):
@@ -76,26 +90,84 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
                 problems.append((int(pub.stamps[j]), f"{topic} at {pub.stamps[j] / NS:.6f} s: published "
                                                      f"{pub.values[j].tolist()}, the quantizer gives "
                                                      f"{ref[idx[j]].tolist()} ({int(wrong.sum())} such)"))
-            # a change: the first sample, or a value unlike the previous sample's (as the node compares)
             changed = np.ones(len(ref), dtype=bool)
             changed[1:] = (ref[1:] != ref[:-1]).any(axis=1)
-            must = np.flatnonzero(changed) if publish == "on_change" else np.arange(len(ref))
-            missing = eta.stamps[must][~np.isin(eta.stamps[must], pub.stamps)]
-            if len(missing):
-                problems.append((int(missing[0]), f"{topic}: the change at {missing[0] / NS:.6f} s is not in the "
-                                                  f"bag ({len(missing)} such)"))
-            repeats = np.zeros(len(pub.stamps), dtype=bool)
-            repeats[1:] = (pub.values[1:] == pub.values[:-1]).all(axis=1)
-            c[f"{leaf}_messages"] = len(pub.stamps)
+            gate = replay_rule(policy.rule(leaf), run, eta.stamps, ref)
+            c[f"{leaf}_messages"] = _unique_count(pub)
             c[f"{leaf}_changes"] = int(changed.sum())
-            c[f"{leaf}_heartbeats"] = int(repeats.sum())
+            c[f"{leaf}_heartbeats"] = gate.heartbeats
+            problems += compare_events(topic, eta.stamps[gate.sent_at_index], pub)
         counts[ns] = c
     problems.sort()
     return InvariantResult(
         "(b) quantizer replay (free-running)", not problems,
-        "every published q is the quantizer's value at its sample, with memory, and every change was published"
+        f"every published q is the quantizer's value at its sample, with memory, and the messages are exactly "
+        f"those the {policy.preset} policy's rules send"
         if not problems else "; ".join(m for _, m in problems[:6]), violations=[m for _, m in problems[:5]],
     ), counts, problems[0][0] if problems else NO_VIOLATION
+
+
+def run_policy(run: FreeRun) -> CommunicationPolicy:
+    """The policy the run's nodes applied: the scenario's, with the free_running q overrides (fleet_bringup)."""
+    fr = run.scenario.free_running
+    return free_running_policy(run.scenario.communication, fr.publish, fr.heartbeat_period)
+
+
+class _Replayed:
+    """A rule replayed over a sender's ticks: which ticks sent, and how many only for the heartbeat."""
+
+    def __init__(self, sent: list[int], heartbeats: int) -> None:
+        self.sent_at_index = np.array(sent, dtype=np.intp)
+        self.heartbeats = heartbeats
+
+
+def replay_rule(rule: EventRule, run: FreeRun, stamps: NDArray[np.int64], values: NDArray[np.float64]) -> _Replayed:
+    """Replay ``rule`` over a sender's ticks (stamps [ns], tick = stamp // T) with the values it had then."""
+    gate = EventGate(rule, run.scenario.control_period)
+    period_ns = run.scenario.period_ns
+    sent = []
+    for j, (t, x) in enumerate(zip(stamps.tolist(), values.tolist())):
+        gate.offer(t // period_ns, (x[0], x[1], x[2]))
+        if gate.sent:
+            sent.append(j)
+    return _Replayed(sent, gate.heartbeats)
+
+
+def _unique(pub: Stream) -> Stream:
+    """The stream with a message repeated with its stamp (a re-send) counted once."""
+    if len(pub.stamps) < 2:
+        return pub
+    keep = np.ones(len(pub.stamps), dtype=bool)
+    keep[1:] = pub.stamps[1:] != pub.stamps[:-1]
+    return Stream(pub.stamps[keep], pub.values[keep])
+
+
+def _unique_count(pub: Stream) -> int:
+    return len(_unique(pub).stamps)
+
+
+def compare_events(topic: str, due: NDArray[np.int64], pub: Stream) -> list[tuple[int, str]]:
+    """Problems of a topic whose messages should be stamped exactly ``due``: a due message missing, a message
+    the rule does not send, a re-send that is not the same value."""
+    out: list[tuple[int, str]] = []
+    uniq = _unique(pub)
+    if len(uniq.stamps) != len(pub.stamps):
+        idx, _ = uniq.lookup(pub.stamps)
+        odd = (uniq.values[idx].view(np.uint64) != pub.values.view(np.uint64)).any(axis=1)
+        if odd.any():
+            j = int(np.flatnonzero(odd)[0])
+            out.append((int(pub.stamps[j]), f"{topic}: two messages stamped {pub.stamps[j] / NS:.6f} s with "
+                                            "different values"))
+    missing = due[~np.isin(due, uniq.stamps)]
+    if len(missing):
+        out.append((int(missing[0]), f"{topic}: the message its rule sends at {missing[0] / NS:.6f} s is not in "
+                                     f"the bag ({len(missing)} such)"))
+    extra = uniq.stamps[~np.isin(uniq.stamps, due)]
+    if len(extra):
+        out.append((int(extra[0]), f"{topic}: a message at {extra[0] / NS:.6f} s that its rule does not send "
+                                   f"(not an event, not a heartbeat, or sooner than the minimum inter-event "
+                                   f"time; {len(extra)} such)"))
+    return out
 
 
 def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
@@ -107,6 +179,7 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
 
     problems: list[tuple[int, str]] = []
     checked = 0
+    policy = run_policy(run)
     for i, ns in enumerate(run.names):
         ct = run.controllers[ns]
         law = run.scenario.law(i)
@@ -127,8 +200,9 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
             vals[s < 0] = 0.0
             held.append([tuple(r) for r in vals.tolist()])  # type: ignore[misc]
         # the outputs recorded (without publish_derived: alpha, alpha_dot and tau; e1, e2, thetahat are derived)
-        outs = {leaf: run.streams[f"/{ns}/{leaf}"] for leaf in ("alpha", "alpha_dot", "e1", "e2", "thetahat", "tau")
+        outs = {leaf: run.streams[f"/{ns}/{leaf}"] for leaf in ("e1", "e2", "thetahat", "tau")
                 if f"/{ns}/{leaf}" in run.streams}
+        sent_alpha: list[list[float]] = []  # alpha, alpha_dot of every tick, for their rules
         for leaf, st in outs.items():
             n = min(len(st.stamps), J)
             same = st.stamps[:n] == ct.ticks[:n]
@@ -153,7 +227,8 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
             e1, e1d = law.tracking_errors(qe, qv, nq, p0, p0d)
             alpha, alpha_dot = law.virtual_control(e1, e1d, nal)
             out = law.control(qe, qv, e1, alpha, alpha_dot, thetahat)
-            want = {"alpha": alpha, "alpha_dot": alpha_dot, "e1": e1, "e2": out.e2,
+            sent_alpha.append([*alpha, *alpha_dot])
+            want = {"e1": e1, "e2": out.e2,
                     "thetahat": (thetahat, out.thetahat_dot, out.kappa), "tau": out.tau}
             bad = [leaf for leaf, value in want.items() if leaf in rec
                    if np.array(value, dtype=np.float64).view(np.uint64).tolist()
@@ -164,14 +239,72 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
                 break
             prev_t, prev_dot = t, out.thetahat_dot
             checked += 1
+        # alpha, alpha_dot: the messages the rules send over the ticks recomputed, bit for bit
+        ticks = ct.ticks[:len(sent_alpha)]
+        values = np.array(sent_alpha, dtype=np.float64).reshape(-1, 6)
+        for leaf, cols in (("alpha", slice(0, 3)), ("alpha_dot", slice(3, 6))):
+            topic = f"/{ns}/{leaf}"
+            gate = replay_rule(policy.rule(leaf), run, ticks, values[:, cols])
+            pub = run.streams[topic]
+            pub = Stream(pub.stamps[pub.stamps <= (ticks[-1] if len(ticks) else -1)],
+                         pub.values[pub.stamps <= (ticks[-1] if len(ticks) else -1)])
+            problems += compare_events(topic, ticks[gate.sent_at_index], pub)
+            idx, found = pub.lookup(ticks[gate.sent_at_index])
+            sent_values = values[gate.sent_at_index][:, cols]
+            wrong = found & (pub.values[idx].view(np.uint64) != sent_values.view(np.uint64)).any(axis=1) \
+                if len(pub.stamps) else np.zeros(0, dtype=bool)
+            if wrong.any():
+                j = int(np.flatnonzero(wrong)[0])
+                t = int(ticks[gate.sent_at_index][j])
+                problems.append((t, f"{topic} at {t / NS:.6f} s: recorded {pub.values[idx[j]].tolist()}, "
+                                    f"recomputed {sent_values[j].tolist()}"))
     problems.sort()
     return InvariantResult(
         "(d) control law from the inputs held (free-running)", not problems,
         f"{checked} controller ticks recomputed bit for bit ("
-        + ("tau, alpha, alpha_dot, e1, e2, thetahat, kappa)" if run.scenario.publish_derived else
-           "tau, alpha, alpha_dot; e1, e2, thetahat not published, thetahat stepped over the ticks' times)")
+        + ("tau, e1, e2, thetahat, kappa" if run.scenario.publish_derived else
+           "tau; e1, e2, thetahat not published, thetahat stepped over the ticks' times")
+        + f"; alpha, alpha_dot exactly the messages the {policy.preset} policy's rules send)"
         if not problems else "; ".join(m for _, m in problems[:6]), violations=[m for _, m in problems[:5]],
     ), checked, problems[0][0] if problems else NO_VIOLATION
+
+
+def check_leader(run: FreeRun) -> tuple[InvariantResult, int]:
+    """(p) every p0, p0_dot message is the trajectory at its stamp, none sooner than its rule's minimum gap."""
+    problems: list[tuple[int, str]] = []
+    policy = run_policy(run)
+    trajectory = run.scenario.leader
+    period_ns = run.scenario.period_ns
+    checked = 0
+    for kind, value_at in (("p0", trajectory.p0), ("p0_dot", trajectory.p0_dot)):
+        topic = f"/leader/{kind}"
+        if topic not in run.streams:
+            continue
+        pub = _unique(run.streams[topic])
+        if not len(pub.stamps):
+            continue
+        want = np.array([value_at(ns_to_seconds(t)) for t in pub.stamps.tolist()], dtype=np.float64)
+        wrong = (want.view(np.uint64) != pub.values.view(np.uint64)).any(axis=1)
+        if wrong.any():
+            j = int(np.flatnonzero(wrong)[0])
+            problems.append((int(pub.stamps[j]), f"{topic} at {pub.stamps[j] / NS:.6f} s: published "
+                                                 f"{pub.values[j].tolist()}, the trajectory gives {want[j].tolist()} "
+                                                 f"({int(wrong.sum())} such)"))
+        _, gap = policy.rule(kind).ticks(run.scenario.control_period)
+        soon = np.flatnonzero(np.diff(pub.stamps // period_ns) < gap)
+        if len(soon):
+            j = int(soon[0]) + 1
+            problems.append((int(pub.stamps[j]), f"{topic}: a message at {pub.stamps[j] / NS:.6f} s sooner than "
+                                                 f"the minimum inter-event time after the one before "
+                                                 f"({len(soon)} such)"))
+        checked += len(pub.stamps)
+    problems.sort()
+    return InvariantResult(
+        "(p) leader messages (free-running)", not problems,
+        f"{checked} p0, p0_dot messages are the trajectory at their stamps, bit for bit, none sooner than its "
+        "rule's minimum inter-event time (the leader's ticks are not recorded: its followers' (d) shows what they "
+        "held)" if not problems else "; ".join(m for _, m in problems[:6]), violations=[m for _, m in problems[:5]],
+    ), problems[0][0] if problems else NO_VIOLATION
 
 
 def truncated_at(run: FreeRun, t_ns: int) -> FreeRun:
@@ -194,19 +327,21 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     """
     inv_b, counts, tb = check_quantizers(run)
     inv_d, _, td = check_controllers(run)
-    first = min(tb, td)
+    inv_p, tp = check_leader(run)
+    first = min(tb, td, tp)
     if not run.lost or first == NO_VIOLATION:
-        return [inv_b, inv_d], counts, run
+        return [inv_b, inv_d, inv_p], counts, run
     worst = sorted(run.lost.items(), key=lambda kv: -kv[1])
     lost = (f"{sum(run.lost.values())} on {len(run.lost)} topic(s), most on "
             + ", ".join(f"{t} {n}" for t, n in worst[:3]))
     cut = truncated_at(run, first)
     inv_b2, _, tb2 = check_quantizers(cut)
     inv_d2, _, td2 = check_controllers(cut)
+    inv_p2, _ = check_leader(cut)
     note = (f"incomplete recording: the recorder reports samples lost ({lost}); the first discrepancy, at "
             f"{first / NS:.6f} s, may be one of them, so the invariants are checked up to it")
-    for res in (inv_b2, inv_d2):
+    for res in (inv_b2, inv_d2, inv_p2):
         res.reason = f"{res.reason} [checked up to {first / NS:.3f} s of {run.stop_ns / NS:.3f} s: incomplete recording]"
     run.notes.append(note)
     run.checked_until_ns = first
-    return [inv_b2, inv_d2], counts, run
+    return [inv_b2, inv_d2, inv_p2], counts, run

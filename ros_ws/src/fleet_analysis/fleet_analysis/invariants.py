@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fleet_core.communication import held_sequence
 from fleet_core.controller import ZERO3
 from fleet_core.layouts import DERIVED_LEAVES
 from fleet_core.quantizers import COMPONENTS, StateQuantizer
@@ -302,6 +303,22 @@ def check_step_sequence(topics: Sequence[TopicSteps], *, partial_last_step_ok: b
 
 # --------------------------------------------------------------------- (d)
 
+def _held(scenario: Scenario, kind: str, rows: list[Any]) -> list[Any]:
+    """rows[k][i] (K, N, 3) as follower i's receivers held them; the rows themselves when its rule holds the
+    current value (the paper's scheme: what is sent is what is held, bit for bit)."""
+    rule, T = scenario.communication.rule(kind), scenario.control_period
+    if rule.holds_current(T) or not rows:
+        return rows
+    cols = [held_sequence(rule, T, [row[i] for row in rows]) for i in range(len(rows[0]))]
+    return [list(r) for r in zip(*cols)]
+
+
+def _held_leader(scenario: Scenario, kind: str, rows: list[Any]) -> list[Any]:
+    """rows[k] (K, 3) of the leader as the followers held them."""
+    rule, T = scenario.communication.rule(kind), scenario.control_period
+    return rows if rule.holds_current(T) else held_sequence(rule, T, rows)
+
+
 def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float64]], *, sweeps: int = 1,
                       alpha_sweep: Mapping[int, NDArray[np.float64]] | None = None,
                       alpha_dot_sweep: Mapping[int, NDArray[np.float64]] | None = None,
@@ -327,17 +344,19 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     laws = [scenario.law(i) for i in range(N)]
     nbrs = [[k for k, _ in graph.in_neighbours(i)] for i in range(N)]
     leader = [float(graph.b[i]) > 0.0 for i in range(N)]
-    qe_l = qe.tolist()
-    qv_l = series["q_vbar"].tolist()
-    al_l = series["alpha"].tolist()
-    ald_l = series["alpha_dot"].tolist()
-    rebuild = "thetahat" not in series
     T = scenario.control_period
+    # what the receivers held of each sender's values under the run's communication policy (each
+    # controller replayed its senders' rules: fleet_core.communication)
+    qe_l = _held(scenario, "q_eta", qe.tolist())
+    qv_l = _held(scenario, "q_vbar", series["q_vbar"].tolist())
+    al_l = _held(scenario, "alpha", series["alpha"].tolist())
+    ald_l = _held(scenario, "alpha_dot", series["alpha_dot"].tolist())
+    rebuild = "thetahat" not in series
     th_now = [f.thetahat0 for f in scenario.followers]  # the thetahat chain, when it is rebuilt
     th_l = series["thetahat"].tolist() if not rebuild else []
     out_th = array("d")
-    p0_l = series["p0"].tolist()
-    p0d_l = series["p0_dot"].tolist()
+    p0_l = _held_leader(scenario, "p0", series["p0"].tolist())
+    p0d_l = _held_leader(scenario, "p0_dot", series["p0_dot"].tolist())
     cyclic = sweeps > 1
     if cyclic:
         assert alpha_sweep is not None and alpha_dot_sweep is not None

@@ -152,10 +152,6 @@ def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
         scenario = scenario.with_communication(args.communication)
     if getattr(args, "publish_derived", None) is not None and args.publish_derived != scenario.publish_derived:
         scenario = scenario.with_publish_derived(args.publish_derived)
-    if not scenario.communication.is_paper:
-        raise ValueError(f"{args.scenario}: communication: the distributed modes run the paper policy only so far "
-                         f"(this run asks for {scenario.communication.preset!r} with its rules); scripts/simulate.py "
-                         "runs any policy (docs/communication.md)")
     steps = args.steps if args.steps is not None else steps_for(scenario.duration, scenario.control_period)
     if args.mode == "free":
         fr = scenario.free_running.with_overrides(

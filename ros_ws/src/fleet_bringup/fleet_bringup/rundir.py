@@ -25,7 +25,9 @@ import yaml
 
 from fleet_core import __version__
 from fleet_core.layouts import SAMPLE_LEAVES
-from fleet_core.params import controller_parameters, leader_parameters, plant_parameters, quantizer_parameters
+from fleet_core.communication import KINDS, free_running_policy
+from fleet_core.params import (communication_parameters, controller_parameters, leader_parameters, plant_parameters,
+                               quantizer_parameters)
 from fleet_core.scenario import Scenario
 from fleet_core.timing import RUN_MODES, graph_levels
 from fleet_ros.topics import (
@@ -195,6 +197,10 @@ def prepare_run(
     nodes: list[NodeEntry] = []
     fr = scenario.free_running
     T = scenario.control_period
+    # one policy for every node (free-running: with the --publish / --heartbeat overrides of the q rules)
+    policy = free_running_policy(scenario.communication, fr.publish, fr.heartbeat_period) if free \
+        else scenario.communication
+    comm = communication_parameters(policy)
     levels = graph_levels([[k for k, _ in g.in_neighbours(i)] for i in range(g.N)], g.topological_order())
 
     def timing(node: str | None, level: int = 0) -> dict[str, Any]:
@@ -215,7 +221,7 @@ def prepare_run(
         return entry
 
     nodes.append(add("leader_node", "leader_node", "/leader", LEADER_NODE, "leader",
-                     {**leader_parameters(scenario), "visualization_period": visualization_period,
+                     {**leader_parameters(scenario), "visualization_period": visualization_period, **comm,
                       **timing("leader")}))
     for i, ns in enumerate(names):
         spec = outside.get(ns)
@@ -231,11 +237,11 @@ def prepare_run(
                               "stamps": spec.stamps, "frame_id": spec.frame_id,
                               "child_frame_id": spec.child_frame_id, "publish_derived": scenario.publish_derived,
                               **timing(None)}))
-        qparams = quantizer_parameters(scenario, i)
+        qparams = {**quantizer_parameters(scenario, i), **comm}
         if free:
-            qparams.update({"publish": fr.publish, "heartbeat_period": fr.heartbeat_period, **timing(None)})
+            qparams.update(timing(None))
         nodes.append(add("quantizer_node", "quantizer_node", f"/{ns}", QUANTIZER_NODE, ns, qparams))
-        cparams = {**controller_parameters(scenario, i), "steps": K}
+        cparams = {**controller_parameters(scenario, i), "steps": K, **comm}
         if free:
             cparams.update({"max_input_age": fr.max_input_age, **timing(f"{ns}/{CONTROLLER_NODE}", levels[i])})
         nodes.append(add("vessel_controller", "vessel_controller", f"/{ns}", CONTROLLER_NODE, ns, cparams))
@@ -259,6 +265,9 @@ def prepare_run(
             "metadata": metadata,
             "attachments": [str((run_dir / "scenario.yaml").resolve()), str((run_dir / "graph.yaml").resolve())],
             "ready_topics": _nonempty(ready),
+            # free-running under reliability best_effort: the recorder reads the event topics best effort
+            "best_effort_topics": _nonempty([t for t, _ in topics if t.rsplit("/", 1)[-1] in KINDS]
+                                            if free and policy.reliability == "best_effort" else []),
         }))
     if free:
         clock_node = add("fleet_runtime", "fleet_clock", "/", FLEET_CLOCK_NODE, "fleet_clock", {

@@ -35,7 +35,7 @@ in-process simulator keeps one per follower and kind.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -43,6 +43,12 @@ from ._validate import Vec3
 
 #: The kinds of value a follower sends, in the order of a scenario's ``communication:`` section.
 TOPIC_KINDS = ("q_eta", "q_vbar", "alpha", "alpha_dot")
+#: The kinds of value the leader sends (to the followers with b_i > 0).
+LEADER_KINDS = ("p0", "p0_dot")
+#: Every kind a policy has a rule for; each is the leaf of its topic (``/vessel_1/q_eta``, ``/leader/p0``).
+KINDS = TOPIC_KINDS + LEADER_KINDS
+#: How the messages of a policy travel (DDS reliability of the event-triggered topics, free-running).
+RELIABILITIES = ("reliable", "best_effort")
 #: How a rule decides an event (module docstring).
 SEND_MODES = ("every_tick", "on_change", "on_delta")
 #: Longest heartbeat or minimum inter-event time accepted [s].
@@ -93,6 +99,11 @@ class CommunicationPolicy:
     q_vbar: EventRule = field(default_factory=lambda: EventRule("on_change", heartbeat=1.0))
     alpha: EventRule = field(default_factory=EventRule)
     alpha_dot: EventRule = field(default_factory=EventRule)
+    p0: EventRule = field(default_factory=EventRule)
+    p0_dot: EventRule = field(default_factory=EventRule)
+    #: free-running: ``reliable`` (DDS repairs a lost message) or ``best_effort`` (a lost message is
+    #: replaced by the next event or heartbeat: no acknowledgements, no repairs on a narrow link)
+    reliability: str = "reliable"
     preset: str = "paper"
 
     def rule(self, kind: str) -> EventRule:
@@ -101,7 +112,7 @@ class CommunicationPolicy:
 
     def holds_current(self, period: float) -> bool:
         """Whether every receiver holds its sender's current value: the paper's controllers, whatever is counted."""
-        return all(self.rule(kind).holds_current(period) for kind in TOPIC_KINDS)
+        return all(self.rule(kind).holds_current(period) for kind in KINDS)
 
     @property
     def is_paper(self) -> bool:
@@ -109,20 +120,27 @@ class CommunicationPolicy:
 
     def to_document(self) -> dict[str, Any]:
         """The ``communication:`` section that gives this policy (every rule written out)."""
-        return {"preset": self.preset, **{kind: self.rule(kind).to_document() for kind in TOPIC_KINDS}}
+        return {"preset": self.preset, "reliability": self.reliability,
+                **{kind: self.rule(kind).to_document() for kind in KINDS}}
 
 
 #: Named policies (``communication: {preset: NAME}``, ``--communication NAME``).
 PRESETS: dict[str, CommunicationPolicy] = {
     "paper": CommunicationPolicy(),
-    # chosen from the Pareto fronts of studies/communication.yaml (docs/communication.md): 8-10x fewer
-    # messages than paper at a tracking RMS 1.1-1.2x paper's in-process; a longer minimum gap on q(vbar)
-    # (the own controller's velocity feedback) destabilises the loop
+    # chosen from the Pareto fronts of studies/communication.yaml (docs/communication.md) and for the wire
+    # (docs/communication.md, "On the wire"): 8-10x fewer messages than paper at a tracking RMS 1.1-1.2x paper's
+    # in-process; a longer minimum gap on q(vbar) (the own controller's velocity feedback)
+    # destabilises the loop; the leader's p0, p0_dot (100 messages/s each under paper, to every follower
+    # with b_i > 0) fill a narrow link by themselves; best effort: no acknowledgements and no repairs on the
+    # link (a lost message is replaced by the next event or the 1 s heartbeat)
     "lean": CommunicationPolicy(
         q_eta=EventRule("on_change", heartbeat=1.0, min_interval=0.1),
         q_vbar=EventRule("on_delta", threshold=(0.1, 0.1, 0.1), heartbeat=1.0, min_interval=0.05),
         alpha=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.1),
         alpha_dot=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.1),
+        p0=EventRule("on_delta", threshold=(0.005, 0.005, 0.005), heartbeat=1.0, min_interval=0.1),
+        p0_dot=EventRule("on_delta", threshold=(0.002, 0.002, 0.002), heartbeat=1.0, min_interval=0.1),
+        reliability="best_effort",
         preset="lean",
     ),
 }
@@ -136,7 +154,7 @@ class EventGate:
     """
 
     __slots__ = ("every", "current", "threshold", "relative", "heartbeat", "gap", "held", "sent_at", "messages",
-                 "heartbeats")
+                 "heartbeats", "sent")
 
     def __init__(self, rule: EventRule, period: float) -> None:
         self.heartbeat, self.gap = rule.ticks(period)
@@ -150,10 +168,13 @@ class EventGate:
         self.sent_at = 0
         self.messages = 0
         self.heartbeats = 0
+        #: whether the last :meth:`offer` sent its value (the nodes publish only then, free-running)
+        self.sent = False
 
     def offer(self, k: int, x: Vec3) -> Vec3:
         """The value receivers hold after tick ``k`` at which the sender has ``x`` (x itself if it went out)."""
         held = self.held
+        self.sent = False
         if held is not None:
             since = k - self.sent_at
             if since < self.gap:
@@ -165,6 +186,7 @@ class EventGate:
         self.held = x
         self.sent_at = k
         self.messages += 1
+        self.sent = True
         return x
 
     def is_event(self, x: Vec3, s: Vec3) -> bool:
@@ -172,6 +194,24 @@ class EventGate:
         a, r = self.threshold, self.relative
         return (abs(x[0] - s[0]) > max(a[0], r * abs(s[0])) or abs(x[1] - s[1]) > max(a[1], r * abs(s[1]))
                 or abs(x[2] - s[2]) > max(a[2], r * abs(s[2])))
+
+
+def held_sequence(rule: EventRule, period: float, values: Sequence[Sequence[float]]) -> list[Vec3]:
+    """What a receiver holds at each tick 0, 1, ... of a sender that has ``values`` then, under ``rule``."""
+    gate = EventGate(rule, period)
+    return [gate.offer(k, (x[0], x[1], x[2])) for k, x in enumerate(values)]
+
+
+def free_running_policy(policy: CommunicationPolicy, publish: str, heartbeat: float) -> CommunicationPolicy:
+    """The policy a free-running run's nodes apply: ``free_running.publish: every_step`` sends q(eta), q(vbar)
+    every tick (for comparison), and ``free_running.heartbeat_period`` is the heartbeat of those of the two
+    sent on events (``run.py --publish``, ``--heartbeat``)."""
+    def q_rule(rule: EventRule) -> EventRule:
+        if publish == "every_step":
+            return EventRule()
+        return rule if rule.send == "every_tick" else replace(rule, heartbeat=heartbeat)
+
+    return replace(policy, q_eta=q_rule(policy.q_eta), q_vbar=q_rule(policy.q_vbar))
 
 
 # --- the scenario section -------------------------------------------------------------
@@ -190,22 +230,32 @@ def parse_communication(value: Any, path: str = "communication") -> tuple[Commun
     if not isinstance(value, Mapping):
         return None, [(path, f"expected a mapping {{preset: NAME, <kind>: {{...}}}}, got {type(value).__name__}")]
     problems: list[tuple[str, str]] = []
-    unknown = sorted(str(k) for k in value if k not in ("preset", *TOPIC_KINDS))
-    problems += [(f"{path}.{k}", f"unknown key (allowed: preset, {', '.join(TOPIC_KINDS)})") for k in unknown]
+    unknown = sorted(str(k) for k in value if k not in ("preset", "reliability", *KINDS))
+    problems += [(f"{path}.{k}", f"unknown key (allowed: preset, reliability, {', '.join(KINDS)})")
+                 for k in unknown]
     preset = value.get("preset", "paper")
     if preset not in PRESETS:
         problems.append((f"{path}.preset", f"unknown {preset!r}, expected one of: {', '.join(PRESETS)}"))
         return None, problems
     base = PRESETS[preset]
     rules: dict[str, Any] = {}
-    for kind in TOPIC_KINDS:
+    for kind in KINDS:
         if kind in value:
             rule = _rule(value[kind], f"{path}.{kind}", base.rule(kind), problems)
             if rule is not None:
                 rules[kind] = rule
+    reliability = value.get("reliability", base.reliability)
+    if reliability not in RELIABILITIES:
+        problems.append((f"{path}.reliability", f"unknown {reliability!r}, expected one of: {', '.join(RELIABILITIES)}"))
     if problems:
         return None, problems
-    return replace(base, **rules), []
+    policy = replace(base, reliability=reliability, **rules)
+    if reliability == "best_effort":
+        # nothing repairs a lost message but the next one: a kind sent on events needs a heartbeat
+        problems += [(f"{path}.{kind}.heartbeat", "must be > 0 with reliability: best_effort (a lost event "
+                                                  "would be held for ever)")
+                     for kind in KINDS if policy.rule(kind).send != "every_tick" and policy.rule(kind).heartbeat <= 0]
+    return (None, problems) if problems else (policy, [])
 
 
 def _rule(value: Any, path: str, base: EventRule, problems: list[tuple[str, str]]) -> EventRule | None:

@@ -13,10 +13,11 @@ trip is tested without ROS. Inconsistent parameters raise
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Union
 
 from ._validate import Vec3
+from .communication import KINDS, CommunicationPolicy, parse_communication
 from .errors import ParameterError
 from .controller import FollowerLaw, Gains
 from .integrators import IntegratorSpec, Plant
@@ -286,3 +287,36 @@ def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
         pts = tuple((flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]) for j in range(len(times)))
         return WaypointTrajectory(times, pts)
     raise ParameterError(f"trajectory.kind: unknown {kind!r}, expected sinusoid, line, circle or waypoints")
+
+
+# --- communication policy (quantizer_node, vessel_controller, leader_node) -----------
+
+
+def communication_parameters(policy: CommunicationPolicy) -> Params:
+    """``communication.reliability`` and ``communication.<kind>.<field>`` of every kind (fleet_core.communication)."""
+    out: Params = {"communication.preset": policy.preset, "communication.reliability": policy.reliability}
+    for kind in KINDS:
+        rule = policy.rule(kind)
+        out.update({f"communication.{kind}.send": rule.send,
+                    f"communication.{kind}.threshold": list(rule.threshold),
+                    f"communication.{kind}.relative": rule.relative,
+                    f"communication.{kind}.heartbeat": rule.heartbeat,
+                    f"communication.{kind}.min_interval": rule.min_interval})
+    return out
+
+
+def communication_from_parameters(p: Mapping[str, ParamValue]) -> CommunicationPolicy:
+    """The policy of :func:`communication_parameters`, checked as a scenario's section is."""
+    doc: dict[str, object] = {"reliability": p["communication.reliability"]}
+    for kind in KINDS:
+        send = str(p[f"communication.{kind}.send"])
+        rule: dict[str, object] = {"send": send, "heartbeat": float(p[f"communication.{kind}.heartbeat"]),  # type: ignore[arg-type]
+                                   "min_interval": float(p[f"communication.{kind}.min_interval"])}  # type: ignore[arg-type]
+        if send == "on_delta":
+            rule.update(threshold=list(_vec(p, f"communication.{kind}.threshold")),
+                        relative=float(p[f"communication.{kind}.relative"]))  # type: ignore[arg-type]
+        doc[kind] = rule
+    policy, problems = parse_communication(doc)
+    if policy is None:
+        raise ParameterError("; ".join(f"{path}: {why}" for path, why in problems))
+    return replace(policy, preset=str(p.get("communication.preset", "paper")))

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._validate import Vec3
-from .communication import TOPIC_KINDS, EventGate
+from .communication import LEADER_KINDS, TOPIC_KINDS, EventGate
 from .controller import ZERO3, FollowerLaw
 from .errors import DivergenceError, QuantizerError
 from .integrators import integrate_period
@@ -103,6 +103,8 @@ class SimulationResult:
     #: messages each follower sent of each kind (fleet_core.communication.TOPIC_KINDS) under the run's
     #: communication policy, heartbeats included: {kind: (N,) int64}
     messages: dict[str, NDArray[np.int64]] = field(default_factory=dict)
+    #: messages the leader sent of p0 and p0_dot (fleet_core.communication.LEADER_KINDS): {kind: count}
+    leader_messages: dict[str, int] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> NDArray[np.float64]:
         return self.series[name]
@@ -120,6 +122,7 @@ class SimulationResult:
             quantizer_memory=np.array(self.quantizer_memory, dtype=np.int64),
             scenario_yaml=np.array(self.scenario.to_yaml()), **self.series,
             **{f"messages_{kind}": counts for kind, counts in self.messages.items()},
+            **{f"messages_{kind}": np.int64(count) for kind, count in self.leader_messages.items()},
         )
         np.savez_compressed(p, **arrays)
         return p
@@ -136,6 +139,8 @@ class SimulationResult:
                 final_state=data["final_state"],
                 quantizer_memory=data["quantizer_memory"].tolist(),
                 messages={kind: data[f"messages_{kind}"] for kind in TOPIC_KINDS if f"messages_{kind}" in data},
+                leader_messages={kind: int(data[f"messages_{kind}"]) for kind in LEADER_KINDS
+                                 if f"messages_{kind}" in data},
             )
 
 
@@ -184,8 +189,10 @@ def simulate(
 def _lanes_can_run(scenario: Scenario) -> bool:
     """RK4, no follower with thrusters (their saturation and lag are stepped one follower at a time), and a
     communication policy whose receivers hold the current values (a held value is stepped one at a time)."""
+    policy = scenario.communication
     return (scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
-            and scenario.communication.holds_current(scenario.control_period))
+            and policy.holds_current(scenario.control_period)
+            and all(policy.rule(kind).send == "every_tick" for kind in LEADER_KINDS))
 
 
 def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) -> bool:
@@ -320,6 +327,9 @@ def _simulate(
     alpha_gated = not (policy.alpha.holds_current(T) and policy.alpha_dot.holds_current(T)
                        and policy.alpha.send == policy.alpha_dot.send == "every_tick")
 
+    # what the followers with b_i > 0 hold of p0, p0_dot (every tick: the value itself)
+    g_p0, g_p0d = EventGate(policy.p0, T), EventGate(policy.p0_dot, T)
+
     def send_alpha(i: int, al: tuple[Vec3, Vec3]) -> tuple[Vec3, Vec3]:
         return g_al[i].offer(k, al[0]), g_ald[i].offer(k, al[1])
 
@@ -340,6 +350,7 @@ def _simulate(
         t = sample_time(k, T)
         p0 = leader.p0(t)
         p0_dot = leader.p0_dot(t)
+        p0_held, p0_dot_held = g_p0.offer(k, p0), g_p0d.offer(k, p0_dot)
         q = []
         for i in followers:
             s = states[i]
@@ -360,7 +371,7 @@ def _simulate(
             put_qe(qi[0])
             put_qv(qi[1])
         errs = [
-            laws[i].tracking_errors(q[i][0], q[i][1], [q[j] for j in neighbours[i]], p0, p0_dot)
+            laws[i].tracking_errors(q[i][0], q[i][1], [q[j] for j in neighbours[i]], p0_held, p0_dot_held)
             for i in followers
         ]
         e1 = [e[0] for e in errs]
@@ -406,6 +417,7 @@ def _simulate(
         quantizer_memory=[qz.memory() for qz in quants],
         messages={kind: np.array([g.messages if alpha_gated or kind.startswith("q_") else K for g in gates[kind]],
                                  dtype=np.int64) for kind in TOPIC_KINDS},
+        leader_messages={"p0": g_p0.messages, "p0_dot": g_p0d.messages},
     )
 
 
@@ -485,4 +497,5 @@ def _simulate_lanes(
         scenario=sc, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
         final_state=final[offsets[s]:offsets[s + 1]].copy(), quantizer_memory=memory[offsets[s]:offsets[s + 1]],
         messages={kind: c.messages[offsets[s]:offsets[s + 1]].copy() for kind, c in zip(TOPIC_KINDS, counters)},
+        leader_messages={kind: K for kind in LEADER_KINDS},  # lanes run a leader that sends every tick
     ) for s, (sc, rec) in enumerate(zip(scenarios, recs))]

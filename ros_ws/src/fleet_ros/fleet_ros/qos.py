@@ -55,6 +55,24 @@ LATCHED_QOS = _profile(_LATCH, 1)
 #: transient-local, a short history; consumers keep only the newest value.
 FREE_QOS = _profile(_LATCH, 100)
 
+#: Free-running mode under a policy with ``reliability: best_effort`` (fleet_core.communication): the writers of the
+#: event-triggered topics (q_eta, q_vbar, alpha, alpha_dot, p0, p0_dot) send each message once, with no
+#: acknowledgements and no repairs on the link; a lost one is replaced by the next event or heartbeat.
+EVENT_BEST_EFFORT_QOS = _profile(_VOLATILE, 1, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+#: The readers of those topics (a best-effort reader matches reliable writers as well): a history to ride out
+#: a burst between two callbacks.
+INPUT_BEST_EFFORT_QOS = _profile(_VOLATILE, 100, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def event_qos(reliability: str, reliable: QoSProfile) -> tuple[QoSProfile, QoSProfile]:
+    """(writer, reader) profiles of an event-triggered topic in free mode: ``reliable``'s writer profile
+    and INPUT_QOS, or the best-effort pair."""
+    if reliability == "best_effort":
+        return EVENT_BEST_EFFORT_QOS, INPUT_BEST_EFFORT_QOS
+    return reliable, INPUT_QOS
+
+
 #: /diagnostics as diagnostic_updater publishes it: reliable, volatile, depth 10.
 DIAGNOSTICS_QOS = _profile(_VOLATILE, 10)
 

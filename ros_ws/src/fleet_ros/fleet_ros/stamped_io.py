@@ -30,6 +30,8 @@ class StampedOut:
         self._publish = self.publisher.publish
         self._encode = self.wire.encode
         self.period_ns = period_ns
+        #: the bytes of the last message published (fleet_ros.prestart re-sends them)
+        self.last: Any = None
 
     def publish(self, k: int, value: Sequence[float]) -> None:
         """Publish ``value`` stamped t_k (lockstep: stamps are whole periods)."""
@@ -37,7 +39,8 @@ class StampedOut:
 
     def publish_at(self, ns: int, value: Sequence[float]) -> None:
         """Publish ``value`` stamped ``ns`` nanoseconds (free-running mode: fleet time)."""
-        self._publish(self._encode(ns, value))
+        self.last = data = self._encode(ns, value)
+        self._publish(data)
 
 
 class Unpublished:

@@ -30,7 +30,7 @@ from fleet_bag import BagWriter, QosSpec
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ConfigError, ParamSpec, declare
 from fleet_ros.recording import qos_spec
-from fleet_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, DIAGNOSTICS_READ_QOS, RECORD_QOS, STEP_QOS
+from fleet_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, DIAGNOSTICS_READ_QOS, INPUT_BEST_EFFORT_QOS, RECORD_QOS, STEP_QOS
 from fleet_ros.topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, RECORDER_PROGRESS_TOPIC
 from fleet_ros.wire import clock_wire
 
@@ -46,6 +46,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("attachments", [""], "files stored as MCAP attachments (scenario, parameters)"),
     ParamSpec("ready_topics", [""], "free mode: topics whose first message must be in before the recorder "
               "reports ready on /diagnostics (the run starts then)"),
+    ParamSpec("best_effort_topics", [""], "topics read best effort (their writers send best effort: a policy "
+              "with reliability best_effort, fleet_core.communication)"),
 )
 
 _STAMP = struct.Struct("<iI")
@@ -121,9 +123,11 @@ class RecorderNode(Node):
             self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
             self.diag_timer = self.create_timer(0.5, self._report_ready)
         self.subs = []
+        best_effort = {t for t in values["best_effort_topics"] if t}
         for topic in topics:
             # a transient-local reader does not match the volatile writers of these two
-            qos = {CLOCK_TOPIC: CLOCK_QOS, DIAGNOSTICS_TOPIC: DIAGNOSTICS_READ_QOS}.get(topic, RECORD_QOS)
+            qos = {CLOCK_TOPIC: CLOCK_QOS, DIAGNOSTICS_TOPIC: DIAGNOSTICS_READ_QOS}.get(
+                topic, INPUT_BEST_EFFORT_QOS if topic in best_effort else RECORD_QOS)
             self.subs.append(self.create_subscription(
                 classes[topic], topic, self._callback(topic), qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(message_lost=self._lost_callback(topic))))

@@ -5,8 +5,13 @@ Lockstep mode: on ``/lockstep/tick`` for step k it publishes ``p0`` and
 (INTERPRETATION section 6).
 
 Free-running mode (``timing.mode: free``): on each tick of its own timer it
-publishes p0(t), p0_dot(t) at the tick's fleet time t, stamped t; p0(0) is
-published before the start. While the parameter ``silent`` is true it
+publishes p0(t), p0_dot(t) at the tick's fleet time t, stamped t, when the
+communication policy's rules let them out (``communication.p0.*``,
+``communication.p0_dot.*``, fleet_core.communication; the tick of t is
+t // T; under ``paper`` every tick); p0(0) is published before the start
+(under ``reliability: best_effort`` repeated every PRESTART_REPEAT_S until
+the start, since nothing latches it). In lockstep it publishes every step and
+the controllers apply the rules as receivers. While the parameter ``silent`` is true it
 publishes nothing (a leader that goes quiet, for fault studies:
 ``ros2 param set /leader/leader silent true``).
 """
@@ -17,7 +22,8 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from fleet_core.params import leader_from_parameters
+from fleet_core.communication import EventGate
+from fleet_core.params import communication_from_parameters, leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.timing import ns_to_seconds
 from fleet_ros.stamps import MessageError, step_of_ns
@@ -25,8 +31,10 @@ from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, tim
 from fleet_ros.stamped_io import StampedOut, subscribe_stamped
 from fleet_ros.wire import clock_wire
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare, sinusoid_params
-from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS
+from fleet_ros.node_params import (COMMON_PARAMS, ParamSpec, build_config, communication_params, declare,
+                                   sinusoid_params)
+from fleet_ros.prestart import PrestartRepeat
+from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, event_qos
 from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 from fleet_ros.topics import TICK_TOPIC
 
@@ -44,6 +52,7 @@ PARAMS = COMMON_PARAMS + (
     *VISUALIZATION_PARAMS,
     ParamSpec("silent", False, "free mode: publish nothing while true (fault injection: a leader that goes quiet)",
               read_only=False),
+    *communication_params(),
     *timing_params(),
 )
 
@@ -58,14 +67,18 @@ class LeaderNode(Node):
         self.period = float(values["control_period"])
         self.period_ns = round(self.period * 1e9)
         self.free = bool(build_config(self, is_free, values))
-        qos = FREE_QOS if self.free else STEP_QOS
+        self.policy = build_config(self, communication_from_parameters, values)
+        qos = event_qos(self.policy.reliability, FREE_QOS)[0] if self.free else STEP_QOS
         self.out_p0 = StampedOut(self, Vector3Stamped, "p0", qos, self.period_ns)
         self.out_p0_dot = StampedOut(self, TwistStamped, "p0_dot", qos, self.period_ns)
         self.view = PoseView(self, values)
         self.next_k = 0
         if self.free:
+            self.gates = (EventGate(self.policy.p0, self.period), EventGate(self.policy.p0_dot, self.period))
             self.ticker = FreeTicker(self, clock_of(values), self.on_free_tick, horizon_ns=horizon_of(values))
             self.publish_at(0)
+            self.prestart = PrestartRepeat(self, self.ticker.fleet, self.policy.reliability,
+                                           [self.out_p0, self.out_p0_dot])
         else:
             self.sub_tick = subscribe_stamped(self, Clock, TICK_TOPIC, INPUT_QOS, self.on_tick,
                                               lambda reason: self.get_logger().error(f"ignored {reason}"),
@@ -93,8 +106,16 @@ class LeaderNode(Node):
             t = ns_to_seconds(ns)
         k = self.next_k - 1 if not self.free else self.ticker.ticks
         p0 = self.trajectory.p0(t)
-        self.out_p0.publish_at(ns, p0)
-        self.out_p0_dot.publish_at(ns, self.trajectory.p0_dot(t))
+        p0_dot = self.trajectory.p0_dot(t)
+        if self.free:
+            tick = ns // self.period_ns
+            for gate, out, value in zip(self.gates, (self.out_p0, self.out_p0_dot), (p0, p0_dot)):
+                gate.offer(tick, value)
+                if gate.sent:
+                    out.publish_at(ns, value)
+        else:
+            self.out_p0.publish_at(ns, p0)
+            self.out_p0_dot.publish_at(ns, p0_dot)
         self.view.publish(k, ns, p0)
 
 

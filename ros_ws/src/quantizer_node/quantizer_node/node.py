@@ -10,14 +10,15 @@ components), which advances exactly one sample per step.
 Free-running mode (``timing.mode: free``): it quantizes every state sample
 the plant publishes, as it arrives (not on a timer of its own: the memory
 then advances exactly once per plant sample, as in (44), the replay in the
-offline check is exact, and no sampling delay is added), and with
-``publish: on_change`` publishes ``q_eta`` / ``q_vbar`` only when the
-quantized value changes (first sample included), stamped with the sample's
-fleet time, on a latched depth-1 QoS; every ``heartbeat_period`` it
-re-publishes both current values stamped with the newest sample it has
-quantized (so a silent link is visible, and a heartbeat never makes an old
-value look fresher than its sample). ``publish: every_step`` publishes every
-sample, for comparison.
+offline check is exact, and no sampling delay is added), and publishes
+``q_eta`` / ``q_vbar`` stamped with the sample's fleet time only when the
+communication policy's rule for the kind lets the value out
+(``communication.q_eta.*``, ``communication.q_vbar.*``;
+fleet_core.communication: an event, a heartbeat, never sooner than the
+minimum inter-event time; the tick of a sample is its stamp // T). Under
+the ``paper`` policy that is every change of the quantized value and a 1 s
+heartbeat, latched depth 1; under ``reliability: best_effort``, best effort
+(fleet_ros.qos.EVENT_BEST_EFFORT_QOS).
 """
 
 from __future__ import annotations
@@ -25,16 +26,17 @@ from __future__ import annotations
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
-from fleet_core.params import quantizer_from_parameters
+from fleet_core.communication import EventGate
+from fleet_core.params import communication_from_parameters, quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
-from fleet_core.timing import PUBLISH_MODES, seconds_to_ns
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FleetTime, is_free, timing_params
 from fleet_ros.stamped_io import StampedOut, subscribe_stamped
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, declare
-from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS
+from fleet_ros.prestart import PrestartRepeat
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, communication_params, declare
+from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS, event_qos
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("kind", "hysteresis", f"quantizer kind: {', '.join(QUANTIZER_KINDS)} (all six components)"),
@@ -45,10 +47,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("initial_memory", [0] * 6, "hysteresis level codes to start from (0: output 0); restores a saved memory"),
     ParamSpec("initial_sample", 0, "first sample index k to quantize (a respawned quantizer resumes after its "
                                    "last published sample); earlier states are ignored", 0, 2**62),
-    ParamSpec("publish", "on_change", f"free mode: {' or '.join(PUBLISH_MODES)} (lockstep always publishes every step)"),
-    ParamSpec("heartbeat_period", 1.0, "free mode, on_change: seconds between re-publications of unchanged values (the controllers' "
-              "max_input_age must exceed it)",
-              1e-3, 3600.0),
+    *communication_params(),
     *timing_params(clocked=False),
 )
 
@@ -68,23 +67,18 @@ class QuantizerNode(Node):
         self.eta: dict[int, tuple[float, float, float]] = {}
         self.vbar: dict[int, tuple[float, float, float]] = {}
         self.free = bool(build_config(self, is_free, values))
-        publish = str(values["publish"])
-        if publish not in PUBLISH_MODES:
-            from fleet_ros.node_params import ConfigError
-
-            raise ConfigError(f"{self.get_fully_qualified_name()}: publish: expected one of {PUBLISH_MODES}, got {publish!r}")
-        self.on_change = self.free and publish == "on_change"
-        qos = LATCHED_QOS if self.free else STEP_QOS
+        self.policy = build_config(self, communication_from_parameters, values)
+        qos = event_qos(self.policy.reliability, LATCHED_QOS)[0] if self.free else STEP_QOS
         self.out_q_eta = StampedOut(self, Vector3Stamped, "q_eta", qos, self.period_ns)
         self.out_q_vbar = StampedOut(self, TwistStamped, "q_vbar", qos, self.period_ns)
         if self.free:
             self.last_ns = -1  # stamp of the newest sample quantized
-            self.current: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-            self.published = 0
+            # what goes out of each kind (lockstep sends every step: each receiver applies the rule itself)
+            period = float(values["control_period"])
+            self.gate_q_eta = EventGate(self.policy.q_eta, period)
+            self.gate_q_vbar = EventGate(self.policy.q_vbar, period)
             self.fleet = FleetTime(self)
-            if self.on_change:
-                self.heartbeat_ns = seconds_to_ns(float(values["heartbeat_period"]))
-                self.heartbeat = self.create_timer(float(values["heartbeat_period"]), self.on_heartbeat)
+            self.prestart = PrestartRepeat(self, self.fleet, self.policy.reliability, [self.out_q_eta, self.out_q_vbar])
         on_eta, on_vbar = (self.on_eta_free, self.on_vbar_free) if self.free else (self.on_eta, self.on_vbar)
         self.sub_eta = subscribe_stamped(self, Vector3Stamped, "eta", INPUT_QOS, on_eta,
                                          lambda reason: self.get_logger().error(f"ignored {reason}"))
@@ -167,24 +161,14 @@ class QuantizerNode(Node):
             for table in (self.eta, self.vbar):
                 for old in [s for s in table if s < stamp]:
                     del table[old]
-            previous = self.current
-            self.current = (q_eta, q_vbar)
             self.last_ns = stamp
-            if not self.on_change or previous is None or previous[0] != q_eta:
+            k = stamp // self.period_ns  # the sample's tick, on which the rule counts its times
+            self.gate_q_eta.offer(k, q_eta)
+            if self.gate_q_eta.sent:
                 self.out_q_eta.publish_at(stamp, q_eta)
-                self.published += 1
-            if not self.on_change or previous is None or previous[1] != q_vbar:
+            self.gate_q_vbar.offer(k, q_vbar)
+            if self.gate_q_vbar.sent:
                 self.out_q_vbar.publish_at(stamp, q_vbar)
-                self.published += 1
-
-    def on_heartbeat(self) -> None:
-        """Re-publish the current values, stamped with the newest sample quantized."""
-        if self.current is None or self.finished:
-            return
-        if self.fleet.started and self.fleet.now() > self.fleet.stop_ns:
-            return
-        self.out_q_eta.publish_at(self.last_ns, self.current[0])
-        self.out_q_vbar.publish_at(self.last_ns, self.current[1])
 
     def close(self) -> None:
         last = f"the sample at {self.last_ns} ns" if self.free else f"step {self.k - 1}"

@@ -12,6 +12,15 @@ Per step k, once its inputs stamped t_k are in, it publishes ``alpha``,
 and last ``tau`` (so the plant's next state implies this controller is done
 with the step), and steps thetahat_(k+1) = thetahat_k + T thetahat_dot_k.
 
+Communication policy (``communication.*``, fleet_core.communication): in
+lockstep every value still goes out every step (the step handshake), and
+this controller holds of each input what its sender's rule lets through
+(one gate per input, as the in-process simulator does), so lockstep stays
+bit for bit the in-process run; its own q(eta), q(vbar) likewise. In
+free-running mode it publishes ``alpha``, ``alpha_dot`` only when their
+rules let them out (the tick of fleet time t is t // T), and holds the
+newest message of every input.
+
 Free-running mode (``timing.mode: free``): it keeps the newest message of
 every input (zero-order hold; zero before the first) and, on each tick of
 its own timer, computes the same three kernels from what it holds, never
@@ -34,15 +43,17 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 
+from fleet_core.communication import EventGate
 from fleet_core.controller import VARIANTS, ZERO3
-from fleet_core.params import ControllerConfig, controller_from_parameters
+from fleet_core.params import ControllerConfig, communication_from_parameters, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import NamedOut, StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, declare
-from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS
+from fleet_ros.node_params import (COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, communication_params,
+                                   declare)
+from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS, event_qos
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
 from fleet_ros.recording import recorded_publisher
 
@@ -73,6 +84,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] (it is "
               "still held); must exceed the quantizers' heartbeat_period", 1e-3, 3600.0, read_only=False),
     PUBLISH_DERIVED,
+    *communication_params(),
     *timing_params(),
 )
 
@@ -83,7 +95,7 @@ _OK, _WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
 class _Step:
     """Inputs of one control step as they arrive."""
 
-    __slots__ = ("own_qe", "own_qv", "nq_e", "nq_v", "p0", "p0_dot", "alpha", "alpha_dot", "errors")
+    __slots__ = ("own_qe", "own_qv", "nq_e", "nq_v", "p0", "p0_dot", "alpha", "alpha_dot", "errors", "own_q")
 
     def __init__(self, n: int) -> None:
         self.own_qe: Vec3 | None = None
@@ -96,6 +108,7 @@ class _Step:
         self.alpha: list[list[Vec3]] = [[] for _ in range(n)]
         self.alpha_dot: list[list[Vec3]] = [[] for _ in range(n)]
         self.errors: tuple[Vec3, Vec3] | None = None
+        self.own_q: tuple[Vec3, Vec3] = (ZERO3, ZERO3)  # what the policy lets this controller hold of its own q
 
 
 class VesselControllerNode(Node):
@@ -123,9 +136,11 @@ class VesselControllerNode(Node):
 
         pns = self.period_ns
         self.free = bool(build_config(self, is_free, values))
+        self.policy = build_config(self, communication_from_parameters, values)
         out_qos = FREE_QOS if self.free else STEP_QOS
-        self.out_alpha = StampedOut(self, TwistStamped, "alpha", out_qos, pns)
-        self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", out_qos, pns)
+        alpha_qos = event_qos(self.policy.reliability, FREE_QOS)[0] if self.free else STEP_QOS
+        self.out_alpha = StampedOut(self, TwistStamped, "alpha", alpha_qos, pns)
+        self.out_alpha_dot = StampedOut(self, AccelStamped, "alpha_dot", alpha_qos, pns)
         # a graph with a cycle has alpha_sweeps >= 2 (CommunicationGraph.jacobi_sweeps)
         self.cyclic = cfg.alpha_sweeps > 1
         if self.free:
@@ -136,6 +151,13 @@ class VesselControllerNode(Node):
             self.out_alpha_dot_sweep = StampedOut(self, AccelStamped, "alpha_dot_sweep", SWEEP_QOS, pns)
         self.out_tau = StampedOut(self, WrenchStamped, "tau", STEP_QOS, pns, self.body_frame)
         self._derived_outputs(bool(values["publish_derived"]), STEP_QOS)
+        # what this controller holds of each input: its sender's rule replayed (one gate per input)
+        rule, T = self.policy.rule, self.period
+        self.rx_own = (EventGate(rule("q_eta"), T), EventGate(rule("q_vbar"), T))
+        self.rx_q = [(EventGate(rule("q_eta"), T), EventGate(rule("q_vbar"), T)) for _ in cfg.neighbours]
+        # on a graph with cycles alpha is held as sent (the scenario allows no other rule there)
+        self.rx_alpha = [(EventGate(rule("alpha"), T), EventGate(rule("alpha_dot"), T)) for _ in cfg.neighbours]
+        self.rx_leader = (EventGate(rule("p0"), T), EventGate(rule("p0_dot"), T))
 
         self.subs: list[Any] = [
             self._sub(Vector3Stamped, "q_eta", lambda s, v: setattr(s, "own_qe", v)),
@@ -195,9 +217,12 @@ class VesselControllerNode(Node):
         self.stale: set[int] = set()
         self.prev_tick_ns: int | None = None
         self.prev_thetahat_dot = 0.0
-        self.subs = [subscribe_stamped(self, mt, topic, INPUT_QOS, self._holder(i), self._ignored,
+        input_qos = event_qos(self.policy.reliability, FREE_QOS)[1]
+        self.subs = [subscribe_stamped(self, mt, topic, input_qos, self._holder(i), self._ignored,
                                        delayed=True)
                      for i, (mt, topic) in enumerate(slots)]
+        # what goes out of alpha, alpha_dot (the tick of fleet time t is t // T)
+        self.tx_alpha = (EventGate(self.policy.alpha, self.period), EventGate(self.policy.alpha_dot, self.period))
         # one reusable message for the per-tick input stamps
         self.stamps_msg = DiagnosticArray()
         self.stamps_status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id=ns.strip("/"))
@@ -255,8 +280,14 @@ class VesselControllerNode(Node):
         e1, e1_dot = law.tracking_errors(qe, qv, nq, p0, p0_dot)
         alpha, alpha_dot = law.virtual_control(e1, e1_dot, nal)
         out = law.control(qe, qv, e1, alpha, alpha_dot, self.thetahat)
-        self.out_alpha.publish_at(t, alpha)
-        self.out_alpha_dot.publish_at(t, alpha_dot)
+        tick = t // self.period_ns
+        gate_a, gate_ad = self.tx_alpha
+        gate_a.offer(tick, alpha)
+        if gate_a.sent:
+            self.out_alpha.publish_at(t, alpha)
+        gate_ad.offer(tick, alpha_dot)
+        if gate_ad.sent:
+            self.out_alpha_dot.publish_at(t, alpha_dot)
         self.out_e1.publish_at(t, e1)
         self.out_e2.publish_at(t, out.e2)
         self.out_thetahat.publish_at(t, (self.thetahat, out.thetahat_dot, out.kappa))
@@ -352,9 +383,16 @@ class VesselControllerNode(Node):
                     return
                 if self.cfg.receives_leader and (step.p0 is None or step.p0_dot is None):
                     return
-                step.errors = law.tracking_errors(
-                    step.own_qe, step.own_qv, list(zip(step.nq_e, step.nq_v)),  # type: ignore[arg-type]
-                    step.p0 or ZERO3, step.p0_dot or ZERO3)
+                k = self.k
+                own_e, own_v = self.rx_own
+                step.own_q = (own_e.offer(k, step.own_qe), own_v.offer(k, step.own_qv))  # type: ignore[arg-type]
+                nq = [(ge.offer(k, e), gv.offer(k, v))  # type: ignore[arg-type]
+                      for (ge, gv), e, v in zip(self.rx_q, step.nq_e, step.nq_v)]
+                p0 = p0_dot = ZERO3
+                if self.cfg.receives_leader:
+                    p0 = self.rx_leader[0].offer(k, step.p0)  # type: ignore[arg-type]
+                    p0_dot = self.rx_leader[1].offer(k, step.p0_dot)  # type: ignore[arg-type]
+                step.errors = law.tracking_errors(step.own_q[0], step.own_q[1], nq, p0, p0_dot)
             e1, e1_dot = step.errors
             sweeps = self.cfg.alpha_sweeps
             while self.sweep <= sweeps:
@@ -368,7 +406,8 @@ class VesselControllerNode(Node):
                 else:
                     if any(not a or not d for a, d in zip(step.alpha, step.alpha_dot)):
                         return
-                    nbr = [(a[0], d[0]) for a, d in zip(step.alpha, step.alpha_dot)]
+                    nbr = [(ga.offer(self.k, a[0]), gd.offer(self.k, d[0]))
+                           for (ga, gd), a, d in zip(self.rx_alpha, step.alpha, step.alpha_dot)]
                 self.iterate = law.virtual_control(e1, e1_dot, nbr)
                 if self.cyclic and s < sweeps:
                     self.out_alpha_sweep.publish(self.k, self.iterate[0])
@@ -382,7 +421,7 @@ class VesselControllerNode(Node):
         e1 = step.errors[0]  # type: ignore[index]
         self.out_alpha.publish(k, alpha)
         self.out_alpha_dot.publish(k, alpha_dot)
-        out = self.law.control(step.own_qe, step.own_qv, e1, alpha, alpha_dot, self.thetahat)  # type: ignore[arg-type]
+        out = self.law.control(step.own_q[0], step.own_q[1], e1, alpha, alpha_dot, self.thetahat)
         self.out_e1.publish(k, e1)
         self.out_e2.publish(k, out.e2)
         self.out_thetahat.publish(k, (self.thetahat, out.thetahat_dot, out.kappa))
