@@ -4,11 +4,11 @@
 # (scenarios/paper_example.yaml) and on ten vessels (scenarios/fleet_10_tree.yaml), 100 s of the horizon,
 # figures over t >= 50 s. RMS = mean over the followers of RMS |p_i - p0|; messages/s = mean per follower
 # of what it sent of q(eta), q(vbar), alpha and alpha_dot, heartbeats included.
-# Each sweep starts from the lean preset and varies
+# The presets, each with own_q held (the own controller holds what its rules send) and current (it reads its
+# quantizer on board). Each sweep starts from the lean preset (own_q current) and varies
 #   alpha threshold: the send-on-delta threshold of alpha and alpha_dot (absolute, every component)
-#   min interval:    the minimum inter-event time of q(eta), alpha and alpha_dot
-#   q(vbar) threshold: the send-on-delta threshold of q(vbar) (its minimum inter-event time stays 0.05 s: a
-#                    longer one delays the own controller's velocity feedback and the loop diverges)
+#   min interval:    the minimum inter-event time of q(eta), q(vbar), alpha and alpha_dot
+#   q(vbar) threshold: the send-on-delta threshold of q(vbar)
 window_start: 50
 
 studies:
@@ -17,16 +17,18 @@ studies:
     set: {duration: 100, communication: {}}
     grid:
       communication.preset: [paper, lean]
-    table: [communication.preset, rms_error_mean, rms_error_max, messages_per_s, q_messages_per_s,
-            alpha_messages_per_s, diverged]
+      communication.own_q: [held, current]
+    table: [communication.preset, communication.own_q, rms_error_mean, rms_error_max, messages_per_s,
+            q_messages_per_s, alpha_messages_per_s, diverged]
 
   presets_fleet_10:
     base: ../scenarios/fleet_10_tree.yaml
     set: {duration: 100, communication: {}}
     grid:
       communication.preset: [paper, lean]
-    table: [communication.preset, rms_error_mean, rms_error_max, messages_per_s, q_messages_per_s,
-            alpha_messages_per_s, diverged]
+      communication.own_q: [held, current]
+    table: [communication.preset, communication.own_q, rms_error_mean, rms_error_max, messages_per_s,
+            q_messages_per_s, alpha_messages_per_s, diverged]
 
   sweep_paper_example:
     base: ../scenarios/paper_example.yaml
@@ -34,11 +36,11 @@ studies:
     grid: &sweep
       alpha_threshold:
         set: [communication.alpha.threshold, communication.alpha_dot.threshold]
-        values: [0.02, 0.05, 0.1, 0.2, 0.4]
+        values: [0.05, 0.1, 0.2, 0.4]
       min_interval:
-        set: [communication.q_eta.min_interval, communication.alpha.min_interval,
-              communication.alpha_dot.min_interval]
-        values: [0.02, 0.05, 0.1, 0.2]
+        set: [communication.q_eta.min_interval, communication.q_vbar.min_interval,
+              communication.alpha.min_interval, communication.alpha_dot.min_interval]
+        values: [0.05, 0.1, 0.2, 0.3]
       q_vbar_threshold:
         set: [communication.q_vbar.threshold]
         values: [0.05, 0.1, 0.2, 0.4]

@@ -347,3 +347,21 @@ def test_free_running_overrides_reach_the_q_rules_only() -> None:
     assert beat.q_eta.heartbeat == beat.q_vbar.heartbeat == 0.5 and beat.alpha == lean.alpha
     every = free_running_policy(lean, "every_step", 1.0)
     assert every.q_eta == every.q_vbar == EventRule() and every.p0 == lean.p0
+
+
+def test_own_q_current_reads_the_own_quantizer_on_board() -> None:
+    """own_q current: a controller's own q is the quantizer's output; its out-neighbours hold what the rules send.
+    A q(vbar) sent at most every 0.3 s destabilises a loop that feeds it back (held), not one that reads it on
+    board (current)."""
+    from fleet_core.errors import DivergenceError
+
+    rules = {"q_vbar": {"send": "on_delta", "threshold": 0.2, "min_interval": 0.3, "heartbeat": 1.0}}
+    with pytest.raises(DivergenceError):
+        simulate(short({"preset": "paper", **rules}), record="metrics")
+    current = simulate(short({"preset": "paper", "own_q": "current", **rules}), record="metrics")
+    err = np.linalg.norm(current["eta"] - current["p0"][:, None, :], axis=2)[current.t >= 10.0]
+    assert err.max() < 0.1, err.max()
+    # what crosses the links: at most one q(vbar) every 0.3 s
+    assert (current.messages["q_vbar"] <= len(current.t) // 30 + 1).all()
+    policy, problems = parse_communication({"own_q": "somewhere"})
+    assert policy is None and problems[0][0] == "communication.own_q"

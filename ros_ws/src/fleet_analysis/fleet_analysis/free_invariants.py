@@ -30,7 +30,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet_core.communication import CommunicationPolicy, EventGate, EventRule, free_running_policy
+from fleet_core.communication import ON_BOARD_RULE, CommunicationPolicy, EventGate, EventRule, free_running_policy
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import StateQuantizer
 from fleet_core.timing import NS, ns_to_seconds
@@ -72,7 +72,8 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
                 break
             ref_e[j], ref_v[j] = qe, qv
         c: dict[str, int] = {"samples": len(eta.stamps)}
-        for leaf, ref in (("q_eta", ref_e), ("q_vbar", ref_v)):
+        local = [("q_eta_local", ref_e), ("q_vbar_local", ref_v)] if policy.own_q == "current" else []
+        for leaf, ref in (("q_eta", ref_e), ("q_vbar", ref_v), *local):
             topic = f"/{ns}/{leaf}"
             pub = run.streams[topic]
             if len(eta.stamps) < len(run.streams[f"/{ns}/eta"].stamps):  # diverged: up to there
@@ -92,7 +93,8 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
                                                      f"{ref[idx[j]].tolist()} ({int(wrong.sum())} such)"))
             changed = np.ones(len(ref), dtype=bool)
             changed[1:] = (ref[1:] != ref[:-1]).any(axis=1)
-            gate = replay_rule(policy.rule(leaf), run, eta.stamps, ref)
+            rule = ON_BOARD_RULE if leaf.endswith("_local") else policy.rule(leaf)
+            gate = replay_rule(rule, run, eta.stamps, ref)
             c[f"{leaf}_messages"] = _unique_count(pub)
             c[f"{leaf}_changes"] = int(changed.sum())
             c[f"{leaf}_heartbeats"] = gate.heartbeats

@@ -30,6 +30,8 @@ from .loading import BagRun, cut_part_notes, recording_report
 #: with publish_derived false has none of DERIVED_LEAVES.
 LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
                ("eta", "vbar", "v", "q_eta", "q_vbar", "alpha", "alpha_dot", "e1", "e2", "thetahat", "tau")}
+#: own_q current (fleet_core.communication): the quantizers' on-board q, in q's layout.
+LOCAL_FIELDS = {"q_eta_local": LEAF_FIELDS["q_eta"], "q_vbar_local": LEAF_FIELDS["q_vbar"]}
 LEADER_FIELDS = {f"/leader/{leaf}": q.fields for leaf, q in LEADER_QUANTITIES.items()}
 #: Input kinds of a controller, by the leaf of the input topic.
 INPUT_KINDS = ("q_eta", "q_vbar", "alpha", "alpha_dot", "p0", "p0_dot")
@@ -103,7 +105,8 @@ def expected_inputs(scenario: Scenario, i: int) -> list[str]:
     """The input topics of controller i in the order the kernels take them (the node's order)."""
     names = [f.name for f in scenario.followers]
     ns = names[i]
-    out = [f"/{ns}/q_eta", f"/{ns}/q_vbar"]
+    own = "_local" if scenario.communication.own_q == "current" else ""
+    out = [f"/{ns}/q_eta{own}", f"/{ns}/q_vbar{own}"]
     for k, _ in scenario.graph.in_neighbours(i):
         nb = names[k]
         out += [f"/{nb}/q_eta", f"/{nb}/q_vbar", f"/{nb}/alpha", f"/{nb}/alpha_dot"]
@@ -136,14 +139,16 @@ def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
     """
     names = tuple(f.name for f in scenario.followers)
     leaves = [leaf for leaf in LEAF_FIELDS if scenario.publish_derived or leaf not in DERIVED_LEAVES]
+    if scenario.communication.own_q == "current":
+        leaves += list(LOCAL_FIELDS)
     topics = [f"/{ns}/{leaf}" for ns in names for leaf in leaves] + list(LEADER_FIELDS)
     stamp_topics = [f"/{ns}/input_stamps" for ns in names]
     missing = [t for t in topics + stamp_topics if t not in bag.topics]
     if missing:
         raise FreeRunError(f"{bag_path}: not a complete free-running bag: topic(s) missing: {', '.join(missing[:8])}")
     try:
-        streams = {t: _read_stream(bag, t, LEADER_FIELDS.get(t) or LEAF_FIELDS[t.rsplit("/", 1)[-1]])
-                   for t in topics}
+        fields = {**LEAF_FIELDS, **LOCAL_FIELDS}
+        streams = {t: _read_stream(bag, t, LEADER_FIELDS.get(t) or fields[t.rsplit("/", 1)[-1]]) for t in topics}
         controllers = {ns: _read_input_stamps(bag, f"/{ns}/input_stamps", expected_inputs(scenario, i))
                        for i, ns in enumerate(names)}
         stop: Any = bag.read_arrays("/fleet/stop", ["clock_ns"])["clock_ns"] if "/fleet/stop" in bag.topics else []

@@ -84,10 +84,13 @@ def input_ages(run: FreeRun) -> dict[str, dict[str, NDArray[np.int64]]]:
     """
     msg: dict[str, list[NDArray[np.int64]]] = {k: [] for k in INPUT_KINDS}
     info: dict[str, list[NDArray[np.int64]]] = {"q_eta": [], "q_vbar": []}
+    if run.scenario.communication.own_q == "current":  # the own controllers' q on board
+        for leaf in ("q_eta_local", "q_vbar_local"):
+            msg[leaf], info[leaf] = [], []
     runs: dict[str, tuple[NDArray[np.int64], NDArray[np.intp]]] = {}
     for ns in run.names:
         samples = run.streams[f"/{ns}/eta"].stamps
-        for leaf in ("q_eta", "q_vbar"):
+        for leaf in info:
             pub = run.streams[f"/{ns}/{leaf}"]
             # value of q at every sample: the last published value at or before it
             at = np.searchsorted(pub.stamps, samples, side="right") - 1

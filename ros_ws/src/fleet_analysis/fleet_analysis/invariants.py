@@ -349,6 +349,10 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     # controller replayed its senders' rules: fleet_core.communication)
     qe_l = _held(scenario, "q_eta", qe.tolist())
     qv_l = _held(scenario, "q_vbar", series["q_vbar"].tolist())
+    # own_q current: each controller's own q as the quantizer gave it (on board), its neighbours' as held
+    own_current = scenario.communication.own_q == "current"
+    own_qe_l = qe.tolist() if own_current else qe_l
+    own_qv_l = series["q_vbar"].tolist() if own_current else qv_l
     al_l = _held(scenario, "alpha", series["alpha"].tolist())
     ald_l = _held(scenario, "alpha_dot", series["alpha_dot"].tolist())
     rebuild = "thetahat" not in series
@@ -374,6 +378,8 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
     for k in range(K):
         qk = qe_l[k]
         vk = qv_l[k]
+        own_qk = own_qe_l[k]
+        own_vk = own_qv_l[k]
         alk = al_l[k]
         aldk = ald_l[k]
         if rebuild:
@@ -382,8 +388,8 @@ def recompute_control(scenario: Scenario, series: Mapping[str, NDArray[np.float6
         else:
             thk = th_l[k]
         for i, law, nb, lead, znb in plan:
-            qe_i = qk[i]
-            qv_i = vk[i]
+            qe_i = own_qk[i]
+            qv_i = own_vk[i]
             nq = [(qk[j], vk[j]) for j in nb] if nb else no_nbrs
             if lead:
                 e1, e1d = law.tracking_errors(qe_i, qv_i, nq, p0_l[k], p0d_l[k])

@@ -24,7 +24,11 @@ paper example, 5 % loss) that filled the link, the queue dropped packets,
 the repairs of those filled it further, and the controllers' inputs reached
 1.1 s of age (the writers' 100-sample history, then GAPs); without the
 piggyback the same run keeps them at 2 ms (p50) / 50 ms (p99), also beside a
-busy core (tests/test_multihost.py measures it).
+busy core (tests/test_multihost.py measures it). Each participant announces
+itself (SPDP, about 470 bytes to every peer and to the multicast group)
+every 5 s instead of every 3 s, with the default 20 s lease: on a 32 kbit/s
+link the 3 s announcements of five peers took about 7.6 kbit/s (tcpdump in a
+vessel's namespace), a quarter of the link.
 
 Same-host runs: a profile the user names in FASTRTPS_DEFAULT_PROFILES_FILE
 (the variable Fast DDS 2.x, in the Jazzy wheels, reads) or
@@ -67,6 +71,16 @@ SAME_HOST_PROFILE = _profile("""\
 """)
 
 LOSSY_LINK_PROFILE = _profile("""\
+    <participant profile_name="fleet_lossy_link_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>20</sec><nanosec>0</nanosec></leaseDuration>
+            <leaseAnnouncement><sec>5</sec><nanosec>0</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
     <data_writer profile_name="fleet_lossy_link_writer" is_default_profile="true">
       <times>
         <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>

@@ -179,9 +179,12 @@ def prepare_run(
     sweeps = g.jacobi_sweeps() if cyclic else 1
     # the recorder's lag must stay inside every publisher's history depth
     recorder_window = max(1, min(recorder_window, STEP_DEPTH // 2 - 2, SWEEP_DEPTH // (2 * sweeps) - 2))
+    # one policy for every node (free-running: with the --publish / --heartbeat overrides of the q rules)
+    policy = free_running_policy(scenario.communication, scenario.free_running.publish,
+                                 scenario.free_running.heartbeat_period) if free else scenario.communication
     topo = topology_of(names, neighbours, [bool(b > 0) for b in g.b], cyclic=cyclic,
                        visualization=visualization_period > 0, mode=mode, derived=scenario.publish_derived,
-                       outside_plants=list(outside))
+                       outside_plants=list(outside), local_q=free and policy.own_q == "current")
     (run_dir / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
     graph_doc = {
         "followers": names, "adjacency": g.A.tolist(), "leader_weights": g.b.tolist(),
@@ -197,9 +200,6 @@ def prepare_run(
     nodes: list[NodeEntry] = []
     fr = scenario.free_running
     T = scenario.control_period
-    # one policy for every node (free-running: with the --publish / --heartbeat overrides of the q rules)
-    policy = free_running_policy(scenario.communication, fr.publish, fr.heartbeat_period) if free \
-        else scenario.communication
     comm = communication_parameters(policy)
     levels = graph_levels([[k for k, _ in g.in_neighbours(i)] for i in range(g.N)], g.topological_order())
 

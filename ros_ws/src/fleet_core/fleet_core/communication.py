@@ -49,6 +49,10 @@ LEADER_KINDS = ("p0", "p0_dot")
 KINDS = TOPIC_KINDS + LEADER_KINDS
 #: How the messages of a policy travel (DDS reliability of the event-triggered topics, free-running).
 RELIABILITIES = ("reliable", "best_effort")
+#: What a follower's own controller holds of its own q: what its rules send (``held``, as its out-neighbours),
+#: or the quantizer's current output (``current``: read on board, no link crossed; the rules then govern
+#: only what the out-neighbours hold).
+OWN_Q_MODES = ("held", "current")
 #: How a rule decides an event (module docstring).
 SEND_MODES = ("every_tick", "on_change", "on_delta")
 #: Longest heartbeat or minimum inter-event time accepted [s].
@@ -91,6 +95,11 @@ def _ticks(seconds: float, period: float) -> int:
     return 0 if seconds <= 0 else max(1, math.ceil(seconds / period - 1e-9))
 
 
+#: Free-running under ``own_q: current``: how the quantizer hands its controller q on board
+#: (``q_eta_local``, ``q_vbar_local``: every change and a 1 s heartbeat, as the paper's q; no link crossed).
+ON_BOARD_RULE = EventRule("on_change", heartbeat=1.0)
+
+
 @dataclass(frozen=True)
 class CommunicationPolicy:
     """One :class:`EventRule` per topic kind (:data:`TOPIC_KINDS`), and the preset it started from."""
@@ -104,6 +113,8 @@ class CommunicationPolicy:
     #: free-running: ``reliable`` (DDS repairs a lost message) or ``best_effort`` (a lost message is
     #: replaced by the next event or heartbeat: no acknowledgements, no repairs on a narrow link)
     reliability: str = "reliable"
+    #: see OWN_Q_MODES
+    own_q: str = "held"
     preset: str = "paper"
 
     def rule(self, kind: str) -> EventRule:
@@ -120,27 +131,27 @@ class CommunicationPolicy:
 
     def to_document(self) -> dict[str, Any]:
         """The ``communication:`` section that gives this policy (every rule written out)."""
-        return {"preset": self.preset, "reliability": self.reliability,
+        return {"preset": self.preset, "reliability": self.reliability, "own_q": self.own_q,
                 **{kind: self.rule(kind).to_document() for kind in KINDS}}
 
 
 #: Named policies (``communication: {preset: NAME}``, ``--communication NAME``).
 PRESETS: dict[str, CommunicationPolicy] = {
     "paper": CommunicationPolicy(),
-    # chosen from the Pareto fronts of studies/communication.yaml (docs/communication.md) and for the wire
-    # (docs/communication.md, "On the wire"): 8-10x fewer messages than paper at a tracking RMS 1.1-1.2x paper's
-    # in-process; a longer minimum gap on q(vbar) (the own controller's velocity feedback)
-    # destabilises the loop; the leader's p0, p0_dot (100 messages/s each under paper, to every follower
-    # with b_i > 0) fill a narrow link by themselves; best effort: no acknowledgements and no repairs on the
-    # link (a lost message is replaced by the next event or the 1 s heartbeat)
+    # the policy for narrow links (docs/communication.md, "lean" and "On the wire"): a vessel's own controller
+    # reads its quantizer on board (own_q current), so the q rules govern only what crosses a link and can be
+    # coarse (a coarse q(vbar) in the own velocity feedback destabilises the loop); the leader's p0, p0_dot
+    # (100 messages/s each under paper) would fill a narrow link by themselves; best effort: no
+    # acknowledgements and no repairs (a lost message is replaced by the next event or the 1 s heartbeat)
     "lean": CommunicationPolicy(
-        q_eta=EventRule("on_change", heartbeat=1.0, min_interval=0.1),
-        q_vbar=EventRule("on_delta", threshold=(0.1, 0.1, 0.1), heartbeat=1.0, min_interval=0.05),
-        alpha=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.1),
-        alpha_dot=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.1),
+        q_eta=EventRule("on_change", heartbeat=1.0, min_interval=0.2),
+        q_vbar=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), heartbeat=1.0, min_interval=0.3),
+        alpha=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.3),
+        alpha_dot=EventRule("on_delta", threshold=(0.2, 0.2, 0.2), relative=0.1, heartbeat=1.0, min_interval=0.3),
         p0=EventRule("on_delta", threshold=(0.005, 0.005, 0.005), heartbeat=1.0, min_interval=0.1),
         p0_dot=EventRule("on_delta", threshold=(0.002, 0.002, 0.002), heartbeat=1.0, min_interval=0.1),
         reliability="best_effort",
+        own_q="current",
         preset="lean",
     ),
 }
@@ -230,8 +241,8 @@ def parse_communication(value: Any, path: str = "communication") -> tuple[Commun
     if not isinstance(value, Mapping):
         return None, [(path, f"expected a mapping {{preset: NAME, <kind>: {{...}}}}, got {type(value).__name__}")]
     problems: list[tuple[str, str]] = []
-    unknown = sorted(str(k) for k in value if k not in ("preset", "reliability", *KINDS))
-    problems += [(f"{path}.{k}", f"unknown key (allowed: preset, reliability, {', '.join(KINDS)})")
+    unknown = sorted(str(k) for k in value if k not in ("preset", "reliability", "own_q", *KINDS))
+    problems += [(f"{path}.{k}", f"unknown key (allowed: preset, reliability, own_q, {', '.join(KINDS)})")
                  for k in unknown]
     preset = value.get("preset", "paper")
     if preset not in PRESETS:
@@ -247,9 +258,12 @@ def parse_communication(value: Any, path: str = "communication") -> tuple[Commun
     reliability = value.get("reliability", base.reliability)
     if reliability not in RELIABILITIES:
         problems.append((f"{path}.reliability", f"unknown {reliability!r}, expected one of: {', '.join(RELIABILITIES)}"))
+    own_q = value.get("own_q", base.own_q)
+    if own_q not in OWN_Q_MODES:
+        problems.append((f"{path}.own_q", f"unknown {own_q!r}, expected one of: {', '.join(OWN_Q_MODES)}"))
     if problems:
         return None, problems
-    policy = replace(base, reliability=reliability, **rules)
+    policy = replace(base, reliability=reliability, own_q=own_q, **rules)
     if reliability == "best_effort":
         # nothing repairs a lost message but the next one: a kind sent on events needs a heartbeat
         problems += [(f"{path}.{kind}.heartbeat", "must be > 0 with reliability: best_effort (a lost event "

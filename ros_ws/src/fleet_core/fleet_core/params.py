@@ -294,7 +294,8 @@ def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
 
 def communication_parameters(policy: CommunicationPolicy) -> Params:
     """``communication.reliability`` and ``communication.<kind>.<field>`` of every kind (fleet_core.communication)."""
-    out: Params = {"communication.preset": policy.preset, "communication.reliability": policy.reliability}
+    out: Params = {"communication.preset": policy.preset, "communication.reliability": policy.reliability,
+                   "communication.own_q": policy.own_q}
     for kind in KINDS:
         rule = policy.rule(kind)
         out.update({f"communication.{kind}.send": rule.send,
@@ -307,7 +308,7 @@ def communication_parameters(policy: CommunicationPolicy) -> Params:
 
 def communication_from_parameters(p: Mapping[str, ParamValue]) -> CommunicationPolicy:
     """The policy of :func:`communication_parameters`, checked as a scenario's section is."""
-    doc: dict[str, object] = {"reliability": p["communication.reliability"]}
+    doc: dict[str, object] = {"reliability": p["communication.reliability"], "own_q": p["communication.own_q"]}
     for kind in KINDS:
         send = str(p[f"communication.{kind}.send"])
         rule: dict[str, object] = {"send": send, "heartbeat": float(p[f"communication.{kind}.heartbeat"]),  # type: ignore[arg-type]

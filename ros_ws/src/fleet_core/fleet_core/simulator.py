@@ -329,6 +329,8 @@ def _simulate(
 
     # what the followers with b_i > 0 hold of p0, p0_dot (every tick: the value itself)
     g_p0, g_p0d = EventGate(policy.p0, T), EventGate(policy.p0_dot, T)
+    # what each controller holds of its own q: what its rules send, or (own_q current) the quantizer's output
+    own_current = policy.own_q == "current"
 
     def send_alpha(i: int, al: tuple[Vec3, Vec3]) -> tuple[Vec3, Vec3]:
         return g_al[i].offer(k, al[0]), g_ald[i].offer(k, al[1])
@@ -352,6 +354,7 @@ def _simulate(
         p0_dot = leader.p0_dot(t)
         p0_held, p0_dot_held = g_p0.offer(k, p0), g_p0d.offer(k, p0_dot)
         q = []
+        own_q = []
         for i in followers:
             s = states[i]
             eta = (s[0], s[1], s[2])
@@ -364,6 +367,7 @@ def _simulate(
             # what the controllers (its own and its out-neighbours') hold
             qi = (g_qe[i].offer(k, qe), g_qv[i].offer(k, qv))
             q.append(qi)
+            own_q.append((qe, qv) if own_current else qi)
             put_eta(eta)
             if record_all:
                 put_v(v)
@@ -371,7 +375,7 @@ def _simulate(
             put_qe(qi[0])
             put_qv(qi[1])
         errs = [
-            laws[i].tracking_errors(q[i][0], q[i][1], [q[j] for j in neighbours[i]], p0_held, p0_dot_held)
+            laws[i].tracking_errors(own_q[i][0], own_q[i][1], [q[j] for j in neighbours[i]], p0_held, p0_dot_held)
             for i in followers
         ]
         e1 = [e[0] for e in errs]
@@ -389,7 +393,7 @@ def _simulate(
         # integrating follower by follower computes what "all controls, then
         # all plants" would, bit for bit.
         for i in followers:
-            qi = q[i]
+            qi = own_q[i]
             al = alphas[i]
             out = laws[i].control(qi[0], qi[1], e1[i], al[0], al[1], thetahat[i])
             put_tau(out.tau)

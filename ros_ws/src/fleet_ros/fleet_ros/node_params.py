@@ -69,11 +69,14 @@ PUBLISH_DERIVED = ParamSpec(
 
 def communication_params() -> tuple[ParamSpec, ...]:
     """The communication policy (fleet_core.params.communication_parameters): one rule per kind of message."""
-    from fleet_core.communication import KINDS, MAX_INTERVAL, RELIABILITIES, SEND_MODES
+    from fleet_core.communication import KINDS, MAX_INTERVAL, OWN_Q_MODES, RELIABILITIES, SEND_MODES
 
     out = [ParamSpec("communication.preset", "paper", "name of the preset the policy started from (for the logs)"),
            ParamSpec("communication.reliability", "reliable",
-                     f"free mode: DDS reliability of the event-triggered topics: {' or '.join(RELIABILITIES)}")]
+                     f"free mode: DDS reliability of the event-triggered topics: {' or '.join(RELIABILITIES)}"),
+           ParamSpec("communication.own_q", "held",
+                     f"what a controller holds of its own q: {' or '.join(OWN_Q_MODES)} (current: on board, the q "
+                     "rules govern only what the out-neighbours hold)")]
     for kind in KINDS:
         every = kind in ("alpha", "alpha_dot", "p0", "p0_dot")
         out += [

@@ -66,7 +66,7 @@ LIVE_VIEW_PORT = 8765
 
 #: Leaves of the fleet control topics: each has exactly one publisher, which
 #: the graph monitor checks (an intruder publishing tau would steer a vessel).
-CONTROL_LEAVES = ("tau", "q_eta", "q_vbar", "alpha", "alpha_dot", "alpha_sweep", "alpha_dot_sweep", "p0", "p0_dot",
+CONTROL_LEAVES = ("tau", "q_eta", "q_vbar", "q_eta_local", "q_vbar_local", "alpha", "alpha_dot", "alpha_sweep", "alpha_dot_sweep", "p0", "p0_dot",
                   "tick", "start", "stop")
 
 
@@ -103,6 +103,13 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
               "q(eta), same layout as eta"),
     TopicInfo("/{ns}/q_vbar", TWIST, "quantizer", "own and out-neighbours' controller, lockstep, recorder, live_view",
               "q(vbar), same layout as vbar"),
+    TopicInfo("/{ns}/q_eta_local", VECTOR3, "quantizer", "own controller, recorder",
+              "free-running mode under a policy with own_q current (docs/communication.md): q(eta) on board, "
+              "every change and a 1 s heartbeat; q_eta then carries what the rules send to the out-neighbours",
+              per_step=False, modes=("free",)),
+    TopicInfo("/{ns}/q_vbar_local", TWIST, "quantizer", "own controller, recorder",
+              "free-running mode under own_q current: q(vbar) on board, as q_eta_local", per_step=False,
+              modes=("free",)),
     TopicInfo("/{ns}/alpha", TWIST, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
               "stabilising function alpha (24), layout of vbar"),
     TopicInfo("/{ns}/alpha_dot", ACCEL, "controller", "out-neighbours' controllers (acyclic graphs), recorder",
@@ -193,6 +200,8 @@ class Topology:
     derived: bool = True
     #: followers whose plant is an outside program (free mode only): vessel_sim's visualisation topics go
     outside_plants: tuple[str, ...] = ()
+    #: free mode under a policy with own_q current: the quantizers hand q on board (``*_local`` topics)
+    local_q: bool = False
 
     def _left_out(self, info: TopicInfo) -> bool:
         """A row of the table this run does not have (other mode, outside-plant only, no cycle, no
@@ -200,6 +209,7 @@ class Topology:
         leaf = info.name.rsplit("/", 1)[-1]
         return (self.mode not in info.modes or info.outside
                 or (leaf.endswith("_sweep") and not self.cyclic)
+                or (leaf.endswith("_local") and not self.local_q)
                 or (leaf in VISUAL_LEAVES and not self.visualization)
                 or ("{ns}" in info.name and leaf in DERIVED_LEAVES and not self.derived))
 
@@ -237,7 +247,7 @@ class Topology:
         for info in TOPIC_TABLE:
             if info.name.rsplit("/", 1)[-1] not in CONTROL_LEAVES or self.mode not in info.modes:
                 continue
-            if info.name.endswith("_sweep") and not self.cyclic:
+            if self._left_out(info):
                 continue
             if "{ns}" in info.name:
                 for ns in self.followers:
@@ -251,7 +261,8 @@ class Topology:
     def controller_inputs(self, i: int) -> list[str]:
         """Every topic controller i subscribes to (what row i of A and b_i allow)."""
         ns = self.followers[i]
-        out = [follower_topic(ns, "q_eta"), follower_topic(ns, "q_vbar")]
+        own = "_local" if self.local_q else ""
+        out = [follower_topic(ns, "q_eta" + own), follower_topic(ns, "q_vbar" + own)]
         for k in self.neighbours[i]:
             out += [follower_topic(k, "q_eta"), follower_topic(k, "q_vbar")]
             if self.cyclic and self.mode == "lockstep":
@@ -265,6 +276,6 @@ class Topology:
 
 def topology_of(names: Sequence[str], neighbours: Sequence[Sequence[str]], receives_leader: Sequence[bool],
                 *, cyclic: bool, visualization: bool = False, mode: str = "lockstep", derived: bool = True,
-                outside_plants: Sequence[str] = ()) -> Topology:
+                outside_plants: Sequence[str] = (), local_q: bool = False) -> Topology:
     return Topology(tuple(names), tuple(tuple(n) for n in neighbours), tuple(receives_leader),
-                    cyclic, visualization, mode, derived, tuple(outside_plants))
+                    cyclic, visualization, mode, derived, tuple(outside_plants), local_q)

@@ -26,7 +26,7 @@ from __future__ import annotations
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
-from fleet_core.communication import EventGate
+from fleet_core.communication import ON_BOARD_RULE, EventGate
 from fleet_core.params import communication_from_parameters, quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
@@ -77,6 +77,12 @@ class QuantizerNode(Node):
             period = float(values["control_period"])
             self.gate_q_eta = EventGate(self.policy.q_eta, period)
             self.gate_q_vbar = EventGate(self.policy.q_vbar, period)
+            # own_q current: the own controller's q on board, every change (the rules above govern the links)
+            self.local = self.policy.own_q == "current"
+            if self.local:
+                self.out_local = (StampedOut(self, Vector3Stamped, "q_eta_local", LATCHED_QOS, self.period_ns),
+                                  StampedOut(self, TwistStamped, "q_vbar_local", LATCHED_QOS, self.period_ns))
+                self.gate_local = (EventGate(ON_BOARD_RULE, period), EventGate(ON_BOARD_RULE, period))
             self.fleet = FleetTime(self)
             self.prestart = PrestartRepeat(self, self.fleet, self.policy.reliability, [self.out_q_eta, self.out_q_vbar])
         on_eta, on_vbar = (self.on_eta_free, self.on_vbar_free) if self.free else (self.on_eta, self.on_vbar)
@@ -169,6 +175,11 @@ class QuantizerNode(Node):
             self.gate_q_vbar.offer(k, q_vbar)
             if self.gate_q_vbar.sent:
                 self.out_q_vbar.publish_at(stamp, q_vbar)
+            if self.local:
+                for gate, out, value in zip(self.gate_local, self.out_local, (q_eta, q_vbar)):
+                    gate.offer(k, value)
+                    if gate.sent:
+                        out.publish_at(stamp, value)
 
     def close(self) -> None:
         last = f"the sample at {self.last_ns} ns" if self.free else f"step {self.k - 1}"

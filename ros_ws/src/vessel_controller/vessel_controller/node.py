@@ -154,6 +154,7 @@ class VesselControllerNode(Node):
         # what this controller holds of each input: its sender's rule replayed (one gate per input)
         rule, T = self.policy.rule, self.period
         self.rx_own = (EventGate(rule("q_eta"), T), EventGate(rule("q_vbar"), T))
+        self.own_current = self.policy.own_q == "current"
         self.rx_q = [(EventGate(rule("q_eta"), T), EventGate(rule("q_vbar"), T)) for _ in cfg.neighbours]
         # on a graph with cycles alpha is held as sent (the scenario allows no other rule there)
         self.rx_alpha = [(EventGate(rule("alpha"), T), EventGate(rule("alpha_dot"), T)) for _ in cfg.neighbours]
@@ -201,7 +202,9 @@ class VesselControllerNode(Node):
         self.pub_diag = recorded_publisher(self, DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")
         # input slots, in the order the kernels take them (README, input_stamps)
-        slots: list[tuple[Any, str]] = [(Vector3Stamped, f"{ns}/q_eta"), (TwistStamped, f"{ns}/q_vbar")]
+        # own_q current: its own q on board (the quantizer's *_local topics), not what crosses the links
+        own = "_local" if self.policy.own_q == "current" else ""
+        slots: list[tuple[Any, str]] = [(Vector3Stamped, f"{ns}/q_eta{own}"), (TwistStamped, f"{ns}/q_vbar{own}")]
         for nb in cfg.neighbours:
             slots += [(Vector3Stamped, f"/{nb}/q_eta"), (TwistStamped, f"/{nb}/q_vbar"),
                       (TwistStamped, f"/{nb}/alpha"), (AccelStamped, f"/{nb}/alpha_dot")]
@@ -384,8 +387,11 @@ class VesselControllerNode(Node):
                 if self.cfg.receives_leader and (step.p0 is None or step.p0_dot is None):
                     return
                 k = self.k
-                own_e, own_v = self.rx_own
-                step.own_q = (own_e.offer(k, step.own_qe), own_v.offer(k, step.own_qv))  # type: ignore[arg-type]
+                if self.own_current:  # read on board: the quantizer's output as it is
+                    step.own_q = (step.own_qe, step.own_qv)  # type: ignore[assignment]
+                else:
+                    own_e, own_v = self.rx_own
+                    step.own_q = (own_e.offer(k, step.own_qe), own_v.offer(k, step.own_qv))  # type: ignore[arg-type]
                 nq = [(ge.offer(k, e), gv.offer(k, v))  # type: ignore[arg-type]
                       for (ge, gv), e, v in zip(self.rx_q, step.nq_e, step.nq_v)]
                 p0 = p0_dot = ZERO3
