@@ -72,6 +72,12 @@ def test_lockstep_lean_is_the_in_process_run_bit_for_bit_and_checks(tmp_path: Pa
     assert not same_bits(reference.series["eta"], simulate(scenario.with_communication("paper")).series["eta"])
     code, doc = check_exit(run_dir)
     assert code == 0, doc
+    # the report: what lean sends of each kind and on each link (its rules replayed), far below every step
+    kinds = {k["name"]: k for k in doc["traffic"]["kinds"]}
+    assert set(kinds) == {"q_eta", "q_vbar", "alpha", "alpha_dot", "p0", "p0_dot"}
+    assert all(k["messages_per_s"] < 0.2 * k["every_step_messages_per_s"] and k["saving"] > 5 for k in kinds.values())
+    assert [link["name"] for link in doc["traffic"]["links"]] == ["leader -> vessel_1", "vessel_1 -> vessel_2",
+                                                                  "leader -> vessel_3"]
 
 
 def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_fails(
@@ -90,6 +96,12 @@ def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_f
     assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK
     assert_free_run_tracks(rep, settle_s=4.0, min_samples=180, margin=1.5)
+    # the own controllers read their q on board; the report counts what crossed to the neighbours
+    assert all(f"/{ns}/q_vbar_local" in rep.run.streams for ns in rep.run.names)
+    from fleet_analysis.free_report import to_dict_free
+
+    links = {link["name"]: link for link in to_dict_free(rep)["traffic"]["links"]}
+    assert links["vessel_1 -> vessel_2"]["saving"] > 10, links
     # events only: every kind far below one message per tick (ticks: 100 per second)
     run = rep.run
     for ns in run.names:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from fleet_bag import BagError
 from fleet_core.metrics import DEFAULT_WINDOW_START, FollowerMetrics, run_metrics, tracking_error
 
 from . import invariants as inv
+from .traffic import WireStats
 from .verdict import EXIT_BAD_INPUT, EXIT_INVARIANT, EXIT_OK, EXIT_PARTIAL, Verdict
 from .loading import (CheckInputError, RecordedRun, compare_scenario, load_recorded, open_run_bag, recorded_scenario,
                       serialized_sizes)
@@ -111,6 +112,8 @@ class CheckReport:
     topics: list[TopicStats]
     quant_cost: list[QuantCost]
     timings: dict[str, float]
+    #: what the run's communication policy sends of each follower's and the leader's topics (fleet_analysis.traffic)
+    traffic: list[WireStats] = field(default_factory=list)
 
     @property
     def passed(self) -> bool:
@@ -171,6 +174,30 @@ def quantization_cost(run: RecordedRun) -> list[QuantCost]:
             raw_sizes = run.sizes[f"/{ns}/{signal}"][:K]
             out.append(QuantCost(ns, signal, K, run.duration, K, int(raw_sizes.sum()),
                                  int(changed.sum()), int(q_sizes[changed].sum())))
+    return out
+
+
+def policy_traffic(run: RecordedRun) -> list[WireStats]:
+    """What the run's communication policy sends of every event-triggered topic: its rules replayed over the
+    recorded values (lockstep publishes every step, the step handshake needs it), against every step."""
+    from fleet_core.communication import EventGate
+
+    K, T = run.steps, run.period
+    policy = run.scenario.communication
+    senders = [(f"/{ns}/{kind}", kind, run.series[kind][:, i, :]) for i, ns in enumerate(run.names)
+               for kind in ("q_eta", "q_vbar", "alpha", "alpha_dot")]
+    senders += [(f"/leader/{kind}", kind, run.series[kind]) for kind in ("p0", "p0_dot")]
+    out = []
+    for topic, kind, values in senders:
+        if topic not in run.sizes:
+            continue
+        sizes = run.sizes[topic][:K]
+        gate = EventGate(policy.rule(kind), T)
+        sent = np.zeros(len(sizes), dtype=bool)
+        for k, x in enumerate(values[:len(sizes)].tolist()):
+            gate.offer(k, (x[0], x[1], x[2]))
+            sent[k] = gate.sent
+        out.append(WireStats(topic, int(sent.sum()), int(sizes[sent].sum()), len(sizes), int(sizes.sum())))
     return out
 
 
@@ -255,8 +282,9 @@ def analyse(path: Path | str, *, scenario_file: Path | None = None,
         tracking, used = tracking_summary(run, window_start)
     cost = quantization_cost(run)
     stats = topic_stats(run)
+    traffic = policy_traffic(run)
     timings = {"load": t_load, **timings, "metrics": time.perf_counter() - t1}
-    return CheckReport(run, window_start, used, invariants, metrics, tracking, stats, cost, timings)
+    return CheckReport(run, window_start, used, invariants, metrics, tracking, stats, cost, timings, traffic)
 
 
 def analyse_free_run(path: Path | str, *, scenario_file: Path | None = None,

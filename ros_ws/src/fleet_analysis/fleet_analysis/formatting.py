@@ -8,6 +8,7 @@ from typing import Any
 
 from .check import CheckReport
 from .links import link_lines, links_dict
+from .traffic import kind_stats, link_stats, traffic_dict
 
 
 def _human_bytes(n: float) -> str:
@@ -82,6 +83,16 @@ def format_text(rep: CheckReport) -> str:
     if raw_b:
         lines.append(f"  all followers: {_human_bytes(raw_b / dur)}/s raw state vs {_human_bytes(q_b / dur)}/s "
                      f"quantized on change ({q_b / raw_b:.2%} of the bytes)")
+    if rep.traffic and dur:
+        policy = r.scenario.communication.preset
+        lines += ["", f"Messages and bytes per kind and per link under the {policy} policy (its rules replayed over the "
+                      "recorded values; lockstep itself publishes every step) against every step; saving: "
+                      "every-step bytes / bytes:"]
+        lines += _table(["kind or link", "msg/s", "B/s", "every-step msg/s", "every-step B/s", "saving"],
+                        [[ts.name, f"{ts.messages / dur:.4g}", f"{ts.bytes / dur:.4g}",
+                          f"{ts.every_step_messages / dur:.4g}", f"{ts.every_step_bytes / dur:.4g}",
+                          f"{ts.saving:.1f}x"]
+                         for ts in [*kind_stats(rep.traffic), *link_stats(r.scenario, rep.traffic)]])
     lines += ["", f"result: {rep.verdict.headline} ({sum(rep.timings.values()):.2f} s)"]
     return "\n".join(lines)
 
@@ -122,5 +133,6 @@ def to_dict(rep: CheckReport) -> dict[str, Any]:
                                "on_change_per_s": c.on_change_per_s, "on_change_bytes_per_s": c.on_change_bytes_per_s,
                                "fraction": c.ratio} for c in rep.quant_cost],
         "timings_s": rep.timings,
+        "traffic": traffic_dict(r.scenario, rep.traffic, r.duration),
         "links": links_dict(r.bag),
     }

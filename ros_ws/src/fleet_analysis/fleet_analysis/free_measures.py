@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from fleet_core.metrics import tracking_error
 from fleet_core.timing import NS, NodeClock, graph_levels
 
+from .traffic import WireStats
 from .free_load import INPUT_KINDS, FreeRun
 
 def percentiles(values: NDArray[Any]) -> dict[str, float]:
@@ -125,15 +126,6 @@ def input_ages(run: FreeRun) -> dict[str, dict[str, NDArray[np.int64]]]:
     return out
 
 
-@dataclass
-class WireStats:
-    topic: str
-    messages: int
-    bytes: int
-    every_step_messages: int
-    every_step_bytes: int
-
-
 def wire_stats(run: FreeRun) -> list[WireStats]:
     """Messages and bytes actually published per topic, against publishing at every tick of its sender.
 
@@ -158,50 +150,6 @@ def wire_stats(run: FreeRun) -> list[WireStats]:
         else:
             ticks = count
         out.append(WireStats(topic, count, nbytes, ticks, int(round(ticks * mean))))
-    return out
-
-
-@dataclass
-class TrafficStats:
-    """Messages and bytes of one kind of message (fleet_core.communication.KINDS) or one link of the graph."""
-
-    name: str
-    messages: int
-    bytes: int
-    every_step_messages: int
-    every_step_bytes: int
-
-    @property
-    def saving(self) -> float:
-        """every-step bytes / bytes (how many times fewer bytes than sending every tick)."""
-        return self.every_step_bytes / self.bytes if self.bytes else math.inf
-
-
-def _sum(name: str, rows: list[WireStats]) -> TrafficStats:
-    return TrafficStats(name, sum(w.messages for w in rows), sum(w.bytes for w in rows),
-                        sum(w.every_step_messages for w in rows), sum(w.every_step_bytes for w in rows))
-
-
-def kind_stats(wire: list[WireStats]) -> list[TrafficStats]:
-    """Per kind of message (q_eta, ..., p0_dot): every sender's topic of that kind summed."""
-    from fleet_core.communication import KINDS
-
-    return [_sum(kind, rows) for kind in KINDS if (rows := [w for w in wire if w.topic.rsplit("/", 1)[-1] == kind])]
-
-
-def link_stats(run: FreeRun, wire: list[WireStats]) -> list[TrafficStats]:
-    """Per link of the graph, sender -> receiver: what the receiver's controller reads of the sender (q_eta,
-    q_vbar, alpha, alpha_dot of an in-neighbour; p0, p0_dot of the leader when b_i > 0)."""
-    by_topic = {w.topic: w for w in wire}
-    graph = run.scenario.graph
-    out = []
-    for i, ns in enumerate(run.names):
-        if float(graph.b[i]) > 0:
-            out.append(_sum(f"leader -> {ns}", [by_topic[t] for t in ("/leader/p0", "/leader/p0_dot") if t in by_topic]))
-        for k, _ in graph.in_neighbours(i):
-            src = run.names[k]
-            topics = [f"/{src}/{leaf}" for leaf in ("q_eta", "q_vbar", "alpha", "alpha_dot")]
-            out.append(_sum(f"{src} -> {ns}", [by_topic[t] for t in topics if t in by_topic]))
     return out
 
 

@@ -24,8 +24,8 @@ from fleet_core.timing import NS
 from .free_invariants import check_invariants
 from .free_load import FreeRun, load_free
 from .links import link_lines, links_dict
-from .free_measures import (NodeTiming, TrafficStats, WireStats, input_ages, kind_stats, link_stats, percentiles,
-                            timing_table, tracking, wire_stats)
+from .free_measures import NodeTiming, input_ages, percentiles, timing_table, tracking, wire_stats
+from .traffic import WireStats, kind_stats, link_stats, traffic_dict
 from .invariants import InvariantResult
 from .verdict import Verdict
 
@@ -112,7 +112,7 @@ def format_free(rep: FreeReport) -> str:
     lines += ["", f"messages and bytes per kind and per link ({run.scenario.communication.preset} policy; every_step: "
               "each sender at each of its ticks; saving: every_step bytes / bytes):",
               "  kind or link                 msgs/s   bytes/s   every_step msgs/s   bytes/s   saving"]
-    for ts in [*kind_stats(rep.wire), *link_stats(run, rep.wire)]:
+    for ts in [*kind_stats(rep.wire), *link_stats(run.scenario, rep.wire)]:
         lines.append(f"  {ts.name:28s} {ts.messages / dur:7.1f}  {ts.bytes / dur:8.0f}  "
                      f"{ts.every_step_messages / dur:17.1f}  {ts.every_step_bytes / dur:8.0f}   {ts.saving:6.1f}x")
     lines += ["", "quantizer messages sent (changes of the quantized value, heartbeats sent only as such) of samples"]
@@ -132,12 +132,6 @@ def format_free(rep: FreeReport) -> str:
     return "\n".join(lines)
 
 
-def _traffic(ts: TrafficStats, dur: float) -> dict[str, Any]:
-    return {"name": ts.name, "messages_per_s": ts.messages / dur, "bytes_per_s": ts.bytes / dur,
-            "every_step_messages_per_s": ts.every_step_messages / dur,
-            "every_step_bytes_per_s": ts.every_step_bytes / dur, "saving": ts.saving}
-
-
 def to_dict_free(rep: FreeReport) -> dict[str, Any]:
     run = rep.run
     dur = run.stop_ns / NS
@@ -151,9 +145,7 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
         "wire": [{"topic": w.topic, "messages_per_s": w.messages / dur, "bytes_per_s": w.bytes / dur,
                   "every_step_messages_per_s": w.every_step_messages / dur,
                   "every_step_bytes_per_s": w.every_step_bytes / dur} for w in rep.wire],
-        "communication": run.scenario.communication.to_document(),
-        "kinds": [_traffic(ts, dur) for ts in kind_stats(rep.wire)],
-        "links": [_traffic(ts, dur) for ts in link_stats(run, rep.wire)],
+        "traffic": traffic_dict(run.scenario, rep.wire, dur),
         "quantizer_counts": rep.quantizer_counts,
         "links": links_dict(run.bag),
         "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
