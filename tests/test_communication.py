@@ -345,6 +345,7 @@ def test_free_running_overrides_reach_the_q_rules_only() -> None:
     lean = PRESETS["lean"]
     beat = free_running_policy(lean, "on_change", 0.5)
     assert beat.q_eta.heartbeat == beat.q_vbar.heartbeat == 0.5 and beat.alpha == lean.alpha
+    assert free_running_policy(lean, "on_change", None) == lean  # unset: the policy's own heartbeats
     every = free_running_policy(lean, "every_step", 1.0)
     assert every.q_eta == every.q_vbar == EventRule() and every.p0 == lean.p0
 

@@ -99,7 +99,9 @@ def test_prepare_only_writes_loadable_parameter_files(tmp_path: Path, request: p
     (["--duration", "0"], 219, "duration"),
     (["--rate", "-1"], 220, "--rate"),
     (["--communication", "leaner"], 162, "communication.preset: unknown 'leaner'"),
-], ids=["domain-233", "domain-minus-1", "steps-0", "duration-0", "rate-negative", "communication-unknown"])
+    (["--communication", "lean", "--respawn", "--mode", "free"], 161, "--respawn: the lean communication policy"),
+], ids=["domain-233", "domain-minus-1", "steps-0", "duration-0", "rate-negative", "communication-unknown",
+        "respawn-under-lean"])
 def test_bad_input_exits_2_before_anything_starts(args: list[str], domain: int, mentions: str, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:
     claim_domain(domain, request.node.nodeid)

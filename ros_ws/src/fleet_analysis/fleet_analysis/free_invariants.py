@@ -282,7 +282,7 @@ def check_leader(run: FreeRun) -> tuple[InvariantResult, int]:
         topic = f"/leader/{kind}"
         if topic not in run.streams:
             continue
-        pub = _unique(run.streams[topic])
+        pub = run.streams[topic]  # every message, re-sends included, must be the trajectory at its stamp
         if not len(pub.stamps):
             continue
         want = np.array([value_at(ns_to_seconds(t)) for t in pub.stamps.tolist()], dtype=np.float64)
@@ -293,6 +293,7 @@ def check_leader(run: FreeRun) -> tuple[InvariantResult, int]:
                                                  f"{pub.values[j].tolist()}, the trajectory gives {want[j].tolist()} "
                                                  f"({int(wrong.sum())} such)"))
         _, gap = policy.rule(kind).ticks(run.scenario.control_period)
+        pub = _unique(pub)  # a re-send (same stamp) is one message
         soon = np.flatnonzero(np.diff(pub.stamps // period_ns) < gap)
         if len(soon):
             j = int(soon[0]) + 1

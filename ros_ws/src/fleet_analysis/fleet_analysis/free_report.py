@@ -78,7 +78,8 @@ def format_free(rep: FreeReport) -> str:
     dur = run.stop_ns / NS
     fr = run.scenario.free_running
     lines = [f"free-running run {run.bag_path}: {len(run.names)} followers, {dur:.2f} s of fleet time, "
-             f"quantizers publish {fr.publish} (heartbeat {fr.heartbeat_period:g} s), "
+             f"quantizers publish {fr.publish} under the {run.scenario.communication.preset} policy"
+             + (f" (q heartbeat {fr.heartbeat_period:g} s)" if fr.heartbeat_period is not None else "") + ", "
              f"max_input_age {fr.max_input_age:g} s" + (" (bag truncated)" if run.truncated else "")]
     lines += [*link_lines(run.bag), ""]
     lines.append(f"tracking |p_i - p0| ({rep.window}): free-running vs lockstep (in-process, bit-identical to lockstep)")
@@ -118,8 +119,8 @@ def format_free(rep: FreeReport) -> str:
     lines += ["", "quantizer messages sent (changes of the quantized value, heartbeats sent only as such) of samples"]
     for ns, c in rep.quantizer_counts.items():
         lines.append(f"  {ns}: q_eta {c['q_eta_messages']} ({c['q_eta_changes']} changes, {c['q_eta_heartbeats']} "
-                     f"repeats), q_vbar {c['q_vbar_messages']} ({c['q_vbar_changes']} changes, "
-                     f"{c['q_vbar_heartbeats']} repeats), of {c['samples']} samples")
+                     f"heartbeats), q_vbar {c['q_vbar_messages']} ({c['q_vbar_changes']} changes, "
+                     f"{c['q_vbar_heartbeats']} heartbeats), of {c['samples']} samples")
     stale = {ns: ct.stale_ticks for ns, ct in run.controllers.items() if ct.stale_ticks}
     if stale:
         lines.append("stale inputs at: " + ", ".join(f"{ns} {n} ticks" for ns, n in stale.items()))

@@ -49,7 +49,7 @@ PROFILE_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"
 
 
 def _profile(*elements: str) -> str:
-    """A Fast DDS XML profiles file holding ``elements`` (data_writer / data_reader profiles)."""
+    """A Fast DDS XML profiles file holding ``elements`` (participant / data_writer / data_reader profiles)."""
     body = "".join(elements)
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns="http://www.eprosima.com">

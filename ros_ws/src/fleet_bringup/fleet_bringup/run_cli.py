@@ -44,7 +44,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--publish", choices=("on_change", "every_step"),
                    help="free mode: how quantizers publish (default: the scenario's free_running.publish, on_change)")
     p.add_argument("--heartbeat", type=float, metavar="S",
-                   help="free mode: seconds between re-publications of an unchanged q (free_running.heartbeat_period)")
+                   help="free mode: the heartbeat of the q(eta), q(vbar) rules sent on events "
+                        "(free_running.heartbeat_period; default: the communication policy's)")
     p.add_argument("--max-input-age", type=float, metavar="S",
                    help="free mode: inputs older than this at use are reported stale (free_running.max_input_age)")
     p.add_argument("--duration", type=float, help="override the scenario duration [s]")
@@ -181,6 +182,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.respawn and not scenario.publish_derived:
         print("error: --respawn: a respawned controller resumes from its last published thetahat, which "
               "publish_derived false (--no-publish-derived) does not publish", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    policy = scenario.communication
+    if args.respawn and not (policy.holds_current(scenario.control_period) and policy.reliability == "reliable"):
+        print(f"error: --respawn: the {policy.preset} communication policy holds values back or sends best effort; "
+              "a respawned node would start its rules afresh and resume from what it heard, so --respawn runs "
+              "only under a policy whose receivers hold the current values, sent reliably (as paper)",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
     from fleet_bringup.outside_plant import outside_plant_problems
 

@@ -102,7 +102,8 @@ ON_BOARD_RULE = EventRule("on_change", heartbeat=1.0)
 
 @dataclass(frozen=True)
 class CommunicationPolicy:
-    """One :class:`EventRule` per topic kind (:data:`TOPIC_KINDS`), and the preset it started from."""
+    """One :class:`EventRule` per kind of message (:data:`KINDS`), how they travel, what a controller holds of its
+    own q, and the preset it started from."""
 
     q_eta: EventRule = field(default_factory=lambda: EventRule("on_change", heartbeat=1.0))
     q_vbar: EventRule = field(default_factory=lambda: EventRule("on_change", heartbeat=1.0))
@@ -213,14 +214,16 @@ def held_sequence(rule: EventRule, period: float, values: Sequence[Sequence[floa
     return [gate.offer(k, (x[0], x[1], x[2])) for k, x in enumerate(values)]
 
 
-def free_running_policy(policy: CommunicationPolicy, publish: str, heartbeat: float) -> CommunicationPolicy:
+def free_running_policy(policy: CommunicationPolicy, publish: str, heartbeat: float | None) -> CommunicationPolicy:
     """The policy a free-running run's nodes apply: ``free_running.publish: every_step`` sends q(eta), q(vbar)
-    every tick (for comparison), and ``free_running.heartbeat_period`` is the heartbeat of those of the two
-    sent on events (``run.py --publish``, ``--heartbeat``)."""
+    every tick (for comparison), and ``free_running.heartbeat_period``, when set, is the heartbeat of those of
+    the two sent on events (``run.py --publish``, ``--heartbeat``); None keeps the policy's heartbeats."""
     def q_rule(rule: EventRule) -> EventRule:
         if publish == "every_step":
             return EventRule()
-        return rule if rule.send == "every_tick" else replace(rule, heartbeat=heartbeat)
+        if heartbeat is None or rule.send == "every_tick":
+            return rule
+        return replace(rule, heartbeat=heartbeat)
 
     return replace(policy, q_eta=q_rule(policy.q_eta), q_vbar=q_rule(policy.q_vbar))
 

@@ -84,9 +84,11 @@ class FreeRunning:
         publish: ``on_change`` (q(eta), q(vbar) published only when the
             quantized value changes, plus a heartbeat) or ``every_step``
             (every plant sample, as in lockstep).
-        heartbeat_period: seconds between re-publications of an unchanged q.
+        heartbeat_period: when set, the heartbeat [s] of the q(eta), q(vbar)
+            rules sent on events (fleet_core.communication.free_running_policy);
+            None (the default): the communication policy's own heartbeats.
         max_input_age: an input older than this at use is reported stale [s];
-            must exceed ``heartbeat_period`` (an unchanged q is that old).
+            must exceed ``heartbeat_period`` when set (an unchanged q is that old).
         controller_offset: phase of the controllers after the plants' sample,
             as a fraction of T, so a fresh q is in when the controller ticks.
         level_offset: extra phase per topological level of the follower graph
@@ -97,7 +99,7 @@ class FreeRunning:
     """
 
     publish: str = "on_change"
-    heartbeat_period: float = 1.0
+    heartbeat_period: float | None = None
     max_input_age: float = 1.5
     controller_offset: float = 0.2
     level_offset: float = 0.1
@@ -106,10 +108,12 @@ class FreeRunning:
 
     def to_document(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
-            "publish": self.publish, "heartbeat_period": self.heartbeat_period,
-            "max_input_age": self.max_input_age, "controller_offset": self.controller_offset,
-            "level_offset": self.level_offset, "start_lead": self.start_lead,
+            "publish": self.publish, "max_input_age": self.max_input_age,
+            "controller_offset": self.controller_offset, "level_offset": self.level_offset,
+            "start_lead": self.start_lead,
         }
+        if self.heartbeat_period is not None:
+            doc["heartbeat_period"] = self.heartbeat_period
         if self.clocks:
             doc["clocks"] = {k: dict(v) for k, v in self.clocks.items()}
         return doc
@@ -154,14 +158,15 @@ def validate_free_running(fr: FreeRunning, followers: Sequence[str] | None = Non
         if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= high):
             out.append((f"{p}.{name}", f"must be a number in (0, {high:g}], got {value!r}"))
 
-    positive("heartbeat_period", fr.heartbeat_period)
+    if fr.heartbeat_period is not None:
+        positive("heartbeat_period", fr.heartbeat_period)
     positive("max_input_age", fr.max_input_age)
     positive("start_lead", fr.start_lead, 60.0)
     for name in ("controller_offset", "level_offset"):
         value = getattr(fr, name)
         if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 <= value < 1):
             out.append((f"{p}.{name}", f"must be a fraction of T in [0, 1), got {value!r}"))
-    if not out and fr.max_input_age <= fr.heartbeat_period:
+    if not out and fr.heartbeat_period is not None and fr.max_input_age <= fr.heartbeat_period:
         out.append((f"{p}.max_input_age", f"must exceed heartbeat_period ({fr.heartbeat_period:g} s): an "
                     f"unchanged q is up to that old, got {fr.max_input_age:g}"))
     allowed = None

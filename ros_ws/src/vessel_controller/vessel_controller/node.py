@@ -16,7 +16,8 @@ Communication policy (``communication.*``, fleet_core.communication): in
 lockstep every value still goes out every step (the step handshake), and
 this controller holds of each input what its sender's rule lets through
 (one gate per input, as the in-process simulator does), so lockstep stays
-bit for bit the in-process run; its own q(eta), q(vbar) likewise. In
+bit for bit the in-process run; its own q(eta), q(vbar) likewise under
+``own_q: held``, as received under ``own_q: current`` (on board). In
 free-running mode it publishes ``alpha``, ``alpha_dot`` only when their
 rules let them out (the tick of fleet time t is t // T), and holds the
 newest message of every input.
@@ -82,7 +83,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
     ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] (it is "
-              "still held); must exceed the quantizers' heartbeat_period", 1e-3, 3600.0, read_only=False),
+              "still held); must exceed the heartbeats of the communication policy's rules", 1e-3, 3600.0,
+              read_only=False),
     PUBLISH_DERIVED,
     *communication_params(),
     *timing_params(),
@@ -221,8 +223,10 @@ class VesselControllerNode(Node):
         self.prev_tick_ns: int | None = None
         self.prev_thetahat_dot = 0.0
         input_qos = event_qos(self.policy.reliability, FREE_QOS)[1]
-        self.subs = [subscribe_stamped(self, mt, topic, input_qos, self._holder(i), self._ignored,
-                                       delayed=True)
+        # the on-board q (own_q current) is reliable and latched whatever the policy: it crosses no link, and a
+        # best-effort reader would never get the value latched before it matched
+        self.subs = [subscribe_stamped(self, mt, topic, INPUT_QOS if topic.endswith("_local") else input_qos,
+                                       self._holder(i), self._ignored, delayed=True)
                      for i, (mt, topic) in enumerate(slots)]
         # what goes out of alpha, alpha_dot (the tick of fleet time t is t // T)
         self.tx_alpha = (EventGate(self.policy.alpha, self.period), EventGate(self.policy.alpha_dot, self.period))
