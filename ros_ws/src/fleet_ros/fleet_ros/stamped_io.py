@@ -15,6 +15,9 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from fleet_core.communication import EventGate, EventRule
+from fleet_core._validate import Vec3
+
 from .stamps import WORLD_FRAME, MessageError
 from .delay import subscribe
 from .wire import StampedWire, layout_wire, named_wire
@@ -41,6 +44,22 @@ class StampedOut:
         """Publish ``value`` stamped ``ns`` nanoseconds (free-running mode: fleet time)."""
         self.last = data = self._encode(ns, value)
         self._publish(data)
+
+
+class GatedOut:
+    """A :class:`StampedOut` behind an :class:`~fleet_core.communication.EventGate` (free-running): each tick's
+    value is offered, and published only when the rule sends it; the tick of fleet time t is t // T."""
+
+    def __init__(self, out: StampedOut, rule: EventRule, period: float) -> None:
+        self.out = out
+        self.gate = EventGate(rule, period)
+
+    def offer(self, ns: int, value: Vec3) -> None:
+        """The sender has ``value`` at fleet time ``ns``: publish it, stamped ``ns``, if its rule sends it."""
+        gate = self.gate
+        gate.offer(ns // self.out.period_ns, value)
+        if gate.sent:
+            self.out.publish_at(ns, value)
 
 
 class Unpublished:

@@ -22,13 +22,12 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from fleet_core.communication import EventGate
 from fleet_core.params import communication_from_parameters, leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.timing import ns_to_seconds
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.stamped_io import StampedOut, subscribe_stamped
+from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
 from fleet_ros.wire import clock_wire
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import (COMMON_PARAMS, ParamSpec, build_config, communication_params, declare,
@@ -74,7 +73,8 @@ class LeaderNode(Node):
         self.view = PoseView(self, values)
         self.next_k = 0
         if self.free:
-            self.gates = (EventGate(self.policy.p0, self.period), EventGate(self.policy.p0_dot, self.period))
+            self.gated = (GatedOut(self.out_p0, self.policy.p0, self.period),
+                          GatedOut(self.out_p0_dot, self.policy.p0_dot, self.period))
             self.ticker = FreeTicker(self, clock_of(values), self.on_free_tick, horizon_ns=horizon_of(values))
             self.publish_at(0)
             self.prestart = PrestartRepeat(self, self.ticker.fleet, self.policy.reliability,
@@ -108,11 +108,8 @@ class LeaderNode(Node):
         p0 = self.trajectory.p0(t)
         p0_dot = self.trajectory.p0_dot(t)
         if self.free:
-            tick = ns // self.period_ns
-            for gate, out, value in zip(self.gates, (self.out_p0, self.out_p0_dot), (p0, p0_dot)):
-                gate.offer(tick, value)
-                if gate.sent:
-                    out.publish_at(ns, value)
+            self.gated[0].offer(ns, p0)
+            self.gated[1].offer(ns, p0_dot)
         else:
             self.out_p0.publish_at(ns, p0)
             self.out_p0_dot.publish_at(ns, p0_dot)

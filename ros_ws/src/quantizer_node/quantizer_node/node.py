@@ -26,13 +26,13 @@ from __future__ import annotations
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
-from fleet_core.communication import ON_BOARD_RULE, EventGate
+from fleet_core.communication import ON_BOARD_RULE
 from fleet_core.params import communication_from_parameters, quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FleetTime, is_free, timing_params
-from fleet_ros.stamped_io import StampedOut, subscribe_stamped
+from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
 from fleet_ros.node_main import main_for
 from fleet_ros.prestart import PrestartRepeat
 from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, communication_params, declare
@@ -75,14 +75,15 @@ class QuantizerNode(Node):
             self.last_ns = -1  # stamp of the newest sample quantized
             # what goes out of each kind (lockstep sends every step: each receiver applies the rule itself)
             period = float(values["control_period"])
-            self.gate_q_eta = EventGate(self.policy.q_eta, period)
-            self.gate_q_vbar = EventGate(self.policy.q_vbar, period)
+            self.gated = [GatedOut(self.out_q_eta, self.policy.q_eta, period),
+                          GatedOut(self.out_q_vbar, self.policy.q_vbar, period)]
             # own_q current: the own controller's q on board, every change (the rules above govern the links)
-            self.local = self.policy.own_q == "current"
-            if self.local:
-                self.out_local = (StampedOut(self, Vector3Stamped, "q_eta_local", LATCHED_QOS, self.period_ns),
-                                  StampedOut(self, TwistStamped, "q_vbar_local", LATCHED_QOS, self.period_ns))
-                self.gate_local = (EventGate(ON_BOARD_RULE, period), EventGate(ON_BOARD_RULE, period))
+            if self.policy.own_q == "current":
+                self.gated += [
+                    GatedOut(StampedOut(self, Vector3Stamped, "q_eta_local", LATCHED_QOS, self.period_ns),
+                             ON_BOARD_RULE, period),
+                    GatedOut(StampedOut(self, TwistStamped, "q_vbar_local", LATCHED_QOS, self.period_ns),
+                             ON_BOARD_RULE, period)]
             self.fleet = FleetTime(self)
             self.prestart = PrestartRepeat(self, self.fleet, self.policy.reliability, [self.out_q_eta, self.out_q_vbar])
         on_eta, on_vbar = (self.on_eta_free, self.on_vbar_free) if self.free else (self.on_eta, self.on_vbar)
@@ -168,18 +169,8 @@ class QuantizerNode(Node):
                 for old in [s for s in table if s < stamp]:
                     del table[old]
             self.last_ns = stamp
-            k = stamp // self.period_ns  # the sample's tick, on which the rule counts its times
-            self.gate_q_eta.offer(k, q_eta)
-            if self.gate_q_eta.sent:
-                self.out_q_eta.publish_at(stamp, q_eta)
-            self.gate_q_vbar.offer(k, q_vbar)
-            if self.gate_q_vbar.sent:
-                self.out_q_vbar.publish_at(stamp, q_vbar)
-            if self.local:
-                for gate, out, value in zip(self.gate_local, self.out_local, (q_eta, q_vbar)):
-                    gate.offer(k, value)
-                    if gate.sent:
-                        out.publish_at(stamp, value)
+            for gated, value in zip(self.gated, (q_eta, q_vbar, q_eta, q_vbar)):
+                gated.offer(stamp, value)
 
     def close(self) -> None:
         last = f"the sample at {self.last_ns} ns" if self.free else f"step {self.k - 1}"

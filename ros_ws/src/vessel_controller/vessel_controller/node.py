@@ -50,7 +50,7 @@ from fleet_core.params import ControllerConfig, communication_from_parameters, c
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
-from fleet_ros.stamped_io import NamedOut, StampedOut, Unpublished, subscribe_stamped
+from fleet_ros.stamped_io import GatedOut, NamedOut, StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import (COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, communication_params,
                                    declare)
@@ -229,7 +229,8 @@ class VesselControllerNode(Node):
                                        self._holder(i), self._ignored, delayed=True)
                      for i, (mt, topic) in enumerate(slots)]
         # what goes out of alpha, alpha_dot (the tick of fleet time t is t // T)
-        self.tx_alpha = (EventGate(self.policy.alpha, self.period), EventGate(self.policy.alpha_dot, self.period))
+        self.tx_alpha = GatedOut(self.out_alpha, self.policy.alpha, self.period)
+        self.tx_alpha_dot = GatedOut(self.out_alpha_dot, self.policy.alpha_dot, self.period)
         # one reusable message for the per-tick input stamps
         self.stamps_msg = DiagnosticArray()
         self.stamps_status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id=ns.strip("/"))
@@ -287,14 +288,8 @@ class VesselControllerNode(Node):
         e1, e1_dot = law.tracking_errors(qe, qv, nq, p0, p0_dot)
         alpha, alpha_dot = law.virtual_control(e1, e1_dot, nal)
         out = law.control(qe, qv, e1, alpha, alpha_dot, self.thetahat)
-        tick = t // self.period_ns
-        gate_a, gate_ad = self.tx_alpha
-        gate_a.offer(tick, alpha)
-        if gate_a.sent:
-            self.out_alpha.publish_at(t, alpha)
-        gate_ad.offer(tick, alpha_dot)
-        if gate_ad.sent:
-            self.out_alpha_dot.publish_at(t, alpha_dot)
+        self.tx_alpha.offer(t, alpha)
+        self.tx_alpha_dot.offer(t, alpha_dot)
         self.out_e1.publish_at(t, e1)
         self.out_e2.publish_at(t, out.e2)
         self.out_thetahat.publish_at(t, (self.thetahat, out.thetahat_dot, out.kappa))
