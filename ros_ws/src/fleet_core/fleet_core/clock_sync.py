@@ -1,0 +1,209 @@
+"""A host's clock offset to the shore's, from NTP's four timestamps: the pure estimator.
+
+One *exchange* (RFC 5905, section 8): the host sends a request at t1 (its
+clock), the shore receives it at t2 and answers at t3 (the shore's clock),
+the host receives the answer at t4 (its clock). Then
+
+* the round trip ``delay = (t4 - t1) - (t3 - t2)`` (the time on the wire,
+  both ways), and
+* the host's offset to the shore ``offset = ((t1 - t2) + (t4 - t3)) / 2``
+  (host clock minus shore clock; NTP's theta with the opposite sign),
+
+exact when both directions take equally long; whatever the asymmetry, the true
+offset lies within ``delay / 2`` of it: the sample's **uncertainty**.
+
+Samples that waited in a queue (a busy link, a rate limit) have a long round
+trip and an asymmetric one, so the estimator keeps the minimum: per time bin
+of ``bin_ns``, the sample with the smallest round trip (NTP's clock filter),
+and it fits a straight line ``offset(t) = offset + drift (t - t_ref)`` through
+those minima over the last ``window_ns`` (least squares weighted by the
+inverse square of a minimum's excess round trip over the best one: the
+queueing that makes a sample asymmetric): the **drift** is the slope (a host's oscillator runs
+fast or slow by tens of ppm), and the estimate extrapolates it between
+exchanges. With fewer than ``min_fit_bins`` minima or a span shorter than
+``min_fit_span_ns`` the drift is taken as 0 and the offset is that of the
+best sample.
+
+This measures clocks; it does not set them: chrony or PTP should set the
+hosts' system clocks, and the estimate then tells whether they did.
+
+Pure NumPy, no ROS: fleet_ros.time_sync runs the exchange, fleet_analysis
+reads the estimates back from the bag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import FleetError
+
+#: Defaults of the estimator (ClockSyncSettings).
+BIN_S = 2.0
+WINDOW_S = 60.0
+MIN_FIT_BINS = 3
+MIN_FIT_SPAN_S = 4.0
+
+
+class ClockSyncError(FleetError, ValueError):
+    """Invalid timestamps or estimator settings."""
+
+
+def offset_delay(t1: int, t2: int, t3: int, t4: int) -> tuple[float, int]:
+    """(offset [ns], round trip [ns]) of one exchange: host minus shore, and time on the wire both ways.
+
+    Raises:
+        ClockSyncError: the host's or the shore's times run backwards (t4 < t1 or t3 < t2).
+    """
+    if t4 < t1 or t3 < t2:
+        raise ClockSyncError(f"timestamps out of order: t1={t1}, t2={t2}, t3={t3}, t4={t4}")
+    return ((t1 - t2) + (t4 - t3)) / 2.0, (t4 - t1) - (t3 - t2)
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """The estimated offset of a host's clock to the shore's, valid around host time ``t_ref``.
+
+    ``offset_ns`` is host minus shore at ``t_ref`` (host clock), ``drift_ppm``
+    its slope (ppm = ns per ms), ``uncertainty_ns`` half the round trip of the
+    best sample the estimate rests on (the bound on its error from asymmetric
+    paths), ``samples`` the exchanges in the window, ``rtt_ns`` that best round trip.
+    """
+
+    offset_ns: float
+    uncertainty_ns: float
+    drift_ppm: float
+    t_ref: int
+    samples: int
+    rtt_ns: int
+
+    def offset_at(self, host_ns: int) -> float:
+        """The offset [ns] at host time ``host_ns`` (the drift extrapolated)."""
+        return self.offset_ns + self.drift_ppm * 1e-6 * (host_ns - self.t_ref)
+
+    def to_shore(self, host_ns: int) -> int:
+        """Host time -> the shore's time (the correction a node applies to every reading of its clock)."""
+        return host_ns - round(self.offset_at(host_ns))
+
+
+@dataclass(frozen=True)
+class ClockSyncSettings:
+    """How the estimator filters and fits (see the module docstring)."""
+
+    bin_ns: int = round(BIN_S * 1e9)
+    window_ns: int = round(WINDOW_S * 1e9)
+    min_fit_bins: int = MIN_FIT_BINS
+    min_fit_span_ns: int = round(MIN_FIT_SPAN_S * 1e9)
+
+    def __post_init__(self) -> None:
+        if self.bin_ns <= 0 or self.window_ns < self.bin_ns:
+            raise ClockSyncError(f"need 0 < bin_ns <= window_ns, got bin_ns={self.bin_ns}, window_ns={self.window_ns}")
+        if self.min_fit_bins < 2:
+            raise ClockSyncError(f"min_fit_bins must be >= 2 (a line needs two points), got {self.min_fit_bins}")
+
+
+def estimate(t4: np.ndarray, offsets: np.ndarray, delays: np.ndarray,
+             settings: ClockSyncSettings = ClockSyncSettings()) -> ClockEstimate | None:
+    """The estimate from exchanges received at host times ``t4`` with their offsets and round trips (None: none).
+
+    Only the samples within ``window_ns`` of the newest are used; per bin of
+    ``bin_ns`` (counted back from the newest) the one with the smallest round
+    trip, then a weighted line through those.
+    """
+    t4 = np.asarray(t4, dtype=np.int64)
+    offsets = np.asarray(offsets, dtype=np.float64)
+    delays = np.asarray(delays, dtype=np.int64)
+    if not (t4.shape == offsets.shape == delays.shape) or t4.ndim != 1:
+        raise ClockSyncError(f"t4, offsets, delays: expected three 1-D arrays of one length, got shapes "
+                             f"{t4.shape}, {offsets.shape}, {delays.shape}")
+    if t4.size == 0:
+        return None
+    newest = int(t4.max())
+    keep = t4 >= newest - settings.window_ns
+    t4, offsets, delays = t4[keep], offsets[keep], delays[keep]
+    bins = (newest - t4) // settings.bin_ns
+    # per bin, the sample of the smallest round trip (ties: the newest)
+    order = np.lexsort((-t4, delays, bins))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = bins[order][1:] != bins[order][:-1]
+    best = order[first]
+    bt, bo, bd = t4[best], offsets[best], delays[best]
+    i_min = int(np.argmin(bd))
+    rtt = int(bd[i_min])
+    # a sample's error is (at most) half its round trip, but the part of it that varies from sample to
+    # sample is half its excess over the best round trip (queueing): weigh by that, floored at 5 % of the
+    # best half round trip and 1 us (a same-machine exchange would otherwise weigh infinitely)
+    excess = (bd - rtt).astype(np.float64) / 2.0
+    half = excess + max(0.05 * rtt / 2.0, 1e3)
+    span = int(bt.max() - bt.min())
+    if best.size < settings.min_fit_bins or span < settings.min_fit_span_ns:
+        return ClockEstimate(float(bo[i_min]), rtt / 2.0, 0.0, int(bt[i_min]), int(t4.size), rtt)
+    t_ref = newest
+    x = (bt - t_ref).astype(np.float64)
+    w = 1.0 / half**2
+    sw, sx, sy = w.sum(), (w * x).sum(), (w * bo).sum()
+    sxx, sxy = (w * x * x).sum(), (w * x * bo).sum()
+    det = sw * sxx - sx * sx
+    if not math.isfinite(det) or det <= 0.0:
+        return ClockEstimate(float(bo[i_min]), rtt / 2.0, 0.0, int(bt[i_min]), int(t4.size), rtt)
+    slope = (sw * sxy - sx * sy) / det
+    intercept = (sy - slope * sx) / sw
+    return ClockEstimate(float(intercept), rtt / 2.0, float(slope * 1e6), t_ref, int(t4.size), rtt)
+
+
+class ClockOffsetEstimator:
+    """Collects exchanges (t1..t4) and keeps the current :class:`ClockEstimate` (see :func:`estimate`)."""
+
+    def __init__(self, settings: ClockSyncSettings = ClockSyncSettings(), capacity: int = 256) -> None:
+        self.settings = settings
+        self._t4 = np.zeros(capacity, dtype=np.int64)
+        self._offset = np.zeros(capacity, dtype=np.float64)
+        self._delay = np.zeros(capacity, dtype=np.int64)
+        self._n = 0
+        self.current: ClockEstimate | None = None
+
+    @property
+    def count(self) -> int:
+        """Exchanges held (at most the capacity; the oldest go first)."""
+        return min(self._n, self._t4.size)
+
+    def add(self, t1: int, t2: int, t3: int, t4: int) -> ClockEstimate | None:
+        """Add one exchange and return the new estimate (an exchange out of order is refused: ClockSyncError)."""
+        offset, delay = offset_delay(t1, t2, t3, t4)
+        i = self._n % self._t4.size
+        self._t4[i], self._offset[i], self._delay[i] = t4, offset, delay
+        self._n += 1
+        n = self.count
+        self.current = estimate(self._t4[:n], self._offset[:n], self._delay[:n], self.settings)
+        return self.current
+
+
+@dataclass(frozen=True)
+class ClockShift:
+    """An emulated clock error (the ``clock`` fault): reads ``true + offset + drift (true - t_ref)``."""
+
+    offset_ns: int = 0
+    drift_ppm: float = 0.0
+    t_ref: int = 0
+
+    def apply(self, true_ns: int) -> int:
+        return true_ns + self.offset_ns + round(self.drift_ppm * 1e-6 * (true_ns - self.t_ref))
+
+    def encode(self) -> str:
+        """As one string (an environment variable's value): ``offset_ns,drift_ppm,t_ref``."""
+        return f"{self.offset_ns},{self.drift_ppm!r},{self.t_ref}"
+
+    @classmethod
+    def decode(cls, text: str) -> ClockShift:
+        parts = text.split(",")
+        try:
+            if len(parts) != 3:
+                raise ValueError(text)
+            shift = cls(int(parts[0]), float(parts[1]), int(parts[2]))
+        except ValueError:
+            raise ClockSyncError(f"clock shift {text!r}: expected offset_ns,drift_ppm,t_ref") from None
+        if not math.isfinite(shift.drift_ppm):
+            raise ClockSyncError(f"clock shift {text!r}: drift must be finite")
+        return shift

@@ -1,0 +1,155 @@
+"""fleet_core.clock_sync: NTP's four timestamps, the min-RTT filter, the drift fit (pure, no ROS)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fleet_core.clock_sync import (ClockEstimate, ClockOffsetEstimator, ClockShift, ClockSyncError,
+                                   ClockSyncSettings, estimate, offset_delay)
+
+MS = 1_000_000
+
+
+def exchanges(rng: np.random.Generator, *, offset_ns: float, drift_ppm: float, n: int, period_ns: int,
+              base_ns: int = 200_000, queue_ns: float = 0.0, loss: float = 0.0, t0: int = 10**18):
+    """Synthetic exchanges of a host whose clock reads shore + offset + drift * (shore - t0).
+
+    Each direction takes base_ns plus an exponential queueing delay of mean queue_ns (independent, so
+    asymmetric); a lost request or answer drops the exchange.
+    """
+    def host(shore: float) -> int:
+        return round(shore + offset_ns + drift_ppm * 1e-6 * (shore - t0))
+
+    out = []
+    for k in range(n):
+        s1 = t0 + k * period_ns + rng.uniform(0, 1000)
+        up = base_ns + (rng.exponential(queue_ns) if queue_ns else 0.0)
+        down = base_ns + (rng.exponential(queue_ns) if queue_ns else 0.0)
+        if rng.random() < loss or rng.random() < loss:
+            continue
+        s2 = s1 + up
+        s3 = s2 + 30_000  # the responder's own time
+        s4 = s3 + down
+        out.append((host(s1), round(s2), round(s3), host(s4), s4))
+    return out
+
+
+def true_offset(shore_ns: float, offset_ns: float, drift_ppm: float, t0: int = 10**18) -> float:
+    return offset_ns + drift_ppm * 1e-6 * (shore_ns - t0)
+
+
+def test_offset_delay_of_a_symmetric_exchange_is_exact():
+    # host 5 ms ahead; 1 ms each way; the shore holds the request 0.2 ms
+    t1 = 1_000 * MS
+    t2 = t1 - 5 * MS + 1 * MS
+    t3 = t2 + MS // 5
+    t4 = t3 + 5 * MS + 1 * MS
+    offset, delay = offset_delay(t1, t2, t3, t4)
+    assert offset == 5 * MS
+    assert delay == 2 * MS
+
+
+def test_asymmetry_error_is_within_half_the_round_trip():
+    t1 = 0
+    t2 = 3 * MS            # 3 ms up (offset 0)
+    t3 = t2
+    t4 = t3 + 1 * MS       # 1 ms down
+    offset, delay = offset_delay(t1, t2, t3, t4)
+    assert abs(offset - 0.0) <= delay / 2
+    assert offset == -1 * MS
+
+
+def test_out_of_order_timestamps_are_refused():
+    with pytest.raises(ClockSyncError, match="out of order"):
+        offset_delay(10, 0, 5, 9)
+    with pytest.raises(ClockSyncError, match="out of order"):
+        offset_delay(0, 10, 5, 20)
+
+
+def test_constant_offset_on_a_quiet_link_to_a_microsecond():
+    rng = np.random.default_rng(1)
+    est = ClockOffsetEstimator()
+    for t1, t2, t3, t4, _ in exchanges(rng, offset_ns=-50 * MS, drift_ppm=0.0, n=20, period_ns=100 * MS):
+        e = est.add(t1, t2, t3, t4)
+    assert isinstance(e, ClockEstimate)
+    assert abs(e.offset_ns - (-50 * MS)) < 1_000
+    assert e.drift_ppm == 0.0  # 2 s of samples: too short a span for a fit
+    assert e.uncertainty_ns == pytest.approx(200_000, abs=2_000)
+    assert e.samples == 20
+
+
+def test_min_rtt_filter_beats_the_mean_on_a_queueing_lossy_link():
+    """5 % loss each way, 5 ms mean queueing each way (asymmetric per sample): the mean is off, the filter not."""
+    rng = np.random.default_rng(7)
+    ex = exchanges(rng, offset_ns=80 * MS, drift_ppm=0.0, n=60, period_ns=500 * MS, queue_ns=5 * MS, loss=0.05)
+    assert len(ex) < 60  # some were lost
+    est = ClockOffsetEstimator()
+    for t1, t2, t3, t4, _ in ex:
+        e = est.add(t1, t2, t3, t4)
+    assert e is not None
+    assert abs(e.offset_ns - 80 * MS) < 1 * MS
+    assert abs(e.offset_ns - 80 * MS) <= e.uncertainty_ns
+    raw = np.array([offset_delay(*x[:4])[0] for x in ex])
+    assert abs(raw.mean() - 80 * MS) > abs(e.offset_ns - 80 * MS)
+
+
+def test_drift_is_the_slope_and_is_extrapolated():
+    rng = np.random.default_rng(3)
+    ex = exchanges(rng, offset_ns=-50 * MS, drift_ppm=100.0, n=40, period_ns=1000 * MS)
+    est = ClockOffsetEstimator()
+    for t1, t2, t3, t4, _ in ex:
+        e = est.add(t1, t2, t3, t4)
+    assert e is not None
+    assert e.drift_ppm == pytest.approx(100.0, abs=1.0)
+    # 10 s after the last exchange the drift has moved the offset by 1 ms; the estimate follows it
+    shore_later = ex[-1][4] + 10_000 * MS
+    host_later = round(shore_later + true_offset(shore_later, -50 * MS, 100.0))
+    assert abs(e.offset_at(host_later) - true_offset(shore_later, -50 * MS, 100.0)) < 20_000
+    assert abs(e.to_shore(host_later) - shore_later) < 20_000
+
+
+def test_window_forgets_old_samples():
+    rng = np.random.default_rng(5)
+    settings = ClockSyncSettings(window_ns=10_000 * MS)
+    est = ClockOffsetEstimator(settings)
+    for t1, t2, t3, t4, _ in exchanges(rng, offset_ns=0.0, drift_ppm=0.0, n=30, period_ns=1000 * MS):
+        est.add(t1, t2, t3, t4)
+    # the clock was stepped by 7 ms (chrony corrected it): after a window the old samples are gone
+    for t1, t2, t3, t4, _ in exchanges(rng, offset_ns=7 * MS, drift_ppm=0.0, n=15, period_ns=1000 * MS,
+                                       t0=10**18 + 31_000 * MS):
+        e = est.add(t1, t2, t3, t4)
+    assert e is not None and abs(e.offset_ns - 7 * MS) < 50_000
+
+
+def test_capacity_is_a_ring():
+    rng = np.random.default_rng(9)
+    est = ClockOffsetEstimator(capacity=8)
+    for t1, t2, t3, t4, _ in exchanges(rng, offset_ns=1 * MS, drift_ppm=0.0, n=20, period_ns=100 * MS):
+        est.add(t1, t2, t3, t4)
+    assert est.count == 8
+    assert est.current is not None and est.current.samples == 8
+
+
+def test_estimate_validates_shapes_and_empty():
+    assert estimate(np.zeros(0), np.zeros(0), np.zeros(0)) is None
+    with pytest.raises(ClockSyncError, match="shapes"):
+        estimate(np.zeros(3), np.zeros(2), np.zeros(3))
+
+
+def test_settings_are_validated():
+    with pytest.raises(ClockSyncError, match="bin_ns"):
+        ClockSyncSettings(bin_ns=0)
+    with pytest.raises(ClockSyncError, match="min_fit_bins"):
+        ClockSyncSettings(min_fit_bins=1)
+
+
+def test_clock_shift_round_trip_and_effect():
+    shift = ClockShift(offset_ns=-50 * MS, drift_ppm=100.0, t_ref=10**18)
+    assert ClockShift.decode(shift.encode()) == shift
+    assert shift.apply(10**18) == 10**18 - 50 * MS
+    assert shift.apply(10**18 + 10 * 10**9) == 10**18 + 10 * 10**9 - 50 * MS + 1 * MS
+    with pytest.raises(ClockSyncError, match="expected offset_ns"):
+        ClockShift.decode("1,2")
+    with pytest.raises(ClockSyncError, match="expected offset_ns"):
+        ClockShift.decode("a,b,c")
