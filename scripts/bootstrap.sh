@@ -49,6 +49,7 @@ REQUIREMENTS=(
     foxglove-sdk
     websockets
     protobuf
+    rtamt
 )
 WANT_PY="3.11"
 

@@ -10,6 +10,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- rtamt (PyPI): the STL parser of fleet_core.requirements -->
+  <exec_depend>python3-rtamt</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

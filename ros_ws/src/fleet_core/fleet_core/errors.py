@@ -39,6 +39,10 @@ class PlantError(FleetError, ValueError):
     """A state sample of an outside plant (fleet_core.odometry) cannot be read as eta, v."""
 
 
+class RequirementError(FleetError, ValueError):
+    """A requirement (an STL formula, fleet_core.requirements) does not parse, or names what does not exist."""
+
+
 class DivergenceError(FleetError, ArithmeticError):
     """The closed loop diverged: a state left the floats, or a quantizer's levels ran out."""
 

@@ -1,0 +1,126 @@
+"""fleet_core.requirements: STL formulas parsed by RTAMT, evaluated with NumPy / SciPy.
+
+The evaluation is held equal to RTAMT's own discrete-time offline interpreter
+on short traces, for every operator supported, to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fleet_core.errors import RequirementError
+from fleet_core.requirements import (SIGNALS, FollowerTrace, Requirement, evaluate_requirements, parse_formula,
+                                     parse_requirements, step_counter)
+
+rtamt = pytest.importorskip("rtamt")
+
+PERIOD = 0.5
+
+#: every operator supported, alone and nested (bounds in seconds, whole numbers of PERIOD)
+FORMULAS = [
+    "err < 0.4", "err <= 0.4", "tau > 0.1", "tau >= 0.1", "err == 0.3", "err !== 0.3",
+    "abs(err - tau) < 0.2", "sqrt(err) < 0.6", "exp(err) < 1.5", "pow(err, 2) < 0.1",
+    "err + tau < 1", "err * tau < 0.1", "err / (tau + 1) < 0.3",
+    "not(err < 0.4)", "err < 0.4 and tau > 0.1", "err < 0.4 or tau > 0.1",
+    "(err < 0.4) implies (tau > 0.1)", "(err < 0.4) iff (tau > 0.1)", "(err < 0.4) xor (tau > 0.1)",
+    "always(err < 0.7)", "eventually(err < 0.1)", "historically(err < 0.7)", "once(err < 0.1)",
+    "always[1:2](err < 0.4)", "always[0:1.5](err < 0.4)", "eventually[0:1](tau > 0.5)",
+    "eventually[2:3](err < 0.2)", "historically[0:1](err < 0.5)", "once[0.5:2](tau > 0.6)",
+    "always[0:10](err < 0.9)", "eventually[0:10](err > 0.95)",
+    "(err < 0.5) until (tau > 0.8)", "(err < 0.5) since (tau > 0.8)",
+    "prev(err < 0.5)", "next(err < 0.5)", "rise(err > 0.5)", "fall(err > 0.5)",
+    "always[1:2](err < 0.4) implies eventually[0:1](tau > 0.3)",
+    "always((err > 0.6) implies eventually[0:1.5](err < 0.3))",
+    "always[0:3](eventually[0:1](tau > 0.2) and historically[0:0.5](err < 0.9))",
+]
+
+
+def _rtamt_robustness(text: str, err: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    spec = rtamt.StlDiscreteTimeSpecification()
+    spec.declare_var("err", "float")
+    spec.declare_var("tau", "float")
+    spec.set_sampling_period(PERIOD, "s", 0.1)
+    spec.spec = text
+    spec.parse()
+    t = [i * PERIOD for i in range(len(err))]
+    out = spec.evaluate({"time": t, "err": [float(x) for x in err], "tau": [float(x) for x in tau]})
+    return np.array([r for _, r in out], dtype=np.float64)
+
+
+def _ours(text: str, err: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    env = {"err": err, "tau": tau}
+    return parse_formula(text).rob(env, step_counter(PERIOD), len(err))
+
+
+@pytest.mark.parametrize("text", FORMULAS)
+@pytest.mark.parametrize("length", [2, 3, 12, 25])  # RTAMT 0.4.10 fails on one sample
+def test_equal_to_rtamt_on_short_traces(text: str, length: int) -> None:
+    rng = np.random.default_rng(length)
+    err = rng.uniform(0.0, 1.0, length).round(2)  # rounded: ties and == predicates occur
+    tau = rng.uniform(0.0, 1.0, length).round(1)
+    ours = _ours(text, err, tau)
+    theirs = _rtamt_robustness(text, err, tau)
+    assert ours.shape == theirs.shape
+    both_inf = np.isinf(ours) & np.isinf(theirs) & (np.sign(ours) == np.sign(theirs))
+    np.testing.assert_allclose(np.where(both_inf, 0.0, ours), np.where(both_inf, 0.0, theirs), rtol=1e-12,
+                               atol=1e-12, err_msg=text)
+
+
+def test_parse_errors_are_named() -> None:
+    with pytest.raises(RequirementError, match="does not parse"):
+        parse_formula("always[20:300](err < 0.05")
+    with pytest.raises(RequirementError, match="unknown signal 'speed'"):
+        parse_formula("always(speed < 2)")
+    with pytest.raises(RequirementError, match="not supported"):
+        parse_formula("(err < 1) until[0:2] (tau > 1)")
+
+
+def test_section_problems_have_field_paths() -> None:
+    names = ["vessel_1", "vessel_2"]
+    doc = {"ok": "always[20:300](err < 0.05)", "bad": "always(err <", "who": {"formula": "err < 1",
+           "followers": ["vessel_9"]}, "odd": "always[0:0.013](err < 1)", "unknown": "always(foo < 1)"}
+    reqs, problems = parse_requirements(doc, names, 0.01)
+    assert [r.name for r in reqs] == ["ok"]
+    paths = dict(problems)
+    assert "does not parse" in paths["requirements.bad"]
+    assert "no follower 'vessel_9'" in paths["requirements.who.followers[0]"]
+    assert "whole number of control periods" in paths["requirements.odd"]
+    assert "unknown signal 'foo'" in paths["requirements.unknown"]
+
+
+def _trace(err_x: np.ndarray, tau: float = 1.0) -> FollowerTrace:
+    K = len(err_x)
+    eta = np.zeros((K, 3))
+    eta[:, 0] = err_x
+    return FollowerTrace(eta=eta, p0=np.zeros((K, 3)), tau=np.full((K, 3), tau), thetahat=np.ones(K),
+                         rates={"q_eta": 100.0})
+
+
+def test_verdict_names_follower_and_first_time() -> None:
+    K = 1000
+    good = np.full(K, 0.01)
+    bad = good.copy()
+    bad[700:720] = 0.2  # violated from t = 7 s
+    reqs, problems = parse_requirements({"bounded": "always[2:9](err < 0.05)", "rate": "rate_q_eta <= 100"},
+                                        ["a", "b"], 0.01)
+    assert not problems
+    res = evaluate_requirements(reqs, {"a": _trace(good), "b": _trace(bad)}, 0.01)
+    bounded, rate = res
+    assert not bounded.holds and rate.holds
+    assert [v.follower for v in bounded.violations] == ["b"]
+    assert bounded.violations[0].first_violation_s == pytest.approx(7.0)
+    assert bounded.robustness == pytest.approx(0.05 - 0.2)
+    assert dict((v.follower, v.robustness) for v in bounded.followers)["a"] == pytest.approx(0.04)
+
+
+def test_every_signal_is_computed() -> None:
+    tr = _trace(np.linspace(0, 1, 10))
+    for name, sig in SIGNALS.items():
+        values = sig.compute(tr)
+        assert values.shape == (10,), name
+        assert sig.unit and sig.description
+    assert Requirement("x", "err < 1", parse_formula("err < 1")).signals == {"err"}
+    assert math.isnan(SIGNALS["rate_alpha"].compute(tr)[0])  # not given: nan (compares false)
