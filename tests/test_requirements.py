@@ -7,6 +7,7 @@ on short traces, for every operator supported, to rounding.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -124,3 +125,51 @@ def test_every_signal_is_computed() -> None:
         assert sig.unit and sig.description
     assert Requirement("x", "err < 1", parse_formula("err < 1")).signals == {"err"}
     assert math.isnan(SIGNALS["rate_alpha"].compute(tr)[0])  # not given: nan (compares false)
+
+
+# --------------------------------------------------------------------------- the scenario section, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _paper_doc(requirements: object, duration: float = 2.0) -> dict[str, object]:
+    import yaml
+
+    doc = yaml.safe_load((ROOT / "scenarios" / "paper_example.yaml").read_text())
+    doc["duration"] = duration
+    doc["requirements"] = requirements
+    return doc
+
+
+def test_scenario_section_is_validated_with_field_paths() -> None:
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import parse_scenario
+
+    sc = parse_scenario(_paper_doc({"bounded": "always[1:2](err < 0.5)",
+                                    "two": {"formula": "always(tau < 1e4)", "followers": ["vessel_2"]}}))
+    assert [r.name for r in sc.requirements] == ["bounded", "two"]
+    assert sc.requirements[1].followers == ("vessel_2",)
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(_paper_doc({"a": "always(err <", "b": "always(speed < 1)",
+                                   "c": {"formula": "err < 1", "followers": ["vessel_7"]}}))
+    paths = dict(exc.value.problems)
+    assert set(paths) == {"requirements.a", "requirements.b", "requirements.c.followers[0]"}
+
+
+def test_simulate_exits_1_naming_the_violated_requirement(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import yaml
+
+    from fleet_bringup.simulate_cli import main
+
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(_paper_doc({"loose": "always[1:2](err < 1)", "tight": "always[1:2](err < 0.001)"})))
+    assert main([str(path)]) == 1
+    out, err = capsys.readouterr()
+    assert "requirement(s) violated: tight" in err and "loose" not in err
+    assert "| tight |" in out and "VIOLATED: vessel_1 from t = 1.00 s" in out
+    path.write_text(yaml.safe_dump(_paper_doc({"loose": "always[1:2](err < 1)"})))
+    assert main([str(path), "--json"]) == 0
+    assert '"violated": []' in capsys.readouterr().out
+    path.write_text(yaml.safe_dump(_paper_doc({"bad": "always[1:2](err < "})))
+    assert main([str(path)]) == 2
+    assert "requirements.bad: does not parse" in capsys.readouterr().err

@@ -5,7 +5,11 @@ per follower the RMS and max of |p_i - p0| over t >= --window-start, the
 final thetahat, peak |tau|, the quantizer output changes per second, and the
 messages per second each follower sends under the run's communication
 policy (``--communication``, fleet_core.communication).
-Exit status 2 on a bad scenario (nothing runs), 1 if the closed loop diverges.
+The scenario's ``requirements:`` (fleet_core.requirements) are evaluated on
+the run: each with its robustness and, when violated, the follower and the
+first time.
+Exit status 2 on a bad scenario (nothing runs), 1 if the closed loop diverges
+or a requirement is violated (named).
 ``--expand`` prints the scenario with its ``fleet:`` section expanded (the
 followers and graph that run) and stops.
 """
@@ -40,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from fleet_core.errors import DivergenceError, ScenarioError
     from fleet_core.metrics import (MetricsAccumulator, message_rates, messages_table, metrics_dict, metrics_table,
                                     run_metrics)
+    from fleet_core.requirements import SeriesCollector, evaluate_series, requirements_table, violated
     from fleet_core.scenario import load_scenario
     from fleet_core.simulator import simulate
 
@@ -71,8 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     # Without --save no series is kept: the figures are accumulated block by
     # block as the run goes (a hundred followers: tens of MB instead of ~1 GB).
     acc = MetricsAccumulator(len(names), scenario.control_period, args.window_start)
+    kept = SeriesCollector() if scenario.requirements else None  # what the requirements read, kept
 
     def take(k0: int, block: dict[str, Any]) -> None:
+        if kept is not None:
+            kept(k0, block)
         acc.add(block["t"], block["eta"], block["p0"], block["thetahat"], block["tau"], block["q_eta"], block["q_vbar"])
 
     t0 = time.perf_counter()
@@ -97,10 +105,15 @@ def main(argv: list[str] | None = None) -> int:
     K = len(result.t)
     span = K * scenario.control_period
     rates = message_rates(result.messages, span)
+    verdicts = evaluate_series(scenario.requirements, names, scenario.control_period,
+                               result.series if args.save else (kept.series() if kept else {}),
+                               result.messages) if scenario.requirements else []
+    failed = violated(verdicts)
     if args.json:
         print(json.dumps({"scenario": scenario.name, "steps": K, "wall_s": wall,
                           "communication": scenario.communication.to_document(),
-                          "followers": [{**m, "messages_per_s": r} for m, r in zip(metrics_dict(metrics), rates)]},
+                          "followers": [{**m, "messages_per_s": r} for m, r in zip(metrics_dict(metrics), rates)],
+                          "requirements": [v.to_dict() for v in verdicts], "violated": failed},
                          indent=2))
     else:
         print(f"{scenario.name}: {K} steps, t in [0, {span:.2f}] s, "
@@ -108,8 +121,14 @@ def main(argv: list[str] | None = None) -> int:
         print(metrics_table(metrics, args.window_start))
         print()
         print(messages_table(names, rates, scenario.communication.preset))
+        if verdicts:
+            print()
+            print(requirements_table(verdicts))
         if args.save:
             print(f"series saved to {args.save}")
+    if failed:
+        print(f"error: requirement(s) violated: {', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -554,3 +554,54 @@ def requirements_table(results: Sequence[RequirementResult]) -> str:
 def violated(results: Sequence[RequirementResult]) -> list[str]:
     """Names of the requirements that do not hold."""
     return [r.name for r in results if not r.holds]
+
+
+def fleet_traces(names: Sequence[str], eta: Array, p0: Array, tau: Array, thetahat: Array, *,
+                 messages: Mapping[str, Any] | None = None, span_s: float | None = None,
+                 age: Array | None = None) -> dict[str, FollowerTrace]:
+    """Each follower's trace from a run's series on the tick grid, by follower name.
+
+    ``eta`` and ``tau`` (K, N, 3), ``p0`` (K, 3), ``thetahat`` (K, N), ``age`` (K, N) [s] or None;
+    ``messages``: per kind, the (N,) counts each follower sent over ``span_s`` seconds.
+    """
+    rates: list[dict[str, float]] = [{} for _ in names]
+    if messages and span_s:
+        for kind, counts in messages.items():
+            for i, c in enumerate(np.asarray(counts).reshape(-1)[: len(names)]):
+                rates[i][kind] = float(c) / span_s
+    return {name: FollowerTrace(eta=eta[:, i], p0=p0, tau=tau[:, i], thetahat=thetahat[:, i],
+                                age=None if age is None else age[:, i], rates=rates[i])
+            for i, name in enumerate(names)}
+
+
+def evaluate_run(requirements: Sequence[Requirement], names: Sequence[str], period: float, eta: Array, p0: Array,
+                 tau: Array, thetahat: Array, *, messages: Mapping[str, Any] | None = None,
+                 age: Array | None = None, t0: float = 0.0) -> list[RequirementResult]:
+    """:func:`evaluate_requirements` over a run's series (:func:`fleet_traces`; rates over K periods)."""
+    traces = fleet_traces(names, eta, p0, tau, thetahat, messages=messages, span_s=len(eta) * period, age=age)
+    return evaluate_requirements(requirements, traces, period, t0)
+
+
+#: the series (fleet_core.simulator names) the signals are computed from
+TRACE_SERIES = ("eta", "p0", "tau", "thetahat")
+
+
+def evaluate_series(requirements: Sequence[Requirement], names: Sequence[str], period: float,
+                    series: Mapping[str, Array], messages: Mapping[str, Any] | None = None) -> list[RequirementResult]:
+    """:func:`evaluate_run` over a mapping holding :data:`TRACE_SERIES` (a simulation result's ``series``)."""
+    return evaluate_run(requirements, names, period, series["eta"], series["p0"], series["tau"], series["thetahat"],
+                        messages=messages)
+
+
+class SeriesCollector:
+    """The :data:`TRACE_SERIES` of a run handed over block by block (``simulate(on_block=...)``), kept."""
+
+    def __init__(self) -> None:
+        self.blocks: dict[str, list[Array]] = {name: [] for name in TRACE_SERIES}
+
+    def __call__(self, k0: int, block: Mapping[str, Array]) -> None:
+        for name in TRACE_SERIES:
+            self.blocks[name].append(np.array(block[name]))
+
+    def series(self) -> dict[str, Array]:
+        return {name: np.concatenate(parts) for name, parts in self.blocks.items() if parts}

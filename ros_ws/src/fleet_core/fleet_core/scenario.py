@@ -30,6 +30,7 @@ from .graph import CommunicationGraph
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import Trajectory
 from .quantizers import QuantizerSpec
+from .requirements import Requirement, parse_requirements
 from .scenario_fields import FieldChecker, join_path
 from .scenario_sections import (OutsidePlant, parse_disturbance, parse_gains, parse_leader, parse_model,
                                 parse_outside_plant, parse_plant_model, parse_quantizer, parse_thrusters)
@@ -96,6 +97,8 @@ class Scenario:
     #: which messages go out and what their receivers hold (section ``communication:``;
     #: fleet_core.communication; the ``paper`` preset when absent)
     communication: CommunicationPolicy = field(default_factory=CommunicationPolicy)
+    #: what the run must satisfy (section ``requirements:``; fleet_core.requirements), in file order
+    requirements: tuple[Requirement, ...] = ()
 
     @property
     def N(self) -> int:
@@ -196,7 +199,7 @@ def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpe
 
 _TOP_REQUIRED = ("name", "control_period", "duration", "graph", "quantizer", "leader", "disturbance", "followers")
 _TOP_OPTIONAL = ("description", "integrator", "controller", "free_running", "fleet", "faults", "publish_derived",
-                 "communication")
+                 "communication", "requirements")
 
 
 def expand_document(document: Any, source: str = "<scenario>") -> Any:
@@ -353,6 +356,11 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
                 ck.fail(f"communication.{kind}", "must be sent every tick or on change on a graph with cycles "
                         "(there alpha is exchanged in sweeps within a tick; fleet_core.simulator.neighbour_alpha)")
 
+    requirements, req_problems = parse_requirements(
+        doc.get("requirements"), [f.name for f in followers if f is not None], period)
+    for rpath, reason in req_problems:
+        ck.fail(rpath, reason)
+
     if ck.problems:
         raise ScenarioError(source, ck.problems)
     assert period is not None and duration is not None and graph is not None and leader is not None
@@ -362,7 +370,7 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
         followers=tuple(f for f in followers if f is not None), graph=graph, leader=leader,
         control_period=period, duration=duration, integrator=integ, variant=variant,
         document=dict(doc), free_running=free_running, publish_derived=bool(publish_derived),
-        communication=communication or CommunicationPolicy(),
+        communication=communication or CommunicationPolicy(), requirements=requirements,
     )
 
 
