@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# The whole test suite (pytest). Installs what it needs on first use.
+# The test suite (pytest). Installs what it needs on first use.
 #
-#   scripts/test.sh                 # everything
+#   scripts/test.sh                 # everything (CI: .ci/run)
+#   scripts/test.sh --quick         # the quick tier: every test that starts no ROS graph and no network
+#                                   # namespace (tests/conftest.py marks those ros_graph / netns)
 #   scripts/test.sh -k quantizer    # pytest options pass through
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

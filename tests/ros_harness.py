@@ -38,10 +38,6 @@ SCENARIOS = REPO_ROOT / "scenarios"
 PAPER_SCENARIO = SCENARIOS / "paper_example.yaml"
 CYCLIC_SCENARIO = SCENARIOS / "cyclic_example.yaml"
 
-for _pkg in sorted((REPO_ROOT / "ros_ws" / "src").glob("*")):
-    if _pkg.is_dir() and str(_pkg) not in sys.path:
-        sys.path.insert(0, str(_pkg))
-
 DOMAIN_RANGE = range(160, 230)
 #: Exit statuses of scripts/run.py.
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2

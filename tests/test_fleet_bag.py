@@ -1,4 +1,4 @@
-"""Tests of fleet_bag: rosbag2/MCAP writer + fast reader (run: PYTHONPATH=ros_ws/src/fleet_bag)."""
+"""Tests of fleet_bag: rosbag2/MCAP writer + fast reader."""
 
 from __future__ import annotations
 
@@ -10,11 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-_PKG = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'fleet_bag'
-if str(_PKG) not in sys.path:
-    sys.path.insert(0, str(_PKG))
-
-from fleet_bag import (  # noqa: E402
+from fleet_bag import (
     BagContentError,
     BagError,
     BagCorruptError,
@@ -23,7 +19,11 @@ from fleet_bag import (  # noqa: E402
     QosSpec,
     open_bag,
 )
-from fleet_bag.typesupport import jazzy_typestore  # noqa: E402
+from fleet_bag.typesupport import jazzy_typestore
+
+#: the package's source folder, for the child process of test_sigkilled_writer_leaves_readable_bag
+#: (conftest.py puts it on this process's sys.path)
+_PKG = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'fleet_bag'
 
 TS = jazzy_typestore()
 T = TS.types
