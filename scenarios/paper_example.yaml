@@ -56,3 +56,14 @@ followers:
     theta: -1
     initial: {eta: [0.9, 1.3, 0.1], v: [0.2, -0.1, 0.7], thetahat: -0.8}
     gains: {C1: [7, 9, 11], C2: [5, 6, 6], d_K: 0.05, d_1: 0.05, varsigma: 0.6, gamma: 0.5}
+
+# The paper's claims as requirements (fleet_core.requirements; docs/python_api.md#requirements):
+# the tracking errors are ultimately bounded, and so is the estimate thetahat. The bounds: the
+# paper's Figure 5 is not in the text we have; these hold on this simulator's run of Section V with
+# the margins `python scripts/simulate.py scenarios/paper_example.yaml` prints (max |p_i - p0| after
+# 20 s: 0.0538 m, |psi_i - psi0|: 0.025 rad; robustness 0.0062 and 0.0050).
+requirements:
+  tracking_bounded: "always[20:314](err < 0.06)"
+  heading_bounded: "always[20:314](abs(err_psi) < 0.03)"
+  thetahat_bounded: "always(thetahat < 2.5)"
+  tau_bounded: "always[20:314](tau < 250)"

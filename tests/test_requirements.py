@@ -82,13 +82,13 @@ def test_parse_errors_are_named() -> None:
 def test_section_problems_have_field_paths() -> None:
     names = ["vessel_1", "vessel_2"]
     doc = {"ok": "always[20:300](err < 0.05)", "bad": "always(err <", "who": {"formula": "err < 1",
-           "followers": ["vessel_9"]}, "odd": "always[0:0.013](err < 1)", "unknown": "always(foo < 1)"}
-    reqs, problems = parse_requirements(doc, names, 0.01)
+           "followers": ["vessel_9"]}, "odd": "always[3:1](err < 1)", "unknown": "always(foo < 1)"}
+    reqs, problems = parse_requirements(doc, names)
     assert [r.name for r in reqs] == ["ok"]
     paths = dict(problems)
     assert "does not parse" in paths["requirements.bad"]
     assert "no follower 'vessel_9'" in paths["requirements.who.followers[0]"]
-    assert "whole number of control periods" in paths["requirements.odd"]
+    assert "begin after end" in paths["requirements.odd"]
     assert "unknown signal 'foo'" in paths["requirements.unknown"]
 
 
@@ -106,7 +106,7 @@ def test_verdict_names_follower_and_first_time() -> None:
     bad = good.copy()
     bad[700:720] = 0.2  # violated from t = 7 s
     reqs, problems = parse_requirements({"bounded": "always[2:9](err < 0.05)", "rate": "rate_q_eta <= 100"},
-                                        ["a", "b"], 0.01)
+                                        ["a", "b"])
     assert not problems
     res = evaluate_requirements(reqs, {"a": _trace(good), "b": _trace(bad)}, 0.01)
     bounded, rate = res
@@ -173,3 +173,28 @@ def test_simulate_exits_1_naming_the_violated_requirement(tmp_path: Path, capsys
     path.write_text(yaml.safe_dump(_paper_doc({"bad": "always[1:2](err < "})))
     assert main([str(path)]) == 2
     assert "requirements.bad: does not parse" in capsys.readouterr().err
+
+
+def test_study_has_one_robustness_column_per_requirement(tmp_path: Path) -> None:
+    import yaml
+
+    from fleet_analysis.study import run_study
+    from fleet_analysis.study_file import StudyError, load_study
+
+    study_file = tmp_path / "s.yaml"
+    doc = {"base": str(ROOT / "scenarios" / "paper_example.yaml"), "window_start": 1,
+           "set": {"duration": 3, "requirements": {"close": "always[2:3](err < 0.3)"}},
+           "grid": {"quantizer.delta": [0.05, 0.3]},
+           "plots": [{"x": "quantizer.delta", "y": "req_close"}], "table": ["quantizer.delta", "req_close"]}
+    study_file.write_text(yaml.safe_dump(doc))
+    _, (study,) = load_study(study_file)
+    assert study.requirements == ("req_close",)
+    run = run_study(study, tmp_path / "out", workers=1)
+    assert [r["error"] for r in run.rows] == ["", ""]
+    values = [float(r["req_close"]) for r in run.rows]
+    assert len(values) == 2 and all(math.isfinite(v) for v in values)
+    assert values[0] != values[1]
+    doc["plots"] = [{"x": "quantizer.delta", "y": "req_missing"}]
+    study_file.write_text(yaml.safe_dump(doc))
+    with pytest.raises(StudyError, match="req_missing"):
+        load_study(study_file)

@@ -12,7 +12,7 @@ import yaml
 
 from fleet_analysis.claims import evaluate_claim, update_readme
 from fleet_analysis.study import pareto_front, run_point, run_study
-from fleet_analysis.study_file import FIGURES, StudyError, edit_document, load_study, parse_path, points
+from fleet_analysis.study_file import FIGURES, StudyError, edit_document, load_study, parse_path, points, requirement_columns
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper_example.yaml"
@@ -115,7 +115,9 @@ def test_cli_refuses_points_that_do_not_fit_the_base_before_running_any(tmp_path
 def test_run_point_rows_and_divergence():
     doc = yaml.safe_load(PAPER.read_text())
     row = run_point(doc, [("duration", 0.2, False)], 0.0)
-    assert set(row) == set(FIGURES) and row["error"] == "" and row["diverged"] is False and row["steps"] == 20
+    # the figures, and a robustness column per requirement of the base (fleet_analysis.study_file)
+    assert set(row) == set(FIGURES) | set(requirement_columns(doc)) and len(requirement_columns(doc)) == 4
+    assert row["error"] == "" and row["diverged"] is False and row["steps"] == 20
     # turned by pi with the printed law, Section V's fleet leaves the floats within a second
     bad = run_point(doc, [("duration", 2.0, False), ("followers[*].initial.eta[2]", "pi", False)], 0.0)
     assert bad["diverged"] is True and 0 < bad["diverged_at_s"] < 2.0 and "vessel_" in bad["error"]

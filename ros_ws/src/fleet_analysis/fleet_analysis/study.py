@@ -148,8 +148,20 @@ def _figures(scenario: Scenario, result: SimulationResult, window_start: float) 
         q_eta_changes_per_s=float(np.mean([m.q_eta_changes_per_s for m in ms])),
         q_vbar_changes_per_s=float(np.mean([m.q_vbar_changes_per_s for m in ms])),
         **_message_figures(result.messages, len(result.t) * scenario.control_period),
+        **_requirement_figures(scenario, result),
         diverged=False,
     )
+
+
+def _requirement_figures(scenario: Scenario, result: SimulationResult) -> dict[str, float]:
+    """Each requirement's robustness (the smallest over the followers it concerns), by its column."""
+    from fleet_core.requirements import evaluate_series
+
+    from .study_file import REQUIREMENT_COLUMN
+
+    names = [f.name for f in scenario.followers]
+    return {REQUIREMENT_COLUMN.format(r.name): r.robustness for r in evaluate_series(
+        scenario.requirements, names, scenario.control_period, result.series, result.messages)}
 
 
 def _message_figures(messages: Mapping[str, Any], span: float) -> dict[str, float]:
@@ -166,7 +178,7 @@ def _message_figures(messages: Mapping[str, Any], span: float) -> dict[str, floa
 
 
 def columns(study: Study) -> list[str]:
-    return ["point", "key", *study.parameters, *FIGURES]
+    return ["point", "key", *study.parameters, *study.figures]
 
 
 def cell_text(value: Any) -> str:

@@ -70,6 +70,14 @@ FIGURES = (
     "steps", "wall_s", "error",
 )
 DISTRIBUTIONS = ("uniform", "normal", "choice")
+#: A requirement's column: its robustness (the smallest over the followers; fleet_core.requirements).
+REQUIREMENT_COLUMN = "req_{}"
+
+
+def requirement_columns(document: Mapping[str, Any]) -> tuple[str, ...]:
+    """The robustness column of each requirement of a scenario document (its ``requirements:``), in order."""
+    reqs = document.get("requirements") or {}
+    return tuple(REQUIREMENT_COLUMN.format(name) for name in reqs) if isinstance(reqs, Mapping) else ()
 
 
 class StudyError(ValueError):
@@ -183,10 +191,17 @@ class Study:
     table: tuple[str, ...] = ()
     #: which rows that table shows: ``all``, or ``front``: the Pareto front of its first front plot
     table_rows: str = "all"
+    #: one robustness column per requirement of the base scenario (with ``set:``), :func:`requirement_columns`
+    requirements: tuple[str, ...] = ()
 
     @property
     def parameters(self) -> tuple[str, ...]:
         return tuple(a.name for a in self.grid + self.random)
+
+    @property
+    def figures(self) -> tuple[str, ...]:
+        """Every figure of a row: :data:`FIGURES` and the requirements' robustness columns."""
+        return FIGURES + self.requirements
 
 
 @dataclass(frozen=True)
@@ -264,6 +279,8 @@ def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str,
         raise StudyError(f"{name}.set: expected a mapping path: value")
     for p in fixed:
         parse_path(str(p))
+    reqs = requirement_columns(point_document(base_document, [(str(k), v, False) for k, v in fixed.items()]))
+    figures = FIGURES + reqs
     grid_doc = doc.get("grid", {}) or {}
     if not isinstance(grid_doc, Mapping):
         raise StudyError(f"{name}.grid: expected a mapping path: [values]")
@@ -289,28 +306,28 @@ def _study(name: str, doc: Mapping[str, Any], root: Path, defaults: Mapping[str,
         front = p.get("front", False)
         if not isinstance(front, bool):
             raise StudyError(f"{name}.plots: front: expected true or false, got {front!r}")
-        if front and p["x"] not in FIGURES:
+        if front and p["x"] not in figures:
             raise StudyError(f"{name}.plots: x {p['x']!r}: a front plot takes a figure on both axes "
-                             f"({', '.join(FIGURES)})")
+                             f"({', '.join(figures)})")
         for key in ("by",) if front else ("x", "by"):
             if key in p and p[key] not in names:
                 raise StudyError(f"{name}.plots: {key} {p[key]!r} is not a parameter ({', '.join(names)})")
-        if p["y"] not in FIGURES:
-            raise StudyError(f"{name}.plots: y {p['y']!r} is not a figure ({', '.join(FIGURES)})")
+        if p["y"] not in figures:
+            raise StudyError(f"{name}.plots: y {p['y']!r} is not a figure ({', '.join(figures)})")
     table = doc.get("table", []) or []
     if not isinstance(table, list) or not all(isinstance(c, str) for c in table):
         raise StudyError(f"{name}.table: expected a list of columns (parameters and figures)")
     for c in table:
-        if c not in names and c not in FIGURES:
+        if c not in names and c not in figures:
             raise StudyError(f"{name}.table: {c!r} is neither a parameter ({', '.join(names)}) nor a figure "
-                             f"({', '.join(FIGURES)})")
+                             f"({', '.join(figures)})")
     table_rows = doc.get("table_rows", "all")
     if table_rows not in ("all", "front"):
         raise StudyError(f"{name}.table_rows: expected all or front, got {table_rows!r}")
     if table_rows == "front" and not any(p.get("front") for p in plots):
         raise StudyError(f"{name}.table_rows: front needs a plot with front: true (its x and y make the front)")
     return Study(str(doc.get("name", name)), base, base_document, tuple((str(k), v) for k, v in fixed.items()),
-                 grid, random, seed, count, window, tuple(plots), tuple(table), table_rows)
+                 grid, random, seed, count, window, tuple(plots), tuple(table), table_rows, reqs)
 
 
 def load_study(path: str | Path) -> tuple[dict[str, Any], list[Study]]:

@@ -22,7 +22,8 @@ RTAMT's own on short traces for every operator supported here.
 
 The robustness of a requirement for a follower is the formula's robustness
 at t = 0; the requirement holds when it is >= 0 for every follower it
-concerns (its fleet robustness: the minimum over them). The first time of a
+concerns (its fleet robustness: the minimum over them). A time bound is taken
+at the nearest tick of the run's period. The first time of a
 violation is where the formula's outermost ``always`` (through ``and``) first
 sees its operand negative; for any other formula, t = 0.
 """
@@ -377,23 +378,18 @@ class Requirement:
         return self.text if self.followers is None else {"formula": self.text, "followers": list(self.followers)}
 
 
-def _bound_problem(formula: Formula, period: float) -> str | None:
-    """A time bound that is not a whole number of periods (RTAMT refuses those too), or that is reversed."""
-    if isinstance(formula, Timed):
-        if formula.end < formula.begin:
-            return f"time bound [{formula.begin}:{formula.end}]: begin after end"
-        for b in (formula.begin, formula.end):
-            ratio = float(b) / period
-            if abs(ratio - round(ratio)) > 1e-6:
-                return f"time bound {float(b):g} s is not a whole number of control periods ({period:g} s)"
+def _bound_problem(formula: Formula) -> str | None:
+    """A reversed time bound (a bound between ticks is taken at the nearest tick: :func:`step_counter`)."""
+    if isinstance(formula, Timed) and formula.end < formula.begin:
+        return f"time bound [{formula.begin}:{formula.end}]: begin after end"
     for c in formula.children:
-        why = _bound_problem(c, period)
+        why = _bound_problem(c)
         if why:
             return why
     return None
 
 
-def parse_requirements(document: Any, follower_names: Sequence[str], period: float | None,
+def parse_requirements(document: Any, follower_names: Sequence[str],
                        path: str = "requirements") -> tuple[tuple[Requirement, ...], list[tuple[str, str]]]:
     """The ``requirements:`` section: (requirements, problems as (field path, reason))."""
     if document is None:
@@ -433,7 +429,7 @@ def parse_requirements(document: Any, follower_names: Sequence[str], period: flo
         except RequirementError as exc:
             problems.append((where, str(exc)))
             continue
-        why = _bound_problem(formula, period) if period else None
+        why = _bound_problem(formula)
         if why:
             problems.append((where, why))
             continue
@@ -503,7 +499,8 @@ def _first_violation(formula: Formula, env: Mapping[str, Array], steps: Callable
 
 
 def step_counter(period: float) -> Callable[[Fraction], int]:
-    """Seconds -> ticks of ``period`` (bounds were checked to be whole numbers of periods)."""
+    """Seconds -> ticks of ``period``: the nearest tick (RTAMT refuses a bound between ticks; a scenario whose
+    control period a study changes keeps its requirements, taken at the nearest tick)."""
     return lambda seconds: int(round(float(seconds) / period))
 
 

@@ -357,7 +357,7 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
                         "(there alpha is exchanged in sweeps within a tick; fleet_core.simulator.neighbour_alpha)")
 
     requirements, req_problems = parse_requirements(
-        doc.get("requirements"), [f.name for f in followers if f is not None], period)
+        doc.get("requirements"), [f.name for f in followers if f is not None])
     for rpath, reason in req_problems:
         ck.fail(rpath, reason)
 
