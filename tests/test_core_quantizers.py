@@ -545,3 +545,88 @@ def test_fleet_quantizer_lanes_raise_where_the_component_quantizers_do(huge):
         assert outcomes[-1] is not None and "overflows a float" in outcomes[-1]
     else:  # 1e200: a walk of about 4,600 levels, tables grown on the way, no error
         assert outcomes == [None] * 40
+
+
+# --- the table of kinds (fleet_core.quantizers.QUANTIZER_KINDS): every kind, end to end ---------------------
+
+from fleet_core.quantizers import QUANTIZER_FIELDS, QUANTIZER_KINDS  # noqa: E402
+
+KIND_NAMES = list(QUANTIZER_KINDS)
+
+
+def _with_quantizer(scenario, section):  # type: ignore[no-untyped-def]
+    from fleet_core.scenario import parse_scenario
+
+    doc = dict(scenario.document)
+    doc["quantizer"] = section
+    return parse_scenario(doc)
+
+
+@pytest.mark.parametrize("name", KIND_NAMES)
+def test_every_kind_parses_simulates_and_round_trips_through_the_node_parameters(name, paper_scenario):
+    """Each registered kind, with its example values: the scenario section, an in-process run, the quantizer
+    node's flat parameters (derived from the table) and back, and the memory a resumed node would restore."""
+    from fleet_core import params as P
+    from fleet_core.simulator import simulate
+
+    kind = QUANTIZER_KINDS[name]
+    assert set(kind.example) == {f.name for f in kind.fields}
+    sc = _with_quantizer(paper_scenario, {"kind": name, **kind.example})
+    assert all(s.kind == name and dict(s.values) == kind.example for s in sc.followers[0].quantizer)
+    run = simulate(sc, steps=300)
+    assert np.all(np.isfinite(run["q_eta"])) and np.all(np.isfinite(run["q_vbar"]))
+    for i, f in enumerate(sc.followers):
+        flat = P.quantizer_parameters(sc, i)
+        assert {d.name for d in P.QUANTIZER_PARAMS} == set(flat), "the node declares every flat parameter"
+        quant = P.quantizer_from_parameters(flat)
+        assert quant.specs == f.quantizer
+        # the node's quantizer gives what the simulator's gave, and every output is in its output set
+        for k in range(300):
+            eta, vbar = tuple(run["eta"][k, i]), tuple(run["vbar"][k, i])
+            qe, qv = quant(eta, vbar)  # type: ignore[arg-type]
+            assert_array_equal(np.array(qe + qv).view(np.uint64),
+                               np.concatenate([run["q_eta"][k, i], run["q_vbar"][k, i]]).view(np.uint64))
+            assert all(p.in_output_set(v) for p, v in zip(quant.parts, qe + qv))
+            if kind.resumable:
+                assert quant.memory_for(qe, qv) == quant.memory()
+        if not kind.resumable:
+            with pytest.raises(QuantizerError):
+                quant.memory_for(qe, qv)
+
+
+@pytest.mark.parametrize(("name", "field"), [(k.name, f.name) for k in QUANTIZER_KINDS.values() for f in k.fields])
+def test_every_field_is_checked_against_its_declared_range(name, field, paper_scenario):
+    from fleet_core.errors import ParameterError, ScenarioError
+    from fleet_core import params as P
+
+    f = QUANTIZER_FIELDS[field]
+    bad = (f.low - 1.0) if f.low is not None else (f.high + 1.0)
+    section = {"kind": name, **QUANTIZER_KINDS[name].example, field: bad}
+    with pytest.raises(ScenarioError) as err:
+        _with_quantizer(paper_scenario, section)
+    assert any(p == f"quantizer.{field}" and "must" in why for p, why in err.value.problems), err.value.problems
+    # six values, the fourth out of range
+    section[field] = [QUANTIZER_KINDS[name].example[field]] * 3 + [bad] * 3
+    with pytest.raises(ScenarioError, match=rf"quantizer\.{field}"):
+        _with_quantizer(paper_scenario, section)
+    # and the node's parameters refuse it, naming the parameter and the component
+    flat = P.quantizer_parameters(_with_quantizer(paper_scenario, {"kind": name, **QUANTIZER_KINDS[name].example}), 0)
+    flat[field] = [bad] * 6
+    with pytest.raises(ParameterError, match=rf"{field}\[0\] \(eta.x\): must"):
+        P.quantizer_from_parameters(flat)
+
+
+def test_an_unknown_kind_cannot_pass_any_boundary(paper_scenario):
+    from fleet_core.errors import ParameterError, ScenarioError
+    from fleet_core import params as P
+
+    with pytest.raises(ScenarioError, match="unknown 'zoomy', expected one of: " + ", ".join(KIND_NAMES)):
+        _with_quantizer(paper_scenario, {"kind": "zoomy"})
+    flat = P.quantizer_parameters(paper_scenario, 0)
+    flat["kind"] = "zoomy"
+    with pytest.raises(ParameterError, match="kind: unknown 'zoomy'"):
+        P.quantizer_from_parameters(flat)
+    with pytest.raises(QuantizerError, match="unknown 'zoomy'"):
+        QuantizerSpec("zoomy").build()
+    with pytest.raises(QuantizerError, match="expected the fields"):
+        QuantizerSpec("uniform", chi0=0.1).build()

@@ -163,7 +163,7 @@ def test_M_not_positive_definite(doc):
 
 
 @pytest.mark.parametrize("delta,fragment", [(1.5, "must lie in (0, 1), got 1.5"), (1.0, "must lie in (0, 1)"),
-                                            (0.0, "must be > 0, got 0.0"), (-0.1, "must be > 0")])
+                                            (0.0, "must lie in (0, 1), got 0.0"), (-0.1, "must lie in (0, 1)")])
 def test_delta_outside_unit_interval(doc, delta, fragment):
     doc["quantizer"]["delta"] = delta
     assert_problem(problems_of(doc), "quantizer.delta", fragment)

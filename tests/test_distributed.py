@@ -444,3 +444,32 @@ def test_model_error_distributed_is_bit_identical(tmp_path: Path, request: pytes
     # and the model error did act: not the run of the plain paper example
     plain = simulate(load_scenario(PAPER_SCENARIO), steps=steps)
     assert bits_differ("eta", reference.series["eta"], plain.series["eta"]) is not None
+
+
+def _kind_chunks() -> list[list[str]]:
+    from fleet_core.quantizers import QUANTIZER_KINDS
+
+    n = len(yaml.safe_load(PAPER_SCENARIO.read_text(encoding="utf-8"))["followers"])
+    kinds = list(QUANTIZER_KINDS)
+    return [kinds[j:j + n] for j in range(0, len(kinds), n)]
+
+
+@pytest.mark.parametrize("chunk", range(len(_kind_chunks())))
+def test_every_quantizer_kind_reaches_its_node_and_is_bit_identical(chunk: int, tmp_path: Path,
+                                                                    request: pytest.FixtureRequest) -> None:
+    """Every kind of fleet_core.quantizers.QUANTIZER_KINDS (one per follower, with its example values) goes
+    through the quantizer node's derived parameters: the lockstep run equals simulate() bit for bit."""
+    from fleet_core.quantizers import QUANTIZER_KINDS
+
+    domain = claim_domain(178 + chunk, request.node.nodeid)
+    kinds = _kind_chunks()[chunk]
+    doc = yaml.safe_load(PAPER_SCENARIO.read_text(encoding="utf-8"))
+    for i, f in enumerate(doc["followers"]):
+        name = kinds[i % len(kinds)]
+        f["quantizer"] = {"kind": name, **QUANTIZER_KINDS[name].example}
+    path = tmp_path / "kinds.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    scenario = load_scenario(path)
+    steps = 200
+    _, run = lockstep_run(path, steps, domain, tmp_path)
+    assert_bit_identical(run, simulate(scenario, steps=steps), steps)

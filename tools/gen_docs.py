@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
-"""Regenerate the sections of docs/interfaces.md that mirror the code: topics, frames, node parameters.
+"""Regenerate the sections of docs/ that mirror the code: topics, frames, node parameters (docs/interfaces.md),
+the tables of kinds (quantizers, trajectories, disturbances, integrators: docs/scenarios_and_studies.md; send
+modes: docs/communication.md; faults: docs/running.md), each from its table in fleet_core (fleet_core.kinds).
 
-    python tools/gen_docs.py --write    # update docs/interfaces.md in place
-    python tools/gen_docs.py --check    # exit 1 if docs/interfaces.md is out of date (a test runs this)
+    python tools/gen_docs.py --write    # update the docs in place
+    python tools/gen_docs.py --check    # exit 1 if a generated section is out of date (a test runs this)
 
 Sections sit between ``<!-- BEGIN GENERATED: name -->`` and
 ``<!-- END GENERATED: name -->`` markers.
@@ -14,10 +16,13 @@ import argparse
 import importlib
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
-INTERFACES = Path(__file__).resolve().parent.parent / "docs" / "interfaces.md"
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+INTERFACES = DOCS / "interfaces.md"
 
 NODE_MODULES = [
     ("vessel_sim", "/<vessel>/vessel_sim", "vessel_sim.node"),
@@ -78,14 +83,43 @@ def params_section() -> str:
     return "\n".join(out).rstrip()
 
 
-SECTIONS = {"topics": topics_section, "frames": frames_section, "parameters": params_section}
+def _cell(text: str) -> str:
+    """Text in a Markdown table cell (a | would end the cell)."""
+    return text.replace("|", "\\|")
 
 
-def render(text: str) -> str:
-    for name, make in SECTIONS.items():
+def _field_text(f: Any, per: str = "") -> str:
+    """A declared field (fleet_core.kinds.Field) as the kinds tables show it."""
+    rng = f.range_text()
+    unit = f" [{f.unit}]" if f.unit and not f.unit.startswith("of ") else ""
+    return f"`{f.name}`{per}{unit}{' ' + rng if rng else ''}{' (whole number)' if f.integer else ''}"
+
+
+def quantizer_kinds_section() -> str:
+    from fleet_core.quantizers import QUANTIZER_KINDS
+
+    lines = ["| `quantizer.kind` | fields (a number, or 6: one per component eta.x, eta.y, eta.psi, vbar.x, "
+             "vbar.y, vbar.r) | what it is |", "|---|---|---|"]
+    for k in QUANTIZER_KINDS.values():
+        fields = "; ".join(_cell(f"{_field_text(f)}: {f.description}") for f in k.fields) or "none"
+        resume = "" if k.resumable else " Its memory does not follow from its output: `run.py --respawn` " \
+                                          "cannot resume its quantizer node (refused before the start)."
+        lines.append(f"| `{k.name}` | {fields} | {_cell(k.description)}.{resume} |")
+    return "\n".join(lines)
+
+
+#: file -> {section name -> what writes it}
+SECTIONS: dict[Path, dict[str, Callable[[], str]]] = {
+    INTERFACES: {"topics": topics_section, "frames": frames_section, "parameters": params_section},
+    DOCS / "scenarios_and_studies.md": {"quantizer kinds": quantizer_kinds_section},
+}
+
+
+def render(path: Path, text: str) -> str:
+    for name, make in SECTIONS[path].items():
         pattern = re.compile(rf"(<!-- BEGIN GENERATED: {name} -->).*?(<!-- END GENERATED: {name} -->)", re.S)
         if not pattern.search(text):
-            raise SystemExit(f"docs/interfaces.md has no GENERATED: {name} markers")
+            raise SystemExit(f"docs/{path.name} has no GENERATED: {name} markers")
         text = pattern.sub(lambda m: m.group(1) + "\n" + make() + "\n" + m.group(2), text)
     return text
 
@@ -95,15 +129,19 @@ def main() -> int:
     ap.add_argument("--write", action="store_true")
     ap.add_argument("--check", action="store_true")
     args = ap.parse_args()
-    text = INTERFACES.read_text(encoding="utf-8")
-    new = render(text)
-    if args.write:
-        INTERFACES.write_text(new, encoding="utf-8")
-        return 0
-    if new != text:
-        print("docs/interfaces.md is out of date: run python tools/gen_docs.py --write", file=sys.stderr)
+    stale = []
+    for path in SECTIONS:
+        text = path.read_text(encoding="utf-8")
+        new = render(path, text)
+        if args.write:
+            path.write_text(new, encoding="utf-8")
+        elif new != text:
+            stale.append(f"docs/{path.name}")
+    if stale:
+        print(f"{', '.join(stale)} out of date: run python tools/gen_docs.py --write", file=sys.stderr)
         return 1
-    print("docs/interfaces.md generated sections are up to date")
+    if not args.write:
+        print("the generated sections of docs/ are up to date")
     return 0
 
 

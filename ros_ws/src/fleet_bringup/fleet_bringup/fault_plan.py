@@ -38,6 +38,9 @@ def check_faults(faults: Sequence[Fault], plan: RunPlan, children: Sequence[Chil
             name = f.node.rsplit("/", 1)[-1]
             if respawn and name not in RESPAWNABLE:
                 problems.append(f"fault '{f.describe()}': --respawn resumes only controller and quantizer nodes")
+            if respawn and name == QUANTIZER_NODE and not _quantizer_resumable(plan, f.node):
+                problems.append(f"fault '{f.describe()}': --respawn cannot resume this quantizer: its kind's memory "
+                                "does not follow from its last published values")
             if respawn and child is not None and len(child.nodes) > 1:
                 problems.append(f"fault '{f.describe()}': the node shares process {child.name} with others; "
                                 "use --group node to kill and respawn it alone")
@@ -47,6 +50,12 @@ def check_faults(faults: Sequence[Fault], plan: RunPlan, children: Sequence[Chil
                 problems.append(f"fault '{f.describe()}': the leader must have its own process (--group node "
                                 "or vessel)")
     return problems
+
+
+def _quantizer_resumable(plan: RunPlan, fqn: str) -> bool:
+    """Whether the quantizer node ``fqn``'s kinds can resume from its last outputs (QuantizerKind.resumable)."""
+    ns = fqn.strip("/").rpartition("/")[0]
+    return all(s.kind_record.resumable for f in plan.scenario.followers if f.name == ns for s in f.quantizer)
 
 
 def child_of(children: Sequence[Child], fqn: str) -> Child | None:

@@ -7,7 +7,8 @@ Modules, one concept each:
 * :mod:`fleet_core.signals`: sums of sinusoids (xi(t), the paper's p0);
 * :mod:`fleet_core.leader`: leader trajectories p0(t), p0_dot(t);
 * :mod:`fleet_core.graph`: the communication graph of Section II and eq. (6);
-* :mod:`fleet_core.quantizers`: uniform, logarithmic, hysteresis (44), identity;
+* :mod:`fleet_core.kinds`: the tables of kinds (one registered entry each) and declared fields;
+* :mod:`fleet_core.quantizers`: the quantizer kinds: uniform, logarithmic, hysteresis (44), identity;
 * :mod:`fleet_core.communication`: communication policies (which messages go out, what receivers hold);
 * :mod:`fleet_core.controller`: the controller (20)-(26) of one follower;
 * :mod:`fleet_core.integrators`: one control period under zero-order hold;

@@ -22,7 +22,7 @@ from .errors import ParameterError
 from .controller import FollowerLaw, Gains
 from .integrators import IntegratorSpec, Plant
 from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
-from .quantizers import QuantizerSpec, StateQuantizer
+from .quantizers import COMPONENTS, PAPER_QUANTIZER, QUANTIZER_FIELDS, QUANTIZER_KINDS, QuantizerSpec, StateQuantizer
 from .scenario import Scenario
 from .signals import SinusoidSignal, SinusoidTerm
 from .thrusters import NO_LIMIT, Thrusters
@@ -30,6 +30,23 @@ from .vessel import VesselModel
 
 ParamValue = Union[bool, int, float, str, list[float], list[int], list[str]]
 Params = dict[str, ParamValue]
+
+
+@dataclass(frozen=True)
+class ParamDecl:
+    """One declared parameter of a node, ROS-free: name, default, description, range, read-only.
+
+    fleet_ros.node_params.ParamSpec is this with its rclpy descriptor; the
+    declarations derived here from the kinds' tables (quantizer fields,
+    communication rules) are the ones the nodes declare.
+    """
+
+    name: str
+    default: ParamValue
+    description: str
+    low: float | int | None = None
+    high: float | int | None = None
+    read_only: bool = True
 
 
 def _flat3x3(m: tuple[Vec3, Vec3, Vec3]) -> list[float]:
@@ -165,27 +182,53 @@ def plant_from_parameters(p: Mapping[str, ParamValue]) -> PlantConfig:
 # --- quantizer (quantizer_node) -----------------------------------------------------
 
 
+def _quantizer_field_decls() -> tuple[ParamDecl, ...]:
+    out = []
+    for name, f in QUANTIZER_FIELDS.items():
+        users = [k.name for k in QUANTIZER_KINDS.values() if f in k.fields]
+        default = f.cast(PAPER_QUANTIZER.values.get(name, f.default or 0.0))
+        out.append(ParamDecl(name, [default] * len(COMPONENTS),
+                             f"{' / '.join(users)}: {f.description} per component ({', '.join(COMPONENTS)}); "
+                             f"{f.range_text()}"))
+    return tuple(out)
+
+
+#: The quantizer node's parameters of its quantizer: the kind, one array per field of any kind
+#: (fleet_core.quantizers.QUANTIZER_FIELDS; a kind reads its own), the memory to start from.
+QUANTIZER_PARAMS: tuple[ParamDecl, ...] = (
+    ParamDecl("kind", PAPER_QUANTIZER.kind, f"quantizer kind: {', '.join(QUANTIZER_KINDS)} (all six components)"),
+    *_quantizer_field_decls(),
+    ParamDecl("initial_memory", [0] * len(COMPONENTS), "memory of each component quantizer to start from (0: a "
+              "fresh one; hysteresis: its level code); restores a saved memory"),
+)
+
+
 def quantizer_parameters(scenario: Scenario, i: int) -> Params:
     specs = scenario.followers[i].quantizer
     kinds = {s.kind for s in specs}
     if len(kinds) != 1:  # pragma: no cover - the scenario format has one kind per follower
         raise ParameterError("one quantizer kind per follower")
-    return {
-        "kind": specs[0].kind,
-        "step": [s.step for s in specs], "u_min": [s.u_min for s in specs],
-        "chi0": [s.chi0 for s in specs], "delta": [s.delta for s in specs],
-        "initial_memory": [0] * 6,
-    }
+    out: Params = {"kind": specs[0].kind}
+    for name, f in QUANTIZER_FIELDS.items():  # every column (a kind's own fields, the others at their default)
+        column: list[float] = [float(s.values.get(name, f.default or 0.0)) for s in specs]
+        out[name] = [int(v) for v in column] if f.integer else column
+    out["initial_memory"] = [0] * len(COMPONENTS)
+    return out
 
 
 def quantizer_from_parameters(p: Mapping[str, ParamValue]) -> StateQuantizer:
-    kind = str(p["kind"])
-    cols = {k: _vec(p, k, 6) for k in ("step", "u_min", "chi0", "delta")}
-    quant = StateQuantizer([
-        QuantizerSpec(kind=kind, step=cols["step"][c], u_min=cols["u_min"][c],
-                      chi0=cols["chi0"][c], delta=cols["delta"][c])
-        for c in range(6)
-    ])
+    kind_name = str(p["kind"])
+    if kind_name not in QUANTIZER_KINDS:
+        raise ParameterError(f"kind: {QUANTIZER_KINDS.unknown(kind_name)}")
+    kind = QUANTIZER_KINDS[kind_name]
+    cols = {f.name: _vec(p, f.name, len(COMPONENTS)) for f in kind.fields}
+    for f in kind.fields:
+        for c, v in enumerate(cols[f.name]):
+            why = f.problem(v)
+            if why is not None:
+                raise ParameterError(f"{f.name}[{c}] ({COMPONENTS[c]}): {why}")
+    quant = StateQuantizer([QuantizerSpec(kind_name, **{name: col[c] for name, col in cols.items()})
+                            for c in range(len(COMPONENTS))])
     memory = _seq(p, "initial_memory")
     quant.restore([int(m) for m in memory])  # type: ignore[call-overload]
     return quant

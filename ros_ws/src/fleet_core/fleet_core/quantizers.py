@@ -8,18 +8,24 @@ node can be restarted where it stopped.
 
 Levels of the logarithmic and hysteresis quantizers: ``u_j = rho^(1-j) u_min``,
 ``j = 1, 2, ...``, ``rho = (1 - delta) / (1 + delta)``.
+
+:data:`QUANTIZER_KINDS` is the table of the kinds (fleet_core.kinds): each
+:class:`QuantizerKind` names its class, declares its fields (with their
+ranges) and says what it is. The scenario's ``quantizer:`` section, the
+quantizer node's parameters (fleet_core.params, fleet_ros.node_params) and the
+docs table (tools/gen_docs.py) are derived from it: a new kind is a class and
+its entry here.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Protocol
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 from .errors import QuantizerError
-
-QUANTIZER_KINDS = ("identity", "uniform", "logarithmic", "hysteresis")
+from .kinds import Field, Kinds, UnknownKind, fields_union
 
 
 class ComponentQuantizer(Protocol):
@@ -32,6 +38,14 @@ class ComponentQuantizer(Protocol):
     def in_output_set(self, value: float) -> bool: ...
 
     def memory(self) -> int: ...
+
+    def memory_after(self, value: float) -> int:
+        """The memory of this quantizer right after it output ``value`` (what a resumed one restores).
+
+        Raises:
+            QuantizerError: ``value`` is no output of it, or its output does not determine its memory.
+        """
+        ...
 
     def restore(self, memory: int) -> None: ...
 
@@ -50,6 +64,9 @@ class IdentityQuantizer:
         return math.isfinite(value)
 
     def memory(self) -> int:
+        return 0
+
+    def memory_after(self, value: float) -> int:
         return 0
 
     def restore(self, memory: int) -> None:
@@ -81,6 +98,9 @@ class UniformQuantizer:
         return math.isfinite(n) and self.step * round(n) == value
 
     def memory(self) -> int:
+        return 0
+
+    def memory_after(self, value: float) -> int:
         return 0
 
     def restore(self, memory: int) -> None:
@@ -163,6 +183,9 @@ class LogarithmicQuantizer:
         return _is_level(self._levels, abs(value), with_upper=False, delta=self.delta)
 
     def memory(self) -> int:
+        return 0
+
+    def memory_after(self, value: float) -> int:
         return 0
 
     def restore(self, memory: int) -> None:
@@ -318,6 +341,9 @@ class HysteresisQuantizer:
     def memory(self) -> int:
         return self._n
 
+    def memory_after(self, value: float) -> int:
+        return self.code_of(value)
+
     def restore(self, memory: int) -> None:
         if isinstance(memory, bool) or not isinstance(memory, int):
             raise QuantizerError(f"hysteresis memory must be an int level code, got {memory!r}")
@@ -328,34 +354,107 @@ class HysteresisQuantizer:
 
 
 @dataclass(frozen=True)
-class QuantizerSpec:
-    """Kind and parameters of one component quantizer.
+class QuantizerKind:
+    """One kind of component quantizer: its class, its declared fields and what it is (the docs say it)."""
 
-    Attributes:
-        kind: one of ``identity``, ``uniform``, ``logarithmic``, ``hysteresis``.
-        step: uniform step Delta (unit of the component).
-        u_min: smallest logarithmic level (unit of the component).
-        chi0: hysteresis dead-zone size = u_1 (unit of the component).
-        delta: logarithmic / hysteresis parameter in (0, 1).
+    name: str
+    #: builds the quantizer from its fields' values (keyword arguments named as the fields)
+    build: Callable[..., ComponentQuantizer]
+    #: what it does, for the docs table (Markdown)
+    description: str
+    fields: tuple[Field, ...] = ()
+    #: field values of a sensible instance (the docs show it; the table-driven tests run every kind with it)
+    example: Mapping[str, float] = field(default_factory=dict)
+    #: whether its memory after a sample follows from the sample's output (memory_after): a killed
+    #: quantizer node of this kind can be respawned from its last published values (run.py --respawn)
+    resumable: bool = True
+
+
+_DELTA = Field("delta", "logarithmic ratio parameter delta (rho = (1 - delta) / (1 + delta))", 0.0,
+               low=0.0, high=1.0, low_open=True, high_open=True)
+
+#: The kinds of component quantizer (fleet_core.kinds).
+QUANTIZER_KINDS: Kinds[QuantizerKind] = Kinds("quantizer kind", [
+    QuantizerKind("identity", IdentityQuantizer, "q(x) = x: quantization switched off"),
+    QuantizerKind("uniform", UniformQuantizer, "q(x) = step round(x / step); |q(x) - x| <= step / 2 (Remark 2)",
+                  (Field("step", "uniform step Delta", 0.0, low=0.0, low_open=True, unit="of the component"),),
+                  {"step": 0.02}),
+    QuantizerKind("logarithmic", LogarithmicQuantizer,
+                  "memoryless, levels u_j = rho^(1-j) u_min: q(x) = sign(x) u_j for u_j/(1+delta) < |x| <= "
+                  "u_j/(1-delta), 0 below u_min/(1+delta); |q(x) - x| <= delta |x| (Remark 2)",
+                  (Field("u_min", "smallest logarithmic level u_min", 0.0, low=0.0, low_open=True,
+                         unit="of the component"), _DELTA), {"u_min": 0.02, "delta": 0.05}),
+    QuantizerKind("hysteresis", HysteresisQuantizer,
+                  "the hysteresis quantizer of (44) with memory (its output level), levels u_j with u_1 = chi0, "
+                  "output set {0, +-u_j, +-u_j (1+delta)}: a small oscillation inside a band never switches it",
+                  (Field("chi0", "hysteresis dead-zone size chi0 = u_1", 0.0, low=0.0, low_open=True,
+                         unit="of the component"), _DELTA), {"chi0": 0.02, "delta": 0.05}),
+])
+
+#: Every field of every kind, by name (one flat ROS parameter per field: fleet_core.params).
+QUANTIZER_FIELDS: dict[str, Field] = fields_union(k.fields for k in QUANTIZER_KINDS.values())
+
+
+class QuantizerSpec:
+    """Kind and field values of one component quantizer: ``QuantizerSpec("hysteresis", chi0=0.02, delta=0.05)``.
+
+    The fields are those its kind declares (:data:`QUANTIZER_KINDS`), read as
+    attributes (``spec.chi0``); :meth:`build` makes the quantizer (which checks
+    the values).
     """
 
-    kind: str
-    step: float = 0.0
-    u_min: float = 0.0
-    chi0: float = 0.0
-    delta: float = 0.0
+    __slots__ = ("kind", "values")
+
+    def __init__(self, kind: str, **values: float) -> None:
+        self.kind = kind
+        self.values: Mapping[str, float] = dict(values)
+
+    def __getattr__(self, name: str) -> float:
+        if name.startswith("__") or name in QuantizerSpec.__slots__:  # (unpickling: before values is set)
+            raise AttributeError(name)
+        try:
+            return self.values[name]
+        except KeyError:
+            raise AttributeError(f"{self.kind} quantizer has no field {name!r}") from None
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, QuantizerSpec) and (self.kind, dict(self.values)) == (other.kind, dict(other.values))
+
+    def __hash__(self) -> int:
+        return hash((self.kind, tuple(sorted(self.values.items()))))
+
+    def __repr__(self) -> str:
+        return f"QuantizerSpec({self.kind!r}{''.join(f', {k}={v!r}' for k, v in self.values.items())})"
+
+    def __getstate__(self) -> tuple[str, dict[str, float]]:
+        return self.kind, dict(self.values)
+
+    def __setstate__(self, state: tuple[str, dict[str, float]]) -> None:
+        self.kind, self.values = state
+
+    @property
+    def kind_record(self) -> QuantizerKind:
+        """Its kind's entry in :data:`QUANTIZER_KINDS`.
+
+        Raises:
+            QuantizerError: an unknown kind.
+        """
+        try:
+            return QUANTIZER_KINDS.lookup(self.kind)
+        except UnknownKind as exc:
+            raise QuantizerError(f"kind: {exc}") from None
 
     def build(self) -> ComponentQuantizer:
-        if self.kind == "identity":
-            return IdentityQuantizer()
-        if self.kind == "uniform":
-            return UniformQuantizer(self.step)
-        if self.kind == "logarithmic":
-            return LogarithmicQuantizer(self.u_min, self.delta)
-        if self.kind == "hysteresis":
-            return HysteresisQuantizer(self.chi0, self.delta)
-        raise QuantizerError(f"kind: unknown {self.kind!r}, expected one of {QUANTIZER_KINDS}")
+        kind = self.kind_record
+        names = {f.name for f in kind.fields}
+        if set(self.values) != names:
+            raise QuantizerError(f"{kind.name}: expected the fields {sorted(names)}, got {sorted(self.values)}")
+        args: dict[str, Any] = {f.name: f.cast(self.values[f.name]) for f in kind.fields}
+        return kind.build(**args)
 
+
+#: Section V: hysteresis with chi0 = 0.02, delta = 0.05 on all six components (the quantizer node's defaults).
+PAPER_QUANTIZER = QuantizerSpec("hysteresis", chi0=0.02, delta=0.05)
 
 #: Names of the six quantized components of one follower, in order.
 COMPONENTS = ("eta.x", "eta.y", "eta.psi", "vbar.x", "vbar.y", "vbar.r")
@@ -389,13 +488,13 @@ class StateQuantizer:
         memoryless kinds have none (0).
 
         Raises:
-            QuantizerError: a value is no output of its component quantizer.
+            QuantizerError: a value is no output of its component quantizer, or its kind's memory does not
+                follow from its output (``QuantizerKind.resumable``).
         """
         values = [*q_eta, *q_vbar]
         if len(values) != 6:
             raise QuantizerError(f"expected 3 + 3 quantized values, got {len(q_eta)} + {len(q_vbar)}")
-        return [part.code_of(v) if isinstance(part, HysteresisQuantizer) else part.memory()
-                for part, v in zip(self.parts, values)]
+        return [part.memory_after(v) for part, v in zip(self.parts, values)]
 
     def restore(self, memory: Sequence[int]) -> None:
         if len(memory) != 6:

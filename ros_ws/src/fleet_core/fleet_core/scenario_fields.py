@@ -11,7 +11,7 @@ from __future__ import annotations
 import ast
 import math
 import operator
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -121,7 +121,7 @@ class FieldChecker:
             data.append(vec)
         return np.array(data, dtype=np.float64)
 
-    def choice(self, value: Any, path: str, options: Sequence[str]) -> str | None:
+    def choice(self, value: Any, path: str, options: Collection[str]) -> str | None:
         if value not in options:
             self.fail(path, f"unknown {value!r}, expected one of: {', '.join(options)}")
             return None

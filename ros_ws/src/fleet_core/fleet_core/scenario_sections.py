@@ -27,39 +27,38 @@ from .vessel import VesselModel
 LEADER_KINDS = ("sinusoid", "line", "circle", "waypoints")
 DISTURBANCE_KINDS = ("none", "sinusoid")
 
-_QUANT_PARAMS = {"identity": (), "uniform": ("step",), "logarithmic": ("u_min", "delta"), "hysteresis": ("chi0", "delta")}
-
 
 def parse_quantizer(ck: FieldChecker, value: Any, path: str) -> tuple[QuantizerSpec, ...] | None:
+    """``{kind: K, <field>: x or [x per component], ...}`` with the fields kind K declares
+    (fleet_core.quantizers.QUANTIZER_KINDS), each checked against its declared range."""
     if not isinstance(value, Mapping) or "kind" not in value:
         ck.fail(join_path(path, "kind") if isinstance(value, Mapping) else path,
                 "missing" if isinstance(value, Mapping) else "expected a mapping with a kind")
         return None
-    kind = ck.choice(value["kind"], join_path(path, "kind"), QUANTIZER_KINDS)
-    if kind is None:
+    name = ck.choice(value["kind"], join_path(path, "kind"), QUANTIZER_KINDS)
+    if name is None:
         return None
-    names = _QUANT_PARAMS[kind]
+    kind = QUANTIZER_KINDS[name]
+    names = [f.name for f in kind.fields]
     doc = ck.mapping(value, path, ("kind", *names))
     if doc is None or any(n not in doc for n in names):
         return None
     per_component: dict[str, list[float]] = {}
-    for n in names:
-        raw, p = doc[n], join_path(path, n)
+    for f in kind.fields:
+        raw, p = doc[f.name], join_path(path, f.name)
         if isinstance(raw, (list, tuple)):
-            vec = ck.vector(raw, p, 6, positive=True)
+            vec = ck.vector(raw, p, len(COMPONENTS))
         else:
-            num = ck.number(raw, p, positive=True)
-            vec = None if num is None else [num] * 6
+            num = ck.number(raw, p)
+            vec = None if num is None else [num] * len(COMPONENTS)
         if vec is None:
             return None
-        if n == "delta" and not all(0 < d < 1 for d in vec):
-            ck.fail(p, f"must lie in (0, 1), got {raw}")
+        why = next((w for w in map(f.problem, vec) if w is not None), None)
+        if why is not None:
+            ck.fail(p, why if not isinstance(raw, (list, tuple)) else f"{why.rsplit(', got', 1)[0]}, got {raw}")
             return None
-        per_component[n] = vec
-    return tuple(
-        QuantizerSpec(kind=kind, **{n: per_component[n][c] for n in names})
-        for c in range(len(COMPONENTS))
-    )
+        per_component[f.name] = vec
+    return tuple(QuantizerSpec(name, **{n: per_component[n][c] for n in names}) for c in range(len(COMPONENTS)))
 
 
 def _terms(ck: FieldChecker, value: Any, path: str) -> SinusoidSignal | None:

@@ -12,7 +12,7 @@ before the node joins the run.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -20,6 +20,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 
 from fleet_core.errors import FleetError
+from fleet_core.params import ParamDecl
 
 
 class ConfigError(FleetError, ValueError):
@@ -27,20 +28,18 @@ class ConfigError(FleetError, ValueError):
 
 
 @dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter.
+class ParamSpec(ParamDecl):
+    """One declared parameter: a :class:`fleet_core.params.ParamDecl` with its rclpy descriptor.
 
     ``low``/``high`` become a FloatingPointRange or IntegerRange (inclusive);
     ``read_only`` parameters fix the physics of a run and cannot change once
     the node is up (``ros2 param set`` is refused with a reason).
     """
 
-    name: str
-    default: Any
-    description: str
-    low: float | int | None = None
-    high: float | int | None = None
-    read_only: bool = True
+    @staticmethod
+    def of(decls: Iterable[ParamDecl]) -> tuple["ParamSpec", ...]:
+        """The specs of declarations made in fleet_core (fleet_core.params)."""
+        return tuple(ParamSpec(**asdict(d)) for d in decls)
 
     def descriptor(self) -> ParameterDescriptor:
         d = ParameterDescriptor(description=self.description, read_only=self.read_only)

@@ -27,9 +27,9 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 
 from fleet_core.communication import ON_BOARD_RULE
-from fleet_core.params import communication_from_parameters, quantizer_from_parameters
+from fleet_core.params import QUANTIZER_PARAMS, communication_from_parameters, quantizer_from_parameters
 from fleet_core.errors import QuantizerError
-from fleet_core.quantizers import QUANTIZER_KINDS, StateQuantizer
+from fleet_core.quantizers import StateQuantizer
 from fleet_ros.stamps import MessageError, step_of_ns
 from fleet_ros.free_ticker import FleetTime, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
@@ -39,12 +39,7 @@ from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, commun
 from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS, event_qos
 
 PARAMS = COMMON_PARAMS + (
-    ParamSpec("kind", "hysteresis", f"quantizer kind: {', '.join(QUANTIZER_KINDS)} (all six components)"),
-    ParamSpec("step", [0.0] * 6, "uniform: step Delta per component (eta.x, eta.y, eta.psi, vbar.x, vbar.y, vbar.r)"),
-    ParamSpec("u_min", [0.0] * 6, "logarithmic: smallest level u_min per component"),
-    ParamSpec("chi0", [0.02] * 6, "hysteresis: dead-zone size chi0 = u_1 per component"),
-    ParamSpec("delta", [0.05] * 6, "logarithmic / hysteresis: delta in (0, 1) per component"),
-    ParamSpec("initial_memory", [0] * 6, "hysteresis level codes to start from (0: output 0); restores a saved memory"),
+    *ParamSpec.of(QUANTIZER_PARAMS),  # kind, one array per quantizer field (fleet_core.quantizers), initial_memory
     ParamSpec("initial_sample", 0, "first sample index k to quantize (a respawned quantizer resumes after its "
                                    "last published sample); earlier states are ignored", 0, 2**62),
     *communication_params(),
