@@ -630,3 +630,97 @@ def test_an_unknown_kind_cannot_pass_any_boundary(paper_scenario):
         QuantizerSpec("zoomy").build()
     with pytest.raises(QuantizerError, match="expected the fields"):
         QuantizerSpec("uniform", chi0=0.1).build()
+
+
+# --- the zooming quantizer (Brockett-Liberzon) ----------------------------------------------------------------
+
+
+def _zoom_reference(xs, step_min, levels, zoom, zoom_steps):
+    """The zooming rules written out independently: steps from powers, the zoom from n alone."""
+    j, out = zoom_steps, []
+    for x in xs:
+        s = step_min * zoom ** j
+        n = max(-levels, min(levels, round(x / s)))
+        out.append((s * n, j))
+        if abs(n) == levels:
+            j = min(j + 1, zoom_steps)
+        elif 2 * zoom * abs(n) <= levels:
+            j = max(j - 1, 0)
+    return out
+
+
+def test_zooming_follows_the_rules_and_bounds_its_error():
+    from fleet_core.quantizers import ZoomingQuantizer
+
+    rng = np.random.default_rng(7)
+    # a signal that is captured, shrinks to 0, jumps out of range and back: every rule fires
+    xs = np.concatenate([np.linspace(3.0, 0.0, 200), rng.normal(0, 0.01, 100), [40.0] * 20,
+                         np.linspace(-5.0, 5.0, 300)]).tolist()
+    q = ZoomingQuantizer(0.01, 8, 2.0, 6)  # zoom factors are powers of 2: the reference's steps are exact
+    ref = _zoom_reference(xs, 0.01, 8, 2.0, 6)
+    zoomed_in = zoomed_out = saturated = 0
+    j_prev = 6
+    for x, (want, j) in zip(xs, ref):
+        assert q.zoom_steps - q.memory() == j
+        got = q(x)
+        assert got == want
+        s = q.steps[j]
+        if abs(x) <= 8.5 * s:  # not saturated: the uniform bound of the current step
+            assert abs(got - x) <= s / 2 + 1e-15
+        else:
+            saturated += 1
+            assert abs(got) == 8 * s
+        assert q.in_output_set(got)
+        j_now = q.zoom_steps - q.memory()
+        zoomed_in += j_now < j_prev
+        zoomed_out += j_now > j_prev
+        j_prev = j_now
+    assert zoomed_in and zoomed_out and saturated
+    # near 0 it is the finest uniform quantizer: q(x) = 0.01 round(x / 0.01)
+    for _ in range(10):
+        q(0.0)
+    assert q.memory() == 6 and q(0.034) == 0.01 * 3
+    assert not q.in_output_set(0.035) and not q.in_output_set(0.01 * 9) and q.in_output_set(0.64 * 8)
+
+
+def test_zooming_memory_restores_and_cannot_be_guessed_from_an_output():
+    from fleet_core.quantizers import ZoomingQuantizer
+
+    a = ZoomingQuantizer(0.001, 64, 2.0, 12)
+    xs = [math.sin(0.01 * k) * 3 for k in range(500)]
+    for x in xs[:250]:
+        a(x)
+    b = ZoomingQuantizer(0.001, 64, 2.0, 12)
+    b.restore(a.memory())
+    assert [a(x) for x in xs[250:]] == [b(x) for x in xs[250:]]
+    b.reset()
+    assert b.memory() == 0  # fresh: zoomed out
+    with pytest.raises(QuantizerError, match="zoom-in count in 0..12"):
+        b.restore(13)
+    with pytest.raises(QuantizerError, match="does not follow from its output"):
+        b.memory_after(0.0)
+    for bad, match in (((0.0, 8, 2.0, 4), "step_min"), ((0.1, 0, 2.0, 4), "levels"), ((0.1, 8, 1.0, 4), "zoom"),
+                       ((0.1, 8, 2.0, 65), "zoom_steps"), ((1e300, 8, 1e10, 60), "overflows")):
+        with pytest.raises(QuantizerError, match=match):
+            ZoomingQuantizer(*bad)
+
+
+def test_zooming_tracks_the_paper_example_as_lanes_and_one_by_one(paper_scenario):
+    """A whole run: the lanes (a fleet stepped at once) give the same bits as the followers one by one, and
+    with 64 levels the fleet tracks the leader at least as closely as the paper's hysteresis quantizer."""
+    from fleet_core.simulator import simulate
+
+    zoom = _with_quantizer(paper_scenario, {"kind": "zooming", "step_min": 0.001, "levels": 64, "zoom": 2.0,
+                                            "zoom_steps": 12})
+    steps = 3000
+    one, lanes = simulate(zoom, steps=steps, lanes=False), simulate(zoom, steps=steps, lanes=True)
+    for name in ("eta", "q_eta", "q_vbar", "tau"):
+        assert_array_equal(one[name].view(np.uint64), lanes[name].view(np.uint64))
+    assert one.quantizer_memory == lanes.quantizer_memory
+    paper = simulate(paper_scenario, steps=steps)
+
+    def rms(run):
+        e = run["eta"][steps // 2:] - run["p0"][steps // 2:, None, :]
+        return float(np.sqrt((e ** 2).mean()))
+
+    assert rms(one) <= rms(paper)

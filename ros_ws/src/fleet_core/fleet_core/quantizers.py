@@ -353,6 +353,99 @@ class HysteresisQuantizer:
         self._n = 0
 
 
+class ZoomingQuantizer:
+    """Dynamic "zooming" uniform quantizer in the sense of Brockett and Liberzon (IEEE TAC 45(7), 2000).
+
+    A uniform quantizer with a fixed number of levels, ``2 levels + 1``
+    (``n = -levels .. levels``), whose step is scaled by a zoom variable:
+    ``s_j = step_min zoom^j``, ``j = 0 .. zoom_steps``. At each sample
+    ``q(x) = s_j n`` with ``n = round(x / s_j)`` clipped to ``[-levels,
+    levels]``, then the zoom moves one level from ``n`` alone (what the
+    receiver gets, so a decoder can track it):
+
+    * ``|n| = levels`` (saturated, at the edge of the range): zoom out,
+      ``j + 1`` (at most ``zoom_steps``);
+    * ``2 zoom |n| <= levels`` (within half the range of the finer step):
+      zoom in, ``j - 1`` (at least 0);
+    * otherwise the step stays (the gap between the two is a hysteresis: no
+      chattering between two steps).
+
+    Where it does not saturate, ``|q(x) - x| <= s_j / 2``; a bounded input
+    (``|x| <= levels s_J``) is captured and then tracked with a step that
+    follows ``|x|``: between ``|x| / levels`` and ``2 zoom |x| / levels`` (a
+    relative precision like a logarithmic quantizer's, from a fixed
+    ``log2(2 levels + 1)`` bits per value), down to ``step_min / 2`` near 0.
+    A fresh quantizer starts zoomed out (``j = zoom_steps``), so a first
+    sample in range is not saturated. Its memory is the count of zoom-ins
+    from there, ``zoom_steps - j``; it does not follow from one output
+    (``q = 0`` or ``s_j n = s_(j+1) n / zoom`` fit several), so a quantizer node
+    of this kind is not respawned from its last values.
+    """
+
+    kind = "zooming"
+
+    def __init__(self, step_min: float, levels: int, zoom: float, zoom_steps: int) -> None:
+        if not (math.isfinite(step_min) and step_min > 0.0):
+            raise QuantizerError(f"step_min: must be > 0, got {step_min}")
+        if isinstance(levels, bool) or not isinstance(levels, int) or levels < 1:
+            raise QuantizerError(f"levels: must be a whole number >= 1, got {levels!r}")
+        if not (math.isfinite(zoom) and zoom > 1.0):
+            raise QuantizerError(f"zoom: must be > 1, got {zoom}")
+        if isinstance(zoom_steps, bool) or not isinstance(zoom_steps, int) or not 0 <= zoom_steps <= 64:
+            raise QuantizerError(f"zoom_steps: must be a whole number in [0, 64], got {zoom_steps!r}")
+        self.step_min, self.levels, self.zoom, self.zoom_steps = step_min, levels, zoom, zoom_steps
+        steps = [step_min]
+        for _ in range(zoom_steps):
+            steps.append(steps[-1] * zoom)
+        if not math.isfinite(steps[-1] * levels):
+            raise QuantizerError(f"zoom_steps: the coarsest range levels * step_min * zoom^{zoom_steps} overflows")
+        #: s_j for j = 0 .. zoom_steps (the products above, once: every sample uses these very floats)
+        self.steps = tuple(steps)
+        self._j = zoom_steps
+
+    def __call__(self, x: float) -> float:
+        s = self.steps[self._j]
+        r = x / s
+        if not math.isfinite(r):
+            raise QuantizerError(f"input out of range: {x}")
+        n = round(r)
+        L = self.levels
+        if n > L:
+            n = L
+        elif n < -L:
+            n = -L
+        a = n if n >= 0 else -n
+        if a == L:
+            if self._j < self.zoom_steps:
+                self._j += 1
+        elif 2.0 * self.zoom * a <= L and self._j > 0:
+            self._j -= 1
+        return s * n
+
+    def in_output_set(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        for s in self.steps:
+            n = round(value / s)
+            if abs(n) <= self.levels and s * n == value:
+                return True
+        return False
+
+    def memory(self) -> int:
+        return self.zoom_steps - self._j
+
+    def memory_after(self, value: float) -> int:
+        raise QuantizerError("a zooming quantizer's memory (its zoom) does not follow from its output")
+
+    def restore(self, memory: int) -> None:
+        if isinstance(memory, bool) or not isinstance(memory, int) or not 0 <= memory <= self.zoom_steps:
+            raise QuantizerError(f"zooming memory must be a zoom-in count in 0..{self.zoom_steps}, got {memory!r}")
+        self._j = self.zoom_steps - memory
+
+    def reset(self) -> None:
+        self._j = self.zoom_steps
+
+
 @dataclass(frozen=True)
 class QuantizerKind:
     """One kind of component quantizer: its class, its declared fields and what it is (the docs say it)."""
@@ -389,6 +482,18 @@ QUANTIZER_KINDS: Kinds[QuantizerKind] = Kinds("quantizer kind", [
                   "output set {0, +-u_j, +-u_j (1+delta)}: a small oscillation inside a band never switches it",
                   (Field("chi0", "hysteresis dead-zone size chi0 = u_1", 0.0, low=0.0, low_open=True,
                          unit="of the component"), _DELTA), {"chi0": 0.02, "delta": 0.05}),
+    QuantizerKind("zooming", ZoomingQuantizer,
+                  "dynamic uniform quantizer of Brockett and Liberzon: 2 levels + 1 values n s_j, the step "
+                  "s_j = step_min zoom^j zoomed out one level after a saturated sample (|n| = levels) and in one "
+                  "level after a sample within half the finer range (2 zoom |n| <= levels), from n alone; "
+                  "|q(x) - x| <= s_j / 2 unsaturated, the step following |x| (fixed bits per value, relative "
+                  "precision); starts zoomed out",
+                  (Field("step_min", "finest step s_0", 0.0, low=0.0, low_open=True, unit="of the component"),
+                   Field("levels", "levels on each side of 0 (range levels * s_j)", 1.0, low=1.0, integer=True),
+                   Field("zoom", "zoom factor s_(j+1) / s_j", 2.0, low=1.0, low_open=True),
+                   Field("zoom_steps", "zoom levels above the finest (s_J = step_min zoom^J)", 0.0, low=0.0,
+                         high=64.0, integer=True)),
+                  {"step_min": 0.001, "levels": 64, "zoom": 2.0, "zoom_steps": 12}, resumable=False),
 ])
 
 #: Every field of every kind, by name (one flat ROS parameter per field: fleet_core.params).
