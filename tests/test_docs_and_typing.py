@@ -110,3 +110,55 @@ def test_every_package_readme_lists_exactly_its_modules(package: str) -> None:
     modules = {p.name for p in (src / package).glob("*.py") if p.name != "__init__.py"}
     listed = set(re.findall(r"^\| `([\w.]+\.py)` \|", (src / "README.md").read_text(encoding="utf-8"), re.M))
     assert listed == modules, f"{package}/README.md: missing {sorted(modules - listed)}, gone {sorted(listed - modules)}"
+
+
+def _architecture_map() -> dict[str, dict[str, str]]:
+    """The module tree of docs/architecture.md: package -> {module: its one-line job}. A package line is
+    ``  <package>/  ...`` (two spaces), a module line under it ``    <module>.py  <job>`` (four)."""
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    tree: dict[str, dict[str, str]] = {}
+    package: str | None = None
+    for line in text.splitlines():
+        if m := re.match(r"^  (\w+)/(?:\s|$)", line):
+            package = m[1]
+            tree.setdefault(package, {})
+        elif (m := re.match(r"^    (\w+\.py)(?:\s+(.*))?$", line)) and package is not None:
+            tree[package][m[1]] = (m[2] or "").strip()
+        elif line.strip() and not line.startswith("  "):
+            package = None
+    return tree
+
+
+def test_the_architecture_map_lists_every_module_with_its_job() -> None:
+    """docs/architecture.md names every package of the workspace and, under it, every module with its job, and
+    nothing that is gone (the map the others read stays true as modules come and go)."""
+    tree = _architecture_map()
+    packages = sorted(p.name for p in (ROOT / "ros_ws" / "src").iterdir() if (p / p.name / "__init__.py").is_file())
+    problems = [f"package {p}/ has no line `  {p}/  <what it is>`" for p in packages if p not in tree]
+    problems += [f"`  {p}/` names no package of ros_ws/src" for p in sorted(set(tree) - set(packages))]
+    for package in packages:
+        modules = {f.name for f in (ROOT / "ros_ws" / "src" / package / package).glob("*.py") if f.name != "__init__.py"}
+        listed = tree.get(package, {})
+        problems += [f"add `    {m}  <its job>` under `  {package}/`" for m in sorted(modules - set(listed))]
+        problems += [f"{package}/{m} is gone: remove its line" for m in sorted(set(listed) - modules)]
+        problems += [f"{package}/{m} has no job after its name" for m, job in sorted(listed.items()) if not job]
+    assert not problems, "docs/architecture.md, module tree:\n  " + "\n  ".join(problems)
+
+
+PACKAGES = sorted(p.name for p in (ROOT / "ros_ws" / "src").iterdir() if (p / p.name / "__init__.py").is_file())
+
+
+@pytest.mark.parametrize("doc", [*DOC_FILES, *(ROOT / "ros_ws" / "src" / p / p / "__init__.py" for p in PACKAGES)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_dotted_module_name_exists(doc: Path) -> None:
+    """A ``package.module`` the docs or a package's docstring name (``fleet_bringup.capacity``) is a module of
+    the package, or a name its ``__init__`` exports (``fleet_bag.open_bag``): no map names a room that is gone."""
+    text = doc.read_text(encoding="utf-8")
+    gone = set()
+    for package, name in re.findall(r"\b(" + "|".join(PACKAGES) + r")\.(\w+)", text):
+        base = ROOT / "ros_ws" / "src" / package / package
+        if (base / f"{name}.py").is_file() or (base / name).is_dir() or name in ("py", "launch"):
+            continue
+        if not re.search(rf"\b{name}\b", (base / "__init__.py").read_text(encoding="utf-8")):
+            gone.add(f"{package}.{name}")
+    assert not gone, f"{doc.relative_to(ROOT)} names modules that do not exist: {sorted(gone)}"
