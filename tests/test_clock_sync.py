@@ -153,3 +153,116 @@ def test_clock_shift_round_trip_and_effect():
         ClockShift.decode("1,2")
     with pytest.raises(ClockSyncError, match="expected offset_ns"):
         ClockShift.decode("a,b,c")
+
+
+# --- the time source of a process (fleet_ros.time_source: pure, reads the environment once) ---------------------
+
+
+def test_host_clock_without_hosts_is_the_system_clock():
+    import time
+
+    from fleet_ros.time_source import HostClock
+
+    clock = HostClock.from_env({})
+    before = time.time_ns()
+    now = clock.shore_ns()
+    assert before <= now <= time.time_ns()
+    assert clock.to_shore(123) == 123
+
+
+def test_host_clock_shift_and_correction():
+    from fleet_core.clock_sync import ClockEstimate
+    from fleet_ros.time_source import CORRECTION_ENV, HOST_ENV, SHIFT_ENV, SYNC_ROLE_ENV, HostClock
+
+    shift = ClockShift(offset_ns=-50 * MS, drift_ppm=0.0, t_ref=0)
+    env = {HOST_ENV: "vessel_1", SYNC_ROLE_ENV: "client", SHIFT_ENV: shift.encode()}
+    clock = HostClock.from_env(env)
+    assert (clock.host, clock.role, clock.correct) == ("vessel_1", "client", True)
+    import time
+
+    t = time.time_ns()
+    assert abs(clock.system_ns() - (t - 50 * MS)) < 20 * MS
+    clock.estimate = ClockEstimate(-50 * MS, 100_000, 0.0, 0, 8, 200_000)
+    assert abs(clock.shore_ns() - t) < 20 * MS  # corrected back onto the shore's clock
+    off = HostClock.from_env({**env, CORRECTION_ENV: "off"})
+    off.estimate = clock.estimate
+    assert abs(off.shore_ns() - (t - 50 * MS)) < 20 * MS  # measured, not applied
+    with pytest.raises(ValueError, match="expected on or off"):
+        HostClock.from_env({CORRECTION_ENV: "maybe"})
+    with pytest.raises(ValueError, match="FLEET_TIME_SYNC"):
+        HostClock.from_env({SYNC_ROLE_ENV: "boss"})
+
+
+def test_estimate_values_round_trip():
+    from fleet_core.clock_sync import ESTIMATE_KEYS, estimate_of_values, estimate_values
+
+    est = ClockEstimate(-50_012_345.0, 210_000.0, 99.875, 10**18, 17, 420_000)
+    values = estimate_values(est, corrected=True, exchanges=20, answers=17, bytes_out=2000, bytes_in=2100)
+    assert set(values) == set(ESTIMATE_KEYS)
+    assert estimate_of_values(values) == est
+    with pytest.raises(ClockSyncError, match="no value 'drift_ppm'"):
+        estimate_of_values({k: v for k, v in values.items() if k != "drift_ppm"})
+
+
+# --- the clocks in the check (fleet_analysis.clocks) --------------------------------------------------------------
+
+
+def _record(host: str, offsets_ms, *, corrected: bool = True, uncertainty_ms: float = 0.2, injected=None):
+    from fleet_analysis.clocks import HostClockRecord
+
+    n = len(offsets_ms)
+    stamps = np.linspace(0.0, 10.0, n)
+    return HostClockRecord(host, stamps, np.asarray(offsets_ms, dtype=float), np.full(n, uncertainty_ms),
+                           np.zeros(n), corrected, {"exchanges": "9", "answers": "8"},
+                           (10**18 + stamps * 1e9).astype(np.int64), injected)
+
+
+def test_clock_check_passes_corrected_hosts_and_reports_each():
+    from fleet_analysis.clocks import clock_invariant, clocks_dict
+
+    records = [_record("vessel_1", [-50.1, -50.05, -50.0], injected=ClockShift(-50 * MS, 0.0, 10**18)),
+               _record("leader", [0.1, 0.05, 0.02])]
+    result = clock_invariant(records, 2.5, {"p0": np.array([1_000_000, 2_000_000])})
+    assert result is not None and result.passed, result
+    d = clocks_dict(records)
+    assert d["vessel_1"]["offset_ms"] == -50.0 and d["vessel_1"]["uncertainty_ms"] == 0.2
+    assert d["vessel_1"]["injected_offset_ms"] == -50.0
+    assert d["vessel_1"]["error_ms_max_running"] == pytest.approx(0.05)  # the estimates at t > 0
+    assert "injected_offset_ms" not in d["leader"]  # a real machine's truth is unknown
+    assert d["leader"]["answers"] == 8
+
+
+def test_clock_check_fails_an_uncorrected_offset_and_negative_ages():
+    from fleet_analysis.clocks import clock_invariant
+
+    records = [_record("vessel_1", [-50.0, -50.0], corrected=False), _record("vessel_3", [0.1, 0.1], corrected=False)]
+    result = clock_invariant(records, 2.5, {"p0": np.array([-49_000_000, 1_000_000])})
+    assert result is not None and not result.passed
+    text = "\n".join(result.violations)
+    assert "host vessel_1: its clock is -50.000 ms off the shore's and the run did not correct it" in text
+    assert "vessel_3" not in text  # within the bound: no harm done
+    assert "1 p0 inputs used before their stamp (age down to -49.000 ms)" in text
+
+
+def test_clock_check_fails_an_estimate_beyond_the_bound_and_is_absent_without_clocks():
+    from fleet_analysis.clocks import clock_invariant
+
+    result = clock_invariant([_record("vessel_2", [3.0], uncertainty_ms=4.0)], 2.5, {})
+    assert result is not None and not result.passed
+    assert "known only to +-4.000 ms" in result.violations[0]
+    assert clock_invariant([], 2.5, {"p0": np.array([5, 6])}) is None  # one machine: nothing to check
+
+
+def test_clock_options_need_free_mode_and_hosts():
+    from fleet_bringup.run_cli import check_options, parse_args
+
+    def problems(*argv: str) -> list[str]:
+        return check_options(parse_args(["scenarios/paper_example.yaml", *argv]))
+
+    assert any("--no-clock-correction: only with --mode free and --hosts" in p
+               for p in problems("--no-clock-correction"))
+    assert any("only with --mode free and --hosts" in p for p in problems("--mode", "free", "--clock-bound", "5"))
+    assert any("--clock-bound: must lie in [0, 60000] ms" in p
+               for p in problems("--mode", "free", "--hosts", "per-vessel", "--clock-bound", "-1"))
+    assert not [p for p in problems("--mode", "free", "--hosts", "per-vessel", "--clock-bound", "5",
+                                    "--no-clock-correction") if "clock" in p]

@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>fleet_core</exec_depend>
   <exec_depend>fleet_ros</exec_depend>
   <exec_depend>fleet_bag</exec_depend>

@@ -23,6 +23,7 @@ from fleet_core.timing import NS
 
 from .free_invariants import check_invariants
 from .free_load import FreeRun, load_free
+from .clocks import HostClockRecord, clock_invariant, clock_lines, clocks_dict, host_clocks
 from .links import link_lines, links_dict
 from .free_measures import NodeTiming, input_ages, percentiles, timing_table, tracking, wire_stats
 from .traffic import WireStats, kind_stats, link_stats, traffic_dict
@@ -41,6 +42,8 @@ class FreeReport:
     tracking: dict[str, dict[str, float]]
     window: str
     series: dict[str, Any] = field(repr=False)
+    #: every host's recorded clock estimates (multi-host runs; fleet_analysis.clocks)
+    clocks: list[HostClockRecord] = field(default_factory=list)
 
     @property
     def verdict(self) -> Verdict:
@@ -65,8 +68,14 @@ def analyse_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario, sizes
     run = load_free(path, bag_path, bag, scenario, sizes)
     invariants, counts, run = check_invariants(run)
     track, used, series = tracking(run, window_start)
-    return FreeReport(run, invariants, counts, timing_table(run), input_ages(run), wire_stats(run),
-                      track, used, series)
+    ages = input_ages(run)
+    clocks = host_clocks(bag)
+    bound_ms = float(bag.metadata.get("clock_bound_ms", 0.0) or 0.0) or scenario.control_period * 1e3 / 4
+    clock_check = clock_invariant(clocks, bound_ms, ages["message"])
+    if clock_check is not None:
+        invariants.append(clock_check)
+    return FreeReport(run, invariants, counts, timing_table(run), ages, wire_stats(run),
+                      track, used, series, clocks)
 
 
 def _ms(d: dict[str, float]) -> str:
@@ -81,7 +90,7 @@ def format_free(rep: FreeReport) -> str:
              f"quantizers publish {fr.publish} under the {run.scenario.communication.preset} policy"
              + (f" (q heartbeat {fr.heartbeat_period:g} s)" if fr.heartbeat_period is not None else "") + ", "
              f"max_input_age {fr.max_input_age:g} s" + (" (bag truncated)" if run.truncated else "")]
-    lines += [*link_lines(run.bag), ""]
+    lines += [*link_lines(run.bag), *clock_lines(rep.clocks), ""]
     lines.append(f"tracking |p_i - p0| ({rep.window}): free-running vs lockstep (in-process, bit-identical to lockstep)")
     lines.append("  follower   RMS free   max free   RMS lockstep   max lockstep   RMS ratio")
     for ns, d in rep.tracking.items():
@@ -149,6 +158,7 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
         "traffic": traffic_dict(run.scenario, rep.wire, dur),
         "quantizer_counts": rep.quantizer_counts,
         "links": links_dict(run.bag),
+        "clocks": clocks_dict(rep.clocks),
         "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
         "complete": rep.verdict.complete, "checked": rep.verdict.checked, "unchecked": rep.verdict.unchecked,
         "verdict": rep.verdict.headline,

@@ -43,6 +43,7 @@ TITLES = {
     "quantizer_replay": "(b) recorded q = quantizer (fresh memory) applied to recorded eta, vbar",
     "step_sequence": "(c) no step missing or duplicated on any per-step topic",
     "control_law": "(d) controller outputs = law (20)-(26) recomputed from the inputs it may see",
+    "clocks": "(clocks) every host stamps in the shore's fleet time, within the bound",
 }
 
 ETA_COMPONENTS = COMPONENTS[:3]

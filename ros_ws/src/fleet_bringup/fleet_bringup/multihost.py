@@ -20,6 +20,7 @@ from fleet_ros.host_namespace import MACHINE_NETNS_ENV, NETNS_ENV
 
 from . import hosts as hosts_mod
 from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
+from .clock_setup import ClockSetup, plan_clocks
 from .fault_driver import FaultDriver
 from .fault_plan import check_faults, faults_metadata, record_in_metadata
 from .link_faults import LinkSetup, apply_link_faults, measure_links
@@ -41,7 +42,8 @@ class HostsAndFaults:
     """
 
     def __init__(self, plan: RunPlan, *, children: Sequence[Child], grouping: str, hosts_spec: str | None,
-                 faults: Sequence[Fault], respawn: bool, unlimited_shore: bool = False) -> None:
+                 faults: Sequence[Fault], respawn: bool, unlimited_shore: bool = False,
+                 clock_correction: bool = True, clock_bound: float = 0.0) -> None:
         self.plan = plan
         self.children = tuple(children)
         self.grouping = grouping
@@ -49,6 +51,10 @@ class HostsAndFaults:
         self.faults = tuple(faults)
         self.respawn = respawn
         self.unlimited_shore = unlimited_shore
+        self.clock_correction = clock_correction
+        self.clock_bound = clock_bound
+        #: free-running across hosts: the time-sync roles and the emulated clock faults (fleet_bringup.clock_setup)
+        self.clocks: ClockSetup | None = None
         self.host_of: dict[str, str] | None = None
         self.net: FleetNetwork | None = None
         self.link: LinkSetup | None = None
@@ -105,7 +111,12 @@ class HostsAndFaults:
             profile = write_profile(self.plan.run_dir, LOSSY_LINK_PROFILE)
             for k in PROFILE_ENV:
                 env[k] = str(profile)
-        record_in_metadata(self.plan, faults_metadata(self.faults, self.host_of, self.link, self.respawn))
+        if self.host_of is not None and self.plan.mode == "free":
+            self.clocks = plan_clocks(self.plan, self.host_of, self.children, {},
+                                      correct=self.clock_correction, bound_s=self.clock_bound)
+            self.clocks.configure(self.plan)
+        record_in_metadata(self.plan, {**faults_metadata(self.faults, self.host_of, self.link, self.respawn),
+                                       **(self.clocks.metadata(self.plan) if self.clocks is not None else {})})
         if self.link is not None and self.plan.mode != "free":
             self.link.apply()  # lockstep: the links are bad from the first packet on
         if self.faults:
@@ -121,6 +132,8 @@ class HostsAndFaults:
             return []
         host = self.host_of[child.nodes[0].fqn]
         extra = dict(self.link.env.get(host, {}) if self.link is not None else {})
+        if self.clocks is not None:
+            extra.update(self.clocks.env_for(host, child))
         if any(n.executable in JOINS_ITS_HOST for n in child.nodes):
             # started on the machine, it joins its host itself once its WebSocket server listens on the
             # machine's side (fleet_ros.host_namespace), so a client on the machine reaches it

@@ -13,6 +13,7 @@ done, 1 a node failed or got stuck, 2 bad input (nothing was started),
 from __future__ import annotations
 
 import argparse
+import math
 import datetime as _dt
 import os
 import shutil
@@ -82,6 +83,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="a fault, as in the scenario's faults: list (repeatable), e.g. loss:host=all,percent=5")
     p.add_argument("--respawn", action="store_true",
                    help="start a killed controller or quantizer again, resumed from its last published values")
+    p.add_argument("--clock-correction", action=argparse.BooleanOptionalAction, default=True,
+                   help="free mode with --hosts: correct every host's clock by its offset to the shore's, measured "
+                        "in-band (default); --no-clock-correction measures and records it only (docs/running.md)")
+    p.add_argument("--clock-bound", type=float, default=0.0, metavar="MS",
+                   help="free mode with --hosts: the start waits until every host's clock offset is known within "
+                        "MS milliseconds (half the best round trip; default 0: a quarter of the control period)")
     p.add_argument("--unlimited-shore", action="store_true",
                    help="with --hosts: no loss or rate limit on the supervisor's host (recorder, monitor) and on "
                         "the traffic to and from it (the recorder is a probe, not part of the fleet's network)")
@@ -129,6 +136,10 @@ def check_options(args: argparse.Namespace) -> list[str]:
                 problems.append(f"{flag}: only with --mode free")
     elif args.rate:
         problems.append("--rate: the free-running mode runs in real time (fleet time is wall-clock time)")
+    if not (0 <= args.clock_bound <= 60_000 and math.isfinite(args.clock_bound)):
+        problems.append(f"--clock-bound: must lie in [0, 60000] ms, got {args.clock_bound}")
+    if (args.clock_bound or not args.clock_correction) and (args.mode != "free" or args.hosts is None):
+        problems.append("--clock-bound, --no-clock-correction: only with --mode free and --hosts")
     if args.live:
         from fleet_bringup.plan_live import check_live
 
@@ -223,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
 
         # an intruder fails a lockstep run; a free-running one is reported and goes on
         plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
+    if not (0 <= args.clock_bound <= 60_000 and math.isfinite(args.clock_bound)):
+        problems.append(f"--clock-bound: must lie in [0, 60000] ms, got {args.clock_bound}")
+    if (args.clock_bound or not args.clock_correction) and (args.mode != "free" or args.hosts is None):
+        problems.append("--clock-bound, --no-clock-correction: only with --mode free and --hosts")
     if args.live:
         from fleet_bringup.plan_live import add_live_view
 
@@ -231,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
 
     children = plan_children(plan, args.group)  # the processes, planned once: checked here, started by the supervisor
     setup = HostsAndFaults(plan, children=children, grouping=args.group, hosts_spec=args.hosts, faults=faults,
-                           respawn=args.respawn, unlimited_shore=args.unlimited_shore)
+                           respawn=args.respawn, unlimited_shore=args.unlimited_shore,
+                           clock_correction=args.clock_correction, clock_bound=args.clock_bound / 1e3)
     problems = setup.check()
     if problems:
         shutil.rmtree(plan.run_dir)  # made a moment ago by prepare_run: nothing is left half-started

@@ -207,3 +207,34 @@ class ClockShift:
         if not math.isfinite(shift.drift_ppm):
             raise ClockSyncError(f"clock shift {text!r}: drift must be finite")
         return shift
+
+
+#: Where each host's estimate is published and recorded (``/fleet/clock/<host>``, diagnostic_msgs/DiagnosticArray,
+#: one status named by the host with the ESTIMATE_KEYS as values): fleet_ros.time_sync writes it,
+#: fleet_analysis reads it back from the bag.
+ESTIMATE_TOPIC_PREFIX = "/fleet/clock/"
+#: The exchange's topics of a host: ``/fleet/time_sync/<host>/request`` and ``.../response``.
+SYNC_TOPIC_PREFIX = "/fleet/time_sync/"
+ESTIMATE_KEYS = ("offset_ns", "uncertainty_ns", "drift_ppm", "t_ref", "samples", "rtt_ns", "corrected",
+                 "exchanges", "answers", "bytes_out", "bytes_in")
+
+
+def estimate_values(est: ClockEstimate, *, corrected: bool, exchanges: int, answers: int, bytes_out: int,
+                    bytes_in: int) -> dict[str, str]:
+    """An estimate and its exchange counts as the key/value strings of its status (ESTIMATE_KEYS)."""
+    return {"offset_ns": f"{est.offset_ns:.0f}", "uncertainty_ns": f"{est.uncertainty_ns:.0f}",
+            "drift_ppm": f"{est.drift_ppm:.3f}", "t_ref": str(est.t_ref), "samples": str(est.samples),
+            "rtt_ns": str(est.rtt_ns), "corrected": "true" if corrected else "false", "exchanges": str(exchanges),
+            "answers": str(answers), "bytes_out": str(bytes_out), "bytes_in": str(bytes_in)}
+
+
+def estimate_of_values(values: dict[str, str]) -> ClockEstimate:
+    """The estimate of a status's key/value strings (ClockSyncError naming a missing or bad key)."""
+    try:
+        return ClockEstimate(float(values["offset_ns"]), float(values["uncertainty_ns"]),
+                             float(values["drift_ppm"]), int(values["t_ref"]), int(values["samples"]),
+                             int(values["rtt_ns"]))
+    except KeyError as exc:
+        raise ClockSyncError(f"clock estimate: no value {exc.args[0]!r}") from None
+    except ValueError as exc:
+        raise ClockSyncError(f"clock estimate: {exc}") from None

@@ -40,6 +40,8 @@ from rosgraph_msgs.msg import Clock
 from fleet_core.timing import NodeClock
 from .qos import LATCHED_QOS
 from .stamps import time_ns_of
+from .time_source import host_clock
+from .time_sync import attach_time_sync
 from .topics import START_TOPIC, STOP_TOPIC
 
 #: No stop time known yet.
@@ -56,10 +58,10 @@ WATCHDOG_QUIET_S = 1.0
 
 
 class FleetTime:
-    """Fleet time of this process: the system clock minus the start instant.
+    """Fleet time of this process: the shore's time (fleet_ros.time_source) minus the start instant.
 
-    Across hosts, stamps compare as well as the hosts' system clocks agree
-    (chrony / PTP); on one machine they share one clock.
+    Across hosts, the host's clock is corrected by its measured offset to the
+    shore's (fleet_ros.time_sync); on one machine they share one clock.
     """
 
     def __init__(self, node: Node, on_start: Callable[[int], None] | None = None,
@@ -68,6 +70,8 @@ class FleetTime:
         self.stop_ns = NEVER_NS
         self._on_start = on_start
         self._on_stop = on_stop
+        self.clock = host_clock()
+        attach_time_sync(node)  # once per process: the host's offset to the shore's, measured or followed
         self.sub_start = node.create_subscription(Clock, START_TOPIC, self._start, LATCHED_QOS)
         self.sub_stop = node.create_subscription(Clock, STOP_TOPIC, self._stop, LATCHED_QOS)
 
@@ -77,12 +81,16 @@ class FleetTime:
 
     def now(self) -> int:
         """Fleet time [ns] now (before the start: negative or meaningless; check :attr:`started`)."""
-        return time.time_ns() - (self.epoch_ns or 0)
+        return self.clock.shore_ns() - (self.epoch_ns or 0)
+
+    def of_system(self, system_ns: int) -> int:
+        """A stamp in this host's system time (an outside plant's) as fleet time."""
+        return self.clock.to_shore(system_ns) - (self.epoch_ns or 0)
 
     def _start(self, msg: Clock) -> None:
         if self.epoch_ns is not None:
             return  # one run, one start instant
-        self.epoch_ns = time_ns_of(msg.clock)
+        self.epoch_ns = self.clock.epoch_ns = time_ns_of(msg.clock)
         if self._on_start is not None:
             self._on_start(self.epoch_ns)
 

@@ -28,6 +28,10 @@ from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC, START_TOPIC, STOP_TOPIC
 from fleet_ros.recording import recorded_publisher
+from fleet_ros.time_source import host_clock
+from fleet_ros.time_sync import estimate_topic
+
+from .time_sync_responder import TimeSyncResponder
 
 PARAMS = COMMON_PARAMS + (
     ParamSpec("duration", 1.0, "fleet time [s] at which the run ends", 1e-6, 1e9),
@@ -38,6 +42,10 @@ PARAMS = COMMON_PARAMS + (
               "one's subscription"),
     ParamSpec("start_lead", 0.5, "seconds between publishing /fleet/start and fleet time 0", 1e-3, 60.0),
     ParamSpec("drain", 0.5, "seconds after /fleet/stop before the run is over (last deliveries)", 0.0, 60.0),
+    ParamSpec("clock_sync_hosts", [""], "hosts whose clock offset to this one must be estimated before the start "
+              "(every host of the run but this one; fleet_ros.time_sync): this node answers their time-sync requests"),
+    ParamSpec("clock_bound", 0.0, "seconds: the start waits until every clock_sync_hosts estimate's uncertainty "
+              "(half its best round trip) is within this (0: a quarter of control_period)", 0.0, 60.0),
     ParamSpec("startup_timeout", 60.0, "seconds for every node to come up and report ready", 0.1, 1e6),
 )
 
@@ -73,7 +81,15 @@ class FleetClockNode(Node):
         self.exit_status = 0
         self.failure: str | None = None
         self.created_wall = time.monotonic()
+        self.clock = host_clock()  # the shore's: the fleet's reference
         self.started_wall: float | None = None
+        self.sync_hosts = [h for h in values["clock_sync_hosts"] if h]
+        self.clock_bound_ns = seconds_to_ns(float(values["clock_bound"]) or float(values["control_period"]) / 4)
+        #: every sync host's latest estimate (ESTIMATE_KEYS values), as its client published it
+        self.clock_estimates: dict[str, dict[str, str]] = {}
+        self.responder = TimeSyncResponder(self, self.sync_hosts) if self.sync_hosts else None
+        self.sub_estimates = [self.create_subscription(DiagnosticArray, estimate_topic(h), self._on_estimate,
+                                                       LATCHED_QOS) for h in self.sync_hosts]
         self.pub_start = recorded_publisher(self, Clock, START_TOPIC, LATCHED_QOS)
         self.pub_stop = recorded_publisher(self, Clock, STOP_TOPIC, LATCHED_QOS)
         self.sub_diag = self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
@@ -88,7 +104,8 @@ class FleetClockNode(Node):
 
     def fleet_now(self) -> int:
         """Fleet time [ns] now (negative before fleet time 0)."""
-        return time.time_ns() - (self.epoch_ns if self.epoch_ns is not None else time.time_ns())
+        now = self.clock.shore_ns()
+        return now - (self.epoch_ns if self.epoch_ns is not None else now)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -104,6 +121,25 @@ class FleetClockNode(Node):
                 else:
                     self.stale.pop(name, None)
 
+    def _on_estimate(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name in self.sync_hosts:
+                self.clock_estimates[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def clocks_unsynced(self) -> list[str]:
+        """Each sync host whose offset is not estimated within the bound yet, and why."""
+        out = []
+        for h in self.sync_hosts:
+            values = self.clock_estimates.get(h)
+            if values is None:
+                answered = self.responder.answered[h] if self.responder is not None else 0
+                out.append(f"host {h}: no clock offset estimate ({answered} time-sync requests answered)")
+            elif float(values.get("uncertainty_ns", "inf")) > self.clock_bound_ns:
+                out.append(f"host {h}: clock offset {float(values['offset_ns']) / 1e6:+.3f} ms known only to "
+                           f"+-{float(values['uncertainty_ns']) / 1e6:.3f} ms (bound "
+                           f"{self.clock_bound_ns / 1e6:g} ms) after {values.get('samples', '?')} exchanges")
+        return out
+
     def waiting_for(self) -> str:
         """Who is not ready yet, and what each says it waits for."""
         out = []
@@ -112,6 +148,7 @@ class FleetClockNode(Node):
                 out.append(f"{name} ({message or 'no status yet: not up, or not discovered'})")
         out += [f"{name} (its /fleet/start or /fleet/stop subscription is not matched)" for name in self.unmatched
                 if name not in self.status or name in self.ready]
+        out += self.clocks_unsynced()
         return ", ".join(out) or "nothing"
 
     def _match_timed(self) -> bool:
@@ -133,11 +170,15 @@ class FleetClockNode(Node):
         if self.finished:
             return
         if not self.started:
-            if len(self.ready) == len(self.status) and self._match_timed():
-                self.epoch_ns = time.time_ns() + self.lead_ns
+            if len(self.ready) == len(self.status) and self._match_timed() and not self.clocks_unsynced():
+                self.epoch_ns = self.clock.shore_ns() + self.lead_ns
                 self.started_wall = time.monotonic() + self.lead_ns / NS
                 self.pub_start.publish(Clock(clock=_time(self.epoch_ns)))
                 self.get_logger().info(f"every node ready: fleet time 0 at system time {self.epoch_ns} ns")
+                for h, v in self.clock_estimates.items():
+                    self.get_logger().info(f"host {h}: clock offset {float(v['offset_ns']) / 1e6:+.3f} ms +- "
+                                           f"{float(v['uncertainty_ns']) / 1e6:.3f} ms, drift "
+                                           f"{float(v['drift_ppm']):+.1f} ppm")
             elif time.monotonic() - self.created_wall > self.startup_timeout:
                 self._fail(f"the run did not start within {self.startup_timeout:g} s: waiting for {self.waiting_for()}")
             return

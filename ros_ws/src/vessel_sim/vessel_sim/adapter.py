@@ -106,7 +106,7 @@ class PlantAdapterNode(Node):
         if self.stamps == "receipt":
             return self.fleet.now()
         stamp = time_ns_of(msg.header.stamp)
-        return stamp if self.stamps == "fleet" else stamp - (self.fleet.epoch_ns or 0)
+        return stamp if self.stamps == "fleet" else self.fleet.of_system(stamp)
 
     def on_odom(self, msg: Any) -> None:
         if msg.header.frame_id != self.frame or msg.child_frame_id != self.child_frame:

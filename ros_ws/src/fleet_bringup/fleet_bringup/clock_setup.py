@@ -1,0 +1,98 @@
+"""The clocks of a free-running run across hosts: who measures against whom, emulated clock faults, correction.
+
+The shore (the host of ``/fleet_clock``) is the reference: its responder
+(fleet_runtime.time_sync_responder) answers every other host's time-sync
+requests. On each other host, the host's first process is its time-sync
+client (fleet_ros.time_sync) and its other processes follow the client's
+estimate: the roles, the host's name, its emulated clock fault and whether
+to correct go to each process in its environment (fleet_ros.time_source).
+The fleet clock is told which hosts must have an estimate within the bound
+before it starts the run, and a recorder that subscribes records the
+estimates.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import yaml
+
+from fleet_core.clock_sync import ClockShift
+from fleet_ros.time_source import CORRECTION_ENV, HOST_ENV, SHIFT_ENV, SYNC_ROLE_ENV
+from fleet_ros.time_sync import estimate_topic
+from fleet_ros.topics import DIAGNOSTICS
+
+from .processes import Child
+from .rundir import RunPlan
+
+
+@dataclass(frozen=True)
+class ClockSetup:
+    """The clock roles of one run (see the module docstring)."""
+
+    reference: str
+    #: every host but the reference, in the hosts' order
+    hosts: tuple[str, ...]
+    #: the process that runs each host's time-sync client
+    clients: Mapping[str, str]
+    shifts: Mapping[str, ClockShift] = field(default_factory=dict)
+    correct: bool = True
+    #: seconds; 0: a quarter of the control period
+    bound_s: float = 0.0
+
+    def env_for(self, host: str, child: Child) -> dict[str, str]:
+        """The environment of one process on ``host``."""
+        role = "reference" if host == self.reference else ("client" if self.clients.get(host) == child.name
+                                                           else "follow")
+        env = {HOST_ENV: host, SYNC_ROLE_ENV: role, CORRECTION_ENV: "on" if self.correct else "off"}
+        if host in self.shifts:
+            env[SHIFT_ENV] = self.shifts[host].encode()
+        return env
+
+    def metadata(self, plan: RunPlan) -> dict[str, str]:
+        """The bag metadata entries: the bound the check applies, whether the run corrected, the reference."""
+        bound_ms = self.bound_s * 1e3 or plan.scenario.control_period * 1e3 / 4
+        # emulated hosts share one machine's clock: what each host's clock is off by is known exactly (its
+        # emulated fault, else 0), so the check can say how far each estimate is from the truth
+        shifts = "; ".join(f"{h}={self.shifts[h].encode() if h in self.shifts else ClockShift().encode()}"
+                           for h in self.hosts)
+        return {"clock_bound_ms": f"{bound_ms:g}", "clock_correction": "on" if self.correct else "off",
+                "clock_reference": self.reference, "clock_emulated": shifts}
+
+    def configure(self, plan: RunPlan) -> None:
+        """The fleet clock's sync hosts and bound, and the recorder's estimate topics, into their params files."""
+        _update_params(plan, plan.clock_node.fqn, plan.clock_node.params_file,
+                       lambda p: p.update(clock_sync_hosts=list(self.hosts) or [""], clock_bound=float(self.bound_s)))
+        rec = next((n for n in plan.nodes if n.executable == "recorder"), None)
+        if rec is not None and plan.recorder_runs:
+            def add_topics(p: dict[str, Any]) -> None:
+                topics = [t for t in p["topics"] if t]
+                new = [estimate_topic(h) for h in self.hosts if estimate_topic(h) not in topics]
+                p["topics"] = topics + new
+                p["types"] = [t for t in p["types"] if t] + [DIAGNOSTICS] * len(new)
+            _update_params(plan, rec.fqn, rec.params_file, add_topics)
+
+
+def _update_params(plan: RunPlan, fqn: str, params_file: str, change: object) -> None:
+    path = plan.run_dir / params_file
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    change(doc[fqn]["ros__parameters"])  # type: ignore[operator]
+    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
+
+
+def plan_clocks(plan: RunPlan, host_of: Mapping[str, str], children: Sequence[Child],
+                shifts: Mapping[str, tuple[float, float]], *, correct: bool = True,
+                bound_s: float = 0.0) -> ClockSetup:
+    """The clock setup of a free-running run on ``host_of``; ``shifts``: host -> (offset ms, drift ppm)."""
+    reference = host_of[plan.clock_node.fqn]
+    hosts = tuple(dict.fromkeys(h for h in host_of.values() if h != reference))
+    clients: dict[str, str] = {}
+    for c in children:
+        clients.setdefault(host_of[c.nodes[0].fqn], c.name)
+    now = time.time_ns()
+    return ClockSetup(reference, hosts, clients,
+                      {h: ClockShift(round(ms * 1e6), float(ppm), now) for h, (ms, ppm) in shifts.items()},
+                      correct, bound_s)
