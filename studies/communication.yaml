@@ -1,5 +1,5 @@
 # Communication policies: tracking against messages, the trade-off a narrow link asks for (issue 14 part 3).
-#   python scripts/study.py studies/communication.yaml --readme docs/communication.md
+#   python scripts/study.py studies/communication.yaml --doc docs/communication.md
 # In-process (fleet_core.communication, the simulator's held values), on Section V's fleet
 # (scenarios/paper_example.yaml) and on ten vessels (scenarios/fleet_10_tree.yaml), 100 s of the horizon,
 # figures over t >= 50 s. RMS = mean over the followers of RMS |p_i - p0|; messages/s = mean per follower

@@ -1,5 +1,5 @@
 # Model error as a study: each follower's plant differs from the model its controller uses.
-#   python scripts/study.py studies/model_error.yaml --readme docs/results.md
+#   python scripts/study.py studies/model_error.yaml --doc docs/results.md
 # Base: Section V (scenarios/paper_example.yaml), the full horizon (one leader period, 100 pi s), figures over
 # t >= 50 s. The controllers keep the paper's M, C(v), Gamma(v); the plants get
 #   mass:     M and the Coriolis coefficients (l1, l2, l3 are entries of M) scaled by the factor (mass and inertia)

@@ -1,12 +1,12 @@
 # The paper's claims, checked by this project's own runs:
-#   python scripts/study.py studies/paper_claims.yaml --readme docs/results.md
+#   python scripts/study.py studies/paper_claims.yaml --doc docs/results.md
 # Base: Section V (scenarios/paper_example.yaml). To keep the whole study to a
 # few minutes the sweeps run 60 s of the 314 s horizon (figures over t >= 30 s);
 # the theta-estimation row runs the full horizon (figures over t >= 50 s).
 base: ../scenarios/paper_example.yaml
 window_start: 30
 claims_note: >-
-  Measured by `python scripts/study.py studies/paper_claims.yaml --readme docs/results.md`
+  Measured by `python scripts/study.py studies/paper_claims.yaml --doc docs/results.md`
   (in-process, Section V's fleet; sweeps over t in [0, 60] s with figures over
   t >= 30 s, the theta row over the full horizon with figures over t >= 50 s;
   RMS = mean over the followers of RMS |p_i - p0|; changes/s = mean per

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fleet_analysis.claims import evaluate_claim, update_readme
+from fleet_analysis.claims import evaluate_claim, write_claims_table
 from fleet_analysis.study import pareto_front, run_point, run_study
 from fleet_analysis.study_file import FIGURES, StudyError, edit_document, load_study, parse_path, points, requirement_columns
 
@@ -161,7 +161,7 @@ def test_cli_plots_and_rerun_skips(tmp_path):
     assert again.returncode == 0 and "(0 run now, 2 kept)" in again.stdout
 
 
-def test_claims_tests_and_readme(tmp_path):
+def test_claims_tests_and_the_claims_table_in_a_doc(tmp_path):
     from fleet_analysis.study import StudyRun
 
     _, (study,) = load_study(write_study(tmp_path, dict(STUDY, grid={"quantizer.delta": [0.05, 0.1]}, plots=[])))
@@ -174,10 +174,10 @@ def test_claims_tests_and_readme(tmp_path):
     assert up.holds and not down.holds and up.measured == "0.05 -> 0.02, 0.1 -> 0.05"
     cap = evaluate_claim({"claim": "c", "study": "small", "test": "at_most", "value": 0.03}, {"small": run})
     assert not cap.holds
-    readme = tmp_path / "README.md"
-    readme.write_text("a\n<!-- BEGIN GENERATED: claims -->\nold\n<!-- END GENERATED: claims -->\nb\n")
-    update_readme(readme, "| new |\n")
-    assert readme.read_text() == "a\n<!-- BEGIN GENERATED: claims -->\n| new |\n<!-- END GENERATED: claims -->\nb\n"
+    page = tmp_path / "results.md"
+    page.write_text("a\n<!-- BEGIN GENERATED: claims -->\nold\n<!-- END GENERATED: claims -->\nb\n")
+    write_claims_table(page, "| new |\n")
+    assert page.read_text() == "a\n<!-- BEGIN GENERATED: claims -->\n| new |\n<!-- END GENERATED: claims -->\nb\n"
 
 
 def test_points_side_by_side_give_the_rows_of_points_one_at_a_time(monkeypatch):
@@ -251,10 +251,10 @@ def test_communication_sweep_plots_its_front_and_tables_the_front_rows(tmp_path)
                plots=[{"x": "messages_per_s", "y": "rms_error_mean", "front": True}],
                table=["communication.alpha.min_interval", "messages_per_s", "alpha_messages_per_s",
                       "rms_error_mean"], table_rows="front")
-    readme = tmp_path / "page.md"
-    readme.write_text("<!-- BEGIN GENERATED: table small -->\n<!-- END GENERATED: table small -->\n")
+    page = tmp_path / "page.md"
+    page.write_text("<!-- BEGIN GENERATED: table small -->\n<!-- END GENERATED: table small -->\n")
     done = subprocess.run([sys.executable, str(REPO / "scripts" / "study.py"), str(write_study(tmp_path, doc)),
-                           "--out", str(tmp_path / "out"), "--workers", "1", "--readme", str(readme)],
+                           "--out", str(tmp_path / "out"), "--workers", "1", "--doc", str(page)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "out" / "small_rms_error_mean_vs_messages_per_s.png").exists()
@@ -265,6 +265,6 @@ def test_communication_sweep_plots_its_front_and_tables_the_front_rows(tmp_path)
     # over 2 s: alpha 1 s apart, at most 3 messages; alpha_dot 0.1 s apart, at most 21
     assert alpha["1.0"] * 2.0 <= 3 + 21
     assert all(float(r["messages_per_s"]) > float(r["alpha_messages_per_s"]) for r in rows)
-    lines = [line for line in readme.read_text().splitlines() if line.startswith("| ")]
+    lines = [line for line in page.read_text().splitlines() if line.startswith("| ")]
     front = pareto_front([(float(r["messages_per_s"]), float(r["rms_error_mean"])) for r in rows])
     assert len(lines) == 1 + len(front) and 1 <= len(front) <= 3

@@ -147,8 +147,9 @@ def claims_markdown(results: Sequence[ClaimResult], doc: Mapping[str, Any]) -> s
     return "\n".join(lines).lstrip() + "\n"
 
 
-def update_readme(path: Path, table: str) -> None:
-    """Replace the text between the claims markers of a README (both must be there)."""
+def write_claims_table(path: Path, table: str) -> None:
+    """Write the claims table into a Markdown file (a page of docs/), between its claims markers (both must be
+    there)."""
     from .tables import replace_between
 
     replace_between(path, BEGIN, END, table)

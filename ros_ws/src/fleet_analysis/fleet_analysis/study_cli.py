@@ -6,8 +6,8 @@ CSV row per point: its parameters and figures) goes to --out (default
 out/<study file name>/ beside the study file), with the plots the study file asks for.
 Rerunning the same command skips the points already in the table. A study
 file with a claims: section (studies/paper_claims.yaml) also gets its claims
-table written to <out>/claims.md, and with --readme into that README file; a study with a
-table: list gets its Markdown result table in <out>/<study>.md (and into the --readme file, between its
+table written to <out>/claims.md, and with --doc FILE into that Markdown file; a study with a
+table: list gets its Markdown result table in <out>/<study>.md (and into the --doc file, between its
 markers).
 
 Exit status: 0 done (failed or diverged points are rows, not failures);
@@ -31,12 +31,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="+", help="run only these studies of a multi-study file")
     ap.add_argument("--retry-failed", action="store_true", help="rerun points whose row holds an error")
     ap.add_argument("--limit", type=int, help="run at most this many new points per study, then stop")
-    ap.add_argument("--readme", type=Path, help="write the claims table, and each study's table: table, into this "
-                                                "README (between their markers)")
+    ap.add_argument("--doc", type=Path, metavar="FILE", help="also write the claims table, and each study's table:, "
+                    "into this Markdown file (a page of docs/), between their markers")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     args = ap.parse_args(argv)
 
-    from fleet_analysis.claims import evaluate_claims, claims_markdown, update_readme
+    from fleet_analysis.claims import evaluate_claims, claims_markdown, write_claims_table
     from fleet_analysis.study import front_rows, plot_study, printer, run_study
     from fleet_analysis.tables import replace_between, study_table, table_markers
     from fleet_analysis.study_file import StudyError, check_points, load_study
@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
             md = study_table(run, study.table, front_rows(run) if study.table_rows == "front" else None)
             (out / f"{study.name}.md").write_text(md, encoding="utf-8")
             say(f"  table {out / (study.name + '.md')}")
-            if args.readme and replace_between(args.readme, *table_markers(study.name), md, required=False):
-                print(f"{study.name}: table written into {args.readme}")
+            if args.doc and replace_between(args.doc, *table_markers(study.name), md, required=False):
+                print(f"{study.name}: table written into {args.doc}")
         print(f"{study.name}: {len(run.rows)} rows in {run.table} ({run.ran} run now, {run.skipped} kept)")
     if "claims" in doc:
         if args.only or args.limit:
@@ -89,9 +89,9 @@ def main(argv: list[str] | None = None) -> int:
             (out / "claims.md").write_text(md, encoding="utf-8")
             print(md)
             print(f"claims table written to {out / 'claims.md'}")
-            if args.readme:
-                update_readme(args.readme, md)
-                print(f"and into {args.readme}")
+            if args.doc:
+                write_claims_table(args.doc, md)
+                print(f"and into {args.doc}")
     if failed:
         print(f"{failed} point(s) failed with an error (see the error column)", file=sys.stderr)
         return 1

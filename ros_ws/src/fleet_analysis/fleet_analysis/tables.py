@@ -2,7 +2,7 @@
 
 ``table: [parameter or figure, ...]`` in a study lists the columns; one row
 per point in the study's table order, numbers to 3 significant digits (as
-the claims table). ``study --readme FILE`` writes it into FILE between
+the claims table). ``study --doc FILE`` writes it into FILE between
 ``<!-- BEGIN GENERATED: table <study> -->`` and its END marker, when FILE has
 them (the claims table has markers of its own, fleet_analysis.claims).
 """
