@@ -149,13 +149,18 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
 
 
 def profiled(run: Callable[[], int]) -> int:
-    """Run under cProfile when FLEET_PROFILE names a directory (stats per process there)."""
+    """Run under cProfile (CPU time of the main thread) when FLEET_PROFILE names a directory (stats per
+    process there); with
+    FLEET_PROFILE_ONLY (comma-separated node names, e.g. /vessel_1/controller) only the processes
+    hosting one of them (benchmarks/bench_free.py --profile: the profiler's cost on one process only)."""
     out = os.environ.get("FLEET_PROFILE")
-    if not out:
+    only = [n for n in os.environ.get("FLEET_PROFILE_ONLY", "").split(",") if n]
+    if not out or (only and not any(n in arg for n in only for arg in sys.argv)):
         return run()
     import cProfile
+    import time
 
-    prof = cProfile.Profile()
+    prof = cProfile.Profile(time.thread_time)  # CPU of the Python thread, not wall time (idle spins count 0)
     try:
         return int(prof.runcall(run))
     finally:
