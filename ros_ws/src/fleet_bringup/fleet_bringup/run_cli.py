@@ -41,7 +41,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--group", choices=("node", "vessel", "all"), default="node",
                    help="processes: one per node (default), one per vessel, or one for all nodes")
     p.add_argument("--mode", choices=("lockstep", "free"), default="lockstep",
-                   help="lockstep (sim time, step barrier; default) or free (own clocks, publish on change)")
+                   help="lockstep (sim time, step barrier; default) or free (own clocks, fleet time; q(eta), "
+                        "q(vbar) sent on change)")
     p.add_argument("--publish", choices=("on_change", "every_step"),
                    help="free mode: how quantizers publish (default: the scenario's free_running.publish, on_change)")
     p.add_argument("--heartbeat", type=float, metavar="S",
@@ -69,7 +70,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "publish_derived, true)")
     p.add_argument("--communication", metavar="NAME",
                    help="communication policy preset (fleet_core.communication.PRESETS: paper, lean), replacing "
-                        "the scenario's communication: section; the distributed modes run paper only so far")
+                        "the scenario's communication: section, in lockstep and free-running")
     p.add_argument("--visualize", type=int, default=0, metavar="N",
                    help="publish pose and path topics every N steps (for RViz / Foxglove)")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without step progress before failing")
@@ -152,8 +153,7 @@ def check_options(args: argparse.Namespace) -> list[str]:
 def run_scenario(args: argparse.Namespace) -> tuple[Scenario, int]:
     """The scenario of a run with the options' overrides (duration, steps, free-running), and its steps.
 
-    Raises OSError or ValueError (ScenarioError, overrides that do not fit together, a communication
-    policy the distributed modes do not run yet); shared by the
+    Raises OSError or ValueError (ScenarioError, overrides that do not fit together); shared by the
     launch file's planner (fleet_bringup.launch_plan)."""
     from fleet_core.scenario import load_scenario, steps_for
 
