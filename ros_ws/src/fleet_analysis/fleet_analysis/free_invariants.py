@@ -200,7 +200,7 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
                 J = min(J, j)
             vals = stream.values[idx] if len(stream.stamps) else np.zeros((len(s), 3))
             vals[s < 0] = 0.0
-            held.append([tuple(r) for r in vals.tolist()])  # type: ignore[misc]
+            held.append([tuple(r) for r in vals.tolist()])
         # the outputs recorded (without publish_derived: alpha, alpha_dot and tau; e1, e2, thetahat are derived)
         outs = {leaf: run.streams[f"/{ns}/{leaf}"] for leaf in ("e1", "e2", "thetahat", "tau")
                 if f"/{ns}/{leaf}" in run.streams}

@@ -294,7 +294,7 @@ def _execute(study: Study, todo: Sequence[Point], workers: int | None, scheduler
 
         with Client(scheduler) as client:  # type: ignore[no-untyped-call]
             base = client.scatter(dict(study.base_document), broadcast=True)
-            tasks = sum(client.nthreads().values()) or 1  # type: ignore[no-untyped-call]
+            tasks = sum(client.nthreads().values()) or 1
             futures = {client.submit(run_points, base, [p.edits for p in b], study.window_start, pure=False): b
                        for b in batches(tasks)}
             for fut in as_completed(futures):  # type: ignore[no-untyped-call]

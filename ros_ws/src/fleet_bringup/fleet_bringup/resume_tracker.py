@@ -30,7 +30,7 @@ from .rundir import RunPlan
 Triple = tuple[float, float, float]
 
 
-class ResumeTracker(Node):  # type: ignore[misc]
+class ResumeTracker(Node):
     """Subscribes to the outputs of the nodes ``fqns`` will kill; :meth:`resume_parameters` reads them back."""
 
     def __init__(self, plan: RunPlan, fqns: Sequence[str]) -> None:
