@@ -148,17 +148,28 @@ def test_the_architecture_map_lists_every_module_with_its_job() -> None:
 PACKAGES = sorted(p.name for p in (ROOT / "ros_ws" / "src").iterdir() if (p / p.name / "__init__.py").is_file())
 
 
-@pytest.mark.parametrize("doc", [*DOC_FILES, *(ROOT / "ros_ws" / "src" / p / p / "__init__.py" for p in PACKAGES)],
-                         ids=lambda p: str(p.relative_to(ROOT)))
-def test_every_dotted_module_name_exists(doc: Path) -> None:
-    """A ``package.module`` the docs or a package's docstring name (``fleet_bringup.capacity``) is a module of
-    the package, or a name its ``__init__`` exports (``fleet_bag.open_bag``): no map names a room that is gone."""
-    text = doc.read_text(encoding="utf-8")
+#: Everything that names the workspace's modules: the docs, and the sources (docstrings, comments, imports).
+NAMING_FILES = [*DOC_FILES, *sorted((ROOT / "ros_ws" / "src").glob("*/*/*.py")),
+                *sorted((ROOT / "ros_ws" / "src").glob("*/launch/*.py")),
+                *(p for d in ("scripts", "benchmarks", "tools", "tests") for p in sorted((ROOT / d).glob("*.py"))),
+                *(p for d in ("scenarios", "studies") for p in sorted((ROOT / d).glob("*.yaml")))]
+
+
+def test_every_dotted_module_name_exists() -> None:
+    """A ``package.module`` that the docs or the sources name (``fleet_bringup.capacity``) is a module of the
+    package, or a name its ``__init__`` exports (``fleet_bag.open_bag``): no map names a room that is gone."""
+    gone = set()
+    for doc in NAMING_FILES:
+        gone |= {f"{doc.relative_to(ROOT)}: {name}" for name in _gone_modules(doc.read_text(encoding="utf-8"))}
+    assert not gone, "names of modules that do not exist:\n  " + "\n  ".join(sorted(gone))
+
+
+def _gone_modules(text: str) -> set[str]:
     gone = set()
     for package, name in re.findall(r"\b(" + "|".join(PACKAGES) + r")\.(\w+)", text):
         base = ROOT / "ros_ws" / "src" / package / package
-        if (base / f"{name}.py").is_file() or (base / name).is_dir() or name in ("py", "launch"):
+        if (base / f"{name}.py").is_file() or (base / name).is_dir() or name in ("py", "launch", "yaml"):
             continue
         if not re.search(rf"\b{name}\b", (base / "__init__.py").read_text(encoding="utf-8")):
             gone.add(f"{package}.{name}")
-    assert not gone, f"{doc.relative_to(ROOT)} names modules that do not exist: {sorted(gone)}"
+    return gone
