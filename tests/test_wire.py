@@ -23,7 +23,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS  # noqa: E402
-from fleet_ros.stamps import MessageError, type_name  # noqa: E402
+from fleet_ros.stamps import MessageError, lockstep_step, type_name  # noqa: E402
 from fleet_ros.wire import clock_wire, layout_wire, named_wire  # noqa: E402
 
 TYPES = (Vector3Stamped, TwistStamped, AccelStamped, WrenchStamped)
@@ -157,3 +157,22 @@ def test_clock_wire_carries_only_the_stamp() -> None:
         assert data == bytes(serialize_message(msg))  # no padding in a Clock: the very same bytes
         assert wire.decode(data, "t") == (ns, ())
     assert struct.unpack_from("<iI", wire.encode(3_000_000_001, ()), 4) == (3, 1)
+
+
+def test_lockstep_stamp_guard() -> None:
+    """One guard for every lockstep subscriber: a bad stamp, replayed history, a stale or unexpected step."""
+    log: list[str] = []
+    T = 10_000_000
+    assert lockstep_step(3 * T, T, "tau", log.append) == 3 and log == []
+    assert lockstep_step(3 * T + 1, T, "tau", log.append) is None
+    assert log[-1].startswith("ignored tau: stamp 0.030000001 is not a multiple")
+    # before the first step of a resumed node: ignored without a word
+    assert lockstep_step(2 * T, T, "q", log.append, current=5, first=4) is None and len(log) == 1
+    # an older step than the one under way: logged
+    assert lockstep_step(4 * T, T, "q", log.append, current=5, first=4) is None
+    assert log[-1] == "ignored q for step 4: step 5 is under way"
+    assert lockstep_step(7 * T, T, "q", log.append, current=5) == 7  # a later step is kept for later
+    # exact: only the expected step
+    assert lockstep_step(6 * T, T, "tick", log.append, current=5, exact=True) is None
+    assert log[-1] == "ignored tick for step 6: expected step 5"
+    assert lockstep_step(5 * T, T, "tick", log.append, current=5, exact=True) == 5

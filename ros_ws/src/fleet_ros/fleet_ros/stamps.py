@@ -11,6 +11,7 @@ Stamps are integer nanoseconds ``k * period_ns`` (sim time t_k).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -39,6 +40,27 @@ def step_of_ns(ns: int, period_ns: int) -> int:
     k, rem = divmod(ns, period_ns)
     if rem:
         raise MessageError(f"stamp {ns // 1_000_000_000}.{ns % 1_000_000_000:09d} is not a multiple of the control period")
+    return k
+
+
+def lockstep_step(stamp_ns: int, period_ns: int, what: str, log: Callable[[str], None], *,
+                  current: int | None = None, exact: bool = False, first: int = 0) -> int | None:
+    """The lockstep stamp guard: step k of a message stamped t_k = k T, or None when it is to be ignored.
+
+    A stamp that is no multiple of T is logged (``ignored <what>: ...``) and ignored; a step before
+    ``first`` is history replayed to a resumed node (ignored silently); with ``current``, a step before it
+    (``exact``: any other step) is logged and ignored. The one guard of every lockstep subscriber.
+    """
+    try:
+        k = step_of_ns(stamp_ns, period_ns)
+    except MessageError as exc:
+        log(f"ignored {what}: {exc}")
+        return None
+    if k < first:
+        return None
+    if current is not None and (k != current if exact else k < current):
+        log(f"ignored {what} for step {k}: " + (f"expected step {current}" if exact else f"step {current} is under way"))
+        return None
     return k
 
 

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
-from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.stamps import lockstep_step
 from fleet_ros.stamped_io import subscribe_stamped
 from fleet_ros.wire import clock_wire
 from fleet_ros.node_main import main_for
@@ -109,10 +109,8 @@ class LockstepNode(Node):
         self.get_logger().error(f"ignored {reason}")
 
     def _mark(self, table: list[int], i: int, stamp_ns: int) -> None:
-        try:
-            k = step_of_ns(stamp_ns, self.period_ns)
-        except MessageError as exc:
-            self.get_logger().error(str(exc))
+        k = lockstep_step(stamp_ns, self.period_ns, f"q_vbar of {self.followers[i]}", self.get_logger().error)
+        if k is None:
             return
         if k > table[i]:
             table[i] = k
@@ -123,10 +121,9 @@ class LockstepNode(Node):
         self.try_advance()
 
     def _mark_recorded(self, stamp_ns: int) -> None:
-        try:
-            self.recorded = max(self.recorded, step_of_ns(stamp_ns, self.period_ns))
-        except MessageError as exc:
-            self.get_logger().error(str(exc))
+        k = lockstep_step(stamp_ns, self.period_ns, "recorder progress", self.get_logger().error)
+        if k is not None:
+            self.recorded = max(self.recorded, k)
 
     def _on_timer(self) -> None:
         self.try_advance()

@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock
 from fleet_core.params import communication_from_parameters, leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
 from fleet_ros.wire import clock_wire
@@ -89,13 +89,8 @@ class LeaderNode(Node):
             self.publish_at(t_ns)
 
     def on_tick(self, stamp_ns: int, _values: tuple[float, ...]) -> None:
-        try:
-            k = step_of_ns(stamp_ns, self.period_ns)
-        except MessageError as exc:
-            self.get_logger().error(f"ignored tick: {exc}")
-            return
-        if k != self.next_k:
-            self.get_logger().error(f"ignored tick for step {k}: expected step {self.next_k}")
+        k = lockstep_step(stamp_ns, self.period_ns, "tick", self.get_logger().error, current=self.next_k, exact=True)
+        if k is None:
             return
         self.next_k += 1
         self.publish_at(k * self.period_ns, sample_time(k, self.period))

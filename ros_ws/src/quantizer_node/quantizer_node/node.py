@@ -30,7 +30,7 @@ from fleet_core.communication import ON_BOARD_RULE
 from fleet_core.params import QUANTIZER_PARAMS, communication_from_parameters, quantizer_from_parameters
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import StateQuantizer
-from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FleetTime, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
 from fleet_ros.node_main import main_for
@@ -88,17 +88,8 @@ class QuantizerNode(Node):
                                           lambda reason: self.get_logger().error(f"ignored {reason}"))
 
     def _step(self, stamp_ns: int, what: str) -> int | None:
-        try:
-            k = step_of_ns(stamp_ns, self.period_ns)
-        except MessageError as exc:
-            self.get_logger().error(f"ignored {what}: {exc}")
-            return None
-        if k < self.first_sample:
-            return None  # history replayed to a resumed quantizer
-        if k < self.k:
-            self.get_logger().error(f"ignored {what} for step {k}: step {self.k} is under way")
-            return None
-        return k
+        return lockstep_step(stamp_ns, self.period_ns, what, self.get_logger().error, current=self.k,
+                             first=self.first_sample)
 
     def on_eta(self, stamp_ns: int, eta: tuple[float, ...]) -> None:
         k = self._step(stamp_ns, "eta")

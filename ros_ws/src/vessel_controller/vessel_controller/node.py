@@ -48,7 +48,7 @@ from fleet_core.communication import EventGate
 from fleet_core.controller import VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, communication_from_parameters, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
-from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, NamedOut, StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
@@ -349,16 +349,12 @@ class VesselControllerNode(Node):
     # --- lockstep mode -------------------------------------------------------------
 
     def _sub(self, msg_type: Any, topic: str, store: Callable[[_Step, Vec3], None]) -> Any:
+        what = f"message on {topic}"
+
         def callback(stamp_ns: int, value: Any) -> None:
-            try:
-                k = step_of_ns(stamp_ns, self.period_ns)
-            except MessageError as exc:
-                self.get_logger().error(f"ignored message on {topic}: {exc}")
-                return
-            if k < self.first_step:
-                return  # history replayed to a resumed controller
-            if k < self.k:
-                self.get_logger().error(f"ignored message on {topic} for step {k}: step {self.k} is under way")
+            k = lockstep_step(stamp_ns, self.period_ns, what, self.get_logger().error, current=self.k,
+                              first=self.first_step)
+            if k is None:
                 return
             if self.steps and k >= self.steps:
                 return  # a sample beyond the horizon (the plant's last state): no step follows

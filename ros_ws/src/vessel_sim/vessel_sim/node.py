@@ -29,7 +29,7 @@ from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
 from fleet_core.timing import ns_to_seconds
-from fleet_ros.stamps import MessageError, step_of_ns
+from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
@@ -99,13 +99,8 @@ class VesselSimNode(Node):
         self.publish_state()
 
     def on_tau(self, stamp_ns: int, tau: tuple[float, ...]) -> None:
-        try:
-            k = step_of_ns(stamp_ns, self.period_ns)
-        except MessageError as exc:
-            self.get_logger().error(f"ignored tau: {exc}")
-            return
-        if k != self.k:
-            self.get_logger().error(f"ignored tau for step {k}: holding the state of step {self.k}")
+        k = lockstep_step(stamp_ns, self.period_ns, "tau", self.get_logger().error, current=self.k, exact=True)
+        if k is None:
             return
         t = sample_time(k, self.period)
         self.integrate(tau, t, self.period)
