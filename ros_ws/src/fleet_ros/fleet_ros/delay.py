@@ -42,7 +42,8 @@ class ReceiveDelay:
         self.seq = itertools.count()
         self.last_due: dict[int, float] = {}
         # a steady clock: the fleet's nodes run on sim time, which stands still between steps
-        from rclpy.clock import Clock, ClockType
+        from rclpy.clock import Clock
+        from rclpy.clock_type import ClockType
 
         self.timer = node.create_timer(RESOLUTION_S, self._release, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.timer.cancel()
@@ -71,9 +72,9 @@ class ReceiveDelay:
 
 def from_env(node: Any) -> ReceiveDelay | None:
     """The node's ReceiveDelay when FLEET_RX_DELAY_MS is set (created once per node)."""
-    cached = getattr(node, "_fleet_receive_delay", False)
-    if cached is not False:
-        return cached  # type: ignore[no-any-return]
+    if hasattr(node, "_fleet_receive_delay"):
+        cached: ReceiveDelay | None = node._fleet_receive_delay
+        return cached
     delay = None
     raw = os.environ.get(DELAY_ENV)
     if raw:

@@ -15,13 +15,14 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+from rclpy.utilities import ok, try_shutdown
 
 from .node_params import ConfigError
 from .registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV
@@ -42,7 +43,7 @@ def make_executor() -> Any:
     """
     if os.environ.get("FLEET_EXECUTOR", "events") == "single":
         return SingleThreadedExecutor()
-    from rclpy.experimental import EventsExecutor
+    from rclpy.experimental.events_executor import EventsExecutor
 
     return EventsExecutor()
 
@@ -66,7 +67,7 @@ def spin(nodes: Sequence[Node], executor: Any = None, should_stop: Callable[[], 
     for n in nodes:
         executor.add_node(n)
     try:
-        while rclpy.ok() and not should_stop():
+        while ok() and not should_stop():
             spin_for(executor, 0.1)
     finally:
         for n in nodes:
@@ -117,7 +118,7 @@ def ros_session(args: list[str] | None) -> Iterator[list[int]]:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         yield stop
     finally:
-        rclpy.try_shutdown()
+        try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
@@ -167,7 +168,13 @@ def profiled(run: Callable[[], int]) -> int:
         prof.dump_stats(os.path.join(out, f"{os.getpid()}.prof"))
 
 
-def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
+class Main(Protocol):
+    """A console script's entry point: ``main()`` or ``main(args)``."""
+
+    def __call__(self, args: list[str] | None = None) -> None: ...
+
+
+def main_for(factory: Callable[[], Node]) -> Main:
     """A console-script entry point running one node."""
 
     def main(args: list[str] | None = None) -> None:

@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 
 from fleet_bag import BagWriter, QosSpec
+from fleet_bag.qos import Qos
 
 from .stamps import type_name
 
@@ -48,7 +49,7 @@ _DUR = {DurabilityPolicy.TRANSIENT_LOCAL: "transient_local", DurabilityPolicy.VO
 _HIST = {HistoryPolicy.KEEP_LAST: "keep_last", HistoryPolicy.KEEP_ALL: "keep_all"}
 
 
-def qos_spec(profile: QoSProfile) -> QosSpec:
+def qos_spec(profile: QoSProfile) -> Qos:
     """A QoS profile as the bag's offered_qos_profiles entry."""
     return QosSpec(
         reliability=_REL.get(profile.reliability, "reliable"),
@@ -69,7 +70,7 @@ class Part:
         self._due = self.writer.flush_if_due
         self.topics: set[str] = set()
 
-    def add(self, topic: str, msgtype: str, qos: QosSpec) -> None:
+    def add(self, topic: str, msgtype: str, qos: Qos) -> None:
         if topic not in self.topics:
             self.writer.add_topic(topic, msgtype, qos)
             self.topics.add(topic)

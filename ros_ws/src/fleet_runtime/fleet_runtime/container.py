@@ -30,7 +30,7 @@ def node_factory(spec: str) -> Callable[[], Node]:
     namespace, _, name = fqn.rpartition("/")
     module, _, cls_name = NODE_KINDS[kind].partition(":")
     cls = getattr(importlib.import_module(module), cls_name)
-    return lambda: cls(node_name=name, namespace=namespace or "/")  # type: ignore[no-any-return]
+    return lambda: cls(node_name=name, namespace=namespace or "/")
 
 
 def main(argv: list[str] | None = None) -> None:

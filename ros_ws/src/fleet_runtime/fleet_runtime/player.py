@@ -81,8 +81,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.utilities import ok
 
 from fleet_ros.node_main import ros_session
 
@@ -166,7 +166,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         try:
             node = PlayerNode(bag, options, node_name=args.node_name)
             executor.add_node(node)
-            while rclpy.ok() and not stop and not node.finished:
+            while ok() and not stop and not node.finished:
                 delay = node.pump()
                 if node.finished:
                     break

@@ -13,6 +13,7 @@ crosses only the link of the host that asked.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 
 from rclpy.node import Node
 from sensor_msgs.msg import TimeReference
@@ -29,7 +30,7 @@ class TimeSyncResponder:
         self.answered: dict[str, int] = {h: 0 for h in hosts}
         self.pubs = {h: node.create_publisher(TimeReference, response_topic(h), SYNC_QOS) for h in hosts}
         self.subs = [node.create_subscription(TimeReference, request_topic(h),
-                                              lambda msg, h=h: self._answer(h, msg), SYNC_QOS) for h in hosts]
+                                              partial(self._answer, h), SYNC_QOS) for h in hosts]
 
     def _answer(self, host: str, request: TimeReference) -> None:
         t2 = self.clock.system_ns()
