@@ -38,7 +38,7 @@ def test_faults_parse_with_their_fields() -> None:
         Fault("loss", host="all", percent=5.0), Fault("rate", host="vessel_1", kbit=64.0),
         Fault("delay", host="vessel_2", ms=20.0, jitter_ms=0.0),
         Fault("partition", host="vessel_2", start=10.0, end=20.0),
-        Fault("kill", node="/vessel_1/controller", start=3.0), Fault("leader_silent", start=1.0, end=2.5),
+        Fault("kill", node="/vessel_1/controller", at=3.0), Fault("leader_silent", start=1.0, end=2.5),
     )
     assert [f.describe() for f in faults] == [
         "loss 5 % on host all", "rate 64 kbit/s on host vessel_1", "delay 20 ms +- 0 ms on host vessel_2",
@@ -60,8 +60,8 @@ def test_every_bad_field_is_named() -> None:
             "loss",
         ])
     text = str(err.value)
-    for part in ("faults[0].percent: must be >= 0 and <= 100, got 101",
-                 "faults[1].kbit: must be > 0",
+    for part in ("faults[0].percent: must lie in [0, 100], got 101",
+                 "faults[1].kbit: must lie in (0, 1e+07], got 0",
                  "faults[2].end: must be > start (5), got 5",
                  "faults[3].node: expected a fully qualified node name", "faults[3].at: must be >= 0, got -1",
                  "faults[4].colour: unknown field for kind delay",
@@ -94,7 +94,7 @@ def test_scenario_faults_section_is_validated(paper_scenario: object) -> None:
     doc["faults"] = [{"kind": "loss", "host": "all", "percent": 5}]
     assert parse_scenario(doc).document["faults"] == doc["faults"]
     doc["faults"] = [{"kind": "loss", "host": "all", "percent": -1}]
-    with pytest.raises(ScenarioError, match=r"faults\[0\]\.percent: must be >= 0"):
+    with pytest.raises(ScenarioError, match=r"faults\[0\]\.percent: must lie in \[0, 100\]"):
         parse_scenario(doc)
 
 
@@ -169,3 +169,72 @@ def test_a_rate_limit_comes_on_at_one_instant_and_never_on_exempt_traffic() -> N
     assert not any(c[-1] == "1:20" for c in cmds[:-1] if c[1] == "filter")
     assert shaping_commands("eth0", 64, None, "dst") == [
         ["tc", "qdisc", "add", "dev", "eth0", "root", "tbf", "rate", "64kbit", "burst", "1600", "latency", "100ms"]]
+
+
+# --- the table of fault kinds (fleet_core.faults.FAULT_KINDS) and the handlers of their actions ---------------
+
+
+def test_every_action_of_the_table_has_its_handler_and_windows_are_checked() -> None:
+    from fleet_core.faults import FAULT_KINDS
+    from fleet_bringup.fault_actions import HANDLERS, handler_of
+
+    for kind in FAULT_KINDS.values():
+        assert type(kind.action) in HANDLERS, f"{kind.name}: no handler for {type(kind.action).__name__}"
+        names = {f.name for f in kind.fields}
+        assert not kind.action.window or {"start", "end"} <= names, kind.name
+        entry = {"kind": kind.name, **({kind.target: "/vessel_1/controller" if kind.target == "node" else "a"}
+                                       if kind.target else {}),
+                 **{f.name: (f.low if f.low is not None and not f.low_open else 1.0) + (1.0 if f.name == "end" else 0.0)
+                    for f in kind.fields}}
+        (fault,) = parse_faults([entry])
+        assert fault.kind == kind.name and handler_of(fault) is HANDLERS[type(kind.action)]
+        assert fault.describe()  # every value of the summary is a field of the kind
+
+
+def test_a_new_kind_is_one_entry_and_reaches_its_hosts_environment() -> None:
+    """A kind registered in the table (here a stand-in for a clock fault, with the HostEnvironment action) parses,
+    describes itself, and sets its fields in the environment of its host's processes: no code but the entry."""
+    from fleet_core.faults import FAULT_KINDS, FaultKind, HostEnvironment, host_environment
+    from fleet_core.kinds import Field
+
+    kind = FaultKind("skew_test", "host", (Field("offset_ms", "offset", None), Field("drift_ppm", "drift", 0.0)),
+                     HostEnvironment({"FLEET_TEST_OFFSET_MS": "offset_ms", "FLEET_TEST_DRIFT_PPM": "drift_ppm"}),
+                     "clock of {host} off by {offset_ms:g} ms", "test only")
+    FAULT_KINDS.register(kind)
+    try:
+        faults = parse_faults([parse_cli_fault("skew_test:host=b,offset_ms=-25"),
+                               {"kind": "skew_test", "host": "all", "offset_ms": 3, "drift_ppm": 40}])
+        assert faults[0].describe() == "clock of b off by -25 ms"
+        assert host_environment(faults, ["a", "b"]) == {
+            "a": {"FLEET_TEST_OFFSET_MS": "3", "FLEET_TEST_DRIFT_PPM": "40"},
+            "b": {"FLEET_TEST_OFFSET_MS": "-25", "FLEET_TEST_DRIFT_PPM": "0"}}  # the named host overrides all
+        with pytest.raises(FaultError, match=r"faults\[0\]\.offset_ms: required for kind skew_test"):
+            parse_faults([{"kind": "skew_test", "host": "a"}])
+    finally:
+        del FAULT_KINDS._by_name["skew_test"]
+
+
+def test_a_fault_kind_cannot_be_registered_twice() -> None:
+    from fleet_core.faults import FAULT_KINDS
+
+    with pytest.raises(ValueError, match="registered twice"):
+        FAULT_KINDS.register(FAULT_KINDS["loss"])
+
+
+def test_respawn_is_refused_for_a_quantizer_whose_memory_does_not_follow_from_its_output(
+        paper_scenario: object, tmp_path: object) -> None:
+    """QuantizerKind.resumable: a killed zooming quantizer cannot be resumed from its last values (refused before
+    the start, by the kill's handler); a hysteresis one can."""
+    from fleet_bringup.fault_plan import check_faults
+    from fleet_bringup.processes import plan_children
+    from fleet_bringup.rundir import prepare_run
+
+    kill = parse_faults([{"kind": "kill", "node": "/vessel_1/quantizer", "at": 1}])
+    for section, refused in (({"kind": "zooming", "step_min": 0.001, "levels": 64, "zoom": 2, "zoom_steps": 12}, True),
+                             (None, False)):
+        doc = dict(paper_scenario.document)  # type: ignore[attr-defined]
+        if section is not None:
+            doc["quantizer"] = section
+        plan = prepare_run(parse_scenario(doc), tmp_path / f"run_{refused}", steps=10)  # type: ignore[operator]
+        problems = check_faults(kill, plan, plan_children(plan, "node"), hosts=None, respawn=True)
+        assert any("cannot resume this quantizer" in p for p in problems) == refused, problems

@@ -309,7 +309,7 @@ def test_bad_hosts_and_faults_are_refused(tmp_path: Path, netns_tag: str) -> Non
     _refused(tmp_path, ["--hosts", "per-vessel", "--group", "all"], "--group all: process all holds nodes on hosts")
     _refused(tmp_path, ["--hosts", "per-vessel", "--fault", "loss:host=vessel_7,percent=5"], "no host 'vessel_7'")
     _refused(tmp_path, ["--fault", "loss:host=all,percent=5"], "needs --hosts")
-    _refused(tmp_path, ["--fault", "loss:host=all,percent=150"], "--fault[0].percent: must be >= 0 and <= 100")
+    _refused(tmp_path, ["--fault", "loss:host=all,percent=150"], "--fault[0].percent: must lie in [0, 100]")
     _refused(tmp_path, ["--fault", "kill:node=/leader/leader,at=1", "--respawn"],
              "--respawn resumes only controller and quantizer nodes")
     _refused(tmp_path, ["--fault", "kill:node=/vessel_1/controller,at=1", "--respawn", "--group", "vessel"],

@@ -108,10 +108,24 @@ def quantizer_kinds_section() -> str:
     return "\n".join(lines)
 
 
+def fault_kinds_section() -> str:
+    from fleet_core.faults import FAULT_KINDS
+
+    lines = ["| kind | fields | what happens |", "|---|---|---|"]
+    for k in FAULT_KINDS.values():
+        target = {"host": "`host` (a host or `all`)" if k.all_hosts else "`host`",
+                  "node": "`node` (fully qualified, e.g. `/vessel_1/controller`)"}.get(k.target, "")
+        fields = [target] if target else []
+        fields += [_field_text(f) + ("" if f.default is None else f" (default {f.default:g})") for f in k.fields]
+        lines.append(f"| `{k.name}` | {_cell(', '.join(fields))} | {_cell(k.effect)} |")
+    return "\n".join(lines)
+
+
 #: file -> {section name -> what writes it}
 SECTIONS: dict[Path, dict[str, Callable[[], str]]] = {
     INTERFACES: {"topics": topics_section, "frames": frames_section, "parameters": params_section},
     DOCS / "scenarios_and_studies.md": {"quantizer kinds": quantizer_kinds_section},
+    DOCS / "running.md": {"fault kinds": fault_kinds_section},
 }
 
 

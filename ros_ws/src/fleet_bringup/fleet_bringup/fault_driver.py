@@ -9,8 +9,9 @@ again at once, resumed from its last published values
 stays bit-identical to the in-process simulator. Free-running, a kill
 happens at its fleet time (there is no barrier to cut at).
 
-A partition takes the host's link down (both ends) and up again; the
-leader's silence is SIGSTOP / SIGCONT of its process. Free-running, the loss
+A window fault (a partition takes the host's link down and up again; the
+leader's silence is SIGSTOP / SIGCONT of its process) is begun and ended by
+the handler of its action (fleet_bringup.fault_actions). Free-running, the loss
 and rate limits of the links (fleet_bringup.link_faults) are applied here
 too, at fleet time 0.
 """
@@ -25,10 +26,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from fleet_core.faults import Fault
-from fleet_ros.topics import LEADER_NODE
+from fleet_core.faults import Fault, KillProcess
 
-from .fault_plan import child_of
+from .fault_actions import child_of, handler_of
 from .link_faults import LinkSetup
 from .netns import FleetNetwork, NetworkError
 from .rundir import RunPlan, _write_params
@@ -65,9 +65,9 @@ class FaultDriver:
         self.T = plan.scenario.control_period
         self.net = net
         self.respawn = respawn
-        self.windows = [_Window(f) for f in faults if f.kind in ("partition", "leader_silent")]
-        self.kills = sorted((_Kill(f, max(1, math.ceil(f.at / self.T - 1e-9))) for f in faults if f.kind == "kill"),
-                            key=lambda k: k.step)
+        self.windows = [_Window(f) for f in faults if f.action.window]
+        self.kills = sorted((_Kill(f, max(1, math.ceil(f.at / self.T - 1e-9))) for f in faults
+                             if isinstance(f.action, KillProcess)), key=lambda k: k.step)
         self.events: list[str] = []
         self.log: Callable[[str], None] = log or (lambda line: None)
         self.tracker: ResumeTracker | None = None
@@ -135,15 +135,9 @@ class FaultDriver:
         return None
 
     def _window(self, sup: Supervisor, lockstep: Any, f: Fault, *, begin: bool) -> None:
-        if f.kind == "partition":
-            assert self.net is not None
-            self.net.set_link(f.host, up=not begin)
-            self.note(f"host {f.host} link {'down' if begin else 'up'} (partition) {self.where(lockstep)}")
-        else:
-            child = child_of(sup.children, f"/leader/{LEADER_NODE}")
-            if child is not None and child.proc is not None and child.proc.poll() is None:
-                os.killpg(child.proc.pid, signal.SIGSTOP if begin else signal.SIGCONT)
-            self.note(f"leader {'silent (SIGSTOP)' if begin else 'resumed (SIGCONT)'} {self.where(lockstep)}")
+        handler = handler_of(f)  # by the fault's action (fleet_bringup.fault_actions)
+        what = handler.begin(f, sup, self.net) if begin else handler.end(f, sup, self.net)
+        self.note(f"{what} {self.where(lockstep)}")
 
     def _kill(self, sup: Supervisor, k: _Kill, master: Any) -> str | None:
         resume: dict[str, Any] | None = None

@@ -28,7 +28,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from fleet_core.faults import Fault, link_faults_of
+from fleet_core.faults import Fault, host_environment, link_faults_of
 
 from .netns import HOST_IFACE, FleetNetwork, NetworkError
 
@@ -184,6 +184,9 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
         s0.pop("kbit", None)
         out.lines.append(f"{exempt_host}: no loss or rate limit on its link or on the traffic to and from it "
                          "(--unlimited-shore: the recorder is a probe)")
+    for host, env in host_environment(faults, hosts).items():  # HostEnvironment faults: their host's processes
+        out.env.setdefault(host, {}).update(env)
+        out.lines.append(f"{host}: " + ", ".join(f"{k}={v}" for k, v in env.items()) + " in its processes' environment")
     has_delay = any("delay_ms" in s for s in per_host.values())
     netem = netem_available(net) if has_delay else False
     for host, s in per_host.items():
@@ -206,7 +209,7 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
             continue
         if "delay_ms" in s:
             out.emulated_delay = True
-            out.env[host] = {"FLEET_RX_DELAY_MS": f"{delay:g}", "FLEET_RX_JITTER_MS": f"{jitter:g}"}
+            out.env.setdefault(host, {}).update(FLEET_RX_DELAY_MS=f"{delay:g}", FLEET_RX_JITTER_MS=f"{jitter:g}")
             out.lines.append(f"{host}: delay {delay:g} ms +- {jitter:g} ms EMULATED in the receive path "
                              "(no netem in this kernel)")
         if s.get("kbit"):

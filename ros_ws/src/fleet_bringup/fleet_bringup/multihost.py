@@ -9,7 +9,6 @@ link and rule goes).
 
 from __future__ import annotations
 
-import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -85,13 +84,8 @@ class HostsAndFaults:
                 if len(on) > 1:
                     problems.append(f"--group {self.grouping}: process {c.name} holds nodes on hosts "
                                     f"{', '.join(sorted(on))}; use --group node (one process per node)")
-        if any(f.kind == "loss" for f in self.faults) and shutil.which("nft") is None:
-            problems.append("loss faults need nftables' 'nft' command (Debian package nftables; "
-                            "scripts/bootstrap.sh installs it as root)")
         if self.unlimited_shore and self.hosts_spec is None:
             problems.append("--unlimited-shore: only with --hosts")
-        if self.respawn and not any(f.kind == "kill" for f in self.faults):
-            problems.append("--respawn: no kill fault to respawn from (add --fault kill:node=...,at=...)")
         problems += check_faults(self.faults, self.plan, children, hosts=host_names, respawn=self.respawn)
         return problems
 
