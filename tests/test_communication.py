@@ -366,3 +366,36 @@ def test_own_q_current_reads_the_own_quantizer_on_board() -> None:
     assert (current.messages["q_vbar"] <= len(current.t) // 30 + 1).all()
     policy, problems = parse_communication({"own_q": "somewhere"})
     assert policy is None and problems[0][0] == "communication.own_q"
+
+
+# --- the table of send modes (fleet_core.communication.SEND_MODES): every mode, section to node parameters ----
+
+from fleet_core.communication import SEND_MODES  # noqa: E402
+
+
+@pytest.mark.parametrize("mode", list(SEND_MODES))
+def test_every_send_mode_parses_round_trips_and_gates_as_declared(mode: str) -> None:
+    from fleet_core.communication import EventGate, parse_communication
+    from fleet_core.params import COMMUNICATION_PARAMS, communication_from_parameters, communication_parameters
+
+    m = SEND_MODES[mode]
+    rule_doc: dict[str, object] = {"send": mode, "heartbeat": 1.0}
+    if m.thresholds:
+        rule_doc["threshold"] = 0.05
+    policy, problems = parse_communication({"q_vbar": rule_doc})
+    assert policy is not None and not problems, problems
+    flat = communication_parameters(policy)
+    assert set(flat) == {d.name for d in COMMUNICATION_PARAMS}
+    assert communication_from_parameters(flat) == policy
+    # what the gate does is what the mode declares
+    gate = EventGate(policy.q_vbar, 0.01)
+    xs = [(0.001 * k, 0.0, 0.0) for k in range(50)]  # a slow ramp: a change every tick, below the threshold
+    held = [gate.offer(k, x) for k, x in enumerate(xs)]
+    if m.always or not m.thresholds:
+        assert held == xs and gate.messages == 50  # every tick / every change: the current value
+    else:
+        assert held != xs and gate.messages < 50
+    assert policy.q_vbar.holds_current(0.01) == m.holds_current
+    if not m.thresholds:
+        bad, problems = parse_communication({"q_vbar": {"send": mode, "threshold": 0.1}})
+        assert bad is None and "apply to send: on_delta only" in problems[0][1]

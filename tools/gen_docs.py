@@ -121,11 +121,23 @@ def fault_kinds_section() -> str:
     return "\n".join(lines)
 
 
+def send_modes_section() -> str:
+    from fleet_core.communication import SEND_MODES
+
+    lines = ["| `send` | an event is | `threshold`, `relative` apply | receivers hold the current value |",
+             "|---|---|---|---|"]
+    for m in SEND_MODES.values():
+        lines.append(f"| `{m.name}` | {_cell(m.description)} | {'yes' if m.thresholds else 'no'} "
+                     f"| {'yes, unless `min_interval` holds it back' if m.holds_current else 'no'} |")
+    return "\n".join(lines)
+
+
 #: file -> {section name -> what writes it}
 SECTIONS: dict[Path, dict[str, Callable[[], str]]] = {
     INTERFACES: {"topics": topics_section, "frames": frames_section, "parameters": params_section},
     DOCS / "scenarios_and_studies.md": {"quantizer kinds": quantizer_kinds_section},
     DOCS / "running.md": {"fault kinds": fault_kinds_section},
+    DOCS / "communication.md": {"send modes": send_modes_section},
 }
 
 

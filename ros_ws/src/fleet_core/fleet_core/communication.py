@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from ._validate import Vec3
+from .kinds import Field, Kinds
 
 #: The kinds of value a follower sends, in the order of a scenario's ``communication:`` section.
 TOPIC_KINDS = ("q_eta", "q_vbar", "alpha", "alpha_dot")
@@ -53,11 +54,52 @@ RELIABILITIES = ("reliable", "best_effort")
 #: or the quantizer's current output (``current``: read on board, no link crossed; the rules then govern
 #: only what the out-neighbours hold).
 OWN_Q_MODES = ("held", "current")
-#: How a rule decides an event (module docstring).
-SEND_MODES = ("every_tick", "on_change", "on_delta")
+
+
+@dataclass(frozen=True)
+class SendMode:
+    """How a rule decides an event (the module docstring): one entry of :data:`SEND_MODES`.
+
+    An event is ``always`` one (every tick), or a component of x differing from
+    the last value sent s by more than ``max(threshold_c, relative |s_c|)``:
+    with ``thresholds`` the rule's own (send-on-delta), without them 0 (any
+    change).
+    """
+
+    name: str
+    #: what counts as an event, for the docs
+    description: str
+    #: every tick is an event
+    always: bool = False
+    #: the rule's threshold and relative fields apply (without: both are 0, any change is an event)
+    thresholds: bool = False
+
+    @property
+    def holds_current(self) -> bool:
+        """Whether a receiver holds the sender's current value when nothing else (a minimum gap) holds it back."""
+        return not self.thresholds
+
+
+#: The send modes (fleet_core.kinds).
+SEND_MODES: Kinds[SendMode] = Kinds("send mode", [
+    SendMode("every_tick", "every tick", always=True),
+    SendMode("on_change", "any component changed"),
+    SendMode("on_delta", "a component moved by more than `max(threshold_c, relative * abs(s_c))` from the last "
+             "value sent s (send-on-delta)", thresholds=True),
+])
 #: Longest heartbeat or minimum inter-event time accepted [s].
 MAX_INTERVAL = 3600.0
-_RULE_KEYS = ("send", "threshold", "relative", "heartbeat", "min_interval")
+#: The numeric fields of a rule (``threshold`` is one such number per component), declared once: the scenario
+#: section checks them, the nodes' parameters (fleet_core.params.COMMUNICATION_PARAMS) carry their ranges.
+RULE_FIELDS: dict[str, Field] = {f.name: f for f in (
+    Field("threshold", "absolute threshold per component", 0.0, low=0.0, unit="of the value"),
+    Field("relative", "threshold relative to the last value sent", 0.0, low=0.0, high=10.0),
+    Field("heartbeat", "seconds without a message after which the value goes out anyway (0: none)", 0.0, low=0.0,
+          high=MAX_INTERVAL, unit="s"),
+    Field("min_interval", "least seconds between two messages (0: none)", 0.0, low=0.0, high=MAX_INTERVAL,
+          unit="s"),
+)}
+_RULE_KEYS = ("send", *RULE_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -74,17 +116,22 @@ class EventRule:
     #: least seconds between two messages (0: none)
     min_interval: float = 0.0
 
+    @property
+    def mode(self) -> SendMode:
+        """Its send mode's entry in :data:`SEND_MODES` (a rule is built only with a known one)."""
+        return SEND_MODES[self.send]
+
     def ticks(self, period: float) -> tuple[int, int]:
         """(heartbeat, minimum inter-event time) in whole ticks of ``period``, rounded up (0: none)."""
         return _ticks(self.heartbeat, period), _ticks(self.min_interval, period)
 
     def holds_current(self, period: float) -> bool:
         """Whether a receiver always holds the sender's current value (every tick, or on change, no minimum gap)."""
-        return self.send in ("every_tick", "on_change") and _ticks(self.min_interval, period) <= 1
+        return self.mode.holds_current and _ticks(self.min_interval, period) <= 1
 
     def to_document(self) -> dict[str, Any]:
         out: dict[str, Any] = {"send": self.send}
-        if self.send == "on_delta":
+        if self.mode.thresholds:
             out.update(threshold=list(self.threshold), relative=self.relative)
         out.update(heartbeat=self.heartbeat, min_interval=self.min_interval)
         return out
@@ -170,12 +217,13 @@ class EventGate:
 
     def __init__(self, rule: EventRule, period: float) -> None:
         self.heartbeat, self.gap = rule.ticks(period)
-        self.every = rule.send == "every_tick"
+        mode = rule.mode
+        self.every = mode.always
         # on change with no minimum gap, what a receiver holds equals x but for the sign of a zero: it is
         # given x itself, so the paper's controllers see the very bits they compute from
         self.current = rule.holds_current(period)
-        self.threshold = rule.threshold if rule.send == "on_delta" else (0.0, 0.0, 0.0)
-        self.relative = rule.relative if rule.send == "on_delta" else 0.0
+        self.threshold = rule.threshold if mode.thresholds else (0.0, 0.0, 0.0)
+        self.relative = rule.relative if mode.thresholds else 0.0
         self.held: Vec3 | None = None
         self.sent_at = 0
         self.messages = 0
@@ -221,7 +269,7 @@ def free_running_policy(policy: CommunicationPolicy, publish: str, heartbeat: fl
     def q_rule(rule: EventRule) -> EventRule:
         if publish == "every_step":
             return EventRule()
-        if heartbeat is None or rule.send == "every_tick":
+        if heartbeat is None or rule.mode.always:
             return rule
         return replace(rule, heartbeat=heartbeat)
 
@@ -271,7 +319,7 @@ def parse_communication(value: Any, path: str = "communication") -> tuple[Commun
         # nothing repairs a lost message but the next one: a kind sent on events needs a heartbeat
         problems += [(f"{path}.{kind}.heartbeat", "must be > 0 with reliability: best_effort (a lost event "
                                                   "would be held for ever)")
-                     for kind in KINDS if policy.rule(kind).send != "every_tick" and policy.rule(kind).heartbeat <= 0]
+                     for kind in KINDS if not policy.rule(kind).mode.always and policy.rule(kind).heartbeat <= 0]
     return (None, problems) if problems else (policy, [])
 
 
@@ -286,27 +334,32 @@ def _rule(value: Any, path: str, base: EventRule, problems: list[tuple[str, str]
     before = len(problems)
     send = value.get("send", base.send)
     if send not in SEND_MODES:
-        problems.append((f"{path}.send", f"unknown {send!r}, expected one of: {', '.join(SEND_MODES)}"))
+        problems.append((f"{path}.send", SEND_MODES.unknown(send)))
+        return None
+    mode = SEND_MODES[send]
     fields: dict[str, Any] = {"send": send}
     if "threshold" in value:
         raw = value["threshold"]
         vec = raw if isinstance(raw, list) else [raw] * 3
-        if len(vec) != 3 or not all(_number(x) and x >= 0 for x in vec):
+        if len(vec) != 3 or not all(_number(x) and RULE_FIELDS["threshold"].problem(float(x)) is None for x in vec):
             problems.append((f"{path}.threshold", f"expected a number >= 0 or 3 of them (x, y, psi), got {raw!r}"))
         else:
             fields["threshold"] = tuple(float(x) for x in vec)
-    for key, high in (("relative", 10.0), ("heartbeat", MAX_INTERVAL), ("min_interval", MAX_INTERVAL)):
+    for key in ("relative", "heartbeat", "min_interval"):
         if key in value:
             raw = value[key]
-            if not (_number(raw) and 0 <= raw <= high):
-                problems.append((f"{path}.{key}", f"must be a number in [0, {high:g}], got {raw!r}"))
+            why = RULE_FIELDS[key].problem(float(raw)) if _number(raw) else f"expected a number, got {raw!r}"
+            if why is not None:
+                problems.append((f"{path}.{key}", why))
             else:
                 fields[key] = float(raw)
     rule = replace(base, **fields)
-    if send != "on_delta" and any(k in value for k in ("threshold", "relative")):
-        problems.append((path, f"threshold and relative apply to send: on_delta only (send is {send})"))
-    elif send == "on_delta" and rule.threshold == (0.0, 0.0, 0.0) and rule.relative == 0.0:
-        problems.append((path, "send: on_delta needs a threshold or relative above 0 (on_change sends every change)"))
+    with_thresholds = [m for m in SEND_MODES if SEND_MODES[m].thresholds]
+    if not mode.thresholds and any(k in value for k in ("threshold", "relative")):
+        problems.append((path, f"threshold and relative apply to send: {' or '.join(with_thresholds)} only "
+                               f"(send is {send})"))
+    elif mode.thresholds and rule.threshold == (0.0, 0.0, 0.0) and rule.relative == 0.0:
+        problems.append((path, f"send: {send} needs a threshold or relative above 0 (on_change sends every change)"))
     return None if len(problems) > before else rule
 
 

@@ -409,7 +409,7 @@ class LaneMessages:
         if bad:
             raise ValueError(f"rules: lanes run only rules that hold the current value, got {bad[0]}")
         lanes = len(rules)
-        self.every = np.array([rule.send == "every_tick" for rule in rules], dtype=bool)
+        self.every = np.array([rule.mode.always for rule in rules], dtype=bool)
         self.all_every = bool(self.every.all())
         self.heartbeat = np.array([rule.ticks(period)[0] for rule in rules], dtype=np.int64)
         self.beats = bool(self.heartbeat.any())

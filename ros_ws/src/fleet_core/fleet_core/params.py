@@ -17,7 +17,8 @@ from dataclasses import dataclass, replace
 from typing import Union
 
 from ._validate import Vec3
-from .communication import KINDS, CommunicationPolicy, parse_communication
+from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
+                            parse_communication)
 from .errors import ParameterError
 from .controller import FollowerLaw, Gains
 from .integrators import IntegratorSpec, Plant
@@ -335,6 +336,34 @@ def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
 # --- communication policy (quantizer_node, vessel_controller, leader_node) -----------
 
 
+def _communication_decls() -> tuple[ParamDecl, ...]:
+    paper = PRESETS["paper"]  # the defaults: the paper preset, as a node without a parameter file runs
+    out = [ParamDecl("communication.preset", paper.preset, "name of the preset the policy started from (for the logs)"),
+           ParamDecl("communication.reliability", paper.reliability,
+                     f"free mode: DDS reliability of the event-triggered topics: {' or '.join(RELIABILITIES)}"),
+           ParamDecl("communication.own_q", paper.own_q,
+                     f"what a controller holds of its own q: {' or '.join(OWN_Q_MODES)} (current: on board, the q "
+                     "rules govern only what the out-neighbours hold)")]
+    thresholds = " or ".join(m for m in SEND_MODES if SEND_MODES[m].thresholds)
+    for kind in KINDS:
+        rule = paper.rule(kind)
+        out.append(ParamDecl(f"communication.{kind}.send", rule.send,
+                             f"{kind}: when it goes out: {', '.join(SEND_MODES)} (fleet_core.communication)"))
+        for name, f in RULE_FIELDS.items():
+            value = getattr(rule, name)
+            only = f", {thresholds}" if name in ("threshold", "relative") else ""
+            bounds = f.bounds() if name != "threshold" else None
+            out.append(ParamDecl(f"communication.{kind}.{name}", list(value) if name == "threshold" else value,
+                                 f"{kind}{only}: {f.description}", *(bounds or (None, None))))
+    return tuple(out)
+
+
+#: The communication policy's parameters of a node (:func:`communication_parameters`): one rule per kind of
+#: message, the defaults those of the ``paper`` preset.
+COMMUNICATION_PARAMS: tuple[ParamDecl, ...] = _communication_decls()
+
+
+
 def communication_parameters(policy: CommunicationPolicy) -> Params:
     """``communication.reliability`` and ``communication.<kind>.<field>`` of every kind (fleet_core.communication)."""
     out: Params = {"communication.preset": policy.preset, "communication.reliability": policy.reliability,
@@ -356,7 +385,7 @@ def communication_from_parameters(p: Mapping[str, ParamValue]) -> CommunicationP
         send = str(p[f"communication.{kind}.send"])
         rule: dict[str, object] = {"send": send, "heartbeat": float(p[f"communication.{kind}.heartbeat"]),  # type: ignore[arg-type]
                                    "min_interval": float(p[f"communication.{kind}.min_interval"])}  # type: ignore[arg-type]
-        if send == "on_delta":
+        if send in SEND_MODES and SEND_MODES[send].thresholds:
             rule.update(threshold=list(_vec(p, f"communication.{kind}.threshold")),
                         relative=float(p[f"communication.{kind}.relative"]))  # type: ignore[arg-type]
         doc[kind] = rule

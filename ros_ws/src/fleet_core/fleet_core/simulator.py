@@ -192,7 +192,7 @@ def _lanes_can_run(scenario: Scenario) -> bool:
     policy = scenario.communication
     return (scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
             and policy.holds_current(scenario.control_period)
-            and all(policy.rule(kind).send == "every_tick" for kind in LEADER_KINDS))
+            and all(policy.rule(kind).mode.always for kind in LEADER_KINDS))
 
 
 def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) -> bool:
@@ -325,7 +325,7 @@ def _simulate(
     g_qe, g_qv, g_al, g_ald = (gates[kind] for kind in TOPIC_KINDS)
     # alpha that goes out every tick is held as it is: no gate on the per-step path, K messages each
     alpha_gated = not (policy.alpha.holds_current(T) and policy.alpha_dot.holds_current(T)
-                       and policy.alpha.send == policy.alpha_dot.send == "every_tick")
+                       and policy.alpha.mode.always and policy.alpha_dot.mode.always)
 
     # what the followers with b_i > 0 hold of p0, p0_dot (every tick: the value itself)
     g_p0, g_p0d = EventGate(policy.p0, T), EventGate(policy.p0_dot, T)

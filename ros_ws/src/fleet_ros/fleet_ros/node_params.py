@@ -67,31 +67,10 @@ PUBLISH_DERIVED = ParamSpec(
 
 
 def communication_params() -> tuple[ParamSpec, ...]:
-    """The communication policy (fleet_core.params.communication_parameters): one rule per kind of message."""
-    from fleet_core.communication import KINDS, MAX_INTERVAL, OWN_Q_MODES, RELIABILITIES, SEND_MODES
+    """The communication policy (fleet_core.params.COMMUNICATION_PARAMS): one rule per kind of message."""
+    from fleet_core.params import COMMUNICATION_PARAMS
 
-    out = [ParamSpec("communication.preset", "paper", "name of the preset the policy started from (for the logs)"),
-           ParamSpec("communication.reliability", "reliable",
-                     f"free mode: DDS reliability of the event-triggered topics: {' or '.join(RELIABILITIES)}"),
-           ParamSpec("communication.own_q", "held",
-                     f"what a controller holds of its own q: {' or '.join(OWN_Q_MODES)} (current: on board, the q "
-                     "rules govern only what the out-neighbours hold)")]
-    for kind in KINDS:
-        every = kind in ("alpha", "alpha_dot", "p0", "p0_dot")
-        out += [
-            ParamSpec(f"communication.{kind}.send", "every_tick" if every else "on_change",
-                      f"{kind}: when it goes out: {', '.join(SEND_MODES)} (fleet_core.communication)"),
-            ParamSpec(f"communication.{kind}.threshold", [0.0, 0.0, 0.0],
-                      f"{kind}, on_delta: absolute threshold per component"),
-            ParamSpec(f"communication.{kind}.relative", 0.0, f"{kind}, on_delta: threshold relative to the value sent",
-                      0.0, 10.0),
-            ParamSpec(f"communication.{kind}.heartbeat", 0.0 if every else 1.0,
-                      f"{kind}: seconds without a message after which the value goes out anyway (0: none)",
-                      0.0, MAX_INTERVAL),
-            ParamSpec(f"communication.{kind}.min_interval", 0.0, f"{kind}: least seconds between two messages",
-                      0.0, MAX_INTERVAL),
-        ]
-    return tuple(out)
+    return ParamSpec.of(COMMUNICATION_PARAMS)
 
 
 def sinusoid_params(prefix: str, unit: str) -> tuple[ParamSpec, ...]:
