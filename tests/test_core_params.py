@@ -57,3 +57,53 @@ def test_bad_parameter_sets_name_the_parameter() -> None:
     lp["trajectory.kind"] = "spiral"
     with pytest.raises(ValueError, match="trajectory.kind: unknown 'spiral'"):
         P.leader_from_parameters(lp)
+
+
+# --- the tables of trajectory kinds, disturbance kinds and integrators: every entry reaches its node ----------
+
+
+def test_every_trajectory_kind_parses_and_writes_only_declared_parameters(paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    """Each kind of fleet_core.leader.TRAJECTORY_KINDS: its docs example section parses, the leader node's flat
+    parameters it writes are all declared (TRAJECTORY_PARAMS) and read back to the same trajectory."""
+    from fleet_core.leader import TRAJECTORY_KINDS, TRAJECTORY_PARAMS, trajectory_kind_of
+    from fleet_core.scenario import parse_scenario
+
+    examples = {"sinusoid": paper_scenario.document["leader"],
+                "line": {"kind": "line", "start": [0, 1, 0], "velocity": [0.1, 0.2, 0]},
+                "circle": {"kind": "circle", "center": [1, 2], "radius": 3, "rate": -0.05, "phase": 0.5},
+                "waypoints": {"kind": "waypoints", "times": [0, 10, 20], "points": [[0, 0, 0], [1, 0, 0], [1, 1, 1.5]]}}
+    assert set(examples) == set(TRAJECTORY_KINDS), "a new trajectory kind: give it an example here"
+    declared = {d.name for d in TRAJECTORY_PARAMS}
+    for name, section in examples.items():
+        doc = dict(paper_scenario.document)
+        doc["leader"] = section
+        sc = parse_scenario(doc)
+        assert trajectory_kind_of(sc.leader).name == name
+        flat = P.leader_parameters(sc)
+        assert set(flat) - {"control_period"} <= declared, sorted(set(flat) - declared)
+        assert P.leader_from_parameters(flat) == sc.leader
+    with pytest.raises(P.ParameterError, match="trajectory.kind: unknown 'spiral', expected one of: sinusoid"):
+        P.leader_from_parameters({"trajectory.kind": "spiral"})
+
+
+def test_every_disturbance_kind_and_integrator_reaches_the_plant_node(paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    from fleet_core.integrators import INTEGRATOR_PARAMS, INTEGRATORS
+    from fleet_core.scenario import parse_scenario
+    from fleet_core.signals import DISTURBANCE_KINDS, signal_kind_decls
+
+    declared = {d.name for d in (*INTEGRATOR_PARAMS, *signal_kind_decls("disturbance", ""))}
+    for dist in DISTURBANCE_KINDS:
+        for method in INTEGRATORS:
+            doc = dict(paper_scenario.document)
+            doc["integrator"] = {"method": method}
+            if dist != paper_scenario.document["disturbance"]["kind"]:
+                doc["disturbance"] = {"kind": dist}
+            sc = parse_scenario(doc)
+            flat = P.plant_parameters(sc, 0)
+            assert {k for k in flat if k.startswith(("integrator.", "disturbance."))} <= declared
+            back = P.plant_from_parameters(flat)
+            assert back.plant == sc.followers[0].plant and back.integrator == sc.integrator
+    bad = P.plant_parameters(paper_scenario, 0)
+    bad["disturbance.kind"] = "gusts"
+    with pytest.raises(P.ParameterError, match="disturbance.kind: unknown 'gusts', expected one of: none, sinusoid"):
+        P.plant_from_parameters(bad)

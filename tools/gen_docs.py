@@ -132,10 +132,37 @@ def send_modes_section() -> str:
     return "\n".join(lines)
 
 
+def trajectory_kinds_section() -> str:
+    from fleet_core.leader import TRAJECTORY_KINDS
+    from fleet_core.signals import DISTURBANCE_KINDS
+
+    lines = ["| section | `kind` | fields | what it is |", "|---|---|---|---|"]
+    for k in TRAJECTORY_KINDS.values():
+        lines.append(f"| `leader` | `{k.name}` | {_cell(k.fields)} | {_cell(k.description)} |")
+    for d in DISTURBANCE_KINDS.values():
+        lines.append(f"| `disturbance` | `{d.name}` | {_cell(', '.join(f'`{f}`' for f in d.keys) or 'none')} "
+                     f"| {_cell(d.description)} |")
+    return "\n".join(lines)
+
+
+def integrators_section() -> str:
+    from fleet_core.integrators import INTEGRATORS, RTOL, SUBSTEPS
+
+    lines = ["| `integrator.method` | what it is |", "|---|---|"]
+    lines += [f"| `{k.name}`{' (default)' if i == 0 else ''} | {_cell(k.description)} |"
+              for i, k in enumerate(INTEGRATORS.values())]
+    lines += ["", "| field | range | default | meaning |", "|---|---|---|---|"]
+    lines += [f"| `integrator.{f.name}` | {f.range_text()}{' (whole number)' if f.integer else ''} | {f.default:g} "
+              f"| {_cell(f.description)} |" for f in (SUBSTEPS, RTOL)]
+    return "\n".join(lines)
+
+
 #: file -> {section name -> what writes it}
 SECTIONS: dict[Path, dict[str, Callable[[], str]]] = {
     INTERFACES: {"topics": topics_section, "frames": frames_section, "parameters": params_section},
-    DOCS / "scenarios_and_studies.md": {"quantizer kinds": quantizer_kinds_section},
+    DOCS / "scenarios_and_studies.md": {"quantizer kinds": quantizer_kinds_section,
+                                        "trajectory kinds": trajectory_kinds_section,
+                                        "integrators": integrators_section},
     DOCS / "running.md": {"fault kinds": fault_kinds_section},
     DOCS / "communication.md": {"send modes": send_modes_section},
 }

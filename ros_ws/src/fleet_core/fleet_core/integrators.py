@@ -5,19 +5,30 @@ Within a period tau is constant and xi(t) is evaluated continuously
 of substeps: deterministic, allocation-free and the same operations on every
 machine, which the bit-identity between in-process and distributed runs
 needs. ``dop853`` (scipy, adaptive, rtol 1e-10) is the reference.
+
+:data:`INTEGRATORS` is the table of the methods (fleet_core.kinds); the
+fields of an :class:`IntegratorSpec` are declared once (:data:`SUBSTEPS`,
+:data:`RTOL`): the scenario's ``integrator:`` section, the plant node's
+parameters (:data:`INTEGRATOR_PARAMS`) and the docs read them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from ._validate import Vec3
+from .flat import ParamDecl
+from .kinds import Field, Kinds
 from .signals import SinusoidSignal
 from .vessel import State6, VesselModel, rhs_kernel
 
-INTEGRATORS = ("rk4", "dop853")
+#: RK4 substeps per control period.
+SUBSTEPS = Field("substeps", "RK4 substeps per control period", 1.0, low=1.0, high=100_000.0, integer=True)
+#: DOP853's relative tolerance (atol = rtol * 1e-2).
+RTOL = Field("rtol", "DOP853 relative tolerance (atol = rtol * 1e-2)", 1e-10, low=1e-14, high=1e-2)
 
 
 @dataclass(frozen=True)
@@ -31,8 +42,8 @@ class IntegratorSpec:
     """
 
     method: str = "rk4"
-    substeps: int = 1
-    rtol: float = 1e-10
+    substeps: int = int(SUBSTEPS.default or 1)
+    rtol: float = float(RTOL.default or 1e-10)
 
 
 @dataclass(frozen=True)
@@ -97,12 +108,35 @@ def _dop853(plant: Plant, state: State6, tau: Vec3, t0: float, period: float, rt
     return (float(y[0]), float(y[1]), float(y[2]), float(y[3]), float(y[4]), float(y[5]))
 
 
+@dataclass(frozen=True)
+class IntegratorKind:
+    """One integration method: its name, what it is, and the period step it runs."""
+
+    name: str
+    description: str
+    step: Callable[[Plant, State6, Vec3, float, float, IntegratorSpec], State6]
+
+
+#: The integration methods (fleet_core.kinds); the first is the default.
+INTEGRATORS: Kinds[IntegratorKind] = Kinds("integrator method", [
+    IntegratorKind("rk4", "classical RK4, `substeps` fixed steps per period: deterministic, the same operations on "
+                          "every machine (the bit-identity of the run modes needs it)",
+                   lambda plant, state, tau, t0, period, spec: _rk4(plant, state, tau, t0, period, spec.substeps)),
+    IntegratorKind("dop853", "scipy's adaptive DOP853 at `rtol`: the reference",
+                   lambda plant, state, tau, t0, period, spec: _dop853(plant, state, tau, t0, period, spec.rtol)),
+])
+
+#: The plant node's integrator parameters.
+INTEGRATOR_PARAMS: tuple[ParamDecl, ...] = (
+    ParamDecl("integrator.method", IntegratorSpec.method, f"{' or '.join(INTEGRATORS)} (the first is the default; "
+              "docs/scenarios_and_studies.md)"),
+    ParamDecl.of_field("integrator.substeps", SUBSTEPS, IntegratorSpec.substeps),
+    ParamDecl.of_field("integrator.rtol", RTOL, IntegratorSpec.rtol),
+)
+
+
 def integrate_period(
     plant: Plant, state: State6, tau: Vec3, t0: float, period: float, spec: IntegratorSpec,
 ) -> State6:
-    """State at ``t0 + period`` from ``state`` at ``t0`` with tau held (ZOH)."""
-    if spec.method == "rk4":
-        return _rk4(plant, state, tau, t0, period, spec.substeps)
-    if spec.method == "dop853":
-        return _dop853(plant, state, tau, t0, period, spec.rtol)
-    raise ValueError(f"integrator.method: unknown {spec.method!r}, expected one of {INTEGRATORS}")
+    """State at ``t0 + period`` from ``state`` at ``t0`` with tau held (ZOH), by the spec's method."""
+    return INTEGRATORS[spec.method].step(plant, state, tau, t0, period, spec)

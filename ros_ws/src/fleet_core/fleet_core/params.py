@@ -14,97 +14,23 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Union
 
 from ._validate import Vec3
 from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
                             parse_communication)
 from .errors import ParameterError
+from .flat import ParamDecl, Params, ParamValue, seq as _seq, vec as _vec
 from .controller import FollowerLaw, Gains
 from .integrators import IntegratorSpec, Plant
-from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
+from .leader import Trajectory, trajectory_from_parameters, trajectory_kind_of
 from .quantizers import COMPONENTS, PAPER_QUANTIZER, QUANTIZER_FIELDS, QUANTIZER_KINDS, QuantizerSpec, StateQuantizer
 from .scenario import Scenario
-from .signals import SinusoidSignal, SinusoidTerm
+from .signals import signal_kind_from_parameters, signal_kind_parameters
 from .thrusters import NO_LIMIT, Thrusters
 from .vessel import VesselModel
 
-ParamValue = Union[bool, int, float, str, list[float], list[int], list[str]]
-Params = dict[str, ParamValue]
-
-
-@dataclass(frozen=True)
-class ParamDecl:
-    """One declared parameter of a node, ROS-free: name, default, description, range, read-only.
-
-    fleet_ros.node_params.ParamSpec is this with its rclpy descriptor; the
-    declarations derived here from the kinds' tables (quantizer fields,
-    communication rules) are the ones the nodes declare.
-    """
-
-    name: str
-    default: ParamValue
-    description: str
-    low: float | int | None = None
-    high: float | int | None = None
-    read_only: bool = True
-
-
 def _flat3x3(m: tuple[Vec3, Vec3, Vec3]) -> list[float]:
     return [float(x) for row in m for x in row]
-
-
-def _signal_parameters(prefix: str, signal: SinusoidSignal) -> Params:
-    """A sum-of-sinusoids signal as parallel arrays (one entry per term)."""
-    comp, amp, freq, phase, func = [], [], [], [], []
-    for c, terms in enumerate(signal.components):
-        for term in terms:
-            comp.append(c)
-            amp.append(float(term.amplitude))
-            freq.append(float(term.frequency))
-            phase.append(float(term.phase))
-            func.append(term.function)
-    if not comp:
-        return {f"{prefix}.kind": "none"}
-    return {
-        f"{prefix}.kind": "sinusoid",
-        f"{prefix}.component": comp, f"{prefix}.amplitude": amp,
-        f"{prefix}.frequency": freq, f"{prefix}.phase": phase, f"{prefix}.function": func,
-    }
-
-
-def _signal_from_parameters(prefix: str, p: Mapping[str, ParamValue]) -> SinusoidSignal:
-    kind = p.get(f"{prefix}.kind", "none")
-    if kind == "none":
-        return SinusoidSignal.zero()
-    if kind != "sinusoid":
-        raise ParameterError(f"{prefix}.kind: unknown {kind!r}, expected none or sinusoid")
-    comp = _seq(p, f"{prefix}.component")
-    cols = [_seq(p, f"{prefix}.{k}") for k in ("amplitude", "frequency", "phase", "function")]
-    if any(len(c) != len(comp) for c in cols):
-        raise ParameterError(f"{prefix}: component, amplitude, frequency, phase and function must have equal lengths")
-    parts: list[list[SinusoidTerm]] = [[], [], []]
-    for c, a, f, ph, fn in zip(comp, *cols):
-        if int(c) not in (0, 1, 2):
-            raise ParameterError(f"{prefix}.component: entries must be 0, 1 or 2, got {c}")
-        if fn not in ("sin", "cos"):
-            raise ParameterError(f"{prefix}.function: entries must be sin or cos, got {fn!r}")
-        parts[int(c)].append(SinusoidTerm(float(a), float(f), float(ph), str(fn)))
-    return SinusoidSignal((tuple(parts[0]), tuple(parts[1]), tuple(parts[2])))
-
-
-def _seq(p: Mapping[str, ParamValue], key: str) -> Sequence[object]:
-    value = p.get(key)
-    if not isinstance(value, (list, tuple)):
-        raise ParameterError(f"{key}: expected an array, got {value!r}")
-    return value
-
-
-def _vec(p: Mapping[str, ParamValue], key: str, n: int = 3) -> tuple[float, ...]:
-    seq = _seq(p, key)
-    if len(seq) != n:
-        raise ParameterError(f"{key}: expected {n} numbers, got {len(seq)}")
-    return tuple(float(x) for x in seq)  # type: ignore[arg-type]
 
 
 def _model_parameters(model: VesselModel) -> Params:
@@ -167,14 +93,14 @@ def plant_parameters(scenario: Scenario, i: int) -> Params:
         "integrator.method": scenario.integrator.method,
         "integrator.substeps": scenario.integrator.substeps,
         "integrator.rtol": scenario.integrator.rtol,
-        **_signal_parameters("disturbance", f.disturbance),
+        **signal_kind_parameters("disturbance", f.disturbance),
         "publish_derived": scenario.publish_derived,
         **_thruster_parameters(f.thrusters),
     }
 
 
 def plant_from_parameters(p: Mapping[str, ParamValue]) -> PlantConfig:
-    plant = Plant(_model_from_parameters(p), float(p["theta"]), _signal_from_parameters("disturbance", p))  # type: ignore[arg-type]
+    plant = Plant(_model_from_parameters(p), float(p["theta"]), signal_kind_from_parameters("disturbance", p))  # type: ignore[arg-type]
     spec = IntegratorSpec(str(p["integrator.method"]), int(p["integrator.substeps"]), float(p["integrator.rtol"]))  # type: ignore[arg-type]
     return PlantConfig(plant, _vec(p, "initial.eta"), _vec(p, "initial.v"), spec, float(p["control_period"]),  # type: ignore[arg-type]
                        _thrusters_from_parameters(p))
@@ -297,40 +223,13 @@ def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
 
 
 def leader_parameters(scenario: Scenario) -> Params:
+    """``control_period`` and the trajectory's ``trajectory.*`` (its kind's entry of TRAJECTORY_KINDS)."""
     tr = scenario.leader
-    base: Params = {"control_period": scenario.control_period}
-    if isinstance(tr, SinusoidTrajectory):
-        return {**base, **_signal_parameters("trajectory", tr.signal)}
-    if isinstance(tr, LineTrajectory):
-        return {**base, "trajectory.kind": "line", "trajectory.start": list(tr.start),
-                "trajectory.velocity": list(tr.velocity)}
-    if isinstance(tr, CircleTrajectory):
-        return {**base, "trajectory.kind": "circle", "trajectory.center": list(tr.center),
-                "trajectory.radius": tr.radius, "trajectory.rate": tr.rate, "trajectory.phase0": tr.phase}
-    if isinstance(tr, WaypointTrajectory):
-        return {**base, "trajectory.kind": "waypoints", "trajectory.times": list(tr.times),
-                "trajectory.points": [float(x) for p in tr.points for x in p]}
-    raise TypeError(f"unsupported trajectory {type(tr).__name__}")  # pragma: no cover
+    return {"control_period": scenario.control_period, **trajectory_kind_of(tr).parameters(tr)}
 
 
 def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
-    kind = p.get("trajectory.kind")
-    if kind in ("sinusoid", "none"):
-        return SinusoidTrajectory(_signal_from_parameters("trajectory", p))
-    if kind == "line":
-        return LineTrajectory(_vec(p, "trajectory.start"), _vec(p, "trajectory.velocity"))  # type: ignore[arg-type]
-    if kind == "circle":
-        c = _vec(p, "trajectory.center", 2)
-        return CircleTrajectory((c[0], c[1]), float(p["trajectory.radius"]), float(p["trajectory.rate"]),  # type: ignore[arg-type]
-                                float(p["trajectory.phase0"]))  # type: ignore[arg-type]
-    if kind == "waypoints":
-        times = tuple(float(t) for t in _seq(p, "trajectory.times"))  # type: ignore[arg-type]
-        flat = [float(x) for x in _seq(p, "trajectory.points")]  # type: ignore[arg-type]
-        if len(flat) != 3 * len(times):
-            raise ParameterError("trajectory.points: expected 3 numbers per time")
-        pts = tuple((flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]) for j in range(len(times)))
-        return WaypointTrajectory(times, pts)
-    raise ParameterError(f"trajectory.kind: unknown {kind!r}, expected sinusoid, line, circle or waypoints")
+    return trajectory_from_parameters(p)
 
 
 # --- communication policy (quantizer_node, vessel_controller, leader_node) -----------

@@ -27,7 +27,7 @@ from .errors import GraphError, ScenarioError
 from .faults import fault_problems
 from .fleet import expand_fleet
 from .graph import CommunicationGraph
-from .integrators import INTEGRATORS, IntegratorSpec, Plant
+from .integrators import INTEGRATORS, RTOL, SUBSTEPS, IntegratorSpec, Plant
 from .leader import Trajectory
 from .quantizers import QuantizerSpec
 from .requirements import Requirement, parse_requirements
@@ -43,7 +43,6 @@ from .yaml_file import YamlFileError, read_yaml
 T = TypeVar("T")
 
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
-MAX_SUBSTEPS = 100_000
 #: Stamps are integer nanoseconds k * T, so T must be a whole number of ns.
 NS = 1_000_000_000
 
@@ -287,13 +286,14 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
         idoc = ck.mapping(doc["integrator"], "integrator", ("method",), ("substeps", "rtol"))
         if idoc and "method" in idoc:
             method = ck.choice(idoc["method"], "integrator.method", INTEGRATORS)
-            substeps = idoc.get("substeps", 1)
-            if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= MAX_SUBSTEPS:
-                ck.fail("integrator.substeps", f"must be an integer in 1..{MAX_SUBSTEPS}, got {substeps!r}")
-                substeps = 1
-            rtol = ck.number(idoc.get("rtol", 1e-10), "integrator.rtol", positive=True)
-            if rtol is not None and not 1e-14 <= rtol <= 1e-2:
-                ck.fail("integrator.rtol", f"must lie in [1e-14, 1e-2], got {rtol}")
+            substeps = idoc.get("substeps", IntegratorSpec.substeps)
+            if isinstance(substeps, bool) or not isinstance(substeps, int) or SUBSTEPS.problem(substeps) is not None:
+                ck.fail("integrator.substeps", f"must be an integer in {SUBSTEPS.low:g}..{SUBSTEPS.high:g}, got {substeps!r}")
+                substeps = IntegratorSpec.substeps
+            rtol = ck.number(idoc.get("rtol", IntegratorSpec.rtol), "integrator.rtol", positive=True)
+            why = RTOL.problem(rtol) if rtol is not None else None
+            if why is not None:
+                ck.fail("integrator.rtol", why)
                 rtol = None
             if method and rtol:
                 integ = IntegratorSpec(method, substeps, rtol)

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from .kinds import K, Kinds
+
 _BINOPS: dict[type, Callable[[float, float], float]] = {
     ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
     ast.Div: operator.truediv, ast.Pow: operator.pow,
@@ -120,6 +122,14 @@ class FieldChecker:
                 return None
             data.append(vec)
         return np.array(data, dtype=np.float64)
+
+    def kind_of(self, value: Any, path: str, table: Kinds[K]) -> K | None:
+        """The entry of ``table`` a ``{kind: NAME, ...}`` section names (None after reporting why not)."""
+        if not isinstance(value, Mapping) or "kind" not in value:
+            self.fail(path, "expected a mapping with a kind")
+            return None
+        name = self.choice(value["kind"], join_path(path, "kind"), table)
+        return None if name is None else table[name]
 
     def choice(self, value: Any, path: str, options: Collection[str]) -> str | None:
         if value not in options:

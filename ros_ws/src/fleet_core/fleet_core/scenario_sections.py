@@ -15,17 +15,14 @@ from typing import Any
 import numpy as np
 
 from .controller import Gains
-from .errors import TrajectoryError
 from .odometry import STAMP_SOURCES
-from .leader import CircleTrajectory, LineTrajectory, SinusoidTrajectory, Trajectory, WaypointTrajectory
+from .leader import TRAJECTORY_KINDS, Trajectory
 from .quantizers import COMPONENTS, QUANTIZER_KINDS, QuantizerSpec
 from .scenario_fields import FieldChecker, join_path
-from .signals import SinusoidSignal, SinusoidTerm
+from .signals import SinusoidSignal, parse_signal
 from .thrusters import NO_LIMIT, Thrusters
 from .vessel import VesselModel
 
-LEADER_KINDS = ("sinusoid", "line", "circle", "waypoints")
-DISTURBANCE_KINDS = ("none", "sinusoid")
 
 
 def parse_quantizer(ck: FieldChecker, value: Any, path: str) -> tuple[QuantizerSpec, ...] | None:
@@ -61,97 +58,16 @@ def parse_quantizer(ck: FieldChecker, value: Any, path: str) -> tuple[QuantizerS
     return tuple(QuantizerSpec(name, **{n: per_component[n][c] for n in names}) for c in range(len(COMPONENTS)))
 
 
-def _terms(ck: FieldChecker, value: Any, path: str) -> SinusoidSignal | None:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        ck.fail(path, "expected three components, each a list of sinusoid terms")
-        return None
-    comps: list[tuple[SinusoidTerm, ...]] = []
-    ok = True
-    for c, terms in enumerate(value):
-        cpath = f"{path}[{c}]"
-        if not isinstance(terms, (list, tuple)):
-            ck.fail(cpath, "expected a list of terms")
-            ok = False
-            continue
-        out = []
-        for j, term in enumerate(terms):
-            tpath = f"{cpath}[{j}]"
-            doc = ck.mapping(term, tpath, ("amplitude", "frequency"), ("phase", "function"))
-            if doc is None:
-                ok = False
-                continue
-            amp = ck.number(doc.get("amplitude"), join_path(tpath, "amplitude")) if "amplitude" in doc else None
-            freq = ck.number(doc.get("frequency"), join_path(tpath, "frequency")) if "frequency" in doc else None
-            phase = ck.number(doc.get("phase", 0.0), join_path(tpath, "phase"))
-            func = ck.choice(doc.get("function", "sin"), join_path(tpath, "function"), ("sin", "cos"))
-            if amp is None or freq is None or phase is None or func is None:
-                ok = False
-                continue
-            out.append(SinusoidTerm(amp, freq, phase, func))
-        comps.append(tuple(out))
-    if not ok:
-        return None
-    return SinusoidSignal((comps[0], comps[1], comps[2]))
-
-
 def parse_leader(ck: FieldChecker, value: Any, path: str) -> Trajectory | None:
-    if not isinstance(value, Mapping) or "kind" not in value:
-        ck.fail(path, "expected a mapping with a kind")
-        return None
-    kind = ck.choice(value["kind"], join_path(path, "kind"), LEADER_KINDS)
-    if kind == "sinusoid":
-        doc = ck.mapping(value, path, ("kind", "components"))
-        sig = _terms(ck, doc["components"], join_path(path, "components")) if doc and "components" in doc else None
-        return SinusoidTrajectory(sig) if sig else None
-    if kind == "line":
-        doc = ck.mapping(value, path, ("kind", "start", "velocity"))
-        if not doc or "start" not in doc or "velocity" not in doc:
-            return None
-        start = ck.vector(doc["start"], join_path(path, "start"), 3)
-        vel = ck.vector(doc["velocity"], join_path(path, "velocity"), 3)
-        return LineTrajectory(tuple(start), tuple(vel)) if start and vel else None  # type: ignore[arg-type]
-    if kind == "circle":
-        doc = ck.mapping(value, path, ("kind", "center", "radius", "rate"), ("phase",))
-        if not doc or any(k not in doc for k in ("center", "radius", "rate")):
-            return None
-        center = ck.vector(doc["center"], join_path(path, "center"), 2)
-        radius = ck.number(doc["radius"], join_path(path, "radius"), positive=True)
-        rate = ck.number(doc["rate"], join_path(path, "rate"))
-        phase = ck.number(doc.get("phase", 0.0), join_path(path, "phase"))
-        if rate == 0.0:
-            ck.fail(join_path(path, "rate"), "must be non-zero")
-            return None
-        if center is None or radius is None or rate is None or phase is None:
-            return None
-        return CircleTrajectory((center[0], center[1]), radius, rate, phase)
-    if kind == "waypoints":
-        doc = ck.mapping(value, path, ("kind", "times", "points"))
-        if not doc or "times" not in doc or "points" not in doc:
-            return None
-        times = ck.vector(doc["times"], join_path(path, "times"))
-        points = ck.matrix(doc["points"], join_path(path, "points"), len(times) if times else None, 3)
-        if times is None or points is None:
-            return None
-        try:
-            return WaypointTrajectory(tuple(times), tuple(tuple(float(x) for x in p) for p in points))  # type: ignore[misc]
-        except TrajectoryError as exc:
-            ck.fail(path, str(exc))
-    return None
+    """``leader: {kind: K, ...}`` by its kind's entry of fleet_core.leader.TRAJECTORY_KINDS."""
+    kind = ck.kind_of(value, path, TRAJECTORY_KINDS)
+    out: Trajectory | None = kind.parse(ck, value, path) if kind is not None else None
+    return out
 
 
 def parse_disturbance(ck: FieldChecker, value: Any, path: str) -> SinusoidSignal | None:
-    if not isinstance(value, Mapping) or "kind" not in value:
-        ck.fail(path, "expected a mapping with a kind")
-        return None
-    kind = ck.choice(value["kind"], join_path(path, "kind"), DISTURBANCE_KINDS)
-    if kind == "none":
-        ck.mapping(value, path, ("kind",))
-        return SinusoidSignal.zero()
-    if kind == "sinusoid":
-        doc = ck.mapping(value, path, ("kind", "components"))
-        if doc and "components" in doc:
-            return _terms(ck, doc["components"], join_path(path, "components"))
-    return None
+    """``disturbance: {kind: K, ...}`` by its kind's entry of fleet_core.signals.DISTURBANCE_KINDS."""
+    return parse_signal(ck, value, path)
 
 
 def parse_model(ck: FieldChecker, doc: Mapping[str, Any], path: str) -> VesselModel | None:

@@ -20,7 +20,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 
 from fleet_core.errors import FleetError
-from fleet_core.params import ParamDecl
+from fleet_core.flat import ParamDecl
 
 
 class ConfigError(FleetError, ValueError):
@@ -71,17 +71,6 @@ def communication_params() -> tuple[ParamSpec, ...]:
     from fleet_core.params import COMMUNICATION_PARAMS
 
     return ParamSpec.of(COMMUNICATION_PARAMS)
-
-
-def sinusoid_params(prefix: str, unit: str) -> tuple[ParamSpec, ...]:
-    """The parallel per-term arrays of a sum-of-sinusoids signal (fleet_core.params)."""
-    return (
-        ParamSpec(f"{prefix}.component", [0], "sinusoid, per term: component 0 (x), 1 (y) or 2 (psi)"),
-        ParamSpec(f"{prefix}.amplitude", [0.0], f"sinusoid, per term: amplitude [{unit}]"),
-        ParamSpec(f"{prefix}.frequency", [0.0], "sinusoid, per term: angular frequency [rad/s]"),
-        ParamSpec(f"{prefix}.phase", [0.0], "sinusoid, per term: phase [rad]"),
-        ParamSpec(f"{prefix}.function", ["sin"], "sinusoid, per term: sin or cos"),
-    )
 
 
 def declare(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:

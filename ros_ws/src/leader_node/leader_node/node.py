@@ -22,6 +22,7 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from fleet_core.leader import TRAJECTORY_PARAMS
 from fleet_core.params import communication_from_parameters, leader_from_parameters
 from fleet_core.simulator import sample_time
 from fleet_core.timing import ns_to_seconds
@@ -30,24 +31,14 @@ from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, tim
 from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
 from fleet_ros.wire import clock_wire
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import (COMMON_PARAMS, ParamSpec, build_config, communication_params, declare,
-                                   sinusoid_params)
+from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, communication_params, declare
 from fleet_ros.prestart import PrestartRepeat
 from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS, event_qos
 from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 from fleet_ros.topics import TICK_TOPIC
 
 PARAMS = COMMON_PARAMS + (
-    ParamSpec("trajectory.kind", "sinusoid", "sinusoid, line, circle or waypoints"),
-    *sinusoid_params("trajectory", "m or rad"),
-    ParamSpec("trajectory.start", [0.0, 0.0, 0.0], "line: p0(0) = (x [m], y [m], psi [rad])"),
-    ParamSpec("trajectory.velocity", [0.0, 0.0, 0.0], "line: p0_dot (x_dot [m/s], y_dot [m/s], psi_dot [rad/s])"),
-    ParamSpec("trajectory.center", [0.0, 0.0], "circle: center (x, y) [m]"),
-    ParamSpec("trajectory.radius", 1.0, "circle: radius [m]", 1e-12, 1e12),
-    ParamSpec("trajectory.rate", 0.1, "circle: angular rate [rad/s] (non-zero)", -1e6, 1e6),
-    ParamSpec("trajectory.phase0", 0.0, "circle: phase at t = 0 [rad]"),
-    ParamSpec("trajectory.times", [0.0, 1.0], "waypoints: strictly increasing times [s]"),
-    ParamSpec("trajectory.points", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "waypoints: (x, y, psi) per time, flattened"),
+    *ParamSpec.of(TRAJECTORY_PARAMS),  # trajectory.kind and every kind's own (fleet_core.leader.TRAJECTORY_KINDS)
     *VISUALIZATION_PARAMS,
     ParamSpec("silent", False, "free mode: publish nothing while true (fault injection: a leader that goes quiet)",
               read_only=False),

@@ -24,7 +24,9 @@ from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 
 from fleet_core.integrators import integrate_period
+from fleet_core.integrators import INTEGRATOR_PARAMS
 from fleet_core.params import PlantConfig, plant_from_parameters
+from fleet_core.signals import signal_kind_decls
 from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
 from fleet_core.vessel import earth_velocity_kernel, require_finite_state
@@ -33,7 +35,7 @@ from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
-from fleet_ros.node_params import COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, declare, sinusoid_params
+from fleet_ros.node_params import COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, declare
 from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 
@@ -46,11 +48,8 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("theta", 0.0, "true damping scale theta, D(v) = theta Gamma(v) (unknown to the controller)", -1e12, 1e12),
     ParamSpec("initial.eta", [0.0, 0.0, 0.0], "eta(0) = (x [m], y [m], psi [rad])"),
     ParamSpec("initial.v", [0.0, 0.0, 0.0], "v(0) body velocity (surge [m/s], sway [m/s], yaw rate [rad/s])"),
-    ParamSpec("integrator.method", "rk4", "rk4 (fixed step, default) or dop853 (scipy reference)"),
-    ParamSpec("integrator.substeps", 1, "RK4 substeps per control period", 1, 100000),
-    ParamSpec("integrator.rtol", 1e-10, "DOP853 relative tolerance", 1e-14, 1e-2),
-    ParamSpec("disturbance.kind", "none", "none or sinusoid: xi(t) as a sum of sinusoids per component"),
-    *sinusoid_params("disturbance", "m/s^2 or rad/s^2"),
+    *ParamSpec.of(INTEGRATOR_PARAMS),  # fleet_core.integrators
+    *ParamSpec.of(signal_kind_decls("disturbance", "m/s^2 or rad/s^2")),  # fleet_core.signals.DISTURBANCE_KINDS
     ParamSpec("thrusters.saturation", [0.0, 0.0, 0.0], "model error: |tau_j| <= limit per component (surge [N], "
                                                         "sway [N], yaw [N m]); 0: no limit"),
     ParamSpec("thrusters.lag", 0.0, "model error: thruster time constant T_lag [s] of "
