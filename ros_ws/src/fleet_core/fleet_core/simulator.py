@@ -8,48 +8,34 @@ quantized values only; ``thetahat_(k+1) = thetahat_k + T thetahat_dot_k``
 It is built from the very kernels the ROS nodes call, in the same order of
 floating-point operations, so a distributed lockstep run of a scenario
 reproduces this one bit for bit.
+
+What a run records is fleet_core.sim_record; the same loop with every
+follower a NumPy lane is fleet_core.simulate_lanes (both re-exported here).
 """
 
 from __future__ import annotations
 
-import gc
+__all__ = ["BLOCK_ROWS", "LANES_MIN_FOLLOWERS", "LEADER_SERIES", "METRICS_SERIES", "RECORD_MODES", "SCALAR_SERIES",
+           "VECTOR_SERIES", "SimulationResult", "lanes_compatible", "neighbour_alpha", "sample_time", "simulate",
+           "simulate_many"]
+
 from array import array
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ._validate import Vec3
-from .communication import LEADER_KINDS, TOPIC_KINDS, EventGate
+from .communication import TOPIC_KINDS, EventGate
 from .controller import ZERO3, FollowerLaw
 from .errors import DivergenceError, QuantizerError
 from .integrators import integrate_period
-from .lanes import (FleetLaw, FleetPlant, FleetQuantizer, LaneMessages, earth_velocity_lanes,
-                    require_finite_lanes)
 from .quantizers import StateQuantizer
-from .scenario import Scenario, parse_scenario
+from .scenario import Scenario
+from .sim_record import (BLOCK_ROWS, LEADER_SERIES, METRICS_SERIES, RECORD_MODES, SCALAR_SERIES, VECTOR_SERIES,
+                         OnBlock, Recorder, SimulationResult, sample_time)
+from .simulate_lanes import lanes_can_run, lanes_compatible, lanes_errstate, no_cyclic_gc, simulate_lanes, simulate_many
 from .vessel import State6, earth_velocity_kernel, require_finite_state
-
-#: Per-step, per-follower 3-vector series, in the order they are saved.
-VECTOR_SERIES = ("eta", "v", "vbar", "q_eta", "q_vbar", "e1", "alpha", "alpha_dot", "e2", "tau")
-#: Per-step, per-follower scalar series.
-SCALAR_SERIES = ("thetahat", "thetahat_dot")
-#: Per-step leader series.
-LEADER_SERIES = ("p0", "p0_dot")
-#: What ``simulate(record=...)`` keeps: every series, or only those the figures
-#: of merit (fleet_core.metrics.run_metrics) read, a third of the memory (a
-#: hundred followers over the paper horizon: about 300 MB instead of 800 MB).
-RECORD_MODES = ("all", "metrics")
-METRICS_SERIES = ("eta", "q_eta", "q_vbar", "tau", "thetahat", "p0", "p0_dot")
-
-
-def sample_time(k: int, period: float) -> float:
-    """t_k = k T: the one expression every part of the system uses for t_k."""
-    return k * period
 
 
 def neighbour_alpha(
@@ -85,68 +71,6 @@ def neighbour_alpha(
     return cur
 
 
-@dataclass
-class SimulationResult:
-    """Time series of a run, sampled at t_k, k = 0..K-1.
-
-    ``series[name]`` has shape (K, N, 3) for :data:`VECTOR_SERIES`, (K, N)
-    for :data:`SCALAR_SERIES` and (K, 3) for :data:`LEADER_SERIES`; ``t`` has
-    shape (K,). ``tau`` at row k is the input held over [t_k, t_(k+1)] and
-    ``thetahat`` the estimate used at t_k.
-    """
-
-    scenario: Scenario
-    t: NDArray[np.float64]
-    series: dict[str, NDArray[np.float64]]
-    final_state: NDArray[np.float64]
-    quantizer_memory: list[list[int]]
-    #: messages each follower sent of each kind (fleet_core.communication.TOPIC_KINDS) under the run's
-    #: communication policy, heartbeats included: {kind: (N,) int64}
-    messages: dict[str, NDArray[np.int64]] = field(default_factory=dict)
-    #: messages the leader sent of p0 and p0_dot (fleet_core.communication.LEADER_KINDS): {kind: count}
-    leader_messages: dict[str, int] = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> NDArray[np.float64]:
-        return self.series[name]
-
-    def save(self, path: str | Path) -> Path:
-        """Write an ``.npz`` holding every series and the scenario YAML.
-
-        Returns the path written: NumPy appends ``.npz`` to a name without it.
-        """
-        p = Path(path)
-        if not p.name.endswith(".npz"):
-            p = p.with_name(p.name + ".npz")
-        arrays: dict[str, Any] = dict(
-            t=self.t, final_state=self.final_state,
-            quantizer_memory=np.array(self.quantizer_memory, dtype=np.int64),
-            scenario_yaml=np.array(self.scenario.to_yaml()), **self.series,
-            **{f"messages_{kind}": counts for kind, counts in self.messages.items()},
-            **{f"messages_{kind}": np.int64(count) for kind, count in self.leader_messages.items()},
-        )
-        np.savez_compressed(p, **arrays)
-        return p
-
-    @staticmethod
-    def load(path: str | Path) -> "SimulationResult":
-        import yaml
-
-        with np.load(Path(path)) as data:
-            scenario = parse_scenario(yaml.safe_load(str(data["scenario_yaml"])), source=str(path))
-            names = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES
-            return SimulationResult(
-                scenario=scenario, t=data["t"], series={n: data[n] for n in names if n in data},
-                final_state=data["final_state"],
-                quantizer_memory=data["quantizer_memory"].tolist(),
-                messages={kind: data[f"messages_{kind}"] for kind in TOPIC_KINDS if f"messages_{kind}" in data},
-                leader_messages={kind: int(data[f"messages_{kind}"]) for kind in LEADER_KINDS
-                                 if f"messages_{kind}" in data},
-            )
-
-
-#: Rows of each series gathered in a flat buffer before they are copied into the
-#: run's arrays (or handed to ``on_block``).
-BLOCK_ROWS = 1024
 #: From this many followers on (and with RK4) a run steps all followers at once
 #: as lanes of NumPy arrays (fleet_core.lanes): the same bits, and fewer Python
 #: operations per follower than calling the kernels one follower at a time.
@@ -180,121 +104,10 @@ def simulate(
     K = scenario.steps if steps is None else int(steps)
     if lanes is None:
         lanes = scenario.N >= LANES_MIN_FOLLOWERS
-    with _no_cyclic_gc(), _lanes_errstate():
-        if lanes and _lanes_can_run(scenario):
-            return _simulate_lanes([scenario], K, progress, record == "all", keep, [on_block])[0]
+    with no_cyclic_gc(), lanes_errstate():
+        if lanes and lanes_can_run(scenario):
+            return simulate_lanes([scenario], K, progress, record == "all", keep, [on_block])[0]
         return _simulate(scenario, K, progress, record == "all", keep, on_block)
-
-
-def _lanes_can_run(scenario: Scenario) -> bool:
-    """RK4, no follower with thrusters (their saturation and lag are stepped one follower at a time), and a
-    communication policy whose receivers hold the current values (a held value is stepped one at a time)."""
-    policy = scenario.communication
-    return (scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
-            and policy.holds_current(scenario.control_period)
-            and all(policy.rule(kind).mode.always for kind in LEADER_KINDS))
-
-
-def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) -> bool:
-    """Whether :func:`simulate_many` can run these side by side: one K, T, integrator (RK4) and law
-    variant, no thrusters, communication policies that hold the current values, and acyclic graphs or
-    cyclic ones with one Jacobi sweep count."""
-    first = scenarios[0]
-    if not all(_lanes_can_run(sc) for sc in scenarios):
-        return False
-    K = {sc.steps if steps is None else int(steps) for sc in scenarios}
-    same = all(sc.control_period == first.control_period and sc.integrator == first.integrator
-               and sc.law(0).frame_consistent == first.law(0).frame_consistent for sc in scenarios)
-    acyclic = {sc.graph.is_acyclic for sc in scenarios}
-    sweeps = {sc.graph.jacobi_sweeps() for sc in scenarios}
-    return (len(K) == 1 and same and first.integrator.method == "rk4"
-            and (acyclic == {True} or (acyclic == {False} and len(sweeps) == 1)))
-
-
-def simulate_many(scenarios: Sequence[Scenario], *, steps: int | None = None,
-                  record: str = "metrics") -> list[SimulationResult]:
-    """Several scenarios side by side, their followers one set of lanes (:func:`lanes_compatible`).
-
-    Each result is bit for bit what :func:`simulate` gives for its scenario
-    alone. A DivergenceError of any follower stops them all (run the points
-    alone then, to know which one diverged).
-    """
-    if record not in RECORD_MODES:
-        raise ValueError(f"record: unknown {record!r}, expected one of {RECORD_MODES}")
-    if not scenarios or not lanes_compatible(scenarios, steps):
-        raise ValueError("scenarios: not of one shape (see lanes_compatible)")
-    K = scenarios[0].steps if steps is None else int(steps)
-    with _no_cyclic_gc(), _lanes_errstate():
-        return _simulate_lanes(scenarios, K, None, record == "all", True, [None] * len(scenarios))
-
-
-def _lanes_errstate() -> np.errstate:
-    # a diverging lane overflows to inf and nan silently, as Python's floats
-    # do, until the state check names it (NumPy would also warn)
-    return np.errstate(over="ignore", invalid="ignore")
-
-
-@contextmanager
-def _no_cyclic_gc() -> Iterator[None]:
-    # The kernels allocate millions of short-lived tuples, none of them
-    # cyclic: the cyclic garbage collector would only spend time on them.
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
-
-
-def _shape(name: str, rows: int, n: int) -> tuple[int, ...]:
-    if name in VECTOR_SERIES:
-        return (rows, n, 3)
-    if name in SCALAR_SERIES:
-        return (rows, n)
-    return (rows, 3)
-
-
-OnBlock = Callable[[int, dict[str, NDArray[np.float64]]], None]
-
-
-class _Recorder:
-    """The series of one scenario's run, block by block: into preallocated arrays and/or handed on."""
-
-    def __init__(self, names: Sequence[str], K: int, n: int, period: float, keep: bool,
-                 on_block: OnBlock | None) -> None:
-        # array.array: one C double per value, appended from tuples without
-        # building Python objects (keeping millions of small tuples alive cost
-        # about as much as the simulation itself)
-        self.buffers = {name: array("d") for name in names}
-        self.n = n
-        self.period = period
-        self.series = {name: np.empty(_shape(name, K, n)) for name in names} if keep else {}
-        self.on_block = on_block
-        self.k0 = 0
-
-    def flush(self, k_end: int) -> None:
-        """Rows k0 .. k_end - 1 are in the buffers: :meth:`store` them, empty the buffers."""
-        rows = k_end - self.k0
-        self.store(k_end, {name: np.frombuffer(buf, dtype=np.float64).reshape(_shape(name, rows, self.n))
-                           for name, buf in self.buffers.items()})
-        for buf in self.buffers.values():
-            del buf[:]
-
-    def store(self, k_end: int, rows: dict[str, NDArray[np.float64]]) -> None:
-        """Rows k0 .. k_end - 1 of every series (views the caller reuses: copied here)."""
-        # t_k of the rows, as SimulationResult.t has them
-        block: dict[str, NDArray[np.float64]] = {"t": np.arange(self.k0, k_end, dtype=np.float64) * self.period}
-        for name, view in rows.items():
-            if name in self.series:
-                self.series[name][self.k0:k_end] = view
-                block[name] = self.series[name][self.k0:k_end]
-            else:
-                block[name] = view.copy()
-        rows.clear()  # drop the views (a buffer that exports one cannot be emptied)
-        if self.on_block is not None:
-            self.on_block(self.k0, block)
-        self.k0 = k_end
 
 
 def _simulate(
@@ -335,7 +148,7 @@ def _simulate(
     def send_alpha(i: int, al: tuple[Vec3, Vec3]) -> tuple[Vec3, Vec3]:
         return g_al[i].offer(k, al[0]), g_ald[i].offer(k, al[1])
 
-    rec = _Recorder(VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES,
+    rec = Recorder(VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES,
                     K, n, T, keep, on_block)
     # (the detail series are only appended to with record_all)
     buf = {name: rec.buffers.get(name, array("d")) for name in VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES}
@@ -425,81 +238,3 @@ def _simulate(
     )
 
 
-def _simulate_lanes(
-    scenarios: Sequence[Scenario], K: int, progress: Callable[[int, int], None] | None,
-    record_all: bool, keep: bool, on_blocks: Sequence[OnBlock | None],
-) -> list[SimulationResult]:
-    """The loop of :func:`_simulate` with every follower of every scenario a lane (fleet_core.lanes)."""
-    first = scenarios[0]
-    T = first.control_period
-    spec = first.integrator
-    followers = [f for sc in scenarios for f in sc.followers]
-    names = [f.name for f in followers]
-    L = len(followers)
-    counts = [sc.N for sc in scenarios]
-    offsets = np.cumsum([0] + counts).tolist()
-    law = FleetLaw([sc.law(i) for sc in scenarios for i in range(sc.N)], [sc.graph for sc in scenarios])
-    plant = FleetPlant([f.plant for f in followers])
-    quant = FleetQuantizer([StateQuantizer(f.quantizer) for f in followers], names)
-    x = tuple(np.array([(tuple(f.eta0) + tuple(f.v0))[c] for f in followers], dtype=np.float64)
-              for c in range(6))
-    thetahat = np.array([f.thetahat0 for f in followers], dtype=np.float64)
-    one_leader = all(sc.leader == first.leader for sc in scenarios)
-    recorded = VECTOR_SERIES + SCALAR_SERIES + LEADER_SERIES if record_all else METRICS_SERIES
-    recs = [_Recorder(recorded, K, sc.N, T, keep, cb) for sc, cb in zip(scenarios, on_blocks)]
-    # one block of rows of every lane: (rows, 3, L), (rows, L); the leader's (rows, scenarios, 3)
-    blk = {name: np.empty((BLOCK_ROWS, 3, L) if name in VECTOR_SERIES else (BLOCK_ROWS, L)
-                          if name in SCALAR_SERIES else (BLOCK_ROWS, len(scenarios), 3)) for name in recorded}
-    every = max(1, K // 100)
-    k0 = 0
-    # messages per lane of each kind, each lane under its own scenario's rule
-    counters = [LaneMessages([sc.communication.rule(kind) for sc in scenarios for _ in range(sc.N)], T)
-                for kind in TOPIC_KINDS]
-
-    for k in range(K):
-        t = sample_time(k, T)
-        p0s = [(first.leader.p0(t), first.leader.p0_dot(t))] if one_leader \
-            else [(sc.leader.p0(t), sc.leader.p0_dot(t)) for sc in scenarios]
-        p = np.array([a + b for a, b in p0s], dtype=np.float64).T  # (6, 1 or scenarios)
-        if not one_leader:
-            p = np.repeat(p, counts, axis=1)
-        vbar = earth_velocity_lanes(x)
-        z = np.vstack((x[0], x[1], x[2], vbar[0], vbar[1], vbar[2]))
-        q = quant(z, k, t)
-        e = law.tracking_errors(q, p)
-        al = law.virtual_control(e)
-        out = law.control(q, e, al, thetahat)
-        for counter, value in zip(counters, (q[:3], q[3:], al[:3], al[3:])):
-            counter.offer(k, value)
-        r = k - k0
-        rows: dict[str, Any] = {"eta": z[:3], "q_eta": q[:3], "q_vbar": q[3:], "tau": out.tau, "thetahat": thetahat}
-        if record_all:
-            rows.update(v=x[3:], vbar=z[3:], e1=e[:3], alpha=al[:3], alpha_dot=al[3:], e2=out.e2,
-                        thetahat_dot=out.thetahat_dot)
-        for name, value in rows.items():
-            blk[name][r] = value
-        blk["p0"][r] = [a for a, _ in p0s]
-        blk["p0_dot"][r] = [b for _, b in p0s]
-        thetahat = thetahat + T * out.thetahat_dot
-        x = plant.step(x, out.tau, t, T, spec)
-        require_finite_lanes(x, names, k, t)
-        if r + 1 == BLOCK_ROWS or k == K - 1:
-            for s, rec in enumerate(recs):
-                lo, hi = offsets[s], offsets[s + 1]
-                rec.store(k + 1, {
-                    name: (b[:r + 1, :, lo:hi].transpose(0, 2, 1) if name in VECTOR_SERIES
-                           else b[:r + 1, lo:hi] if name in SCALAR_SERIES
-                           else b[:r + 1, 0 if one_leader else s])
-                    for name, b in blk.items()})
-            k0 = k + 1
-        if progress is not None and (k % every == 0 or k == K - 1):
-            progress(k + 1, K)
-
-    final = np.stack(x, axis=1)
-    memory = quant.memory()
-    return [SimulationResult(
-        scenario=sc, t=np.arange(K, dtype=np.float64) * T, series=rec.series,
-        final_state=final[offsets[s]:offsets[s + 1]].copy(), quantizer_memory=memory[offsets[s]:offsets[s + 1]],
-        messages={kind: c.messages[offsets[s]:offsets[s + 1]].copy() for kind, c in zip(TOPIC_KINDS, counters)},
-        leader_messages={kind: K for kind in LEADER_KINDS},  # lanes run a leader that sends every tick
-    ) for s, (sc, rec) in enumerate(zip(scenarios, recs))]
