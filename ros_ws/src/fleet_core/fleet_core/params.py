@@ -12,16 +12,16 @@ trip is tested without ROS. Inconsistent parameters raise
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 from ._validate import Vec3
 from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
                             parse_communication)
 from .errors import ParameterError
-from .flat import ParamDecl, Params, ParamValue, seq as _seq, vec as _vec
+from .flat import ParamDecl, Params, ParamValue, floats, integer, number, seq as _seq, vec as _vec
 from .controller import FollowerLaw, Gains
-from .integrators import IntegratorSpec, Plant
+from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import Trajectory, trajectory_from_parameters, trajectory_kind_of
 from .quantizers import COMPONENTS, PAPER_QUANTIZER, QUANTIZER_FIELDS, QUANTIZER_KINDS, QuantizerSpec, StateQuantizer
 from .scenario import Scenario
@@ -31,6 +31,11 @@ from .vessel import VesselModel
 
 def _flat3x3(m: tuple[Vec3, Vec3, Vec3]) -> list[float]:
     return [float(x) for row in m for x in row]
+
+
+def _vec3(p: Mapping[str, ParamValue], key: str) -> Vec3:
+    v = _vec(p, key)
+    return (v[0], v[1], v[2])
 
 
 def _model_parameters(model: VesselModel) -> Params:
@@ -75,7 +80,7 @@ def _thrusters_from_parameters(p: Mapping[str, ParamValue]) -> Thrusters | None:
     sat = _vec(p, "thrusters.saturation") if "thrusters.saturation" in p else (0.0, 0.0, 0.0)
     if any(s < 0 for s in sat):
         raise ParameterError(f"thrusters.saturation: limits must be > 0 (0: none), got {list(sat)}")
-    lag = float(p.get("thrusters.lag", 0.0))  # type: ignore[arg-type]
+    lag = number(p, "thrusters.lag") if "thrusters.lag" in p else 0.0
     if lag < 0:
         raise ParameterError(f"thrusters.lag: must be >= 0 s, got {lag}")
     if all(s == 0.0 for s in sat) and lag == 0.0:
@@ -100,9 +105,12 @@ def plant_parameters(scenario: Scenario, i: int) -> Params:
 
 
 def plant_from_parameters(p: Mapping[str, ParamValue]) -> PlantConfig:
-    plant = Plant(_model_from_parameters(p), float(p["theta"]), signal_kind_from_parameters("disturbance", p))  # type: ignore[arg-type]
-    spec = IntegratorSpec(str(p["integrator.method"]), int(p["integrator.substeps"]), float(p["integrator.rtol"]))  # type: ignore[arg-type]
-    return PlantConfig(plant, _vec(p, "initial.eta"), _vec(p, "initial.v"), spec, float(p["control_period"]),  # type: ignore[arg-type]
+    plant = Plant(_model_from_parameters(p), number(p, "theta"), signal_kind_from_parameters("disturbance", p))
+    method = str(p["integrator.method"])
+    if method not in INTEGRATORS:
+        raise ParameterError(f"integrator.method: {INTEGRATORS.unknown(method)}")
+    spec = IntegratorSpec(method, integer(p, "integrator.substeps"), number(p, "integrator.rtol"))
+    return PlantConfig(plant, _vec3(p, "initial.eta"), _vec3(p, "initial.v"), spec, number(p, "control_period"),
                        _thrusters_from_parameters(p))
 
 
@@ -157,7 +165,10 @@ def quantizer_from_parameters(p: Mapping[str, ParamValue]) -> StateQuantizer:
     quant = StateQuantizer([QuantizerSpec(kind_name, **{name: col[c] for name, col in cols.items()})
                             for c in range(len(COMPONENTS))])
     memory = _seq(p, "initial_memory")
-    quant.restore([int(m) for m in memory])  # type: ignore[call-overload]
+    codes = [m for m in memory if isinstance(m, int) and not isinstance(m, bool)]
+    if len(codes) != len(memory):
+        raise ParameterError(f"initial_memory: expected integers, got {list(memory)}")
+    quant.restore(codes)
     return quant
 
 
@@ -201,22 +212,22 @@ def controller_parameters(scenario: Scenario, i: int) -> Params:
 
 def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
     names = tuple(str(n) for n in _seq(p, "neighbours") if n != "")
-    weights = [float(w) for w in _seq(p, "neighbour_weights")][: len(names)]  # type: ignore[arg-type]
+    weights = list(floats(p, "neighbour_weights"))[: len(names)]
     if len(weights) != len(names):
         raise ParameterError("neighbour_weights: expected one weight per neighbour")
-    out_w = [float(w) for w in _seq(p, "out_neighbour_weights") if float(w) > 0]  # type: ignore[arg-type]
+    out_w = [w for w in floats(p, "out_neighbour_weights") if w > 0]
     gains = Gains(
-        C1=_vec(p, "gains.C1"), C2=_vec(p, "gains.C2"), d_K=float(p["gains.d_K"]),  # type: ignore[arg-type]
-        d_1=float(p["gains.d_1"]), varsigma=float(p["gains.varsigma"]), gamma=float(p["gains.gamma"]),  # type: ignore[arg-type]
+        C1=_vec3(p, "gains.C1"), C2=_vec3(p, "gains.C2"), d_K=number(p, "gains.d_K"),
+        d_1=number(p, "gains.d_1"), varsigma=number(p, "gains.varsigma"), gamma=number(p, "gains.gamma"),
     )
-    b = float(p["leader_weight"])  # type: ignore[arg-type]
+    b = number(p, "leader_weight")
     law = FollowerLaw(
         _model_from_parameters(p), gains, b=b, in_weights=weights,
-        out_weight_squares=float(sum(w * w for w in out_w)), N=int(p["followers"]),  # type: ignore[arg-type]
+        out_weight_squares=float(sum(w * w for w in out_w)), N=integer(p, "followers"),
         variant=str(p["variant"]),
     )
-    return ControllerConfig(law, names, b > 0, float(p["initial.thetahat"]), int(p["alpha_sweeps"]),  # type: ignore[arg-type]
-                            float(p["control_period"]))  # type: ignore[arg-type]
+    return ControllerConfig(law, names, b > 0, number(p, "initial.thetahat"), integer(p, "alpha_sweeps"),
+                            number(p, "control_period"))
 
 
 # --- leader (leader_node) -----------------------------------------------------------
@@ -282,11 +293,11 @@ def communication_from_parameters(p: Mapping[str, ParamValue]) -> CommunicationP
     doc: dict[str, object] = {"reliability": p["communication.reliability"], "own_q": p["communication.own_q"]}
     for kind in KINDS:
         send = str(p[f"communication.{kind}.send"])
-        rule: dict[str, object] = {"send": send, "heartbeat": float(p[f"communication.{kind}.heartbeat"]),  # type: ignore[arg-type]
-                                   "min_interval": float(p[f"communication.{kind}.min_interval"])}  # type: ignore[arg-type]
+        rule: dict[str, object] = {"send": send, "heartbeat": number(p, f"communication.{kind}.heartbeat"),
+                                   "min_interval": number(p, f"communication.{kind}.min_interval")}
         if send in SEND_MODES and SEND_MODES[send].thresholds:
             rule.update(threshold=list(_vec(p, f"communication.{kind}.threshold")),
-                        relative=float(p[f"communication.{kind}.relative"]))  # type: ignore[arg-type]
+                        relative=number(p, f"communication.{kind}.relative"))
         doc[kind] = rule
     policy, problems = parse_communication(doc)
     if policy is None:
