@@ -13,6 +13,21 @@ A :class:`Field` declares one field of a kind or a section: its name, unit,
 default, range and meaning. Its range check (:meth:`Field.problem`) is the
 one the scenario parser reports and the one the ROS parameter descriptors get
 (:meth:`Field.bounds`).
+
+The tables, and what a new kind costs (one module, its tests, then
+``python tools/gen_docs.py --write``):
+
+* quantizer: a class and its :class:`~fleet_core.quantizers.QuantizerKind` in
+  fleet_core/quantizers.py (the quantizer node's parameters follow);
+* fault: a :class:`~fleet_core.faults.FaultKind` in fleet_core/faults.py naming
+  an existing action (a new *action* also needs its handler in
+  fleet_bringup/fault_actions.py; a per-host emulation such as a clock offset
+  uses ``HostEnvironment``, and the node that reads the variables does it);
+* send mode: a :class:`~fleet_core.communication.SendMode` in fleet_core/communication.py;
+* leader trajectory: a class and its :class:`~fleet_core.leader.TrajectoryKind`
+  in fleet_core/leader.py; disturbance: a :class:`~fleet_core.signals.SignalKind`
+  in fleet_core/signals.py; integrator: an
+  :class:`~fleet_core.integrators.IntegratorKind` in fleet_core/integrators.py.
 """
 
 from __future__ import annotations
