@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from fleet_core import params as P
+from fleet_core.controller import GAIN_FIELDS
 from fleet_core.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,3 +108,29 @@ def test_every_disturbance_kind_and_integrator_reaches_the_plant_node(paper_scen
     bad["disturbance.kind"] = "gusts"
     with pytest.raises(P.ParameterError, match="disturbance.kind: unknown 'gusts', expected one of: none, sinusoid"):
         P.plant_from_parameters(bad)
+
+
+@pytest.mark.parametrize("name", [f.name for f in GAIN_FIELDS])
+def test_every_gain_field_is_one_declaration(name: str, paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    """fleet_core.controller.GAIN_FIELDS: the scenario check, the controller's flat parameter and its declared
+    ParamDecl (range, default) come from one Field."""
+    import copy
+
+    from fleet_core.controller import GAIN_FIELDS, GAIN_PARAMS
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import parse_scenario
+
+    f = next(g for g in GAIN_FIELDS if g.name == name)
+    flat = P.controller_parameters(paper_scenario, 0)
+    decl = next(d for d in GAIN_PARAMS if d.name == f"gains.{name}")
+    assert type(decl.default) is type(flat[decl.name])  # a parameter file's value has the declared type
+    assert (decl.low, decl.high) == ((None, None) if f.size else f.bounds())
+    doc = copy.deepcopy(dict(paper_scenario.document))
+    doc["followers"][1]["gains"][name] = [1.0, -1.0, 1.0] if f.size else -1.0
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(doc)
+    where = f"followers[1].gains.{name}" + ("[1]" if f.size else "")
+    assert any(p == where and "must be > 0" in why for p, why in err.value.problems), err.value.problems
+    flat[decl.name] = [1.0, 0.0, 1.0] if f.size else 0.0
+    with pytest.raises(P.ParameterError, match=rf"gains.{name}: must be > 0"):
+        P.controller_from_parameters(flat)

@@ -29,6 +29,8 @@ from numpy.typing import NDArray
 
 from ._validate import Vec3, as_finite, as_vec3
 from .errors import ShapeError
+from .flat import ParamDecl
+from .kinds import Field
 from .vessel import VesselModel
 
 #: Controller variants: the printed law, and the frame-consistent reading of
@@ -57,6 +59,7 @@ class Gains:
     gamma: float
 
     def __post_init__(self) -> None:
+        # (the boundary checks of GAIN_FIELDS, for Gains built in code)
         for name in ("C1", "C2"):
             value = getattr(self, name)
             if len(value) != 3 or not all(math.isfinite(c) and c > 0 for c in value):
@@ -65,6 +68,29 @@ class Gains:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ShapeError(f"{name}: must be > 0, got {value}")
+
+
+def _positive(name: str, description: str, default: float, size: int = 0, unit: str = "") -> Field:
+    """A gain: > 0 (a node's descriptor enforces [1e-12, 1e12])."""
+    return Field(name, description, default, low=0.0, low_open=True, size=size, unit=unit, ros_range=(1e-12, 1e12))
+
+
+#: The fields of :class:`Gains`, declared once: the scenario's ``gains:`` (fleet_core.scenario_sections), the
+#: controller's flat parameters ``gains.*`` (fleet_core.params) and their ParamSpecs (:data:`GAIN_PARAMS`).
+#: ``default`` is what a controller node starts from without a parameter file.
+GAIN_FIELDS: tuple[Field, ...] = (
+    _positive("C1", "diagonal of C_i1 (> 0)", 1.0, size=3, unit="1/s"),
+    _positive("C2", "diagonal of C_i2 (> 0)", 1.0, size=3, unit="1/s"),
+    _positive("d_K", "d_K of (5) (> 0)", 0.05),
+    _positive("d_1", "d_1 of (10) (> 0)", 0.05),
+    _positive("varsigma", "varsigma_i, c_theta = gamma varsigma (> 0)", 1.0),
+    _positive("gamma", "adaptation gain gamma_i (> 0)", 0.1),
+)
+
+#: The controller node's gain parameters (``gains.<field>``).
+GAIN_PARAMS: tuple[ParamDecl, ...] = tuple(
+    ParamDecl(f"gains.{f.name}", [float(f.default or 0.0)] * f.size, f.description) if f.size
+    else ParamDecl.of_field(f"gains.{f.name}", f, float(f.default or 0.0)) for f in GAIN_FIELDS)
 
 
 class ControlOutput(NamedTuple):

@@ -56,6 +56,11 @@ class Field:
     high_open: bool = False
     integer: bool = False
     unit: str = ""
+    #: 0: a number; n: n numbers, each in the range
+    size: int = 0
+    #: the closed range a ROS parameter descriptor enforces where the field's own is open or unbounded (the
+    #: field's check stays exact: the node rebuilds its configuration through it)
+    ros_range: tuple[float, float] | None = None
 
     def range_text(self) -> str:
         """``> 0``, ``in (0, 1)``, ``>= 1`` ...: the range as the docs and the errors write it."""
@@ -84,6 +89,8 @@ class Field:
 
     def bounds(self) -> tuple[float, float] | None:
         """Closed bounds for a ROS range descriptor (an open end moves in by a tiny amount; None: unbounded)."""
+        if self.ros_range is not None:
+            return self.ros_range
         if self.low is None or self.high is None:
             return None
         lo = self.low if not self.low_open else (self.low + 1 if self.integer else math.nextafter(self.low, math.inf))

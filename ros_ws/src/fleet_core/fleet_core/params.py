@@ -14,13 +14,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
 from ._validate import Vec3
 from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
                             parse_communication)
 from .errors import ParameterError
 from .flat import ParamDecl, Params, ParamValue, floats, integer, number, seq as _seq, vec as _vec
-from .controller import FollowerLaw, Gains
+from .controller import GAIN_FIELDS, FollowerLaw, Gains
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import Trajectory, trajectory_from_parameters, trajectory_kind_of
 from .quantizers import COMPONENTS, PAPER_QUANTIZER, QUANTIZER_FIELDS, QUANTIZER_KINDS, QuantizerSpec, StateQuantizer
@@ -185,6 +186,27 @@ class ControllerConfig:
     control_period: float
 
 
+def _gain_parameters(gains: Gains) -> Params:
+    """``gains.<field>`` of every field of GAIN_FIELDS."""
+    out: Params = {}
+    for f in GAIN_FIELDS:
+        value = getattr(gains, f.name)
+        out[f"gains.{f.name}"] = [float(x) for x in value] if f.size else float(value)
+    return out
+
+
+def _gains_from_parameters(p: Mapping[str, ParamValue]) -> Gains:
+    values: dict[str, Any] = {}  # each field as GAIN_FIELDS declares it: a number or a Vec3
+    for f in GAIN_FIELDS:
+        key = f"gains.{f.name}"
+        got = _vec(p, key, f.size) if f.size else (number(p, key),)
+        why = next((w for w in map(f.problem, got) if w is not None), None)
+        if why is not None:
+            raise ParameterError(f"{key}: {why}")
+        values[f.name] = (got[0], got[1], got[2]) if f.size else got[0]
+    return Gains(**values)
+
+
 def controller_parameters(scenario: Scenario, i: int) -> Params:
     f = scenario.followers[i]
     g = scenario.graph
@@ -200,9 +222,7 @@ def controller_parameters(scenario: Scenario, i: int) -> Params:
         "neighbour_weights": [a for _, a in nbrs] or [0.0],
         "out_neighbour_weights": out_w or [0.0],
         **_model_parameters(f.model),
-        "gains.C1": list(f.gains.C1), "gains.C2": list(f.gains.C2),
-        "gains.d_K": f.gains.d_K, "gains.d_1": f.gains.d_1,
-        "gains.varsigma": f.gains.varsigma, "gains.gamma": f.gains.gamma,
+        **_gain_parameters(f.gains),
         "initial.thetahat": f.thetahat0,
         "variant": scenario.variant,
         "alpha_sweeps": sweeps,
@@ -216,10 +236,7 @@ def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
     if len(weights) != len(names):
         raise ParameterError("neighbour_weights: expected one weight per neighbour")
     out_w = [w for w in floats(p, "out_neighbour_weights") if w > 0]
-    gains = Gains(
-        C1=_vec3(p, "gains.C1"), C2=_vec3(p, "gains.C2"), d_K=number(p, "gains.d_K"),
-        d_1=number(p, "gains.d_1"), varsigma=number(p, "gains.varsigma"), gamma=number(p, "gains.gamma"),
-    )
+    gains = _gains_from_parameters(p)
     b = number(p, "leader_weight")
     law = FollowerLaw(
         _model_from_parameters(p), gains, b=b, in_weights=weights,

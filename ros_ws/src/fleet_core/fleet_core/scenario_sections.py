@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .controller import Gains
+from .controller import GAIN_FIELDS, Gains
 from .odometry import STAMP_SOURCES
 from .leader import TRAJECTORY_KINDS, Trajectory
 from .quantizers import COMPONENTS, QUANTIZER_KINDS, QuantizerSpec
@@ -89,17 +89,28 @@ def parse_model(ck: FieldChecker, doc: Mapping[str, Any], path: str) -> VesselMo
 
 
 def parse_gains(ck: FieldChecker, value: Any, path: str) -> Gains | None:
-    keys = ("C1", "C2", "d_K", "d_1", "varsigma", "gamma")
-    doc = ck.mapping(value, path, keys)
-    if doc is None or any(k not in doc for k in keys):
+    """``gains:`` with every field of fleet_core.controller.GAIN_FIELDS, each checked against its range."""
+    doc = ck.mapping(value, path, [f.name for f in GAIN_FIELDS])
+    if doc is None or any(f.name not in doc for f in GAIN_FIELDS):
         return None
-    C1 = ck.vector(doc["C1"], join_path(path, "C1"), 3, positive=True)
-    C2 = ck.vector(doc["C2"], join_path(path, "C2"), 3, positive=True)
-    scal = {k: ck.number(doc[k], join_path(path, k), positive=True) for k in keys[2:]}
-    if C1 is None or C2 is None or any(v is None for v in scal.values()):
+    values: dict[str, Any] = {}
+    for f in GAIN_FIELDS:
+        p = join_path(path, f.name)
+        if f.size:
+            vec = ck.vector(doc[f.name], p, f.size)
+            bad = [(j, why) for j, x in enumerate(vec or []) if (why := f.problem(x)) is not None]
+            for j, why in bad:
+                ck.fail(f"{p}[{j}]", why)
+            values[f.name] = None if vec is None or bad else tuple(vec)
+        else:
+            num = ck.number(doc[f.name], p)
+            why = f.problem(num) if num is not None else None
+            if why is not None:
+                ck.fail(p, why)
+            values[f.name] = None if why is not None else num
+    if any(v is None for v in values.values()):
         return None
-    return Gains(C1=tuple(C1), C2=tuple(C2), **scal)  # type: ignore[arg-type]
-
+    return Gains(**values)
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, Wrench
 from rclpy.node import Node
 
 from fleet_core.communication import EventGate
-from fleet_core.controller import VARIANTS, ZERO3
+from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
 from fleet_core.params import ControllerConfig, communication_from_parameters, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import lockstep_step
@@ -70,12 +70,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("coriolis", [1.0, 0.0, 1.0], "(l1, l2, l3) of C(v)"),
     ParamSpec("damping.d11", [0.0, 0.0], "(a0, a1): Gamma_11 = a0 + a1 v1"),
     ParamSpec("damping.d", [0.0, 0.0, 0.0], "(b0, b1, b2): Gamma_22..33 = b0 + b1 v2 + b2 r"),
-    ParamSpec("gains.C1", [1.0, 1.0, 1.0], "diagonal of C_i1 (> 0)"),
-    ParamSpec("gains.C2", [1.0, 1.0, 1.0], "diagonal of C_i2 (> 0)"),
-    ParamSpec("gains.d_K", 0.05, "d_K of (5) (> 0)", 1e-12, 1e12),
-    ParamSpec("gains.d_1", 0.05, "d_1 of (10) (> 0)", 1e-12, 1e12),
-    ParamSpec("gains.varsigma", 1.0, "varsigma_i, c_theta = gamma varsigma (> 0)", 1e-12, 1e12),
-    ParamSpec("gains.gamma", 0.1, "adaptation gain gamma_i (> 0)", 1e-12, 1e12),
+    *ParamSpec.of(GAIN_PARAMS),  # gains.* (fleet_core.controller.GAIN_FIELDS)
     ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
     ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "
                                  "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
