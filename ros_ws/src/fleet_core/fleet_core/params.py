@@ -39,6 +39,17 @@ def _vec3(p: Mapping[str, ParamValue], key: str) -> Vec3:
     return (v[0], v[1], v[2])
 
 
+#: The vessel model's parameters (``M``, ``coriolis``, ``damping.*``), declared once for the two nodes that hold
+#: one: the plant (the true model) and the controller (the model it uses); defaults: a unit, undamped hull.
+MODEL_PARAMS: tuple[ParamDecl, ...] = (
+    ParamDecl("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+              "inertia matrix M row-major (Table 1) [kg, kg m, kg m^2]; symmetric positive definite"),
+    ParamDecl("coriolis", [1.0, 0.0, 1.0], "(l1, l2, l3) of C(v): c1 = l1 v2 + l2 r, c2 = l3 v1"),
+    ParamDecl("damping.d11", [0.0, 0.0], "(a0, a1): Gamma_11 = a0 + a1 v1 (Table 2)"),
+    ParamDecl("damping.d", [0.0, 0.0, 0.0], "(b0, b1, b2): Gamma_22..33 = b0 + b1 v2 + b2 r (Table 2)"),
+)
+
+
 def _model_parameters(model: VesselModel) -> Params:
     return {
         "M": _flat3x3(model.M), "coriolis": list(model.coriolis),

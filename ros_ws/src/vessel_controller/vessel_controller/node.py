@@ -46,7 +46,7 @@ from rclpy.node import Node
 
 from fleet_core.communication import EventGate
 from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
-from fleet_core.params import ControllerConfig, communication_from_parameters, controller_from_parameters
+from fleet_core.params import MODEL_PARAMS, ControllerConfig, communication_from_parameters, controller_from_parameters
 from fleet_core.timing import ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
@@ -66,10 +66,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("neighbours", [""], "namespaces of the in-neighbours k (a_ik > 0); [''] for none"),
     ParamSpec("neighbour_weights", [0.0], "a_ik of each in-neighbour, in the order of neighbours"),
     ParamSpec("out_neighbour_weights", [0.0], "a_ki of the followers receiving from this one (Cbar2); [0.0] for none"),
-    ParamSpec("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "inertia matrix M row-major (Table 1)"),
-    ParamSpec("coriolis", [1.0, 0.0, 1.0], "(l1, l2, l3) of C(v)"),
-    ParamSpec("damping.d11", [0.0, 0.0], "(a0, a1): Gamma_11 = a0 + a1 v1"),
-    ParamSpec("damping.d", [0.0, 0.0, 0.0], "(b0, b1, b2): Gamma_22..33 = b0 + b1 v2 + b2 r"),
+    *ParamSpec.of(MODEL_PARAMS),  # M, coriolis, damping.* (fleet_core.params)
     *ParamSpec.of(GAIN_PARAMS),  # gains.* (fleet_core.controller.GAIN_FIELDS)
     ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
     ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "

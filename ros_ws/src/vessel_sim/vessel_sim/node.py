@@ -25,7 +25,7 @@ from rclpy.node import Node
 
 from fleet_core.integrators import integrate_period
 from fleet_core.integrators import INTEGRATOR_PARAMS
-from fleet_core.params import PlantConfig, plant_from_parameters
+from fleet_core.params import MODEL_PARAMS, PlantConfig, plant_from_parameters
 from fleet_core.signals import signal_kind_decls
 from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
@@ -40,11 +40,7 @@ from fleet_ros.qos import FREE_QOS, INPUT_QOS, STEP_QOS
 from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 
 PARAMS = COMMON_PARAMS + (
-    ParamSpec("M", [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-              "inertia matrix M row-major (Table 1) [kg, kg m, kg m^2]; symmetric positive definite"),
-    ParamSpec("coriolis", [1.0, 0.0, 1.0], "(l1, l2, l3) of C(v): c1 = l1 v2 + l2 r, c2 = l3 v1"),
-    ParamSpec("damping.d11", [0.0, 0.0], "(a0, a1): Gamma_11 = a0 + a1 v1 (Table 2)"),
-    ParamSpec("damping.d", [0.0, 0.0, 0.0], "(b0, b1, b2): Gamma_22..33 = b0 + b1 v2 + b2 r (Table 2)"),
+    *ParamSpec.of(MODEL_PARAMS),  # M, coriolis, damping.* (fleet_core.params)
     ParamSpec("theta", 0.0, "true damping scale theta, D(v) = theta Gamma(v) (unknown to the controller)", -1e12, 1e12),
     ParamSpec("initial.eta", [0.0, 0.0, 0.0], "eta(0) = (x [m], y [m], psi [rad])"),
     ParamSpec("initial.v", [0.0, 0.0, 0.0], "v(0) body velocity (surge [m/s], sway [m/s], yaw rate [rad/s])"),
