@@ -300,12 +300,12 @@ def link_faults_of(faults: Sequence[Fault], hosts: Sequence[str]) -> dict[str, d
 
     A fault naming one host overrides an ``all`` one of the same kind.
     """
-    return _per_host(faults, hosts, LinkSettings, lambda f: f.action.settings)  # type: ignore[union-attr]
+    return _per_host(faults, hosts, LinkSettings, lambda f: f.action.settings)
 
 
 def host_environment(faults: Sequence[Fault], hosts: Sequence[str]) -> dict[str, dict[str, str]]:
     """Per host: the environment variables its processes get from :class:`HostEnvironment` faults."""
-    per_host = _per_host(faults, hosts, HostEnvironment, lambda f: f.action.variables)  # type: ignore[union-attr]
+    per_host = _per_host(faults, hosts, HostEnvironment, lambda f: f.action.variables)
     return {h: {k: f"{v:g}" for k, v in env.items()} for h, env in per_host.items() if env}
 
 

@@ -176,11 +176,11 @@ def signal_from_parameters(prefix: str, p: Mapping[str, ParamValue]) -> Sinusoid
         raise ParameterError(f"{prefix}: component, amplitude, frequency, phase and function must have equal lengths")
     parts: list[list[SinusoidTerm]] = [[], [], []]
     for c, a, f, ph, fn in zip(comp, *cols):
-        if int(c) not in (0, 1, 2):  # type: ignore[call-overload]
+        if int(c) not in (0, 1, 2):
             raise ParameterError(f"{prefix}.component: entries must be 0, 1 or 2, got {c}")
         if fn not in FUNCTIONS:
             raise ParameterError(f"{prefix}.function: entries must be sin or cos, got {fn!r}")
-        parts[int(c)].append(SinusoidTerm(float(a), float(f), float(ph), str(fn)))  # type: ignore[call-overload, arg-type]
+        parts[int(c)].append(SinusoidTerm(float(a), float(f), float(ph), str(fn)))
     return SinusoidSignal((tuple(parts[0]), tuple(parts[1]), tuple(parts[2])))
 
 
