@@ -192,13 +192,15 @@ def test_every_action_of_the_table_has_its_handler_and_windows_are_checked() -> 
 
 
 def test_a_new_kind_is_one_entry_and_reaches_its_hosts_environment() -> None:
-    """A kind registered in the table (here a stand-in for a clock fault, with the HostEnvironment action) parses,
-    describes itself, and sets its fields in the environment of its host's processes: no code but the entry."""
-    from fleet_core.faults import FAULT_KINDS, FaultKind, HostEnvironment, host_environment
+    """A kind registered in the table (here a stand-in for a clock fault, with a HostSettings action) parses,
+    describes itself, and sets its fields in the environment of its host's processes, or in a group of settings
+    of its own that a part of the bring-up reads: no code but the entry."""
+    from fleet_core.faults import FAULT_KINDS, FaultKind, HostSettings, host_environment, host_settings
     from fleet_core.kinds import Field
 
     kind = FaultKind("skew_test", "host", (Field("offset_ms", "offset", None), Field("drift_ppm", "drift", 0.0)),
-                     HostEnvironment({"FLEET_TEST_OFFSET_MS": "offset_ms", "FLEET_TEST_DRIFT_PPM": "drift_ppm"}),
+                     HostSettings("environment", {"FLEET_TEST_OFFSET_MS": "offset_ms",
+                                                  "FLEET_TEST_DRIFT_PPM": "drift_ppm"}),
                      "clock of {host} off by {offset_ms:g} ms", "test only")
     FAULT_KINDS.register(kind)
     try:
@@ -208,6 +210,7 @@ def test_a_new_kind_is_one_entry_and_reaches_its_hosts_environment() -> None:
         assert host_environment(faults, ["a", "b"]) == {
             "a": {"FLEET_TEST_OFFSET_MS": "3", "FLEET_TEST_DRIFT_PPM": "40"},
             "b": {"FLEET_TEST_OFFSET_MS": "-25", "FLEET_TEST_DRIFT_PPM": "0"}}  # the named host overrides all
+        assert host_settings(faults, ["a", "b"], "clock") == {"a": {}, "b": {}}  # (another group)
         with pytest.raises(FaultError, match=r"faults\[0\]\.offset_ms: required for kind skew_test"):
             parse_faults([{"kind": "skew_test", "host": "a"}])
     finally:

@@ -6,10 +6,10 @@ kind's name, so a new kind with an existing action needs nothing here. A
 handler checks a fault against the run before anything starts
 (:meth:`Handler.check`, fleet_bringup.fault_plan) and, for a window action,
 begins and ends it (:meth:`Handler.begin`, :meth:`Handler.end`, called by
-fleet_bringup.fault_driver at the run's time). Link settings and host
-environments are set up before the start (fleet_bringup.link_faults reads
-``link_faults_of`` and ``host_environment``); a kill is cut between steps by
-the fault driver.
+fleet_bringup.fault_driver at the run's time). Host settings are read
+before the start by the part of the bring-up their group names
+(fleet_bringup.link_faults: ``link`` and ``environment``); a kill is cut
+between steps by the fault driver.
 """
 
 from __future__ import annotations
@@ -20,8 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from fleet_core.faults import (ALL_HOSTS, Action, Fault, HostEnvironment, KillProcess, LinkDown, LinkSettings,
-                               StopProcess)
+from fleet_core.faults import ALL_HOSTS, Action, Fault, HostSettings, KillProcess, LinkDown, StopProcess
 from fleet_ros.topics import CONTROLLER_NODE, QUANTIZER_NODE
 
 from .processes import Child
@@ -149,11 +148,10 @@ class _KillProcess(Handler):
 
 #: The handler of each action type of fleet_core.faults (a test checks that every action has one).
 HANDLERS: dict[type[Action], Handler] = {
-    LinkSettings: _OnHost(),
+    HostSettings: _OnHost(),
     LinkDown: _LinkDown(),
     StopProcess: _StopProcess(),
     KillProcess: _KillProcess(),
-    HostEnvironment: _OnHost(),
 }
 
 

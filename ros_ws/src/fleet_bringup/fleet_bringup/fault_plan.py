@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 
 import yaml
 
-from fleet_core.faults import Fault, KillProcess, LinkSettings
+from fleet_core.faults import Fault, HostSettings, KillProcess
 
 from .fault_actions import RunContext, child_of, handler_of
 from .link_faults import LinkSetup
@@ -27,7 +27,8 @@ def check_faults(faults: Sequence[Fault], plan: RunPlan, children: Sequence[Chil
         problems += handler_of(f).check(f, ctx)
     if respawn and not any(isinstance(f.action, KillProcess) for f in faults):
         problems.append("--respawn: no kill fault to respawn from (add --fault kill:node=...,at=...)")
-    if any(isinstance(f.action, LinkSettings) and "loss" in f.action.settings for f in faults) \
+    if any(isinstance(f.action, HostSettings) and f.action.group == "link" and "loss" in f.action.settings
+           for f in faults) \
             and shutil.which("nft") is None:
         problems.append("loss faults need nftables' 'nft' command (Debian package nftables; "
                         "scripts/bootstrap.sh installs it as root)")

@@ -184,7 +184,7 @@ def apply_link_faults(net: FleetNetwork, faults: Sequence[Fault], *, exempt_host
         s0.pop("kbit", None)
         out.lines.append(f"{exempt_host}: no loss or rate limit on its link or on the traffic to and from it "
                          "(--unlimited-shore: the recorder is a probe)")
-    for host, env in host_environment(faults, hosts).items():  # HostEnvironment faults: their host's processes
+    for host, env in host_environment(faults, hosts).items():  # environment settings of faults (HostSettings)
         out.env.setdefault(host, {}).update(env)
         out.lines.append(f"{host}: " + ", ".join(f"{k}={v}" for k, v in env.items()) + " in its processes' environment")
     has_delay = any("delay_ms" in s for s in per_host.values())

@@ -8,12 +8,11 @@ tools/gen_docs.py). Each :class:`FaultKind` declares its fields and names a
 declarative *action*: what fleet_bringup does to apply it, dispatched there by
 the action's type, never by kind name (fleet_bringup.fault_actions):
 
-* :class:`LinkSettings`: settings of the host's link (loss, rate, delay), set before the run;
+* :class:`HostSettings`: settings of the host that a part of the bring-up reads before the run: its link
+  (loss, rate, delay), its processes' environment, or a new group for a new part (an emulated clock);
 * :class:`LinkDown`: the host's link down over a window [start, end];
 * :class:`StopProcess`: a node's process stopped (SIGSTOP / SIGCONT) over a window;
 * :class:`KillProcess`: the node's process killed (SIGKILL) at ``at``, respawned with ``--respawn``;
-* :class:`HostEnvironment`: environment variables of every process on the host, from the fault's
-  fields (what a node reads to emulate something on its host, as the receive delay does).
 
 So a new kind of fault with one of these actions is one entry of the table; a
 new action is a dataclass here and its handler in fleet_bringup.fault_actions.
@@ -54,9 +53,15 @@ class FaultError(FleetError, ValueError):
 
 
 @dataclass(frozen=True)
-class LinkSettings:
-    """Settings of the host's link, set before the run (fleet_bringup.link_faults): link setting -> field."""
+class HostSettings:
+    """Settings of the fault's host that one part of the bring-up reads before the run: setting -> field.
 
+    ``group`` names the part: ``link`` (the host's link: loss, rate, delay; fleet_bringup.link_faults),
+    ``environment`` (environment variables of every process of the host, each field's value ``%g``), or a new
+    group read by a new part (:func:`host_settings`), e.g. an emulated clock (``clock``: offset, drift).
+    """
+
+    group: str
     settings: Mapping[str, str]
     window = False
 
@@ -85,15 +90,7 @@ class KillProcess:
     window = False
 
 
-@dataclass(frozen=True)
-class HostEnvironment:
-    """Environment variables of every process of the fault's host: variable -> field (its value, ``%g``)."""
-
-    variables: Mapping[str, str]
-    window = False
-
-
-Action = LinkSettings | LinkDown | StopProcess | KillProcess | HostEnvironment
+Action = HostSettings | LinkDown | StopProcess | KillProcess
 
 #: What a fault names, besides its numbers: the host of its link (``all`` for every host where
 #: ``all_hosts``) or a fully qualified node.
@@ -125,15 +122,15 @@ END = Field("end", "run time it ends at (> start)", None, low=0.0, unit="s")
 FAULT_KINDS: Kinds[FaultKind] = Kinds("fault kind", [
     FaultKind("loss", "host", (Field("percent", "share of the packets dropped", None, low=0.0, high=100.0,
                                      unit="%"),),
-              LinkSettings({"loss": "percent"}), "loss {percent:g} % on host {host}",
+              HostSettings("link", {"loss": "percent"}), "loss {percent:g} % on host {host}",
               "nftables in the host's namespace drops `numgen random mod 100 < P` of the packets in each direction "
               "of its link (so between two lossy hosts about 2P %)"),
     FaultKind("rate", "host", (Field("kbit", "rate limit", None, low=0.0, high=1e7, low_open=True, unit="kbit/s"),),
-              LinkSettings({"kbit": "kbit"}), "rate {kbit:g} kbit/s on host {host}",
+              HostSettings("link", {"kbit": "kbit"}), "rate {kbit:g} kbit/s on host {host}",
               "tbf on both ends of the host's link: each direction limited to R kbit/s, queue bounded at 100 ms"),
     FaultKind("delay", "host", (Field("ms", "latency", None, low=0.0, high=60_000.0, unit="ms"),
                                 Field("jitter_ms", "jitter", 0.0, low=0.0, high=60_000.0, unit="ms")),
-              LinkSettings({"delay_ms": "ms", "jitter_ms": "jitter_ms"}),
+              HostSettings("link", {"delay_ms": "ms", "jitter_ms": "jitter_ms"}),
               "delay {ms:g} ms +- {jitter_ms:g} ms on host {host}",
               "netem where the kernel has it (detected); without it the delay is **emulated** in the receive path "
               "(`fleet_ros.delay`: every message a controller on that host receives is held delay +- jitter, in "
@@ -295,28 +292,29 @@ def parse_cli_fault(text: str) -> dict[str, Any]:
     return entry
 
 
-def link_faults_of(faults: Sequence[Fault], hosts: Sequence[str]) -> dict[str, dict[str, float]]:
-    """Per host: the link settings (:class:`LinkSettings`: loss percent, rate kbit, delay ms, jitter ms) that apply.
+def host_settings(faults: Sequence[Fault], hosts: Sequence[str], group: str) -> dict[str, dict[str, float]]:
+    """Per host: the settings of :class:`HostSettings` faults of ``group`` that apply to it.
 
     A fault naming one host overrides an ``all`` one of the same kind.
     """
-    return _per_host(faults, hosts, LinkSettings, lambda f: f.action.settings)
-
-
-def host_environment(faults: Sequence[Fault], hosts: Sequence[str]) -> dict[str, dict[str, str]]:
-    """Per host: the environment variables its processes get from :class:`HostEnvironment` faults."""
-    per_host = _per_host(faults, hosts, HostEnvironment, lambda f: f.action.variables)
-    return {h: {k: f"{v:g}" for k, v in env.items()} for h, env in per_host.items() if env}
-
-
-def _per_host(faults: Sequence[Fault], hosts: Sequence[str], action: type,
-              names: Any) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {h: {} for h in hosts}
     for specific in (False, True):
         for f in faults:
-            if not isinstance(f.action, action) or (f.host != ALL_HOSTS) != specific:
+            action = f.action
+            if not isinstance(action, HostSettings) or action.group != group or (f.host != ALL_HOSTS) != specific:
                 continue
             for h in (hosts if f.host == ALL_HOSTS else [f.host]):
-                for key, field_name in names(f).items():
+                for key, field_name in action.settings.items():
                     out[h][key] = f.values[field_name]
     return out
+
+
+def link_faults_of(faults: Sequence[Fault], hosts: Sequence[str]) -> dict[str, dict[str, float]]:
+    """Per host: the link settings (loss percent, rate kbit, delay ms, jitter ms) that apply."""
+    return host_settings(faults, hosts, "link")
+
+
+def host_environment(faults: Sequence[Fault], hosts: Sequence[str]) -> dict[str, dict[str, str]]:
+    """Per host: the environment variables its processes get from ``environment`` faults."""
+    return {h: {k: f"{v:g}" for k, v in env.items()}
+            for h, env in host_settings(faults, hosts, "environment").items() if env}

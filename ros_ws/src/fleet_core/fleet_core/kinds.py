@@ -22,7 +22,7 @@ The tables, and what a new kind costs (one module, its tests, then
 * fault: a :class:`~fleet_core.faults.FaultKind` in fleet_core/faults.py naming
   an existing action (a new *action* also needs its handler in
   fleet_bringup/fault_actions.py; a per-host emulation such as a clock offset
-  uses ``HostEnvironment``, and the node that reads the variables does it);
+  is a ``HostSettings`` group, read where the bring-up sets that up);
 * send mode: a :class:`~fleet_core.communication.SendMode` in fleet_core/communication.py;
 * leader trajectory: a class and its :class:`~fleet_core.leader.TrajectoryKind`
   in fleet_core/leader.py; disturbance: a :class:`~fleet_core.signals.SignalKind`
