@@ -135,14 +135,15 @@ def _tiered_suite(tmp_path: Path) -> None:
 def test_the_tier_marks_follow_what_a_test_uses(tmp_path: Path) -> None:
     pytest.importorskip("rclpy")
     _tiered_suite(tmp_path)
-    for mark, expected in [("ros_graph", ["test_rclpy_in_the_test", "test_rclpy_in_a_helper", "test_rclpy_in_a_class",
-                                          "test_rclpy_in_a_fixture", "test_rclpy_imported_inside",
-                                          "test_a_run_of_the_cli", "test_a_claimed_domain", "test_a_domain_fixture"]),
-                           ("netns", ["test_namespaces"]),
-                           ("not ros_graph and not netns", ["test_pure", "test_hidden_rclpy", "test_hidden_netns"])]:
-        proc = _pytest(tmp_path, None, "--collect-only", "-m", mark)
-        listed = sorted(line.split("::")[1] for line in proc.stdout.splitlines() if "::" in line)
-        assert listed == sorted(expected), f"-m {mark!r}: {proc.stdout}{proc.stderr}"
+    with open(tmp_path / "conftest.py", "a", encoding="utf-8") as conftest:  # print each test's tier marks
+        conftest.write("\n\ndef pytest_collection_finish(session):\n    for item in session.items:\n"
+                       "        print('MARKS', item.name, *sorted(m.name for m in item.iter_markers()))\n")
+    proc = _pytest(tmp_path, None, "--collect-only", "-s")
+    marks = {line.split()[1]: line.split()[2:] for line in proc.stdout.splitlines() if line.startswith("MARKS ")}
+    graph = ["test_rclpy_in_the_test", "test_rclpy_in_a_helper", "test_rclpy_in_a_class", "test_rclpy_in_a_fixture",
+             "test_rclpy_imported_inside", "test_a_run_of_the_cli", "test_a_claimed_domain", "test_a_domain_fixture"]
+    assert marks == {**{t: ["ros_graph"] for t in graph}, "test_namespaces": ["netns"],
+                     **{t: [] for t in ("test_pure", "test_hidden_rclpy", "test_hidden_netns")}}, proc.stdout + proc.stderr
 
 
 def test_the_quick_tier_runs_the_rest_and_fails_a_graph_it_did_not_see(tmp_path: Path) -> None:
