@@ -163,6 +163,8 @@ def run_one(args: argparse.Namespace) -> dict[str, Any]:
         if outcome.status != 0 or not merged:
             return {"failed": f"{group}: run failed: {outcome.message}\n" + "\n".join(lines)}
         rep = analyse_free_run(plan.run_dir, window_start=args.window_start)
+        if rep is None:
+            return {"failed": f"{group}: the bag was not recorded free-running"}
         profiles = {}
         if args.profile:
             for name, pid in pids.items():

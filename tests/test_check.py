@@ -9,6 +9,8 @@ catch what it is about. Bad input must exit 2 with a message naming the file.
 from __future__ import annotations
 
 import json
+import math
+import struct
 import subprocess
 import sys
 from collections import Counter
@@ -367,7 +369,7 @@ def test_duplicated_message_fails_step_sequence(run_dir: Path, tmp_path: Path) -
 
 def test_the_completeness_rule_by_hand() -> None:
     """TopicSteps.shortfall, the one rule check (c) and the run's bag verification share."""
-    from fleet_analysis.invariants import TopicSteps
+    from fleet_analysis.step_sequence import TopicSteps
 
     def steps(*k: int, plant: bool = False, per_step: int = 1) -> TopicSteps:
         return TopicSteps("/v/x", np.array(k, dtype=np.int64), 0, per_step=per_step, plant=plant)
@@ -564,3 +566,149 @@ def test_bag_of_the_earlier_thetahat_layout_is_still_checked(run_dir: Path, tmp_
     new, old = chk.load_recorded(run_dir), chk.load_recorded(dst)
     for name in ("thetahat", "thetahat_dot", "kappa"):
         assert same_bits(old[name], new[name]), name
+
+
+# ---------------------------------------------------------------- one pipeline, one verdict
+
+def test_every_run_mode_has_its_piece_and_a_bag_is_opened_once(run_dir: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                tmp_path: Path) -> None:
+    """check and report open a run's bag once, whatever its mode (the mode is read from the bag)."""
+    from fleet_analysis import recording
+    from fleet_analysis.report import build_report
+    from fleet_core.timing import RunMode
+
+    assert set(chk.MODES) == set(RunMode) and all(m.mode is mode for mode, m in chk.MODES.items())
+    opened: list[Path] = []
+    real = recording.open_bag
+
+    def counting(path: Path) -> Any:
+        opened.append(Path(path))
+        return real(path)
+
+    monkeypatch.setattr(recording, "open_bag", counting)
+    rep = chk.check_run(run_dir)
+    assert rep.run.mode is RunMode.LOCKSTEP and rep.exit_code == 0 and len(opened) == 1
+    _, rep = build_report(run_dir, out_dir=tmp_path / "report")
+    assert rep.run.mode is RunMode.LOCKSTEP and rep.exit_code == 0 and len(opened) == 2, opened
+
+
+def test_a_bag_with_an_unknown_mode_is_bad_input(run_dir: Path, tmp_path: Path) -> None:
+    proc = run_cli(rewrite_bag(run_dir / "bag", tmp_path / "odd", metadata={"mode": "warp"}))
+    assert proc.returncode == 2 and "metadata mode = 'warp': expected one of lockstep, free" in proc.stderr
+
+
+# ---------------------------------------------------------------- a run that ended early is at best PARTIAL
+
+def stamp_ns(raw: bytes) -> int:
+    """The header stamp (or a Clock's time) of a CDR message: the first field after the encapsulation."""
+    sec, nsec = struct.unpack_from("<iI", raw, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def with_stamp(raw: bytes, t_ns: int) -> bytes:
+    return raw[:4] + struct.pack("<iI", t_ns // 1_000_000_000, t_ns % 1_000_000_000) + raw[12:]
+
+
+def cut_after(until_ns: int, *, topics: Callable[[str], bool] = lambda t: True) -> Edit:
+    """An edit that drops every message of ``topics`` stamped after ``until_ns`` (what a run that stopped there
+    recorded)."""
+    def edit(t: str, n: int, raw: bytes) -> list[bytes]:
+        return [] if topics(t) and stamp_ns(raw) > until_ns else [raw]
+    return edit
+
+
+def chain(*edits: Edit) -> Edit:
+    def edit(t: str, n: int, raw: bytes) -> list[bytes]:
+        out = [raw]
+        for e in edits:
+            out = [x for r in out for x in e(t, n, r)]
+        return out
+    return edit
+
+
+def first_index_after(bag_path: Path, topic: str, t_ns: int) -> int:
+    return next(n for n, (_, _, raw) in enumerate(open_bag(bag_path).raw_messages([topic])) if stamp_ns(raw) >= t_ns)
+
+
+def test_a_lockstep_run_that_ended_before_its_steps_is_partial_naming_the_first_non_finite_value(
+        run_dir: Path, tmp_path: Path) -> None:
+    """A bag that is not cut (its recorder closed it) but holds 100 of the 300 steps planned: PARTIAL, exit 3,
+    saying which steps were not checked and naming the first value that is not finite (a diverged run)."""
+    bag = run_dir / "bag"
+    T_ns = 10_000_000
+    inf_at = first_index_after(bag, "/vessel_2/v", 50 * T_ns)
+    edit = chain(cut_after(100 * T_ns), set_field(bag, "/vessel_2/v", inf_at, "twist.linear.y", math.inf))
+    # planned: the bag's steps metadata; without it, the recorded scenario's duration
+    for name, meta, planned in (("ended", None, STEPS),
+                                ("ended_no_steps_metadata", {"steps": ""}, load_scenario(SCENARIO).steps)):
+        short = rewrite_bag(bag, tmp_path / name, edit, metadata=meta)
+        code, doc = check_json(short)
+        assert code == EXIT_PARTIAL and doc["passed"] and not doc["complete"], doc["verdict"]
+        assert doc["expected_steps"] == planned
+        assert doc["steps"] == 100 and not doc["truncated"]
+        assert doc["unchecked"].startswith("steps 100.."), doc["unchecked"]
+        assert "the first non-finite value: /vessel_2/v sway = inf at t = 0.500 s" in doc["unchecked"], doc["unchecked"]
+        proc = run_cli(short)
+        assert proc.returncode == EXIT_PARTIAL and "result: PARTIAL" in proc.stdout, proc.stdout
+        assert "every invariant holds on the whole run" not in proc.stdout
+
+
+FREE_DOMAIN = 246
+FREE_STEPS = 150  # 1.5 s of free-running
+
+
+@pytest.fixture(scope="module")
+def free_run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return record_run(tmp_path_factory.mktemp("check_free") / "run", FREE_DOMAIN, FREE_STEPS,
+                      extra=("--mode", "free", "--no-report"))
+
+
+def _fleet_topic(topic: str) -> bool:
+    return topic.startswith(("/vessel_", "/leader/"))
+
+
+def test_a_free_run_that_stopped_before_its_duration_is_partial_naming_the_first_non_finite_value(
+        free_run_dir: Path, tmp_path: Path) -> None:
+    """The issue's run: the fleet stopped (/fleet/stop) at 0.9 s of a 1.5 s scenario after a value went
+    non-finite. check must not say the run holds on the whole run: PARTIAL, exit 3, why, and the value."""
+    bag = free_run_dir / "bag"
+    code, doc = check_json(free_run_dir)
+    assert code == 0 and doc["complete"] and doc["mode"] == "free", doc["verdict"]  # the recording as it is
+    stop = 900_000_000
+    inf_at = first_index_after(bag, "/vessel_1/v", 600_000_000)
+
+    def stop_early(t: str, n: int, raw: bytes) -> list[bytes]:
+        return [with_stamp(raw, stop)] if t == "/fleet/stop" else [raw]
+
+    edit = chain(cut_after(stop, topics=_fleet_topic), stop_early,
+                 set_field(bag, "/vessel_1/v", inf_at, "twist.linear.x", -math.inf))
+    short = rewrite_bag(bag, tmp_path / "stopped", edit)
+    code, doc = check_json(short)
+    assert code == EXIT_PARTIAL and not doc["complete"], doc["verdict"]
+    assert all(r["passed"] for r in doc["invariants"]), doc["invariants"]
+    assert doc["checked"] == "t = 0..0.900 s", doc["checked"]
+    un = doc["unchecked"]
+    assert "t = 0.900..1.500 s: the run ended at 0.900 s of its planned 1.500 s" in un, un
+    assert "/fleet/stop at 0.900 s" in un and "the first non-finite value: /vessel_1/v surge = -inf at t = 0.6" in un, un
+    proc = run_cli(short)
+    assert proc.returncode == EXIT_PARTIAL and "result: PARTIAL" in proc.stdout, proc.stdout
+    assert "every invariant holds on the whole run" not in proc.stdout
+
+    # the bag of a run whose recorder never had /fleet/stop: its end is where the recording ends
+    nostop = rewrite_bag(bag, tmp_path / "nostop", cut_after(stop, topics=_fleet_topic), drop_topics=["/fleet/stop"])
+    code, doc = check_json(nostop)
+    assert code == EXIT_PARTIAL and "the bag holds no /fleet/stop" in doc["unchecked"], doc["verdict"]
+
+
+def test_a_free_run_whose_controller_stopped_ticking_is_not_checked_after_its_last_tick(
+        free_run_dir: Path, tmp_path: Path) -> None:
+    """A controller that died at 0.2 s while the fleet ran on to 1.5 s: its ticks are checked up to then and
+    the rest is named as not checked (PARTIAL), not passed as the whole run."""
+    bag = free_run_dir / "bag"
+    died = 200_000_000
+    gone = {f"/vessel_2/{leaf}" for leaf in ("input_stamps", "tau", "e1", "e2", "thetahat")}
+    short = rewrite_bag(bag, tmp_path / "died", cut_after(died, topics=gone.__contains__))
+    code, doc = check_json(short)
+    assert code == EXIT_PARTIAL and all(r["passed"] for r in doc["invariants"]), doc["verdict"]
+    assert "of /vessel_2/controller: its last tick is at 0.2" in doc["unchecked"], doc["unchecked"]
+    assert "vessel_1" not in doc["unchecked"] and "vessel_sim" not in doc["unchecked"], doc["unchecked"]

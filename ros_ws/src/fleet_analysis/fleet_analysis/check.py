@@ -1,307 +1,123 @@
-"""The offline check of a recorded fleet run: figures of merit and invariants (a)-(d).
+"""The offline check of a recorded run: one pipeline for both run modes, one verdict.
 
-:func:`analyse` loads a run (:mod:`fleet_analysis.loading`), evaluates the
-invariants of :mod:`fleet_analysis.invariants` and computes the figures; the
-command line is :mod:`fleet_analysis.cli` (``scripts/check.py``), the text and
-JSON forms of the report are :mod:`fleet_analysis.formatting`.
+:func:`check_run` opens the recording once (:mod:`.recording`: the bag, its
+recorded scenario, its :class:`~fleet_core.timing.RunMode`), hands it to the
+piece of its mode in :data:`MODES` and returns that piece's report. A piece
+(:class:`ModeCheck`) carries what a mode does: its analysis (lockstep:
+:mod:`.lockstep_check`, invariants (a)-(d) over the steps; free-running:
+:mod:`.free_report`, (b), (d), (p) over the ticks and the timing measures),
+its text, its JSON mapping and its report page. Every report's verdict is
+one rule (:mod:`.verdict`, with the spans of :mod:`.coverage`): it never
+claims more than it checked. The command line is :mod:`.cli`
+(``scripts/check.py``), the report page :mod:`.report`.
 """
 
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, Protocol, TypeVar
 
-import numpy as np
+from fleet_core.metrics import DEFAULT_WINDOW_START
+from fleet_core.timing import RunMode
 
-from fleet_bag import BagError
-
-from fleet_core.metrics import DEFAULT_WINDOW_START, FollowerMetrics, run_metrics, tracking_error
-
-from . import invariants as inv
-from .traffic import WireStats
+from .formatting import format_text, lockstep_page, to_dict
+from .free_report import FreeReport, analyse_free, format_free, free_page, to_dict_free
+from .invariants import InvariantResult
+from .lockstep_check import CheckReport, analyse_lockstep
+from .lockstep_load import RecordedRun, load_recorded
+from .recording import CheckInputError, Recording, open_recording
 from .verdict import EXIT_BAD_INPUT, EXIT_INVARIANT, EXIT_OK, EXIT_PARTIAL, Verdict
-from .loading import (CheckInputError, RecordedRun, compare_scenario, load_recorded, open_run_bag, recorded_scenario,
-                      serialized_sizes)
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_INVARIANT", "EXIT_OK", "EXIT_PARTIAL", "Verdict", "CheckInputError", "CheckReport", "RecordedRun",
-           "analyse", "load_recorded"]
-
+__all__ = ["EXIT_BAD_INPUT", "EXIT_INVARIANT", "EXIT_OK", "EXIT_PARTIAL", "MODES", "CheckInputError", "CheckReport",
+           "FreeReport", "ModeCheck", "RecordedRun", "RunReport", "Verdict", "analyse", "analyse_free_run",
+           "check_recording", "check_run", "load_recorded"]
 
 
-@dataclass
-class TrackingSummary:
-    """|p_i - p0| over the run and after the transient, and the thetahat estimate."""
-
-    name: str
-    initial: float
-    max: float
-    t_max: float
-    mean: float
-    final: float
-    rms_window: float
-    max_window: float
-    theta: float
-    thetahat_final: float
-    thetahat_error_final: float
-    thetahat_error_max_window: float
-    thetahat_error_mean_abs_window: float
-
-
-@dataclass
-class TopicStats:
-    topic: str
-    msgtype: str
-    messages: int
-    bytes: int
-    per_step: bool
+class RunReport(Protocol):
+    """What the check of a run of either mode gives: the run, its invariants and their verdict."""
 
     @property
-    def bytes_per_message(self) -> float:
-        return self.bytes / self.messages if self.messages else 0.0
-
-
-@dataclass
-class QuantCost:
-    """Transmissions and bytes of one state signal: raw every step vs quantized only on change."""
-
-    name: str
-    signal: str                 #: 'eta' or 'vbar'
-    steps: int
-    duration: float
-    raw_messages: int           #: one per step
-    raw_bytes: int
-    on_change_messages: int     #: first sample + every sample where a component changed
-    on_change_bytes: int
-
-    def _per_s(self, count: int) -> float:
-        return count / self.duration if self.duration else 0.0
+    def run(self) -> Recording: ...
 
     @property
-    def raw_per_s(self) -> float:
-        return self._per_s(self.raw_messages)
+    def invariants(self) -> list[InvariantResult]: ...
 
     @property
-    def raw_bytes_per_s(self) -> float:
-        return self._per_s(self.raw_bytes)
+    def verdict(self) -> Verdict: ...
 
     @property
-    def on_change_per_s(self) -> float:
-        return self._per_s(self.on_change_messages)
-
-    @property
-    def on_change_bytes_per_s(self) -> float:
-        return self._per_s(self.on_change_bytes)
-
-    @property
-    def ratio(self) -> float:
-        """Fraction of the raw transmissions the quantized topic needs."""
-        return self.on_change_messages / self.raw_messages if self.raw_messages else 0.0
+    def exit_code(self) -> int: ...
 
 
-@dataclass
-class CheckReport:
-    run: RecordedRun
-    window_start: float
-    window_used: str
-    invariants: list[inv.InvariantResult]
-    metrics: list[FollowerMetrics]
-    tracking: list[TrackingSummary]
-    topics: list[TopicStats]
-    quant_cost: list[QuantCost]
-    timings: dict[str, float]
-    #: what the run's communication policy sends of each follower's and the leader's topics (fleet_analysis.traffic)
-    traffic: list[WireStats] = field(default_factory=list)
-
-    @property
-    def passed(self) -> bool:
-        return all(r.passed for r in self.invariants)
-
-    @property
-    def verdict(self) -> Verdict:
-        """Checked: every complete step in the bag; not checked: the planned steps past them, or the rest of a
-        bag cut short (whose end is unknown)."""
-        r = self.run
-        T = r.period
-        checked = (f"steps 0..{r.steps - 1} (t = 0..{(r.steps - 1) * T:.2f} s)" if r.steps
-                   else "no complete step")
-        planned = r.expected_steps
-        unchecked = None
-        if planned is not None and r.steps < planned:
-            unchecked = (f"steps {r.steps}..{planned - 1} (t = {r.steps * T:.2f}..{(planned - 1) * T:.2f} s)"
-                         + (": the bag is cut short" if r.truncated else ": not in the recording"))
-        elif r.truncated:
-            unchecked = "whatever the run did after the bag was cut short"
-        return Verdict.of(self.invariants, checked, unchecked)
-
-    @property
-    def exit_code(self) -> int:
-        return self.verdict.exit_code
-
-    def ends(self) -> str:
-        """Where the checked data ends, in words."""
-        r = self.run
-        T = r.period
-        planned = r.expected_steps
-        s = (f"checked steps 0..{r.steps - 1} (t = 0..{(r.steps - 1) * T:.2f} s)" if r.steps
-             else "no complete step to check")
-        if planned is not None:
-            s += f", {r.steps} of {planned} planned steps"
-        if r.reached_steps - r.steps > (1 if r.partial_last_step_ok else 0):
-            s += (f"; the recording reaches step {r.reached_steps - 1} but a per-step topic breaks off at "
-                  f"step {r.steps} (see (c))")
-        if r.truncated:
-            s += f"; the bag is cut short: {r.truncation}"
-        elif planned is not None and r.reached_steps < planned:
-            s += "; the run ended before its planned steps"
-        return s
+R = TypeVar("R", bound=RunReport)
 
 
-def quantization_cost(run: RecordedRun) -> list[QuantCost]:
-    """Per follower and signal: raw state topic (one message per step) vs q published only on change."""
-    out = []
-    K = run.steps
-    for i, ns in enumerate(run.names):
-        for signal in ("eta", "vbar"):
-            q = run.series[f"q_{signal}"][:, i, :]
-            changed = np.zeros(K, dtype=bool)
-            if K:
-                changed[0] = True
-                changed[1:] = np.any(q[1:] != q[:-1], axis=1)
-            q_sizes = run.sizes[f"/{ns}/q_{signal}"][:K]
-            raw_sizes = run.sizes[f"/{ns}/{signal}"][:K]
-            out.append(QuantCost(ns, signal, K, run.duration, K, int(raw_sizes.sum()),
-                                 int(changed.sum()), int(q_sizes[changed].sum())))
-    return out
+@dataclass(frozen=True)
+class ModeCheck(Generic[R]):
+    """The piece of the pipeline for one run mode."""
+
+    mode: RunMode
+    #: the check of an open recording of this mode, with the start of the steady-state window [s]
+    analyse: Callable[[Recording, float], R]
+    #: the report as text, for a terminal
+    text: Callable[[R], str]
+    #: the report as a JSON-ready mapping (``check --json``, ``report/check.json``)
+    as_dict: Callable[[R], dict[str, Any]]
+    #: the report page: its figures drawn into the output directory, its Markdown returned (report, out, run dir)
+    page: Callable[[R, Path, Path], str]
 
 
-def policy_traffic(run: RecordedRun) -> list[WireStats]:
-    """What the run's communication policy sends of every event-triggered topic: its rules replayed over the
-    recorded values (lockstep publishes every step, the step handshake needs it), against every step."""
-    from fleet_core.communication import EventGate
-
-    K, T = run.steps, run.period
-    policy = run.scenario.communication
-    senders = [(f"/{ns}/{kind}", kind, run.series[kind][:, i, :]) for i, ns in enumerate(run.names)
-               for kind in ("q_eta", "q_vbar", "alpha", "alpha_dot")]
-    senders += [(f"/leader/{kind}", kind, run.series[kind]) for kind in ("p0", "p0_dot")]
-    out = []
-    for topic, kind, values in senders:
-        if topic not in run.sizes:
-            continue
-        sizes = run.sizes[topic][:K]
-        gate = EventGate(policy.rule(kind), T)
-        sent = np.zeros(len(sizes), dtype=bool)
-        for k, x in enumerate(values[:len(sizes)].tolist()):
-            gate.offer(k, (x[0], x[1], x[2]))
-            sent[k] = gate.sent
-        out.append(WireStats(topic, int(sent.sum()), int(sizes[sent].sum()), len(sizes), int(sizes.sum())))
-    return out
+#: Every run mode's piece, by mode (a test holds it complete).
+MODES: dict[RunMode, ModeCheck[Any]] = {m.mode: m for m in (
+    ModeCheck(RunMode.LOCKSTEP, analyse_lockstep, format_text, to_dict, lockstep_page),
+    ModeCheck(RunMode.FREE, analyse_free, format_free, to_dict_free, free_page),
+)}
 
 
-def tracking_summary(run: RecordedRun, window_start: float) -> tuple[list[TrackingSummary], str]:
-    s = run.series
-    err = tracking_error(s["eta"], s["p0"])
-    mask = run.t >= window_start
-    used = f"t >= {window_start:g} s"
-    if not np.any(mask):
-        mask = np.ones_like(run.t, dtype=bool)
-        used = f"whole run, which ends before {window_start:g} s"
-    out = []
-    for i, f in enumerate(run.scenario.followers):
-        e = err[:, i]
-        ew = e[mask]
-        th_err = s["thetahat"][:, i] - f.theta
-        k_max = int(np.argmax(e))
-        out.append(TrackingSummary(
-            name=f.name, initial=float(e[0]), max=float(e[k_max]), t_max=float(run.t[k_max]), mean=float(e.mean()),
-            final=float(e[-1]), rms_window=float(np.sqrt(np.mean(ew * ew))), max_window=float(ew.max()),
-            theta=float(f.theta), thetahat_final=float(s["thetahat"][-1, i]),
-            thetahat_error_final=float(th_err[-1]), thetahat_error_max_window=float(np.abs(th_err[mask]).max()),
-            thetahat_error_mean_abs_window=float(np.abs(th_err[mask]).mean()),
-        ))
-    return out, used
+def window_checked(window_start: float) -> float:
+    if not (math.isfinite(window_start) and window_start >= 0):
+        raise CheckInputError(f"--window-start must be a finite time >= 0 s, got {window_start}")
+    return window_start
 
 
-def topic_stats(run: RecordedRun) -> list[TopicStats]:
-    per_step = {ts.topic for ts in run.topic_steps}
-    return [TopicStats(name, info.msgtype, info.count, int(run.sizes[name].sum()), name in per_step)
-            for name, info in sorted(run.bag.topics.items())]
+def check_recording(rec: Recording, window_start: float = DEFAULT_WINDOW_START) -> RunReport:
+    """The check of an open recording, by the piece of its mode."""
+    report: RunReport = MODES[rec.mode].analyse(rec, window_checked(window_start))
+    return report
 
 
-def evaluate(run: RecordedRun) -> tuple[list[inv.InvariantResult], dict[str, float]]:
-    """The four invariants, with the wall time each took."""
-    s = run.series
-    timings: dict[str, float] = {}
-    partial_ok = run.partial_last_step_ok
-    complete = run.recorder_report.get("complete_steps") if run.recorder_report else None
-    results: dict[str, inv.InvariantResult] = {}
-    t0 = time.perf_counter()
-    results["step_sequence"] = inv.check_step_sequence(
-        run.topic_steps, partial_last_step_ok=partial_ok,
-        recorder_complete=int(complete) if isinstance(complete, int) and not run.truncated else None)
-    timings["step_sequence"] = time.perf_counter() - t0
-    if run.steps == 0:
-        for name in ("output_set", "quantizer_replay", "control_law"):
-            results[name] = inv.not_checked(name, "not checked: the bag holds no complete step in sequence")
-    else:
-        t0 = time.perf_counter()
-        results["output_set"] = inv.check_output_set(run.scenario, s["q_eta"], s["q_vbar"])
-        timings["output_set"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        results["quantizer_replay"] = inv.check_quantizer_replay(run.scenario, s["eta"], s["vbar"], s["q_eta"],
-                                                                 s["q_vbar"])
-        timings["quantizer_replay"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        results["control_law"] = inv.check_control_law(run.scenario, s, sweeps=run.sweeps,
-                                                       alpha_sweep=run.alpha_sweep,
-                                                       alpha_dot_sweep=run.alpha_dot_sweep, derived=run.derived)
-        timings["control_law"] = time.perf_counter() - t0
-    return [results[name] for name in inv.INVARIANTS], timings
+def check_run(path: Path | str, *, scenario_file: Path | None = None,
+              window_start: float = DEFAULT_WINDOW_START) -> RunReport:
+    """Open a run directory or bag once and check it in its mode; raises :class:`CheckInputError` on bad input."""
+    window_checked(window_start)
+    return check_recording(open_recording(path, scenario_file=scenario_file), window_start)
 
 
 def analyse(path: Path | str, *, scenario_file: Path | None = None,
             window_start: float = DEFAULT_WINDOW_START) -> CheckReport:
-    """Load, measure and check a run; raises :class:`CheckInputError` on bad input."""
-    if not (math.isfinite(window_start) and window_start >= 0):
-        raise CheckInputError(f"--window-start must be a finite time >= 0 s, got {window_start}")
-    t0 = time.perf_counter()
-    run = load_recorded(path, scenario_file=scenario_file)
-    t_load = time.perf_counter() - t0
-    invariants, timings = evaluate(run)
-    t1 = time.perf_counter()
-    metrics: list[FollowerMetrics] = []
-    tracking: list[TrackingSummary] = []
-    used = ""
-    if run.steps:
-        s = run.series
-        metrics = run_metrics(run.names, run.t, s["eta"], s["p0"], s["thetahat"], s["tau"], s["q_eta"], s["q_vbar"],
-                              run.period, theta=[f.theta for f in run.scenario.followers], window_start=window_start)
-        tracking, used = tracking_summary(run, window_start)
-    cost = quantization_cost(run)
-    stats = topic_stats(run)
-    traffic = policy_traffic(run)
-    timings = {"load": t_load, **timings, "metrics": time.perf_counter() - t1}
-    return CheckReport(run, window_start, used, invariants, metrics, tracking, stats, cost, timings, traffic)
+    """The check of a lockstep run (CheckInputError for a free-running one: :func:`check_run` takes both)."""
+    rec = _opened(path, scenario_file, window_start, RunMode.LOCKSTEP)
+    assert rec is not None
+    return analyse_lockstep(rec, window_start)
 
 
 def analyse_free_run(path: Path | str, *, scenario_file: Path | None = None,
-                     window_start: float = DEFAULT_WINDOW_START) -> Any:
-    """The free-running check of a run or bag (a FreeReport), or None when it was not recorded free-running."""
-    from .free_load import FreeRunError, is_free_bag
-    from .free_report import analyse_free
+                     window_start: float = DEFAULT_WINDOW_START) -> FreeReport | None:
+    """The check of a free-running run, or None when the run was not recorded free-running."""
+    rec = _opened(path, scenario_file, window_start, RunMode.FREE, refuse=False)
+    return analyse_free(rec, window_start) if rec is not None else None
 
-    given, bag_path, bag = open_run_bag(path)
-    if not is_free_bag(bag):
-        return None
-    scenario = recorded_scenario(bag, bag_path)
-    notes = compare_scenario(scenario, Path(scenario_file), bag_path) if scenario_file is not None else []
-    try:
-        rep = analyse_free(given, bag_path, bag, scenario,
-                           {t: serialized_sizes(bag, t) for t in bag.topics}, window_start=window_start)
-    except (FreeRunError, BagError) as exc:
-        raise CheckInputError(str(exc)) from exc
-    rep.run.notes.extend(notes)
-    return rep
+
+def _opened(path: Path | str, scenario_file: Path | None, window_start: float, mode: RunMode, *,
+            refuse: bool = True) -> Recording | None:
+    window_checked(window_start)
+    rec = open_recording(path, scenario_file=scenario_file)
+    if rec.mode is mode:
+        return rec
+    if refuse:
+        raise CheckInputError(f"{rec.bag_path}: recorded in the {rec.mode.value} mode, not {mode.value} "
+                              "(fleet_analysis.check.check_run checks either)")
+    return None

@@ -24,6 +24,7 @@ from typing import Any
 
 from .study import StudyRun, cell_text
 from .study_file import FIGURES, StudyError
+from .tables import cell_number, format_cell, replace_between
 
 TESTS = ("increasing", "decreasing", "at_most", "smallest", "no_divergence")
 BEGIN = "<!-- BEGIN GENERATED: claims -->"
@@ -38,22 +39,6 @@ class ClaimResult:
     holds: bool
 
 
-def _num(text: str) -> float:
-    """A cell as a number (pi expressions such as ``2*pi/3`` included); NaN if it is none."""
-    from fleet_core.scenario_fields import read_number
-
-    try:
-        return read_number(text)
-    except ValueError:
-        return math.nan
-
-
-def format_cell(text: str) -> str:
-    """Numbers to 3 significant digits; pi expressions and words as written."""
-    x = _num(text)
-    return text if math.isnan(x) or "pi" in text else f"{x:.3g}"
-
-
 def _groups(rows: Sequence[Mapping[str, str]], by: str | None) -> dict[str, list[Mapping[str, str]]]:
     out: dict[str, list[Mapping[str, str]]] = {}
     for r in rows:
@@ -62,7 +47,7 @@ def _groups(rows: Sequence[Mapping[str, str]], by: str | None) -> dict[str, list
 
 
 def _series(rows: Sequence[Mapping[str, str]], x: str, y: str) -> list[tuple[float, str, Mapping[str, str]]]:
-    return sorted(((_num(r[x]), r[x], r) for r in rows), key=lambda t: (t[0], t[1]))
+    return sorted(((cell_number(r[x]), r[x], r) for r in rows), key=lambda t: (t[0], t[1]))
 
 
 def _point_text(r: Mapping[str, str], y: str) -> str:
@@ -97,7 +82,7 @@ def evaluate_claim(spec: Mapping[str, Any], runs: Mapping[str, StudyRun]) -> Cla
             raise StudyError(f"claims: test {test} needs x")
         for label, grp in _groups(rows, by).items():
             ser = _series(grp, str(x), y)
-            ys = [_num(r[y]) if not r["error"] else math.nan for _, _, r in ser]
+            ys = [cell_number(r[y]) if not r["error"] else math.nan for _, _, r in ser]
             ok = all(not math.isnan(v) for v in ys) and all(
                 (b > a if test == "increasing" else b < a) for a, b in zip(ys, ys[1:]))
             holds = holds and ok
@@ -105,13 +90,13 @@ def evaluate_claim(spec: Mapping[str, Any], runs: Mapping[str, StudyRun]) -> Cla
                          + ", ".join(f"{format_cell(xt)} -> {_point_text(r, y)}" for _, xt, r in ser))
     elif test == "at_most":
         limit = float(spec["value"])
-        vals = [(r, _num(r[y])) for r in rows]
+        vals = [(r, cell_number(r[y])) for r in rows]
         holds = all(not r["error"] and v <= limit for r, v in vals)
         parts.append(f"{y} {min(v for _, v in vals):.3g} .. {max(v for _, v in vals):.3g} (limit {limit:g})")
     elif test == "smallest":
         among, winner = str(spec["among"]), cell_text(spec["winner"])
         for label, grp in _groups(rows, by).items():
-            best = min(grp, key=lambda r: _num(r[y]))
+            best = min(grp, key=lambda r: cell_number(r[y]))
             holds = holds and best[among] == winner
             parts.append((f"{by} {label}: " if by else "")
                          + ", ".join(f"{r[among]} {_point_text(r, y)}" for r in sorted(grp, key=lambda r: r[among])))
@@ -120,13 +105,13 @@ def evaluate_claim(spec: Mapping[str, Any], runs: Mapping[str, StudyRun]) -> Cla
         holds = not bad
         x_name = str(x) if x else None
         if bad and x_name:
-            firsts = sorted(bad, key=lambda r: _num(r[x_name]))
+            firsts = sorted(bad, key=lambda r: cell_number(r[x_name]))
             parts.append(f"{len(bad)} of {len(rows)} diverge: " + ", ".join(
                 f"{x_name} {format_cell(r[x_name])} (t = {format_cell(r['diverged_at_s'])} s)" for r in firsts))
         else:
             parts.append(f"{len(bad)} of {len(rows)} diverge")
         if x_name:
-            fine = sorted((r for r in rows if r["diverged"] != "True"), key=lambda r: _num(r[x_name]))
+            fine = sorted((r for r in rows if r["diverged"] != "True"), key=lambda r: cell_number(r[x_name]))
             if fine:
                 parts.append(f"{y} where it does not: "
                              + ", ".join(f"{format_cell(r[x_name])} -> {format_cell(r[y])}" for r in fine))
@@ -150,6 +135,4 @@ def claims_markdown(results: Sequence[ClaimResult], doc: Mapping[str, Any]) -> s
 def write_claims_table(path: Path, table: str) -> None:
     """Write the claims table into a Markdown file (a page of docs/), between its claims markers (both must be
     there)."""
-    from .tables import replace_between
-
     replace_between(path, BEGIN, END, table)

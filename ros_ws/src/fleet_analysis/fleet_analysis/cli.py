@@ -26,8 +26,7 @@ from pathlib import Path
 
 from fleet_core.metrics import DEFAULT_WINDOW_START
 
-from .check import EXIT_BAD_INPUT, CheckInputError, analyse, analyse_free_run
-from .formatting import format_text, to_dict
+from .check import EXIT_BAD_INPUT, MODES, CheckInputError, check_run
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -46,24 +45,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
-        free = analyse_free_run(args.path, scenario_file=args.scenario, window_start=args.window_start)
-        if free is not None:  # a free-running bag (the mode is read from the bag)
-            from .free_report import format_free, to_dict_free
-
-            print(json.dumps(to_dict_free(free), indent=1) if args.json else format_free(free))
-            return int(free.exit_code)
-        rep = analyse(args.path, scenario_file=args.scenario, window_start=args.window_start)
+        rep = check_run(args.path, scenario_file=args.scenario, window_start=args.window_start)
     except CheckInputError as exc:
         print(f"check: error: {exc}", file=sys.stderr)
         if args.json:
             print(json.dumps({"error": str(exc), "path": str(args.path), "exit_code": EXIT_BAD_INPUT}))
         return EXIT_BAD_INPUT
-    if args.json:
-        print(json.dumps(to_dict(rep), indent=1))
-    else:
-        print(format_text(rep))
+    piece = MODES[rep.run.mode]  # the mode is read from the bag
+    print(json.dumps(piece.as_dict(rep), indent=1) if args.json else piece.text(rep))
     return rep.exit_code
-
 
 if __name__ == "__main__":
     sys.exit(main())

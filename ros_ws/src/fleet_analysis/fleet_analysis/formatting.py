@@ -1,13 +1,16 @@
-"""The check's report as text (for a terminal) and as a JSON-ready mapping."""
+"""The lockstep check's report as text (for a terminal), as a JSON-ready mapping and as a Markdown page with
+its figures (Figs. 5-13)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
-from .check import CheckReport
-from .links import link_lines, links_dict
+from .figures import FigureInfo, make_figures
+from .links import link_lines, links_dict, measured_links
+from .lockstep_check import CheckReport
 from .traffic import kind_stats, link_stats, traffic_dict
 
 
@@ -101,6 +104,7 @@ def to_dict(rep: CheckReport) -> dict[str, Any]:
     r = rep.run
     dur = r.recorded_duration
     return {
+        "mode": r.mode.value,
         "bag": str(r.bag_path),
         "scenario": r.scenario.name,
         "followers": list(r.names),
@@ -136,3 +140,73 @@ def to_dict(rep: CheckReport) -> dict[str, Any]:
         "traffic": traffic_dict(r.scenario, rep.traffic, r.duration),
         "links": links_dict(r.bag),
     }
+
+
+#: Bag metadata entries that describe where a run ran and what went wrong on purpose.
+RUN_SETUP_KEYS = (("hosts", "hosts"), ("links", "links"), ("faults", "faults"))
+
+
+def _f(x: float, digits: int = 4) -> str:
+    return f"{x:.{digits}g}"
+
+
+def render_markdown(rep: CheckReport, figs: Sequence[FigureInfo], run_dir: Path) -> str:
+    r = rep.run
+    sc = r.scenario
+    verdict = f"**{rep.verdict.headline}**"
+    version = r.bag.metadata.get("software_version", "?")
+    total_bytes = sum(t.bytes for t in rep.topics)
+    lines = [
+        f"# Run report: {sc.name}",
+        "",
+        f"Run `{run_dir}`, bag `{r.bag_path}` ({r.bag.message_count} messages on {len(r.bag.topics)} topics, "
+        f"{total_bytes / 1e6:.1f} MB serialized); software {version}. {sc.N} followers, T = {sc.control_period:g} s, "
+        f"controller variant `{sc.variant}`. {rep.ends().capitalize()}. Check: {verdict}.",
+    ]
+    lines += [f"Note: {n}" for n in r.notes]
+    setup = [(label, r.bag.metadata[key]) for key, label in RUN_SETUP_KEYS if r.bag.metadata.get(key)]
+    measured = [line for link in measured_links(r.bag) for line in link.lines]
+    if setup or measured:  # multi-host runs and faults (fleet_bringup.fault_plan and multihost write these)
+        lines += ["", "## Hosts, links and faults", ""]
+        lines += [f"- {label}: " + "; ".join(f"`{part.strip()}`" for part in value.split(";")) for label, value in setup]
+        lines += [f"- measured: {line}" for line in measured]
+    lines += ["", "## Invariants", "", "| invariant | result | detail |", "|---|---|---|"]
+    for res in rep.invariants:
+        mark = "pass" if res.passed else ("FAIL" if res.checked else "not checked")
+        detail = res.reason + ("".join(f"<br>- {v}" for v in res.violations[:3]) if res.violations else "")
+        lines.append(f"| {res.title} | {mark} | {detail.replace('|', '/')} |")
+    if rep.tracking:
+        lines += ["", f"## Tracking and adaptation (window: {rep.window_used})", "",
+                  "| follower | RMS \\|p-p0\\| [m] | max \\|p-p0\\| [m] | final \\|p-p0\\| [m] | theta | thetahat(end) "
+                  "| thetahat error(end) | peak \\|tau\\| surge, sway, yaw |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for x, m in zip(rep.tracking, rep.metrics):
+            lines.append(f"| {x.name} | {_f(x.rms_window)} | {_f(x.max_window)} | {_f(x.final)} | {x.theta:g} "
+                         f"| {_f(x.thetahat_final, 5)} | {x.thetahat_error_final:+.4g} | "
+                         + ", ".join(_f(v) for v in m.peak_abs_tau) + " |")
+    lines += ["", "## Quantization cost (q published only on change vs raw state every step)", "",
+              "| follower | signal | raw msg/s | raw B/s | q on change msg/s | q on change B/s | fraction "
+              "| q changes/s per component |", "|---|---|---|---|---|---|---|---|"]
+    per_comp = {(m.name, "eta"): m.q_eta_changes_per_s for m in rep.metrics}
+    per_comp.update({(m.name, "vbar"): m.q_vbar_changes_per_s for m in rep.metrics})
+    for c in rep.quant_cost:
+        comps = ", ".join(f"{v:.3g}" for v in per_comp.get((c.name, c.signal), ()))
+        lines.append(f"| {c.name} | {c.signal} | {c.raw_per_s:.4g} | {c.raw_bytes_per_s:.4g} | "
+                     f"{c.on_change_per_s:.4g} | {c.on_change_bytes_per_s:.4g} | {c.ratio:.1%} | {comps} |")
+    raw_b = sum(c.raw_bytes for c in rep.quant_cost)
+    q_b = sum(c.on_change_bytes for c in rep.quant_cost)
+    if raw_b and r.duration:
+        lines.append(f"\nAll followers: {raw_b / r.duration / 1e3:.2f} kB/s raw state against "
+                     f"{q_b / r.duration / 1e3:.2f} kB/s quantized on change ({q_b / raw_b:.1%} of the bytes). "
+                     f"Whole bag: {total_bytes / r.recorded_duration / 1e3:.1f} kB/s over {len(rep.topics)} topics "
+                     "(per-topic counts and sizes in `check.json`).")
+    lines += ["", "## Figures", ""]
+    lines += [f"- [Fig. {f.number}: {f.title}]({f.name})" for f in figs]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def lockstep_page(rep: CheckReport, out_dir: Path, run_dir: Path) -> str:
+    """The report page of a lockstep run: its figures drawn into ``out_dir``, its Markdown returned."""
+    figs = make_figures(rep.run, out_dir) if rep.run.steps else []
+    return render_markdown(rep, figs, run_dir)

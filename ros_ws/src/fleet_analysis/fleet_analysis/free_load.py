@@ -13,18 +13,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from fleet_bag import Bag, BagError
-from fleet_core.layouts import DERIVED_LEAVES, FOLLOWER_QUANTITIES, LEADER_QUANTITIES
+from fleet_core.layouts import DERIVED_LEAVES, FOLLOWER_QUANTITIES, LEADER_QUANTITIES, controller_inputs
 from fleet_core.scenario import Scenario
 from fleet_core.timing import NS
 
-from .loading import BagRun, cut_part_notes, recording_report
+from .recording import Recording
 
 #: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts); a run
 #: with publish_derived false has none of DERIVED_LEAVES.
@@ -33,6 +32,8 @@ LEAF_FIELDS = {leaf: FOLLOWER_QUANTITIES[leaf].fields for leaf in
 #: own_q current (fleet_core.communication): the quantizers' on-board q, in q's layout.
 LOCAL_FIELDS = {"q_eta_local": LEAF_FIELDS["q_eta"], "q_vbar_local": LEAF_FIELDS["q_vbar"]}
 LEADER_FIELDS = {f"/leader/{leaf}": q.fields for leaf, q in LEADER_QUANTITIES.items()}
+#: The fleet clock's stop (a rosgraph_msgs/Clock of the fleet time the run stopped at).
+STOP_TOPIC = "/fleet/stop"
 #: Input kinds of a controller, by the leaf of the input topic.
 INPUT_KINDS = ("q_eta", "q_vbar", "alpha", "alpha_dot", "p0", "p0_dot")
 
@@ -68,25 +69,20 @@ class ControllerTicks:
 
 
 @dataclass
-class FreeRun(BagRun):
+class FreeRun(Recording):
     """A recorded free-running run."""
 
+    #: fleet time [ns] of /fleet/stop (no node ticks after it), or of the newest message of a bag without it
     stop_ns: int
     streams: dict[str, Stream] = field(repr=False)
     controllers: dict[str, ControllerTicks] = field(repr=False)
-    sizes: dict[str, NDArray[np.int64]] = field(repr=False)
-    truncated: bool = False
-    notes: list[str] = field(default_factory=list)
     #: samples the recorder's DDS readers reported lost, per topic (recording_report)
     lost: dict[str, int] = field(default_factory=dict)
     #: fleet time [ns] the invariants were checked up to, when a recording gap cut them short (None: all of it)
     checked_until_ns: int | None = None
+    #: the bag holds the fleet clock's /fleet/stop (else ``stop_ns`` is only its newest message)
+    stopped: bool = True
 
-
-
-def is_free_bag(bag: Bag) -> bool:
-    """Was this bag recorded from a free-running run?"""
-    return bag.metadata.get("mode") == "free" or "/fleet/start" in bag.topics
 
 
 def _read_stream(bag: Bag, topic: str, fields: Sequence[str]) -> Stream:
@@ -104,15 +100,8 @@ def _read_stream(bag: Bag, topic: str, fields: Sequence[str]) -> Stream:
 def expected_inputs(scenario: Scenario, i: int) -> list[str]:
     """The input topics of controller i in the order the kernels take them (the node's order)."""
     names = [f.name for f in scenario.followers]
-    ns = names[i]
-    own = "_local" if scenario.communication.own_q == "current" else ""
-    out = [f"/{ns}/q_eta{own}", f"/{ns}/q_vbar{own}"]
-    for k, _ in scenario.graph.in_neighbours(i):
-        nb = names[k]
-        out += [f"/{nb}/q_eta", f"/{nb}/q_vbar", f"/{nb}/alpha", f"/{nb}/alpha_dot"]
-    if scenario.graph.b[i] > 0:
-        out += ["/leader/p0", "/leader/p0_dot"]
-    return out
+    return controller_inputs(names[i], [names[k] for k, _ in scenario.graph.in_neighbours(i)],
+                             bool(scenario.graph.b[i] > 0), local_q=scenario.communication.own_q == "current")
 
 
 def _read_input_stamps(bag: Bag, topic: str, want: list[str]) -> ControllerTicks:
@@ -131,13 +120,10 @@ def _read_input_stamps(bag: Bag, topic: str, want: list[str]) -> ControllerTicks
                            np.asarray(rows, dtype=np.int64).reshape(len(rows), len(want)), stale)
 
 
-def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
-              sizes: dict[str, NDArray[np.int64]]) -> FreeRun:
-    """Read every stream a free-running check needs; raises FreeRunError when one is missing.
-
-    ``sizes``: serialized size of every message per topic (the checker reads them from the chunk index).
-    """
-    names = tuple(f.name for f in scenario.followers)
+def load_free(rec: Recording) -> FreeRun:
+    """Read every stream a free-running check needs from an open recording; raises FreeRunError when one is
+    missing."""
+    bag, bag_path, scenario, names = rec.bag, rec.bag_path, rec.scenario, rec.names
     leaves = [leaf for leaf in LEAF_FIELDS if scenario.publish_derived or leaf not in DERIVED_LEAVES]
     if scenario.communication.own_q == "current":
         leaves += list(LOCAL_FIELDS)
@@ -151,14 +137,13 @@ def load_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario,
         streams = {t: _read_stream(bag, t, LEADER_FIELDS.get(t) or fields[t.rsplit("/", 1)[-1]]) for t in topics}
         controllers = {ns: _read_input_stamps(bag, f"/{ns}/input_stamps", expected_inputs(scenario, i))
                        for i, ns in enumerate(names)}
-        stop: Any = bag.read_arrays("/fleet/stop", ["clock_ns"])["clock_ns"] if "/fleet/stop" in bag.topics else []
+        stop: Any = bag.read_arrays(STOP_TOPIC, ["clock_ns"])["clock_ns"] if STOP_TOPIC in bag.topics else []
     except BagError as exc:
         raise FreeRunError(str(exc)) from exc
     stop_ns = int(stop[0]) if len(stop) else int(max(s.stamps.max(initial=0) for s in streams.values()))
-    report, _ = recording_report(bag)
     try:
-        lost = {str(k): int(v) for k, v in ((report or {}).get("lost") or {}).items()}
+        lost = {str(k): int(v) for k, v in ((rec.recorder_report or {}).get("lost") or {}).items()}
     except (ValueError, AttributeError, TypeError):
         lost = {}
-    return FreeRun(path, bag_path, bag, scenario, names, stop_ns, streams, controllers, sizes,
-                   truncated=bag.truncated, lost=lost, notes=cut_part_notes(report))
+    return FreeRun(**{**rec.recording_fields(), "notes": list(rec.notes)}, stop_ns=stop_ns, streams=streams,
+                   controllers=controllers, lost=lost, stopped=len(stop) > 0)

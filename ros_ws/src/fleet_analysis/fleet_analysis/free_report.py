@@ -1,8 +1,9 @@
-"""The report of a free-running run: analysis, text, JSON, figures and markdown.
+"""The check of a free-running recording: analysis, text, JSON, figures and markdown.
 
-:func:`analyse_free` loads the bag (:mod:`.free_load`), checks the
+:func:`analyse_free` reads an open recording (:mod:`.free_load`), checks the
 invariants (:mod:`.free_invariants`) and takes the measures
-(:mod:`.free_measures`) into one :class:`FreeReport`.
+(:mod:`.free_measures`) into one :class:`FreeReport`: the free-running piece
+of the one pipeline (:mod:`.check`).
 """
 
 from __future__ import annotations
@@ -16,18 +17,19 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from fleet_bag import Bag
+from fleet_bag import BagError
 from fleet_core.metrics import DEFAULT_WINDOW_START
-from fleet_core.scenario import Scenario
-from fleet_core.timing import NS
+from fleet_core.timing import NS, seconds_to_ns
 
 from .free_invariants import check_invariants
-from .free_load import FreeRun, load_free
 from .clocks import HostClockRecord, clock_invariant, clock_lines, clocks_dict, host_clocks
+from .coverage import first_non_finite, stopped_early
+from .free_load import FreeRun, FreeRunError, load_free
 from .links import link_lines, links_dict
 from .free_measures import NodeTiming, input_ages, percentiles, timing_table, tracking, wire_stats
 from .traffic import WireStats, kind_stats, link_stats, traffic_dict
 from .invariants import InvariantResult
+from .recording import CheckInputError, Recording
 from .verdict import Verdict
 
 
@@ -47,30 +49,62 @@ class FreeReport:
 
     @property
     def verdict(self) -> Verdict:
-        """Checked: fleet time 0 up to the stop, or up to the first recording gap; a cut bag leaves the rest unknown."""
+        """Checked: fleet time 0 up to the stop, or up to the first recording gap. Not checked: the rest of a
+        cut bag (its end is unknown), the span after a run that ended before its planned duration, and the
+        span after a node's last tick when it stopped ticking before the run did."""
         run = self.run
         end = run.stop_ns / NS
+        unchecked = []
+        checked = f"t = 0..{end:.3f} s"
         if run.checked_until_ns is not None:
             until = run.checked_until_ns / NS
-            return Verdict.of(self.invariants, f"t = 0..{until:.3f} s",
-                              f"t = {until:.3f}..{end:.3f} s (incomplete recording: samples lost)")
+            checked = f"t = 0..{until:.3f} s"
+            unchecked.append(f"t = {until:.3f}..{end:.3f} s (incomplete recording: samples lost)")
+        planned = run.planned_duration
         if run.truncated:
-            return Verdict.of(self.invariants, f"t = 0..{end:.3f} s", "the rest of the run (the bag is cut short)")
-        return Verdict.of(self.invariants, f"t = 0..{end:.3f} s", None)
+            unchecked.append("the rest of the run (the bag is cut short)")
+        elif end < planned - (0 if run.stopped else run.scenario.control_period):
+            why = (f"/fleet/stop at {end:.3f} s: the run was stopped before its duration" if run.stopped else
+                   "the bag holds no /fleet/stop: the recording ends there")
+            unchecked.append(stopped_early(end, planned, why, first_non_finite(
+                (topic, stream.stamps / NS, stream.values) for topic, stream in run.streams.items())))
+        unchecked += nodes_stopped_early(run)
+        return Verdict.of(self.invariants, checked, unchecked)
 
     @property
     def exit_code(self) -> int:
         return self.verdict.exit_code
 
 
-def analyse_free(path: Path, bag_path: Path, bag: Bag, scenario: Scenario, sizes: dict[str, NDArray[np.int64]], *,
-                 window_start: float = DEFAULT_WINDOW_START) -> FreeReport:
-    run = load_free(path, bag_path, bag, scenario, sizes)
-    invariants, counts, run = check_invariants(run)
+def nodes_stopped_early(run: FreeRun) -> list[str]:
+    """The span after each clocked node's last tick, when it stopped ticking before the run did by more
+    than max_input_age (what a controller tolerates as the age of an input) and not because the bag ends."""
+    if run.truncated:
+        return []
+    tolerance = seconds_to_ns(max(run.scenario.free_running.max_input_age, 2 * run.scenario.control_period))
+    ends = {f"/{ns}/vessel_sim": run.streams[f"/{ns}/eta"].stamps for ns in run.names}
+    ends.update({f"/{ns}/controller": ct.ticks for ns, ct in run.controllers.items()})
+    out = []
+    for node, ticks in ends.items():
+        last = int(ticks[-1]) if len(ticks) else 0
+        if run.stop_ns - last > tolerance:
+            out.append(f"t = {last / NS:.3f}..{run.stop_ns / NS:.3f} s of {node}: its last tick is at "
+                       f"{last / NS:.3f} s, the run stopped at {run.stop_ns / NS:.3f} s")
+    return out
+
+
+def analyse_free(rec: Recording, window_start: float = DEFAULT_WINDOW_START) -> FreeReport:
+    """Load, measure and check a free-running recording; raises CheckInputError on bad input."""
+    try:
+        run = load_free(rec)
+        invariants, counts, run = check_invariants(run)
+    except (FreeRunError, BagError) as exc:
+        raise CheckInputError(str(exc)) from exc
     track, used, series = tracking(run, window_start)
     ages = input_ages(run)
-    clocks = host_clocks(bag)
-    bound_ms = float(bag.metadata.get("clock_bound_ms", 0.0) or 0.0) or scenario.control_period * 1e3 / 4
+    clocks = host_clocks(rec.bag)
+    bound_ms = (float(rec.bag.metadata.get("clock_bound_ms", 0.0) or 0.0)
+                or rec.scenario.control_period * 1e3 / 4)
     clock_check = clock_invariant(clocks, bound_ms, ages["message"])
     if clock_check is not None:
         invariants.append(clock_check)
@@ -146,7 +180,7 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
     run = rep.run
     dur = run.stop_ns / NS
     return {
-        "mode": "free", "bag": str(run.bag_path), "duration_s": dur, "window": rep.window,
+        "mode": run.mode.value, "bag": str(run.bag_path), "duration_s": dur, "window": rep.window,
         "tracking": rep.tracking,
         "timing": [{"node": t.node, "ticks": t.ticks, "period_ms": t.period_ms, "jitter_ms": t.jitter_ms,
                     "lateness_ms": t.lateness_ms, "deadline_misses": t.deadline_misses + t.skipped,
@@ -218,3 +252,8 @@ def free_report_markdown(rep: FreeReport, figures: list[Path]) -> str:
 
 def scenario_document(run: FreeRun) -> str:
     return yaml.safe_dump(dict(run.scenario.document), sort_keys=False)
+
+
+def free_page(rep: FreeReport, out_dir: Path, run_dir: Path) -> str:
+    """The report page of a free-running run: its figures drawn into ``out_dir``, its Markdown returned."""
+    return free_report_markdown(rep, make_free_figures(rep, out_dir))

@@ -20,7 +20,8 @@ from fleet_core.layouts import FOLLOWER_QUANTITIES, LEADER_QUANTITIES
 from fleet_core.scenario import Scenario
 from fleet_core.simulator import VECTOR_SERIES
 
-from .loading import CheckInputError, bag_path_of, load_recorded
+from .lockstep_load import load_recorded
+from .recording import CheckInputError, bag_path_of
 
 #: series name -> (topic leaf, fields) for per-follower 3-vectors (from fleet_core.layouts)
 VECTOR_TOPICS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -55,7 +56,7 @@ class RunSeries:
 def load_run(path: Path) -> RunSeries:
     """Read a fleet run's bag into series, up to its last complete step.
 
-    The loading and validation are the checker's (:func:`fleet_analysis.loading.load_recorded`);
+    The loading and validation are the checker's (:func:`fleet_analysis.lockstep_load.load_recorded`);
     this keeps only the simulator-shaped series.
 
     Raises:

@@ -9,16 +9,31 @@ them (the claims table has markers of its own, fleet_analysis.claims).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from fleet_core.scenario_fields import read_number
 
 from .study import StudyRun
 from .study_file import StudyError
 
 
-def _cell(text: str) -> str:
-    from .claims import format_cell
+def cell_number(text: str) -> float:
+    """A cell as a number (pi expressions such as ``2*pi/3`` included); NaN if it is none."""
+    try:
+        return read_number(text)
+    except ValueError:
+        return math.nan
 
+
+def format_cell(text: str) -> str:
+    """Numbers to 3 significant digits; pi expressions and words as written (this table and the claims')."""
+    x = cell_number(text)
+    return text if math.isnan(x) or "pi" in text else f"{x:.3g}"
+
+
+def _cell(text: str) -> str:
     return format_cell(text).replace("|", "/")
 
 

@@ -19,11 +19,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 EXIT_OK = 0
 EXIT_INVARIANT = 1
 EXIT_BAD_INPUT = 2
 EXIT_PARTIAL = 3
+
+
+class Result(Protocol):
+    """An invariant's outcome as the verdict reads it."""
+
+    name: str
+    passed: bool
 
 
 @dataclass(frozen=True)
@@ -37,9 +45,12 @@ class Verdict:
     unchecked: str | None = None
 
     @classmethod
-    def of(cls, invariants: Sequence[object], checked: str, unchecked: str | None) -> Verdict:
-        failed = tuple(str(getattr(r, "name")) for r in invariants if not getattr(r, "passed"))
-        return cls(failed, checked, unchecked)
+    def of(cls, invariants: Sequence[Result], checked: str, unchecked: str | Sequence[str] | None) -> Verdict:
+        """The verdict of ``invariants`` over the span ``checked``; ``unchecked``: every span not checked, in
+        words (one, several, or none)."""
+        failed = tuple(str(r.name) for r in invariants if not r.passed)
+        spans = [unchecked] if isinstance(unchecked, str) else list(unchecked or ())
+        return cls(failed, checked, "; ".join(spans) if spans else None)
 
     @property
     def complete(self) -> bool:
@@ -55,7 +66,8 @@ class Verdict:
     def headline(self) -> str:
         """One line: PASS, PARTIAL or FAILED, and the spans."""
         if self.failed:
-            return f"FAILED: {', '.join(self.failed)} (checked {self.checked})"
+            rest = f"; NOT checked: {self.unchecked}" if self.unchecked else ""
+            return f"FAILED: {', '.join(self.failed)} (checked {self.checked}{rest})"
         if not self.complete:
             return (f"PARTIAL: every invariant holds on {self.checked}; NOT checked: {self.unchecked} "
                     f"(exit status {EXIT_PARTIAL})")

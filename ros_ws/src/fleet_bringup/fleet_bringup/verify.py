@@ -1,6 +1,6 @@
 """Checks that a run's bag holds every message of every completed step.
 
-The rule itself is fleet_analysis.invariants.TopicSteps.shortfall, which the offline check uses too.
+The rule itself is fleet_analysis.step_sequence.TopicSteps.shortfall, which the offline check uses too.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet_analysis.invariants import TopicSteps
+from fleet_analysis.step_sequence import TopicSteps
 from fleet_bag import BagError, open_bag
 from fleet_core.layouts import SAMPLE_LEAVES, SWEEP_LEAVES
 from fleet_ros.topics import INTRUDERS_TOPIC, LINKS_TOPIC

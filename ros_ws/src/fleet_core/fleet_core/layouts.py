@@ -18,6 +18,7 @@ Foxglove plot it by those names).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 VECTOR3 = "geometry_msgs/msg/Vector3Stamped"
@@ -124,3 +125,23 @@ STEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values(
 SWEEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if not q.per_step)
 #: Follower leaves a run publishes only with ``publish_derived: true`` (check and report derive them otherwise).
 DERIVED_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if q.derived)
+
+
+def controller_inputs(ns: str, neighbours: Sequence[str], receives_leader: bool, *, local_q: bool = False,
+                      sweeps: bool = False) -> list[str]:
+    """Every topic controller ``ns`` subscribes to, in the order its kernels take them (the order of the
+    stamps it records on ``/<ns>/input_stamps`` in the free-running mode).
+
+    Its own q(eta), q(vbar) (read on board, ``q_*_local``, with ``local_q``); per in-neighbour (row i of A)
+    its q(eta), q(vbar) and alpha, alpha_dot (the iterates ``alpha_sweep``, ``alpha_dot_sweep`` with
+    ``sweeps``: lockstep over a graph with cycles); p0, p0_dot when b_i > 0. The node's subscriptions
+    (fleet_ros.topics) and the offline check (fleet_analysis) both take them from here.
+    """
+    own = "_local" if local_q else ""
+    alpha = ("alpha_sweep", "alpha_dot_sweep") if sweeps else ("alpha", "alpha_dot")
+    out = [f"/{ns}/q_eta{own}", f"/{ns}/q_vbar{own}"]
+    for k in neighbours:
+        out += [f"/{k}/q_eta", f"/{k}/q_vbar", *(f"/{k}/{leaf}" for leaf in alpha)]
+    if receives_leader:
+        out += [f"/leader/{leaf}" for leaf in LEADER_QUANTITIES]
+    return out

@@ -26,14 +26,27 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 from typing import Any
 
 NS = 1_000_000_000
 
 #: How the quantizer publishes q(eta), q(vbar) in the free-running mode.
 PUBLISH_MODES = ("on_change", "every_step")
+
+
+class RunMode(StrEnum):
+    """How a run's nodes keep time: the value of scripts/run.py ``--mode``, of every node's ``timing.mode``
+    parameter and of a bag's ``mode`` metadata (a ``str``: it compares equal to, and prints as, those strings)."""
+
+    #: one step at a time behind the step barrier of /lockstep/tick, stamps k T (bit-identical to in-process)
+    LOCKSTEP = "lockstep"
+    #: every node on its own clock from /fleet/start, stamped with fleet time
+    FREE = "free"
+
+
 #: Run modes of scripts/run.py and of every node's ``timing.mode`` parameter.
-RUN_MODES = ("lockstep", "free")
+RUN_MODES = tuple(m.value for m in RunMode)
 #: Nodes that run a clock of their own (the quantizer reacts to its plant's samples).
 CLOCKED_NODES = ("vessel_sim", "controller")
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from fleet_core.faults import LINKS_TOPIC as LINKS_TOPIC  # measured link faults (fleet_analysis reads it too)
 from fleet_core.layouts import (ACCEL, DERIVED_LEAVES, JOINT_STATE, SAMPLE_LEAVES, TWIST, VECTOR3,  # noqa: F401
-                                WRENCH)  # (the one layout table)
+                                WRENCH, controller_inputs)  # (the one layout table)
 
 POSE = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
@@ -259,19 +259,9 @@ class Topology:
         return out
 
     def controller_inputs(self, i: int) -> list[str]:
-        """Every topic controller i subscribes to (what row i of A and b_i allow)."""
-        ns = self.followers[i]
-        own = "_local" if self.local_q else ""
-        out = [follower_topic(ns, "q_eta" + own), follower_topic(ns, "q_vbar" + own)]
-        for k in self.neighbours[i]:
-            out += [follower_topic(k, "q_eta"), follower_topic(k, "q_vbar")]
-            if self.cyclic and self.mode == "lockstep":
-                out += [follower_topic(k, "alpha_sweep"), follower_topic(k, "alpha_dot_sweep")]
-            else:
-                out += [follower_topic(k, "alpha"), follower_topic(k, "alpha_dot")]
-        if self.receives_leader[i]:
-            out += ["/leader/p0", "/leader/p0_dot"]
-        return out
+        """Every topic controller i subscribes to (what row i of A and b_i allow; fleet_core.layouts)."""
+        return controller_inputs(self.followers[i], self.neighbours[i], self.receives_leader[i],
+                                 local_q=self.local_q, sweeps=self.cyclic and self.mode == "lockstep")
 
 
 def topology_of(names: Sequence[str], neighbours: Sequence[Sequence[str]], receives_leader: Sequence[bool],

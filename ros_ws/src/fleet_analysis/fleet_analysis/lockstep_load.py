@@ -1,9 +1,9 @@
-"""Loading a recorded run for checking: the bag, its recorded scenario, the per-step series.
+"""A lockstep recording, read: the per-step series of its complete steps.
 
-:func:`load_recorded` reads a run directory, a bag directory or an ``.mcap`` file
-with fleet_bag (no rclpy), finds the run's topics from the scenario stored in the
-bag and the message layouts (:mod:`fleet_core.layouts`), and returns the series of
-its complete steps in the layout of the in-process simulator.
+:func:`load_lockstep` finds the run's topics in an open recording
+(:mod:`.recording`) from its recorded scenario and the message layouts
+(:mod:`fleet_core.layouts`) and returns the series of its complete steps in the
+layout of the in-process simulator.
 """
 
 from __future__ import annotations
@@ -19,15 +19,16 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from fleet_bag import Bag, BagError, open_bag
-from fleet_core.errors import ScenarioError
+from fleet_bag import Bag, BagError
 from fleet_core.layouts import (DERIVED_LEAVES, FOLLOWER_QUANTITIES, LAYOUTS, LEADER_QUANTITIES, SAMPLE_LEAVES,
                                 STEP_LEAVES, SWEEP_LEAVES, VECTOR3)
-from fleet_core.scenario import Scenario, load_scenario, parse_scenario
+from fleet_core.scenario import Scenario
 from fleet_core.simulator import VECTOR_SERIES
 from fleet_core.vessel import body_velocity
 
-from . import invariants as inv
+from .control_law import recompute_control
+from .recording import CheckInputError, Recording, open_recording
+from .step_sequence import TopicSteps, describe_sequence_problem, reached_steps
 
 PLANT_LEAVES = SAMPLE_LEAVES  # per-step topics with K + 1 messages
 #: (leaf, type) -> value fields of layouts that bags recorded by earlier versions use:
@@ -35,18 +36,6 @@ PLANT_LEAVES = SAMPLE_LEAVES  # per-step topics with K + 1 messages
 EARLIER_LAYOUTS: dict[tuple[str, str], tuple[str, ...]] = {("thetahat", VECTOR3): LAYOUTS[VECTOR3].fields}
 TICK_TOPIC = "/lockstep/tick"
 TICK_TYPE = "rosgraph_msgs/msg/Clock"
-
-
-class CheckInputError(Exception):
-    """The input cannot be checked; the message names the file and what is wrong."""
-
-
-def bag_path_of(path: Path) -> Path:
-    """A run directory's bag, or the path itself."""
-    p = Path(path)
-    if (p / "bag").is_dir():
-        return p / "bag"
-    return p
 
 
 def run_topics(names: tuple[str, ...], *, cyclic: bool, derived: bool = True) -> dict[str, tuple[str, tuple[str, ...]]]:
@@ -69,75 +58,23 @@ def run_topics(names: tuple[str, ...], *, cyclic: bool, derived: bool = True) ->
 
 
 @dataclass
-class BagRun:
-    """What every recorded run has, lockstep or free-running: where it is, its bag, its scenario."""
-
-    path: Path
-    bag_path: Path
-    bag: Bag = field(repr=False)
-    scenario: Scenario = field(repr=False)
-    names: tuple[str, ...]
-
-
-def recording_report(bag: Bag) -> tuple[dict[str, Any] | None, str | None]:
-    """The recorder's ``recording_report`` metadata (complete steps, anomalies, DDS losses) and, when it
-    is there but unreadable, a note saying so."""
-    raw = bag.metadata.get("recording_report")
-    if not raw:
-        return None, None
-    try:
-        report = json.loads(raw)
-    except json.JSONDecodeError:
-        return None, "the recorder's recording_report metadata is not JSON (ignored)"
-    if not isinstance(report, dict):
-        return None, "the recorder's recording_report metadata is not a JSON object (ignored)"
-    return report, None
-
-
-def cut_part_notes(report: Mapping[str, Any] | None) -> list[str]:
-    """A note per part its process could not close (recorded by parts, the process killed)."""
-    return [f"the part of process {name} was not closed (the process was killed; its last message at "
-            f"{end / 1e9:.3f} s): a part records each message before it is published, so it holds every "
-            "message that left the process" for name, end in cut_parts(report).items()]
-
-
-def cut_parts(report: Mapping[str, Any] | None) -> dict[str, int]:
-    """Parts of a bag recorded by parts (fleet_bringup.parts) that their process could not close (it was
-    killed): process -> log time of the part's last message."""
-    out: dict[str, int] = {}
-    parts = (report or {}).get("parts")
-    if not isinstance(parts, Mapping):
-        return out
-    for name, info in parts.items():
-        if isinstance(info, Mapping) and info.get("truncated"):
-            end = info.get("end_ns")
-            out[str(name)] = int(end) if isinstance(end, int) else 0
-    return out
-
-
-@dataclass
-class RecordedRun(BagRun):
+class RecordedRun(Recording):
     """A recorded run over its ``steps`` complete steps (index k = step k)."""
 
     steps: int
-    expected_steps: int | None
+    #: steps the run was started for (the bag's ``steps`` metadata, else the recorded scenario's)
+    expected_steps: int
     t: NDArray[np.float64] = field(repr=False)
     #: SimulationResult-shaped series plus ``kappa`` (K, N)
     series: dict[str, NDArray[np.float64]] = field(repr=False)
     sweeps: int
     alpha_sweep: dict[int, NDArray[np.float64]] = field(repr=False)
     alpha_dot_sweep: dict[int, NDArray[np.float64]] = field(repr=False)
-    topic_steps: list[inv.TopicSteps] = field(repr=False)
+    topic_steps: list[TopicSteps] = field(repr=False)
     #: steps the most advanced per-step topic reaches (> steps when a topic has a gap)
     reached_steps: int
-    #: serialized size of every message of every topic, in bag order
-    sizes: dict[str, NDArray[np.int64]] = field(repr=False)
-    truncated: bool
-    truncation: str
-    recorder_report: dict[str, Any] | None
-    notes: list[str]
     #: a run without the derived topics (publish_derived false): the control law recomputed from the
-    #: recorded inputs (fleet_analysis.invariants.recompute_control), whose e1, e2, thetahat, thetahat_dot,
+    #: recorded inputs (fleet_analysis.control_law.recompute_control), whose e1, e2, thetahat, thetahat_dot,
     #: kappa stand in the series; None when the run published them
     derived: dict[str, NDArray[np.float64]] | None = field(default=None, repr=False)
 
@@ -156,90 +93,12 @@ class RecordedRun(BagRun):
     @property
     def partial_last_step_ok(self) -> bool:
         """A cut bag or a run stopped early may leave its last step partial on some topics."""
-        return self.truncated or (self.expected_steps is not None and self.reached_steps < self.expected_steps)
+        return self.truncated or self.reached_steps < self.expected_steps
 
     @property
     def duration(self) -> float:
         """Run time covered, K T [s]."""
         return self.steps * self.scenario.control_period
-
-
-def serialized_sizes(bag: Bag, topic: str) -> NDArray[np.int64]:
-    """Serialized (CDR) size of every message of ``topic`` in log-time order, from the chunk index.
-
-    Uses the reader's message positions (no message is copied); falls back to
-    iterating the raw messages when the reader does not expose them.
-    """
-    chans = getattr(bag, "_chan", {}).get(topic)
-    if chans and all(hasattr(f, "data_span") for f, _ in chans):
-        lengths = [f.data_span(cid)[1] for f, cid in chans]
-        if len(chans) == 1:
-            return np.asarray(lengths[0], dtype=np.int64)
-        order = np.argsort(np.concatenate([f.times[c] for f, c in chans]), kind="stable")
-        return np.concatenate(lengths).astype(np.int64)[order]
-    return np.fromiter((len(raw) for _, _, raw in bag.raw_messages([topic])), dtype=np.int64)
-
-
-def _doc_diff(a: Any, b: Any, path: str = "") -> list[str]:
-    """Where two parsed YAML documents differ (recorded a, file b)."""
-    if isinstance(a, Mapping) and isinstance(b, Mapping):
-        out: list[str] = []
-        for key in list(a) + [k for k in b if k not in a]:
-            sub = f"{path}.{key}" if path else str(key)
-            if key not in b:
-                out.append(f"{sub}: only in the recorded scenario")
-            elif key not in a:
-                out.append(f"{sub}: only in the file")
-            else:
-                out += _doc_diff(a[key], b[key], sub)
-        return out
-    if isinstance(a, list) and isinstance(b, list):
-        if len(a) != len(b):
-            return [f"{path}: {len(a)} entries recorded, {len(b)} in the file"]
-        out = []
-        for j, (x, y) in enumerate(zip(a, b)):
-            out += _doc_diff(x, y, f"{path}[{j}]")
-        return out
-    if a != b and not (isinstance(a, (int, float)) and isinstance(b, (int, float)) and float(a) == float(b)):
-        return [f"{path}: recorded {a!r}, file {b!r}"]
-    return []
-
-
-def compare_scenario(recorded: Scenario, file: Path, bag_path: Path) -> list[str]:
-    """Differences between the recorded scenario and a scenario file (raises CheckInputError if unreadable).
-
-    The horizon may differ (``run.py --duration``); it is returned as a note
-    prefixed ``note:``, every other difference is a mismatch.
-    """
-    try:
-        given = load_scenario(file)
-    except ScenarioError as exc:
-        raise CheckInputError(f"--scenario {file}: {exc}") from exc
-    rec_doc = yaml.safe_load(recorded.to_yaml())
-    file_doc = yaml.safe_load(given.to_yaml())
-    notes = []
-    if not math.isclose(recorded.duration, given.duration, rel_tol=1e-12):
-        notes.append(f"note: recorded duration {recorded.duration:g} s, file {given.duration:g} s "
-                     "(a --duration override)")
-    rec_doc.pop("duration", None)
-    file_doc.pop("duration", None)
-    diffs = _doc_diff(rec_doc, file_doc)
-    if diffs:
-        shown = "; ".join(diffs[:8]) + (f"; ... ({len(diffs)} differences)" if len(diffs) > 8 else "")
-        raise CheckInputError(f"{bag_path}: recorded scenario {recorded.name!r} does not match {file}: {shown}")
-    return notes
-
-
-def recorded_scenario(bag: Bag, bag_path: Path) -> Scenario:
-    """The scenario a bag was recorded from (its ``scenario.yaml`` attachment)."""
-    raw = bag.attachments.get("scenario.yaml")
-    if raw is None:
-        where = f" ({_truncation(bag)})" if bag.truncated else ""
-        raise CheckInputError(f"{bag_path}: no scenario.yaml attachment: not a bag recorded by scripts/run.py{where}")
-    try:
-        return parse_scenario(yaml.safe_load(raw.decode("utf-8")), source=f"{bag_path} (recorded scenario)")
-    except (yaml.YAMLError, UnicodeDecodeError, ScenarioError) as exc:
-        raise CheckInputError(f"{bag_path}: recorded scenario is unreadable: {exc}") from exc
 
 
 def _graph_sweeps(bag: Bag, scenario: Scenario, bag_path: Path) -> int:
@@ -258,32 +117,22 @@ def _graph_sweeps(bag: Bag, scenario: Scenario, bag_path: Path) -> int:
     return computed
 
 
-def open_run_bag(path: Path | str) -> tuple[Path, Path, Bag]:
-    """(the path given, the bag's path, the open bag) of a run directory or bag; CheckInputError if unreadable."""
-    given = Path(path)
-    if not given.exists():
-        raise CheckInputError(f"{given}: no such file or directory")
-    bag_path = bag_path_of(given)
-    try:
-        return given, bag_path, open_bag(bag_path)
-    except BagError as exc:
-        raise CheckInputError(str(exc)) from exc
-
-
 def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> RecordedRun:
-    """Read a run directory or bag for checking; raises CheckInputError on bad input."""
-    given, bag_path, bag = open_run_bag(path)
-    scenario = recorded_scenario(bag, bag_path)
-    notes: list[str] = []
-    if scenario_file is not None:
-        notes += compare_scenario(scenario, Path(scenario_file), bag_path)
-    names = tuple(f.name for f in scenario.followers)
+    """Open a lockstep run directory or bag and read it for checking; raises CheckInputError on bad input."""
+    return load_lockstep(open_recording(path, scenario_file=scenario_file))
+
+
+def load_lockstep(rec: Recording) -> RecordedRun:
+    """The series of a lockstep recording's complete steps; raises CheckInputError when it cannot be read as one."""
+    bag, bag_path, scenario = rec.bag, rec.bag_path, rec.scenario
+    notes = list(rec.notes)
+    names = rec.names
     sweeps = _graph_sweeps(bag, scenario, bag_path)
     cyclic = sweeps > 1
     topics = run_topics(names, cyclic=cyclic, derived=scenario.publish_derived)
     wanted = list(topics)
     missing = [t for t in wanted if t not in bag.topics]
-    truncation = _truncation(bag)
+    truncation = rec.truncation
     if missing:
         shown = ", ".join(missing[:8]) + (f", ... ({len(missing)} in all)" if len(missing) > 8 else "")
         raise CheckInputError(f"{bag_path}: not a complete fleet run bag: topic(s) missing: {shown}"
@@ -298,14 +147,14 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
 
     period_ns = scenario.period_ns
     values: dict[str, NDArray[np.float64]] = {}
-    topic_steps: list[inv.TopicSteps] = []
+    topic_steps: list[TopicSteps] = []
     try:
         for topic in wanted:
             leaf = topic.rsplit("/", 1)[-1]
             fields = topics[topic][1]
             arr = bag.read_arrays(topic, ["stamp_ns", *fields])
             stamps = np.asarray(arr["stamp_ns"], dtype=np.int64)
-            topic_steps.append(inv.TopicSteps(
+            topic_steps.append(TopicSteps(
                 topic, stamps // period_ns, int(np.count_nonzero(stamps % period_ns)),
                 per_step=(sweeps - 1) if leaf in SWEEP_LEAVES else 1, plant=leaf in PLANT_LEAVES))
             if fields:
@@ -314,7 +163,7 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
         raise CheckInputError(str(exc)) from exc
 
     K = min(ts.complete_steps() for ts in topic_steps)
-    if K == 0 and not any(inv.describe_sequence_problem(ts) or ts.off_grid for ts in topic_steps):
+    if K == 0 and not any(describe_sequence_problem(ts) or ts.off_grid for ts in topic_steps):
         raise CheckInputError(f"{bag_path}: the bag holds no complete control step"
                               + (f" ({truncation})" if truncation else ""))
     series: dict[str, NDArray[np.float64]] = {}
@@ -335,22 +184,17 @@ def load_recorded(path: Path | str, *, scenario_file: Path | None = None) -> Rec
             alpha_dot_sweep[i] = values[f"/{ns}/alpha_dot_sweep"][:K * (sweeps - 1)].reshape(K, sweeps - 1, 3)
     derived = None if scenario.publish_derived else derive_values(scenario, series, sweeps, alpha_sweep,
                                                                    alpha_dot_sweep)
-    sizes = {topic: serialized_sizes(bag, topic) for topic in bag.topics}
-    expected = bag.metadata.get("steps")
-    report, problem = recording_report(bag)
-    if problem:
-        notes.append(problem)
-    notes += cut_part_notes(report)
+    report = rec.recorder_report
     if report and report.get("anomaly_count"):
         notes.append(f"the recorder logged {report['anomaly_count']} sequence anomalies: "
                      + "; ".join(str(a) for a in report.get("anomalies", [])[:3]))
+    planned = rec.planned_steps
     return RecordedRun(
-        path=given, bag_path=bag_path, bag=bag, scenario=scenario, names=names, steps=K,
-        expected_steps=int(expected) if expected and str(expected).isdigit() else None,
+        **{**rec.recording_fields(), "notes": notes}, steps=K,
+        expected_steps=planned if planned is not None else scenario.steps,
         t=np.arange(K, dtype=np.float64) * scenario.control_period, series=series, sweeps=sweeps,
         alpha_sweep=alpha_sweep, alpha_dot_sweep=alpha_dot_sweep, topic_steps=topic_steps,
-        reached_steps=inv.reached_steps(topic_steps), sizes=sizes,
-        truncated=bag.truncated, truncation=truncation, recorder_report=report, notes=notes, derived=derived,
+        reached_steps=reached_steps(topic_steps), derived=derived,
     )
 
 
@@ -364,7 +208,7 @@ def derive_values(scenario: Scenario, series: dict[str, NDArray[np.float64]], sw
     so the very bits a publishing run records); v = J(psi)^T vbar from the plant's samples (to a few ulps).
     Returns the recomputation, which check (d) then compares with the recorded tau, alpha and alpha_dot.
     """
-    ref = inv.recompute_control(scenario, series, sweeps=sweeps, alpha_sweep=alpha_sweep,
+    ref = recompute_control(scenario, series, sweeps=sweeps, alpha_sweep=alpha_sweep,
                                 alpha_dot_sweep=alpha_dot_sweep)
     for name in ("e1", "e2", "thetahat", "thetahat_dot", "kappa"):
         series[name] = ref[name]
@@ -385,12 +229,3 @@ def _values(arr: Mapping[str, Any], fields: tuple[str, ...], n: int, topic: str,
     if out.shape != (n, 3):
         raise CheckInputError(f"{bag_path}: topic {topic}: {fields[0]} has shape {out.shape[1:]}, expected (3,)")
     return out
-
-
-def _truncation(bag: Bag) -> str:
-    """Where and why a truncated bag ends ('' for a complete one)."""
-    for info in bag.files:
-        if info.truncated:
-            return (f"{info.path.name} is truncated: {info.reason}; valid data ends at byte "
-                    f"{info.valid_bytes} of {info.size}")
-    return ""
