@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 import subprocess
 import sys
@@ -638,9 +639,12 @@ def test_a_lockstep_run_that_ended_before_its_steps_is_partial_naming_the_first_
     T_ns = 10_000_000
     inf_at = first_index_after(bag, "/vessel_2/v", 50 * T_ns)
     edit = chain(cut_after(100 * T_ns), set_field(bag, "/vessel_2/v", inf_at, "twist.linear.y", math.inf))
+    # the recorder of a run that stopped there reports the steps it completed
+    report = {**json.loads(open_bag(bag).metadata["recording_report"]), "complete_steps": 100}
+    ended = {"recording_report": json.dumps(report)}
     # planned: the bag's steps metadata; without it, the recorded scenario's duration
-    for name, meta, planned in (("ended", None, STEPS),
-                                ("ended_no_steps_metadata", {"steps": ""}, load_scenario(SCENARIO).steps)):
+    for name, meta, planned in (("ended", ended, STEPS),
+                                ("ended_no_steps_metadata", {**ended, "steps": ""}, load_scenario(SCENARIO).steps)):
         short = rewrite_bag(bag, tmp_path / name, edit, metadata=meta)
         code, doc = check_json(short)
         assert code == EXIT_PARTIAL and doc["passed"] and not doc["complete"], doc["verdict"]
@@ -653,7 +657,7 @@ def test_a_lockstep_run_that_ended_before_its_steps_is_partial_naming_the_first_
         assert "every invariant holds on the whole run" not in proc.stdout
 
 
-FREE_DOMAIN = 246
+FREE_DOMAIN = 157
 FREE_STEPS = 150  # 1.5 s of free-running
 
 
@@ -710,5 +714,7 @@ def test_a_free_run_whose_controller_stopped_ticking_is_not_checked_after_its_la
     short = rewrite_bag(bag, tmp_path / "died", cut_after(died, topics=gone.__contains__))
     code, doc = check_json(short)
     assert code == EXIT_PARTIAL and all(r["passed"] for r in doc["invariants"]), doc["verdict"]
-    assert "of /vessel_2/controller: its last tick is at 0.2" in doc["unchecked"], doc["unchecked"]
+    last = re.search(r"t = ([\d.]+)\.\.1\.500 s of /vessel_2/controller: its last tick is at \1 s, the run stopped at "
+                     r"1\.500 s", doc["unchecked"])
+    assert last and 0.15 < float(last.group(1)) <= 0.2, doc["unchecked"]
     assert "vessel_1" not in doc["unchecked"] and "vessel_sim" not in doc["unchecked"], doc["unchecked"]

@@ -158,7 +158,9 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
         assert live.stop(signal.SIGINT) == 130, live.describe()
     rep = _check(run_dir)
     assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
-    assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
+    # stopped by Ctrl-C long before its 120 s: every tick up to the stop holds, the rest was not run (PARTIAL)
+    assert not rep.verdict.complete and rep.exit_code == EXIT_PARTIAL, rep.verdict.headline
+    assert "the run was stopped before its duration" in (rep.verdict.unchecked or ""), rep.verdict.headline
     stale = {ns: ct.stale_ticks for ns, ct in rep.run.controllers.items()}
     assert stale["vessel_1"] > 0 and stale["vessel_3"] > 0, stale  # b_i > 0: they use p0
     assert stale["vessel_2"] == 0, stale  # no leader input: nothing stale

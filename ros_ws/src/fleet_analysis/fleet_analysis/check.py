@@ -78,6 +78,7 @@ MODES: dict[RunMode, ModeCheck[Any]] = {m.mode: m for m in (
 
 
 def window_checked(window_start: float) -> float:
+    """``window_start``, or CheckInputError when it is no time >= 0 s."""
     if not (math.isfinite(window_start) and window_start >= 0):
         raise CheckInputError(f"--window-start must be a finite time >= 0 s, got {window_start}")
     return window_start
@@ -92,32 +93,27 @@ def check_recording(rec: Recording, window_start: float = DEFAULT_WINDOW_START) 
 def check_run(path: Path | str, *, scenario_file: Path | None = None,
               window_start: float = DEFAULT_WINDOW_START) -> RunReport:
     """Open a run directory or bag once and check it in its mode; raises :class:`CheckInputError` on bad input."""
-    window_checked(window_start)
-    return check_recording(open_recording(path, scenario_file=scenario_file), window_start)
+    return check_recording(_open(path, scenario_file, window_start), window_start)
 
 
 def analyse(path: Path | str, *, scenario_file: Path | None = None,
             window_start: float = DEFAULT_WINDOW_START) -> CheckReport:
     """The check of a lockstep run (CheckInputError for a free-running one: :func:`check_run` takes both)."""
-    rec = _opened(path, scenario_file, window_start, RunMode.LOCKSTEP)
-    assert rec is not None
+    rec = _open(path, scenario_file, window_start)
+    if rec.mode is not RunMode.LOCKSTEP:
+        raise CheckInputError(f"{rec.bag_path}: recorded in the {rec.mode} mode, not lockstep "
+                              "(fleet_analysis.check.check_run checks either)")
     return analyse_lockstep(rec, window_start)
 
 
 def analyse_free_run(path: Path | str, *, scenario_file: Path | None = None,
                      window_start: float = DEFAULT_WINDOW_START) -> FreeReport | None:
     """The check of a free-running run, or None when the run was not recorded free-running."""
-    rec = _opened(path, scenario_file, window_start, RunMode.FREE, refuse=False)
-    return analyse_free(rec, window_start) if rec is not None else None
+    rec = _open(path, scenario_file, window_start)
+    return analyse_free(rec, window_start) if rec.mode is RunMode.FREE else None
 
 
-def _opened(path: Path | str, scenario_file: Path | None, window_start: float, mode: RunMode, *,
-            refuse: bool = True) -> Recording | None:
+def _open(path: Path | str, scenario_file: Path | None, window_start: float) -> Recording:
+    """The recording, once the window start is known to be valid (bad input before anything is read)."""
     window_checked(window_start)
-    rec = open_recording(path, scenario_file=scenario_file)
-    if rec.mode is mode:
-        return rec
-    if refuse:
-        raise CheckInputError(f"{rec.bag_path}: recorded in the {rec.mode.value} mode, not {mode.value} "
-                              "(fleet_analysis.check.check_run checks either)")
-    return None
+    return open_recording(path, scenario_file=scenario_file)

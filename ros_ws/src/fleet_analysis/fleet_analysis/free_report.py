@@ -76,12 +76,18 @@ class FreeReport:
         return self.verdict.exit_code
 
 
+#: How long before the run stopped a clocked node may have ticked last and still count as running to the end
+#: [s]: a live node ticks until it hears /fleet/stop, so its last tick is within a period and its lateness of the
+#: stop (half a second is 50 ticks of the paper's period, beyond any lateness measured, docs/free_running.md).
+END_TOLERANCE_S = 0.5
+
+
 def nodes_stopped_early(run: FreeRun) -> list[str]:
-    """The span after each clocked node's last tick, when it stopped ticking before the run did by more
-    than max_input_age (what a controller tolerates as the age of an input) and not because the bag ends."""
+    """The span after each clocked node's last tick, when it ticked last more than END_TOLERANCE_S (or two
+    periods) before the run stopped, and not because the bag ends (a node that died, a plant that stalled)."""
     if run.truncated:
         return []
-    tolerance = seconds_to_ns(max(run.scenario.free_running.max_input_age, 2 * run.scenario.control_period))
+    tolerance = seconds_to_ns(max(END_TOLERANCE_S, 2 * run.scenario.control_period))
     ends = {f"/{ns}/vessel_sim": run.streams[f"/{ns}/eta"].stamps for ns in run.names}
     ends.update({f"/{ns}/controller": ct.ticks for ns, ct in run.controllers.items()})
     out = []
