@@ -694,8 +694,10 @@ def test_a_free_run_that_stopped_before_its_duration_is_partial_naming_the_first
     un = doc["unchecked"]
     assert "t = 0.900..1.500 s: the run ended at 0.900 s of its planned 1.500 s" in un, un
     assert "/fleet/stop at 0.900 s" in un and "the first non-finite value: /vessel_1/v surge = -inf at t = 0.6" in un, un
+    assert doc["duration_s"] == 0.9 and doc["planned_duration_s"] == 1.5
     proc = run_cli(short)
     assert proc.returncode == EXIT_PARTIAL and "result: PARTIAL" in proc.stdout, proc.stdout
+    assert "0.90 s of fleet time of the 1.50 s planned" in proc.stdout, proc.stdout
     assert "every invariant holds on the whole run" not in proc.stdout
 
     # the bag of a run whose recorder never had /fleet/stop: its end is where the recording ends

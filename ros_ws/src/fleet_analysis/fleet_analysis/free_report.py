@@ -126,7 +126,9 @@ def format_free(rep: FreeReport) -> str:
     run = rep.run
     dur = run.stop_ns / NS
     fr = run.scenario.free_running
-    lines = [f"free-running run {run.bag_path}: {len(run.names)} followers, {dur:.2f} s of fleet time, "
+    planned = run.planned_duration
+    of_planned = f" of the {planned:.2f} s planned" if dur < planned else ""
+    lines = [f"free-running run {run.bag_path}: {len(run.names)} followers, {dur:.2f} s of fleet time{of_planned}, "
              f"quantizers publish {fr.publish} under the {run.scenario.communication.preset} policy"
              + (f" (q heartbeat {fr.heartbeat_period:g} s)" if fr.heartbeat_period is not None else "") + ", "
              f"max_input_age {fr.max_input_age:g} s" + (" (bag truncated)" if run.truncated else "")]
@@ -186,7 +188,8 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
     run = rep.run
     dur = run.stop_ns / NS
     return {
-        "mode": run.mode.value, "bag": str(run.bag_path), "duration_s": dur, "window": rep.window,
+        "mode": run.mode.value, "bag": str(run.bag_path), "duration_s": dur, "planned_duration_s": run.planned_duration,
+        "window": rep.window,
         "tracking": rep.tracking,
         "timing": [{"node": t.node, "ticks": t.ticks, "period_ms": t.period_ms, "jitter_ms": t.jitter_ms,
                     "lateness_ms": t.lateness_ms, "deadline_misses": t.deadline_misses + t.skipped,
