@@ -17,6 +17,7 @@ the graph goes) and may be changed while running with ``ros2 param set``.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from geometry_msgs.msg import TwistStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -84,7 +85,7 @@ class LockstepNode(Node):
         self.subs = []
         for i, ns in enumerate(self.followers):
             self.subs.append(subscribe_stamped(self, TwistStamped, f"/{ns}/q_vbar", INPUT_QOS,
-                                               lambda stamp, _v, i=i: self._mark(self.sampled, i, stamp), self._ignored))
+                                               self._sampled_by(i), self._ignored))
         if self.record:
             self.subs.append(subscribe_stamped(self, Clock, RECORDER_PROGRESS_TOPIC, INPUT_QOS, self._on_recorded,
                                                self._ignored, wire=clock_wire()))
@@ -107,6 +108,10 @@ class LockstepNode(Node):
 
     def _ignored(self, reason: str) -> None:
         self.get_logger().error(f"ignored {reason}")
+
+    def _sampled_by(self, i: int) -> Callable[[int, tuple[float, ...]], None]:
+        """The callback of follower i's q(vbar): each sample marks its step done for that follower."""
+        return lambda stamp_ns, _values: self._mark(self.sampled, i, stamp_ns)
 
     def _mark(self, table: list[int], i: int, stamp_ns: int) -> None:
         k = lockstep_step(stamp_ns, self.period_ns, f"q_vbar of {self.followers[i]}", self.get_logger().error)
