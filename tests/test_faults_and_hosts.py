@@ -241,3 +241,22 @@ def test_respawn_is_refused_for_a_quantizer_whose_memory_does_not_follow_from_it
         plan = prepare_run(parse_scenario(doc), tmp_path / f"run_{refused}", steps=10)  # type: ignore[operator]
         problems = check_faults(kill, plan, plan_children(plan, "node"), hosts=None, respawn=True)
         assert any("cannot resume this quantizer" in p for p in problems) == refused, problems
+
+
+def test_a_kind_limited_to_some_run_modes_is_refused_in_the_others(paper_scenario: object, tmp_path: object) -> None:
+    """FaultKind.modes: checked for every kind before the start (a clock fault, say, exists only free-running)."""
+    from fleet_core.faults import FAULT_KINDS, FaultKind, HostSettings
+    from fleet_core.kinds import Field
+    from fleet_bringup.fault_plan import check_faults
+    from fleet_bringup.processes import plan_children
+    from fleet_bringup.rundir import prepare_run
+
+    FAULT_KINDS.register(FaultKind("free_only_test", "host", (Field("x", "x", None),), HostSettings("test", {"x": "x"}),
+                                   "x {x:g} on {host}", "test only", modes=("free",)))
+    try:
+        faults = parse_faults([{"kind": "free_only_test", "host": "a", "x": 1}])
+        plan = prepare_run(paper_scenario, tmp_path / "run", steps=10)  # type: ignore[arg-type, operator]
+        problems = check_faults(faults, plan, plan_children(plan, "node"), hosts=["a"], respawn=False)
+        assert problems == ["fault 'x 1 on a': only in free runs (this one is lockstep)"]
+    finally:
+        del FAULT_KINDS._by_name["free_only_test"]

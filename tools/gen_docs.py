@@ -110,6 +110,7 @@ def quantizer_kinds_section() -> str:
 
 def fault_kinds_section() -> str:
     from fleet_core.faults import FAULT_KINDS
+    from fleet_core.timing import RUN_MODES
 
     lines = ["| kind | fields | what happens |", "|---|---|---|"]
     for k in FAULT_KINDS.values():
@@ -117,7 +118,8 @@ def fault_kinds_section() -> str:
                   "node": "`node` (fully qualified, e.g. `/vessel_1/controller`)"}.get(k.target, "")
         fields = [target] if target else []
         fields += [_field_text(f) + ("" if f.default is None else f" (default {f.default:g})") for f in k.fields]
-        lines.append(f"| `{k.name}` | {_cell(', '.join(fields))} | {_cell(k.effect)} |")
+        only = "" if set(k.modes) == set(RUN_MODES) else f" (only in {' or '.join(k.modes)} runs)"
+        lines.append(f"| `{k.name}` | {_cell(', '.join(fields))} | {_cell(k.effect)}{only} |")
     return "\n".join(lines)
 
 

@@ -24,6 +24,10 @@ def check_faults(faults: Sequence[Fault], plan: RunPlan, children: Sequence[Chil
     ctx = RunContext(plan, children, hosts, respawn)
     problems: list[str] = []
     for f in faults:
+        if plan.mode not in f.record.modes:
+            problems.append(f"fault '{f.describe()}': only in {' or '.join(f.record.modes)} runs (this one is "
+                            f"{plan.mode})")
+            continue
         problems += handler_of(f).check(f, ctx)
     if respawn and not any(isinstance(f.action, KillProcess) for f in faults):
         problems.append("--respawn: no kill fault to respawn from (add --fault kill:node=...,at=...)")

@@ -36,6 +36,7 @@ from typing import Any
 
 from .errors import FleetError
 from .kinds import Field, Kinds
+from .timing import RUN_MODES
 
 #: The host name that stands for every host of the run.
 ALL_HOSTS = "all"
@@ -112,6 +113,8 @@ class FaultKind:
     effect: str
     #: whether ``host: all`` is allowed
     all_hosts: bool = True
+    #: the run modes it applies in (fleet_core.timing.RUN_MODES; a run in another is refused before the start)
+    modes: tuple[str, ...] = RUN_MODES
 
 
 #: Fields of every window: the run time it starts at, and its end ([s]).
