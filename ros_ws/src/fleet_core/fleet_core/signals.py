@@ -22,8 +22,23 @@ from .flat import ParamDecl, Params, ParamValue, seq
 from .kinds import Kinds
 from .scenario_fields import FieldChecker, join_path
 
-#: The functions a term may use.
-FUNCTIONS = ("sin", "cos")
+
+
+@dataclass(frozen=True)
+class TermFunction:
+    """A function a sinusoid term may use: f and its derivative f' = sign * g."""
+
+    name: str
+    f: Callable[[float], float]
+    g: Callable[[float], float]
+    sign: float
+
+
+#: The functions a term may use (fleet_core.kinds): sin' = cos, cos' = -sin.
+FUNCTIONS: Kinds[TermFunction] = Kinds("sinusoid function", [
+    TermFunction("sin", math.sin, math.cos, 1.0),
+    TermFunction("cos", math.cos, math.sin, -1.0),
+])
 
 #: Entries of the value memo before it is cleared (an RK4 period with n
 #: substeps evaluates xi at 2n + 1 distinct times).
@@ -46,17 +61,17 @@ class SinusoidTerm:
     phase: float
     function: str = "sin"
 
+    def __post_init__(self) -> None:
+        if self.function not in FUNCTIONS:
+            raise ValueError(f"function: {FUNCTIONS.unknown(self.function)}")
+
     def value(self, t: float) -> float:
-        arg = self.frequency * t + self.phase
-        if self.function == "sin":
-            return self.amplitude * math.sin(arg)
-        return self.amplitude * math.cos(arg)
+        return self.amplitude * FUNCTIONS[self.function].f(self.frequency * t + self.phase)
 
     def derivative(self, t: float) -> float:
-        arg = self.frequency * t + self.phase
-        if self.function == "sin":
-            return self.amplitude * self.frequency * math.cos(arg)
-        return -self.amplitude * self.frequency * math.sin(arg)
+        fn = FUNCTIONS[self.function]
+        # sign * amplitude is exact (a sign change): the same bits as -amplitude * frequency * sin(arg)
+        return fn.sign * self.amplitude * self.frequency * fn.g(self.frequency * t + self.phase)
 
 
 @dataclass(frozen=True)
@@ -66,12 +81,12 @@ class SinusoidSignal:
     components: tuple[tuple[SinusoidTerm, ...], tuple[SinusoidTerm, ...], tuple[SinusoidTerm, ...]]
 
     def __post_init__(self) -> None:
-        # Flattened (amplitude, frequency, phase, is_sin) per component, and a
+        # Flattened (amplitude, frequency, phase, function) per component, and a
         # small memo {t: value}: RK4 evaluates xi at t, t + h/2 (twice) and
         # t + h, and every follower of a scenario shares one disturbance
         # object, so all followers after the first find their values there.
         flat = tuple(
-            tuple((tm.amplitude, tm.frequency, tm.phase, tm.function == "sin") for tm in comp)
+            tuple((tm.amplitude, tm.frequency, tm.phase, FUNCTIONS[tm.function].f) for tm in comp)
             for comp in self.components
         )
         object.__setattr__(self, "_flat", flat)
@@ -82,12 +97,11 @@ class SinusoidSignal:
         value = memo.get(t)
         if value is not None:
             return value  # type: ignore[no-any-return]
-        sin, cos = math.sin, math.cos
         out = [0.0, 0.0, 0.0]
         for c, comp in enumerate(self._flat):  # type: ignore[attr-defined]
             acc = 0.0
-            for amp, freq, phase, is_sin in comp:
-                acc += amp * (sin(freq * t + phase) if is_sin else cos(freq * t + phase))
+            for amp, freq, phase, fn in comp:
+                acc += amp * fn(freq * t + phase)
             out[c] = acc
         value = (out[0], out[1], out[2])
         if len(memo) >= _MEMO_SIZE:
@@ -144,7 +158,7 @@ def parse_components(ck: FieldChecker, value: Any, path: str) -> SinusoidSignal 
             amp = ck.number(doc.get("amplitude"), join_path(tpath, "amplitude")) if "amplitude" in doc else None
             freq = ck.number(doc.get("frequency"), join_path(tpath, "frequency")) if "frequency" in doc else None
             phase = ck.number(doc.get("phase", 0.0), join_path(tpath, "phase"))
-            func = ck.choice(doc.get("function", "sin"), join_path(tpath, "function"), FUNCTIONS)
+            func = ck.choice(doc.get("function", next(iter(FUNCTIONS))), join_path(tpath, "function"), FUNCTIONS)
             if amp is None or freq is None or phase is None or func is None:
                 ok = False
                 continue
@@ -191,7 +205,7 @@ def signal_decls(prefix: str, unit: str) -> tuple[ParamDecl, ...]:
         ParamDecl(f"{prefix}.amplitude", [0.0], f"sinusoid, per term: amplitude [{unit}]"),
         ParamDecl(f"{prefix}.frequency", [0.0], "sinusoid, per term: angular frequency [rad/s]"),
         ParamDecl(f"{prefix}.phase", [0.0], "sinusoid, per term: phase [rad]"),
-        ParamDecl(f"{prefix}.function", ["sin"], f"sinusoid, per term: {' or '.join(FUNCTIONS)}"),
+        ParamDecl(f"{prefix}.function", [next(iter(FUNCTIONS))], f"sinusoid, per term: {' or '.join(FUNCTIONS)}"),
     )
 
 
