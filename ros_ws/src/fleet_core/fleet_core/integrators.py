@@ -45,6 +45,11 @@ class IntegratorSpec:
     substeps: int = int(SUBSTEPS.default or 1)
     rtol: float = float(RTOL.default or 1e-10)
 
+    @property
+    def kind(self) -> IntegratorKind:
+        """Its method's entry of :data:`INTEGRATORS`."""
+        return INTEGRATORS[self.method]
+
 
 @dataclass(frozen=True)
 class Plant:
@@ -115,13 +120,18 @@ class IntegratorKind:
     name: str
     description: str
     step: Callable[[Plant, State6, Vec3, float, float, IntegratorSpec], State6]
+    #: it takes ``substeps`` fixed steps per period (a period may be cut into them: fleet_core.thrusters)
+    fixed_steps: bool = False
+    #: it runs on NumPy lanes (plain arithmetic on its arguments: fleet_core.lanes)
+    lanes: bool = False
 
 
 #: The integration methods (fleet_core.kinds); the first is the default.
 INTEGRATORS: Kinds[IntegratorKind] = Kinds("integrator method", [
     IntegratorKind("rk4", "classical RK4, `substeps` fixed steps per period: deterministic, the same operations on "
                           "every machine (the bit-identity of the run modes needs it)",
-                   lambda plant, state, tau, t0, period, spec: _rk4(plant, state, tau, t0, period, spec.substeps)),
+                   lambda plant, state, tau, t0, period, spec: _rk4(plant, state, tau, t0, period, spec.substeps),
+                   fixed_steps=True, lanes=True),
     IntegratorKind("dop853", "scipy's adaptive DOP853 at `rtol`: the reference",
                    lambda plant, state, tau, t0, period, spec: _dop853(plant, state, tau, t0, period, spec.rtol)),
 ])

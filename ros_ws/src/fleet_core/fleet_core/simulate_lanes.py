@@ -25,7 +25,7 @@ def lanes_can_run(scenario: Scenario) -> bool:
     """RK4, no follower with thrusters (their saturation and lag are stepped one follower at a time), and a
     communication policy whose receivers hold the current values (a held value is stepped one at a time)."""
     policy = scenario.communication
-    return (scenario.integrator.method == "rk4" and all(f.thrusters is None for f in scenario.followers)
+    return (scenario.integrator.kind.lanes and all(f.thrusters is None for f in scenario.followers)
             and policy.holds_current(scenario.control_period)
             and all(policy.rule(kind).mode.always for kind in LEADER_KINDS))
 
@@ -42,7 +42,7 @@ def lanes_compatible(scenarios: Sequence[Scenario], steps: int | None = None) ->
                and sc.law(0).frame_consistent == first.law(0).frame_consistent for sc in scenarios)
     acyclic = {sc.graph.is_acyclic for sc in scenarios}
     sweeps = {sc.graph.jacobi_sweeps() for sc in scenarios}
-    return (len(K) == 1 and same and first.integrator.method == "rk4"
+    return (len(K) == 1 and same and first.integrator.kind.lanes
             and (acyclic == {True} or (acyclic == {False} and len(sweeps) == 1)))
 
 

@@ -66,7 +66,7 @@ class Thrusters:
         u = saturate(tau_cmd, self.saturation)
         if self.lag == 0.0:
             return integrate_period(plant, state, u, t0, period, spec), u
-        pieces = spec.substeps if spec.method == "rk4" else 1
+        pieces = spec.substeps if spec.kind.fixed_steps else 1
         h = period / pieces
         one = replace(spec, substeps=1)
         for j in range(pieces):
