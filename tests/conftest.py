@@ -7,8 +7,9 @@ without ``colcon build`` or ``pip install``. ROS fixtures live in ros_harness.py
 The two tiers. Every test that starts a ROS graph (rclpy contexts, nodes, ``run.py`` runs) is marked
 ``ros_graph``, every test that creates network namespaces ``netns``: by :func:`tier_marks`, from what the
 test uses (its code, the functions and classes of its module it calls, its fixtures; a fixture named
-``*domain`` hands out a ROS domain), so a new test needs no hand-written mark. ``pytest --quick`` (``scripts/test.sh --quick``) deselects both and guards the rest:
-a test that starts an rclpy context or an ``ip netns`` anyway fails, naming the mark it lacks.
+``*domain`` hands out a ROS domain), so a new test needs no hand-written mark. ``pytest --quick``
+(``scripts/test.sh --quick``) deselects both and guards the rest: a test that starts an rclpy context or an
+``ip netns`` anyway fails, naming the mark it lacks.
 """
 
 from __future__ import annotations

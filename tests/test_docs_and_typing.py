@@ -1,5 +1,5 @@
-"""The docs mirror the code and link to what exists, the README stays a front door, the ROS-free packages stay
-mypy --strict clean, every script starts."""
+"""The docs mirror the code and link to what exists, the map names every module, the README stays a front door,
+every package and script is mypy --strict clean, every script starts."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = sorted(p.name for p in (ROOT / "ros_ws" / "src").iterdir() if (p / p.name / "__init__.py").is_file())
 
 
 def test_interfaces_generated_sections_are_up_to_date() -> None:
@@ -60,25 +61,25 @@ def test_docs_exist_and_the_readme_links_every_page() -> None:
         assert f"(docs/{name})" in readme, f"README.md does not link docs/{name}"
 
 
-@pytest.mark.parametrize("package", ["fleet_core", "fleet_bag", "fleet_analysis", "fleet_bringup"])
-def test_package_is_mypy_strict_clean(package: str) -> None:
+def test_the_workspace_is_mypy_strict_clean() -> None:
+    """Every package of the workspace, the user's commands, the benchmarks and the developer tools pass
+    ``mypy --strict`` (mypy.ini), in one run: a new package is checked without being named here."""
     pytest.importorskip("mypy")
-    proc = subprocess.run(
-        [sys.executable, "-m", "mypy", "--config-file", str(ROOT / "mypy.ini"),
-         str(ROOT / "ros_ws" / "src" / package / package)],
-        capture_output=True, text=True, timeout=300, cwd=ROOT,
-    )
+    packages = [str(ROOT / "ros_ws" / "src" / p / p) for p in PACKAGES]
+    files = sorted(str(p) for folder in ("scripts", "benchmarks", "tools") for p in (ROOT / folder).glob("*.py"))
+    proc = subprocess.run([sys.executable, "-m", "mypy", "--config-file", str(ROOT / "mypy.ini"), *packages, *files],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-@pytest.mark.parametrize("folder", ["scripts", "benchmarks", "tools"])
-def test_entry_points_are_mypy_strict_clean(folder: str) -> None:
-    """The user's commands, the benchmarks and the developer tools are typed as strictly as the packages."""
-    pytest.importorskip("mypy")
-    files = sorted(str(p) for p in (ROOT / folder).glob("*.py"))
-    proc = subprocess.run([sys.executable, "-m", "mypy", "--config-file", str(ROOT / "mypy.ini"), *files],
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def test_every_package_is_on_mypys_path() -> None:
+    """mypy reads each package from this tree (mypy_path), not the copy bootstrap.sh installed into .venv."""
+    config = (ROOT / "mypy.ini").read_text(encoding="utf-8")
+    path = re.search(r"^mypy_path = (.*)$", config, re.M)
+    assert path is not None, "mypy.ini has no mypy_path"
+    listed = {entry.rsplit("/", 1)[-1] for entry in path[1].split(":")}
+    assert listed == set(PACKAGES), (f"mypy.ini mypy_path: missing {sorted(set(PACKAGES) - listed)}, "
+                                     f"gone {sorted(listed - set(PACKAGES))}")
 
 
 ENTRY_POINTS = sorted(f"{d}/{p.name}" for d in ("scripts", "benchmarks", "tools") for p in (ROOT / d).glob("*.py")
@@ -143,9 +144,6 @@ def test_the_architecture_map_lists_every_module_with_its_job() -> None:
         problems += [f"{package}/{m} is gone: remove its line" for m in sorted(set(listed) - modules)]
         problems += [f"{package}/{m} has no job after its name" for m, job in sorted(listed.items()) if not job]
     assert not problems, "docs/architecture.md, module tree:\n  " + "\n  ".join(problems)
-
-
-PACKAGES = sorted(p.name for p in (ROOT / "ros_ws" / "src").iterdir() if (p / p.name / "__init__.py").is_file())
 
 
 #: Everything that names the workspace's modules: the docs, and the sources (docstrings, comments, imports).

@@ -143,7 +143,8 @@ def test_the_tier_marks_follow_what_a_test_uses(tmp_path: Path) -> None:
     graph = ["test_rclpy_in_the_test", "test_rclpy_in_a_helper", "test_rclpy_in_a_class", "test_rclpy_in_a_fixture",
              "test_rclpy_imported_inside", "test_a_run_of_the_cli", "test_a_claimed_domain", "test_a_domain_fixture"]
     assert marks == {**{t: ["ros_graph"] for t in graph}, "test_namespaces": ["netns"],
-                     **{t: [] for t in ("test_pure", "test_hidden_rclpy", "test_hidden_netns")}}, proc.stdout + proc.stderr
+                     **{t: [] for t in ("test_pure", "test_hidden_rclpy", "test_hidden_netns")}}, \
+        proc.stdout + proc.stderr
 
 
 def test_the_quick_tier_runs_the_rest_and_fails_a_graph_it_did_not_see(tmp_path: Path) -> None:
