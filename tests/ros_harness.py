@@ -615,10 +615,10 @@ def assert_free_run_tracks(rep: Any, *, settle_s: float = 4.0, min_samples: int 
     After ``settle_s`` each follower has at least ``min_samples`` plant samples and a tracking error below
     ``margin`` times the lockstep (in-process) run's largest error after ``settle_s``.
     """
-    for ns, (t, err) in rep.series["free"].items():
+    for ns, (t, err) in rep.series.free.items():
         late = err[t >= settle_s]
         assert len(late) >= min_samples, f"{ns}: {len(late)} samples after {settle_s:g} s"
-        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
+        lock_t, lock_err = rep.series.lockstep_t, rep.series.lockstep_err[:, rep.run.names.index(ns)]
         bound = margin * float(lock_err[lock_t >= settle_s].max())
         assert late.max() < bound, (f"{ns}: max error after {settle_s:g} s {late.max():.4f} m, "
                                     f"bound {bound:.4f} m")

@@ -259,8 +259,8 @@ def test_recording_by_parts_crosses_no_link_and_verifies_the_whole_run(
     # far less than the recording would (every topic, a few Mbit/s)
     shore = {link.host: link for link in measured_links(open_bag(run_dir / "bag"))}["shore"]
     assert (shore.carried_kbit("rx") or 0) < 200, shore.lines
-    for ns, (t, err) in rep.series["free"].items():
-        lock_t, lock_err = rep.series["lockstep_t"], rep.series["lockstep_err"][:, rep.run.names.index(ns)]
+    for ns, (t, err) in rep.series.free.items():
+        lock_t, lock_err = rep.series.lockstep_t, rep.series.lockstep_err[:, rep.run.names.index(ns)]
         bound = 1.5 * float(lock_err[lock_t >= 4.0].max())  # the margin of the test above
         assert err[t >= 4.0].max() < bound, f"{ns}: max error after 4 s {err[t >= 4.0].max():.4f} m, bound {bound:.4f}"
 

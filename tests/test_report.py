@@ -130,6 +130,29 @@ def test_report_of_a_tampered_bag_says_fail(run_dir: Path, tmp_path: Path) -> No
     assert "| FAIL |" in row and "step 10: vessel_1 tau" in row
 
 
+def test_report_of_a_run_that_ended_early_says_partial(run_dir: Path, tmp_path: Path) -> None:
+    """A closed bag holding 120 of the 300 steps planned (a run that stopped there): report exits 3 and its page
+    says PARTIAL with the steps not checked, never that every invariant holds on the whole run."""
+    bag = open_bag(run_dir / "bag")
+    dst = tmp_path / "bag"
+    report = {**json.loads(bag.metadata["recording_report"]), "complete_steps": 120}
+    with BagWriter(dst, metadata={**bag.metadata, "recording_report": json.dumps(report)},
+                   attachments=dict(bag.attachments)) as w:
+        for name, info in bag.topics.items():
+            w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
+                        type_hash=info.type_hash)
+        for topic, t, raw in bag.raw_messages():
+            sec, nsec = struct.unpack_from("<iI", raw, 4)  # the header stamp (a Clock's time)
+            if sec * 1_000_000_000 + nsec <= 120 * 10_000_000:
+                w.write(topic, t, raw)
+    proc = run_cli(dst)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert "PARTIAL" in proc.stdout and "whole run" not in proc.stdout, proc.stdout
+    text = (tmp_path / "report" / "report.md").read_text(encoding="utf-8")
+    assert "**PARTIAL: every invariant holds on steps 0..119" in text and "NOT checked: steps 120..299" in text
+    assert "every invariant holds on the whole run" not in text
+
+
 def test_report_bad_input(tmp_path: Path) -> None:
     missing = tmp_path / "nothing_here"
     proc = run_cli(missing)

@@ -153,7 +153,18 @@ def wire_stats(run: FreeRun) -> list[WireStats]:
     return out
 
 
-def tracking(run: FreeRun, window_start: float) -> tuple[dict[str, dict[str, float]], str, dict[str, Any]]:
+@dataclass(frozen=True)
+class TrackingSeries:
+    """|p_i - p0| over a free-running run and over the lockstep (in-process) run of the same horizon."""
+
+    #: follower -> (t [s] of its plant's samples, |p_i - p0| there)
+    free: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]
+    #: the lockstep run's t_k [s] and |p_i - p0| (K, N)
+    lockstep_t: NDArray[np.float64]
+    lockstep_err: NDArray[np.float64]
+
+
+def tracking(run: FreeRun, window_start: float) -> tuple[dict[str, dict[str, float]], str, TrackingSeries]:
     """RMS / max |p_i - p0| of the free run (at the plant samples, p0 exact there) and of lockstep."""
     from fleet_core.simulator import simulate
 
@@ -165,7 +176,7 @@ def tracking(run: FreeRun, window_start: float) -> tuple[dict[str, dict[str, flo
     if lock.t[-1] < window_start:
         used = f"whole run, which ends before {window_start:g} s"
     out: dict[str, dict[str, float]] = {}
-    series: dict[str, Any] = {"lockstep_t": lock.t, "lockstep_err": err_lock, "free": {}}
+    series = TrackingSeries({}, lock.t, err_lock)
     for i, ns in enumerate(run.names):
         eta = run.streams[f"/{ns}/eta"]
         t = eta.stamps / NS
@@ -178,5 +189,5 @@ def tracking(run: FreeRun, window_start: float) -> tuple[dict[str, dict[str, flo
                    "max": float(e.max()) if len(e) else math.nan,
                    "lockstep_rms": float(np.sqrt(np.mean(el * el))), "lockstep_max": float(el.max())}
         out[ns]["rms_ratio"] = out[ns]["rms"] / out[ns]["lockstep_rms"] if out[ns]["lockstep_rms"] else math.nan
-        series["free"][ns] = (t, err)
+        series.free[ns] = (t, err)
     return out, used, series

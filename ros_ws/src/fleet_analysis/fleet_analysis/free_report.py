@@ -26,7 +26,7 @@ from .clocks import HostClockRecord, clock_invariant, clock_lines, clocks_dict, 
 from .coverage import first_non_finite, stopped_early
 from .free_load import FreeRun, FreeRunError, load_free
 from .links import link_lines, links_dict
-from .free_measures import NodeTiming, input_ages, percentiles, timing_table, tracking, wire_stats
+from .free_measures import NodeTiming, TrackingSeries, input_ages, percentiles, timing_table, tracking, wire_stats
 from .traffic import WireStats, kind_stats, link_stats, traffic_dict
 from .invariants import InvariantResult
 from .recording import CheckInputError, Recording
@@ -43,7 +43,7 @@ class FreeReport:
     wire: list[WireStats]
     tracking: dict[str, dict[str, float]]
     window: str
-    series: dict[str, Any] = field(repr=False)
+    series: TrackingSeries = field(repr=False)
     #: every host's recorded clock estimates (multi-host runs; fleet_analysis.clocks)
     clocks: list[HostClockRecord] = field(default_factory=list)
 
@@ -228,8 +228,8 @@ def make_free_figures(rep: FreeReport, out_dir: Path) -> list[Path]:
     s = rep.series
     fig, axes = plt.subplots(len(rep.run.names), 1, figsize=(8, 2.2 * len(rep.run.names)), sharex=True, squeeze=False)
     for ax, (i, ns) in zip(axes[:, 0], enumerate(rep.run.names)):
-        t, err = s["free"][ns]
-        ax.plot(s["lockstep_t"], s["lockstep_err"][:, i], lw=0.8, label="lockstep")
+        t, err = s.free[ns]
+        ax.plot(s.lockstep_t, s.lockstep_err[:, i], lw=0.8, label="lockstep")
         ax.plot(t, err, lw=0.8, label="free-running", alpha=0.8)
         ax.set_ylabel(f"{ns}\n|p - p0|")
         ax.set_yscale("log")

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from fleet_core.faults import Fault, KillProcess
+from fleet_core.timing import RunMode
 
 from .fault_actions import child_of, handler_of
 from .link_faults import LinkSetup
@@ -81,7 +82,7 @@ class FaultDriver:
 
     @property
     def free(self) -> bool:
-        return self.plan.mode == "free"
+        return self.plan.mode == RunMode.FREE
 
     def run_time(self, master: Any) -> float:
         """The run's time [s]: sim time of the step about to start, or fleet time (-1 before the start)."""

@@ -21,9 +21,10 @@ from pathlib import Path
 
 from fleet_core.scenario import Scenario
 from fleet_core.scenario_sections import OutsidePlant
+from fleet_core.timing import RunMode
 
 #: the one run mode outside plants are supported in (lockstep needs the plant in the step handshake)
-OUTSIDE_PLANT_MODE = "free"
+OUTSIDE_PLANT_MODE = RunMode.FREE
 
 
 class OutsidePlantError(ValueError):

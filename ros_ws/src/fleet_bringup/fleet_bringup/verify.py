@@ -13,6 +13,7 @@ import numpy as np
 from fleet_analysis.step_sequence import TopicSteps
 from fleet_bag import BagError, open_bag
 from fleet_core.layouts import SAMPLE_LEAVES, SWEEP_LEAVES
+from fleet_core.timing import RunMode
 from fleet_ros.topics import INTRUDERS_TOPIC, LINKS_TOPIC
 
 from .rundir import RunPlan
@@ -29,7 +30,7 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
         bag = open_bag(bag_dir)
     except BagError as exc:
         return False, [f"bag {bag_dir}: {exc}"]
-    if plan.mode == "free":
+    if plan.mode == RunMode.FREE:
         return _verify_free(plan, bag, bag_dir)
     ok = True
     period_ns = plan.scenario.period_ns
