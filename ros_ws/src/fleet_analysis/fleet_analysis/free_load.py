@@ -57,6 +57,14 @@ class Stream:
             np.zeros(len(stamps), dtype=bool)
         return idx, found
 
+    def held_at(self, stamps: NDArray[np.int64]) -> NDArray[np.float64]:
+        """The value held at each of ``stamps``, as a receiver that keeps the newest message holds it: the
+        newest message stamped at or before it (the first message before the first; NaN when there is none)."""
+        if not len(self.stamps):
+            return np.full((len(stamps), *self.values.shape[1:]), np.nan)
+        idx = np.maximum(np.searchsorted(self.stamps, stamps, side="right") - 1, 0)
+        return np.asarray(self.values[idx], dtype=np.float64)
+
 
 @dataclass
 class ControllerTicks:

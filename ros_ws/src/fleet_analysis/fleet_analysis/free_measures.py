@@ -93,12 +93,9 @@ def input_ages(run: FreeRun) -> dict[str, dict[str, NDArray[np.int64]]]:
         samples = run.streams[f"/{ns}/eta"].stamps
         for leaf in info:
             pub = run.streams[f"/{ns}/{leaf}"]
-            # value of q at every sample: the last published value at or before it
-            at = np.searchsorted(pub.stamps, samples, side="right") - 1
-            at = np.maximum(at, 0)
             same_next = np.zeros(len(samples), dtype=bool)
             if len(samples) > 1 and len(pub.stamps):
-                v = pub.values[at]
+                v = pub.held_at(samples)  # q at every sample: the last published value at or before it
                 same_next[:-1] = (v[1:] == v[:-1]).all(axis=1)
             # run_end[k]: last sample index of the run of equal values containing k
             ends = np.flatnonzero(~same_next)
