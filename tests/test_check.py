@@ -720,3 +720,17 @@ def test_a_free_run_whose_controller_stopped_ticking_is_not_checked_after_its_la
                      r"1\.500 s", doc["unchecked"])
     assert last and 0.15 < float(last.group(1)) <= 0.2, doc["unchecked"]
     assert "vessel_1" not in doc["unchecked"] and "vessel_sim" not in doc["unchecked"], doc["unchecked"]
+
+
+def test_a_free_run_whose_bag_was_cut_is_partial(free_run_dir: Path, tmp_path: Path) -> None:
+    """A free-running bag cut mid-file (a killed recorder: no summary, a cut chunk): every tick it holds is
+    checked, the rest of the run is named as not checked, exit 3."""
+    data = (free_run_dir / "bag" / "bag_0.mcap").read_bytes()
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "bag_0.mcap").write_bytes(data[: int(len(data) * 0.7)])
+    code, doc = check_json(tmp_path / "bag")
+    assert code == EXIT_PARTIAL and not doc["complete"], doc.get("verdict", doc)
+    assert all(r["passed"] for r in doc["invariants"]), doc["invariants"]
+    assert "the bag is cut short" in doc["unchecked"], doc["unchecked"]
+    proc = run_cli(tmp_path / "bag")
+    assert proc.returncode == EXIT_PARTIAL and "every invariant holds on the whole run" not in proc.stdout

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from fleet_core.communication import ON_BOARD_RULE, CommunicationPolicy, EventGate, EventRule, free_running_policy
 from fleet_core.errors import QuantizerError
 from fleet_core.quantizers import StateQuantizer
-from fleet_core.timing import NS, ns_to_seconds
+from fleet_core.timing import NS, ns_to_seconds, seconds_to_ns
 
 from .free_load import ControllerTicks, FreeRun, Stream
 from .invariants import InvariantResult
@@ -318,26 +318,51 @@ def truncated_at(run: FreeRun, t_ns: int) -> FreeRun:
     return replace(run, streams=streams, controllers=ctrls, stop_ns=min(run.stop_ns, t_ns), notes=list(run.notes))
 
 
-def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dict[str, int]], FreeRun]:
-    """(b) and (d); on a bag whose recorder reported lost samples, checked up to the first discrepancy.
+#: How long after its stamp a message may reach the bag [s]: a bag cut short holds every message stamped this
+#: long before its plants' samples and controllers' ticks end (a message logged late may lie past the cut).
+RECORDING_LAG_S = 0.5
 
+
+def bag_end(run: FreeRun) -> int:
+    """The fleet time [ns] up to which a bag cut short holds every message: the earliest last plant sample or
+    controller tick, less RECORDING_LAG_S."""
+    ends = [int(run.streams[f"/{ns}/eta"].stamps[-1]) if len(run.streams[f"/{ns}/eta"].stamps) else 0
+            for ns in run.names]
+    ends += [int(ct.ticks[-1]) if len(ct.ticks) else 0 for ct in run.controllers.values()]
+    return max(0, min(ends, default=0) - seconds_to_ns(RECORDING_LAG_S))
+
+
+def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dict[str, int]], FreeRun]:
+    """(b), (d) and (p); on a bag cut short, up to where it holds every message; on a bag whose recorder
+    reported lost samples, up to the first discrepancy.
+
+    A bag cut short (a killed recorder) ends at a different time on every
+    topic: the invariants are evaluated on the run before :func:`bag_end`.
     A recorder starved of CPU loses samples of a depth-1 topic (and of any
     topic when it stalls longer than the history): DDS reports them lost, the
     recorder writes the counts into the bag. Then a discrepancy can be a
-    recording gap as well as a fault, so both invariants are evaluated on the
+    recording gap as well as a fault, so the invariants are evaluated on the
     part of the run before the first one, and the report says where it ends.
     Without reported losses every discrepancy fails.
     """
-    inv_b, counts, tb = check_quantizers(run)
-    inv_d, _, td = check_controllers(run)
-    inv_p, tp = check_leader(run)
+    checked = run
+    if run.truncated:
+        end = bag_end(run)
+        checked = truncated_at(run, end)
+        run.checked_until_ns, run.checked_until_why = end, "the bag is cut short"
+        run.notes.append(f"the bag is cut short: the invariants are checked up to {end / NS:.3f} s, where it still "
+                         f"holds every stream ({RECORDING_LAG_S:g} s before its plants' samples and controllers' "
+                         "ticks end)")
+    inv_b, counts, tb = check_quantizers(checked)
+    inv_d, _, td = check_controllers(checked)
+    inv_p, tp = check_leader(checked)
     first = min(tb, td, tp)
     if not run.lost or first == NO_VIOLATION:
         return [inv_b, inv_d, inv_p], counts, run
     worst = sorted(run.lost.items(), key=lambda kv: -kv[1])
     lost = (f"{sum(run.lost.values())} on {len(run.lost)} topic(s), most on "
             + ", ".join(f"{t} {n}" for t, n in worst[:3]))
-    cut = truncated_at(run, first)
+    cut = truncated_at(checked, first)
     inv_b2, _, tb2 = check_quantizers(cut)
     inv_d2, _, td2 = check_controllers(cut)
     inv_p2, _ = check_leader(cut)
@@ -346,5 +371,5 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     for res in (inv_b2, inv_d2, inv_p2):
         res.reason = f"{res.reason} [checked up to {first / NS:.3f} s of {run.stop_ns / NS:.3f} s: incomplete recording]"
     run.notes.append(note)
-    run.checked_until_ns = first
+    run.checked_until_ns, run.checked_until_why = first, "incomplete recording: samples lost"
     return [inv_b2, inv_d2, inv_p2], counts, run

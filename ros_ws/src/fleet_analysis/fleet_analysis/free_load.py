@@ -86,8 +86,10 @@ class FreeRun(Recording):
     controllers: dict[str, ControllerTicks] = field(repr=False)
     #: samples the recorder's DDS readers reported lost, per topic (recording_report)
     lost: dict[str, int] = field(default_factory=dict)
-    #: fleet time [ns] the invariants were checked up to, when a recording gap cut them short (None: all of it)
+    #: fleet time [ns] the invariants were checked up to, when a recording gap or the cut end of the bag cut
+    #: them short (None: all of it), and why
     checked_until_ns: int | None = None
+    checked_until_why: str = ""
     #: the bag holds the fleet clock's /fleet/stop (else ``stop_ns`` is only its newest message)
     stopped: bool = True
 

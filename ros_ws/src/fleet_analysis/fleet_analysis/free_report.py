@@ -49,9 +49,10 @@ class FreeReport:
 
     @property
     def verdict(self) -> Verdict:
-        """Checked: fleet time 0 up to the stop, or up to the first recording gap. Not checked: the rest of a
-        cut bag (its end is unknown), the span after a run that ended before its planned duration, and the
-        span after a node's last tick when it stopped ticking before the run did."""
+        """Checked: fleet time 0 up to the stop, or up to the first recording gap, or up to where a cut bag still
+        holds every stream. Not checked: the rest (a cut bag's end is unknown), the span after a run that ended
+        before its planned duration, and the span after a node's last tick when it stopped ticking before the
+        run did."""
         run = self.run
         end = run.stop_ns / NS
         unchecked = []
@@ -59,10 +60,10 @@ class FreeReport:
         if run.checked_until_ns is not None:
             until = run.checked_until_ns / NS
             checked = f"t = 0..{until:.3f} s"
-            unchecked.append(f"t = {until:.3f}..{end:.3f} s (incomplete recording: samples lost)")
+            unchecked.append(f"t = {until:.3f}..{end:.3f} s ({run.checked_until_why})")
         planned = run.planned_duration
         if run.truncated:
-            unchecked.append("the rest of the run (the bag is cut short)")
+            unchecked.append("whatever the run did after the bag was cut short")
         elif end < planned - (0 if run.stopped else run.scenario.control_period):
             why = (f"/fleet/stop at {end:.3f} s: the run was stopped before its duration" if run.stopped else
                    "the bag holds no /fleet/stop: the recording ends there")
