@@ -64,7 +64,8 @@ class FreeReport:
         planned = run.planned_duration
         if run.truncated:
             unchecked.append("whatever the run did after the bag was cut short")
-        elif end < planned - (0 if run.stopped else run.scenario.control_period):
+        # in integer ns, as the fleet clock stops: at seconds_to_ns(steps T) (fleet_runtime.fleet_clock)
+        elif run.stop_ns < seconds_to_ns(planned) - (0 if run.stopped else run.scenario.period_ns):
             why = (f"/fleet/stop at {end:.3f} s: the run was stopped before its duration" if run.stopped else
                    "the bag holds no /fleet/stop: the recording ends there")
             unchecked.append(stopped_early(end, planned, why, first_non_finite(
@@ -128,7 +129,7 @@ def format_free(rep: FreeReport) -> str:
     dur = run.stop_ns / NS
     fr = run.scenario.free_running
     planned = run.planned_duration
-    of_planned = f" of the {planned:.2f} s planned" if dur < planned else ""
+    of_planned = f" of the {planned:.2f} s planned" if run.stop_ns < seconds_to_ns(planned) else ""
     lines = [f"free-running run {run.bag_path}: {len(run.names)} followers, {dur:.2f} s of fleet time{of_planned}, "
              f"quantizers publish {fr.publish} under the {run.scenario.communication.preset} policy"
              + (f" (q heartbeat {fr.heartbeat_period:g} s)" if fr.heartbeat_period is not None else "") + ", "
