@@ -302,7 +302,7 @@ def main() -> int:
     results: dict[tuple[str, str], dict[str, Any]] = {}
     own = [a for a in sys.argv[1:]]
     # drop the options the parent handles itself
-    for opt in ("--baseline", "--json", "--groups"):
+    for opt in ("--baseline", "--json", "--groups", "--scenario"):
         while opt in own:
             i = own.index(opt)
             j = i + 1
@@ -313,7 +313,12 @@ def main() -> int:
         for group in args.groups:
             for label, checkout in checkouts:
                 out = Path(tmp) / f"{label}-{group}.json"
-                argv = [str(Path(__file__).resolve()), *own, "--groups", group, "--worker", str(out)]
+                # the scenario as that checkout has it (a scenario of this repository may use newer keys)
+                scenario = args.scenario.resolve()
+                if checkout is not None and scenario.is_relative_to(ROOT) and (checkout / scenario.relative_to(ROOT)).exists():
+                    scenario = checkout / scenario.relative_to(ROOT)
+                argv = [str(Path(__file__).resolve()), *own, "--scenario", str(scenario), "--groups", group,
+                        "--worker", str(out)]
                 if checkout is None:
                     cmd, env = [sys.executable, *argv], None
                 else:

@@ -62,9 +62,16 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
                      domain=domain, timeout=240)
     assert result.returncode == EXIT_OK, result.describe()
     assert "every topic of the run is recorded" in result.stderr, result.describe()
+    # per vessel: the on-board chain runs in the plant's tick (fleet_runtime.chain), every topic still published
+    for ns in ("vessel_1", "vessel_2", "vessel_3"):
+        log = (run_dir / "logs" / f"{ns}.log").read_text(encoding="utf-8")
+        assert "on board: plant -> quantizer -> controller in the plant's tick" in log, log[-2000:]
     rep = _check(run_dir)
     assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline  # every tick was checked
+    for topic in ("eta", "vbar", "v", "q_eta", "q_vbar", "tau", "alpha", "alpha_dot", "e1", "e2", "thetahat",
+                  "input_stamps"):
+        assert rep.run.bag.topics[f"/vessel_2/{topic}"].count > 0, topic
 
     # bounded tracking error after the transient, close to the lockstep run's
     # 200 plant samples are due in [4, 6] s; a loaded host may skip a few ticks

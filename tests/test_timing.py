@@ -31,7 +31,7 @@ def test_seconds_of_whole_nanoseconds_are_exact() -> None:
     assert ns_to_seconds(1) == 1e-9
 
 
-def test_default_clocks_stagger_controllers_by_graph_level(paper_scenario: object) -> None:
+def test_default_clocks_and_the_controllers_deadlines_by_graph_level(paper_scenario: object) -> None:
     sc = load_scenario(PAPER_SCENARIO)
     g = sc.graph
     levels = graph_levels([[k for k, _ in g.in_neighbours(i)] for i in range(g.N)], g.topological_order())
@@ -40,8 +40,12 @@ def test_default_clocks_stagger_controllers_by_graph_level(paper_scenario: objec
     T = sc.control_period
     assert fr.clock_of("leader", T) == NodeClock(10_000_000, 0)
     assert fr.clock_of("vessel_2/vessel_sim", T) == NodeClock(10_000_000, 0)
-    assert fr.clock_of("vessel_1/controller", T, levels[0]) == NodeClock(10_000_000, 2_000_000)
-    assert fr.clock_of("vessel_2/controller", T, levels[1]) == NodeClock(10_000_000, 3_000_000)
+    # a controller's tick j is due at its plant's sample j; it ticks when that sample is in, at the latest
+    # at its deadline, later by level (an in-neighbour's alpha of the period comes later), at most 0.45 T
+    assert fr.clock_of("vessel_1/controller", T, levels[0]) == NodeClock(10_000_000, 0)
+    assert fr.clock_of("vessel_2/controller", T, levels[1]) == NodeClock(10_000_000, 0)
+    assert fr.deadline_of(T, levels[0]) == 3_000_000 and fr.deadline_of(T, levels[1]) == 3_500_000
+    assert fr.deadline_of(T, 7) == 4_500_000
     # cyclic graph: one level
     assert graph_levels([[1], [0]], None) == [0, 0]
 
@@ -53,6 +57,9 @@ def test_per_node_clock_overrides() -> None:
     assert problems == [] and fr is not None
     assert fr.publish == "every_step"
     assert fr.clock_of("vessel_1/controller", 0.01) == NodeClock(11_000_000, 4_000_000)
+    # a controller's default phase is its plant's
+    fr, _ = parse_free_running({"clocks": {"vessel_1/vessel_sim": {"phase": 0.003}}}, ["vessel_1"])
+    assert fr is not None and fr.clock_of("vessel_1/controller", 0.01) == NodeClock(10_000_000, 3_000_000)
 
 
 @pytest.mark.parametrize("section, path", [

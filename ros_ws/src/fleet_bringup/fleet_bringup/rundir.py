@@ -211,6 +211,8 @@ def prepare_run(
         if node is not None:
             clock = fr.clock_of(node, T, level)
             out.update({"timing.period": clock.period_ns / 1e9, "timing.phase": clock.phase_ns / 1e9})
+            if node.endswith("/controller"):
+                out["timing.deadline"] = fr.deadline_of(clock.period_ns / 1e9, level) / 1e9
         return out
 
     def add(package: str, exe: str, ns: str, name: str, group: str, params: dict[str, Any]) -> NodeEntry:

@@ -102,10 +102,12 @@ class FreeRunning:
             None (the default): the communication policy's own heartbeats.
         max_input_age: an input older than this at use is reported stale [s];
             must exceed ``heartbeat_period`` when set (an unchanged q is that old).
-        controller_offset: phase of the controllers after the plants' sample,
-            as a fraction of T, so a fresh q is in when the controller ticks.
-        level_offset: extra phase per topological level of the follower graph
-            (fraction of T), so an in-neighbour's alpha of this period is in.
+        controller_offset: the controllers' deadline after their sample, as a
+            fraction of T: a controller ticks as soon as its own sample of the
+            period (and the every-tick inputs it waits for) is in, and at the
+            latest at this deadline on what it holds (:meth:`deadline_of`).
+        level_offset: extra deadline per topological level of the follower graph
+            (fraction of T): an in-neighbour's alpha of this period comes later.
         start_lead: seconds between the start message and fleet time 0.
         clocks: per-node overrides ``{"leader" | "<follower>/vessel_sim" |
             "<follower>/controller": {"period": s, "phase": s}}``.
@@ -114,8 +116,8 @@ class FreeRunning:
     publish: str = "on_change"
     heartbeat_period: float | None = None
     max_input_age: float = 1.5
-    controller_offset: float = 0.2
-    level_offset: float = 0.1
+    controller_offset: float = 0.3
+    level_offset: float = 0.05
     start_lead: float = 0.5
     clocks: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
@@ -143,18 +145,31 @@ class FreeRunning:
         """The clock of ``node`` ("leader", "<follower>/vessel_sim", "<follower>/controller").
 
         Defaults: period T; phase 0 for the leader and the plants (they sample
-        together), ``(controller_offset + level * level_offset) T`` for a
-        controller at topological ``level`` of the follower graph.
+        together); a controller's tick j is due at its plant's sample j (its
+        phase is its plant's): it ticks when that sample is in, at the latest at
+        its deadline (:meth:`deadline_of`), so its lateness is how long it waited.
         """
         period = control_period
         phase = 0.0
         if node.endswith("/controller"):
-            phase = (self.controller_offset + level * self.level_offset) * control_period
+            plant = self.clocks.get(node.rsplit("/", 1)[0] + "/vessel_sim", {})
+            phase = float(plant.get("phase", phase))
         own = self.clocks.get(node, {})
         period = float(own.get("period", period))
         phase = float(own.get("phase", phase))
         return NodeClock(seconds_to_ns(period), seconds_to_ns(phase))
 
+
+    def deadline_of(self, control_period: float, level: int = 0) -> int:
+        """A controller's deadline after its due time [ns]: ``(controller_offset + level * level_offset) T``
+        for a controller at topological ``level`` of the follower graph, at most ``MAX_DEADLINE`` T (a tick
+        later than T / 2 counts as a deadline miss)."""
+        fraction = min(self.controller_offset + level * self.level_offset, MAX_DEADLINE)
+        return seconds_to_ns(fraction * control_period)
+
+
+#: The latest deadline of a controller, fraction of T (below the deadline miss at T / 2).
+MAX_DEADLINE = 0.45
 
 _FREE_KEYS = ("publish", "heartbeat_period", "max_input_age", "controller_offset", "level_offset",
               "start_lead", "clocks")

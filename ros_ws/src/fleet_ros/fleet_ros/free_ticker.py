@@ -186,8 +186,9 @@ class FreeTicker:
         self._arm()
 
 
-def timing_params(*, clocked: bool = True) -> tuple[Any, ...]:
-    """The ``timing.*`` parameters of a fleet node (ParamSpec rows, see node_params)."""
+def timing_params(*, clocked: bool = True, deadline: bool = False) -> tuple[Any, ...]:
+    """The ``timing.*`` parameters of a fleet node (ParamSpec rows, see node_params); ``deadline``: a node
+    driven by its samples (the controller), with the latest time of its tick after its due time."""
     from .node_params import ParamSpec
 
     rows = [
@@ -202,6 +203,10 @@ def timing_params(*, clocked: bool = True) -> tuple[Any, ...]:
             ParamSpec("timing.phase", 0.0, "free mode: fleet time of this node's first tick [s]; tick j is due at "
                       "phase + j period", 0.0, 3600.0),
         ]
+    if deadline:
+        rows.append(ParamSpec("timing.deadline", 0.0, "free mode: tick j runs as soon as the node's own sample of "
+                              "period j (and the every-tick inputs it waits for) is in, at the latest this long "
+                              "after it is due, on what it holds [s] (0: at the due time)", 0.0, 3600.0))
     return tuple(rows)
 
 

@@ -123,8 +123,10 @@ def ros_session(args: list[str] | None) -> Iterator[list[int]]:
             signal.signal(sig, handler)
 
 
-def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """main() of a process hosting one or more nodes (see :func:`ros_session`)."""
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
+              setup: Callable[[list[Node]], Any] | None = None) -> int:
+    """main() of a process hosting one or more nodes (see :func:`ros_session`); ``setup(nodes)`` runs once
+    they all exist, before they spin (fleet_runtime.container links the on-board chains there)."""
     nodes: list[Node] = []
     status = 0
     with ros_session(args) as stop:
@@ -132,6 +134,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
             open_part()  # run.py --recording parts: this process records what it publishes
             for factory in factories:
                 nodes.append(factory())
+            if setup is not None:
+                setup(nodes)
             spin(nodes, should_stop=lambda: bool(stop) or any(getattr(n, "finished", False) for n in nodes))
             status = max((int(getattr(n, "exit_status", 0)) for n in nodes), default=0)
         except ConfigError as exc:

@@ -35,6 +35,9 @@ class StampedOut:
         self.period_ns = period_ns
         #: the bytes of the last message published (fleet_ros.prestart re-sends them)
         self.last: Any = None
+        #: in-process readers of what is published (fleet_runtime.chain: a vessel's nodes on board), called
+        #: with (stamp, values) after each publish_at: what a subscription would have decoded, without the hop
+        self.taps: list[Callable[[int, Sequence[float]], None]] = []
 
     def publish(self, k: int, value: Sequence[float]) -> None:
         """Publish ``value`` stamped t_k (lockstep: stamps are whole periods)."""
@@ -44,6 +47,8 @@ class StampedOut:
         """Publish ``value`` stamped ``ns`` nanoseconds (free-running mode: fleet time)."""
         self.last = data = self._encode(ns, value)
         self._publish(data)
+        for tap in self.taps:
+            tap(ns, value)
 
 
 class GatedOut:

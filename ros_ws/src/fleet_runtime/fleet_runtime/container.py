@@ -5,8 +5,10 @@
 
 Each ``--node KIND@/namespace/name`` creates one node; parameter files are
 keyed by the node's fully qualified name, so the same files serve a node run
-alone (``ros2 run``) and in a container. The nodes still talk only over
-topics (intra-process delivery is an rmw detail).
+alone (``ros2 run``) and in a container. The nodes talk over topics, but for
+a follower whose plant, quantizer and controller are all here, free-running:
+their on-board chain runs by direct calls in the plant's tick
+(:mod:`fleet_runtime.chain`), every topic still published.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from rclpy.node import Node
 
 from fleet_ros.node_main import profiled, run_nodes
 from fleet_ros.registry import NODE_KINDS
+
+from .chain import link_vessel_chains
 
 
 def node_factory(spec: str) -> Callable[[], Node]:
@@ -45,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
         factories = [node_factory(s) for s in args.node]
     except ValueError as exc:
         parser.error(str(exc))
-    sys.exit(profiled(lambda: run_nodes(factories, argv)))
+    sys.exit(profiled(lambda: run_nodes(factories, argv, setup=link_vessel_chains)))
 
 
 if __name__ == "__main__":

@@ -142,6 +142,11 @@ class QuantizerNode(Node):
     def on_vbar_free(self, stamp_ns: int, vbar: tuple[float, ...]) -> None:
         self._sample(self.vbar, stamp_ns, vbar, "vbar")
 
+    def sample(self, stamp_ns: int, eta: tuple[float, ...], vbar: tuple[float, ...]) -> None:
+        """A plant sample handed over on board (fleet_runtime.chain), as if both topics had delivered it."""
+        self.eta[stamp_ns] = eta  # type: ignore[assignment]
+        self._sample(self.vbar, stamp_ns, vbar, "sample")
+
     def quantize_ready(self) -> None:
         """Quantize every sample whose eta and vbar are both in, oldest first."""
         ready = sorted(set(self.eta) & set(self.vbar))

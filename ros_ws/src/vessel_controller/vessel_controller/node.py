@@ -23,11 +23,16 @@ rules let them out (the tick of fleet time t is t // T), and holds the
 newest message of every input.
 
 Free-running mode (``timing.mode: free``): it keeps the newest message of
-every input (zero-order hold; zero before the first) and, on each tick of
-its own timer, computes the same three kernels from what it holds, never
-waiting; the neighbours' alpha is the one of their latest tick (on a graph
-with cycles the neighbour iteration of (24) thus runs across ticks, from
-zero). thetahat is stepped by explicit Euler over the time that really
+every input (zero-order hold; zero before the first) and ticks once per
+period j of its clock (due at its plant's sample j): as soon as its own
+sample of the period is in (its q(vbar), the last message of a sample, or,
+on board, its quantizer's word) and the every-tick inputs it waits for
+(the leader's p0, p0_dot and, on an acyclic graph, the in-neighbours' alpha,
+alpha_dot, when their rules send every tick) are stamped in the period, and
+at the latest at ``timing.deadline`` after the due time, on what it holds.
+Each tick computes the same three kernels from what it holds; the
+neighbours' alpha is the one of their latest tick (on a graph with cycles
+the neighbour iteration of (24) thus runs across ticks, from zero). thetahat is stepped by explicit Euler over the time that really
 elapsed between two ticks. Per tick it publishes ``input_stamps`` (the stamp
 of every input it used) besides its outputs. An input older than
 ``max_input_age`` at use is *stale*: reported (log, ``/diagnostics``, the
@@ -47,7 +52,7 @@ from rclpy.node import Node
 from fleet_core.communication import EventGate
 from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
 from fleet_core.params import MODEL_PARAMS, ControllerConfig, communication_from_parameters, controller_from_parameters
-from fleet_core.timing import ns_to_seconds, seconds_to_ns
+from fleet_core.timing import NodeClock, ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, NamedOut, StampedOut, Unpublished, subscribe_stamped
@@ -79,7 +84,7 @@ PARAMS = COMMON_PARAMS + (
               read_only=False),
     PUBLISH_DERIVED,
     *communication_params(),
-    *timing_params(),
+    *timing_params(deadline=True),
 )
 
 #: Status levels of diagnostic_msgs/DiagnosticStatus (bytes in rclpy).
@@ -229,9 +234,59 @@ class VesselControllerNode(Node):
         self.stamps_values = [KeyValue(key=t, value="") for t in self.input_topics]
         self.stamps_status.values = self.stamps_values
         self.stamps_msg.status = [self.stamps_status]
-        self.ticker = FreeTicker(self, clock_of(values), self.on_tick, horizon_ns=horizon_of(values))
+        self._init_sample_driven(values)
         self.diag_timer = self.create_timer(1.0, self.publish_diagnostics)
         self.was_ready = False
+
+    def _init_sample_driven(self, values: dict[str, Any]) -> None:
+        """Tick j as soon as its own sample j and the every-tick inputs it waits for are in; else at the deadline."""
+        self.clock = clock_of(values)
+        self.last_period = -1  # the period of the last tick
+        self.sample_ns = -1  # stamp of the newest own sample known to be in
+        self.own_direct = False  # on board (fleet_runtime.chain): the quantizer says when a sample is in
+        topics = self.input_topics
+        every = [k for k in ("p0", "p0_dot", "alpha", "alpha_dot") if self.policy.rule(k).send == "every_tick"]
+        waited = [f"/leader/{k}" for k in every if k.startswith("p0")]
+        if not self.cyclic:  # on a graph with cycles the neighbours' alpha of this period waits for this one's
+            waited += [f"/{nb}/{k}" for nb in self.cfg.neighbours for k in every if k.startswith("alpha")]
+        self.waits = [i for i, t in enumerate(topics) if t in waited]
+        self._waited = set(self.waits)
+        deadline = seconds_to_ns(float(values["timing.deadline"]))
+        at_deadline = NodeClock(self.clock.period_ns, self.clock.phase_ns + deadline)
+        self.ticker = FreeTicker(self, at_deadline, self.on_deadline, horizon_ns=horizon_of(values))
+
+    def own_sample(self, stamp_ns: int) -> None:
+        """Its own sample stamped ``stamp_ns`` is in (its q as it stands after it): tick if the period is due."""
+        if stamp_ns > self.sample_ns:
+            self.sample_ns = stamp_ns
+        self.try_tick()
+
+    def try_tick(self) -> None:
+        """Tick now if this period has not ticked yet and everything it waits for is stamped in it."""
+        fleet = self.ticker.fleet
+        if not fleet.started:
+            return
+        t = fleet.now()
+        j = self.clock.tick_of(t)
+        if j <= self.last_period or j < 0:
+            return
+        due = self.clock.due(j)
+        if self.sample_ns < due:
+            return
+        held_ns = self.held_ns
+        for i in self.waits:
+            if held_ns[i] < due:
+                return
+        if t <= self.ticker.end_ns:
+            self.last_period = j
+            self.on_tick(t)
+
+    def on_deadline(self, t: int) -> None:
+        """The deadline of period j: tick on what it holds, unless the period has ticked already."""
+        j = self.clock.tick_of(t)
+        if j > self.last_period:
+            self.last_period = j
+            self.on_tick(t)
 
     def _on_set_free(self, params: list[Any]) -> Any:
         from rcl_interfaces.msg import SetParametersResult
@@ -253,6 +308,10 @@ class VesselControllerNode(Node):
             if not self.was_ready and self.ready:
                 self.was_ready = True
                 self.publish_diagnostics()
+            if i == 1 and not self.own_direct:  # q(vbar): the quantizer's last message of a sample
+                self.own_sample(stamp_ns)
+            elif i in self._waited:
+                self.try_tick()
 
         return callback
 

@@ -20,6 +20,8 @@ acts (fleet_core.thrusters), in both modes.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 
@@ -89,6 +91,8 @@ class VesselSimNode(Node):
                                          self.on_tau_free if self.free else self.on_tau,
                                          lambda reason: self.get_logger().error(f"ignored {reason}"),
                                          frame=self.body_frame)
+        #: on board (fleet_runtime.chain): called with (stamp, eta, vbar) after each state published
+        self.sample_sink: Callable[[int, tuple[float, ...], tuple[float, ...]], None] | None = None
         if self.free:
             self.ticker = FreeTicker(self, clock_of(values), self.on_tick, horizon_ns=horizon_of(values))
         self.publish_state()
@@ -153,10 +157,13 @@ class VesselSimNode(Node):
         eta = (s[0], s[1], s[2])
         v = (s[3], s[4], s[5])
         ns = self.t_ns if self.free else self.k * self.period_ns
+        vbar = earth_velocity_kernel(s[2], v)
         self.out_v.publish_at(ns, v)
         self.out_eta.publish_at(ns, eta)
-        self.out_vbar.publish_at(ns, earth_velocity_kernel(s[2], v))
+        self.out_vbar.publish_at(ns, vbar)
         self.view.publish(self.k, ns, eta, v)
+        if self.sample_sink is not None:
+            self.sample_sink(ns, eta, vbar)
 
 
 main = main_for(VesselSimNode)
