@@ -194,7 +194,7 @@ def main() -> int:
 
     from fleet_core.scenario import load_scenario
     from fleet_bringup.parts import merge_parts
-    from fleet_bringup.plan_live import add_live_view
+    from fleet_bringup.plan_live import LiveView
     from fleet_bringup.rundir import prepare_run
     from fleet_bringup.supervisor import Supervisor
     from fleet_bringup.verify import verify_bag
@@ -213,14 +213,12 @@ def main() -> int:
                              + ([] if live == "off" else [f"live-{live}"]))
             repeat = len([k for k in results if k.split("#")[0] == label])
             label += f"#{repeat + 1}" if repeat else ""  # a configuration given twice (--live off on off on)
+            port = free_port() if live != "off" else 0
             plan = prepare_run(scenario.with_publish_derived(derived == "on"),
                                Path(tmp) / label.replace("/", "-").replace(" ", "_").replace("#", "-"),
-                               steps=steps, record=True, recording=recording)
-            client = None
-            if live != "off":
-                port = free_port()
-                plan = add_live_view(plan, host="127.0.0.1", port=port)
-                client = LiveClient(port) if live == "on" else None
+                               steps=steps, record=True, recording=recording,
+                               guards=[LiveView(host="127.0.0.1", port=port)] if live != "off" else [])
+            client = LiveClient(port) if live == "on" else None
             monitor = ProcessMonitor()
             sup = Supervisor(plan, grouping=group, env=env, progress=lambda line: None, monitor=monitor)
             outcome = sup.run()

@@ -248,3 +248,26 @@ def _flat(tree: dict, prefix: str = "") -> dict:  # type: ignore[type-arg]
         else:
             out[f"{prefix}{key}"] = value
     return out
+
+
+def test_communication_and_publish_derived_reach_the_run_directory_as_run_s(tmp_path: Path,  # type: ignore[no-untyped-def]
+                                                                              launch_file) -> None:
+    _run_cli_prepare(tmp_path / "cli", "--mode", "free", "--communication", "lean", "--no-publish-derived")
+    launch_file(scenario=str(SCENARIO), run_dir=str(tmp_path / "launch"), mode="free", communication="lean",
+                publish_derived="false")
+    assert _tree(tmp_path / "launch") == _tree(tmp_path / "cli")
+    assert "preset: lean" in (tmp_path / "launch" / "scenario.yaml").read_text()
+
+
+def test_one_prepare_step_for_run_and_launch() -> None:
+    """The launch's planner prepares through fleet_bringup.bringup, never through the CLI module."""
+    import ast
+
+    src = ROOT / "ros_ws" / "src" / "fleet_bringup"
+    for path in (src / "fleet_bringup" / "launch_plan.py", LAUNCH):
+        imported = {node.module for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+                    if isinstance(node, ast.ImportFrom) and node.module}
+        assert not {m for m in imported if m.endswith("run_cli")}, path
+    from fleet_bringup import launch_plan
+
+    assert "communication" in launch_plan.ARGUMENTS and "publish_derived" in launch_plan.ARGUMENTS

@@ -19,6 +19,9 @@ from fleet_core.budget import series_bytes
 
 from .machine import available_memory_mb, process_limit
 
+#: distributed_need's default: read this machine's process limit
+_READ = -1
+
 #: Resident memory of one node process [MB] (the largest measured, README figures).
 MB_PER_PROCESS = 85.0
 #: Extra resident memory per node hosted in a shared process [MB] (all-in-one: 110 MB for 11 nodes).
@@ -60,8 +63,9 @@ def distributed_processes(followers: int, grouping: str, record: bool = True) ->
 
 
 def distributed_need(followers: int, grouping: str, record: bool = True,
-                     available_mb: float | None = None) -> Need:
-    """What the processes of a distributed run need (``available_mb`` None: read this machine's)."""
+                     available_mb: float | None = None, limit: int | None = _READ) -> Need:
+    """What the processes of a distributed run need (``available_mb`` None, ``limit`` not given: read this
+    machine's memory, process limit; ``limit`` None: unlimited)."""
     procs, nodes = distributed_processes(followers, grouping, record)
     memory = procs * MB_PER_PROCESS + nodes * MB_PER_HOSTED_NODE
     avail = available_memory_mb() if available_mb is None else available_mb
@@ -70,7 +74,7 @@ def distributed_need(followers: int, grouping: str, record: bool = True,
         problems.append(f"{procs} processes ({grouping} grouping, {followers} followers) exceed the "
                         f"~{MAX_PARTICIPANTS} DDS participants one domain holds on one host; "
                         f"use --group vessel or --group all")
-    soft = process_limit()
+    soft = process_limit() if limit == _READ else limit
     if soft is not None and procs > soft:
         problems.append(f"{procs} processes exceed this user's process limit ({soft})")
     if memory > MEMORY_SHARE * avail:

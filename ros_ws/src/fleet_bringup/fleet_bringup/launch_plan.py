@@ -1,56 +1,80 @@
 """What the launch file starts: a run directory prepared as the ``run`` command prepares it, or a prepared one.
 
 ROS-free (the launch file turns the result into launch actions). Launch
-arguments arrive as strings; :func:`parse_arguments` turns them into the
-options of ``run`` (run_cli.parse_args), :func:`prepare` does what
-``run_cli.main`` does before it supervises (load the scenario, apply the
-duration, steps and free-running overrides, refuse what does not fit,
-prepare the run directory, add the graph monitor), and :func:`processes`
-groups the nodes into processes exactly as the supervisor does. Every
-refusal is a :class:`LaunchArgumentError` naming the launch argument.
+arguments arrive as strings; :data:`ARGUMENTS` is their one table (name,
+default, kind, description: the launch file declares them from it, ``ros2
+launch fleet_bringup fleet.launch.py -s`` lists them), :func:`parse_arguments`
+turns them into run's options (fleet_bringup.bringup.RunOptions), and
+:func:`launch_plan` prepares the run directory through the one prepare step
+that ``run`` uses (fleet_bringup.bringup.prepare) and groups the nodes into
+processes exactly as the supervisor does. Every refusal is a
+:class:`LaunchArgumentError` naming the launch argument.
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime as _dt
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import yaml
 
+from .bringup import GROUPINGS, BringupError, RunOptions, prepare
 from .fastdds import use_profile, user_profile
 from .rundir import NodeEntry, RunPlan
 
-#: launch argument -> (default, what it is); run_cli's option of the same name (``-`` for ``_``)
-ARGUMENTS: dict[str, tuple[str, str]] = {
-    "scenario": ("", "scenario YAML file: prepare a run directory from it and start it"),
-    "run_dir": ("", "with scenario:=, the run directory to create (default runs/<scenario>-<time>); "
-                    "alone, a prepared run directory (its nodes.yaml) to start"),
-    "mode": ("lockstep", "lockstep (sim time, step barrier) or free (own clocks, publish on change)"),
-    "group": ("node", "processes: one per node, one per vessel (vessel) or one for all nodes (all)"),
-    "duration": ("", "override the scenario duration [s]"),
-    "steps": ("", "override the number of control steps"),
-    "rate": ("0", "lockstep: pace to this real-time factor (1.0 = real time; 0 = as fast as possible)"),
-    "record": ("true", "true: record the run to <run_dir>/bag; false: no bag"),
-    "publish": ("", "free mode: how quantizers publish, on_change or every_step (default: the scenario's)"),
-    "heartbeat": ("", "free mode: seconds between re-publications of an unchanged q"),
-    "max_input_age": ("", "free mode: inputs older than this [s] at use are reported stale"),
-    "visualize": ("0", "publish pose and path topics every N steps (for RViz / Foxglove); 0 = none"),
-    "step_timeout": ("30", "lockstep: seconds without step progress before the lockstep node fails"),
-    "monitor": ("true", "true: start the graph monitor (an intruder fails a lockstep run)"),
-    "allow_large": ("false", "true: prepare even if the bag or the offline check would not fit this machine"),
+
+@dataclass(frozen=True)
+class Argument:
+    """One launch argument: run's option of the same name (``_`` for ``-``), a RunOptions field.
+
+    ``kind``: ``path``, ``str``, ``int``, ``float``, ``bool`` (true/false) or ``choice``
+    (one of ``choices``); an empty value leaves the setting to the scenario (or run's default).
+    """
+
+    default: str
+    kind: str
+    description: str
+    choices: tuple[str, ...] = ()
+    #: shapes a new run directory (refused with only run_dir:=, a prepared directory keeps its own)
+    shapes_run: bool = True
+
+
+#: every launch argument, once
+ARGUMENTS: dict[str, Argument] = {
+    "scenario": Argument("", "path", "scenario YAML file: prepare a run directory from it and start it",
+                         shapes_run=False),
+    "run_dir": Argument("", "path", "with scenario:=, the run directory to create (default "
+                        "runs/<scenario>-<time>, must not exist); alone, a prepared run directory (its nodes.yaml) "
+                        "to start", shapes_run=False),
+    "mode": Argument("lockstep", "choice", "lockstep (sim time, step barrier) or free (own clocks, publish on "
+                     "change)", ("lockstep", "free")),
+    "group": Argument("node", "choice", "processes: one per node, one per vessel (vessel) or one for all nodes "
+                      "(all)", GROUPINGS, shapes_run=False),
+    "duration": Argument("", "float", "override the scenario duration [s]"),
+    "steps": Argument("", "int", "override the number of control steps"),
+    "rate": Argument("0", "float", "lockstep: pace to this real-time factor (1.0 = real time; 0 = as fast as "
+                     "possible)"),
+    "record": Argument("true", "bool", "true: record the run to <run_dir>/bag; false: no bag"),
+    "publish": Argument("", "choice", "free mode: how quantizers publish, on_change or every_step (default: the "
+                        "scenario's)", ("on_change", "every_step")),
+    "heartbeat": Argument("", "float", "free mode: seconds between re-publications of an unchanged q"),
+    "max_input_age": Argument("", "float", "free mode: inputs older than this [s] at use are reported stale"),
+    "communication": Argument("", "str", "communication policy preset (paper, lean) replacing the scenario's "
+                              "communication: section (default: the scenario's)"),
+    "publish_derived": Argument("", "bool", "true / false: publish e1, e2, thetahat, v or not (default: the "
+                                "scenario's publish_derived)"),
+    "visualize": Argument("0", "int", "publish pose and path topics every N steps (for RViz / Foxglove); 0 = none"),
+    "step_timeout": Argument("30", "float", "lockstep: seconds without step progress before the lockstep node "
+                             "fails"),
+    "monitor": Argument("true", "bool", "true: start the graph monitor (an intruder fails a lockstep run)"),
+    "allow_large": Argument("false", "bool", "true: prepare even if the bag or the offline check would not fit "
+                            "this machine"),
 }
 #: the arguments that shape a new run directory (a prepared one keeps its own)
-PREPARE_ONLY = tuple(k for k in ARGUMENTS if k not in ("scenario", "run_dir", "group"))
-_CHOICES = {"mode": ("lockstep", "free"), "group": ("node", "vessel", "all"),
-            "publish": ("on_change", "every_step")}
-_FLOATS = ("duration", "rate", "heartbeat", "max_input_age", "step_timeout")
-_INTS = ("steps", "visualize")
-_BOOLS = ("record", "monitor", "allow_large")
+PREPARE_ONLY = tuple(k for k, a in ARGUMENTS.items() if a.shapes_run)
 
 
 class LaunchArgumentError(ValueError):
@@ -79,94 +103,97 @@ class LaunchPlan:
     env: dict[str, str]
 
 
+@dataclass(frozen=True)
+class LaunchArguments:
+    """The launch arguments, typed: the RunOptions fields they set, and which of them were given."""
+
+    values: dict[str, Any] = field(default_factory=dict)
+    #: the arguments that shape a run directory and differ from their defaults
+    given: tuple[str, ...] = ()
+
+    @property
+    def scenario(self) -> Path | None:
+        return cast("Path | None", self.values.get("scenario"))
+
+    @property
+    def run_dir(self) -> Path | None:
+        return cast("Path | None", self.values.get("run_dir"))
+
+    @property
+    def group(self) -> str:
+        return cast(str, self.values["group"])
+
+    def options(self) -> RunOptions:
+        """The run these arguments ask for (the launch runs no offline check afterwards, as run --no-report,
+        and applies no faults, hosts or outside plants: only the run command's supervisor does)."""
+        return RunOptions(**self.values, check_after=False, supervised=False)
+
+
 def _launch_name(text: str) -> str:
-    """run_cli's messages with its option names as launch argument names (``--steps:`` -> ``steps:``)."""
+    """run's messages with its option names as launch argument names (``--steps:`` -> ``steps:``)."""
     return re.sub(r"--([a-z][a-z-]*)(:| )", lambda m: m.group(1).replace("-", "_") + (":" if m.group(2) == ":"
                                                                                         else ":="), text)
 
 
-def parse_arguments(values: Mapping[str, str]) -> argparse.Namespace:
-    """run_cli's options from launch argument strings (missing ones take their defaults)."""
-    from .run_cli import parse_args
+def _convert(name: str, arg: Argument, raw: str) -> tuple[Any, str | None]:
+    """(value, problem) of one argument's string ('' -> None: the scenario's or run's default)."""
+    if not raw:
+        return None, None
+    if arg.kind == "path":
+        return Path(raw), None
+    if arg.kind == "choice":
+        return (raw, None) if raw in arg.choices else (
+            None, f"{name}: expected one of {', '.join(arg.choices)}, got {raw!r}")
+    if arg.kind == "bool":
+        if raw.lower() not in ("true", "false"):
+            return None, f"{name}: expected true or false, got {raw!r}"
+        return raw.lower() == "true", None
+    if arg.kind in ("int", "float"):
+        try:
+            return (int if arg.kind == "int" else float)(raw), None
+        except ValueError:
+            return None, f"{name}: expected {'an integer' if arg.kind == 'int' else 'a number'}, got {raw!r}"
+    return raw, None
 
-    raw = {k: str(values.get(k, default)).strip() for k, (default, _) in ARGUMENTS.items()}
+
+def parse_arguments(values: Mapping[str, str]) -> LaunchArguments:
+    """The launch arguments from their strings (missing ones take their defaults); LaunchArgumentError."""
+    raw = {k: str(values.get(k, a.default)).strip() for k, a in ARGUMENTS.items()}
     problems = []
-    for k, choices in _CHOICES.items():
-        if raw[k] and raw[k] not in choices:
-            problems.append(f"{k}: expected one of {', '.join(choices)}, got {raw[k]!r}")
-    out: dict[str, object] = {}
-    for k in _FLOATS + _INTS:
-        if raw[k]:
-            try:
-                out[k] = (int if k in _INTS else float)(raw[k])
-            except ValueError:
-                problems.append(f"{k}: expected {'an integer' if k in _INTS else 'a number'}, got {raw[k]!r}")
-    for k in _BOOLS:
-        if raw[k].lower() not in ("true", "false"):
-            problems.append(f"{k}: expected true or false, got {raw[k]!r}")
-        out[k] = raw[k].lower() == "true"
+    out: dict[str, Any] = {}
+    for k, a in ARGUMENTS.items():
+        value, problem = _convert(k, a, raw[k])
+        if problem:
+            problems.append(problem)
+        elif value is not None:
+            out[k] = value
     if problems:
         raise LaunchArgumentError(problems)
-    args = parse_args([raw["scenario"] or "-"])  # run's defaults for everything launch does not set
-    args.scenario = Path(raw["scenario"]) if raw["scenario"] else None
-    args.run_dir = Path(raw["run_dir"]) if raw["run_dir"] else None
-    args.mode, args.group = raw["mode"] or "lockstep", raw["group"] or "node"
-    args.publish = raw["publish"] or None
-    args.duration, args.steps = out.get("duration"), out.get("steps")
-    args.heartbeat, args.max_input_age = out.get("heartbeat"), out.get("max_input_age")
-    args.rate = out.get("rate", 0.0)
-    args.visualize = out.get("visualize", 0)
-    args.step_timeout = out.get("step_timeout", 30.0)
-    args.no_record, args.no_monitor = not out["record"], not out["monitor"]
-    args.allow_large = out["allow_large"]
-    args.given = sorted(k for k in PREPARE_ONLY if raw[k] != ARGUMENTS[k][0])
-    return args
+    out.setdefault("group", "node")
+    return LaunchArguments(out, tuple(sorted(k for k in PREPARE_ONLY if raw[k] != ARGUMENTS[k].default)))
 
 
-def prepare(args: argparse.Namespace) -> RunPlan:
-    """The run directory of ``args.scenario``, prepared as ``run`` prepares it before it supervises."""
-    from fleet_core.faults import parse_faults
-
-    from .run_cli import check_options, run_scenario
-
-    problems = [_launch_name(p) for p in check_options(args)]
-    if problems:
-        raise LaunchArgumentError(problems)
+def prepare_launch(args: LaunchArguments) -> RunPlan:
+    """The run directory of ``args.scenario``, prepared by the one prepare step (bringup.prepare) run uses."""
+    options = args.options()
     try:
-        scenario, steps = run_scenario(args)
-        faults = parse_faults(scenario.document.get("faults"))
-    except (OSError, ValueError) as exc:  # ScenarioError, FaultError, overrides that do not fit together
-        raise LaunchArgumentError([f"scenario:={args.scenario}: {_launch_name(str(exc))}"]) from exc
-    if faults:
-        raise LaunchArgumentError([f"scenario:={args.scenario}: has faults, which only the run command's "
-                                   "supervisor applies (run it with the run command)"])
-    outside = [spec.path for spec in scenario.outside_plants()]
-    if outside:
-        raise LaunchArgumentError([f"scenario:={args.scenario}: {', '.join(outside)}: outside plants are started "
-                                   "by the run command only (run it with run --mode free)"])
-    from .preflight import preflight
+        return prepare(options).plan
+    except BringupError as exc:
+        raise LaunchArgumentError([_launch_problem(p, options) for p in exc.problems]) from exc
 
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run_dir = args.run_dir or Path("runs") / f"{scenario.name}-{stamp}"
-    # the run command's one pre-flight step; the launch runs no offline check afterwards (as run --no-report)
-    refused = preflight(scenario, steps, source=str(args.scenario), grouping=args.group, record=not args.no_record,
-                        check_after=False, run_dir=run_dir, size=not args.allow_large)
-    if refused:
-        raise LaunchArgumentError([f"group:={args.group}: {p}" if p.startswith("this run does not fit")
-                                   else f"scenario:={args.scenario}: {p} (allow_large:=true runs it anyway)"
-                                   for p in refused])
-    if run_dir.exists():
-        raise LaunchArgumentError([f"run_dir:={run_dir}: exists already (with scenario:= it is the run "
-                                   "directory to create)"])
-    from .rundir import prepare_run
 
-    plan = prepare_run(scenario, run_dir, steps=steps, rate=args.rate, record=not args.no_record,
-                       visualization_period=args.visualize, step_timeout=args.step_timeout, mode=args.mode)
-    if not args.no_monitor:
-        from .plan_monitor import add_monitor
-
-        plan = add_monitor(plan, fail_on_intruder=args.mode == "lockstep")
-    return plan
+def _launch_problem(problem: str, o: RunOptions) -> str:
+    """A refusal of the prepare step, naming the launch argument it is about."""
+    if problem.startswith("this run does not fit"):
+        return f"group:={o.group}: {problem}"
+    if problem.startswith("run directory ") and problem.endswith("exists already"):
+        return f"run_dir:={o.run_dir}: exists already (with scenario:= it is the run directory to create)"
+    if problem.startswith("--"):
+        return _launch_name(problem)
+    problem = problem.removeprefix(f"{o.scenario}: ")
+    if "--allow-large" in problem:
+        problem = problem.replace("pass --allow-large to run it anyway", "allow_large:=true runs it anyway")
+    return f"scenario:={o.scenario}: {_launch_name(problem)}"
 
 
 def _prepared(run_dir: Path) -> tuple[list[NodeEntry], NodeEntry]:
@@ -207,7 +234,7 @@ def launch_plan(values: Mapping[str, str], environ: Mapping[str, str]) -> Launch
     """
     args = parse_arguments(values)
     if args.scenario is not None:
-        plan = prepare(args)
+        plan = prepare_launch(args)
         run_dir, nodes, lockstep = plan.run_dir, list(plan.nodes), plan.clock_node
     elif args.run_dir is None:
         raise LaunchArgumentError(["scenario: give scenario:=<file> (a run to prepare) or "

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import resource
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 
@@ -49,3 +50,23 @@ def process_limit() -> int | None:
     """This user's soft limit on processes (RLIMIT_NPROC; None: unlimited)."""
     soft, _ = resource.getrlimit(resource.RLIMIT_NPROC)
     return None if soft == resource.RLIM_INFINITY else soft
+
+
+@dataclass(frozen=True)
+class Machine:
+    """This machine's figures for one run, read once (fleet_bringup.preflight checks against them)."""
+
+    #: MemAvailable [bytes] (None: not known)
+    memory: int | None
+    #: free bytes where the run directory goes (None: not asked, or not known)
+    disk: int | None
+    #: the soft process limit (None: unlimited)
+    processes: int | None
+
+    @classmethod
+    def read(cls, run_dir: Path | None) -> "Machine":
+        return cls(available_memory(), free_disk(run_dir) if run_dir is not None else None, process_limit())
+
+    @property
+    def memory_mb(self) -> float:
+        return float("inf") if self.memory is None else self.memory / 2**20

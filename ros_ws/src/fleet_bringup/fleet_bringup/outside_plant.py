@@ -1,10 +1,11 @@
 """Outside plants (a follower's ``plant:``, docs/plant_contract.md): checked, resolved to a command line.
 
-ROS-free. Before anything is written or started, :func:`outside_plant_problems`
-lists every problem with its field path (the run then exits with status 2):
-a run that is not free-running, a program that is not found, a package or
-executable the ament index does not know. :func:`plant_command` is the
-command line the supervisor starts in the follower's namespace.
+ROS-free. Before anything is written or started, :func:`resolve_outside_plants`
+resolves every outside plant to its command line (the one the supervisor
+starts in the follower's namespace, written into the plan) and lists every
+problem with its field path (the run then exits with status 2): a run that is
+not free-running, a program that is not found, a package or executable the
+ament index does not know.
 
 ``{package, executable}`` is looked up as ``ros2 run`` does: the package's
 marker ``share/ament_index/resource_index/packages/<package>`` under a
@@ -63,17 +64,23 @@ def plant_command(spec: OutsidePlant, environ: Mapping[str, str] | None = None) 
     return [str(exe), *spec.args]
 
 
-def outside_plant_problems(scenario: Scenario, mode: str, environ: Mapping[str, str] | None = None) -> list[str]:
-    """Every problem of the scenario's outside plants for a run in ``mode`` (``field: reason`` lines)."""
+def resolve_outside_plants(scenario: Scenario, mode: str, environ: Mapping[str, str] | None = None,
+                           ) -> tuple[dict[str, list[str]], list[str]]:
+    """(follower -> command line, problems as ``field: reason`` lines) of the scenario's outside plants
+    for a run in ``mode``; the command lines are the plan's (rundir.prepare_run), resolved once."""
+    commands: dict[str, list[str]] = {}
     problems = []
-    for spec in scenario.outside_plants():
+    for follower in scenario.followers:
+        spec = follower.outside_plant
+        if spec is None:
+            continue
         if mode != OUTSIDE_PLANT_MODE:
             problems.append(f"{spec.path}: an outside plant runs only in the free-running mode (--mode free): "
                             "lockstep needs every plant in its step handshake, which a plant on its own clock "
                             "cannot join (docs/plant_contract.md)")
             continue
         try:
-            plant_command(spec, environ)
+            commands[follower.name] = plant_command(spec, environ)
         except OutsidePlantError as exc:
             problems.append(str(exc))
-    return problems
+    return commands, problems

@@ -1,4 +1,4 @@
-"""run.py --live: the live view of a run (fleet_runtime.live_view), its options checked, added to a plan.
+"""run.py --live: the live view of a run (fleet_runtime.live_view), its options checked; a guard of the plan.
 
 The live view is a node of the run's own, like the graph monitor: its own
 process (fleet_bringup.processes never puts it into a container, so the
@@ -13,10 +13,12 @@ from __future__ import annotations
 import errno
 import ipaddress
 import socket
+from dataclasses import dataclass
+from typing import Any
 
-from fleet_ros.topics import LIVE_VIEW_NODE
+from fleet_ros.topics import LIVE_VIEW_NODE, Topology
 
-from .rundir import NodeEntry, RunPlan, add_node
+from .rundir import NodeEntry
 
 
 def check_live(host: str, port: int) -> list[str]:
@@ -39,9 +41,16 @@ def check_live(host: str, port: int) -> list[str]:
     return []
 
 
-def add_live_view(plan: RunPlan, *, host: str, port: int, period: float = 0.05) -> RunPlan:
-    """The plan with the live view node (its params file written, nodes.yaml updated)."""
-    entry = NodeEntry("fleet_runtime", "live_view", "/", LIVE_VIEW_NODE, f"params/root.{LIVE_VIEW_NODE}.yaml",
-                      LIVE_VIEW_NODE)
-    return add_node(plan, entry, {"use_sim_time": False, "followers": list(plan.topology.followers),
-                                  "host": host, "port": int(port), "period": float(period)})
+@dataclass(frozen=True)
+class LiveView:
+    """The live view node (a rundir.Guard), serving ``host``:``port``."""
+
+    host: str
+    port: int
+    period: float = 0.05
+
+    def node(self, topology: Topology) -> tuple[NodeEntry, dict[str, Any]]:
+        entry = NodeEntry("fleet_runtime", "live_view", "/", LIVE_VIEW_NODE, f"params/root.{LIVE_VIEW_NODE}.yaml",
+                          LIVE_VIEW_NODE)
+        return entry, {"use_sim_time": False, "followers": list(topology.followers), "host": self.host,
+                       "port": int(self.port), "period": float(self.period)}

@@ -1,7 +1,7 @@
 """The run command's pre-flight: every reason this machine refuses a run, found before anything is written.
 
-Two checks on figures read once from this machine (fleet_bringup.machine):
-the run's processes (fleet_bringup.capacity: processes, DDS participants,
+Two checks, in this order, on figures read once from this machine before
+either (fleet_bringup.machine.Machine): the run's processes (fleet_bringup.capacity: processes, DDS participants,
 their memory) and the size of its data (fleet_core.budget: series in memory
 for the check after the run, the bag on disk).
 """
@@ -14,7 +14,7 @@ from fleet_core.budget import estimate, refusal_message, refusals
 from fleet_core.scenario import Scenario
 
 from .capacity import distributed_need
-from .machine import available_memory, free_disk
+from .machine import Machine
 
 
 def preflight(scenario: Scenario, steps: int, *, source: str, grouping: str, record: bool, check_after: bool,
@@ -27,16 +27,16 @@ def preflight(scenario: Scenario, steps: int, *, source: str, grouping: str, rec
     scenario in the message.
     """
     out: list[str] = []
-    memory = available_memory()
+    bag_dir = run_dir if record else None
+    machine = Machine.read(bag_dir if size else None)
     if processes:
-        need = distributed_need(scenario.N, grouping, record=record,
-                                available_mb=float("inf") if memory is None else memory / 2**20)
+        need = distributed_need(scenario.N, grouping, record=record, available_mb=machine.memory_mb,
+                                limit=machine.processes)
         out += [f"this run does not fit this machine: {problem}" for problem in need.problems]
     if size:
         est = estimate(scenario, steps)
-        bag_dir = run_dir if record else None
-        why = refusals(est, available_memory=memory if check_after else None, bag_dir=bag_dir,
-                       free_disk=free_disk(bag_dir) if bag_dir is not None else None)
+        why = refusals(est, available_memory=machine.memory if check_after else None, bag_dir=bag_dir,
+                       free_disk=machine.disk)
         if why:
             out.append(refusal_message(source, est, why))
     return out

@@ -19,7 +19,8 @@ from __future__ import annotations
 import subprocess
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
 
 import yaml
 
@@ -128,15 +129,11 @@ def _write_params(path: Path, fqn: str, params: dict[str, Any]) -> None:
     path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
 
 
-def add_node(plan: RunPlan, entry: NodeEntry, params: dict[str, Any]) -> RunPlan:
-    """The plan with one more node of the run's own (graph monitor, live view): its parameter file
-    written, nodes.yaml updated."""
-    _write_params(plan.run_dir / entry.params_file, entry.fqn, params)
-    nodes_yaml = plan.run_dir / "nodes.yaml"
-    doc = yaml.safe_load(nodes_yaml.read_text(encoding="utf-8"))
-    doc["nodes"].append(asdict(entry))
-    nodes_yaml.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    return replace(plan, nodes=(*plan.nodes, entry))
+class Guard(Protocol):
+    """A node of the run's own beside the fleet (graph monitor, live view): its entry and parameters,
+    from the plan's topology; prepare_run writes it with the plan."""
+
+    def node(self, topology: Topology) -> tuple[NodeEntry, dict[str, Any]]: ...
 
 
 def _nonempty(values: list[str]) -> list[str]:
@@ -147,7 +144,8 @@ def _nonempty(values: list[str]) -> list[str]:
 def prepare_run(
     scenario: Scenario, run_dir: Path, *, steps: int | None = None, rate: float = 0.0, record: bool = True,
     visualization_period: int = 0, step_timeout: float = 30.0, recorder_window: int = 50, mode: str = "lockstep",
-    recording: str = "subscriber",
+    recording: str = "subscriber", plant_commands: Mapping[str, list[str]] | None = None,
+    guards: Sequence[Guard] = (),
 ) -> RunPlan:
     """Write the run directory of ``scenario`` and return the plan.
 
@@ -155,13 +153,16 @@ def prepare_run(
     their working directory, and parameter files are named by absolute paths.
     ``mode`` is ``lockstep`` (sim time, the step handshake) or ``free`` (every
     node on its own clock; the settings are ``scenario.free_running``).
+    ``plant_commands``: the outside plants' command lines by follower, as
+    outside_plant.resolve_outside_plants resolved them (None: resolved here);
+    ``guards``: the run's own nodes (graph monitor, live view), written with it.
     """
     if mode not in RUN_MODES:
         raise ValueError(f"mode: expected one of {RUN_MODES}, got {mode!r}")
     if recording not in RECORDINGS:
         raise ValueError(f"recording: expected one of {RECORDINGS}, got {recording!r}")
     outside = {f.name: f.outside_plant for f in scenario.followers if f.outside_plant is not None}
-    if outside and mode != OUTSIDE_PLANT_MODE:  # the run command refuses it before (outside_plant_problems)
+    if outside and mode != OUTSIDE_PLANT_MODE:  # the run command refuses it before (outside_plant.resolve_outside_plants)
         raise OutsidePlantError(f"{next(iter(outside.values())).path}: an outside plant runs only in the "
                                 "free-running mode")
     subscribed = record and recording == "subscriber"
@@ -232,8 +233,9 @@ def prepare_run(
                              {**plant_parameters(scenario, i), "visualization_period": visualization_period,
                               **timing(f"{ns}/{PLANT_NODE}")}))
         else:  # the outside program, in the follower's namespace, and the adapter of its odometry
+            command = plant_commands[ns] if plant_commands is not None else plant_command(spec)
             nodes.append(NodeEntry(spec.package, spec.executable or OUTSIDE_PLANT, f"/{ns}", OUTSIDE_PLANT,
-                                   params_file="", group=ns, command=plant_command(spec), cwd=str(Path.cwd())))
+                                   params_file="", group=ns, command=command, cwd=str(Path.cwd())))
             nodes.append(add("vessel_sim", ADAPTER_NODE, f"/{ns}", ADAPTER_NODE, ns,
                              {"control_period": scenario.control_period, "odom_topic": spec.odom_topic,
                               "stamps": spec.stamps, "frame_id": spec.frame_id,
@@ -286,6 +288,10 @@ def prepare_run(
             "rate": float(rate), "record": subscribed, "recorder_window": recorder_window,
             "step_timeout": float(step_timeout),
         })
+    for guard in guards:  # after the clock node: the fleet clock does not time the run's guards
+        entry, params = guard.node(topo)
+        _write_params(run_dir / entry.params_file, entry.fqn, params)
+        nodes.append(entry)
     doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version, "mode": mode,
                    "recording": recording if record else "none"},
            "nodes": [asdict(n) for n in nodes], "lockstep": asdict(clock_node)}

@@ -7,8 +7,9 @@
 
 With ``scenario:=`` the launch first prepares the run directory exactly as
 the ``run`` command does before it supervises (fleet_bringup.launch_plan:
-the same scenario checks, overrides, parameter files, nodes.yaml, graph
-monitor and Fast DDS profile); with only ``run_dir:=`` it starts the run
+its one prepare step, fleet_bringup.bringup: the same scenario checks,
+overrides, pre-flight, parameter files, nodes.yaml, graph monitor and Fast DDS
+profile); with only ``run_dir:=`` it starts the run
 directory prepared there (``run --prepare-only``). Either way it then starts
 every node of ``<run_dir>/nodes.yaml`` and the lockstep node (the fleet clock
 in free mode) with its generated parameter file: the same graph, topics and
@@ -26,28 +27,12 @@ is written or started, with an error naming the argument. Emulated hosts,
 faults and respawns, and the offline check after the run, are the ``run``
 command's (a scenario with faults is refused here).
 
-Launch arguments (``ros2 launch fleet_bringup fleet.launch.py -s`` lists them):
+The launch arguments are run's options of the same name (``-`` as ``_``),
+one table in fleet_bringup.launch_plan.ARGUMENTS (``ros2 launch
+fleet_bringup fleet.launch.py -s`` lists them with their defaults and
+descriptions). All but scenario, run_dir and group shape a new run directory
+and are refused with only run_dir:= (a prepared directory keeps its own).
 
-    scenario:=FILE          scenario YAML file: prepare a run directory from it and start it
-    run_dir:=DIR            with scenario:=, the run directory to create (default
-                            runs/<scenario>-<time>, must not exist); alone, a prepared
-                            run directory to start
-    mode:=lockstep|free     lockstep (default; sim time, step barrier) or free
-    group:=node|vessel|all  one process per node (default), per vessel, or one for all
-    duration:=S             override the scenario duration [s]
-    steps:=N                override the number of control steps
-    rate:=X                 lockstep: real-time factor (default 0 = as fast as possible)
-    record:=true|false      record the bag (default true)
-    publish:=on_change|every_step   free mode: how quantizers publish (default: the scenario's)
-    heartbeat:=S            free mode: re-publication period of an unchanged q
-    max_input_age:=S        free mode: inputs older than this at use are reported stale
-    visualize:=N            publish pose and path topics every N steps (default 0 = none)
-    step_timeout:=S         lockstep: seconds without step progress before failing (default 30)
-    monitor:=true|false     start the graph monitor (default true)
-    allow_large:=true|false prepare even a run that would not fit this machine (default false)
-
-All but scenario, run_dir and group shape a new run directory and are
-refused with only run_dir:= (a prepared directory keeps its own).
 Needs a full ROS 2 install and a colcon build (launch_ros looks executables
 up in ``<prefix>/lib/<package>``).
 """
@@ -93,7 +78,7 @@ def _nodes(context, *args, **kwargs):
 
 def generate_launch_description():
     return LaunchDescription([
-        *(DeclareLaunchArgument(k, default_value=default, description=text)
-          for k, (default, text) in ARGUMENTS.items()),
+        *(DeclareLaunchArgument(k, default_value=a.default, description=a.description)
+          for k, a in ARGUMENTS.items()),
         OpaqueFunction(function=_nodes),
     ])
