@@ -21,8 +21,13 @@ import itertools
 import os
 import random
 import time
+import weakref
 from collections.abc import Callable
 from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
 
 DELAY_ENV = "FLEET_RX_DELAY_MS"
 JITTER_ENV = "FLEET_RX_JITTER_MS"
@@ -32,7 +37,7 @@ RESOLUTION_S = 0.001
 class ReceiveDelay:
     """Holds messages for ``delay_s`` +- ``jitter_s`` before their callbacks; one per node."""
 
-    def __init__(self, node: Any, delay_s: float, jitter_s: float = 0.0, *, seed: int | None = None) -> None:
+    def __init__(self, node: Node, delay_s: float, jitter_s: float = 0.0, *, seed: int | None = None) -> None:
         if delay_s < 0 or jitter_s < 0:
             raise ValueError(f"delay and jitter must be >= 0, got {delay_s}, {jitter_s}")
         self.delay_s = delay_s
@@ -70,23 +75,26 @@ class ReceiveDelay:
             self.timer.cancel()
 
 
-def from_env(node: Any) -> ReceiveDelay | None:
+#: Each node's ReceiveDelay (None: no delay configured), made on its first subscription.
+_DELAYS: weakref.WeakKeyDictionary[Node, ReceiveDelay | None] = weakref.WeakKeyDictionary()
+
+
+def from_env(node: Node) -> ReceiveDelay | None:
     """The node's ReceiveDelay when FLEET_RX_DELAY_MS is set (created once per node)."""
-    if hasattr(node, "_fleet_receive_delay"):
-        cached: ReceiveDelay | None = node._fleet_receive_delay
-        return cached
+    if node in _DELAYS:
+        return _DELAYS[node]
     delay = None
     raw = os.environ.get(DELAY_ENV)
     if raw:
         delay = ReceiveDelay(node, float(raw) / 1e3, float(os.environ.get(JITTER_ENV) or 0.0) / 1e3)
         node.get_logger().warning(f"EMULATED receive delay {float(raw):g} ms +- "
                                   f"{float(os.environ.get(JITTER_ENV) or 0.0):g} ms on every subscription")
-    node._fleet_receive_delay = delay
+    _DELAYS[node] = delay
     return delay
 
 
-def subscribe(node: Any, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: Any, *,
-              raw: bool = False) -> Any:
+def subscribe(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: QoSProfile, *,
+              raw: bool = False) -> Subscription:
     """``node.create_subscription``, through the emulated receive delay when one is configured."""
     delay = from_env(node)
     return node.create_subscription(msg_type, topic, delay.wrap(callback) if delay else callback, qos, raw=raw)

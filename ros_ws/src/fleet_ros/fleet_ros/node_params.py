@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -21,6 +21,9 @@ from rclpy.node import Node
 
 from fleet_core.errors import FleetError
 from fleet_core.flat import ParamDecl
+
+
+T = TypeVar("T")
 
 
 class ConfigError(FleetError, ValueError):
@@ -88,7 +91,7 @@ def declare(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     return {s.name: node.get_parameter(s.name).value for s in specs}
 
 
-def build_config(node: Node, build: Callable[[dict[str, Any]], Any], values: dict[str, Any]) -> Any:
+def build_config(node: Node, build: Callable[[dict[str, Any]], T], values: dict[str, Any]) -> T:
     """Rebuild the core configuration from parameters; wrap failures in ConfigError."""
     try:
         return build(values)

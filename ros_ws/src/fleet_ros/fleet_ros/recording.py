@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -131,18 +131,23 @@ class RecordedPublisher:
         self.publisher = node.create_publisher(msg_type, topic, qos)
         self.topic = self.publisher.topic_name
         self._part = _part
+        #: ``publish(msg)``: without a part the rclpy publisher's own (the plain path, no indirection)
+        self.publish: Callable[[Any], None] = self.publisher.publish
         if self._part is not None:
             self._part.add(self.topic, type_name(msg_type), qos_spec(qos))
-        self._publish = self.publisher.publish
-        if self._part is None:
-            self.publish = self._publish  # type: ignore[method-assign]  # the plain path, no indirection
+            self.publish = self._recorded(self._part)
 
-    def publish(self, msg: Any) -> None:
-        data = msg if isinstance(msg, bytes) else serialize_message(msg)
-        # recorded first: a process killed in between has recorded a message nobody received, never the
-        # reverse, so its part holds every message that left it
-        self._part.write(self.topic, data)  # type: ignore[union-attr]
-        self._publish(data)
+    def _recorded(self, part: Part) -> Callable[[Any], None]:
+        write, publish, topic = part.write, self.publisher.publish, self.topic
+
+        def recorded_publish(msg: Any) -> None:
+            data = msg if isinstance(msg, bytes) else serialize_message(msg)
+            # recorded first: a process killed in between has recorded a message nobody received, never the
+            # reverse, so its part holds every message that left it
+            write(topic, data)
+            publish(data)
+
+        return recorded_publish
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.publisher, name)
