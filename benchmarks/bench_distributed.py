@@ -58,6 +58,7 @@ def measure_latency(domain: int, rounds: int) -> float:
     """Median one-way latency [s] between two processes (round trip / 2)."""
     import rclpy
     from geometry_msgs.msg import Vector3Stamped
+    from rclpy.utilities import try_shutdown
 
     from fleet_ros.node_main import make_executor, spin_for
     from fleet_ros.qos import STEP_QOS
@@ -91,8 +92,8 @@ def measure_latency(domain: int, rounds: int) -> float:
                     raise RuntimeError("latency probe: no echo within 5 s")
             if i >= 50:
                 samples.append((time.perf_counter() - t0) / 2)
-        node.destroy_node()  # type: ignore[no-untyped-call]
-        rclpy.try_shutdown()  # type: ignore[attr-defined]
+        node.destroy_node()
+        try_shutdown()
         return float(statistics.median(samples))
     finally:
         os.killpg(echo.pid, 9)
