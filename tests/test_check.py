@@ -124,7 +124,8 @@ def check_json(path: Path, *args: str) -> tuple[int, dict[str, Any]]:
 
 
 def verdicts(doc: dict[str, Any]) -> dict[str, bool]:
-    return {name: res["passed"] for name, res in doc["invariants"].items()}
+    """The invariants' verdicts (the scenario's requirements, named ``requirement <name>``, left out)."""
+    return {name: res["passed"] for name, res in doc["invariants"].items() if not name.startswith("requirement ")}
 
 
 # ---------------------------------------------------------------- a good bag

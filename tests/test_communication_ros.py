@@ -93,7 +93,7 @@ def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_f
     assert result.returncode == EXIT_OK, result.describe()
     rep = analyse_free_run(run_dir)
     assert rep is not None
-    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants[:3]] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK
     assert_free_run_tracks(rep, settle_s=4.0, min_samples=180, margin=1.5)
     # the own controllers read their q on board; the report counts what crossed to the neighbours

@@ -67,7 +67,7 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
         log = (run_dir / "logs" / f"{ns}.log").read_text(encoding="utf-8")
         assert "on board: plant -> quantizer -> controller in the plant's tick" in log, log[-2000:]
     rep = _check(run_dir)
-    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants[:3]] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline  # every tick was checked
     for topic in ("eta", "vbar", "v", "q_eta", "q_vbar", "tau", "alpha", "alpha_dot", "e1", "e2", "thetahat",
                   "input_stamps"):
@@ -116,7 +116,7 @@ def test_a_free_run_without_the_derived_topics_checks_every_tick(tmp_path: Path,
     assert result.returncode == EXIT_OK, result.describe()
     rep = _check(run_dir)
     assert not {t for t in rep.run.bag.topics if t.rsplit("/", 1)[-1] in ("e1", "e2", "thetahat", "v")}
-    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants[:3]] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
     assert "e1, e2, thetahat not published" in rep.invariants[1].reason
     ticks = sum(len(c.ticks) for c in rep.run.controllers.values())
@@ -164,7 +164,7 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
         assert max_age < age <= max_age + 0.15, f"reported at age {age} s: {message}"
         assert live.stop(signal.SIGINT) == 130, live.describe()
     rep = _check(run_dir)
-    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
+    assert [r.passed for r in rep.invariants[:3]] == [True, True, True], [r.reason for r in rep.invariants]
     # stopped by Ctrl-C long before its 120 s: every tick up to the stop holds, the rest was not run (PARTIAL)
     assert not rep.verdict.complete and rep.exit_code == EXIT_PARTIAL, rep.verdict.headline
     assert "the run was stopped before its duration" in (rep.verdict.unchecked or ""), rep.verdict.headline

@@ -218,6 +218,7 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
         thetahat = run.scenario.followers[i].thetahat0
         prev_t: int | None = None
         prev_dot = 0.0
+        chain: list[tuple[float, float, float]] = []  # thetahat, thetahat_dot, kappa of every tick recomputed
         for j in range(J):
             t = int(ct.ticks[j])
             if prev_t is not None:
@@ -230,6 +231,7 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
             alpha, alpha_dot = law.virtual_control(e1, e1d, nal)
             out = law.control(qe, qv, e1, alpha, alpha_dot, thetahat)
             sent_alpha.append([*alpha, *alpha_dot])
+            chain.append((thetahat, out.thetahat_dot, out.kappa))
             want = {"e1": e1, "e2": out.e2,
                     "thetahat": (thetahat, out.thetahat_dot, out.kappa), "tau": out.tau}
             bad = [leaf for leaf, value in want.items() if leaf in rec
@@ -241,6 +243,9 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
                 break
             prev_t, prev_dot = t, out.thetahat_dot
             checked += 1
+        # kept for what reads thetahat when the run did not publish it (fleet_analysis.requirements_check)
+        run.recomputed_thetahat[ns] = Stream(ct.ticks[:len(chain)].copy(),
+                                             np.array(chain, dtype=np.float64).reshape(-1, 3))
         # alpha, alpha_dot: the messages the rules send over the ticks recomputed, bit for bit
         ticks = ct.ticks[:len(sent_alpha)]
         values = np.array(sent_alpha, dtype=np.float64).reshape(-1, 6)

@@ -92,6 +92,9 @@ class FreeRun(Recording):
     checked_until_why: str = ""
     #: the bag holds the fleet clock's /fleet/stop (else ``stop_ns`` is only its newest message)
     stopped: bool = True
+    #: thetahat of every controller tick as check (d) recomputes it (thetahat, thetahat_dot, kappa), by
+    #: follower: what stands in for it when the run did not publish it (fleet_analysis.requirements_check)
+    recomputed_thetahat: dict[str, Stream] = field(default_factory=dict, repr=False)
 
 
 

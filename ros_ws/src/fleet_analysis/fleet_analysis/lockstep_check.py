@@ -26,6 +26,7 @@ from .quantizer_checks import check_output_set, check_quantizer_replay
 from .step_sequence import check_step_sequence
 from .traffic import WireStats
 from .coverage import first_non_finite
+from .requirements_check import lockstep_requirements, requirement_invariants
 from .lockstep_load import RecordedRun, load_lockstep
 from .recording import Recording
 from .verdict import Verdict
@@ -294,5 +295,8 @@ def analyse_lockstep(rec: Recording, window_start: float = DEFAULT_WINDOW_START)
     cost = quantization_cost(run)
     stats = topic_stats(run)
     traffic = policy_traffic(run)
+    # the scenario's requirements (fleet_core.requirements) join the verdict, each named
+    invariants = invariants + requirement_invariants(
+        lockstep_requirements(run, {w.topic: w.messages for w in traffic}))
     timings = {"load": t_load, **timings, "metrics": time.perf_counter() - t1}
     return CheckReport(run, window_start, used, invariants, metrics, tracking, stats, cost, timings, traffic)

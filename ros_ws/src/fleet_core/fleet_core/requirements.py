@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -338,7 +339,9 @@ def parse_formula(text: str) -> Formula:
     """
     if not isinstance(text, str) or not text.strip():
         raise RequirementError("expected a formula (a non-empty string)")
-    import rtamt
+    with warnings.catch_warnings():  # its antlr runtime imports typing.io (deprecated)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import rtamt
 
     spec = rtamt.StlDiscreteTimeSpecification()
     for name in SIGNALS:
@@ -469,14 +472,24 @@ class RequirementResult:
         return bool(self.followers) and all(f.holds for f in self.followers)
 
     @property
+    def vacuous(self) -> bool:
+        """Holds with robustness +inf: the run has no sample in the formula's windows (it ends before them)."""
+        return self.holds and self.robustness == math.inf
+
+    @property
     def violations(self) -> list[FollowerVerdict]:
         """The followers that violate it, earliest violation first."""
         bad = [f for f in self.followers if not f.holds]
         return sorted(bad, key=lambda f: (f.first_violation_s if f.first_violation_s is not None else 0.0))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "formula": self.formula, "holds": self.holds, "robustness": self.robustness,
-                "followers": {f.follower: {"robustness": f.robustness, "first_violation_s": f.first_violation_s}
+        """JSON-ready (a robustness of +-inf, an empty window, or nan is null there; ``holds`` says which)."""
+        def num(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {"name": self.name, "formula": self.formula, "holds": self.holds, "vacuous": self.vacuous,
+                "robustness": num(self.robustness),
+                "followers": {f.follower: {"robustness": num(f.robustness), "first_violation_s": f.first_violation_s}
                               for f in self.followers}}
 
 
@@ -536,7 +549,9 @@ def requirements_table(results: Sequence[RequirementResult]) -> str:
     """A Markdown table: each requirement, its formula, robustness, and where it is first violated."""
     lines = ["| requirement | formula | robustness | verdict |", "|---|---|---:|---|"]
     for r in results:
-        if r.holds:
+        if r.vacuous:
+            verdict = "holds vacuously (no sample in its window: the run ends before it)"
+        elif r.holds:
             verdict = "holds"
         elif not r.followers:
             verdict = "not evaluated"
