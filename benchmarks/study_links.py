@@ -4,6 +4,7 @@
     python benchmarks/study_links.py                        # the full table: 100 pi s per cell (hours)
     python benchmarks/study_links.py --duration 8 --window-start 4 --loss 0 20 --rates 64 16   # a short check
     python benchmarks/study_links.py --partition --duration 60    # a 10 s partition of vessel_2 at t = 30 s
+    python benchmarks/study_links.py --study studies/requirements_links.yaml   # each requirement, by link
 
 Table: every cell is one run of ``run.py --mode free --hosts per-vessel
 --unlimited-shore --group vessel`` (recorded by parts, the default across
@@ -30,6 +31,14 @@ yardstick for both modes: a cell **breaks down** when its RMS exceeds
 quantized paper example over the same window (what the method achieves with
 no network at all), or the run fails; per mode and loss the table gives the
 highest tested rate that breaks down. Results also go to ``<out>/study.json``.
+
+Requirements: every cell also evaluates the scenario's requirements
+(fleet_core.requirements, as ``check`` does on the bag); a second table
+gives, per requirement and loss, its robustness on each rate (``x``:
+violated, or the run failed) and the highest rate at which it is violated.
+``--study FILE`` reads the options from a link-study file (its ``links:``
+mapping: ``modes``, ``duration``, ``window_start``, ``loss``, ``rates``,
+``breakdown``, ``timeout``; ``studies/requirements_links.yaml``).
 
 Partition (``--partition``): one quantized run with 5 % loss and no rate
 limit, ``vessel_2``'s link down over [``--partition-start``, +10 s]: the
@@ -77,7 +86,35 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--partition", action="store_true", help="the partition study instead of the table")
     p.add_argument("--partition-start", type=float, default=30.0, help="partition start [s] (lasts 10 s)")
     p.add_argument("--timeout", type=float, default=None, help="seconds per run before it is abandoned")
-    return p.parse_args(argv)
+    p.add_argument("--study", type=Path, default=None, metavar="FILE",
+                   help="a link-study file (its links: mapping sets the options above; the command line wins)")
+    args = p.parse_args(argv)
+    if args.study is not None:
+        apply_study_file(p, args, argv)
+    return args
+
+
+def apply_study_file(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list[str] | None) -> None:
+    """Options from a link-study file's ``links:`` mapping, where the command line did not give them."""
+    from fleet_core.yaml_file import read_yaml
+
+    doc = read_yaml(args.study, "link study")
+    links = doc.get("links") if isinstance(doc, dict) else None
+    allowed = {"modes", "duration", "window_start", "loss", "rates", "breakdown", "timeout"}
+    if not isinstance(links, dict) or set(links) - allowed:
+        parser.error(f"{args.study}: expected a links: mapping of {', '.join(sorted(allowed))}")
+    given = {a.split("=", 1)[0].lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:])
+             if a.startswith("--")}
+    for key, value in links.items():
+        if key in given:
+            continue
+        if key == "modes" and not (isinstance(value, list) and set(value) <= set(MODES)):
+            parser.error(f"{args.study}: links.modes: expected a list of {', '.join(sorted(MODES))}")
+        if key in ("loss", "rates"):
+            value = [float(v) for v in value]
+        elif key in ("duration", "window_start", "breakdown", "timeout"):
+            value = float(value)
+        setattr(args, key, value)
 
 
 def run_one(out: Path, name: str, scenario: Path, extra: list[str], duration: float | None,
@@ -101,6 +138,7 @@ def run_one(out: Path, name: str, scenario: Path, extra: list[str], duration: fl
 
 def tracking_of(run_dir: Path, window_start: float) -> dict[str, Any]:
     from fleet_analysis.check import CheckInputError, analyse_free_run
+    from fleet_analysis.requirements_check import free_requirements
 
     try:
         rep = analyse_free_run(run_dir, window_start=window_start)
@@ -121,7 +159,8 @@ def tracking_of(run_dir: Path, window_start: float) -> dict[str, Any]:
             "sent_bytes_per_s_per_vessel": sent_bytes / seconds / max(1, len(rep.tracking)),
             "worst_ratio": max((v["rms"] / v["lockstep_rms"] for v in rep.tracking.values() if v["lockstep_rms"]),
                                default=math.nan),
-            "invariants": [r.passed for r in rep.invariants], "series": rep.series}
+            "invariants": [r.passed for r in rep.invariants], "series": rep.series,
+            "requirements": {r.name: r.robustness for r in free_requirements(rep.run)}}
 
 
 def measured_faults(bag: Any) -> dict[str, Any]:
@@ -182,7 +221,32 @@ def table(args: argparse.Namespace, out: Path) -> int:
                       flush=True)
     (out / "study.json").write_text(json.dumps(results, indent=1, default=str) + "\n", encoding="utf-8")
     print(render_table(results, args, limit))
+    if any(c.get("requirements") for c in results):
+        print()
+        print(render_requirements(results, args))
     return 0
+
+
+def render_requirements(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """Per requirement, mode and loss: its robustness at each rate (x: violated or the run failed)."""
+    names = list(dict.fromkeys(n for c in results for n in c.get("requirements", {})))
+    lines = [f"Requirements (the scenario's, fleet_core.requirements; fleet time [0, {args.duration or 'all':}] s): "
+             "robustness, the smallest over the followers; x = violated (robustness < 0) or the run failed", "",
+             "| requirement | states sent | loss | " + " | ".join(f"{r:g} kbit/s" for r in args.rates)
+             + " | violated at |", "|---|---|---|" + "---|" * len(args.rates) + "---|"]
+    for name in names:
+        for mode in args.modes:
+            for loss in args.loss:
+                cells = {c["kbit"]: c for c in results if c["mode"] == mode and c["loss"] == loss}
+                shown, bad = [], []
+                for r in args.rates:
+                    rob = cells[r].get("requirements", {}).get(name) if r in cells else None
+                    if rob is None or not rob >= 0:
+                        bad.append(r)
+                    shown.append("x failed" if rob is None else f"{'x ' if not rob >= 0 else ''}{rob:.4g}")
+                verdict = f"<= {max(bad):g} kbit/s" if bad else f"holds at >= {min(args.rates):g} kbit/s"
+                lines.append(f"| {name} | {LABELS[mode]} | {loss:g} % | " + " | ".join(shown) + f" | {verdict} |")
+    return "\n".join(lines)
 
 
 def render_table(results: list[dict[str, Any]], args: argparse.Namespace, limit: float) -> str:
