@@ -248,7 +248,7 @@ def test_text_output_and_no_rclpy(run_dir: Path) -> None:
     proc = run_cli(run_dir)
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
-    assert out.count("PASS") == 4 and "FAIL" not in out
+    assert out.count("PASS  (") == 4 and "FAIL" not in out  # the invariants (a)-(d); then the requirements
     assert "checked steps 0..299" in out and "300 of 300 planned steps" in out
     assert "result: every invariant holds" in out
     for ns in NAMES:

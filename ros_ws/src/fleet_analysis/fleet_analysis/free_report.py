@@ -29,7 +29,7 @@ from .links import link_lines, links_dict
 from .free_measures import NodeTiming, TrackingSeries, input_ages, percentiles, timing_table, tracking, wire_stats
 from .traffic import WireStats, kind_stats, link_stats, traffic_dict
 from .invariants import InvariantResult
-from .requirements_check import free_requirements, requirement_invariants
+from .requirements_check import free_requirements, free_span, requirement_invariants
 from .recording import CheckInputError, Recording
 from .verdict import Verdict
 
@@ -108,7 +108,7 @@ def analyse_free(rec: Recording, window_start: float = DEFAULT_WINDOW_START) -> 
         run = load_free(rec)
         invariants, counts, run = check_invariants(run)
         # the scenario's requirements (fleet_core.requirements) join the verdict, each named
-        invariants += requirement_invariants(free_requirements(run))
+        invariants += requirement_invariants(free_requirements(run), free_span(run))
     except (FreeRunError, BagError) as exc:
         raise CheckInputError(str(exc)) from exc
     track, used, series = tracking(run, window_start)

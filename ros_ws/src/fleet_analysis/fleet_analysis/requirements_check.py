@@ -110,6 +110,14 @@ def free_traces(run: FreeRun, thetahat: Mapping[str, Stream] | None = None) -> d
     return out
 
 
+def free_span(run: FreeRun) -> str:
+    """The span of a free-running run its requirements were evaluated on, when a recording gap cut it short."""
+    if run.checked_until_ns is None:
+        return ""
+    return (f"checked up to {run.checked_until_ns / NS:.3f} s of {run.stop_ns / NS:.3f} s: incomplete "
+            "recording")
+
+
 def free_requirements(run: FreeRun, thetahat: Mapping[str, Stream] | None = None) -> list[RequirementResult]:
     """The requirements over a free-running run (:func:`free_traces`)."""
     if not run.scenario.requirements:
@@ -117,9 +125,10 @@ def free_requirements(run: FreeRun, thetahat: Mapping[str, Stream] | None = None
     return evaluate_requirements(run.scenario.requirements, free_traces(run, thetahat), run.scenario.control_period)
 
 
-def requirement_invariants(results: Sequence[RequirementResult]) -> list[InvariantResult]:
+def requirement_invariants(results: Sequence[RequirementResult], span: str = "") -> list[InvariantResult]:
     """Each requirement as a result of the check: its verdict joins the invariants' (a violated one fails the
-    check, exit status 1, named), with its robustness and, when violated, the followers and first times."""
+    check, exit status 1, named), with its robustness and, when violated, the followers and first times.
+    ``span``: what part of the run they were evaluated on, when not all of it (appended to each reason)."""
     from .invariants import InvariantResult
 
     out = []
@@ -131,6 +140,8 @@ def requirement_invariants(results: Sequence[RequirementResult]) -> list[Invaria
             reason = (f"VIOLATED: {r.formula}, robustness {r.robustness:.6g}: "
                       + "; ".join(f"{v.follower} from t = {v.first_violation_s:.2f} s (robustness "
                                   f"{v.robustness:.6g})" for v in r.violations if v.first_violation_s is not None))
+        if span:
+            reason = f"{reason} [{span}]"
         out.append(InvariantResult(f"requirement {r.name}", r.holds, reason,
                                    violations=[f"{v.follower} violates {r.name} from t = {v.first_violation_s:.2f} s"
                                                for v in r.violations if v.first_violation_s is not None],
