@@ -51,14 +51,6 @@ def _rates(ns: str, messages: Mapping[str, int], span: float) -> dict[str, float
             if f"/{ns}/{kind}" in messages and span > 0}
 
 
-def held(stream: Stream, grid_ns: NDArray[np.int64]) -> Array:
-    """The stream's newest value at or before each grid time (the first value before the first message)."""
-    if not len(stream.stamps):
-        return np.full((len(grid_ns), stream.values.shape[1] if stream.values.ndim == 2 else 3), math.nan)
-    idx = np.searchsorted(stream.stamps, grid_ns, side="right") - 1
-    return np.asarray(stream.values[np.maximum(idx, 0)], dtype=np.float64)
-
-
 def derived_thetahat(run: FreeRun) -> dict[str, Stream]:
     """thetahat of every controller tick, recomputed from the inputs it held (a run that did not publish it):
     the chain check (d) steps (fleet_analysis.free_invariants.check_controllers), up to its first violation."""
@@ -95,17 +87,17 @@ def free_traces(run: FreeRun, thetahat: Mapping[str, Stream] | None = None) -> d
     """Each follower's trace on the grid :func:`free_grid`; ``thetahat`` streams stand in for unpublished ones."""
     grid = free_grid(run)
     span = len(grid) * run.scenario.control_period
-    p0 = held(run.streams["/leader/p0"], grid)
+    p0 = run.streams["/leader/p0"].held_at(grid)
     out = {}
     if thetahat is None and any(f"/{ns}/thetahat" not in run.streams for ns in run.names):
         thetahat = derived_thetahat(run)  # not published: as check (d) recomputes it
     for ns in run.names:
         th_stream = run.streams.get(f"/{ns}/thetahat") or (thetahat or {}).get(ns)
-        th = held(th_stream, grid)[:, 0] if th_stream is not None else np.full(len(grid), math.nan)
+        th = th_stream.held_at(grid)[:, 0] if th_stream is not None else np.full(len(grid), math.nan)
         counts = {f"/{ns}/{kind}": len(run.streams[f"/{ns}/{kind}"].stamps) for kind in TOPIC_KINDS
                   if f"/{ns}/{kind}" in run.streams}
-        out[ns] = FollowerTrace(eta=held(run.streams[f"/{ns}/eta"], grid), p0=p0,
-                                tau=held(run.streams[f"/{ns}/tau"], grid), thetahat=th,
+        out[ns] = FollowerTrace(eta=run.streams[f"/{ns}/eta"].held_at(grid), p0=p0,
+                                tau=run.streams[f"/{ns}/tau"].held_at(grid), thetahat=th,
                                 age=free_ages(run, ns, grid), rates=_rates(ns, counts, span))
     return out
 

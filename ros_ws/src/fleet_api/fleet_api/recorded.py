@@ -39,7 +39,7 @@ def _lockstep(rec: Any, window_start: float, build: Builder) -> RunResult:
 
 def _free(rec: Any, window_start: float, build: Builder) -> RunResult:
     from fleet_analysis.free_load import load_free
-    from fleet_analysis.requirements_check import derived_thetahat, free_grid, held
+    from fleet_analysis.requirements_check import derived_thetahat, free_grid
 
     run = load_free(rec)
     grid = free_grid(run)
@@ -51,7 +51,7 @@ def _free(rec: Any, window_start: float, build: Builder) -> RunResult:
     for name in SERIES:
         if name == "p0":
             st = run.streams["/leader/p0"]
-            series[name] = held(st, grid)
+            series[name] = st.held_at(grid)
             stamps[name], raw[name] = {"leader": st.stamps / NS}, {"leader": st.values}
             continue
         streams = {ns: run.streams.get(f"/{ns}/{name}") for ns in run.names}
@@ -64,7 +64,7 @@ def _free(rec: Any, window_start: float, build: Builder) -> RunResult:
         def col(v: Any, scalar: bool = scalar) -> Any:
             return v[:, 0] if scalar else v
 
-        series[name] = np.stack([col(held(st, grid)) for st in streams.values() if st is not None], axis=1)
+        series[name] = np.stack([col(st.held_at(grid)) for st in streams.values() if st is not None], axis=1)
         stamps[name] = {ns: st.stamps / NS for ns, st in streams.items() if st is not None}
         raw[name] = {ns: col(st.values) for ns, st in streams.items() if st is not None}
     messages = {kind: {ns: len(run.streams[f"/{ns}/{kind}"].stamps) for ns in run.names
