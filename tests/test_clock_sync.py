@@ -172,12 +172,17 @@ def test_host_clock_without_hosts_is_the_system_clock():
 
 def test_host_clock_shift_and_correction():
     from fleet_core.clock_sync import ClockEstimate
-    from fleet_ros.time_source import CORRECTION_ENV, HOST_ENV, SHIFT_ENV, SYNC_ROLE_ENV, HostClock
+    from fleet_ros.time_source import (CORRECTION_ENV, DRIFT_ENV, HOST_ENV, OFFSET_ENV, SYNC_ROLE_ENV, T_REF_ENV,
+                                       HostClock)
 
-    shift = ClockShift(offset_ns=-50 * MS, drift_ppm=0.0, t_ref=0)
-    env = {HOST_ENV: "vessel_1", SYNC_ROLE_ENV: "client", SHIFT_ENV: shift.encode()}
+    env = {HOST_ENV: "vessel_1", SYNC_ROLE_ENV: "client", OFFSET_ENV: "-50", T_REF_ENV: "0"}
     clock = HostClock.from_env(env)
     assert (clock.host, clock.role, clock.correct) == ("vessel_1", "client", True)
+    assert clock.shift == ClockShift(offset_ns=-50 * MS, drift_ppm=0.0, t_ref=0)
+    drifting = HostClock.from_env({DRIFT_ENV: "100", T_REF_ENV: "1000"})
+    assert drifting.shift == ClockShift(0, 100.0, 1000)
+    with pytest.raises(ValueError, match="expected numbers"):
+        HostClock.from_env({OFFSET_ENV: "fifty"})
     import time
 
     t = time.time_ns()
@@ -241,7 +246,10 @@ def test_clock_check_fails_an_uncorrected_offset_and_negative_ages():
     text = "\n".join(result.violations)
     assert "host vessel_1: its clock is -50.000 ms off the shore's and the run did not correct it" in text
     assert "vessel_3" not in text  # within the bound: no harm done
-    assert "1 p0 inputs used before their stamp (age down to -49.000 ms)" in text
+    assert "1 p0 inputs used more than 2.5 ms before their stamp (age down to -49.000 ms)" in text
+    # within the bound a negative age is what a corrected clock leaves: not a violation
+    within = clock_invariant([_record("leader", [0.1])], 2.5, {"p0": np.array([-200_000, 1_000_000])})
+    assert within is not None and within.passed
 
 
 def test_clock_check_fails_an_estimate_beyond_the_bound_and_is_absent_without_clocks():
@@ -266,3 +274,42 @@ def test_clock_options_need_free_mode_and_hosts():
                for p in problems("--mode", "free", "--hosts", "per-vessel", "--clock-bound", "-1"))
     assert not [p for p in problems("--mode", "free", "--hosts", "per-vessel", "--clock-bound", "5",
                                     "--no-clock-correction") if "clock" in p]
+
+
+def test_max_margin_line_ignores_queued_samples():
+    from fleet_core.clock_sync import max_margin_line
+
+    # truth: 2 + 0.5 x; shortest trips 1 each way; three samples held in a queue, one way, by 40
+    x = np.arange(10, dtype=float)
+    truth = 2.0 + 0.5 * x
+    lo, hi = truth - 1.0, truth + 1.0
+    lo[[2, 5, 7]] -= 40.0  # a long trip widens that sample's interval: it no longer binds
+    fitted = max_margin_line(x, lo, hi)
+    assert fitted is not None
+    assert fitted[0] == pytest.approx(2.0, abs=1e-9) and fitted[1] == pytest.approx(0.5, abs=1e-9)
+
+
+def test_drift_on_a_lossy_queueing_link_against_the_schedule_of_the_client():
+    """The client's schedule (fleet_ros.time_sync: a burst at 4 Hz, then trains of 3 every 8 s), 5 % loss each way,
+    1 ms mean queueing each way: the correction applied between exchanges stays within 1 ms (p95 over seeds)."""
+    errors = []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        t0, drift = 10**18, 100.0
+        times = [t0 + k * 250 * MS for k in range(24)]
+        times += [times[-1] + (1000 + k * 8000 + j * 100) * MS for k in range(7) for j in range(3)]
+        est = ClockOffsetEstimator()
+        worst = 0.0
+        for s1 in times:
+            truth = 80 * MS + drift * 1e-6 * (s1 - t0)
+            if est.current is not None and s1 > times[23]:
+                worst = max(worst, abs(est.current.offset_at(round(s1 + truth)) - truth))
+            if rng.random() < 0.05 or rng.random() < 0.05:
+                continue
+            s2 = s1 + 200_000 + rng.exponential(1 * MS)
+            s3 = s2 + 30_000
+            s4 = s3 + 200_000 + rng.exponential(1 * MS)
+            est.add(round(s1 + truth), round(s2), round(s3), round(s4 + 80 * MS + drift * 1e-6 * (s4 - t0)))
+        errors.append(worst)
+        assert est.current is not None and abs(est.current.drift_ppm - drift) < 25.0
+    assert np.percentile(errors, 95) < 1.0 * MS, np.percentile(errors, 95)

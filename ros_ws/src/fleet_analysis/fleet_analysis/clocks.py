@@ -6,8 +6,8 @@ or whose offset was known only to more than the bound (a quarter of the
 control period), stamps its messages off the shore's fleet time: every input
 age and every zero-order hold that spans two hosts is off by the difference.
 :func:`clock_invariant` fails then, naming the host and the offset; it also
-counts the inputs a controller used before their stamp (a negative age: a
-disagreement of clocks that no estimate is needed to see).
+counts the inputs a controller used more than the bound before their stamp
+(a negative age: a disagreement of clocks that no estimate is needed to see).
 """
 
 from __future__ import annotations
@@ -136,7 +136,10 @@ def clocks_dict(records: list[HostClockRecord]) -> dict[str, dict[str, Any]]:
 def clock_invariant(records: list[HostClockRecord], bound_ms: float,
                     message_ages: Mapping[str, NDArray[np.int64]]) -> InvariantResult | None:
     """Every host's stamps in the shore's fleet time, within ``bound_ms`` (None: nothing to check)."""
-    negative = {kind: ages[ages < 0] for kind, ages in message_ages.items() if np.any(ages < 0)}
+    # an age below -bound: the input was used more than the bound before it was stamped (small negatives
+    # within the hosts' uncertainty are what a corrected clock leaves)
+    early = -bound_ms * 1e6
+    negative = {kind: ages[ages < early] for kind, ages in message_ages.items() if np.any(ages < early)}
     if not records and not negative:
         return None
     violations = []
@@ -149,8 +152,8 @@ def clock_invariant(records: list[HostClockRecord], bound_ms: float,
             violations.append(f"host {r.host}: offset known only to +-{r.uncertainty_ms[-1]:.3f} ms at the end "
                               f"(bound {bound_ms:g} ms)")
     for kind, ages in negative.items():
-        violations.append(f"{ages.size} {kind} inputs used before their stamp (age down to {ages.min() / 1e6:.3f} ms): "
-                          "the clocks of their hosts disagree")
+        violations.append(f"{ages.size} {kind} inputs used more than {bound_ms:g} ms before their stamp (age down to "
+                          f"{ages.min() / 1e6:.3f} ms): the clocks of their hosts disagree")
     details = {"bound_ms": bound_ms, "hosts": len(records)}
     if violations:
         return InvariantResult(CLOCK_CHECK, False, f"the hosts' clocks disagree beyond {bound_ms:g} ms",
@@ -159,4 +162,4 @@ def clock_invariant(records: list[HostClockRecord], bound_ms: float,
     corrected = sum(r.corrected for r in records)
     return InvariantResult(CLOCK_CHECK, True, f"{len(records)} hosts' clocks measured and {corrected} corrected, each "
                            f"known within {bound_ms:g} ms (the worst to +-{worst:.3f} ms at the end); no input "
-                           "used before its stamp", [], details)
+                           f"used more than {bound_ms:g} ms before its stamp", [], details)

@@ -20,8 +20,9 @@ from typing import Any
 
 import yaml
 
-from fleet_core.clock_sync import ClockShift
-from fleet_ros.time_source import CORRECTION_ENV, HOST_ENV, SHIFT_ENV, SYNC_ROLE_ENV
+from fleet_core.clock_sync import CLOCK_DRIFT_PPM, CLOCK_OFFSET_MS, CLOCK_SETTINGS, ClockShift
+from fleet_core.faults import ALL_HOSTS, Fault, host_settings
+from fleet_ros.time_source import CORRECTION_ENV, DRIFT_ENV, HOST_ENV, OFFSET_ENV, SYNC_ROLE_ENV, T_REF_ENV
 from fleet_ros.time_sync import estimate_topic
 from fleet_ros.topics import DIAGNOSTICS
 
@@ -42,14 +43,18 @@ class ClockSetup:
     correct: bool = True
     #: seconds; 0: a quarter of the control period
     bound_s: float = 0.0
+    #: the system time the emulated drifts count from
+    t_ref: int = 0
 
     def env_for(self, host: str, child: Child) -> dict[str, str]:
         """The environment of one process on ``host``."""
         role = "reference" if host == self.reference else ("client" if self.clients.get(host) == child.name
                                                            else "follow")
-        env = {HOST_ENV: host, SYNC_ROLE_ENV: role, CORRECTION_ENV: "on" if self.correct else "off"}
+        env = {HOST_ENV: host, SYNC_ROLE_ENV: role, CORRECTION_ENV: "on" if self.correct else "off",
+               T_REF_ENV: str(self.t_ref)}
         if host in self.shifts:
-            env[SHIFT_ENV] = self.shifts[host].encode()
+            env[OFFSET_ENV] = f"{self.shifts[host].offset_ns / 1e6!r}"
+            env[DRIFT_ENV] = f"{self.shifts[host].drift_ppm!r}"
         return env
 
     def metadata(self, plan: RunPlan) -> dict[str, str]:
@@ -83,16 +88,35 @@ def _update_params(plan: RunPlan, fqn: str, params_file: str, change: object) ->
     path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
 
 
-def plan_clocks(plan: RunPlan, host_of: Mapping[str, str], children: Sequence[Child],
-                shifts: Mapping[str, tuple[float, float]], *, correct: bool = True,
-                bound_s: float = 0.0) -> ClockSetup:
-    """The clock setup of a free-running run on ``host_of``; ``shifts``: host -> (offset ms, drift ppm)."""
+def clock_faults(faults: Sequence[Fault], host_of: Mapping[str, str]) -> dict[str, tuple[float, float]]:
+    """host -> (offset ms, drift ppm) of the faults that set its clock (HostSettings of group CLOCK_SETTINGS)."""
+    hosts = list(dict.fromkeys(host_of.values()))
+    known = [f for f in faults if f.host in hosts or f.host == ALL_HOSTS]  # (an unknown host is named elsewhere)
+    return {h: (float(v.get(CLOCK_OFFSET_MS, 0.0)), float(v.get(CLOCK_DRIFT_PPM, 0.0)))
+            for h, v in host_settings(known, hosts, CLOCK_SETTINGS).items() if v}
+
+
+def check_clock_faults(faults: Sequence[Fault], plan: RunPlan, host_of: Mapping[str, str]) -> list[str]:
+    """Problems of the run's emulated clock faults: free-running only, and not on the reference host."""
+    problems = []
+    reference = host_of[plan.clock_node.fqn]
+    for host in clock_faults(faults, host_of):
+        if plan.mode != "free":
+            problems.append(f"a clock fault on host {host}: only with --mode free (lockstep stamps are sim time)")
+        if host == reference:
+            problems.append(f"a clock fault on host {host}: it holds /fleet_clock, the fleet's reference clock; "
+                            "shift the other hosts' clocks instead")
+    return problems
+
+
+def plan_clocks(plan: RunPlan, host_of: Mapping[str, str], children: Sequence[Child], faults: Sequence[Fault], *,
+                correct: bool = True, bound_s: float = 0.0) -> ClockSetup:
+    """The clock setup of a free-running run on ``host_of``, with the emulated clock faults of ``faults``."""
     reference = host_of[plan.clock_node.fqn]
     hosts = tuple(dict.fromkeys(h for h in host_of.values() if h != reference))
     clients: dict[str, str] = {}
     for c in children:
         clients.setdefault(host_of[c.nodes[0].fqn], c.name)
     now = time.time_ns()
-    return ClockSetup(reference, hosts, clients,
-                      {h: ClockShift(round(ms * 1e6), float(ppm), now) for h, (ms, ppm) in shifts.items()},
-                      correct, bound_s)
+    shifts = {h: ClockShift(round(ms * 1e6), ppm, now) for h, (ms, ppm) in clock_faults(faults, host_of).items()}
+    return ClockSetup(reference, hosts, clients, shifts, correct, bound_s, now)

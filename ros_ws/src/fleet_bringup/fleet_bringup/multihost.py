@@ -19,7 +19,7 @@ from fleet_ros.host_namespace import MACHINE_NETNS_ENV, NETNS_ENV
 
 from . import hosts as hosts_mod
 from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
-from .clock_setup import ClockSetup, plan_clocks
+from .clock_setup import ClockSetup, check_clock_faults, plan_clocks
 from .fault_driver import FaultDriver
 from .fault_plan import check_faults, faults_metadata, record_in_metadata
 from .link_faults import LinkSetup, apply_link_faults, measure_links
@@ -87,6 +87,8 @@ class HostsAndFaults:
         if self.unlimited_shore and self.hosts_spec is None:
             problems.append("--unlimited-shore: only with --hosts")
         problems += check_faults(self.faults, self.plan, children, hosts=host_names, respawn=self.respawn)
+        if self.host_of is not None:
+            problems += check_clock_faults(self.faults, self.plan, self.host_of)
         return problems
 
     def start(self, log: Callable[[str], None] | None = None) -> dict[str, str]:
@@ -106,7 +108,7 @@ class HostsAndFaults:
             for k in PROFILE_ENV:
                 env[k] = str(profile)
         if self.host_of is not None and self.plan.mode == "free":
-            self.clocks = plan_clocks(self.plan, self.host_of, self.children, {},
+            self.clocks = plan_clocks(self.plan, self.host_of, self.children, self.faults,
                                       correct=self.clock_correction, bound_s=self.clock_bound)
             self.clocks.configure(self.plan)
         record_in_metadata(self.plan, {**faults_metadata(self.faults, self.host_of, self.link, self.respawn),

@@ -13,16 +13,16 @@ exact when both directions take equally long; whatever the asymmetry, the true
 offset lies within ``delay / 2`` of it: the sample's **uncertainty**.
 
 Samples that waited in a queue (a busy link, a rate limit) have a long round
-trip and an asymmetric one, so the estimator keeps the minimum: per time bin
-of ``bin_ns``, the sample with the smallest round trip (NTP's clock filter),
-and it fits a straight line ``offset(t) = offset + drift (t - t_ref)`` through
-those minima over the last ``window_ns`` (least squares weighted by the
-inverse square of a minimum's excess round trip over the best one: the
-queueing that makes a sample asymmetric): the **drift** is the slope (a host's oscillator runs
-fast or slow by tens of ppm), and the estimate extrapolates it between
-exchanges. With fewer than ``min_fit_bins`` minima or a span shorter than
-``min_fit_span_ns`` the drift is taken as 0 and the offset is that of the
-best sample.
+trip and an asymmetric one. Each sample says only that the true offset lies
+within ``delay / 2`` of its offset; the estimator takes the line
+``offset(t) = offset + drift (t - t_ref)`` that stays deepest inside all those
+intervals of the last ``window_ns`` (:func:`max_margin_line`, a small linear
+programme), so only the exchanges with the shortest trips shape it (the
+minimum-round-trip filter of NTP, extended to a slope): the **drift**. Until
+the samples span ``min_fit_span_ns`` in at least ``min_fit_bins`` trains
+(bins: exchanges sent close together), the drift is taken as 0 and the
+offset is the middle of the tightest bounds (for the best sample, its own
+offset). The estimate extrapolates the drift between exchanges.
 
 This measures clocks; it does not set them: chrony or PTP should set the
 hosts' system clocks, and the estimate then tells whether they did.
@@ -41,8 +41,9 @@ import numpy as np
 from .errors import FleetError
 
 #: Defaults of the estimator (ClockSyncSettings).
+GAP_S = 1.0
 BIN_S = 2.0
-WINDOW_S = 60.0
+WINDOW_S = 120.0
 MIN_FIT_BINS = 3
 MIN_FIT_SPAN_S = 4.0
 
@@ -92,25 +93,44 @@ class ClockEstimate:
 class ClockSyncSettings:
     """How the estimator filters and fits (see the module docstring)."""
 
+    #: a pause longer than this between two exchanges starts a new bin (a train of requests is one bin)
+    gap_ns: int = round(GAP_S * 1e9)
+    #: and no bin is longer than this
     bin_ns: int = round(BIN_S * 1e9)
     window_ns: int = round(WINDOW_S * 1e9)
     min_fit_bins: int = MIN_FIT_BINS
     min_fit_span_ns: int = round(MIN_FIT_SPAN_S * 1e9)
 
     def __post_init__(self) -> None:
-        if self.bin_ns <= 0 or self.window_ns < self.bin_ns:
-            raise ClockSyncError(f"need 0 < bin_ns <= window_ns, got bin_ns={self.bin_ns}, window_ns={self.window_ns}")
+        if self.gap_ns <= 0 or self.bin_ns <= 0 or self.window_ns < self.bin_ns:
+            raise ClockSyncError(f"need 0 < gap_ns, 0 < bin_ns <= window_ns, got gap_ns={self.gap_ns}, "
+                                 f"bin_ns={self.bin_ns}, window_ns={self.window_ns}")
         if self.min_fit_bins < 2:
             raise ClockSyncError(f"min_fit_bins must be >= 2 (a line needs two points), got {self.min_fit_bins}")
+
+
+def bins_of(t4: np.ndarray, settings: ClockSyncSettings) -> np.ndarray:
+    """The bin of each exchange (``t4`` sorted): a new one after a pause of ``gap_ns`` or ``bin_ns`` into a bin."""
+    out = np.zeros(t4.size, dtype=np.int64)
+    current, began = 0, int(t4[0]) if t4.size else 0
+    for i in range(1, t4.size):
+        if t4[i] - t4[i - 1] > settings.gap_ns or t4[i] - began > settings.bin_ns:
+            current, began = current + 1, int(t4[i])
+        out[i] = current
+    return out
 
 
 def estimate(t4: np.ndarray, offsets: np.ndarray, delays: np.ndarray,
              settings: ClockSyncSettings = ClockSyncSettings()) -> ClockEstimate | None:
     """The estimate from exchanges received at host times ``t4`` with their offsets and round trips (None: none).
 
-    Only the samples within ``window_ns`` of the newest are used; per bin of
-    ``bin_ns`` (counted back from the newest) the one with the smallest round
-    trip, then a weighted line through those.
+    Only the samples within ``window_ns`` of the newest are used. Each sample
+    bounds the offset: it lies in ``[offset - delay/2, offset + delay/2]``
+    (whatever the asymmetry). The estimate is the line through the middle of
+    the tightest of these bounds (:func:`max_margin_line`); before the samples
+    span ``min_fit_bins`` bins and ``min_fit_span_ns``, a constant (drift 0):
+    the middle of the tightest lower and upper bound, which for one sample is
+    its offset and in general is the minimum-round-trip filter.
     """
     t4 = np.asarray(t4, dtype=np.int64)
     offsets = np.asarray(offsets, dtype=np.float64)
@@ -122,35 +142,43 @@ def estimate(t4: np.ndarray, offsets: np.ndarray, delays: np.ndarray,
         return None
     newest = int(t4.max())
     keep = t4 >= newest - settings.window_ns
-    t4, offsets, delays = t4[keep], offsets[keep], delays[keep]
-    bins = (newest - t4) // settings.bin_ns
-    # per bin, the sample of the smallest round trip (ties: the newest)
-    order = np.lexsort((-t4, delays, bins))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = bins[order][1:] != bins[order][:-1]
-    best = order[first]
-    bt, bo, bd = t4[best], offsets[best], delays[best]
-    i_min = int(np.argmin(bd))
-    rtt = int(bd[i_min])
-    # a sample's error is (at most) half its round trip, but the part of it that varies from sample to
-    # sample is half its excess over the best round trip (queueing): weigh by that, floored at 5 % of the
-    # best half round trip and 1 us (a same-machine exchange would otherwise weigh infinitely)
-    excess = (bd - rtt).astype(np.float64) / 2.0
-    half = excess + max(0.05 * rtt / 2.0, 1e3)
-    span = int(bt.max() - bt.min())
-    if best.size < settings.min_fit_bins or span < settings.min_fit_span_ns:
-        return ClockEstimate(float(bo[i_min]), rtt / 2.0, 0.0, int(bt[i_min]), int(t4.size), rtt)
-    t_ref = newest
-    x = (bt - t_ref).astype(np.float64)
-    w = 1.0 / half**2
-    sw, sx, sy = w.sum(), (w * x).sum(), (w * bo).sum()
-    sxx, sxy = (w * x * x).sum(), (w * x * bo).sum()
-    det = sw * sxx - sx * sx
-    if not math.isfinite(det) or det <= 0.0:
-        return ClockEstimate(float(bo[i_min]), rtt / 2.0, 0.0, int(bt[i_min]), int(t4.size), rtt)
-    slope = (sw * sxy - sx * sy) / det
-    intercept = (sy - slope * sx) / sw
-    return ClockEstimate(float(intercept), rtt / 2.0, float(slope * 1e6), t_ref, int(t4.size), rtt)
+    order = np.argsort(t4[keep], kind="stable")
+    t4, offsets, delays = t4[keep][order], offsets[keep][order], delays[keep][order]
+    rtt = int(delays.min())
+    lo = offsets - delays / 2.0
+    hi = offsets + delays / 2.0
+    n = int(t4.size)
+    constant = float((lo.max() + hi.min()) / 2.0)
+    span = int(t4[-1] - t4[0])
+    if span < settings.min_fit_span_ns or int(bins_of(t4, settings)[-1]) + 1 < settings.min_fit_bins:
+        return ClockEstimate(constant, rtt / 2.0, 0.0, newest, n, rtt)
+    fitted = max_margin_line((t4 - newest) / 1e9, lo - constant, hi - constant)
+    if fitted is None:
+        return ClockEstimate(constant, rtt / 2.0, 0.0, newest, n, rtt)
+    intercept, slope = fitted
+    return ClockEstimate(constant + intercept, rtt / 2.0, slope * 1e-3, newest, n, rtt)
+
+
+def max_margin_line(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float] | None:
+    """The line ``a + b x`` that keeps the widest margin m inside every ``[lo_i, hi_i]`` (a linear programme).
+
+    Maximises m subject to ``lo_i + m <= a + b x_i <= hi_i - m``: a sample that
+    waited in a queue has a wide interval and does not bind, so only the
+    exchanges with the shortest trips in each direction shape the line (the
+    lower envelope of one-way delays, Moon, Skelly and Towsley's skew
+    estimate), and m is then the shortest one-way trip. None when the
+    programme has no solution (fewer than two distinct times).
+    """
+    from scipy.optimize import linprog
+
+    n = x.size
+    ones = np.ones(n)
+    a_ub = np.vstack([np.column_stack([-ones, -x, ones]), np.column_stack([ones, x, ones])])
+    b_ub = np.concatenate([-lo, hi])
+    res = linprog(np.array([0.0, 0.0, -1.0]), A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * 3, method="highs")
+    if res.status != 0 or not np.all(np.isfinite(res.x)):
+        return None
+    return float(res.x[0]), float(res.x[1])
 
 
 class ClockOffsetEstimator:
@@ -208,6 +236,16 @@ class ClockShift:
             raise ClockSyncError(f"clock shift {text!r}: drift must be finite")
         return shift
 
+
+#: The group of host settings (fleet_core.faults.HostSettings) an emulated clock fault gives its host, with its
+#: keys: fleet_bringup.clock_setup reads them.
+CLOCK_SETTINGS = "clock"
+CLOCK_OFFSET_MS = "offset_ms"
+CLOCK_DRIFT_PPM = "drift_ppm"
+#: ... and hands them to every process of the host in its environment (the process's time source,
+#: fleet_ros.time_source, shifts its clock by them).
+CLOCK_OFFSET_ENV = "FLEET_CLOCK_OFFSET_MS"
+CLOCK_DRIFT_ENV = "FLEET_CLOCK_DRIFT_PPM"
 
 #: Where each host's estimate is published and recorded (``/fleet/clock/<host>``, diagnostic_msgs/DiagnosticArray,
 #: one status named by the host with the ESTIMATE_KEYS as values): fleet_ros.time_sync writes it,

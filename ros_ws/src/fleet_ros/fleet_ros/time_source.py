@@ -4,9 +4,10 @@
 
 * :meth:`HostClock.system_ns` -- the host's system time as this process reads
   it: ``time.time_ns()``, shifted when the run emulates a clock fault on the
-  host (the ``clock`` fault: ``FLEET_CLOCK_SHIFT`` in the environment,
-  fleet_core.clock_sync.ClockShift), so a process cannot tell an emulated
-  offset or drift from a real one;
+  host (the ``clock`` fault: ``FLEET_CLOCK_OFFSET_MS`` and
+  ``FLEET_CLOCK_DRIFT_PPM`` in the environment, drifting from the run's
+  ``FLEET_CLOCK_T_REF``: fleet_core.clock_sync.ClockShift), so a process
+  cannot tell an emulated offset or drift from a real one;
 * :meth:`HostClock.shore_ns` -- the same reading corrected to the shore's
   clock by the host's current offset estimate (fleet_ros.time_sync measures
   it in-band against the shore's responder and sets :attr:`HostClock.estimate`).
@@ -26,15 +27,18 @@ import os
 import time
 from collections.abc import Mapping
 
-from fleet_core.clock_sync import ClockEstimate, ClockShift
+from fleet_core.clock_sync import CLOCK_DRIFT_ENV, CLOCK_OFFSET_ENV, ClockEstimate, ClockShift
 
 #: The name of the host this process runs on ('' : no hosts).
 HOST_ENV = "FLEET_HOST"
 #: This process's part in the time-sync exchange: ``reference`` (the shore: its clock is the fleet's),
 #: ``client`` (exchanges with the shore for its host), ``follow`` (takes its host's client's estimate), '' (none).
 SYNC_ROLE_ENV = "FLEET_TIME_SYNC"
-#: An emulated clock fault of this host (ClockShift.encode()).
-SHIFT_ENV = "FLEET_CLOCK_SHIFT"
+#: An emulated clock fault of this host: its offset [ms] and drift [ppm] (the fault's fields) ...
+OFFSET_ENV = CLOCK_OFFSET_ENV
+DRIFT_ENV = CLOCK_DRIFT_ENV
+#: ... from this instant [ns of the system clock] on (one per run, the same for every host's processes).
+T_REF_ENV = "FLEET_CLOCK_T_REF"
 #: ``off``: measure the offset, do not correct for it.
 CORRECTION_ENV = "FLEET_CLOCK_CORRECTION"
 SYNC_ROLES = ("", "reference", "client", "follow")
@@ -59,12 +63,18 @@ class HostClock:
 
     @classmethod
     def from_env(cls, env: Mapping[str, str]) -> HostClock:
-        shift = env.get(SHIFT_ENV, "")
         correction = env.get(CORRECTION_ENV, "on")
         if correction not in ("on", "off"):
             raise ValueError(f"{CORRECTION_ENV}: expected on or off, got {correction!r}")
-        return cls(env.get(HOST_ENV, ""), env.get(SYNC_ROLE_ENV, ""),
-                   ClockShift.decode(shift) if shift else None, correction == "on")
+        shift = None
+        if env.get(OFFSET_ENV) or env.get(DRIFT_ENV):
+            try:
+                shift = ClockShift(round(float(env.get(OFFSET_ENV) or 0.0) * 1e6), float(env.get(DRIFT_ENV) or 0.0),
+                                   int(env.get(T_REF_ENV) or 0))
+            except ValueError:
+                raise ValueError(f"{OFFSET_ENV}, {DRIFT_ENV}, {T_REF_ENV}: expected numbers, got "
+                                 f"{env.get(OFFSET_ENV)!r}, {env.get(DRIFT_ENV)!r}, {env.get(T_REF_ENV)!r}") from None
+        return cls(env.get(HOST_ENV, ""), env.get(SYNC_ROLE_ENV, ""), shift, correction == "on")
 
     def system_ns(self) -> int:
         """The host's system time [ns since the epoch], as this process reads it (emulated fault included)."""

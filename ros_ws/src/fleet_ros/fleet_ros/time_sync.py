@@ -7,16 +7,18 @@ fleet_ros.time_source): it sends a stamped request on
 = t1 in the host's clock, source = a sequence number), the shore answers on
 ``/fleet/time_sync/<host>/response`` (header.stamp = t3, time_ref = t2 in the
 shore's clock, source echoed) and the client takes t4 on arrival; the four
-go into fleet_core.clock_sync.ClockOffsetEstimator. Before the start it
-sends BURST_PERIOD_S apart until BURST_ANSWERS answers are in (the start
-waits for an estimate within the bound), then every RUN_PERIOD_S: a few
-hundred bits per second per host. Both topics are best effort, volatile,
-depth 1: on a lossy link an exchange is lost, never repaired (a repaired
-request would carry the delay of its repair), and the next one replaces it.
+go into fleet_core.clock_sync.ClockOffsetEstimator. First a burst, one
+request every BURST_PERIOD_S until BURST_ANSWERS answers are in (the start
+waits for it, and for an estimate within the bound: this measures offset and
+drift before the start), then a train of TRAIN requests TICK_S apart every
+RUN_PERIOD_S (the estimator keeps the shortest trips of each train): about
+0.8 kbit/s per host. Both topics are best effort, volatile, depth 1: on a
+lossy link an exchange is lost, never repaired (a repaired request would
+carry the delay of its repair), and the next one replaces it.
 
 The client publishes the host's estimate (fleet_core.clock_sync.ESTIMATE_KEYS)
-on ``/fleet/clock/<host>`` (reliable, latched, depth 1), on every answer of
-the burst and every ESTIMATE_EVERY answers after it, and sets it in its
+on ``/fleet/clock/<host>`` (reliable, latched, depth 1) every ESTIMATE_EVERY
+answers of the burst, at its end and after each train, and sets it in its
 process's HostClock; the host's other processes (role ``follow``) take it
 from there: one exchange per host, not per process, so the traffic on the
 host's link does not grow with its processes (a response topic read by
@@ -43,10 +45,13 @@ from .time_source import HostClock, host_clock
 #: The exchange's QoS: best effort, volatile, the newest only (see the module docstring).
 SYNC_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
                       history=HistoryPolicy.KEEP_LAST, depth=1)
-BURST_PERIOD_S = 0.1
-BURST_ANSWERS = 16
-RUN_PERIOD_S = 4.0
-ESTIMATE_EVERY = 3
+#: The client's one timer; every period of the exchange is a multiple of it.
+TICK_S = 0.1
+BURST_PERIOD_S = 0.2
+BURST_ANSWERS = 24
+ESTIMATE_EVERY = 6
+RUN_PERIOD_S = 8.0
+TRAIN = 3
 #: A request not answered within this long is forgotten.
 PENDING_S = 5.0
 #: Wire overhead of one message [bytes]: IPv4 + UDP (28), RTPS header (20), INFO_TS (12), DATA header (24),
@@ -89,8 +94,22 @@ class TimeSyncClient:
         self.sub_response = node.create_subscription(TimeReference, response_topic(self.host), self._on_response,
                                                      SYNC_QOS)
         self.pub_estimate = recorded_publisher(node, DiagnosticArray, estimate_topic(self.host), LATCHED_QOS)
-        self.timer = node.create_timer(BURST_PERIOD_S, self._send)
         self.bursting = True
+        self.ticks = 0
+        self.timer = node.create_timer(TICK_S, self._on_tick)
+
+    def _on_tick(self) -> None:
+        """The schedule: a request every BURST_PERIOD_S in the burst; then trains, the estimate after each."""
+        self.ticks += 1
+        if self.bursting:
+            if self.ticks % round(BURST_PERIOD_S / TICK_S) == 0:
+                self._send()
+            return
+        phase = self.ticks % round(RUN_PERIOD_S / TICK_S)
+        if phase < TRAIN:
+            self._send()
+        elif phase == TRAIN + 5:  # the train's answers are in (or lost)
+            self.publish_estimate()
 
     def _send(self) -> None:
         self.seq += 1
@@ -119,13 +138,11 @@ class TimeSyncClient:
             return
         self.answers += 1
         self.clock.estimate = est
+        if self.bursting and (self.answers % ESTIMATE_EVERY == 0 or self.answers >= BURST_ANSWERS):
+            self.publish_estimate()
         if self.bursting and self.answers >= BURST_ANSWERS:
             self.bursting = False
-            self.timer.cancel()
-            self.node.destroy_timer(self.timer)
-            self.timer = self.node.create_timer(RUN_PERIOD_S, self._send)
-        if self.bursting or self.answers % ESTIMATE_EVERY == 0 or self.answers == BURST_ANSWERS:
-            self.publish_estimate()
+            self.ticks = 0
 
     def publish_estimate(self) -> None:
         est = self.clock.estimate

@@ -29,7 +29,7 @@ from fleet_ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS
 from fleet_ros.topics import DIAGNOSTICS_TOPIC, START_TOPIC, STOP_TOPIC
 from fleet_ros.recording import recorded_publisher
 from fleet_ros.time_source import host_clock
-from fleet_ros.time_sync import estimate_topic
+from fleet_ros.time_sync import BURST_ANSWERS, estimate_topic
 
 from .time_sync_responder import TimeSyncResponder
 
@@ -134,6 +134,9 @@ class FleetClockNode(Node):
             if values is None:
                 answered = self.responder.answered[h] if self.responder is not None else 0
                 out.append(f"host {h}: no clock offset estimate ({answered} time-sync requests answered)")
+            elif int(values.get("answers", "0")) < BURST_ANSWERS:
+                out.append(f"host {h}: measuring its clock offset ({values.get('answers')} of {BURST_ANSWERS} "
+                           "exchanges)")
             elif float(values.get("uncertainty_ns", "inf")) > self.clock_bound_ns:
                 out.append(f"host {h}: clock offset {float(values['offset_ns']) / 1e6:+.3f} ms known only to "
                            f"+-{float(values['uncertainty_ns']) / 1e6:.3f} ms (bound "
@@ -175,6 +178,9 @@ class FleetClockNode(Node):
                 self.started_wall = time.monotonic() + self.lead_ns / NS
                 self.pub_start.publish(Clock(clock=_time(self.epoch_ns)))
                 self.get_logger().info(f"every node ready: fleet time 0 at system time {self.epoch_ns} ns")
+                for sub in self.sub_estimates:  # what the hosts measure from now on stays on their side of the link
+                    self.destroy_subscription(sub)
+                self.sub_estimates = []
                 for h, v in self.clock_estimates.items():
                     self.get_logger().info(f"host {h}: clock offset {float(v['offset_ns']) / 1e6:+.3f} ms +- "
                                            f"{float(v['uncertainty_ns']) / 1e6:.3f} ms, drift "
