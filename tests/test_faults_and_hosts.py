@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from fleet_core.errors import QuantizerError, ScenarioError
-from fleet_core.faults import Fault, FaultError, link_faults_of, parse_cli_fault, parse_faults
+from fleet_core.faults import FAULT_KINDS, Fault, FaultError, link_faults_of, parse_cli_fault, parse_faults
 from fleet_core.params import quantizer_from_parameters, quantizer_parameters
 from fleet_core.quantizers import HysteresisQuantizer
 from fleet_core.scenario import parse_scenario
@@ -65,7 +65,7 @@ def test_every_bad_field_is_named() -> None:
                  "faults[2].end: must be > start (5), got 5",
                  "faults[3].node: expected a fully qualified node name", "faults[3].at: must be >= 0, got -1",
                  "faults[4].colour: unknown field for kind delay",
-                 "faults[5].kind: expected one of loss, rate, delay, partition, kill, leader_silent, got 'warp'",
+                 f"faults[5].kind: expected one of {', '.join(FAULT_KINDS)}, got 'warp'",  # (every kind, in order)
                  "faults[6].percent: required for kind loss",
                  "faults[7]: expected a mapping with a kind"):
         assert part in text, text

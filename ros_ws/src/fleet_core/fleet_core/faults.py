@@ -34,6 +34,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from .clock_sync import CLOCK_DRIFT_PPM, CLOCK_OFFSET_MS, CLOCK_SETTINGS
 from .errors import FleetError
 from .kinds import Field, Kinds
 from .timing import RUN_MODES
@@ -146,6 +147,15 @@ FAULT_KINDS: Kinds[FaultKind] = Kinds("fault kind", [
     FaultKind("leader_silent", "", (START, END), StopProcess("/leader/leader", "leader"),
               "leader silent over [{start:g}, {end:g}] s",
               "the leader's process stopped (SIGSTOP), then continued"),
+    FaultKind("clock", "host", (Field(CLOCK_OFFSET_MS, "the host's clock minus the shore's", None, low=-1e6, high=1e6,
+                                      unit="ms"),
+                                Field(CLOCK_DRIFT_PPM, "how much faster it runs", 0.0, low=-1e6, high=1e6, unit="ppm")),
+              HostSettings(CLOCK_SETTINGS, {CLOCK_OFFSET_MS: CLOCK_OFFSET_MS, CLOCK_DRIFT_PPM: CLOCK_DRIFT_PPM}),
+              "clock of host {host} off by {offset_ms:+g} ms, drift {drift_ppm:+g} ppm",
+              "every reading of the clock in the host's processes shifted by the offset plus the drift since the run "
+              "was set up (`fleet_ros.time_source`); free-running with `--hosts`, not on the shore (the reference); "
+              "measured in-band and corrected unless `--no-clock-correction` (running.md, Clocks across hosts)",
+              all_hosts=False),
 ])
 
 #: Names of the kinds, in order (the table's keys).
