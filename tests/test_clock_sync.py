@@ -262,10 +262,11 @@ def test_clock_check_fails_an_estimate_beyond_the_bound_and_is_absent_without_cl
 
 
 def test_clock_options_need_free_mode_and_hosts():
-    from fleet_bringup.run_cli import check_options, parse_args
+    from fleet_bringup.bringup import check_options
+    from fleet_bringup.run_cli import options_of, parse_args
 
     def problems(*argv: str) -> list[str]:
-        return check_options(parse_args(["scenarios/paper_example.yaml", *argv]))
+        return check_options(options_of(parse_args(["scenarios/paper_example.yaml", *argv])))
 
     assert any("--no-clock-correction: only with --mode free and --hosts" in p
                for p in problems("--no-clock-correction"))
@@ -313,3 +314,25 @@ def test_drift_on_a_lossy_queueing_link_against_the_schedule_of_the_client():
         errors.append(worst)
         assert est.current is not None and abs(est.current.drift_ppm - drift) < 25.0
     assert np.percentile(errors, 95) < 1.0 * MS, np.percentile(errors, 95)
+
+
+def test_clock_setup_round_trips_through_the_run_directory(tmp_path):
+    from fleet_bringup.clock_setup import CLOCK_FILE, ClockSetup, load_clock_setup
+    from fleet_ros.time_source import DRIFT_ENV, OFFSET_ENV, SYNC_ROLE_ENV, T_REF_ENV
+
+    setup = ClockSetup("shore", ("vessel_1", "vessel_2"), {"vessel_1": "vessel_1", "vessel_2": "vessel_2.vessel_sim"},
+                       {"vessel_2": ClockShift(80 * MS, 100.0, 10**18)}, False, 0.02, 10**18, emulated=False)
+    import yaml
+
+    (tmp_path / CLOCK_FILE).write_text(yaml.safe_dump(setup.to_document()))
+    assert load_clock_setup(tmp_path) == setup
+    assert load_clock_setup(tmp_path / "none") is None
+
+    class Child:  # the part of fleet_bringup.processes.Child env_for reads
+        name = "vessel_2.vessel_sim"
+
+    env = setup.env_for("vessel_2", Child())  # type: ignore[arg-type]
+    assert env[SYNC_ROLE_ENV] == "client" and env[OFFSET_ENV] == "80.0" and env[DRIFT_ENV] == "100.0"
+    assert env[T_REF_ENV] == str(10**18)
+    assert setup.env_for("shore", Child())[SYNC_ROLE_ENV] == "reference"  # type: ignore[arg-type]
+    assert setup.env_for("vessel_1", Child())[SYNC_ROLE_ENV] == "follow"  # type: ignore[arg-type]

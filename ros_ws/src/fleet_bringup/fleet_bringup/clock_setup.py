@@ -8,7 +8,9 @@ estimate: the roles, the host's name, its emulated clock fault and whether
 to correct go to each process in its environment (fleet_ros.time_source).
 The fleet clock is told which hosts must have an estimate within the bound
 before it starts the run, and a recorder that subscribes records the
-estimates.
+estimates. The setup is written into the run directory (``clock.yaml``), so
+a bring-up that starts one host's processes (on its own machine) gives each
+the same environment: ``load_clock_setup(run_dir).env_for(host, child)``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -28,6 +31,18 @@ from fleet_ros.topics import DIAGNOSTICS
 
 from .processes import Child
 from .rundir import RunPlan
+
+
+#: The clock setup of a prepared run, in its run directory (read by :func:`load_clock_setup`).
+CLOCK_FILE = "clock.yaml"
+
+
+def load_clock_setup(run_dir: Path) -> ClockSetup | None:
+    """The clock setup a run directory holds (None: the run has no hosts, or is not free-running)."""
+    path = run_dir / CLOCK_FILE
+    if not path.is_file():
+        return None
+    return ClockSetup.from_document(yaml.safe_load(path.read_text(encoding="utf-8")))
 
 
 @dataclass(frozen=True)
@@ -45,6 +60,8 @@ class ClockSetup:
     bound_s: float = 0.0
     #: the system time the emulated drifts count from
     t_ref: int = 0
+    #: every host on this one machine (network namespaces): each host's true offset is its emulated fault
+    emulated: bool = True
 
     def env_for(self, host: str, child: Child) -> dict[str, str]:
         """The environment of one process on ``host``."""
@@ -64,11 +81,26 @@ class ClockSetup:
         # emulated fault, else 0), so the check can say how far each estimate is from the truth
         shifts = "; ".join(f"{h}={self.shifts[h].encode() if h in self.shifts else ClockShift().encode()}"
                            for h in self.hosts)
-        return {"clock_bound_ms": f"{bound_ms:g}", "clock_correction": "on" if self.correct else "off",
-                "clock_reference": self.reference, "clock_emulated": shifts}
+        out = {"clock_bound_ms": f"{bound_ms:g}", "clock_correction": "on" if self.correct else "off",
+               "clock_reference": self.reference}
+        return {**out, "clock_emulated": shifts} if self.emulated else out
+
+    def to_document(self) -> dict[str, Any]:
+        """As written into the run directory (CLOCK_FILE), so a per-host bring-up gives each process its part."""
+        return {"reference": self.reference, "hosts": list(self.hosts), "clients": dict(self.clients),
+                "shifts": {h: sh.encode() for h, sh in self.shifts.items()}, "correct": self.correct,
+                "bound_s": self.bound_s, "t_ref": self.t_ref, "emulated": self.emulated}
+
+    @classmethod
+    def from_document(cls, doc: Mapping[str, Any]) -> ClockSetup:
+        return cls(str(doc["reference"]), tuple(doc["hosts"]), dict(doc["clients"]),
+                   {h: ClockShift.decode(str(t)) for h, t in doc["shifts"].items()}, bool(doc["correct"]),
+                   float(doc["bound_s"]), int(doc["t_ref"]), bool(doc["emulated"]))
 
     def configure(self, plan: RunPlan) -> None:
-        """The fleet clock's sync hosts and bound, and the recorder's estimate topics, into their params files."""
+        """The fleet clock's sync hosts and bound, and the recorder's estimate topics, into their params files;
+        the setup itself into CLOCK_FILE."""
+        (plan.run_dir / CLOCK_FILE).write_text(yaml.safe_dump(self.to_document(), sort_keys=False), encoding="utf-8")
         _update_params(plan, plan.clock_node.fqn, plan.clock_node.params_file,
                        lambda p: p.update(clock_sync_hosts=list(self.hosts) or [""], clock_bound=float(self.bound_s)))
         rec = next((n for n in plan.nodes if n.executable == "recorder"), None)
