@@ -728,3 +728,48 @@ def test_merge_round_trip_in_log_time_order(tmp_path: Path, msgs: dict[str, tupl
     assert cut[1].end_ns is not None and cut[1].end_ns < BASE + (N - 1) * 10_000_000
     with pytest.raises(BagError):
         merge_bags(parts, tmp_path / 'merged_cut')  # exists: nothing overwritten
+
+
+def test_collect_parts_of_several_hosts_names_a_missing_and_a_cut_host(tmp_path: Path) -> None:
+    """Parts in several copies of a run directory (one per host) collected into one bag; a host no copy holds is
+    missing, a host without its manifest is cut; a bag not collected from parts is never replaced."""
+    import yaml
+
+    import shutil
+
+    from fleet_bag import collect_parts
+    from fleet_bag.errors import BagError
+
+    String = T['std_msgs/msg/String']
+
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / 'scenario.yaml').write_text('name: x\n')
+    (run / 'hosts.yaml').write_text(yaml.safe_dump({'hosts': {'a': ['/x'], 'b': ['/y'], 'c': ['/z']}}))
+    (run / 'bag_metadata.yaml').write_text(yaml.safe_dump({'metadata': {'scenario': 'x'},
+                                                           'attachments': ['scenario.yaml']}))
+    copies = {}
+    for host, finished in (('a', True), ('b', False)):
+        part = tmp_path / f'copy_{host}' / 'parts' / host / 'proc'
+        with BagWriter(part) as w:
+            w.add_topic(f'/{host}', 'std_msgs/msg/String')
+            for i in range(3):
+                w.write(f'/{host}', BASE + i, cdr(String(data=f'{host}{i}')))
+        if finished:
+            (part.parent / 'host.yaml').write_text(yaml.safe_dump({'host': host, 'status': 0}))
+        copies[host] = part.parents[2]
+    col = collect_parts(run, [copies['a'], copies['b']])
+    assert col.missing == ('c',) and set(col.cut) == {'b'} and not col.complete
+    assert any('host c: missing' in line for line in col.lines())
+    bag = open_bag(run / 'bag')
+    assert bag.topics['/a'].count == 3 and bag.topics['/b'].count == 3
+    assert bag.attachments['scenario.yaml'] == b'name: x\n' and bag.metadata['scenario'] == 'x'
+    col = collect_parts(run, [copies['a']])  # a collected bag is replaced by the next collection
+    assert col.missing == ('b', 'c') and '/b' not in open_bag(run / 'bag').topics
+    (tmp_path / 'other').mkdir()
+    with BagWriter(tmp_path / 'other' / 'bag') as w:
+        w.add_topic('/a', 'std_msgs/msg/String')
+    shutil.copy(run / 'hosts.yaml', tmp_path / 'other')
+    shutil.copy(run / 'bag_metadata.yaml', tmp_path / 'other')
+    with pytest.raises(BagError, match='was not collected'):
+        collect_parts(tmp_path / 'other', [copies['a']])

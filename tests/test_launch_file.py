@@ -271,3 +271,22 @@ def test_one_prepare_step_for_run_and_launch() -> None:
     from fleet_bringup import launch_plan
 
     assert "communication" in launch_plan.ARGUMENTS and "publish_derived" in launch_plan.ARGUMENTS
+
+
+def test_host_launch_starts_the_host_s_share(tmp_path: Path, launch_file) -> None:  # type: ignore[no-untyped-def]
+    """run_dir:= host:= starts run --host NAME --run-dir DIR (a run prepared for a hosts file), shutting down
+    when it exits; an unknown host is refused naming it."""
+    from fleet_bringup.launch_plan import LaunchArgumentError
+
+    hosts = tmp_path / "hosts.yaml"
+    hosts.write_text(yaml.safe_dump({"hosts": {"boat": ["vessel_1", "vessel_2", "vessel_3"], "shore": ["leader"]}}))
+    _run_cli_prepare(tmp_path / "run", "--mode", "free", "--hosts", str(hosts), "--domain", "3")
+    built = launch_file(run_dir=str(tmp_path / "run"), host="boat")
+    share, handler = built
+    assert (share.kwargs["package"], share.kwargs["executable"]) == ("fleet_bringup", "run")
+    assert share.kwargs["arguments"] == ["--host", "boat", "--run-dir", str((tmp_path / "run").resolve())]
+    assert handler.args[0].kwargs["target_action"] is share
+    with pytest.raises(LaunchArgumentError, match="'boat_z' is no host of"):
+        launch_file(run_dir=str(tmp_path / "run"), host="boat_z")
+    with pytest.raises(LaunchArgumentError, match="host: only with run_dir:= alone"):
+        launch_file(run_dir=str(tmp_path / "run"), host="boat", steps="3")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from fleet_core.metrics import DEFAULT_WINDOW_START
 
-from .check import EXIT_BAD_INPUT, MODES, CheckInputError, check_run
+from .check import EXIT_BAD_INPUT, EXIT_INVARIANT, EXIT_PARTIAL, MODES, CheckInputError, check_run
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -39,11 +39,36 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--window-start", type=float, default=DEFAULT_WINDOW_START, metavar="S",
                    help=f"start of the steady-state window for RMS / max [s] (default {DEFAULT_WINDOW_START:g})")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--parts", type=Path, nargs="+", metavar="DIR",
+                   help="a run prepared for hosts (run --prepare-only --hosts): collect the parts every host recorded "
+                        "into its copy DIR into RUN/bag first (fleet_bag.collect_parts); a host missing or cut is "
+                        "named and the run is at best PARTIAL (3)")
     return p.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    if not args.parts:
+        return _check(args)
+    from fleet_bag import BagError, collect_parts
+
+    try:
+        collected = collect_parts(args.path, args.parts)
+    except BagError as exc:
+        print(f"check: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for line in collected.lines():
+        print(line, file=sys.stderr)
+    status = _check(args)
+    if collected.complete or status == EXIT_INVARIANT:
+        return status
+    # a host's part is missing or cut: what was checked holds at best (the check may not even have found the
+    # topics of the missing host: the run as a whole was not checked)
+    print("check: PARTIAL: not every host's part was collected (named above)", file=sys.stderr)
+    return EXIT_PARTIAL
+
+
+def _check(args: argparse.Namespace) -> int:
     try:
         rep = check_run(args.path, scenario_file=args.scenario, window_start=args.window_start)
     except CheckInputError as exc:
@@ -54,6 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     piece = MODES[rep.run.mode]  # the mode is read from the bag
     print(json.dumps(piece.as_dict(rep), indent=1) if args.json else piece.text(rep))
     return rep.exit_code
+
 
 if __name__ == "__main__":
     sys.exit(main())

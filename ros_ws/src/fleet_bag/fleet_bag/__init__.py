@@ -1,7 +1,7 @@
 """fleet_bag: rosbag2 (Jazzy, MCAP) recording and fast reading, pure Python (no rclpy)."""
 
 from .errors import BagContentError, BagCorruptError, BagError, BagNotFoundError, BagWriteError
-from .merge import PartSummary, merge_bags
+from .merge import Collection, PartSummary, collect_parts, merge_bags
 from .qos import QosSpec
 from .reader import Bag, McapFileInfo, TopicInfo, open_bag
 from .writer import BagWriter
@@ -14,10 +14,12 @@ __all__ = [
     'BagNotFoundError',
     'BagWriteError',
     'BagWriter',
+    'Collection',
     'McapFileInfo',
     'PartSummary',
     'QosSpec',
     'TopicInfo',
+    'collect_parts',
     'merge_bags',
     'open_bag',
 ]

@@ -270,12 +270,43 @@ def prepare(o: RunOptions) -> Prepared:
     children = plan_children(plan, o.group)  # the processes, planned once: checked here, started by the caller
     setup = HostsAndFaults(plan, children=children, grouping=o.group, hosts_spec=o.hosts, faults=faults,
                            respawn=o.respawn, unlimited_shore=o.unlimited_shore,
-                           clock_correction=o.clock_correction, clock_bound=o.clock_bound / 1e3)
+                           clock_correction=o.clock_correction, clock_bound=o.clock_bound / 1e3,
+                           emulate=o.start)
     problems = setup.check()
+    if not problems and o.hosts is not None and not o.start:
+        problems = _per_host(o, plan, children, setup, faults)  # prepared for real machines: hosts.yaml
     if problems:
         shutil.rmtree(plan.run_dir)  # written a moment ago: nothing is left half-prepared
         raise BringupError(problems)
     return Prepared(o, scenario, plan, children, setup, faults)
+
+
+def _per_host(o: RunOptions, plan: RunPlan, children: list[Child], setup: HostsAndFaults,
+              faults: tuple[Fault, ...]) -> list[str]:
+    """``--prepare-only --hosts``: the run directory for the per-host bring-up (fleet_bringup.host_run)."""
+    if o.mode != "free":
+        return ["--prepare-only --hosts: the per-host bring-up runs free-running only (--mode free)"]
+    if faults or o.respawn:
+        return ["--prepare-only --hosts: faults and respawns are the supervisor's (run without --prepare-only)"]
+    import os
+
+    from .clock_setup import plan_clocks
+    from .fastdds import LOSSY_LINK_PROFILE, write_profile
+    from .host_run import write_hosts
+    from .parts import bag_metadata
+
+    assert setup.host_of is not None
+    write_profile(plan.run_dir, LOSSY_LINK_PROFILE)  # UDP across machines, the links' settings
+    clocks = plan_clocks(plan, setup.host_of, children, {}, correct=o.clock_correction, bound_s=o.clock_bound / 1e3)
+    clocks.configure(plan)
+    metadata, attachments = bag_metadata(plan)
+    metadata.update(clocks.metadata(plan))
+    domain = o.domain if o.domain is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    # across machines discovery must reach the other hosts: the subnet unless a range was asked for
+    discovery = "SUBNET" if o.discovery == "LOCALHOST" else o.discovery
+    write_hosts(plan, setup.host_of, children, domain=domain, discovery=discovery, static_peers=o.static_peers,
+                group=o.group, clocks=clocks, bag_metadata={"metadata": metadata, "attachments": sorted(attachments)})
+    return []
 
 
 def _guards(o: RunOptions) -> list[Guard]:

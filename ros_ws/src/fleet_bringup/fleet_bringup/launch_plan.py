@@ -70,6 +70,8 @@ ARGUMENTS: dict[str, Argument] = {
     "step_timeout": Argument("30", "float", "lockstep: seconds without step progress before the lockstep node "
                              "fails"),
     "monitor": Argument("true", "bool", "true: start the graph monitor (an intruder fails a lockstep run)"),
+    "host": Argument("", "str", "with only run_dir:= (a run prepared with run --prepare-only --hosts FILE): start "
+                     "this host's share of it, as run --host NAME --run-dir DIR does", shapes_run=False),
     "allow_large": Argument("false", "bool", "true: prepare even if the bag or the offline check would not fit "
                             "this machine"),
 }
@@ -104,6 +106,18 @@ class LaunchPlan:
 
 
 @dataclass(frozen=True)
+class HostLaunch:
+    """``host:=NAME run_dir:=R``: the launch starts the one process of the host's share (run --host)."""
+
+    run_dir: Path
+    host: str
+
+    @property
+    def arguments(self) -> list[str]:
+        return ["--host", self.host, "--run-dir", str(self.run_dir)]
+
+
+@dataclass(frozen=True)
 class LaunchArguments:
     """The launch arguments, typed: the RunOptions fields they set, and which of them were given."""
 
@@ -126,7 +140,8 @@ class LaunchArguments:
     def options(self) -> RunOptions:
         """The run these arguments ask for (the launch runs no offline check afterwards, as run --no-report,
         and applies no faults, hosts or outside plants: only the run command's supervisor does)."""
-        return RunOptions(**self.values, check_after=False, supervised=False)
+        values = {k: v for k, v in self.values.items() if k != "host"}
+        return RunOptions(**values, check_after=False, supervised=False)
 
 
 def _launch_name(text: str) -> str:
@@ -196,6 +211,18 @@ def _launch_problem(problem: str, o: RunOptions) -> str:
     return f"scenario:={o.scenario}: {_launch_name(problem)}"
 
 
+def _host_launch(args: LaunchArguments, host: str) -> HostLaunch:
+    from .host_run import HostRunError, load_share
+
+    if args.scenario is not None or args.run_dir is None or args.given:
+        raise LaunchArgumentError(["host: only with run_dir:= alone (a run prepared with run --prepare-only --hosts)"])
+    try:
+        load_share(args.run_dir, host)  # refused here, naming the argument, before anything starts
+    except (HostRunError, OSError) as exc:
+        raise LaunchArgumentError([_launch_name(str(exc)).replace("run_dir ", "run_dir:=")]) from exc
+    return HostLaunch(args.run_dir.resolve(), host)
+
+
 def _prepared(run_dir: Path) -> tuple[list[NodeEntry], NodeEntry]:
     doc = yaml.safe_load((run_dir / "nodes.yaml").read_text(encoding="utf-8"))
     if (doc.get("run") or {}).get("recording") == "parts":
@@ -226,13 +253,17 @@ def processes(run_dir: Path, nodes: list[NodeEntry], group: str) -> tuple[Proces
     return tuple(Process(c.nodes, container=c.argv[1:3] == ["-m", "fleet_runtime.container"]) for c in children)
 
 
-def launch_plan(values: Mapping[str, str], environ: Mapping[str, str]) -> LaunchPlan:
+def launch_plan(values: Mapping[str, str], environ: Mapping[str, str]) -> LaunchPlan | HostLaunch:
     """What the launch file starts for these launch arguments (``environ``: the launch's environment).
 
     With ``scenario:=`` it prepares a new run directory; with only
-    ``run_dir:=`` it starts the prepared one there (its nodes.yaml).
+    ``run_dir:=`` it starts the prepared one there (its nodes.yaml); with
+    ``run_dir:=`` and ``host:=`` that host's share of a run prepared for hosts.
     """
     args = parse_arguments(values)
+    host = args.values.get("host")
+    if host is not None:
+        return _host_launch(args, str(host))
     if args.scenario is not None:
         plan = prepare_launch(args)
         run_dir, nodes, lockstep = plan.run_dir, list(plan.nodes), plan.clock_node

@@ -42,8 +42,10 @@ class HostsAndFaults:
 
     def __init__(self, plan: RunPlan, *, children: Sequence[Child], grouping: str, hosts_spec: str | None,
                  faults: Sequence[Fault], respawn: bool, unlimited_shore: bool = False,
-                 clock_correction: bool = True, clock_bound: float = 0.0) -> None:
+                 clock_correction: bool = True, clock_bound: float = 0.0, emulate: bool = True) -> None:
         self.plan = plan
+        #: the hosts are emulated here (namespaces: root needed); False for a run prepared for real machines
+        self.emulate = emulate
         self.children = tuple(children)
         self.grouping = grouping
         self.hosts_spec = hosts_spec
@@ -72,7 +74,8 @@ class HostsAndFaults:
         host_names: list[str] | None = None
         if self.hosts_spec is not None:
             try:
-                check_permitted()
+                if self.emulate:
+                    check_permitted()
                 self.host_of = hosts_mod.resolve(self.hosts_spec, self.all_nodes)
             except NotPermittedError as exc:
                 return [f"--hosts: {exc}"]

@@ -41,7 +41,7 @@ def part_env(plan: RunPlan, process: str) -> dict[str, str]:
     return {PART_ENV: str(plan.run_dir / PARTS_DIR / process)}
 
 
-def _bag_metadata(plan: RunPlan) -> tuple[dict[str, str], dict[str, bytes]]:
+def bag_metadata(plan: RunPlan) -> tuple[dict[str, str], dict[str, bytes]]:
     """The run's bag metadata and attachments, from the recorder node's parameter file."""
     rec = next(n for n in plan.nodes if n.executable == "recorder")
     params = yaml.safe_load((plan.run_dir / rec.params_file).read_text(encoding="utf-8"))[rec.fqn]["ros__parameters"]
@@ -59,7 +59,7 @@ def merge_parts(plan: RunPlan) -> tuple[bool, list[str]]:
     if not sources:
         return False, [f"no recorded part in {parts_dir}: no process recorded anything"]
     try:
-        metadata, attachments = _bag_metadata(plan)
+        metadata, attachments = bag_metadata(plan)
         # what each part holds, in the bag (check names a cut part; nothing was lost on the way to a part)
         held: dict[str, Any] = {}
         for src in sources:

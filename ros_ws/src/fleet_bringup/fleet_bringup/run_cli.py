@@ -35,7 +35,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         epilog="exit status: the offline check's whenever the run is checked (0 every invariant holds on the whole "
                "run, 1 an invariant fails, 3 part of the run was not checked); otherwise 0 done, 1 a node failed or "
                "the bag is incomplete; 2 bad input (nothing started, no run directory left); 130/143 interrupted")
-    p.add_argument("scenario", type=Path, help="scenario YAML file")
+    p.add_argument("scenario", type=Path, nargs="?",
+                   help="scenario YAML file (not with --host: the run directory holds the run)")
     p.add_argument("--group", choices=("node", "vessel", "all"), default="node",
                    help="processes: one per node (default), one per vessel, or one for all nodes")
     p.add_argument("--mode", choices=("lockstep", "free"), default="lockstep",
@@ -77,7 +78,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "or with the launch file")
     p.add_argument("--hosts", metavar="per-vessel|FILE",
                    help="emulated hosts: one network namespace per host joined by a bridge (root only); "
-                        "per-vessel or a hosts file (fleet_bringup/hosts.py)")
+                        "per-vessel or a hosts file (fleet_bringup/hosts.py); with --prepare-only (and --mode "
+                        "free): a run directory for real machines, each started by run --host (no namespaces)")
+    p.add_argument("--host", metavar="NAME",
+                   help="start only host NAME's share of the run prepared in --run-dir by --prepare-only --hosts, "
+                        "in the network this machine is in (no supervisor elsewhere; docs/running.md)")
+    p.add_argument("--start-timeout", type=float, metavar="S",
+                   help="with --host: seconds to wait for the fleet's start (default: the fleet clock's startup "
+                        "timeout + 30 s)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND:key=value,...",
                    help="a fault, as in the scenario's faults: list (repeatable), e.g. loss:host=all,percent=5")
     p.add_argument("--respawn", action="store_true",
@@ -138,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _early_signal)
     args = parse_args(argv)
+    if args.host is not None or args.scenario is None:
+        return _host(args)
     try:
         prepared = prepare(options_of(args))
     except BringupError as exc:
@@ -147,6 +157,15 @@ def main(argv: list[str] | None = None) -> int:
     plan = prepared.plan
     print(f"run directory: {plan.run_dir}", file=sys.stderr)
     if args.prepare_only:
+        if args.hosts is not None:
+            from fleet_bringup.hosts import host_names
+
+            names = host_names(prepared.setup.host_of or {})
+            print(f"prepared {len(plan.nodes)} nodes on hosts {', '.join(names)}; copy {plan.run_dir} to every "
+                  "machine and start each host's share there with\n"
+                  + "".join(f"  run --host {h} --run-dir {plan.run_dir}\n" for h in names)
+                  + f"then collect and check: check {plan.run_dir} --parts <each machine's copy>", file=sys.stderr)
+            return 0
         print(f"prepared {len(plan.nodes)} nodes; start them with\n"
               f"  ros2 launch fleet_bringup fleet.launch.py run_dir:={plan.run_dir}", file=sys.stderr)
         return 0
@@ -166,6 +185,25 @@ def main(argv: list[str] | None = None) -> int:
         for problem in prepared.setup.close():
             print(f"error: {problem}", file=sys.stderr)
         lock.release()
+
+
+def _host(args: argparse.Namespace) -> int:
+    """run --host NAME --run-dir R: this host's share of a run prepared for a hosts file."""
+    from fleet_bringup.host_run import HostRunError, load_share, run_host
+
+    if args.host is None or args.run_dir is None or args.scenario is not None:
+        print("error: give a scenario, or --host NAME --run-dir R (a run prepared with --prepare-only --hosts) "
+              "without one", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.start_timeout is not None and not 1 <= args.start_timeout <= 1e6:
+        print(f"error: --start-timeout: must lie in [1, 1e6] s, got {args.start_timeout}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        share = load_share(args.run_dir, args.host)
+    except (HostRunError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return run_host(share, say=_say, start_timeout=args.start_timeout)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,10 @@ the ``run`` command does before it supervises (fleet_bringup.launch_plan:
 its one prepare step, fleet_bringup.bringup: the same scenario checks,
 overrides, pre-flight, parameter files, nodes.yaml, graph monitor and Fast DDS
 profile); with only ``run_dir:=`` it starts the run
-directory prepared there (``run --prepare-only``). Either way it then starts
+directory prepared there (``run --prepare-only``); with ``run_dir:=`` and
+``host:=NAME`` (a run prepared with ``run --prepare-only --hosts FILE``) it
+starts that host's share, as ``run --host NAME --run-dir DIR`` does
+(docs/running.md, the same run across real machines). Otherwise it then starts
 every node of ``<run_dir>/nodes.yaml`` and the lockstep node (the fleet clock
 in free mode) with its generated parameter file: the same graph, topics and
 parameters as ``run`` starts itself. ``group:=vessel|all`` puts the nodes of a
@@ -47,12 +50,16 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from fleet_bringup.launch_plan import ARGUMENTS, launch_plan
+from fleet_bringup.launch_plan import ARGUMENTS, HostLaunch, launch_plan
 
 
 def _nodes(context, *args, **kwargs):
     plan = launch_plan({k: LaunchConfiguration(k).perform(context) for k in ARGUMENTS}, os.environ)
     run_dir = plan.run_dir
+    if isinstance(plan, HostLaunch):  # one host's share: the run command's own per-host process
+        share = Node(package="fleet_bringup", executable="run", arguments=plan.arguments, output="screen")
+        return [share, RegisterEventHandler(OnProcessExit(
+            target_action=share, on_exit=[EmitEvent(event=Shutdown(reason="host share finished"))]))]
     print(f"run directory: {run_dir}", file=sys.stderr)
     actions = []
     for proc in plan.processes:

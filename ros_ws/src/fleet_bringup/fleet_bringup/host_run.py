@@ -1,0 +1,285 @@
+"""Per-host bring-up: a run directory prepared for a hosts file, and one host's share of it started by itself.
+
+``run --prepare-only --hosts FILE`` writes the run directory as usual and
+:func:`write_hosts` adds ``hosts.yaml``: which host holds each node, the
+network the hosts share (ROS domain, discovery range, static peers), the
+grouping and the clocks' roles (fleet_bringup.clock_setup). It creates no
+namespace and no link. The directory is then copied to every machine, and on
+each one ``run --host NAME --run-dir R`` (:func:`run_host`) starts exactly
+that host's processes, in whatever network it finds, with no supervisor
+elsewhere:
+
+* the host of ``/fleet_clock`` (the shore) hosts the fleet clock in its own
+  process (and its time-sync responder), as the supervisor does; it starts the
+  run once every node of every host reports ready, and names the hosts whose
+  nodes never appeared after its bounded wait (exit 1);
+* every other host waits (bounded) for ``/fleet/start``, then for
+  ``/fleet/stop``, lets the last messages drain, stops its processes and
+  exits 0 by itself.
+
+Every process records what it publishes into its part under
+``R/parts/<host>/`` of the host's own copy; ``R/parts/<host>/host.yaml`` says
+how the host's share ended. ``check R --parts DIR [DIR ...]``
+(fleet_bag.merge.collect_parts) brings the hosts' parts together. Free-running
+runs only (a lockstep step barrier across machines is not what a real fleet
+runs).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import yaml
+
+from .processes import Child, dead_child, plan_children, start_child, stop_children
+from .rundir import NodeEntry, RunPlan
+
+HOSTS_FILE = "hosts.yaml"
+#: where a host's processes record their parts (``R/parts/<host>/<process>``) and the host's manifest
+PARTS_DIR = "parts"
+MANIFEST = "host.yaml"
+#: the part of the fleet clock (its /fleet/start, /fleet/stop and the time-sync answers)
+CLOCK_PART = "fleet_clock"
+#: the metadata and attachments of the bag the hosts' parts are collected into (fleet_bag.merge.collect_parts)
+BAG_METADATA_FILE = "bag_metadata.yaml"
+
+
+class HostRunError(ValueError):
+    """A host cannot start its share (bad run directory or host name); nothing was started."""
+
+
+@dataclass(frozen=True)
+class _Nodes:
+    """The part of a RunPlan that processes.plan_children reads."""
+
+    run_dir: Path
+    nodes: tuple[NodeEntry, ...]
+    recorder_runs: bool = False
+
+
+def write_hosts(plan: RunPlan, host_of: Mapping[str, str], children: list[Child], *, domain: int, discovery: str,
+                static_peers: str, group: str, clocks: Any, bag_metadata: dict[str, Any]) -> Path:
+    """Write ``hosts.yaml`` (and the collected bag's metadata) into the run directory; its path."""
+    hosts: dict[str, list[str]] = {}
+    for fqn, h in host_of.items():
+        hosts.setdefault(h, []).append(fqn)
+    doc = {
+        "hosts": hosts, "clock_host": host_of[plan.clock_node.fqn], "group": group,
+        "network": {"domain": int(domain), "discovery": discovery, "static_peers": static_peers},
+        "clocks": None if clocks is None else {
+            "reference": clocks.reference, "hosts": list(clocks.hosts), "clients": dict(clocks.clients),
+            "correct": bool(clocks.correct), "bound_s": float(clocks.bound_s)},
+        "processes": {c.name: host_of[c.nodes[0].fqn] for c in children},
+    }
+    path = plan.run_dir / HOSTS_FILE
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    (plan.run_dir / BAG_METADATA_FILE).write_text(yaml.safe_dump(bag_metadata, sort_keys=False), encoding="utf-8")
+    return path
+
+
+@dataclass(frozen=True)
+class HostShare:
+    """What one host starts: its processes (the fleet clock too, on the shore), its network settings."""
+
+    run_dir: Path
+    host: str
+    children: tuple[Child, ...]
+    clock: NodeEntry | None
+    env: dict[str, str]
+    doc: dict[str, Any]
+    duration_s: float
+    startup_timeout_s: float
+    drain_s: float
+
+    @property
+    def parts_dir(self) -> Path:
+        return self.run_dir / PARTS_DIR / self.host
+
+
+def load_share(run_dir: Path, host: str, environ: Mapping[str, str] | None = None) -> HostShare:
+    """Host ``host``'s share of the run prepared in ``run_dir``; HostRunError names what is wrong."""
+    from .fastdds import use_profile
+    from .session import run_environment
+
+    run_dir = run_dir.resolve()
+    hosts_path = run_dir / HOSTS_FILE
+    if not hosts_path.is_file():
+        raise HostRunError(f"--run-dir {run_dir}: holds no {HOSTS_FILE} (prepare it with "
+                           "run SCENARIO --prepare-only --hosts FILE --mode free)")
+    doc = yaml.safe_load(hosts_path.read_text(encoding="utf-8"))
+    nodes_doc = yaml.safe_load((run_dir / "nodes.yaml").read_text(encoding="utf-8"))
+    if host not in doc["hosts"]:
+        raise HostRunError(f"--host: {host!r} is no host of {hosts_path} (hosts: {', '.join(doc['hosts'])})")
+    if (run_dir / PARTS_DIR / host / MANIFEST).exists():
+        raise HostRunError(f"--host {host}: {run_dir / PARTS_DIR / host} holds a finished share already "
+                           "(start from a fresh copy of the prepared run directory)")
+    mine = set(doc["hosts"][host])
+    nodes = tuple(NodeEntry(**e) for e in nodes_doc["nodes"]
+                  if e["namespace"].rstrip("/") + "/" + e["name"] in mine and e["executable"] != "recorder")
+    clock_entry = NodeEntry(**nodes_doc["lockstep"])
+    clock = clock_entry if clock_entry.fqn in mine else None
+    children = plan_children(cast(RunPlan, _Nodes(run_dir, nodes)), doc["group"])
+    net = doc["network"]
+    env = run_environment(os.environ if environ is None else environ, {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"},
+                          domain=net["domain"], discovery=net["discovery"], static_peers=net["static_peers"])
+    use_profile(env, run_dir)
+    clock_params = yaml.safe_load((run_dir / clock_entry.params_file).read_text(encoding="utf-8"))
+    p = clock_params[clock_entry.fqn]["ros__parameters"]
+    return HostShare(run_dir, host, tuple(children), clock, env, doc, float(p["duration"]),
+                     float(p.get("startup_timeout", 60.0)), float(p.get("drain", 0.5)))
+
+
+def _clock_env(share: HostShare, child: Child) -> dict[str, str]:
+    """The clock roles of one process (fleet_bringup.clock_setup.ClockSetup.env_for, from hosts.yaml)."""
+    c = share.doc.get("clocks")
+    if not c:
+        return {}
+    from .clock_setup import ClockSetup
+
+    setup = ClockSetup(c["reference"], tuple(c["hosts"]), c["clients"], {}, bool(c["correct"]), float(c["bound_s"]))
+    return setup.env_for(share.host, child)
+
+
+def run_host(share: HostShare, *, say: Callable[[str], None], start_timeout: float | None = None) -> int:
+    """Start this host's processes, wait for the fleet's start and stop, stop them; 0 if all went well."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.utilities import try_shutdown
+
+    from fleet_ros.node_main import make_executor, spin_for
+    from fleet_ros.recording import PART_ENV, close_part, open_part
+
+    from .supervisor import PARTICIPANT_ENV
+
+    stop_signal: list[int] = []
+    old = {s: signal.signal(s, lambda signum, _f: stop_signal.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    os.environ.update({k: share.env[k] for k in PARTICIPANT_ENV if k in share.env})
+    share.parts_dir.mkdir(parents=True, exist_ok=True)
+    wait_start = start_timeout if start_timeout is not None else share.startup_timeout_s + 30.0
+    args = ["host"]
+    if share.clock is not None:
+        args += ["--ros-args", "--params-file", str(share.run_dir / share.clock.params_file)]
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    failure: str | None = None
+    node: Any = None
+    executor = make_executor()
+    children = list(share.children)
+    try:
+        if share.clock is not None:
+            open_part({PART_ENV: str(share.parts_dir / CLOCK_PART)})  # the fleet clock's own topics
+            from fleet_runtime.fleet_clock import FleetClockNode
+
+            node = FleetClockNode(node_name=share.clock.name, namespace="/")
+        else:
+            node = _watcher()
+        executor.add_node(node)
+        for c in children:
+            env = {**share.env, **_clock_env(share, c), PART_ENV: str(share.parts_dir / c.name)}
+            cwd = Path(c.nodes[0].cwd) if c.nodes[0].cwd else share.run_dir
+            start_child(c, env=env, cwd=cwd)
+        say(f"host {share.host}: started {len(children)} processes"
+            + (" and the fleet clock" if share.clock is not None else "") + "; waiting for the fleet's start")
+        failure = _drive(share, node, executor, children, spin_for, stop_signal, wait_start, say)
+    finally:
+        notes = stop_children(children)
+        if node is not None:
+            executor.remove_node(node)
+            node.destroy_node()
+        close_part()
+        try_shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    for n in notes:
+        say(f"warning: {n}")
+    status = 1 if failure else (128 + stop_signal[0] if stop_signal else 0)
+    manifest = {"host": share.host, "status": status, "message": failure or "finished",
+                "parts": sorted(p.name for p in share.parts_dir.iterdir() if p.is_dir())}
+    (share.parts_dir / MANIFEST).write_text(yaml.safe_dump(manifest, sort_keys=False), encoding="utf-8")
+    say(f"error: host {share.host}: {failure}" if failure else f"host {share.host}: finished; its parts in "
+        f"{share.parts_dir}")
+    return status
+
+
+def _watcher() -> Any:
+    """The node of a host without the fleet clock: it hears /fleet/start and /fleet/stop (latched)."""
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+
+    from fleet_ros.qos import LATCHED_QOS
+    from fleet_ros.topics import START_TOPIC, STOP_TOPIC
+
+    class Watcher(Node):
+        def __init__(self) -> None:
+            super().__init__(f"host_watcher_{os.getpid()}")
+            self.start_ns: int | None = None
+            self.stop_ns: int | None = None
+            self.create_subscription(Clock, START_TOPIC, self._on_start, LATCHED_QOS)
+            self.create_subscription(Clock, STOP_TOPIC, self._on_stop, LATCHED_QOS)
+
+        def _on_start(self, msg: Clock) -> None:
+            self.start_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+        def _on_stop(self, msg: Clock) -> None:
+            self.stop_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    return Watcher()
+
+
+def _hosts_of(share: HostShare, text: str) -> list[str]:
+    """The hosts whose nodes a fleet clock's 'waiting for ...' names."""
+    named = text.partition("waiting for")[2]
+    return sorted({h for h, fqns in share.doc["hosts"].items() for f in fqns if f and f in named})
+
+
+def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], spin_for: Any,
+           stop_signal: list[int], wait_start: float, say: Callable[[str], None]) -> str | None:
+    t0 = time.monotonic()
+    last = 0.0
+    if share.clock is not None:
+        while not node.finished:
+            spin_for(executor, 0.05)
+            if stop_signal and node.stop_ns is None:
+                node.request_stop()
+            dead = dead_child(children)
+            if dead is not None:
+                return f"process {dead.name} exited with status {dead.proc.returncode if dead.proc else None}"
+            if time.monotonic() - last >= 2.0:
+                last = time.monotonic()
+                say(f"fleet t = {node.fleet_now() / 1e9:.1f} s" if node.started
+                    else f"waiting for the nodes: {node.waiting_for()}")
+        if node.failure:
+            hosts = _hosts_of(share, node.failure)
+            return (f"the start failed: host(s) {', '.join(hosts)} never appeared or never got ready; "
+                    if hosts else "") + str(node.failure)
+        return None
+    stop_deadline: float | None = None
+    seen_stop: float | None = None
+    while True:
+        spin_for(executor, 0.05)
+        now = time.monotonic()
+        if stop_signal:
+            return None
+        dead = dead_child(children)
+        if dead is not None and node.stop_ns is None:
+            return f"process {dead.name} exited with status {dead.proc.returncode if dead.proc else None}"
+        if node.start_ns is None:
+            if now - t0 > wait_start:
+                return f"no /fleet/start within {wait_start:g} s (is the host {share.doc['clock_host']} up?)"
+            continue
+        if node.stop_ns is None:
+            if stop_deadline is None:
+                stop_deadline = now + share.duration_s + wait_start
+            if now > stop_deadline:
+                return f"no /fleet/stop within {share.duration_s + wait_start:g} s of the start"
+            continue
+        # the fleet clock's drain (the last messages delivered), counted from when this host heard the stop
+        if seen_stop is None:
+            seen_stop = now
+        elif now - seen_stop >= share.drain_s + 0.2:
+            return None
