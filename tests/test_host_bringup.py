@@ -49,6 +49,7 @@ def test_prepare_for_hosts_writes_hosts_yaml_and_no_namespace(tmp_path: Path) ->
     assert doc["clock_host"] == "shore" and "/fleet_clock" in doc["hosts"]["shore"]
     assert doc["network"] == {"domain": 153, "discovery": "SUBNET", "static_peers": ""}
     assert "/vessel_2/controller" in doc["hosts"]["boat_b"]
+    assert (run_dir / "clock.yaml").is_file()  # each host's processes' clock roles
     for h in HOSTS:
         assert f"run --host {h} --run-dir {run_dir.resolve()}" in out.stderr
     assert (set(list_namespaces()) if shutil.which("ip") else set()) == before

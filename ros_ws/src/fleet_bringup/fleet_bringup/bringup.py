@@ -29,7 +29,7 @@ import math
 import re
 import shutil
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -297,8 +297,10 @@ def _per_host(o: RunOptions, plan: RunPlan, children: list[Child], setup: HostsA
 
     assert setup.host_of is not None
     write_profile(plan.run_dir, LOSSY_LINK_PROFILE)  # UDP across machines, the links' settings
-    clocks = plan_clocks(plan, setup.host_of, children, {}, correct=o.clock_correction, bound_s=o.clock_bound / 1e3)
-    clocks.configure(plan)
+    # real machines: each host's clock is what it is (no emulated shift), measured in-band against the shore's
+    clocks = replace(plan_clocks(plan, setup.host_of, children, (), correct=o.clock_correction,
+                                 bound_s=o.clock_bound / 1e3), emulated=False)
+    clocks.configure(plan)  # the fleet clock's sync hosts, and clock.yaml: each host's processes' roles
     metadata, attachments = bag_metadata(plan)
     metadata.update(clocks.metadata(plan))
     domain = o.domain if o.domain is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)

@@ -3,7 +3,7 @@
 ``run --prepare-only --hosts FILE`` writes the run directory as usual and
 :func:`write_hosts` adds ``hosts.yaml``: which host holds each node, the
 network the hosts share (ROS domain, discovery range, static peers), the
-grouping and the clocks' roles (fleet_bringup.clock_setup). It creates no
+grouping (the clocks' roles are clock.yaml's: fleet_bringup.clock_setup). It creates no
 namespace and no link. The directory is then copied to every machine, and on
 each one ``run --host NAME --run-dir R`` (:func:`run_host`) starts exactly
 that host's processes, in whatever network it finds, with no supervisor
@@ -72,9 +72,7 @@ def write_hosts(plan: RunPlan, host_of: Mapping[str, str], children: list[Child]
     doc = {
         "hosts": hosts, "clock_host": host_of[plan.clock_node.fqn], "group": group,
         "network": {"domain": int(domain), "discovery": discovery, "static_peers": static_peers},
-        "clocks": None if clocks is None else {
-            "reference": clocks.reference, "hosts": list(clocks.hosts), "clients": dict(clocks.clients),
-            "correct": bool(clocks.correct), "bound_s": float(clocks.bound_s)},
+        "clock_reference": None if clocks is None else clocks.reference,  # the roles: clock.yaml
         "processes": {c.name: host_of[c.nodes[0].fqn] for c in children},
     }
     path = plan.run_dir / HOSTS_FILE
@@ -136,14 +134,11 @@ def load_share(run_dir: Path, host: str, environ: Mapping[str, str] | None = Non
 
 
 def _clock_env(share: HostShare, child: Child) -> dict[str, str]:
-    """The clock roles of one process (fleet_bringup.clock_setup.ClockSetup.env_for, from hosts.yaml)."""
-    c = share.doc.get("clocks")
-    if not c:
-        return {}
-    from .clock_setup import ClockSetup
+    """The clock roles of one process (fleet_bringup.clock_setup, from the run directory's clock.yaml)."""
+    from .clock_setup import load_clock_setup
 
-    setup = ClockSetup(c["reference"], tuple(c["hosts"]), c["clients"], {}, bool(c["correct"]), float(c["bound_s"]))
-    return setup.env_for(share.host, child)
+    setup = load_clock_setup(share.run_dir)
+    return {} if setup is None else setup.env_for(share.host, child)
 
 
 def run_host(share: HostShare, *, say: Callable[[str], None], start_timeout: float | None = None) -> int:
