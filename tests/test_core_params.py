@@ -134,3 +134,78 @@ def test_every_gain_field_is_one_declaration(name: str, paper_scenario) -> None:
     flat[decl.name] = [1.0, 0.0, 1.0] if f.size else 0.0
     with pytest.raises(P.ParameterError, match=rf"gains.{name}: must be > 0"):
         P.controller_from_parameters(flat)
+
+
+def _follower_fields() -> list[tuple[str, str, object, str, str]]:
+    """(field path in followers[1], bad value, node ("plant" / "controller"), flat key, reason) of each field of a
+    follower declared once outside the kinds' tables."""
+    return [
+        ("theta", float("inf"), "plant", "theta", "must be finite"),
+        ("initial.eta", [0.0, "1/0", 0.0], "plant", "initial.eta", "cannot read"),
+        ("thrusters.lag", -0.5, "plant", "thrusters.lag", "must be >= 0"),
+        ("thrusters.saturation", [1.0, -2.0, 1.0], "plant", "thrusters.saturation", "must be > 0"),
+    ]
+
+
+@pytest.mark.parametrize("path, bad, node, key, reason", _follower_fields())
+def test_every_follower_field_is_one_declaration(path: str, bad: object, node: str, key: str, reason: str,
+                                                 paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    """theta, initial.*, thrusters.*: the scenario check and the plant node's parameter (its declared default,
+    type and range) come from one Field (fleet_core.vessel, fleet_core.thrusters, fleet_core.params.PLANT_PARAMS)."""
+    import copy
+
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import parse_scenario
+
+    doc = copy.deepcopy(dict(paper_scenario.document))
+    fdoc = doc["followers"][1]
+    if path.startswith("thrusters."):
+        fdoc["thrusters"] = {"lag": 0.1, "saturation": [5.0, 5.0, 5.0]}
+    good = parse_scenario(copy.deepcopy(doc))
+    flat = P.plant_parameters(good, 1)
+    decl = next(d for d in P.PLANT_PARAMS if d.name == key)
+    assert type(decl.default) is type(flat[key])
+    section, _, leaf = path.rpartition(".")
+    (fdoc[section] if section else fdoc)[leaf] = bad
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(doc)
+    assert any(p.startswith(f"followers[1].{path}") and reason in why for p, why in err.value.problems), \
+        err.value.problems
+    if isinstance(bad, list) and all(isinstance(x, float) for x in bad):
+        flat[key] = bad
+        with pytest.raises(P.ParameterError, match=rf"{key}: must be >= 0"):  # 0 stands for no limit there
+            P.plant_from_parameters(flat)
+    elif isinstance(bad, float):
+        flat[key] = bad
+        with pytest.raises(P.ParameterError, match=rf"{key}: {reason}"):
+            P.plant_from_parameters(flat)
+
+
+def test_control_period_and_thetahat_are_one_declaration(paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    """control_period (fleet_core.timing.CONTROL_PERIOD) and initial.thetahat (fleet_core.controller): the
+    scenario check, every node's flat parameter and the declared ParamDecl come from one Field."""
+    import copy
+
+    from fleet_core.errors import ScenarioError
+    from fleet_core.scenario import parse_scenario
+    from fleet_core.timing import CONTROL_PERIOD, CONTROL_PERIOD_PARAM
+
+    assert (CONTROL_PERIOD_PARAM.low, CONTROL_PERIOD_PARAM.high) == CONTROL_PERIOD.bounds()
+    doc = copy.deepcopy(dict(paper_scenario.document))
+    doc["control_period"] = 0.0
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(doc)
+    assert ("control_period", "must be > 0, got 0.0") in err.value.problems
+    for flat, build in ((P.plant_parameters(paper_scenario, 0), P.plant_from_parameters),
+                        (P.controller_parameters(paper_scenario, 0), P.controller_from_parameters)):
+        assert type(flat["control_period"]) is type(CONTROL_PERIOD_PARAM.default)
+        flat["control_period"] = -1.0
+        with pytest.raises(P.ParameterError, match="control_period: must be > 0"):
+            build(flat)
+    doc = copy.deepcopy(dict(paper_scenario.document))
+    doc["followers"][0]["initial"]["thetahat"] = "pi/0"
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(doc)
+    assert any(p == "followers[0].initial.thetahat" for p, _ in err.value.problems)
+    decl = next(d for d in P.CONTROLLER_INITIAL_PARAMS if d.name == "initial.thetahat")
+    assert type(decl.default) is type(P.controller_parameters(paper_scenario, 0)["initial.thetahat"])

@@ -88,9 +88,10 @@ GAIN_FIELDS: tuple[Field, ...] = (
 )
 
 #: The controller node's gain parameters (``gains.<field>``).
-GAIN_PARAMS: tuple[ParamDecl, ...] = tuple(
-    ParamDecl(f"gains.{f.name}", [float(f.default or 0.0)] * f.size, f.description) if f.size
-    else ParamDecl.of_field(f"gains.{f.name}", f, float(f.default or 0.0)) for f in GAIN_FIELDS)
+GAIN_PARAMS: tuple[ParamDecl, ...] = tuple(ParamDecl.of_field(f"gains.{f.name}", f) for f in GAIN_FIELDS)
+
+#: The scenario's ``initial.thetahat`` and the controller node's parameter of that name, declared once.
+INITIAL_THETAHAT = Field("thetahat", "thetahat_i(0)", 0.0)
 
 
 class ControlOutput(NamedTuple):

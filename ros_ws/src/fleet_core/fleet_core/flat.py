@@ -34,12 +34,17 @@ class ParamDecl:
     read_only: bool = True
 
     @staticmethod
-    def of_field(name: str, f: Field, default: ParamValue, description: str = "") -> "ParamDecl":
-        """The declaration of a scalar parameter that holds field ``f`` (its range, closed)."""
-        lo, hi = f.bounds() or (None, None)
+    def of_field(name: str, f: Field, default: ParamValue | None = None, description: str = "",
+                 read_only: bool = True) -> "ParamDecl":
+        """The declaration of a parameter that holds field ``f``: a scalar with its range (closed), or an array
+        of ``f.size`` numbers (ROS arrays have no range: the node's rebuild checks each); ``default``: the
+        field's own."""
+        if default is None:
+            default = [f.cast(f.default or 0.0)] * f.size if f.size else f.cast(f.default or 0.0)
+        lo, hi = (None, None) if f.size else (f.bounds() or (None, None))
         if f.integer and lo is not None and hi is not None:
             lo, hi = int(lo), int(hi)
-        return ParamDecl(name, default, description or f.description, lo, hi)
+        return ParamDecl(name, default, description or f.description, lo, hi, read_only)
 
 
 def seq(p: Mapping[str, ParamValue], key: str) -> Sequence[object]:
@@ -69,6 +74,29 @@ def number(p: Mapping[str, ParamValue], key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{key}: expected a number, got {value!r}")
     return float(value)
+
+
+def field_value(p: Mapping[str, ParamValue], key: str, f: Field) -> float | tuple[float, ...]:
+    """Parameter ``key`` holding field ``f``: :func:`field_vector` if it has a size, else :func:`field_number`."""
+    return field_vector(p, key, f) if f.size else field_number(p, key, f)
+
+
+def field_vector(p: Mapping[str, ParamValue], key: str, f: Field) -> tuple[float, ...]:
+    """Parameter ``key`` as ``f.size`` floats, each checked against the range of field ``f``."""
+    got = vec(p, key, f.size)
+    why = next((w for w in map(f.problem, got) if w is not None), None)
+    if why is not None:
+        raise ParameterError(f"{key}: {why}")
+    return got
+
+
+def field_number(p: Mapping[str, ParamValue], key: str, f: Field) -> float:
+    """Parameter ``key`` as a number checked against the range of field ``f`` (an int for an integer field)."""
+    got = integer(p, key) if f.integer else number(p, key)
+    why = f.problem(got)
+    if why is not None:
+        raise ParameterError(f"{key}: {why}")
+    return got
 
 
 def integer(p: Mapping[str, ParamValue], key: str) -> int:

@@ -20,15 +20,16 @@ from ._validate import Vec3
 from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
                             parse_communication)
 from .errors import ParameterError
-from .flat import ParamDecl, Params, ParamValue, floats, integer, number, seq as _seq, vec as _vec
-from .controller import GAIN_FIELDS, FollowerLaw, Gains
+from .flat import ParamDecl, Params, ParamValue, field_number, field_value, field_vector, floats, integer, number, seq as _seq, vec as _vec
+from .controller import GAIN_FIELDS, INITIAL_THETAHAT, FollowerLaw, Gains
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import Trajectory, trajectory_from_parameters, trajectory_kind_of
 from .quantizers import COMPONENTS, PAPER_QUANTIZER, QUANTIZER_FIELDS, QUANTIZER_KINDS, QuantizerSpec, StateQuantizer
 from .scenario import Scenario
 from .signals import signal_kind_from_parameters, signal_kind_parameters
-from .thrusters import NO_LIMIT, Thrusters
-from .vessel import VesselModel
+from .thrusters import LAG, NO_LIMIT, SATURATION, Thrusters
+from .timing import CONTROL_PERIOD
+from .vessel import INITIAL_ETA, INITIAL_V, THETA, VesselModel
 
 def _flat3x3(m: tuple[Vec3, Vec3, Vec3]) -> list[float]:
     return [float(x) for row in m for x in row]
@@ -37,6 +38,14 @@ def _flat3x3(m: tuple[Vec3, Vec3, Vec3]) -> list[float]:
 def _vec3(p: Mapping[str, ParamValue], key: str) -> Vec3:
     v = _vec(p, key)
     return (v[0], v[1], v[2])
+
+
+def _control_period(p: Mapping[str, ParamValue]) -> float:
+    return field_number(p, CONTROL_PERIOD.name, CONTROL_PERIOD)
+
+
+#: The controller node's parameters of its follower beside the model and the gains: ``initial.thetahat``.
+CONTROLLER_INITIAL_PARAMS: tuple[ParamDecl, ...] = (ParamDecl.of_field("initial.thetahat", INITIAL_THETAHAT),)
 
 
 #: The vessel model's parameters (``M``, ``coriolis``, ``damping.*``), declared once for the two nodes that hold
@@ -78,6 +87,20 @@ class PlantConfig:
     thrusters: Thrusters | None = None
 
 
+#: The thrusters' saturation as a parameter: 0 stands for no limit (a ROS parameter has no infinity).
+_SATURATION_PARAM = replace(SATURATION, description=f"{SATURATION.description}; 0: no limit", low_open=False,
+                            default=0.0)
+
+#: The plant node's parameters of its follower beside the model (MODEL_PARAMS), the integrator and the
+#: disturbance: ``theta``, ``initial.*`` (fleet_core.vessel) and ``thrusters.*`` (fleet_core.thrusters).
+PLANT_PARAMS: tuple[ParamDecl, ...] = (
+    ParamDecl.of_field("theta", THETA),
+    *(ParamDecl.of_field(f"initial.{f.name}", f) for f in (INITIAL_ETA, INITIAL_V)),
+    ParamDecl.of_field("thrusters.saturation", _SATURATION_PARAM, description=f"model error: {_SATURATION_PARAM.description}"),
+    ParamDecl.of_field("thrusters.lag", LAG, description=f"model error: {LAG.description} (0: none)"),
+)
+
+
 def _thruster_parameters(thrusters: Thrusters | None) -> Params:
     """thrusters.* (none at all without thrusters: the parameter file is as it was); 0 stands for no limit."""
     if thrusters is None:
@@ -89,12 +112,9 @@ def _thruster_parameters(thrusters: Thrusters | None) -> Params:
 def _thrusters_from_parameters(p: Mapping[str, ParamValue]) -> Thrusters | None:
     if "thrusters.saturation" not in p and "thrusters.lag" not in p:
         return None
-    sat = _vec(p, "thrusters.saturation") if "thrusters.saturation" in p else (0.0, 0.0, 0.0)
-    if any(s < 0 for s in sat):
-        raise ParameterError(f"thrusters.saturation: limits must be > 0 (0: none), got {list(sat)}")
-    lag = number(p, "thrusters.lag") if "thrusters.lag" in p else 0.0
-    if lag < 0:
-        raise ParameterError(f"thrusters.lag: must be >= 0 s, got {lag}")
+    sat = (field_vector(p, "thrusters.saturation", _SATURATION_PARAM) if "thrusters.saturation" in p
+           else (0.0,) * SATURATION.size)
+    lag = field_number(p, "thrusters.lag", LAG) if "thrusters.lag" in p else 0.0
     if all(s == 0.0 for s in sat) and lag == 0.0:
         return None
     return Thrusters((sat[0] or NO_LIMIT, sat[1] or NO_LIMIT, sat[2] or NO_LIMIT), lag)
@@ -105,8 +125,8 @@ def plant_parameters(scenario: Scenario, i: int) -> Params:
     return {
         "control_period": scenario.control_period,
         **_model_parameters(f.plant_model or f.model),  # the true model (the controller's, unless plant_model)
-        "theta": f.theta,
-        "initial.eta": list(f.eta0), "initial.v": list(f.v0),
+        THETA.name: f.theta,
+        f"initial.{INITIAL_ETA.name}": list(f.eta0), f"initial.{INITIAL_V.name}": list(f.v0),
         "integrator.method": scenario.integrator.method,
         "integrator.substeps": scenario.integrator.substeps,
         "integrator.rtol": scenario.integrator.rtol,
@@ -117,12 +137,13 @@ def plant_parameters(scenario: Scenario, i: int) -> Params:
 
 
 def plant_from_parameters(p: Mapping[str, ParamValue]) -> PlantConfig:
-    plant = Plant(_model_from_parameters(p), number(p, "theta"), signal_kind_from_parameters("disturbance", p))
+    plant = Plant(_model_from_parameters(p), field_number(p, THETA.name, THETA),
+                  signal_kind_from_parameters("disturbance", p))
     method = str(p["integrator.method"])
     if method not in INTEGRATORS:
         raise ParameterError(f"integrator.method: {INTEGRATORS.unknown(method)}")
     spec = IntegratorSpec(method, integer(p, "integrator.substeps"), number(p, "integrator.rtol"))
-    return PlantConfig(plant, _vec3(p, "initial.eta"), _vec3(p, "initial.v"), spec, number(p, "control_period"),
+    return PlantConfig(plant, _vec3(p, "initial.eta"), _vec3(p, "initial.v"), spec, _control_period(p),
                        _thrusters_from_parameters(p))
 
 
@@ -207,14 +228,8 @@ def _gain_parameters(gains: Gains) -> Params:
 
 
 def _gains_from_parameters(p: Mapping[str, ParamValue]) -> Gains:
-    values: dict[str, Any] = {}  # each field as GAIN_FIELDS declares it: a number or a Vec3
-    for f in GAIN_FIELDS:
-        key = f"gains.{f.name}"
-        got = _vec(p, key, f.size) if f.size else (number(p, key),)
-        why = next((w for w in map(f.problem, got) if w is not None), None)
-        if why is not None:
-            raise ParameterError(f"{key}: {why}")
-        values[f.name] = (got[0], got[1], got[2]) if f.size else got[0]
+    # each field as GAIN_FIELDS declares it: a number or a Vec3
+    values: dict[str, Any] = {f.name: field_value(p, f"gains.{f.name}", f) for f in GAIN_FIELDS}
     return Gains(**values)
 
 
@@ -234,7 +249,7 @@ def controller_parameters(scenario: Scenario, i: int) -> Params:
         "out_neighbour_weights": out_w or [0.0],
         **_model_parameters(f.model),
         **_gain_parameters(f.gains),
-        "initial.thetahat": f.thetahat0,
+        f"initial.{INITIAL_THETAHAT.name}": f.thetahat0,
         "variant": scenario.variant,
         "alpha_sweeps": sweeps,
         "publish_derived": scenario.publish_derived,
@@ -254,8 +269,8 @@ def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
         out_weight_squares=float(sum(w * w for w in out_w)), N=integer(p, "followers"),
         variant=str(p["variant"]),
     )
-    return ControllerConfig(law, names, b > 0, number(p, "initial.thetahat"), integer(p, "alpha_sweeps"),
-                            number(p, "control_period"))
+    return ControllerConfig(law, names, b > 0, field_number(p, "initial.thetahat", INITIAL_THETAHAT),
+                            integer(p, "alpha_sweeps"), _control_period(p))
 
 
 # --- leader (leader_node) -----------------------------------------------------------

@@ -22,7 +22,7 @@ import yaml
 
 from ._validate import Vec3
 from .communication import CommunicationPolicy, parse_communication
-from .controller import VARIANTS, FollowerLaw, Gains
+from .controller import INITIAL_THETAHAT, VARIANTS, FollowerLaw, Gains
 from .errors import GraphError, ScenarioError
 from .faults import fault_problems
 from .fleet import expand_fleet
@@ -36,8 +36,8 @@ from .scenario_sections import (OutsidePlant, parse_disturbance, parse_gains, pa
                                 parse_outside_plant, parse_plant_model, parse_quantizer, parse_thrusters)
 from .signals import SinusoidSignal
 from .thrusters import Thrusters
-from .timing import FreeRunning, parse_free_running
-from .vessel import VesselModel
+from .timing import CONTROL_PERIOD, FreeRunning, parse_free_running
+from .vessel import INITIAL_ETA, INITIAL_V, THETA, VesselModel
 from .yaml_file import YamlFileError, read_yaml
 
 T = TypeVar("T")
@@ -159,6 +159,8 @@ def steps_for(duration: float, period: float) -> int:
 
 
 _FOLLOWER_KEYS = ("name", "M", "coriolis", "damping", "theta", "initial", "gains")
+#: ``initial:`` of a follower: the plant's state, the controller's estimate (declared where they belong)
+_INITIAL = (INITIAL_ETA, INITIAL_V, INITIAL_THETAHAT)
 
 
 def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpec, ...] | None,
@@ -171,11 +173,11 @@ def _follower(ck: FieldChecker, value: Any, path: str, quant: tuple[QuantizerSpe
         ck.fail(join_path(path, "name"), f"must match {NAME_RE.pattern} (it becomes a ROS namespace), got {name!r}")
         name = None
     model = parse_model(ck, doc, path)
-    theta = ck.number(doc["theta"], join_path(path, "theta")) if "theta" in doc else None
-    init = ck.mapping(doc["initial"], join_path(path, "initial"), ("eta", "v", "thetahat")) if "initial" in doc else None
-    eta0 = ck.vector(init["eta"], join_path(path, "initial.eta"), 3) if init and "eta" in init else None
-    v0 = ck.vector(init["v"], join_path(path, "initial.v"), 3) if init and "v" in init else None
-    th0 = ck.number(init["thetahat"], join_path(path, "initial.thetahat")) if init and "thetahat" in init else None
+    theta = ck.field_number(doc["theta"], join_path(path, "theta"), THETA) if "theta" in doc else None
+    init = ck.mapping(doc["initial"], join_path(path, "initial"), [f.name for f in _INITIAL]) \
+        if "initial" in doc else None
+    eta0, v0, th0 = (ck.field(init[f.name], join_path(path, f"initial.{f.name}"), f) if init and f.name in init
+                     else None for f in _INITIAL)
     gains = parse_gains(ck, doc["gains"], join_path(path, "gains")) if "gains" in doc else None
     if "quantizer" in doc:
         quant = parse_quantizer(ck, doc["quantizer"], join_path(path, "quantizer"))
@@ -274,7 +276,7 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
     description = doc.get("description", "")
     if not isinstance(description, str):
         ck.fail("description", "expected a string")
-    period = ck.number(doc["control_period"], "control_period", positive=True) if "control_period" in doc else None
+    period = ck.field_number(doc["control_period"], "control_period", CONTROL_PERIOD) if "control_period" in doc else None
     if period is not None and (abs(period * NS - round(period * NS)) > 1e-6 or round(period * NS) < 1):
         ck.fail("control_period", f"must be a whole number of nanoseconds (stamps are k*T), got {period}")
     duration = ck.number(doc["duration"], "duration", positive=True) if "duration" in doc else None

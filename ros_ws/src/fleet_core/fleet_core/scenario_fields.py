@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .kinds import K, Kinds
+from .kinds import Field, K, Kinds
 
 _BINOPS: dict[type, Callable[[float, float], float]] = {
     ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
@@ -122,6 +122,28 @@ class FieldChecker:
                 return None
             data.append(vec)
         return np.array(data, dtype=np.float64)
+
+    def field(self, value: Any, path: str, f: Field) -> float | tuple[float, ...] | None:
+        """The value of declared field ``f``: :meth:`field_vector` if it has a size, else :meth:`field_number`."""
+        return self.field_vector(value, path, f) if f.size else self.field_number(value, path, f)
+
+    def field_vector(self, value: Any, path: str, f: Field) -> tuple[float, ...] | None:
+        """A list of ``f.size`` numbers, each checked against the range of field ``f`` (a problem named
+        ``path[j]``); None after reporting why not."""
+        vec = self.vector(value, path, f.size)
+        bad = [(j, why) for j, x in enumerate(vec or []) if (why := f.problem(x)) is not None]
+        for j, why in bad:
+            self.fail(f"{path}[{j}]", why)
+        return None if vec is None or bad else tuple(vec)
+
+    def field_number(self, value: Any, path: str, f: Field) -> float | None:
+        """One number checked against the range of field ``f`` (an int for an integer field); None after
+        reporting why not."""
+        num = self.number(value, path)
+        why = f.problem(num) if num is not None else None
+        if why is not None:
+            self.fail(path, why)
+        return None if why is not None or num is None else f.cast(num)
 
     def kind_of(self, value: Any, path: str, table: Kinds[K]) -> K | None:
         """The entry of ``table`` a ``{kind: NAME, ...}`` section names (None after reporting why not)."""

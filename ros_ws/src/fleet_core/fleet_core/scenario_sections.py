@@ -20,7 +20,7 @@ from .leader import TRAJECTORY_KINDS, Trajectory
 from .quantizers import COMPONENTS, QUANTIZER_KINDS, QuantizerSpec
 from .scenario_fields import FieldChecker, join_path
 from .signals import SinusoidSignal, parse_signal
-from .thrusters import NO_LIMIT, Thrusters
+from .thrusters import LAG, NO_LIMIT, SATURATION, Thrusters
 from .vessel import VesselModel
 
 
@@ -93,21 +93,7 @@ def parse_gains(ck: FieldChecker, value: Any, path: str) -> Gains | None:
     doc = ck.mapping(value, path, [f.name for f in GAIN_FIELDS])
     if doc is None or any(f.name not in doc for f in GAIN_FIELDS):
         return None
-    values: dict[str, Any] = {}
-    for f in GAIN_FIELDS:
-        p = join_path(path, f.name)
-        if f.size:
-            vec = ck.vector(doc[f.name], p, f.size)
-            bad = [(j, why) for j, x in enumerate(vec or []) if (why := f.problem(x)) is not None]
-            for j, why in bad:
-                ck.fail(f"{p}[{j}]", why)
-            values[f.name] = None if vec is None or bad else tuple(vec)
-        else:
-            num = ck.number(doc[f.name], p)
-            why = f.problem(num) if num is not None else None
-            if why is not None:
-                ck.fail(p, why)
-            values[f.name] = None if why is not None else num
+    values: dict[str, Any] = {f.name: ck.field(doc[f.name], join_path(path, f.name), f) for f in GAIN_FIELDS}
     if any(v is None for v in values.values()):
         return None
     return Gains(**values)
@@ -243,8 +229,9 @@ def parse_plant_model(ck: FieldChecker, value: Any, path: str, model: VesselMode
 
 
 def parse_thrusters(ck: FieldChecker, value: Any, path: str) -> Thrusters | None:
-    """``thrusters: {saturation: s or [s1, s2, s3] (> 0), lag: T_lag (>= 0, s)}``, at least one of the two."""
-    doc = ck.mapping(value, path, (), ("saturation", "lag"))
+    """``thrusters: {saturation: s or [s1, s2, s3] (> 0), lag: T_lag (>= 0, s)}``, at least one of the two
+    (fleet_core.thrusters.SATURATION, LAG)."""
+    doc = ck.mapping(value, path, (), (SATURATION.name, LAG.name))
     if doc is None:
         return None
     if not doc:
@@ -255,14 +242,11 @@ def parse_thrusters(ck: FieldChecker, value: Any, path: str) -> Thrusters | None
         spath = join_path(path, "saturation")
         raw = doc["saturation"]
         if isinstance(raw, (list, tuple)):
-            sat = ck.vector(raw, spath, 3, positive=True)
-        else:
-            num = ck.number(raw, spath, positive=True)
-            sat = None if num is None else [num] * 3
-    lag = ck.number(doc.get("lag", 0.0), join_path(path, "lag"))
-    if lag is not None and lag < 0:
-        ck.fail(join_path(path, "lag"), f"must be >= 0 (s), got {lag}")
-        lag = None
+            sat = ck.field_vector(raw, spath, SATURATION)
+        else:  # one limit for the three components
+            num = ck.field_number(raw, spath, SATURATION)
+            sat = None if num is None else [num] * SATURATION.size
+    lag = ck.field_number(doc.get("lag", LAG.default), join_path(path, "lag"), LAG)
     if sat is None or lag is None:
         return None
     return Thrusters((float(sat[0]), float(sat[1]), float(sat[2])), float(lag))

@@ -25,9 +25,18 @@ from dataclasses import dataclass, replace
 
 from ._validate import Vec3
 from .integrators import IntegratorSpec, Plant, integrate_period
+from .kinds import Field
 from .vessel import State6
 
 NO_LIMIT = math.inf
+
+#: The fields of a follower's ``thrusters:`` (fleet_core.scenario_sections.parse_thrusters) and of the plant
+#: node's ``thrusters.*`` parameters (fleet_core.params.PLANT_PARAMS), declared once. A parameter writes no
+#: limit as 0 (a ROS parameter has no infinity); the lag's descriptor stops at an hour.
+SATURATION = Field("saturation", "|tau_j| <= limit per component (surge [N], sway [N], yaw [N m])",
+                   low=0.0, low_open=True, size=3)
+LAG = Field("lag", "thruster time constant T_lag [s] of T_lag d(tau_applied)/dt = tau_cmd - tau_applied", 0.0,
+            low=0.0, unit="s", ros_range=(0.0, 3600.0))
 
 
 def saturate(tau: Vec3, limits: Vec3) -> Vec3:

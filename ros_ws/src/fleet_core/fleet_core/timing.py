@@ -29,7 +29,17 @@ from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
+from .flat import ParamDecl
+from .kinds import Field
+
 NS = 1_000_000_000
+
+#: The control period T [s] (the scenario's ``control_period``, every node's parameter of that name), declared
+#: once: > 0 and a whole number of ns (the scenario checks that; stamps are k T); a node's descriptor enforces
+#: [1 us, 1 h]; ``default``: what a node starts from without a parameter file.
+CONTROL_PERIOD = Field("control_period", "control period T [s]; stamps are k*T", 0.01, low=0.0, low_open=True,
+                       unit="s", ros_range=(1e-6, 3600.0))
+CONTROL_PERIOD_PARAM = ParamDecl.of_field(CONTROL_PERIOD.name, CONTROL_PERIOD)
 
 #: How the quantizer publishes q(eta), q(vbar) in the free-running mode.
 PUBLISH_MODES = ("on_change", "every_step")

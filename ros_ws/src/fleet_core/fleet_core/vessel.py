@@ -27,6 +27,15 @@ from numpy.typing import NDArray
 
 from ._validate import Vec3, as_finite, as_matrix, as_vec3, as_vector
 from .errors import DivergenceError, ShapeError
+from .kinds import Field
+
+#: A follower's plant fields that are no part of its model, declared once: the scenario's ``theta`` and
+#: ``initial.eta`` / ``initial.v`` (fleet_core.scenario), the plant node's parameters of the same names
+#: (fleet_core.params.PLANT_PARAMS); ``default``: what a plant node starts from without a parameter file.
+THETA = Field("theta", "true damping scale theta, D(v) = theta Gamma(v) (unknown to the controller)", 0.0,
+              ros_range=(-1e12, 1e12))
+INITIAL_ETA = Field("eta", "eta(0) = (x [m], y [m], psi [rad])", 0.0, size=3)
+INITIAL_V = Field("v", "v(0) body velocity (surge [m/s], sway [m/s], yaw rate [rad/s])", 0.0, size=3)
 
 State6 = tuple[float, float, float, float, float, float]
 

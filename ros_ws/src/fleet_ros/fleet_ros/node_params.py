@@ -21,6 +21,7 @@ from rclpy.node import Node
 
 from fleet_core.errors import FleetError
 from fleet_core.flat import ParamDecl
+from fleet_core.timing import CONTROL_PERIOD_PARAM
 
 
 T = TypeVar("T")
@@ -58,9 +59,7 @@ class ParamSpec(ParamDecl):
 
 
 #: Parameters every fleet node has besides use_sim_time.
-COMMON_PARAMS = (
-    ParamSpec("control_period", 0.01, "control period T [s]; stamps are k*T", 1e-6, 3600.0),
-)
+COMMON_PARAMS = ParamSpec.of((CONTROL_PERIOD_PARAM,))  # control_period (fleet_core.timing.CONTROL_PERIOD)
 
 
 #: Whether a node publishes its derived values (fleet_core.layouts.DERIVED_LEAVES; the scenario's publish_derived).

@@ -51,7 +51,8 @@ from rclpy.node import Node
 
 from fleet_core.communication import EventGate
 from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
-from fleet_core.params import MODEL_PARAMS, ControllerConfig, communication_from_parameters, controller_from_parameters
+from fleet_core.params import (CONTROLLER_INITIAL_PARAMS, MODEL_PARAMS, ControllerConfig, communication_from_parameters,
+                               controller_from_parameters)
 from fleet_core.timing import NodeClock, ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
@@ -73,7 +74,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("out_neighbour_weights", [0.0], "a_ki of the followers receiving from this one (Cbar2); [0.0] for none"),
     *ParamSpec.of(MODEL_PARAMS),  # M, coriolis, damping.* (fleet_core.params)
     *ParamSpec.of(GAIN_PARAMS),  # gains.* (fleet_core.controller.GAIN_FIELDS)
-    ParamSpec("initial.thetahat", 0.0, "thetahat_i(0)"),
+    *ParamSpec.of(CONTROLLER_INITIAL_PARAMS),  # initial.thetahat (fleet_core.controller.INITIAL_THETAHAT)
     ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "
                                  "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),

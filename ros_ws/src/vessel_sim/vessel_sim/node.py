@@ -27,7 +27,7 @@ from rclpy.node import Node
 
 from fleet_core.integrators import integrate_period
 from fleet_core.integrators import INTEGRATOR_PARAMS
-from fleet_core.params import MODEL_PARAMS, PlantConfig, plant_from_parameters
+from fleet_core.params import MODEL_PARAMS, PLANT_PARAMS, PlantConfig, plant_from_parameters
 from fleet_core.signals import signal_kind_decls
 from fleet_core.simulator import sample_time
 from fleet_core.errors import DivergenceError
@@ -43,15 +43,9 @@ from fleet_ros.visualization import VISUALIZATION_PARAMS, PoseView
 
 PARAMS = COMMON_PARAMS + (
     *ParamSpec.of(MODEL_PARAMS),  # M, coriolis, damping.* (fleet_core.params)
-    ParamSpec("theta", 0.0, "true damping scale theta, D(v) = theta Gamma(v) (unknown to the controller)", -1e12, 1e12),
-    ParamSpec("initial.eta", [0.0, 0.0, 0.0], "eta(0) = (x [m], y [m], psi [rad])"),
-    ParamSpec("initial.v", [0.0, 0.0, 0.0], "v(0) body velocity (surge [m/s], sway [m/s], yaw rate [rad/s])"),
     *ParamSpec.of(INTEGRATOR_PARAMS),  # fleet_core.integrators
     *ParamSpec.of(signal_kind_decls("disturbance", "m/s^2 or rad/s^2")),  # fleet_core.signals.DISTURBANCE_KINDS
-    ParamSpec("thrusters.saturation", [0.0, 0.0, 0.0], "model error: |tau_j| <= limit per component (surge [N], "
-                                                        "sway [N], yaw [N m]); 0: no limit"),
-    ParamSpec("thrusters.lag", 0.0, "model error: thruster time constant T_lag [s] of "
-                                    "T_lag d(tau_applied)/dt = tau_cmd - tau_applied (0: none)", 0.0, 3600.0),
+    *ParamSpec.of(PLANT_PARAMS),  # theta, initial.*, thrusters.* (fleet_core.params)
     *VISUALIZATION_PARAMS,
     PUBLISH_DERIVED,
     *timing_params(),
