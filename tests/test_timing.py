@@ -82,6 +82,34 @@ def test_bad_free_running_sections_are_named(section: object, path: str) -> None
     assert path in str(info.value)
 
 
+@pytest.mark.parametrize("name", ["max_input_age", "start_lead", "controller_offset", "level_offset",
+                                  "heartbeat_period", "clocks.period", "clocks.phase"])
+def test_every_free_running_field_is_one_declaration(name: str) -> None:
+    """fleet_core.timing's Fields: FreeRunning's default, the scenario check (its reason) and the node parameter
+    that carries the field (its default and its range) come from one declaration."""
+    from fleet_core import timing as TM
+
+    f = {"max_input_age": TM.MAX_INPUT_AGE, "start_lead": TM.START_LEAD, "controller_offset": TM.CONTROLLER_OFFSET,
+         "level_offset": TM.LEVEL_OFFSET, "heartbeat_period": TM.HEARTBEAT_PERIOD, "clocks.period": TM.CLOCK_PERIOD,
+         "clocks.phase": TM.CLOCK_PHASE}[name]
+    if not name.startswith("clocks."):
+        assert getattr(FreeRunning(), name) == f.default
+    bad = (f.high or 0.0) * 2 + 1.0
+    section = {"clocks": {"leader": {f.name: bad}}} if name.startswith("clocks.") else {f.name: bad}
+    why = f.problem(bad)
+    assert why is not None
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(dict(load_scenario(PAPER_SCENARIO).document, free_running=section))
+    path = f"free_running.clocks.leader.{f.name}" if name.startswith("clocks.") else f"free_running.{name}"
+    assert (path, why) in info.value.problems
+    decls = {d.name: d for d in (TM.MAX_INPUT_AGE_PARAM, TM.START_LEAD_PARAM, *TM.timing_decls())}
+    decl = decls.get({"clocks.period": "timing.period", "clocks.phase": "timing.phase"}.get(name, name))
+    if decl is not None:  # the node parameter: the field's range (a clock's period: 0 for "the control period")
+        bounds = f.bounds()
+        assert decl.high == (bounds[1] if bounds is not None else f.high)
+        assert decl.default == (0.0 if name == "clocks.period" else f.default)
+
+
 def test_free_running_round_trips_through_the_scenario() -> None:
     sc = load_scenario(PAPER_SCENARIO)
     fr = sc.free_running.with_overrides(heartbeat_period=0.5, max_input_age=0.8, publish="every_step")

@@ -23,7 +23,6 @@ Definitions used throughout (README, "Free-running mode"):
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -99,6 +98,26 @@ class NodeClock:
         return (t_ns - self.phase_ns) // self.period_ns
 
 
+#: The numeric fields of ``free_running:`` (:class:`FreeRunning`), declared once: the scenario check
+#: (:func:`validate_free_running`) and the node parameters that carry them (:data:`MAX_INPUT_AGE_PARAM` of the
+#: controller, :data:`START_LEAD_PARAM` of the fleet clock, the ``timing.*`` of :data:`TIMING_PARAMS`).
+HEARTBEAT_PERIOD = Field("heartbeat_period", "heartbeat of the q(eta), q(vbar) rules sent on events", None,
+                         low=0.0, high=3600.0, low_open=True, unit="s")
+MAX_INPUT_AGE = Field("max_input_age", "an input older than this at use is reported stale [s] (it is still held); "
+                      "must exceed the heartbeats of the communication policy's rules", 1.5, low=0.0, high=3600.0,
+                      low_open=True, unit="s", ros_range=(1e-3, 3600.0))
+CONTROLLER_OFFSET = Field("controller_offset", "the controllers' deadline after their sample (fraction of T)",
+                          0.3, low=0.0, high=1.0, high_open=True)
+LEVEL_OFFSET = Field("level_offset", "extra deadline per topological level of the follower graph (fraction of T)",
+                     0.05, low=0.0, high=1.0, high_open=True)
+START_LEAD = Field("start_lead", "seconds between publishing /fleet/start and fleet time 0", 0.5, low=0.0, high=60.0,
+                   low_open=True, unit="s", ros_range=(1e-3, 60.0))
+#: ``free_running.clocks.<node>``: a node's own period and phase
+CLOCK_PERIOD = Field("period", "period of this node's timer [s]", None, low=1e-4, high=3600.0, unit="s")
+CLOCK_PHASE = Field("phase", "fleet time of this node's first tick [s]; tick j is due at phase + j period", 0.0,
+                    low=0.0, high=3600.0, unit="s")
+
+
 @dataclass(frozen=True)
 class FreeRunning:
     """Settings of the free-running mode (scenario section ``free_running:``).
@@ -125,10 +144,10 @@ class FreeRunning:
 
     publish: str = "on_change"
     heartbeat_period: float | None = None
-    max_input_age: float = 1.5
-    controller_offset: float = 0.3
-    level_offset: float = 0.05
-    start_lead: float = 0.5
+    max_input_age: float = float(MAX_INPUT_AGE.default or 0.0)
+    controller_offset: float = float(CONTROLLER_OFFSET.default or 0.0)
+    level_offset: float = float(LEVEL_OFFSET.default or 0.0)
+    start_lead: float = float(START_LEAD.default or 0.0)
     clocks: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
     def to_document(self) -> dict[str, Any]:
@@ -185,6 +204,37 @@ _FREE_KEYS = ("publish", "heartbeat_period", "max_input_age", "controller_offset
               "start_lead", "clocks")
 
 
+#: The controller's ``max_input_age`` (changeable while it runs) and the fleet clock's ``start_lead``.
+MAX_INPUT_AGE_PARAM = ParamDecl.of_field(MAX_INPUT_AGE.name, MAX_INPUT_AGE, description=f"free mode: "
+                                         f"{MAX_INPUT_AGE.description}", read_only=False)
+START_LEAD_PARAM = ParamDecl.of_field(START_LEAD.name, START_LEAD)
+
+
+def timing_decls(*, clocked: bool = True, deadline: bool = False) -> tuple[ParamDecl, ...]:
+    """The ``timing.*`` parameters of a fleet node (``clocked``: it has a timer of its own, :data:`CLOCKED_NODES`
+    and the leader); ``timing.period`` / ``timing.phase`` hold its clock (:meth:`FreeRunning.clock_of`);
+    ``deadline``: a node driven by its samples (the controller), with the latest time of its tick after its due
+    time (:meth:`FreeRunning.deadline_of`)."""
+    rows = [
+        ParamDecl("timing.mode", RunMode.LOCKSTEP.value, "lockstep (ticks of /lockstep/tick, stamps k*T) or free "
+                  "(own clock, stamps in fleet time since /fleet/start)"),
+        ParamDecl("timing.duration", 0.0, "free mode: fleet time [s] after which the node stops ticking (0: none)",
+                  0.0, 1e9),
+    ]
+    if clocked:
+        rows += [
+            # 0: not set (the control period); a set one lies in CLOCK_PERIOD's range
+            ParamDecl("timing.period", 0.0, f"free mode: {CLOCK_PERIOD.description} (0: control_period)", 0.0,
+                      CLOCK_PERIOD.high),
+            ParamDecl.of_field("timing.phase", CLOCK_PHASE, description=f"free mode: {CLOCK_PHASE.description}"),
+        ]
+    if deadline:
+        rows.append(ParamDecl("timing.deadline", 0.0, "free mode: tick j runs as soon as the node's own sample of "
+                              "period j (and the every-tick inputs it waits for) is in, at the latest this long "
+                              "after it is due, on what it holds [s] (0: at the due time)", 0.0, 3600.0))
+    return tuple(rows)
+
+
 def validate_free_running(fr: FreeRunning, followers: Sequence[str] | None = None) -> list[tuple[str, str]]:
     """Problems of a :class:`FreeRunning` as (field path, reason) pairs."""
     p = "free_running"
@@ -192,18 +242,15 @@ def validate_free_running(fr: FreeRunning, followers: Sequence[str] | None = Non
     if fr.publish not in PUBLISH_MODES:
         out.append((f"{p}.publish", f"unknown {fr.publish!r}, expected one of: {', '.join(PUBLISH_MODES)}"))
 
-    def positive(name: str, value: float, high: float = 3600.0) -> None:
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= high):
-            out.append((f"{p}.{name}", f"must be a number in (0, {high:g}], got {value!r}"))
+    def check(path: str, value: Any, f: Field) -> None:
+        why = (f.problem(value) if isinstance(value, (int, float)) and not isinstance(value, bool)
+               else f"expected a number, got {value!r}")
+        if why is not None:
+            out.append((path, why))
 
-    if fr.heartbeat_period is not None:
-        positive("heartbeat_period", fr.heartbeat_period)
-    positive("max_input_age", fr.max_input_age)
-    positive("start_lead", fr.start_lead, 60.0)
-    for name in ("controller_offset", "level_offset"):
-        value = getattr(fr, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 <= value < 1):
-            out.append((f"{p}.{name}", f"must be a fraction of T in [0, 1), got {value!r}"))
+    for f in (HEARTBEAT_PERIOD, MAX_INPUT_AGE, START_LEAD, CONTROLLER_OFFSET, LEVEL_OFFSET):
+        if getattr(fr, f.name) is not None:  # heartbeat_period: None is the policy's own
+            check(f"{p}.{f.name}", getattr(fr, f.name), f)
     if not out and fr.heartbeat_period is not None and fr.max_input_age <= fr.heartbeat_period:
         out.append((f"{p}.max_input_age", f"must exceed heartbeat_period ({fr.heartbeat_period:g} s): an "
                     f"unchanged q is up to that old, got {fr.max_input_age:g}"))
@@ -215,17 +262,12 @@ def validate_free_running(fr: FreeRunning, followers: Sequence[str] | None = Non
         if allowed is not None and key not in allowed:
             out.append((path, "unknown node (allowed: leader, <follower>/vessel_sim, <follower>/controller)"))
             continue
-        if not isinstance(value, Mapping) or not value or set(value) - {"period", "phase"}:
+        if not isinstance(value, Mapping) or not value or set(value) - {CLOCK_PERIOD.name, CLOCK_PHASE.name}:
             out.append((path, "expected a mapping with period and/or phase [s]"))
             continue
-        if "period" in value:
-            period = value["period"]
-            if not (isinstance(period, (int, float)) and math.isfinite(period) and 1e-4 <= period <= 3600):
-                out.append((f"{path}.period", f"must be a number in [1e-4, 3600] s, got {period!r}"))
-        if "phase" in value:
-            phase = value["phase"]
-            if not (isinstance(phase, (int, float)) and math.isfinite(phase) and 0 <= phase <= 3600):
-                out.append((f"{path}.phase", f"must be a number in [0, 3600] s, got {phase!r}"))
+        for f in (CLOCK_PERIOD, CLOCK_PHASE):
+            if f.name in value:
+                check(f"{path}.{f.name}", value[f.name], f)
     return out
 
 

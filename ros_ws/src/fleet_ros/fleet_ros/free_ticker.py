@@ -187,27 +187,12 @@ class FreeTicker:
 
 
 def timing_params(*, clocked: bool = True, deadline: bool = False) -> tuple[Any, ...]:
-    """The ``timing.*`` parameters of a fleet node (ParamSpec rows, see node_params); ``deadline``: a node
-    driven by its samples (the controller), with the latest time of its tick after its due time."""
+    """The ``timing.*`` parameters of a fleet node (fleet_core.timing.timing_decls, as ParamSpec rows)."""
+    from fleet_core.timing import timing_decls
+
     from .node_params import ParamSpec
 
-    rows = [
-        ParamSpec("timing.mode", "lockstep", "lockstep (ticks of /lockstep/tick, stamps k*T) or free (own clock, "
-                  "stamps in fleet time since /fleet/start)"),
-        ParamSpec("timing.duration", 0.0, "free mode: fleet time [s] after which the node stops ticking (0: none)",
-                  0.0, 1e9),
-    ]
-    if clocked:
-        rows += [
-            ParamSpec("timing.period", 0.0, "free mode: period of this node's timer [s] (0: control_period)", 0.0, 3600.0),
-            ParamSpec("timing.phase", 0.0, "free mode: fleet time of this node's first tick [s]; tick j is due at "
-                      "phase + j period", 0.0, 3600.0),
-        ]
-    if deadline:
-        rows.append(ParamSpec("timing.deadline", 0.0, "free mode: tick j runs as soon as the node's own sample of "
-                              "period j (and the every-tick inputs it waits for) is in, at the latest this long "
-                              "after it is due, on what it holds [s] (0: at the due time)", 0.0, 3600.0))
-    return tuple(rows)
+    return ParamSpec.of(timing_decls(clocked=clocked, deadline=deadline))
 
 
 def clock_of(values: dict[str, Any]) -> NodeClock:

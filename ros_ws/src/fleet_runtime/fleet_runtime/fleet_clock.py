@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from fleet_core.timing import NS, seconds_to_ns
+from fleet_core.timing import NS, START_LEAD_PARAM, seconds_to_ns
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, declare
 from fleet_ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS
@@ -40,7 +40,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("timed", [""], "fully qualified names of the nodes that must hear /fleet/start and /fleet/stop "
               "(every node counting fleet time, and the recorder): both go out once both writers matched each "
               "one's subscription"),
-    ParamSpec("start_lead", 0.5, "seconds between publishing /fleet/start and fleet time 0", 1e-3, 60.0),
+    *ParamSpec.of((START_LEAD_PARAM,)),  # start_lead (fleet_core.timing.START_LEAD)
     ParamSpec("drain", 0.5, "seconds after /fleet/stop before the run is over (last deliveries)", 0.0, 60.0),
     ParamSpec("clock_sync_hosts", [""], "hosts whose clock offset to this one must be estimated before the start "
               "(every host of the run but this one; fleet_ros.time_sync): this node answers their time-sync requests"),

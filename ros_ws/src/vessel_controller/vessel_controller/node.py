@@ -53,7 +53,7 @@ from fleet_core.communication import EventGate
 from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
 from fleet_core.params import (CONTROLLER_INITIAL_PARAMS, MODEL_PARAMS, ControllerConfig, communication_from_parameters,
                                controller_from_parameters)
-from fleet_core.timing import NodeClock, ns_to_seconds, seconds_to_ns
+from fleet_core.timing import MAX_INPUT_AGE_PARAM, NodeClock, ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, NamedOut, StampedOut, Unpublished, subscribe_stamped
@@ -80,9 +80,7 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
-    ParamSpec("max_input_age", 1.5, "free mode: an input older than this at use is reported stale [s] (it is "
-              "still held); must exceed the heartbeats of the communication policy's rules", 1e-3, 3600.0,
-              read_only=False),
+    *ParamSpec.of((MAX_INPUT_AGE_PARAM,)),  # max_input_age (fleet_core.timing.MAX_INPUT_AGE)
     PUBLISH_DERIVED,
     *communication_params(),
     *timing_params(deadline=True),
