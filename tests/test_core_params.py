@@ -209,3 +209,32 @@ def test_control_period_and_thetahat_are_one_declaration(paper_scenario) -> None
     assert any(p == "followers[0].initial.thetahat" for p, _ in err.value.problems)
     decl = next(d for d in P.CONTROLLER_INITIAL_PARAMS if d.name == "initial.thetahat")
     assert type(decl.default) is type(P.controller_parameters(paper_scenario, 0)["initial.thetahat"])
+
+
+def test_the_graph_fields_are_one_declaration(paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    """fleet_core.graph's fields: the scenario's graph check, the controller's row of the graph (flat parameters)
+    and their ParamDecls (default, type, range) come from one declaration each."""
+    import copy
+
+    from fleet_core.errors import ScenarioError
+    from fleet_core.graph import ALPHA_SWEEPS, FOLLOWERS, WEIGHT
+    from fleet_core.scenario import parse_scenario
+
+    flat = P.controller_parameters(paper_scenario, 0)
+    decls = {d.name: d for d in P.GRAPH_PARAMS}
+    assert set(decls) <= set(flat)
+    for name, d in decls.items():
+        assert type(d.default) is type(flat[name]), name
+    assert (decls["followers"].low, decls["followers"].high) == FOLLOWERS.bounds()
+    assert (decls["alpha_sweeps"].low, decls["alpha_sweeps"].high) == ALPHA_SWEEPS.bounds()
+    assert (decls["leader_weight"].low, decls["leader_weight"].high) == WEIGHT.bounds()
+    doc = copy.deepcopy(dict(paper_scenario.document))
+    doc["graph"]["leader_weights"][0] = -1.0
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(doc)
+    assert any(p == "graph" and "non-negative (>= 0)" in why for p, why in err.value.problems), err.value.problems
+    for key, bad, why in (("leader_weight", -1.0, "must be >= 0"), ("followers", 0, "must be >= 1"),
+                          ("alpha_sweeps", int(ALPHA_SWEEPS.high or 0) + 1, "must lie in")):
+        wrong = dict(flat, **{key: int(bad) if isinstance(flat[key], int) else bad})
+        with pytest.raises(P.ParameterError, match=f"{key}: {why}"):
+            P.controller_from_parameters(wrong)

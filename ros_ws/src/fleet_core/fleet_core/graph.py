@@ -14,12 +14,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import GraphError
+from .kinds import Field
 
 #: Jacobi sweeps stop being added once the iteration matrix power is below
 #: this (infinity norm): the result then agrees with (H kron I3)^-1 to well
 #: under 1e-10 for any alpha of sensible size.
 JACOBI_CONTRACTION = 1e-15
 MAX_JACOBI_SWEEPS = 10_000
+
+#: The graph's fields, declared once: the scenario's ``graph:`` (checked here, in CommunicationGraph) and the
+#: controller's parameters of its row of the graph (fleet_core.params.GRAPH_PARAMS). A weight a_ik or b_i is
+#: >= 0 (0: no edge); a node's descriptor stops at 1e12.
+WEIGHT = Field("weight", "edge weight (0: no edge)", 0.0, low=0.0, ros_range=(0.0, 1e12))
+#: N, the number of followers (a node's descriptor stops at 100000)
+FOLLOWERS = Field("followers", "number of followers N (enters Cbar1 through N/4)", 1.0, low=1.0, integer=True,
+                  ros_range=(1.0, 100_000.0))
+#: sweeps of the neighbour iteration per step (:meth:`CommunicationGraph.jacobi_sweeps`; 1 on acyclic graphs)
+ALPHA_SWEEPS = Field("alpha_sweeps", "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1.0,
+                     low=1.0, high=float(MAX_JACOBI_SWEEPS), integer=True)
 
 
 @dataclass(frozen=True)
@@ -40,8 +52,9 @@ class CommunicationGraph:
             raise GraphError(f"leader_weights: expected {n} entries, got shape {b.shape}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             raise GraphError("adjacency and leader_weights: entries must be finite")
-        if np.any(A < 0) or np.any(b < 0):
-            raise GraphError("adjacency and leader_weights: entries must be non-negative")
+        low = WEIGHT.low or 0.0
+        if np.any(A < low) or np.any(b < low):
+            raise GraphError(f"adjacency and leader_weights: entries must be non-negative ({WEIGHT.range_text()})")
         if np.any(np.diag(A) != 0):
             raise GraphError("adjacency: diagonal must be zero (a_ii = 0)")
         names = self.names or tuple(f"follower {i + 1}" for i in range(n))

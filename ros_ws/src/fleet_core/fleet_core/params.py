@@ -22,6 +22,7 @@ from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIE
 from .errors import ParameterError
 from .flat import ParamDecl, Params, ParamValue, field_number, field_value, field_vector, floats, integer, number, seq as _seq, vec as _vec
 from .controller import GAIN_FIELDS, INITIAL_THETAHAT, FollowerLaw, Gains
+from .graph import ALPHA_SWEEPS, FOLLOWERS, WEIGHT
 from .integrators import INTEGRATORS, IntegratorSpec, Plant
 from .leader import Trajectory, trajectory_from_parameters, trajectory_kind_of
 from .quantizers import COMPONENTS, PAPER_QUANTIZER, QUANTIZER_FIELDS, QUANTIZER_KINDS, QuantizerSpec, StateQuantizer
@@ -233,6 +234,21 @@ def _gains_from_parameters(p: Mapping[str, ParamValue]) -> Gains:
     return Gains(**values)
 
 
+#: The controller node's row of the graph (fleet_core.graph's fields): N, b_i, its in-neighbours and their
+#: weights, its out-neighbours' weights, the sweeps of the neighbour iteration. ROS arrays cannot be empty in a
+#: parameter file: [""] / [0.0] mark "none".
+GRAPH_PARAMS: tuple[ParamDecl, ...] = (
+    ParamDecl.of_field("followers", FOLLOWERS),
+    ParamDecl.of_field("leader_weight", WEIGHT, description="b_i: > 0 iff this follower receives p0 from the leader"),
+    ParamDecl("neighbours", [""], "namespaces of the in-neighbours k (a_ik > 0); [''] for none"),
+    ParamDecl("neighbour_weights", [WEIGHT.cast(WEIGHT.default or 0.0)],
+              "a_ik of each in-neighbour, in the order of neighbours"),
+    ParamDecl("out_neighbour_weights", [WEIGHT.cast(WEIGHT.default or 0.0)],
+              "a_ki of the followers receiving from this one (Cbar2); [0.0] for none"),
+    ParamDecl.of_field("alpha_sweeps", ALPHA_SWEEPS),
+)
+
+
 def controller_parameters(scenario: Scenario, i: int) -> Params:
     f = scenario.followers[i]
     g = scenario.graph
@@ -263,14 +279,14 @@ def controller_from_parameters(p: Mapping[str, ParamValue]) -> ControllerConfig:
         raise ParameterError("neighbour_weights: expected one weight per neighbour")
     out_w = [w for w in floats(p, "out_neighbour_weights") if w > 0]
     gains = _gains_from_parameters(p)
-    b = number(p, "leader_weight")
+    b = field_number(p, "leader_weight", WEIGHT)
     law = FollowerLaw(
         _model_from_parameters(p), gains, b=b, in_weights=weights,
-        out_weight_squares=float(sum(w * w for w in out_w)), N=integer(p, "followers"),
+        out_weight_squares=float(sum(w * w for w in out_w)), N=int(field_number(p, "followers", FOLLOWERS)),
         variant=str(p["variant"]),
     )
     return ControllerConfig(law, names, b > 0, field_number(p, "initial.thetahat", INITIAL_THETAHAT),
-                            integer(p, "alpha_sweeps"), _control_period(p))
+                            int(field_number(p, "alpha_sweeps", ALPHA_SWEEPS)), _control_period(p))
 
 
 # --- leader (leader_node) -----------------------------------------------------------

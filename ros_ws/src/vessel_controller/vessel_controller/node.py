@@ -51,8 +51,8 @@ from rclpy.node import Node
 
 from fleet_core.communication import EventGate
 from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
-from fleet_core.params import (CONTROLLER_INITIAL_PARAMS, MODEL_PARAMS, ControllerConfig, communication_from_parameters,
-                               controller_from_parameters)
+from fleet_core.params import (CONTROLLER_INITIAL_PARAMS, GRAPH_PARAMS, MODEL_PARAMS, ControllerConfig,
+                               communication_from_parameters, controller_from_parameters)
 from fleet_core.timing import MAX_INPUT_AGE_PARAM, NodeClock, ns_to_seconds, seconds_to_ns
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
@@ -67,11 +67,7 @@ from fleet_ros.recording import recorded_publisher
 Vec3 = tuple[float, float, float]
 
 PARAMS = COMMON_PARAMS + (
-    ParamSpec("followers", 1, "number of followers N (enters Cbar1 through N/4)", 1, 100000),
-    ParamSpec("leader_weight", 0.0, "b_i: > 0 iff this follower receives p0 from the leader", 0.0, 1e12),
-    ParamSpec("neighbours", [""], "namespaces of the in-neighbours k (a_ik > 0); [''] for none"),
-    ParamSpec("neighbour_weights", [0.0], "a_ik of each in-neighbour, in the order of neighbours"),
-    ParamSpec("out_neighbour_weights", [0.0], "a_ki of the followers receiving from this one (Cbar2); [0.0] for none"),
+    *ParamSpec.of(GRAPH_PARAMS),  # its row of the graph: followers, leader_weight, neighbours, ... (fleet_core.params)
     *ParamSpec.of(MODEL_PARAMS),  # M, coriolis, damping.* (fleet_core.params)
     *ParamSpec.of(GAIN_PARAMS),  # gains.* (fleet_core.controller.GAIN_FIELDS)
     *ParamSpec.of(CONTROLLER_INITIAL_PARAMS),  # initial.thetahat (fleet_core.controller.INITIAL_THETAHAT)
@@ -79,7 +75,6 @@ PARAMS = COMMON_PARAMS + (
                                  "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
     ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
-    ParamSpec("alpha_sweeps", 1, "1 on acyclic graphs; else Jacobi sweeps of the neighbour iteration", 1, 100000),
     *ParamSpec.of((MAX_INPUT_AGE_PARAM,)),  # max_input_age (fleet_core.timing.MAX_INPUT_AGE)
     PUBLISH_DERIVED,
     *communication_params(),
