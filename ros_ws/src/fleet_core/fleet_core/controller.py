@@ -36,6 +36,8 @@ from .vessel import VesselModel
 #: Controller variants: the printed law, and the frame-consistent reading of
 #: the Lyapunov steps (9)-(12) (INTERPRETATION section 4, last paragraph).
 VARIANTS = ("paper", "frame_consistent")
+#: The controller node's ``variant`` (the scenario's ``controller.variant``); the first variant is the default.
+VARIANT_PARAM = ParamDecl("variant", VARIANTS[0], f"control law variant: {', '.join(VARIANTS)}")
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
@@ -124,7 +126,7 @@ class FollowerLaw:
 
     def __init__(
         self, model: VesselModel, gains: Gains, *, b: float, in_weights: Sequence[float],
-        out_weight_squares: float, N: int, variant: str = "paper",
+        out_weight_squares: float, N: int, variant: str = VARIANTS[0],
     ) -> None:
         if variant not in VARIANTS:
             raise ShapeError(f"variant: unknown {variant!r}, expected one of {VARIANTS}")

@@ -21,6 +21,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from .flat import ParamDecl
+
 VECTOR3 = "geometry_msgs/msg/Vector3Stamped"
 TWIST = "geometry_msgs/msg/TwistStamped"
 ACCEL = "geometry_msgs/msg/AccelStamped"
@@ -125,6 +127,11 @@ STEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values(
 SWEEP_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if not q.per_step)
 #: Follower leaves a run publishes only with ``publish_derived: true`` (check and report derive them otherwise).
 DERIVED_LEAVES: tuple[str, ...] = tuple(q.leaf for q in FOLLOWER_QUANTITIES.values() if q.derived)
+#: Whether a node publishes them: the scenario's ``publish_derived`` (its default) and the plant's, the
+#: controller's and the outside-plant adapter's parameter of that name.
+PUBLISH_DERIVED = ParamDecl(
+    "publish_derived", True, "publish the values nothing in the fleet reads (controller: e1, e2, thetahat; plant: "
+    "v); false saves their messages, and check and report derive them from the recorded inputs")
 
 
 def controller_inputs(ns: str, neighbours: Sequence[str], receives_leader: bool, *, local_q: bool = False,

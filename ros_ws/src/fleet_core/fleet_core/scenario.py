@@ -27,6 +27,7 @@ from .errors import GraphError, ScenarioError
 from .faults import fault_problems
 from .fleet import expand_fleet
 from .graph import CommunicationGraph
+from .layouts import PUBLISH_DERIVED
 from .integrators import INTEGRATORS, RTOL, SUBSTEPS, IntegratorSpec, Plant
 from .leader import Trajectory
 from .quantizers import QuantizerSpec
@@ -92,7 +93,7 @@ class Scenario:
     free_running: FreeRunning = field(default_factory=FreeRunning)
     #: whether the nodes publish the values nothing in the fleet reads (fleet_core.layouts.DERIVED_LEAVES:
     #: e1, e2, thetahat, v); without them check and report derive them from the recorded inputs
-    publish_derived: bool = True
+    publish_derived: bool = bool(PUBLISH_DERIVED.default)
     #: which messages go out and what their receivers hold (section ``communication:``;
     #: fleet_core.communication; the ``paper`` preset when absent)
     communication: CommunicationPolicy = field(default_factory=CommunicationPolicy)
@@ -299,11 +300,11 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
                 rtol = None
             if method and rtol:
                 integ = IntegratorSpec(method, substeps, rtol)
-    variant = "paper"
+    variant = VARIANTS[0]
     if "controller" in doc:
         cdoc = ck.mapping(doc["controller"], "controller", (), ("variant",))
         if cdoc and "variant" in cdoc:
-            variant = ck.choice(cdoc["variant"], "controller.variant", VARIANTS) or "paper"
+            variant = ck.choice(cdoc["variant"], "controller.variant", VARIANTS) or VARIANTS[0]
 
     quant = parse_quantizer(ck, doc["quantizer"], "quantizer") if "quantizer" in doc else None
     leader = parse_leader(ck, doc["leader"], "leader") if "leader" in doc else None
@@ -338,7 +339,7 @@ def _parse_expanded(document: Any, source: str) -> Scenario:
                 except GraphError as exc:
                     ck.fail("graph", str(exc))
 
-    publish_derived = doc.get("publish_derived", True)
+    publish_derived = doc.get("publish_derived", PUBLISH_DERIVED.default)
     if not isinstance(publish_derived, bool):
         ck.fail("publish_derived", f"expected true or false, got {publish_derived!r}")
     if "faults" in doc:  # the faults of a run (fleet_core.faults); orchestration applies them

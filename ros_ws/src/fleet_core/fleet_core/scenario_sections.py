@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 
 from .controller import GAIN_FIELDS, Gains
+from .flat import ParamDecl
+from .layouts import WORLD
 from .odometry import STAMP_SOURCES
 from .leader import TRAJECTORY_KINDS, Trajectory
 from .quantizers import COMPONENTS, QUANTIZER_KINDS, QuantizerSpec
@@ -115,10 +117,22 @@ class OutsidePlant:
     args: tuple[str, ...] = ()
     odom_topic: str = "plant/odom"
     stamps: str = "system"
-    frame_id: str = "world"
+    frame_id: str = WORLD
     child_frame_id: str = ""
     #: field path of the command line (``path``, or ``path.command`` in the mapping form)
     command_path: str = ""
+
+
+#: The outside-plant adapter's parameters (vessel_sim.adapter), their defaults those of :class:`OutsidePlant`.
+ADAPTER_PARAMS: tuple[ParamDecl, ...] = (
+    ParamDecl("odom_topic", OutsidePlant.odom_topic, "the outside plant's nav_msgs/Odometry topic (relative: in the "
+              "follower's namespace)"),
+    ParamDecl("stamps", OutsidePlant.stamps, f"what the plant's header.stamp is: {', '.join(STAMP_SOURCES)} "
+              "(system: system clock; fleet: fleet time; receipt: ignored, stamped at arrival)"),
+    ParamDecl("frame_id", OutsidePlant.frame_id, "header.frame_id the plant's pose is in (the world frame)"),
+    ParamDecl("child_frame_id", OutsidePlant.child_frame_id, "child_frame_id of the plant's twist ('' : "
+              "{ns}/base_link)"),
+)
 
 
 def _strings(ck: FieldChecker, value: Any, path: str, *, non_empty: bool) -> tuple[str, ...] | None:

@@ -20,6 +20,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 
 from fleet_core.errors import FleetError
+from fleet_core import layouts
 from fleet_core.flat import ParamDecl
 from fleet_core.timing import CONTROL_PERIOD_PARAM
 
@@ -63,9 +64,7 @@ COMMON_PARAMS = ParamSpec.of((CONTROL_PERIOD_PARAM,))  # control_period (fleet_c
 
 
 #: Whether a node publishes its derived values (fleet_core.layouts.DERIVED_LEAVES; the scenario's publish_derived).
-PUBLISH_DERIVED = ParamSpec(
-    "publish_derived", True, "publish the values nothing in the fleet reads (controller: e1, e2, thetahat; plant: "
-    "v); false saves their messages, and check and report derive them from the recorded inputs")
+PUBLISH_DERIVED = ParamSpec.of((layouts.PUBLISH_DERIVED,))[0]
 
 
 def communication_params() -> tuple[ParamSpec, ...]:

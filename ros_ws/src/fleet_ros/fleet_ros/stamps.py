@@ -17,8 +17,9 @@ from typing import Any
 from builtin_interfaces.msg import Time
 
 from fleet_core.errors import FleetError
+from fleet_core.layouts import WORLD
 
-WORLD_FRAME = "world"
+WORLD_FRAME = WORLD  # fleet_core.layouts: the frame of every pose of the fleet
 
 
 class MessageError(FleetError, ValueError):

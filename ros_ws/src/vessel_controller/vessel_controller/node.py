@@ -50,7 +50,7 @@ from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped, Wrench
 from rclpy.node import Node
 
 from fleet_core.communication import EventGate
-from fleet_core.controller import GAIN_PARAMS, VARIANTS, ZERO3
+from fleet_core.controller import GAIN_PARAMS, VARIANT_PARAM, ZERO3
 from fleet_core.params import (CONTROLLER_INITIAL_PARAMS, GRAPH_PARAMS, MODEL_PARAMS, ControllerConfig,
                                communication_from_parameters, controller_from_parameters)
 from fleet_core.timing import MAX_INPUT_AGE_PARAM, NodeClock, ns_to_seconds, seconds_to_ns
@@ -73,7 +73,7 @@ PARAMS = COMMON_PARAMS + (
     *ParamSpec.of(CONTROLLER_INITIAL_PARAMS),  # initial.thetahat (fleet_core.controller.INITIAL_THETAHAT)
     ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "
                                  "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
-    ParamSpec("variant", "paper", f"control law variant: {', '.join(VARIANTS)}"),
+    *ParamSpec.of((VARIANT_PARAM,)),  # fleet_core.controller.VARIANTS
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     *ParamSpec.of((MAX_INPUT_AGE_PARAM,)),  # max_input_age (fleet_core.timing.MAX_INPUT_AGE)
     PUBLISH_DERIVED,

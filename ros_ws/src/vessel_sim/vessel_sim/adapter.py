@@ -34,20 +34,16 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from fleet_core.errors import PlantError
 from fleet_core.odometry import STAMP_SOURCES, state_of_odometry
+from fleet_core.scenario_sections import ADAPTER_PARAMS
 from fleet_ros.free_ticker import FleetTime, horizon_of, is_free, timing_params
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, PUBLISH_DERIVED, ConfigError, ParamSpec, declare
 from fleet_ros.qos import FREE_QOS
 from fleet_ros.stamped_io import StampedOut, Unpublished
-from fleet_ros.stamps import WORLD_FRAME, time_ns_of
+from fleet_ros.stamps import time_ns_of
 
 PARAMS = COMMON_PARAMS + (
-    ParamSpec("odom_topic", "plant/odom", "the outside plant's nav_msgs/Odometry topic (relative: in the follower's "
-                                          "namespace)"),
-    ParamSpec("stamps", "system", f"what the plant's header.stamp is: {', '.join(STAMP_SOURCES)} (system: "
-                                  "system clock; fleet: fleet time; receipt: ignored, stamped at arrival)"),
-    ParamSpec("frame_id", WORLD_FRAME, "header.frame_id the plant's pose is in (the world frame)"),
-    ParamSpec("child_frame_id", "", "child_frame_id of the plant's twist ('' : {ns}/base_link)"),
+    *ParamSpec.of(ADAPTER_PARAMS),  # odom_topic, stamps, frame_id, child_frame_id (fleet_core.scenario_sections)
     PUBLISH_DERIVED,
     *timing_params(clocked=False),
 )
