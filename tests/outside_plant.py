@@ -19,10 +19,19 @@ option) or its first tau, whichever comes first (a tau is stamped in fleet
 time, so it also says the fleet has started), and publishes that state
 before it, so the fleet has its first sample.
 
+The contract's start rule: it publishes its first sample only once its tau
+subscription has matched a publisher (the controller), so the fleet, which
+waits for every follower's first sample, also knows that this plant hears
+its controller. After the start it holds a tau for at most ``tau_timeout``
+seconds of its stamp's age (fleet time) and then applies zero, as the
+contract asks.
+
     python outside_plant.py CONFIG.yaml --ros-args -r __ns:=/vessel_2
 
 CONFIG: ``{M: 3x3, coriolis: [l1, l2, l3], d11: [a0, a1], d: [b0, b1, b2], theta, eta0: 3, v0: 3,
-xi: [[[amplitude, frequency, phase, sin|cos], ...] x 3 components]}``.
+xi: [[[amplitude, frequency, phase, sin|cos], ...] x 3 components]}``, and for the tests of the start:
+``start_delay`` (seconds to wait before the node is created: a plant that comes up late), ``tau: false``
+(no tau subscription at all: a plant the fleet must refuse to start with), ``tau_timeout`` (0.5 s).
 """
 
 from __future__ import annotations
@@ -86,8 +95,10 @@ class OutsidePlant(Node):
                               history=HistoryPolicy.KEEP_LAST, depth=10)
         latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              history=HistoryPolicy.KEEP_LAST, depth=1)
+        self.tau_timeout_ns = round(float(cfg.get("tau_timeout", 0.5)) * 1e9)
         self.pub = self.create_publisher(Odometry, "plant/odom", reliable)
-        self.create_subscription(WrenchStamped, "tau", self.on_tau, reliable)
+        self.sub_tau = (self.create_subscription(WrenchStamped, "tau", self.on_tau, reliable)
+                        if cfg.get("tau", True) else None)
         self.create_subscription(Clock, "/fleet/start", self.on_start, latched)
         self.timer = self.create_timer(PERIOD_NS / 1e9, self.on_tick)
 
@@ -112,19 +123,28 @@ class OutsidePlant(Node):
             self.start_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
             self.t_ns = self.start_ns
 
+    def held_tau(self, t_fleet_ns: int) -> np.ndarray:
+        """The tau to apply at fleet time t: the newest, unless older than tau_timeout (then zero)."""
+        if self.tau_stamp < 0 or t_fleet_ns - self.tau_stamp > self.tau_timeout_ns:
+            return np.zeros(3)
+        return self.tau
+
     def on_tick(self) -> None:
         now = time.time_ns()
+        if self.start_ns is None and self.sub_tau is not None and self.sub_tau.get_publisher_count() == 0:
+            return  # the contract: no first sample before tau can be heard
         if self.start_ns is not None and now > self.t_ns:
             pieces = -(-(now - self.t_ns) // PERIOD_NS)
             h = (now - self.t_ns) / 1e9 / pieces
             t0 = (self.t_ns - self.start_ns) / 1e9
             s = self.state
+            tau = self.held_tau(self.t_ns - self.start_ns)
             for j in range(pieces):  # classical RK4 under the tau held
                 t = t0 + j * h
-                k1 = self.model.f(t, s, self.tau)
-                k2 = self.model.f(t + h / 2, s + h / 2 * k1, self.tau)
-                k3 = self.model.f(t + h / 2, s + h / 2 * k2, self.tau)
-                k4 = self.model.f(t + h, s + h * k3, self.tau)
+                k1 = self.model.f(t, s, tau)
+                k2 = self.model.f(t + h / 2, s + h / 2 * k1, tau)
+                k3 = self.model.f(t + h / 2, s + h / 2 * k2, tau)
+                k4 = self.model.f(t + h, s + h * k3, tau)
                 s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             self.state, self.t_ns = s, now
         self.publish(now)
@@ -145,6 +165,10 @@ def main() -> int:
     args = rclpy.utilities.remove_ros_args(sys.argv)
     with open(args[1], encoding="utf-8") as f:
         cfg = yaml.safe_load(f)
+    delay = float(cfg.get("start_delay", 0.0))
+    if delay > 0:  # a plant that comes up after the rest of the fleet
+        time.sleep(delay)
+        print(f"outside plant: up after a start delay of {delay:g} s at system time {time.time_ns()} ns", flush=True)
     rclpy.init(args=sys.argv)
     node = OutsidePlant(cfg)
     try:

@@ -7,7 +7,10 @@
   and each is a change or a heartbeat; and the check fails when a recorded
   value is altered or a q message is dropped;
 * a leader that goes silent is reported stale by the controllers that use it
-  within max_input_age (plus a tick), and Ctrl-C then leaves a complete bag.
+  within max_input_age (plus a tick), and Ctrl-C then leaves a complete bag;
+* a controller and a quantizer killed and respawned (process per node, one
+  namespace per vessel) rejoin once their edges are matched, resume from the
+  recorded state, the check verifies every tick after it, and the fleet tracks.
 
 Every wait is bounded; each test has its own ROS_DOMAIN_ID.
 """
@@ -24,6 +27,7 @@ import pytest
 
 from fleet_analysis.verdict import EXIT_PARTIAL
 from ros_harness import EXIT_OK, PAPER_SCENARIO, LiveRun, RosProbe, assert_free_run_tracks, claim_domain, run_cli
+from test_multihost import netns_tag  # noqa: F401 - the fixture: no namespace of a test left behind
 
 pytest.importorskip("rclpy")
 
@@ -171,6 +175,16 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
     stale = {ns: ct.stale_ticks for ns, ct in rep.run.controllers.items()}
     assert stale["vessel_1"] > 0 and stale["vessel_3"] > 0, stale  # b_i > 0: they use p0
     assert stale["vessel_2"] == 0, stale  # no leader input: nothing stale
+    # no windup while blind: every stale tick is recorded as not adapting, and thetahat stands still over the
+    # ticks after one ((d) above recomputed the chain with exactly that)
+    ct = rep.run.controllers["vessel_1"]
+    assert ct.adapt is not None
+    stale_ticks = np.flatnonzero(~ct.adapt)
+    assert len(stale_ticks) >= ct.stale_ticks > 0, (len(stale_ticks), ct.stale_ticks)
+    th = rep.run.streams["/vessel_1/thetahat"]
+    idx, found = th.lookup(ct.ticks[stale_ticks[stale_ticks + 1 < len(ct.ticks)] + 1])
+    before, _ = th.lookup(ct.ticks[stale_ticks[stale_ticks + 1 < len(ct.ticks)]])
+    assert found.all() and (th.values[idx, 0].view(np.uint64) == th.values[before, 0].view(np.uint64)).all()
 
 
 def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path: Path, request: Any) -> None:
@@ -206,3 +220,40 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
     # the invariants hold on the part checked, and the verdict says the rest was not: PARTIAL, exit 3
     assert not rep.verdict.complete and rep.exit_code == EXIT_PARTIAL, rep.verdict.headline
     assert rep.verdict.headline.startswith("PARTIAL") and "NOT checked: t = " in rep.verdict.headline
+
+
+@pytest.mark.parametrize(("victim", "domain_id"), [("/vessel_1/controller", 189), ("/vessel_3/quantizer", 190)])
+def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, request: Any, netns_tag: str,
+                                                           victim: str, domain_id: int) -> None:
+    """A controller or quantizer killed at 3 s and respawned, process per node, one network namespace per
+    vessel: the new process acts only once its edges are matched again, resumes from the state recorded
+    (the bag says which), the check verifies every tick after it from there and shows the window it was down,
+    and the fleet tracks again after it.
+
+    The bound: after the outage (the kill, a new Python process, its discovery across the namespaces, at most
+    about 3 s on a loaded machine) the plant of the victim's vessel coasts under zero tau (tau_timeout), and the
+    respawned law converges again as at the start (the paper example's transient settles in about 4 s), so
+    from 5 s after the resume on each follower's error is within 2x the lockstep run's largest error over the
+    same window (the start's own bound is 1.5x after 4 s)."""
+    domain = claim_domain(domain_id, request.node.nodeid)
+    run_dir = tmp_path / "free"
+    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "14", "--group", "node", "--hosts", "per-vessel",
+                                      "--fault", f"kill:node={victim},at=3", "--respawn",
+                                      "--run-dir", str(run_dir), "--domain", str(domain)],
+                     domain=domain, timeout=300, cwd=tmp_path)
+    assert result.returncode == EXIT_OK, result.describe()
+    assert f"respawned {victim}" in result.stderr, result.describe()
+    rep = _check(run_dir)
+    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
+    assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
+    down = [n for n in rep.run.notes if n.startswith(f"{victim} down from ")]
+    assert len(down) == 1 and "respawned, resumed from " in down[0], rep.run.notes
+    state = "thetahat = " if victim.endswith("controller") else "memory = "
+    assert state in down[0], down[0]
+    resumed = next(w for ws in rep.run.windows.values() for w in ws if w.node == victim)
+    assert resumed.end_ns is not None and 3e9 < resumed.end_ns < 9e9, resumed
+    assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 5.0, min_samples=100, margin=2.0)
+    if victim.endswith("controller"):  # its plant held the last tau for tau_timeout, then applied zero, until the new one
+        plant_log = (run_dir / "logs" / "vessel_1.vessel_sim.log").read_text(encoding="utf-8")
+        assert "(tau_timeout 0.5 s): applying zero" in plant_log and "tau heard again at fleet time" in plant_log, \
+            plant_log[-2000:]

@@ -59,9 +59,16 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
                                           f"(first at {odd[0] / NS:.6f} s)"))
             continue
         quant = StateQuantizer(run.scenario.followers[i].quantizer)
+        # a respawned quantizer: the samples while it was down are not replayed; at its first sample the replay
+        # restarts from the memory it resumed from, its rules afresh (fleet_analysis.restarts)
+        eta, vbar, restore_at = _without_down_windows(run, ns, eta, vbar)
+        cuts = [0, *sorted(restore_at), len(eta.stamps)]
         ref_e = np.empty_like(eta.values)
         ref_v = np.empty_like(vbar.values)
+        diverged = False
         for j, (e, v) in enumerate(zip(eta.values.tolist(), vbar.values.tolist())):
+            if j in restore_at:
+                quant.restore(restore_at[j])
             try:
                 qe, qv = quant(tuple(e), tuple(v))
             except QuantizerError as exc:  # the state left every level: the run diverged here
@@ -69,6 +76,8 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
                                                      f"(quantizer: {exc}); replayed up to there"))
                 eta, vbar = Stream(eta.stamps[:j], eta.values[:j]), Stream(vbar.stamps[:j], vbar.values[:j])
                 ref_e, ref_v = ref_e[:j], ref_v[:j]
+                diverged = True
+                cuts = [c for c in cuts if c < j] + [j]
                 break
             ref_e[j], ref_v[j] = qe, qv
         c: dict[str, int] = {"samples": len(eta.stamps)}
@@ -76,7 +85,7 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
         for leaf, ref in (("q_eta", ref_e), ("q_vbar", ref_v), *local):
             topic = f"/{ns}/{leaf}"
             pub = run.streams[topic]
-            if len(eta.stamps) < len(run.streams[f"/{ns}/eta"].stamps):  # diverged: up to there
+            if diverged:  # up to there
                 keep = pub.stamps < (eta.stamps[-1] + 1 if len(eta.stamps) else 0)
                 pub = Stream(pub.stamps[keep], pub.values[keep])
             idx = np.minimum(np.searchsorted(eta.stamps, pub.stamps), max(len(eta.stamps) - 1, 0))
@@ -94,11 +103,11 @@ def check_quantizers(run: FreeRun) -> tuple[InvariantResult, dict[str, dict[str,
             changed = np.ones(len(ref), dtype=bool)
             changed[1:] = (ref[1:] != ref[:-1]).any(axis=1)
             rule = ON_BOARD_RULE if leaf.endswith("_local") else policy.rule(leaf)
-            gate = replay_rule(rule, run, eta.stamps, ref)
+            sent, heartbeats = replay_segments(rule, run, eta.stamps, ref, cuts)
             c[f"{leaf}_messages"] = _unique_count(pub)
             c[f"{leaf}_changes"] = int(changed.sum())
-            c[f"{leaf}_heartbeats"] = gate.heartbeats
-            problems += compare_events(topic, eta.stamps[gate.sent_at_index], pub)
+            c[f"{leaf}_heartbeats"] = heartbeats
+            problems += compare_events(topic, eta.stamps[sent], pub)
         counts[ns] = c
     problems.sort()
     return InvariantResult(
@@ -133,6 +142,40 @@ def replay_rule(rule: EventRule, run: FreeRun, stamps: NDArray[np.int64], values
         if gate.sent:
             sent.append(j)
     return _Replayed(sent, gate.heartbeats)
+
+
+def replay_segments(rule: EventRule, run: FreeRun, stamps: NDArray[np.int64], values: NDArray[np.float64],
+                    cuts: list[int]) -> tuple[NDArray[np.intp], int]:
+    """The rule replayed afresh on each segment [cuts[m], cuts[m+1]) (a respawned sender's gate starts anew):
+    the indices of the messages it sends, and its heartbeats."""
+    sent: list[NDArray[np.intp]] = []
+    heartbeats = 0
+    for lo, hi in zip(cuts, cuts[1:]):
+        if hi > lo:
+            gate = replay_rule(rule, run, stamps[lo:hi], values[lo:hi])
+            sent.append(np.asarray(gate.sent_at_index, dtype=np.intp) + lo)
+            heartbeats += gate.heartbeats
+    return (np.concatenate(sent) if sent else np.zeros(0, dtype=np.intp)), heartbeats
+
+
+def _without_down_windows(run: FreeRun, ns: str, eta: Stream, vbar: Stream
+                          ) -> tuple[Stream, Stream, dict[int, list[int]]]:
+    """The plant samples outside the windows in which ``ns``'s quantizer was down, and the index (among those
+    kept) at which each respawned process resumed, with its memory."""
+    windows = [w for w in run.windows.get(ns, []) if w.node.endswith("/quantizer")]
+    if not windows:
+        return eta, vbar, {}
+    keep = np.ones(len(eta.stamps), dtype=bool)
+    for w in windows:
+        keep &= ~((eta.stamps > w.start_ns) & ((eta.stamps < w.end_ns) if w.end_ns is not None else True))
+    eta_k, vbar_k = Stream(eta.stamps[keep], eta.values[keep]), Stream(vbar.stamps[keep], vbar.values[keep])
+    restore_at = {}
+    for w in windows:
+        if w.end_ns is not None and "memory" in w.state:
+            j = int(np.searchsorted(eta_k.stamps, w.end_ns))
+            if j < len(eta_k.stamps):
+                restore_at[j] = [int(m) for m in w.state["memory"].split()]
+    return eta_k, vbar_k, restore_at
 
 
 def _unique(pub: Stream) -> Stream:
@@ -221,6 +264,8 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
         chain: list[tuple[float, float, float]] = []  # thetahat, thetahat_dot, kappa of every tick recomputed
         for j in range(J):
             t = int(ct.ticks[j])
+            if j in ct.resumes:  # a respawned controller's first tick: thetahat as it resumed, no interval before
+                thetahat, prev_t = ct.resumes[j], None
             if prev_t is not None:
                 thetahat = thetahat + ns_to_seconds(t - prev_t) * prev_dot
             qe, qv = held[0][j], held[1][j]
@@ -241,7 +286,8 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
                 problems.append((t, f"/{ns}/{bad[0]} at {t / NS:.6f} s: recorded {rec[bad[0]][j]}, recomputed "
                                     f"{list(want[bad[0]])}"))
                 break
-            prev_t, prev_dot = t, out.thetahat_dot
+            # a blind tick (an input stale, or its tau not heard) does not integrate thetahat: no windup
+            prev_t, prev_dot = t, (out.thetahat_dot if ct.adapt is None or ct.adapt[j] else 0.0)
             checked += 1
         # kept for what reads thetahat when the run did not publish it (fleet_analysis.requirements_check)
         run.recomputed_thetahat[ns] = Stream(ct.ticks[:len(chain)].copy(),
@@ -249,20 +295,21 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
         # alpha, alpha_dot: the messages the rules send over the ticks recomputed, bit for bit
         ticks = ct.ticks[:len(sent_alpha)]
         values = np.array(sent_alpha, dtype=np.float64).reshape(-1, 6)
+        cuts = [0, *sorted(k for k in ct.resumes if k < len(ticks)), len(ticks)]
         for leaf, cols in (("alpha", slice(0, 3)), ("alpha_dot", slice(3, 6))):
             topic = f"/{ns}/{leaf}"
-            gate = replay_rule(policy.rule(leaf), run, ticks, values[:, cols])
+            sent_at, _ = replay_segments(policy.rule(leaf), run, ticks, values[:, cols], cuts)
             pub = run.streams[topic]
             pub = Stream(pub.stamps[pub.stamps <= (ticks[-1] if len(ticks) else -1)],
                          pub.values[pub.stamps <= (ticks[-1] if len(ticks) else -1)])
-            problems += compare_events(topic, ticks[gate.sent_at_index], pub)
-            idx, found = pub.lookup(ticks[gate.sent_at_index])
-            sent_values = values[gate.sent_at_index][:, cols]
+            problems += compare_events(topic, ticks[sent_at], pub)
+            idx, found = pub.lookup(ticks[sent_at])
+            sent_values = values[sent_at][:, cols]
             wrong = found & (pub.values[idx].view(np.uint64) != sent_values.view(np.uint64)).any(axis=1) \
                 if len(pub.stamps) else np.zeros(0, dtype=bool)
             if wrong.any():
                 j = int(np.flatnonzero(wrong)[0])
-                t = int(ticks[gate.sent_at_index][j])
+                t = int(ticks[sent_at][j])
                 problems.append((t, f"{topic} at {t / NS:.6f} s: recorded {pub.values[idx[j]].tolist()}, "
                                     f"recomputed {sent_values[j].tolist()}"))
     problems.sort()
@@ -319,7 +366,8 @@ def truncated_at(run: FreeRun, t_ns: int) -> FreeRun:
     """The run before fleet time ``t_ns``: every stream and every controller tick."""
     streams = {k: Stream(v.stamps[v.stamps < t_ns], v.values[v.stamps < t_ns]) for k, v in run.streams.items()}
     ctrls = {k: ControllerTicks(c.topics, c.ticks[c.ticks < t_ns], c.inputs[c.ticks < t_ns],
-                                int(c.stale_ticks)) for k, c in run.controllers.items()}
+                                int(c.stale_ticks), None if c.adapt is None else c.adapt[c.ticks < t_ns],
+                                dict(c.resumes)) for k, c in run.controllers.items()}
     return replace(run, streams=streams, controllers=ctrls, stop_ns=min(run.stop_ns, t_ns), notes=list(run.notes))
 
 

@@ -24,6 +24,7 @@ from fleet_core.scenario import Scenario
 from fleet_core.timing import NS
 
 from .recording import Recording
+from .restarts import Window, apply_restarts
 
 #: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts); a run
 #: with publish_derived false has none of DERIVED_LEAVES.
@@ -74,6 +75,11 @@ class ControllerTicks:
     ticks: NDArray[np.int64]
     inputs: NDArray[np.int64]  # (J, n_inputs), -1: never received (zero used)
     stale_ticks: int
+    #: per tick: was its thetahat_dot integrated into the next thetahat (False while the controller was blind:
+    #: an input stale or its tau not heard, docs/free_running.md); None: a bag from before the key existed
+    adapt: NDArray[np.bool_] | None = None
+    #: tick index -> thetahat a respawned controller resumed from at that tick (fleet_analysis.restarts)
+    resumes: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -95,7 +101,13 @@ class FreeRun(Recording):
     #: thetahat of every controller tick as check (d) recomputes it (thetahat, thetahat_dot, kappa), by
     #: follower: what stands in for it when the run did not publish it (fleet_analysis.requirements_check)
     recomputed_thetahat: dict[str, Stream] = field(default_factory=dict, repr=False)
+    #: per follower: the windows in which its respawned controller or quantizer was down (fleet_analysis.restarts)
+    windows: dict[str, list[Window]] = field(default_factory=dict)
 
+
+#: The key after the inputs in a tick's input_stamps: "1" when its thetahat_dot is integrated, "0" when the
+#: controller was blind (vessel_controller: no windup while blind).
+ADAPT_KEY = "adapt"
 
 
 def _read_stream(bag: Bag, topic: str, fields: Sequence[str]) -> Stream:
@@ -120,17 +132,22 @@ def expected_inputs(scenario: Scenario, i: int) -> list[str]:
 def _read_input_stamps(bag: Bag, topic: str, want: list[str]) -> ControllerTicks:
     ticks: list[int] = []
     rows: list[list[int]] = []
+    adapt: list[bool] = []
     stale = 0
+    n = len(want)
     for _, _, msg in bag.messages([topic]):
         status = msg.status[0]
         keys = [kv.key for kv in status.values]
-        if keys != want:
+        if keys[:n] != want or keys[n:] not in ([], [ADAPT_KEY]):
             raise FreeRunError(f"{topic}: inputs {keys} differ from what the graph gives: {want}")
         ticks.append(msg.header.stamp.sec * NS + msg.header.stamp.nanosec)
-        rows.append([int(kv.value) for kv in status.values])
+        rows.append([int(kv.value) for kv in status.values[:n]])
+        if len(keys) > n:
+            adapt.append(status.values[n].value == "1")
         stale += status.level != 0
     return ControllerTicks(want, np.asarray(ticks, dtype=np.int64),
-                           np.asarray(rows, dtype=np.int64).reshape(len(rows), len(want)), stale)
+                           np.asarray(rows, dtype=np.int64).reshape(len(rows), len(want)), stale,
+                           np.asarray(adapt, dtype=bool) if len(adapt) == len(ticks) and adapt else None)
 
 
 def load_free(rec: Recording) -> FreeRun:
@@ -158,5 +175,7 @@ def load_free(rec: Recording) -> FreeRun:
         lost = {str(k): int(v) for k, v in ((rec.recorder_report or {}).get("lost") or {}).items()}
     except (ValueError, AttributeError, TypeError):
         lost = {}
-    return FreeRun(**{**rec.recording_fields(), "notes": list(rec.notes)}, stop_ns=stop_ns, streams=streams,
-                   controllers=controllers, lost=lost, stopped=len(stop) > 0)
+    run = FreeRun(**{**rec.recording_fields(), "notes": list(rec.notes)}, stop_ns=stop_ns, streams=streams,
+                  controllers=controllers, lost=lost, stopped=len(stop) > 0)
+    apply_restarts(run)  # respawned nodes: their down windows and resume states (fleet_analysis.restarts)
+    return run

@@ -153,6 +153,8 @@ class FaultDriver:
             return f"fault: cannot kill {k.fault.node}: its process is not running"
         os.killpg(child.proc.pid, signal.SIGKILL)
         child.proc.wait(timeout=30)
+        if self.free and self.tracker is not None:  # into the bag: the check shows the node down from here
+            self.tracker.killed(k.fault.node, master.fleet_now())
         self.note(f"killed {k.fault.node} (process {child.name}, pid {child.proc.pid}) "
                   + (self.where(master) if self.free else f"before step {k.step}"))
         if resume is not None:

@@ -9,6 +9,13 @@ again resumed from its last published values:
 * quantizer: ``initial_sample`` = k + 1 and ``initial_memory`` = the level
   codes of its last output q(eta), q(vbar) at t_k
   (StateQuantizer.memory_for): the hysteresis memory is its output level.
+
+Free-running (no step to cut at) the newest values are taken, and the
+respawned node also gets ``respawned`` true: it acts only once the fleet
+clock has matched all its edges again (fleet_ros.rejoin) and then reports on
+``/fleet/restarts`` the fleet time it acts from and the state it resumed
+from. This node records the kill there (``event`` killed, ``fleet_time``), so
+the check can show the window in which the node was down.
 """
 
 from __future__ import annotations
@@ -16,14 +23,17 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from fleet_core.params import quantizer_from_parameters, quantizer_parameters
 from fleet_core.quantizers import StateQuantizer
-from fleet_ros.qos import INPUT_QOS
-from fleet_ros.topics import CONTROLLER_NODE, QUANTIZER_NODE
+from fleet_ros.qos import FREE_QOS, INPUT_QOS
+from fleet_ros.recording import recorded_publisher
+from fleet_ros.rejoin import KILLED, restart_status
+from fleet_ros.topics import CONTROLLER_NODE, QUANTIZER_NODE, RESTARTS_TOPIC
 
 from .rundir import RunPlan
 
@@ -40,6 +50,7 @@ class ResumeTracker(Node):
         names = [f.name for f in plan.scenario.followers]
         self.quantizers: dict[str, StateQuantizer] = {}
         self.subs: list[Any] = []
+        self.pub_restarts = recorded_publisher(self, DiagnosticArray, RESTARTS_TOPIC, FREE_QOS)
         for fqn in fqns:
             ns, _, node = fqn.strip("/").rpartition("/")
             if node == CONTROLLER_NODE:
@@ -52,6 +63,12 @@ class ResumeTracker(Node):
                             lambda m: (m.twist.linear.x, m.twist.linear.y, m.twist.angular.z))
                 self.quantizers[fqn] = quantizer_from_parameters(
                     quantizer_parameters(plan.scenario, names.index(ns)))
+
+    def killed(self, fqn: str, fleet_ns: int) -> None:
+        """Record on /fleet/restarts that ``fqn`` was killed at fleet time ``fleet_ns`` (free-running)."""
+        msg = DiagnosticArray(status=[restart_status(fqn, KILLED, {"fleet_time": str(fleet_ns)})])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(max(fleet_ns, 0), 1_000_000_000)
+        self.pub_restarts.publish(msg)
 
     def _watch(self, msg_type: Any, topic: str, get: Callable[[Any], Triple]) -> None:
         store = self.values.setdefault(topic, {})
@@ -82,6 +99,8 @@ class ResumeTracker(Node):
             out: dict[str, Any] = {"initial.thetahat": th[0] + T * th[1]}
             if step is not None:
                 out["initial.step"] = step
+            else:
+                out["respawned"] = True
             return out
         q_eta = self._at(f"/{ns}/q_eta", step)
         q_vbar = self._at(f"/{ns}/q_vbar", step)
@@ -91,4 +110,6 @@ class ResumeTracker(Node):
         out = {"initial_memory": memory}
         if step is not None:
             out["initial_sample"] = step + 1
+        else:
+            out["respawned"] = True
         return out

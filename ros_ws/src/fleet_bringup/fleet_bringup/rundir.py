@@ -36,6 +36,8 @@ from fleet_ros.topics import (
     QUANTIZER_NODE, RECORDER_NODE, STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
 )
 
+from fleet_ros.edges import run_edges
+
 from .fastdds import SAME_HOST_PROFILE, write_profile
 from .outside_plant import OUTSIDE_PLANT_MODE, OutsidePlantError, plant_command
 
@@ -231,7 +233,7 @@ def prepare_run(
         if spec is None:
             nodes.append(add("vessel_sim", "vessel_sim", f"/{ns}", PLANT_NODE, ns,
                              {**plant_parameters(scenario, i), "visualization_period": visualization_period,
-                              **timing(f"{ns}/{PLANT_NODE}")}))
+                              **timing(f"{ns}/{PLANT_NODE}"), **({"tau_timeout": fr.tau_timeout} if free else {})}))
         else:  # the outside program, in the follower's namespace, and the adapter of its odometry
             command = plant_commands[ns] if plant_commands is not None else plant_command(spec)
             nodes.append(NodeEntry(spec.package, spec.executable or OUTSIDE_PLANT, f"/{ns}", OUTSIDE_PLANT,
@@ -278,8 +280,14 @@ def prepare_run(
             "use_sim_time": False, "control_period": scenario.control_period, "duration": K * T,
             "controllers": [f"/{ns}/{CONTROLLER_NODE}" for ns in names],
             "recorder": f"/{RECORDER_NODE}" if subscribed else "", "start_lead": fr.start_lead,
-            # every node counts fleet time from /fleet/start; the recorder records /fleet/start and /fleet/stop
-            "timed": [n.fqn for n in nodes if (subscribed or n.name != RECORDER_NODE) and n.command is None],
+            # every edge of the graph, matched both ways before the start (fleet_ros.edges): every node counts
+            # fleet time from /fleet/start; the recorder records /fleet/start and /fleet/stop
+            "edges": _nonempty([str(e) for e in run_edges(
+                topo, recorded=[t for t, _ in topo.topics()] if subscribed else [],
+                timed=[n.fqn for n in nodes if (subscribed or n.name != RECORDER_NODE) and n.command is None],
+                odom_topics={ns: spec.odom_topic if spec.odom_topic.startswith("/") else f"/{ns}/{spec.odom_topic}"
+                             for ns, spec in outside.items()})]),
+            "connect_timeout": fr.connect_timeout,
             "drain": max(0.5, 2 * fr.controller_offset * T),
         })
     else:

@@ -138,6 +138,10 @@ class FreeRunning:
         level_offset: extra deadline per topological level of the follower graph
             (fraction of T): an in-neighbour's alpha of this period comes later.
         start_lead: seconds between the start message and fleet time 0.
+        connect_timeout: seconds an edge of the graph may stay unmatched (after both its nodes are up)
+            before the start fails naming it.
+        tau_timeout: seconds a plant holds the last tau it heard (by its stamp) before it applies zero
+            (docs/plant_contract.md).
         clocks: per-node overrides ``{"leader" | "<follower>/vessel_sim" |
             "<follower>/controller": {"period": s, "phase": s}}``.
     """
@@ -148,13 +152,16 @@ class FreeRunning:
     controller_offset: float = float(CONTROLLER_OFFSET.default or 0.0)
     level_offset: float = float(LEVEL_OFFSET.default or 0.0)
     start_lead: float = float(START_LEAD.default or 0.0)
+    connect_timeout: float = 20.0
+    tau_timeout: float = 0.5
     clocks: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
     def to_document(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "publish": self.publish, "max_input_age": self.max_input_age,
             "controller_offset": self.controller_offset, "level_offset": self.level_offset,
-            "start_lead": self.start_lead,
+            "start_lead": self.start_lead, "connect_timeout": self.connect_timeout,
+            "tau_timeout": self.tau_timeout,
         }
         if self.heartbeat_period is not None:
             doc["heartbeat_period"] = self.heartbeat_period
@@ -201,7 +208,7 @@ class FreeRunning:
 MAX_DEADLINE = 0.45
 
 _FREE_KEYS = ("publish", "heartbeat_period", "max_input_age", "controller_offset", "level_offset",
-              "start_lead", "clocks")
+              "start_lead", "connect_timeout", "tau_timeout", "clocks")
 
 
 #: The controller's ``max_input_age`` (changeable while it runs) and the fleet clock's ``start_lead``.
@@ -251,6 +258,11 @@ def validate_free_running(fr: FreeRunning, followers: Sequence[str] | None = Non
     for f in (HEARTBEAT_PERIOD, MAX_INPUT_AGE, START_LEAD, CONTROLLER_OFFSET, LEVEL_OFFSET):
         if getattr(fr, f.name) is not None:  # heartbeat_period: None is the policy's own
             check(f"{p}.{f.name}", getattr(fr, f.name), f)
+    for name in ("connect_timeout", "tau_timeout"):
+        value = getattr(fr, name)
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                and 0 < value <= 3600.0):
+            out.append((f"{p}.{name}", f"must be a number in (0, 3600], got {value!r}"))
     if not out and fr.heartbeat_period is not None and fr.max_input_age <= fr.heartbeat_period:
         out.append((f"{p}.max_input_age", f"must exceed heartbeat_period ({fr.heartbeat_period:g} s): an "
                     f"unchanged q is up to that old, got {fr.max_input_age:g}"))

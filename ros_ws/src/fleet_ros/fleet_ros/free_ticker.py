@@ -38,6 +38,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from fleet_core.timing import NodeClock
+from .connections import ConnectionReport
 from .qos import LATCHED_QOS
 from .stamps import time_ns_of
 from .time_source import host_clock
@@ -74,6 +75,8 @@ class FleetTime:
         attach_time_sync(node)  # once per process: the host's offset to the shore's, measured or followed
         self.sub_start = node.create_subscription(Clock, START_TOPIC, self._start, LATCHED_QOS)
         self.sub_stop = node.create_subscription(Clock, STOP_TOPIC, self._stop, LATCHED_QOS)
+        # every free-running node reports what its endpoints matched (the fleet clock starts once all are)
+        self.connections = ConnectionReport(node)
 
     @property
     def started(self) -> bool:
@@ -91,6 +94,7 @@ class FleetTime:
         if self.epoch_ns is not None:
             return  # one run, one start instant
         self.epoch_ns = self.clock.epoch_ns = time_ns_of(msg.clock)
+        self.connections.running()
         if self._on_start is not None:
             self._on_start(self.epoch_ns)
 

@@ -29,6 +29,13 @@ RECORDER_PROGRESS_TOPIC = "/lockstep/recorded"
 #: Free-running mode: fleet time 0 (the start instant) and the fleet time at which every node stops ticking.
 START_TOPIC = "/fleet/start"
 STOP_TOPIC = "/fleet/stop"
+#: Free-running mode: every node's matched peers per endpoint (fleet_ros.connections), and the fleet clock's
+#: verdict on the run's edges with the time each took to connect (at the start, and at every reconnection).
+CONNECTIONS_TOPIC = "/fleet/connections"
+CONNECTED_TOPIC = "/fleet/connected"
+#: Free-running mode: kills and respawns (--respawn): the supervisor's "killed", the respawned node's "resumed"
+#: with the fleet time it acts from and the state it resumed from (the check verifies every tick after it).
+RESTARTS_TOPIC = "/fleet/restarts"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 FLEET_CLOCK_NODE = "fleet_clock"
 INTRUDERS_TOPIC = "/monitor/intruders"
@@ -67,7 +74,7 @@ LIVE_VIEW_PORT = 8765
 #: Leaves of the fleet control topics: each has exactly one publisher, which
 #: the graph monitor checks (an intruder publishing tau would steer a vessel).
 CONTROL_LEAVES = ("tau", "q_eta", "q_vbar", "q_eta_local", "q_vbar_local", "alpha", "alpha_dot", "alpha_sweep", "alpha_dot_sweep", "p0", "p0_dot",
-                  "tick", "start", "stop")
+                  "tick", "start", "stop", "connected")
 
 
 #: The rows of DERIVED_LEAVES say so.
@@ -166,6 +173,19 @@ TOPIC_TABLE: tuple[TopicInfo, ...] = (
     TopicInfo("/fleet/stop", CLOCK, "fleet_clock", "every node, recorder",
               "free-running mode: clock = the fleet time after which no node ticks (end of run or Ctrl-C)",
               per_step=False, modes=("free",)),
+    TopicInfo("/fleet/connections", DIAGNOSTICS, "every node", "fleet_clock, recorder",
+              "free-running mode: per node (status.name), per endpoint (key 'pub <topic>' / 'sub <topic>'): the "
+              "matched count and each matched peer node with the system time [ns] it matched; key 'created': "
+              "the system time the node's process started; latched, on change", per_step=False, modes=("free",)),
+    TopicInfo("/fleet/connected", DIAGNOSTICS, "fleet_clock", "recorder, check, report",
+              "free-running mode: one status per edge of the run's graph (name = topic, values publisher, "
+              "subscriber, connect_s = seconds from the later endpoint's start until both sides matched), "
+              "published when every edge is matched: before /fleet/start, and again for a respawned node's "
+              "edges (key 'node', 'fleet_time')", per_step=False, modes=("free",)),
+    TopicInfo("/fleet/restarts", DIAGNOSTICS, "fault_resume, respawned controllers and quantizers",
+              "recorder, check", "free-running mode with --respawn: one status per event (name = the node; key "
+              "'event' = killed (key 'fleet_time') or resumed (key 'from' = the fleet time it acts from, and "
+              "the state it resumed from: 'thetahat', or 'memory'))", per_step=False, modes=("free",)),
     TopicInfo(LINKS_TOPIC, DIAGNOSTICS, "lockstep", "recorder, check, report",
               "multi-host runs with loss or rate faults: once, when the fleet has stopped, one status per host: "
               "the configured fault and what its link did (packets the loss rule saw and dropped, bytes, packets "

@@ -27,6 +27,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
 
 from fleet_bag import BagWriter, QosSpec
+from fleet_ros.connections import ConnectionReport
 from fleet_ros.node_main import main_for
 from fleet_ros.node_params import COMMON_PARAMS, ConfigError, ParamSpec, declare
 from fleet_ros.recording import qos_spec
@@ -119,9 +120,10 @@ class RecorderNode(Node):
             self.progress_timer = self.create_timer(0.05, self._on_timer,
                                                     clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.awaiting = {t for t in values["ready_topics"] if t}
-        if self.awaiting:
+        if self.awaiting:  # free-running: readiness, and what each subscription matched (fleet_ros.connections)
             self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
             self.diag_timer = self.create_timer(0.5, self._report_ready)
+            self.connections = ConnectionReport(self)
         self.subs = []
         best_effort = {t for t in values["best_effort_topics"] if t}
         for topic in topics:

@@ -35,6 +35,7 @@ from fleet_ros.free_ticker import FleetTime, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, StampedOut, subscribe_stamped
 from fleet_ros.node_main import main_for
 from fleet_ros.prestart import PrestartRepeat
+from fleet_ros.rejoin import Rejoin
 from fleet_ros.node_params import COMMON_PARAMS, ParamSpec, build_config, communication_params, declare
 from fleet_ros.qos import INPUT_QOS, LATCHED_QOS, STEP_QOS, event_qos
 
@@ -42,6 +43,9 @@ PARAMS = COMMON_PARAMS + (
     *ParamSpec.of(QUANTIZER_PARAMS),  # kind, one array per quantizer field (fleet_core.quantizers), initial_memory
     ParamSpec("initial_sample", 0, "first sample index k to quantize (a respawned quantizer resumes after its "
                                    "last published sample); earlier states are ignored", 0, 2**62),
+    ParamSpec("respawned", False, "free mode: started again after a kill (--respawn): quantizes only samples "
+              "after the fleet clock has matched every edge of it again, from initial_memory, and reports it "
+              "(fleet_ros.rejoin)"),
     *communication_params(),
     *timing_params(clocked=False),
 )
@@ -80,6 +84,7 @@ class QuantizerNode(Node):
                     GatedOut(StampedOut(self, TwistStamped, "q_vbar_local", LATCHED_QOS, self.period_ns),
                              ON_BOARD_RULE, period)]
             self.fleet = FleetTime(self)
+            self.rejoin = Rejoin(self, self.fleet) if values["respawned"] else None
             self.prestart = PrestartRepeat(self, self.fleet, self.policy.reliability, [self.out_q_eta, self.out_q_vbar])
         on_eta, on_vbar = (self.on_eta_free, self.on_vbar_free) if self.free else (self.on_eta, self.on_vbar)
         self.sub_eta = subscribe_stamped(self, Vector3Stamped, "eta", INPUT_QOS, on_eta,
@@ -130,6 +135,8 @@ class QuantizerNode(Node):
 
     def _sample(self, table: dict[int, tuple[float, float, float]], stamp: int, value: tuple[float, ...],
                 what: str) -> None:
+        if self.rejoin is not None and (self.rejoin.cleared_ns is None or stamp <= self.rejoin.cleared_ns):
+            return  # respawned: only samples after every edge of it is matched again (older ones: history)
         if stamp <= self.last_ns:
             self.get_logger().error(f"ignored {what} stamped {stamp} ns: sample {self.last_ns} ns is quantized already")
             return
@@ -150,6 +157,8 @@ class QuantizerNode(Node):
     def quantize_ready(self) -> None:
         """Quantize every sample whose eta and vbar are both in, oldest first."""
         ready = sorted(set(self.eta) & set(self.vbar))
+        if ready and self.rejoin is not None and self.last_ns < 0:  # the first sample of a respawned quantizer
+            self.rejoin.resumed(ready[0], {"memory": " ".join(str(m) for m in self.quantizer.memory())})
         for stamp in ready:
             q = self.quantize(self.eta.pop(stamp), self.vbar.pop(stamp), f"sample at {stamp} ns")
             if q is None:

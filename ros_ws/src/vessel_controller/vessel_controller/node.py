@@ -38,6 +38,14 @@ of every input it used) besides its outputs. An input older than
 ``max_input_age`` at use is *stale*: reported (log, ``/diagnostics``, the
 tick's ``input_stamps``) and still held, the leader's p0 and p0_dot
 included (README, "Free-running mode": what the fleet then does).
+
+No windup while blind: a tick at which an input is stale, or at which its
+``tau`` writer has matched no subscription of its own namespace (the plant
+does not hear it), still computes and publishes tau, but its thetahat_dot is
+not integrated into the next thetahat (the adaptation would integrate an
+error the plant never saw, or one it sees only through values it no longer
+gets). The tick's ``input_stamps`` says which (key ``adapt``: "1" or "0"),
+and the offline check recomputes the chain with it.
 """
 
 from __future__ import annotations
@@ -58,6 +66,7 @@ from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, NamedOut, StampedOut, Unpublished, subscribe_stamped
 from fleet_ros.node_main import main_for
+from fleet_ros.rejoin import Rejoin
 from fleet_ros.node_params import (COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, communication_params,
                                    declare)
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS, event_qos
@@ -73,6 +82,8 @@ PARAMS = COMMON_PARAMS + (
     *ParamSpec.of(CONTROLLER_INITIAL_PARAMS),  # initial.thetahat (fleet_core.controller.INITIAL_THETAHAT)
     ParamSpec("initial.step", 0, "first control step (a respawned controller resumes at its step with the "
                                  "thetahat it would have had); earlier inputs are ignored", 0, 2**62),
+    ParamSpec("respawned", False, "free mode: started again after a kill (--respawn): acts only once the fleet "
+              "clock has matched every edge of it again, and reports where it resumed from (fleet_ros.rejoin)"),
     *ParamSpec.of((VARIANT_PARAM,)),  # fleet_core.controller.VARIANTS
     ParamSpec("steps", 0, "control steps of the run (0: unbounded); no work starts on step >= steps", 0, 2**62),
     *ParamSpec.of((MAX_INPUT_AGE_PARAM,)),  # max_input_age (fleet_core.timing.MAX_INPUT_AGE)
@@ -226,9 +237,12 @@ class VesselControllerNode(Node):
         self.stamps_msg = DiagnosticArray()
         self.stamps_status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id=ns.strip("/"))
         self.stamps_values = [KeyValue(key=t, value="") for t in self.input_topics]
-        self.stamps_status.values = self.stamps_values
+        self.adapt_value = KeyValue(key="adapt", value="1")  # fleet_analysis.free_load.ADAPT_KEY
+        self.stamps_status.values = [*self.stamps_values, self.adapt_value]
+        self.adapting = True
         self.stamps_msg.status = [self.stamps_status]
         self._init_sample_driven(values)
+        self.rejoin = Rejoin(self, self.ticker.fleet) if values["respawned"] else None
         self.diag_timer = self.create_timer(1.0, self.publish_diagnostics)
         self.was_ready = False
 
@@ -320,6 +334,11 @@ class VesselControllerNode(Node):
             # only a respawned controller gets here (the fleet clock starts a run once every controller
             # is ready): no control from inputs it has never received; the plant holds the last tau
             return
+        if self.rejoin is not None:
+            if not self.rejoin.cleared:
+                return  # respawned, not every edge matched again: its outputs would reach nobody
+            self.rejoin.resumed(t, {"thetahat": repr(self.thetahat)})  # the first tick: thetahat as resumed
+            self.rejoin = None
         if self.prev_tick_ns is not None:
             # explicit Euler over the time that really elapsed since the previous tick
             self.thetahat = self.thetahat + ns_to_seconds(t - self.prev_tick_ns) * self.prev_thetahat_dot
@@ -338,18 +357,34 @@ class VesselControllerNode(Node):
         self.out_e1.publish_at(t, e1)
         self.out_e2.publish_at(t, out.e2)
         self.out_thetahat.publish_at(t, (self.thetahat, out.thetahat_dot, out.kappa))
-        self.publish_input_stamps(t)
+        adapting = self.publish_input_stamps(t)
         self.out_tau.publish_at(t, out.tau)
         self.prev_tick_ns = t
-        self.prev_thetahat_dot = out.thetahat_dot
+        self.prev_thetahat_dot = out.thetahat_dot if adapting else 0.0  # blind: no windup
         self.k += 1
 
-    def publish_input_stamps(self, t: int) -> None:
-        """The stamps of the inputs this tick used; flags the stale ones."""
+    def tau_heard(self) -> bool:
+        """Has the tau writer matched a subscription of this follower's namespace (its plant)?"""
+        ep = self.ticker.fleet.connections.endpoints.get(("pub", self.out_tau.publisher.topic_name))
+        prefix = self.get_namespace().rstrip("/") + "/"
+        return ep is not None and any(peer.startswith(prefix) for peer in ep.peers)
+
+    def publish_input_stamps(self, t: int) -> bool:
+        """The stamps of the inputs this tick used; flags the stale ones. Returns whether this tick adapts
+        (no input stale and tau heard), which it records too."""
         limit = t - self.max_age_ns
         stale = {i for i, s in enumerate(self.held_ns) if s < limit}
         for kv, stamp in zip(self.stamps_values, self.held_ns):
             kv.value = str(stamp)
+        heard = self.tau_heard()
+        adapting = not stale and heard
+        self.adapt_value.value = "1" if adapting else "0"
+        if adapting != self.adapting:
+            self.adapting = adapting
+            self.get_logger().warning(
+                f"thetahat frozen at fleet time {t / 1e9:.3f} s: "
+                + ("inputs stale" if stale else "its tau is not heard (no plant matched)")
+                if not adapting else f"thetahat adapting again at fleet time {t / 1e9:.3f} s")
         status = self.stamps_status
         if stale:
             status.level = _WARN
@@ -369,6 +404,7 @@ class VesselControllerNode(Node):
                 self.get_logger().info(f"input {self.input_topics[i]} fresh again at fleet time {t / 1e9:.3f} s")
             self.stale = stale
             self.publish_diagnostics(t)
+        return adapting
 
     def publish_diagnostics(self, t: int | None = None) -> None:
         """/diagnostics: readiness, stale inputs and the age of every input (1 Hz and on change)."""

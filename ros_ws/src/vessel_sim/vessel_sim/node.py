@@ -10,7 +10,10 @@ received and, on each tick of its own timer, integrates from its previous
 tick to now under that tau, over the time that really elapsed (a late tick
 integrates a longer interval: the sea does not wait), then publishes the
 state stamped with the fleet time of the tick. The initial state is
-published stamped 0 before the start.
+published stamped 0 before the start. A tau older than ``tau_timeout`` (by
+its stamp, at the start of the interval integrated) is no longer held: the
+plant applies zero until a newer one arrives (docs/plant_contract.md, "When
+tau stops coming"), logged when it starts and ends.
 
 Model error: its M, coriolis and damping parameters are the plant's true
 model (a scenario's ``plant_model:``, else the controller's); with
@@ -46,6 +49,8 @@ PARAMS = COMMON_PARAMS + (
     *ParamSpec.of(INTEGRATOR_PARAMS),  # fleet_core.integrators
     *ParamSpec.of(signal_kind_decls("disturbance", "m/s^2 or rad/s^2")),  # fleet_core.signals.DISTURBANCE_KINDS
     *ParamSpec.of(PLANT_PARAMS),  # theta, initial.*, thrusters.* (fleet_core.params)
+    ParamSpec("tau_timeout", 0.5, "free mode: a tau older than this [s] (by its stamp) is no longer held: zero "
+              "is applied until a newer one arrives", 1e-3, 3600.0),
     *VISUALIZATION_PARAMS,
     PUBLISH_DERIVED,
     *timing_params(),
@@ -67,6 +72,8 @@ class VesselSimNode(Node):
         self.t_ns = 0  # free mode: fleet time of the state held
         self.tau_held = (0.0, 0.0, 0.0)  # free mode: the newest tau received (zero before the first)
         self.tau_stamp = -1
+        self.tau_timeout_ns = round(float(values["tau_timeout"]) * 1e9)
+        self.tau_lost = False  # free mode: the last tau timed out (zero applied)
         self.applied = (0.0, 0.0, 0.0)  # thrusters (model error): the tau they apply, from rest
         self.finished = False  # set on divergence: the process then exits with exit_status
         self.exit_status = 0
@@ -122,8 +129,9 @@ class VesselSimNode(Node):
         # the integration error does not grow with the lateness (RK4 over 0.3 s would)
         pieces = -(-(t_ns - self.t_ns) // self.period_ns)
         h = ns_to_seconds(t_ns - self.t_ns) / pieces
+        tau = self.tau_at(self.t_ns)
         for j in range(pieces):
-            self.integrate(self.tau_held, t0 + j * h, h)
+            self.integrate(tau, t0 + j * h, h)
         try:
             require_finite_state(self.state, self.get_fully_qualified_name(), self.k, t0)  # type: ignore[arg-type]
         except DivergenceError as exc:
@@ -134,6 +142,18 @@ class VesselSimNode(Node):
         self.t_ns = t_ns
         self.k += 1
         self.publish_state()
+
+    def tau_at(self, t_ns: int) -> tuple[float, ...]:
+        """The tau applied from fleet time t: the newest held, or zero when none came or it is older than
+        tau_timeout."""
+        lost = self.tau_stamp >= 0 and t_ns - self.tau_stamp > self.tau_timeout_ns
+        if lost != self.tau_lost:
+            self.tau_lost = lost
+            self.get_logger().warning(
+                f"no tau for {(t_ns - self.tau_stamp) / 1e9:.3f} s at fleet time {t_ns / 1e9:.3f} s (tau_timeout "
+                f"{self.tau_timeout_ns / 1e9:g} s): applying zero" if lost else
+                f"tau heard again at fleet time {t_ns / 1e9:.3f} s")
+        return (0.0, 0.0, 0.0) if lost or self.tau_stamp < 0 else self.tau_held
 
     # --- both modes ----------------------------------------------------------------
 
