@@ -21,6 +21,7 @@ from fleet_bag import BagError
 from fleet_core.metrics import DEFAULT_WINDOW_START
 from fleet_core.timing import NS, seconds_to_ns
 
+from .restarts import connect_dict, windows_dict
 from .free_invariants import check_invariants
 from .clocks import HostClockRecord, clock_invariant, clock_lines, clocks_dict, host_clocks
 from .coverage import first_non_finite, stopped_early
@@ -207,6 +208,7 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
         "quantizer_counts": rep.quantizer_counts,
         "links": links_dict(run.bag),
         "clocks": clocks_dict(rep.clocks),
+        "connections": connect_dict(run.bag), "down": windows_dict(run),
         "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
         "complete": rep.verdict.complete, "checked": rep.verdict.checked, "unchecked": rep.verdict.unchecked,
         "verdict": rep.verdict.headline,

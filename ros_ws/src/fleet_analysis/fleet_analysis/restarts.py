@@ -102,6 +102,31 @@ def connect_notes(bag: Any) -> list[str]:
     return notes
 
 
+def connect_dict(bag: Any) -> dict[str, Any]:
+    """check --json: every edge's connect time before the start (seconds, by edge), and the slowest."""
+    if CONNECTED_TOPIC not in bag.topics:
+        return {}
+    for _, _, msg in bag.messages([CONNECTED_TOPIC]):
+        edges = {}
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if values.get("node"):
+                break  # a reconnection, not the start
+            if values.get("connect_s"):
+                edges[status.message] = float(values["connect_s"])
+        if edges:
+            slowest = max(edges, key=lambda e: edges[e])
+            return {"edges": edges, "slowest_edge": slowest, "slowest_s": edges[slowest]}
+    return {}
+
+
+def windows_dict(run: FreeRun) -> list[dict[str, Any]]:
+    """check --json: every window in which a respawned node was down."""
+    return [{"node": w.node, "from_s": w.start_ns / NS, "to_s": None if w.end_ns is None else w.end_ns / NS,
+             "down_s": None if w.end_ns is None else (w.end_ns - w.start_ns) / NS, "resumed_from": w.state}
+            for ws in run.windows.values() for w in ws]
+
+
 def _last_at_or_before(stamps: Any, t_ns: int) -> int | None:
     i = int(np.searchsorted(stamps, t_ns, side="right"))
     return int(stamps[i - 1]) if i else None
