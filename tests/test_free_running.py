@@ -32,6 +32,7 @@ from test_multihost import netns_tag  # noqa: F401 - the fixture: no namespace o
 pytest.importorskip("rclpy")
 
 FREE_ARGS = ["--mode", "free", "--no-report", "--quiet"]
+PLANT = "vessel_sim"  # the built-in plant node (its process log with --group node: logs/<ns>.<node>.log)
 
 
 def _check(run_dir: Path) -> Any:
@@ -254,6 +255,6 @@ def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, reque
     assert resumed.end_ns is not None and 3e9 < resumed.end_ns < 9e9, resumed
     assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 5.0, min_samples=100, margin=2.0)
     if victim.endswith("controller"):  # its plant held the last tau for tau_timeout, then applied zero, until the new one
-        plant_log = (run_dir / "logs" / "vessel_1.vessel_sim.log").read_text(encoding="utf-8")
+        plant_log = (run_dir / "logs" / f"vessel_1.{PLANT}.log").read_text(encoding="utf-8")
         assert "(tau_timeout 0.5 s): applying zero" in plant_log and "tau heard again at fleet time" in plant_log, \
             plant_log[-2000:]
