@@ -128,7 +128,7 @@ def test_controllers_subscribe_exactly_to_their_inputs(scenario_path: Path, grou
 def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Path, request: Any) -> None:
     """Free-running mode on the graph with a cycle: the same inputs, the neighbours' alpha (not the sweep
     topics), the fleet clock's start and stop, no /clock; outputs as the topic table says for that mode."""
-    from fleet_ros.topics import START_TOPIC, STOP_TOPIC
+    from fleet_ros.topics import CONNECTIONS_TOPIC, START_TOPIC, STOP_TOPIC
 
     domain = claim_domain(203, request.node.nodeid)
     scenario = load_scenario(CYCLIC_SCENARIO)
@@ -150,8 +150,10 @@ def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Pa
             assert set(subs) - {"/parameter_events"} == inputs | clock_topics, f"{node} subscribes to {sorted(subs)}"
             outputs = controller_outputs(ns, topo.cyclic, "free")
             assert f"/{ns}/input_stamps" in outputs and not any(t.endswith("_sweep") for t in outputs)
-            pubs = probe.wait_for_endpoints("pub", node, outputs | {"/diagnostics"}, DISCOVERY_TIMEOUT_S)
-            assert set(pubs) - INFRA_PUBLISHED == outputs | {"/diagnostics"}, f"{node} publishes {sorted(pubs)}"
+            # besides its outputs: its status, and what its endpoints matched (the start waits for every edge)
+            status = {"/diagnostics", CONNECTIONS_TOPIC}
+            pubs = probe.wait_for_endpoints("pub", node, outputs | status, DISCOVERY_TIMEOUT_S)
+            assert set(pubs) - INFRA_PUBLISHED == outputs | status, f"{node} publishes {sorted(pubs)}"
         assert live.running(), live.describe()
         assert live.stop(signal.SIGINT) == EXIT_SIGINT, live.describe()
 

@@ -14,7 +14,7 @@ from fleet_analysis.step_sequence import TopicSteps
 from fleet_bag import BagError, open_bag
 from fleet_core.layouts import SAMPLE_LEAVES, SWEEP_LEAVES
 from fleet_core.timing import RunMode
-from fleet_ros.topics import INTRUDERS_TOPIC, LINKS_TOPIC
+from fleet_ros.topics import INTRUDERS_TOPIC, LINKS_TOPIC, RESTARTS_TOPIC
 
 from .rundir import RunPlan
 
@@ -63,9 +63,11 @@ def verify_bag(plan: RunPlan, completed_steps: int, bag_dir: Path, *, exact: boo
 
 def _verify_free(plan: RunPlan, bag: Any, bag_dir: Path) -> tuple[bool, list[str]]:
     """Free-running run: every topic of the run recorded (the offline check does the rest)."""
-    # the graph monitor's reports are events: a clean run has none; the links' counters exist with link faults only
+    # the graph monitor's reports are events: a clean run has none; the links' counters exist with link faults only,
+    # the restarts with --respawn only
     missing = [t for t, _ in plan.topology.topics()
-               if t not in (INTRUDERS_TOPIC, LINKS_TOPIC) and (t not in bag.topics or not bag.topics[t].count)]
+               if t not in (INTRUDERS_TOPIC, LINKS_TOPIC, RESTARTS_TOPIC)
+               and (t not in bag.topics or not bag.topics[t].count)]
     total = sum(t.count for t in bag.topics.values())
     summary = (f"bag {bag_dir}: {total} messages on {len(bag.topics)} topics; "
                + ("every topic of the run is recorded" if not missing else f"{len(missing)} topic(s) without messages"))
