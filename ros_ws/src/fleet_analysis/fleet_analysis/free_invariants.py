@@ -277,8 +277,9 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
             out = law.control(qe, qv, e1, alpha, alpha_dot, thetahat)
             sent_alpha.append([*alpha, *alpha_dot])
             chain.append((thetahat, out.thetahat_dot, out.kappa))
+            tau_off = ct.tau_off is not None and bool(ct.tau_off[j])  # its own q stale: it published tau = 0
             want = {"e1": e1, "e2": out.e2,
-                    "thetahat": (thetahat, out.thetahat_dot, out.kappa), "tau": out.tau}
+                    "thetahat": (thetahat, out.thetahat_dot, out.kappa), "tau": ZERO3 if tau_off else out.tau}
             bad = [leaf for leaf, value in want.items() if leaf in rec
                    if np.array(value, dtype=np.float64).view(np.uint64).tolist()
                    != np.array(rec[leaf][j], dtype=np.float64).view(np.uint64).tolist()]
@@ -366,8 +367,10 @@ def truncated_at(run: FreeRun, t_ns: int) -> FreeRun:
     """The run before fleet time ``t_ns``: every stream and every controller tick."""
     streams = {k: Stream(v.stamps[v.stamps < t_ns], v.values[v.stamps < t_ns]) for k, v in run.streams.items()}
     ctrls = {k: ControllerTicks(c.topics, c.ticks[c.ticks < t_ns], c.inputs[c.ticks < t_ns],
-                                int(c.stale_ticks), None if c.adapt is None else c.adapt[c.ticks < t_ns],
-                                dict(c.resumes)) for k, c in run.controllers.items()}
+                                int(c.stale_ticks), adapt=None if c.adapt is None else c.adapt[c.ticks < t_ns],
+                                tau_off=None if c.tau_off is None else c.tau_off[c.ticks < t_ns],
+                                resumes=dict(c.resumes))
+             for k, c in run.controllers.items()}
     return replace(run, streams=streams, controllers=ctrls, stop_ns=min(run.stop_ns, t_ns), notes=list(run.notes))
 
 

@@ -78,6 +78,8 @@ class ControllerTicks:
     #: per tick: was its thetahat_dot integrated into the next thetahat (False while the controller was blind:
     #: an input stale or its tau not heard, docs/free_running.md); None: a bag from before the key existed
     adapt: NDArray[np.bool_] | None = None
+    #: per tick: its own q was stale, so it published tau = 0 (None: as adapt)
+    tau_off: NDArray[np.bool_] | None = None
     #: tick index -> thetahat a respawned controller resumed from at that tick (fleet_analysis.restarts)
     resumes: dict[int, float] = field(default_factory=dict)
 
@@ -108,6 +110,8 @@ class FreeRun(Recording):
 #: The key after the inputs in a tick's input_stamps: "1" when its thetahat_dot is integrated, "0" when the
 #: controller was blind (vessel_controller: no windup while blind).
 ADAPT_KEY = "adapt"
+#: Its value when the controller's own q was stale: no adaptation, and it published tau = 0.
+TAU_OFF = "off"
 
 
 def _read_stream(bag: Bag, topic: str, fields: Sequence[str]) -> Stream:
@@ -133,6 +137,7 @@ def _read_input_stamps(bag: Bag, topic: str, want: list[str]) -> ControllerTicks
     ticks: list[int] = []
     rows: list[list[int]] = []
     adapt: list[bool] = []
+    off: list[bool] = []
     stale = 0
     n = len(want)
     for _, _, msg in bag.messages([topic]):
@@ -144,10 +149,12 @@ def _read_input_stamps(bag: Bag, topic: str, want: list[str]) -> ControllerTicks
         rows.append([int(kv.value) for kv in status.values[:n]])
         if len(keys) > n:
             adapt.append(status.values[n].value == "1")
+            off.append(status.values[n].value == TAU_OFF)
         stale += status.level != 0
     return ControllerTicks(want, np.asarray(ticks, dtype=np.int64),
                            np.asarray(rows, dtype=np.int64).reshape(len(rows), len(want)), stale,
-                           np.asarray(adapt, dtype=bool) if len(adapt) == len(ticks) and adapt else None)
+                           np.asarray(adapt, dtype=bool) if len(adapt) == len(ticks) and adapt else None,
+                           tau_off=np.asarray(off, dtype=bool) if len(off) == len(ticks) and off else None)
 
 
 def load_free(rec: Recording) -> FreeRun:

@@ -160,6 +160,8 @@ def apply_restarts(run: FreeRun) -> None:
             ct.ticks, ct.inputs = ct.ticks[keep], ct.inputs[keep]
             if ct.adapt is not None:
                 ct.adapt = ct.adapt[keep]
+            if ct.tau_off is not None:
+                ct.tau_off = ct.tau_off[keep]
             for leaf in _CONTROLLER_OUTPUTS:
                 topic = f"/{r.ns}/{leaf}"
                 if topic in run.streams:

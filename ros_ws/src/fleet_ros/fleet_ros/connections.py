@@ -34,6 +34,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from .qos import LATCHED_QOS
+from .recording import recorded_publisher
 from .topics import CONNECTIONS_TOPIC, DIAGNOSTICS_TOPIC
 
 #: System time at which this process loaded the module: before any of its nodes' endpoints existed.
@@ -75,7 +76,7 @@ class ConnectionReport:
         self.node = node
         self.name = node.get_fully_qualified_name()
         self.endpoints: dict[tuple[str, str], _Endpoint] = {}
-        self.pub = node.create_publisher(DiagnosticArray, CONNECTIONS_TOPIC, LATCHED_QOS)
+        self.pub = recorded_publisher(node, DiagnosticArray, CONNECTIONS_TOPIC, LATCHED_QOS)
         self.changed = True
         self.timer = node.create_timer(POLL_PERIOD_S, self.poll)
 

@@ -44,8 +44,11 @@ No windup while blind: a tick at which an input is stale, or at which its
 does not hear it), still computes and publishes tau, but its thetahat_dot is
 not integrated into the next thetahat (the adaptation would integrate an
 error the plant never saw, or one it sees only through values it no longer
-gets). The tick's ``input_stamps`` says which (key ``adapt``: "1" or "0"),
-and the offline check recomputes the chain with it.
+gets). When its *own* q is stale (it no longer sees its vessel) it
+publishes tau = 0 (steering a state it cannot see drives the hull away: the
+plant coasts instead, as after tau_timeout). The tick's ``input_stamps``
+says which (key ``adapt``: "1", "0", or "off" for tau = 0), and the offline
+check recomputes the chain and tau with it.
 """
 
 from __future__ import annotations
@@ -91,6 +94,9 @@ PARAMS = COMMON_PARAMS + (
     *communication_params(),
     *timing_params(deadline=True),
 )
+
+#: input_stamps' adapt value of a tick whose own q is stale: no adaptation and tau = 0 (fleet_analysis.free_load).
+OWN_STALE = "off"
 
 #: Status levels of diagnostic_msgs/DiagnosticStatus (bytes in rclpy).
 _OK, _WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
@@ -358,7 +364,7 @@ class VesselControllerNode(Node):
         self.out_e2.publish_at(t, out.e2)
         self.out_thetahat.publish_at(t, (self.thetahat, out.thetahat_dot, out.kappa))
         adapting = self.publish_input_stamps(t)
-        self.out_tau.publish_at(t, out.tau)
+        self.out_tau.publish_at(t, ZERO3 if self.adapt_value.value == OWN_STALE else out.tau)
         self.prev_tick_ns = t
         self.prev_thetahat_dot = out.thetahat_dot if adapting else 0.0  # blind: no windup
         self.k += 1
@@ -378,7 +384,8 @@ class VesselControllerNode(Node):
             kv.value = str(stamp)
         heard = self.tau_heard()
         adapting = not stale and heard
-        self.adapt_value.value = "1" if adapting else "0"
+        # its own q (slots 0, 1) stale: it does not see its vessel any more; tau 0
+        self.adapt_value.value = "1" if adapting else OWN_STALE if stale & {0, 1} else "0"
         if adapting != self.adapting:
             self.adapting = adapting
             self.get_logger().warning(
