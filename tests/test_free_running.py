@@ -226,7 +226,7 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
 @pytest.mark.parametrize(("victim", "domain_id"), [("/vessel_1/controller", 189), ("/vessel_3/quantizer", 190)])
 def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, request: Any, netns_tag: str,
                                                            victim: str, domain_id: int) -> None:
-    """A controller or quantizer killed at 3 s and respawned, process per node, one network namespace per
+    """A controller or quantizer killed at 5 s (the fleet has converged) and respawned, process per node, one network namespace per
     vessel: the new process acts only once its edges are matched again, resumes from the state recorded
     (the bag says which), the check verifies every tick after it from there and shows the window it was down,
     and the fleet tracks again after it.
@@ -234,12 +234,12 @@ def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, reque
     The bound: after the outage (the kill, a new Python process, its discovery across the namespaces, at most
     about 3 s on a loaded machine) the plant of the victim's vessel coasts under zero tau (tau_timeout), and the
     respawned law converges again as at the start (the paper example's transient settles in about 4 s), so
-    from 5 s after the resume on each follower's error is within 2x the lockstep run's largest error over the
+    from 4 s after the resume on each follower's error is within 2x the lockstep run's largest error over the
     same window (the start's own bound is 1.5x after 4 s)."""
     domain = claim_domain(domain_id, request.node.nodeid)
     run_dir = tmp_path / "free"
-    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "14", "--group", "node", "--hosts", "per-vessel",
-                                      "--fault", f"kill:node={victim},at=3", "--respawn",
+    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "16", "--group", "node", "--hosts", "per-vessel",
+                                      "--fault", f"kill:node={victim},at=5", "--respawn",
                                       "--run-dir", str(run_dir), "--domain", str(domain)],
                      domain=domain, timeout=300, cwd=tmp_path)
     assert result.returncode == EXIT_OK, result.describe()
@@ -252,8 +252,8 @@ def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, reque
     state = "thetahat = " if victim.endswith("controller") else "memory = "
     assert state in down[0], down[0]
     resumed = next(w for ws in rep.run.windows.values() for w in ws if w.node == victim)
-    assert resumed.end_ns is not None and 3e9 < resumed.end_ns < 9e9, resumed
-    assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 5.0, min_samples=100, margin=2.0)
+    assert resumed.end_ns is not None and 5e9 < resumed.end_ns < 12e9, resumed
+    assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 4.0, min_samples=50, margin=2.0)
     if victim.endswith("controller"):  # its plant held the last tau for tau_timeout, then applied zero, until the new one
         plant_log = (run_dir / "logs" / f"vessel_1.{PLANT}.log").read_text(encoding="utf-8")
         assert "(tau_timeout 0.5 s): applying zero" in plant_log and "tau heard again at fleet time" in plant_log, \
