@@ -93,43 +93,60 @@ def clock_domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch
     return _claim(212, request, monkeypatch)
 
 
-def test_the_fleet_clock_starts_only_once_every_timed_node_can_hear_it(clock_domain: int) -> None:
+GHOST_EDGES = "['/fleet/start /fleet_clock /ghost/leader', '/fleet/stop /fleet_clock /ghost/leader']"
+
+
+def test_the_fleet_clock_does_not_start_before_every_timed_node_can_hear_it(clock_domain: int) -> None:
     """/fleet/start waits for the start and stop subscriptions of every node that counts fleet time, as the
     node reports them (fleet_ros.connections): a node whose reader matched late got fleet time 0 late (a leader
-    1.2-1.6 s late on a busy machine)."""
+    1.2-1.6 s late on a busy machine). Nobody subscribes: the clock does not start, its timeout names the node
+    and the edges it waits for."""
+    import rclpy
+
+    from fleet_runtime.fleet_clock import FleetClockNode
+
+    rclpy.init(args=["--ros-args", "-p", f"edges:={GHOST_EDGES}", "-p", "startup_timeout:=1.5"])
+    clock = FleetClockNode()
+    executor = make_executor_for(clock)
+    try:
+        _spin(executor, lambda: clock.finished, 30, "the startup timeout")
+        assert not clock.started
+        assert clock.failure is not None and "/ghost/leader (no report on /fleet/connections yet)" in clock.failure \
+            and "2 edge(s) not matched yet: /fleet/start: /fleet_clock -> /ghost/leader" in clock.failure, clock.failure
+    finally:
+        executor.remove_node(clock)
+        clock.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.fixture
+def connected_domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
+    return _claim(216, request, monkeypatch)
+
+
+def test_the_fleet_clock_starts_once_the_timed_node_reports_it_hears_it(connected_domain: int) -> None:
+    """The node it waits for is up (its FleetTime reports what its start and stop readers matched): the clock
+    starts, and the node has the same fleet time 0."""
     import rclpy
 
     from fleet_ros.free_ticker import FleetTime
     from fleet_runtime.fleet_clock import FleetClockNode
 
-    edges = "['/fleet/start /fleet_clock /ghost/leader', '/fleet/stop /fleet_clock /ghost/leader']"
-    rclpy.init(args=["--ros-args", "-p", f"edges:={edges}", "-p", "startup_timeout:=1.5"])
+    rclpy.init(args=["--ros-args", "-p", f"edges:={GHOST_EDGES}", "-p", "startup_timeout:=60.0"])
+    ghost = rclpy.create_node("leader", namespace="/ghost")
+    fleet = FleetTime(ghost)
     clock = FleetClockNode()
     executor = make_executor_for(clock)
-    ghost = None
+    executor.add_node(ghost)
     try:
-        # nobody subscribes: the clock does not start, and its timeout names the node it waits for
-        _spin(executor, lambda: clock.finished, 30, "the startup timeout")
-        assert not clock.started
-        assert clock.failure is not None and "/ghost/leader (no report on /fleet/connections yet)" in clock.failure \
-            and "2 edge(s) not matched yet: /fleet/start: /fleet_clock -> /ghost/leader" in clock.failure, clock.failure
-        # a second clock, and the node it waits for: it starts once the node's FleetTime is matched
-        executor.remove_node(clock)
-        clock.destroy_node()
-        clock = FleetClockNode()
-        clock.startup_timeout = 30.0  # (a loaded machine may take more than 1.5 s to match and report)
-        executor.add_node(clock)
-        ghost = rclpy.create_node("leader", namespace="/ghost")
-        fleet = FleetTime(ghost)
-        executor.add_node(ghost)
-        _spin(executor, lambda: fleet.started, 30, "the ghost leader to get /fleet/start")
+        _spin(executor, lambda: fleet.started, 60, "the ghost leader to get /fleet/start")
         assert clock.started and not clock.book.unmatched()
         assert fleet.epoch_ns == clock.epoch_ns
+        assert clock.connect_times and all(t >= 0 for t in clock.connect_times.values()), clock.connect_times
     finally:
         for n in (clock, ghost):
-            if n is not None:
-                executor.remove_node(n)
-                n.destroy_node()
+            executor.remove_node(n)
+            n.destroy_node()
         rclpy.try_shutdown()
 
 
