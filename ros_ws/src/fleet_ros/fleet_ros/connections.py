@@ -76,9 +76,22 @@ class ConnectionReport:
         self.node = node
         self.name = node.get_fully_qualified_name()
         self.endpoints: dict[tuple[str, str], _Endpoint] = {}
+        #: (kind, topic) -> {peer: time}: links by direct calls in one process (fleet_runtime.chain), no DDS
+        self.direct: dict[tuple[str, str], dict[str, int]] = {}
         self.pub = recorded_publisher(node, DiagnosticArray, CONNECTIONS_TOPIC, LATCHED_QOS)
         self.changed = True
         self.timer = node.create_timer(POLL_PERIOD_S, self.poll)
+
+    def link_direct(self, kind: str, topic: str, peer: str) -> None:
+        """This node's ``kind`` endpoint of ``topic`` reaches ``peer`` by direct calls in this process (the
+        on-board chain replaced the DDS subscription): reported as matched from now on."""
+        self.direct.setdefault((kind, topic), {})[peer] = time.time_ns()
+        self.changed = True
+
+    def peers_of(self, kind: str, topic: str) -> dict[str, int]:
+        """Every peer the endpoint reaches, by DDS or directly, with the time it was matched."""
+        ep = self.endpoints.get((kind, topic))
+        return {**(ep.peers if ep is not None else {}), **self.direct.get((kind, topic), {})}
 
     def running(self) -> None:
         """The fleet has started: look less often (a respawned peer is still seen within RUNNING_POLL_PERIOD_S)."""
@@ -143,11 +156,12 @@ class ConnectionReport:
 
     def message(self) -> DiagnosticArray:
         values = [KeyValue(key="created", value=str(PROCESS_START_NS))]
-        for ep in self.endpoints.values():
-            if ep.topic in _NOT_EDGES:
+        for kind, topic in sorted(set(self.endpoints) | set(self.direct)):
+            if topic in _NOT_EDGES:
                 continue
-            peers = " ".join(f"{p}={t}" for p, t in sorted(ep.peers.items()))
-            values.append(KeyValue(key=f"{ep.kind} {ep.topic}", value=f"{ep.count} {peers}".rstrip()))
+            ep = self.endpoints.get((kind, topic))
+            peers = " ".join(f"{p}={t}" for p, t in sorted(self.peers_of(kind, topic).items()))
+            values.append(KeyValue(key=f"{kind} {topic}", value=f"{ep.count if ep else 0} {peers}".rstrip()))
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.name, message="connections",
                                   hardware_id=self.name, values=values)
         msg = DiagnosticArray(status=[status])

@@ -53,6 +53,12 @@ def link_vessel_chains(nodes: Sequence[Any]) -> list[str]:
     return linked
 
 
+def _connections(node: Any) -> Any:
+    """The node's ConnectionReport (fleet_ros.connections), on its FleetTime (a ticker's, or the quantizer's)."""
+    fleet = node.ticker.fleet if hasattr(node, "ticker") else node.fleet
+    return fleet.connections
+
+
 def link(plant: Any, quantizer: Any, controller: Any) -> None:
     """plant -> quantizer -> controller -> plant by direct calls (module docstring)."""
     # the controller's own q: from the quantizer's output of the topic it subscribes to (q_* or q_*_local)
@@ -69,6 +75,16 @@ def link(plant: Any, quantizer: Any, controller: Any) -> None:
         quantizer.destroy_subscription(sub)
     plant.destroy_subscription(plant.sub_tau)
     controller.out_tau.taps.append(plant.on_tau_free)
+    # these edges are direct calls now: each side reports them matched (fleet_ros.connections), so the start
+    # does not wait for subscriptions that no longer exist
+    names = {n: n.get_fully_qualified_name() for n in (plant, quantizer, controller)}
+    links = [(plant, quantizer, plant.out_eta), (plant, quantizer, plant.out_vbar),
+             (quantizer, controller, outs[own_topics[0]]), (quantizer, controller, outs[own_topics[1]]),
+             (controller, plant, controller.out_tau)]
+    for pub_node, sub_node, out in links:
+        topic = out.publisher.topic_name
+        _connections(pub_node).link_direct("pub", topic, names[sub_node])
+        _connections(sub_node).link_direct("sub", topic, names[pub_node])
 
     def on_sample(stamp_ns: int, eta: tuple[float, ...], vbar: tuple[float, ...]) -> None:
         quantizer.sample(stamp_ns, eta, vbar)

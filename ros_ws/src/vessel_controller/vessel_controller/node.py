@@ -371,9 +371,9 @@ class VesselControllerNode(Node):
 
     def tau_heard(self) -> bool:
         """Has the tau writer matched a subscription of this follower's namespace (its plant)?"""
-        ep = self.ticker.fleet.connections.endpoints.get(("pub", self.out_tau.publisher.topic_name))
+        peers = self.ticker.fleet.connections.peers_of("pub", self.out_tau.publisher.topic_name)
         prefix = self.get_namespace().rstrip("/") + "/"
-        return ep is not None and any(peer.startswith(prefix) for peer in ep.peers)
+        return any(peer.startswith(prefix) for peer in peers)
 
     def publish_input_stamps(self, t: int) -> bool:
         """The stamps of the inputs this tick used; flags the stale ones. Returns whether this tick adapts
