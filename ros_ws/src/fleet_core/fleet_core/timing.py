@@ -23,6 +23,7 @@ Definitions used throughout (README, "Free-running mode"):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
