@@ -21,7 +21,7 @@ from typing import Any
 
 from rclpy.clock import Clock as RosClock
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.clock import ClockType
+from rclpy.clock_type import ClockType
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock

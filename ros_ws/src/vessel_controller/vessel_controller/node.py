@@ -121,6 +121,28 @@ class _Step:
         self.own_q: tuple[Vec3, Vec3] = (ZERO3, ZERO3)  # what the policy lets this controller hold of its own q
 
 
+#: Where a received value goes in a step's inputs.
+_Store = Callable[[_Step, Vec3], None]
+
+
+def _neighbour_stores(j: int) -> tuple[_Store, _Store, _Store, _Store]:
+    """Where in-neighbour j's q(eta), q(vbar), alpha and alpha_dot go in a step's inputs."""
+
+    def q_eta(s: _Step, v: Vec3) -> None:
+        s.nq_e[j] = v
+
+    def q_vbar(s: _Step, v: Vec3) -> None:
+        s.nq_v[j] = v
+
+    def alpha(s: _Step, v: Vec3) -> None:
+        s.alpha[j].append(v)
+
+    def alpha_dot(s: _Step, v: Vec3) -> None:
+        s.alpha_dot[j].append(v)
+
+    return q_eta, q_vbar, alpha, alpha_dot
+
+
 class VesselControllerNode(Node):
     """Controller of one follower; see the module docstring."""
 
@@ -176,12 +198,12 @@ class VesselControllerNode(Node):
         ]
         suffix = "_sweep" if self.cyclic else ""
         for j, nb in enumerate(cfg.neighbours):
+            q_eta, q_vbar, alpha, alpha_dot = _neighbour_stores(j)
             self.subs += [
-                self._sub(Vector3Stamped, f"/{nb}/q_eta", lambda s, v, j=j: s.nq_e.__setitem__(j, v)),
-                self._sub(TwistStamped, f"/{nb}/q_vbar", lambda s, v, j=j: s.nq_v.__setitem__(j, v)),
-                self._sub(TwistStamped, f"/{nb}/alpha{suffix}", lambda s, v, j=j: s.alpha[j].append(v)),
-                self._sub(AccelStamped, f"/{nb}/alpha_dot{suffix}",
-                          lambda s, v, j=j: s.alpha_dot[j].append(v)),
+                self._sub(Vector3Stamped, f"/{nb}/q_eta", q_eta),
+                self._sub(TwistStamped, f"/{nb}/q_vbar", q_vbar),
+                self._sub(TwistStamped, f"/{nb}/alpha{suffix}", alpha),
+                self._sub(AccelStamped, f"/{nb}/alpha_dot{suffix}", alpha_dot),
             ]
         if cfg.receives_leader:
             self.subs += [
@@ -471,10 +493,10 @@ class VesselControllerNode(Node):
                     return
                 k = self.k
                 if self.own_current:  # read on board: the quantizer's output as it is
-                    step.own_q = (step.own_qe, step.own_qv)  # type: ignore[assignment]
+                    step.own_q = (step.own_qe, step.own_qv)
                 else:
                     own_e, own_v = self.rx_own
-                    step.own_q = (own_e.offer(k, step.own_qe), own_v.offer(k, step.own_qv))  # type: ignore[arg-type]
+                    step.own_q = (own_e.offer(k, step.own_qe), own_v.offer(k, step.own_qv))
                 nq = [(ge.offer(k, e), gv.offer(k, v))  # type: ignore[arg-type]
                       for (ge, gv), e, v in zip(self.rx_q, step.nq_e, step.nq_v)]
                 p0 = p0_dot = ZERO3
