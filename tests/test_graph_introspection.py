@@ -145,6 +145,11 @@ def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Pa
             node = f"/{ns}/controller"
             inputs = set(topo.controller_inputs(i))
             assert not any(t.endswith("_sweep") for t in inputs)
+            # --group vessel: the on-board chain (fleet_runtime.chain) hands the controller its own q by a direct
+            # call, so it does not subscribe to its own q topics (they are still published, for the neighbours)
+            own_q = {t for t in inputs if t.startswith(f"/{ns}/q_")}
+            assert own_q, inputs
+            inputs -= own_q
             clock_topics = {START_TOPIC, STOP_TOPIC}
             subs = probe.wait_for_endpoints("sub", node, inputs | clock_topics, DISCOVERY_TIMEOUT_S)
             assert set(subs) - {"/parameter_events"} == inputs | clock_topics, f"{node} subscribes to {sorted(subs)}"
