@@ -98,14 +98,16 @@ class ConnectionReport:
         self.timer.timer_period_ns = round(RUNNING_POLL_PERIOD_S * 1e9)
 
     def _scan(self) -> None:
-        """Pick up the node's endpoints created since the last poll."""
-        if len(self.endpoints) >= sum(1 for _ in self.node.publishers) + sum(1 for _ in self.node.subscriptions):
-            return
-        for kind, handles in (("pub", self.node.publishers), ("sub", self.node.subscriptions)):
-            for h in handles:
-                key = (kind, h.topic_name)
-                if key not in self.endpoints:
-                    self.endpoints[key] = _Endpoint(kind, h.topic_name, h)
+        """Follow the node's endpoints: pick up the ones created since the last poll, drop destroyed ones (a node
+        may destroy a subscription while it runs: the fleet clock's clock-sync readers after the start)."""
+        live = {(kind, h.topic_name): h for kind, handles in (("pub", self.node.publishers),
+                                                               ("sub", self.node.subscriptions)) for h in handles}
+        for key in [k for k, ep in self.endpoints.items() if live.get(k) is not ep.handle]:
+            del self.endpoints[key]
+            self.changed = True
+        for key, h in live.items():
+            if key not in self.endpoints:
+                self.endpoints[key] = _Endpoint(key[0], key[1], h)
 
     def poll(self) -> None:
         self._scan()
