@@ -121,7 +121,7 @@ def test_the_fleet_clock_does_not_start_before_every_timed_node_can_hear_it(cloc
 
 @pytest.fixture
 def connected_domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
-    return _claim(216, request, monkeypatch)
+    return _claim(179, request, monkeypatch)
 
 
 def test_the_fleet_clock_starts_once_the_timed_node_reports_it_hears_it(connected_domain: int) -> None:

@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "python_api.md"
-RUN_DOMAIN = 178
+RUN_DOMAIN = 177
 
 
 def _examples() -> list[str]:
