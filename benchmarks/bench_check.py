@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     run = rep.run
     print(f"bag {run.bag_path}: {run.steps} steps, {run.bag.message_count} messages, "
           f"{sum(t.bytes for t in rep.topics) / 1e6:.1f} MB serialized; invariants "
-          + ("pass" if rep.passed else "FAIL"))
+          + rep.verdict.headline)
     print("in-process breakdown: " + ", ".join(f"{k} {v:.2f} s" for k, v in rep.timings.items())
           + f"; total {sum(rep.timings.values()):.2f} s")
     walls = []

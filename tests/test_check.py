@@ -455,7 +455,8 @@ def test_truncated_bag_is_checked_up_to_its_last_complete_step(run_dir: Path, tm
     # every step in the bag holds, but the run went on past the cut: PARTIAL, its own exit status
     assert code == EXIT_PARTIAL, doc
     assert doc["truncated"] and 0 < doc["steps"] < STEPS
-    assert doc["passed"] and not doc["complete"]
+    # "passed" is the verdict's PASS: a PARTIAL run is not passed, though no invariant failed
+    assert not doc["passed"] and doc["failed"] == [] and not doc["complete"]
     assert doc["checked"].startswith(f"steps 0..{doc['steps'] - 1}") and doc["unchecked"].startswith(
         f"steps {doc['steps']}..{STEPS - 1}"), doc
     assert doc["verdict"].startswith("PARTIAL"), doc
@@ -648,7 +649,7 @@ def test_a_lockstep_run_that_ended_before_its_steps_is_partial_naming_the_first_
                                 ("ended_no_steps_metadata", {**ended, "steps": ""}, load_scenario(SCENARIO).steps)):
         short = rewrite_bag(bag, tmp_path / name, edit, metadata=meta)
         code, doc = check_json(short)
-        assert code == EXIT_PARTIAL and doc["passed"] and not doc["complete"], doc["verdict"]
+        assert code == EXIT_PARTIAL and not doc["passed"] and not doc["failed"] and not doc["complete"], doc["verdict"]
         assert doc["expected_steps"] == planned
         assert doc["steps"] == 100 and not doc["truncated"]
         assert doc["unchecked"].startswith("steps 100.."), doc["unchecked"]
@@ -717,6 +718,7 @@ def test_a_free_run_whose_controller_stopped_ticking_is_not_checked_after_its_la
     short = rewrite_bag(bag, tmp_path / "died", cut_after(died, topics=gone.__contains__))
     code, doc = check_json(short)
     assert code == EXIT_PARTIAL and all(r["passed"] for r in doc["invariants"]), doc["verdict"]
+    assert not doc["passed"] and doc["failed"] == [], doc["verdict"]  # no invariant failed, yet not a PASS
     last = re.search(r"t = ([\d.]+)\.\.1\.500 s of /vessel_2/controller: its last tick is at \1 s, the run stopped at "
                      r"1\.500 s", doc["unchecked"])
     assert last and 0.15 < float(last.group(1)) <= 0.2, doc["unchecked"]

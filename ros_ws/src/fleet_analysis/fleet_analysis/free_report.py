@@ -210,6 +210,7 @@ def to_dict_free(rep: FreeReport) -> dict[str, Any]:
         "clocks": clocks_dict(rep.clocks),
         "connections": connect_dict(run.bag), "down": windows_dict(run),
         "invariants": [{"name": r.name, "passed": r.passed, "reason": r.reason, "violations": list(r.violations)} for r in rep.invariants],
+        "passed": rep.verdict.passed, "failed": list(rep.verdict.failed),
         "complete": rep.verdict.complete, "checked": rep.verdict.checked, "unchecked": rep.verdict.unchecked,
         "verdict": rep.verdict.headline,
         "exit_code": rep.exit_code,

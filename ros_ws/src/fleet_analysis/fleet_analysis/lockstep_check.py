@@ -117,10 +117,6 @@ class CheckReport:
     traffic: list[WireStats] = field(default_factory=list)
 
     @property
-    def passed(self) -> bool:
-        return all(r.passed for r in self.invariants)
-
-    @property
     def verdict(self) -> Verdict:
         """Checked: every complete step in the bag; not checked: the planned steps past them (naming the first
         non-finite value of a run that diverged), or the rest of a bag cut short (whose end is unknown)."""

@@ -57,6 +57,11 @@ class Verdict:
         return self.unchecked is None
 
     @property
+    def passed(self) -> bool:
+        """True only for a PASS: no invariant failed *and* the whole run was checked (not for PARTIAL)."""
+        return self.exit_code == EXIT_OK
+
+    @property
     def exit_code(self) -> int:
         if self.failed:
             return EXIT_INVARIANT
