@@ -37,6 +37,8 @@ from typing import Any, cast
 
 import yaml
 
+from fleet_core.timing import DRAIN, STARTUP_TIMEOUT
+
 from .processes import Child, dead_child, plan_children, start_child, stop_children
 from .rundir import NodeEntry, RunPlan
 
@@ -130,7 +132,7 @@ def load_share(run_dir: Path, host: str, environ: Mapping[str, str] | None = Non
     clock_params = yaml.safe_load((run_dir / clock_entry.params_file).read_text(encoding="utf-8"))
     p = clock_params[clock_entry.fqn]["ros__parameters"]
     return HostShare(run_dir, host, tuple(children), clock, env, doc, float(p["duration"]),
-                     float(p.get("startup_timeout", 60.0)), float(p.get("drain", 0.5)))
+                     float(p.get(STARTUP_TIMEOUT.name, STARTUP_TIMEOUT.default)), float(p.get(DRAIN.name, DRAIN.default)))
 
 
 def _clock_env(share: HostShare, child: Child) -> dict[str, str]:

@@ -30,7 +30,7 @@ from fleet_core.communication import KINDS, free_running_policy
 from fleet_core.params import (communication_parameters, controller_parameters, leader_parameters, plant_parameters,
                                quantizer_parameters)
 from fleet_core.scenario import Scenario
-from fleet_core.timing import RUN_MODES, graph_levels
+from fleet_core.timing import DRAIN, RUN_MODES, graph_levels
 from fleet_ros.topics import (
     ADAPTER_NODE, CONTROLLER_NODE, FLEET_CLOCK_NODE, LEADER_NODE, LOCKSTEP_NODE, OUTSIDE_PLANT, PLANT_NODE,
     QUANTIZER_NODE, RECORDER_NODE, STEP_DEPTH, SWEEP_DEPTH, Topology, topology_of,
@@ -288,7 +288,7 @@ def prepare_run(
                 odom_topics={ns: spec.odom_topic if spec.odom_topic.startswith("/") else f"/{ns}/{spec.odom_topic}"
                              for ns, spec in outside.items()})]),
             "connect_timeout": fr.connect_timeout,
-            "drain": max(0.5, 2 * fr.controller_offset * T),
+            DRAIN.name: max(float(DRAIN.default or 0.0), 2 * fr.controller_offset * T),
         })
     else:
         clock_node = add("fleet_runtime", "lockstep", "/", LOCKSTEP_NODE, "lockstep", {

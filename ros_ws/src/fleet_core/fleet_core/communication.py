@@ -163,7 +163,7 @@ class CommunicationPolicy:
     reliability: str = "reliable"
     #: see OWN_Q_MODES
     own_q: str = "held"
-    preset: str = "paper"
+    preset: str = "paper"  # DEFAULT_PRESET (below; the class is its value)
 
     def rule(self, kind: str) -> EventRule:
         rule: EventRule = getattr(self, kind)
@@ -175,7 +175,7 @@ class CommunicationPolicy:
 
     @property
     def is_paper(self) -> bool:
-        return self == PRESETS["paper"]
+        return self == PRESETS[DEFAULT_PRESET]
 
     def to_document(self) -> dict[str, Any]:
         """The ``communication:`` section that gives this policy (every rule written out)."""
@@ -183,9 +183,11 @@ class CommunicationPolicy:
                 **{kind: self.rule(kind).to_document() for kind in KINDS}}
 
 
+#: The preset of a scenario without ``communication:`` and of a node without a parameter file: the paper's.
+DEFAULT_PRESET = CommunicationPolicy.preset
 #: Named policies (``communication: {preset: NAME}``, ``--communication NAME``).
 PRESETS: dict[str, CommunicationPolicy] = {
-    "paper": CommunicationPolicy(),
+    DEFAULT_PRESET: CommunicationPolicy(),
     # the policy for narrow links (docs/communication.md, "lean" and "On the wire"): a vessel's own controller
     # reads its quantizer on board (own_q current), so the q rules govern only what crosses a link and can be
     # coarse (a coarse q(vbar) in the own velocity feedback destabilises the loop); the leader's p0, p0_dot
@@ -288,14 +290,14 @@ def parse_communication(value: Any, path: str = "communication") -> tuple[Commun
     was another). None (no section) is the ``paper`` preset.
     """
     if value is None:
-        return PRESETS["paper"], []
+        return PRESETS[DEFAULT_PRESET], []
     if not isinstance(value, Mapping):
         return None, [(path, f"expected a mapping {{preset: NAME, <kind>: {{...}}}}, got {type(value).__name__}")]
     problems: list[tuple[str, str]] = []
     unknown = sorted(str(k) for k in value if k not in ("preset", "reliability", "own_q", *KINDS))
     problems += [(f"{path}.{k}", f"unknown key (allowed: preset, reliability, own_q, {', '.join(KINDS)})")
                  for k in unknown]
-    preset = value.get("preset", "paper")
+    preset = value.get("preset", DEFAULT_PRESET)
     if preset not in PRESETS:
         problems.append((f"{path}.preset", f"unknown {preset!r}, expected one of: {', '.join(PRESETS)}"))
         return None, problems

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ._validate import Vec3
-from .communication import (KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
+from .communication import (DEFAULT_PRESET, KINDS, OWN_Q_MODES, PRESETS, RELIABILITIES, RULE_FIELDS, SEND_MODES, CommunicationPolicy,
                             parse_communication)
 from .errors import ParameterError
 from .flat import ParamDecl, Params, ParamValue, field_number, field_value, field_vector, floats, integer, number, seq as _seq, vec as _vec
@@ -306,7 +306,7 @@ def leader_from_parameters(p: Mapping[str, ParamValue]) -> Trajectory:
 
 
 def _communication_decls() -> tuple[ParamDecl, ...]:
-    paper = PRESETS["paper"]  # the defaults: the paper preset, as a node without a parameter file runs
+    paper = PRESETS[DEFAULT_PRESET]  # the defaults: the paper preset, as a node without a parameter file runs
     out = [ParamDecl("communication.preset", paper.preset, "name of the preset the policy started from (for the logs)"),
            ParamDecl("communication.reliability", paper.reliability,
                      f"free mode: DDS reliability of the event-triggered topics: {' or '.join(RELIABILITIES)}"),
@@ -361,4 +361,4 @@ def communication_from_parameters(p: Mapping[str, ParamValue]) -> CommunicationP
     policy, problems = parse_communication(doc)
     if policy is None:
         raise ParameterError("; ".join(f"{path}: {why}" for path, why in problems))
-    return replace(policy, preset=str(p.get("communication.preset", "paper")))
+    return replace(policy, preset=str(p.get("communication.preset", DEFAULT_PRESET)))

@@ -113,6 +113,12 @@ LEVEL_OFFSET = Field("level_offset", "extra deadline per topological level of th
                      0.05, low=0.0, high=1.0, high_open=True)
 START_LEAD = Field("start_lead", "seconds between publishing /fleet/start and fleet time 0", 0.5, low=0.0, high=60.0,
                    low_open=True, unit="s", ros_range=(1e-3, 60.0))
+#: The run clocks' own (lockstep and fleet clock): the wait for every node, and the free-running drain after the stop.
+#: Declared here, not in the nodes, because the bring-up writes them and a per-host run reads them back.
+STARTUP_TIMEOUT = Field("startup_timeout", "seconds for every node to come up and report ready", 60.0, low=0.1,
+                        high=1e6, unit="s")
+DRAIN = Field("drain", "seconds after /fleet/stop before the run is over (last deliveries)", 0.5, low=0.0, high=60.0,
+              unit="s")
 #: ``free_running.clocks.<node>``: a node's own period and phase
 CLOCK_PERIOD = Field("period", "period of this node's timer [s]", None, low=1e-4, high=3600.0, unit="s")
 CLOCK_PHASE = Field("phase", "fleet time of this node's first tick [s]; tick j is due at phase + j period", 0.0,
@@ -216,6 +222,8 @@ _FREE_KEYS = ("publish", "heartbeat_period", "max_input_age", "controller_offset
 MAX_INPUT_AGE_PARAM = ParamDecl.of_field(MAX_INPUT_AGE.name, MAX_INPUT_AGE, description=f"free mode: "
                                          f"{MAX_INPUT_AGE.description}", read_only=False)
 START_LEAD_PARAM = ParamDecl.of_field(START_LEAD.name, START_LEAD)
+STARTUP_TIMEOUT_PARAM = ParamDecl.of_field(STARTUP_TIMEOUT.name, STARTUP_TIMEOUT)
+DRAIN_PARAM = ParamDecl.of_field(DRAIN.name, DRAIN)
 
 
 def timing_decls(*, clocked: bool = True, deadline: bool = False) -> tuple[ParamDecl, ...]:

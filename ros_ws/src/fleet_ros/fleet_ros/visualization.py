@@ -25,11 +25,14 @@ from .recording import recorded_publisher
 
 Vec3 = tuple[float, float, float]
 
+#: Poses a path keeps by default: the trail a vessel_sim publishes and each path of the live view's scene.
+PATH_LENGTH = 2000
+
 #: The parameters of a node that publishes a pose view (rows of its PARAMS table).
 VISUALIZATION_PARAMS = (
     ParamSpec("visualization_period", 0, "publish pose and path every this many steps (0: off, no such topics)",
               0, 1000000),
-    ParamSpec("path_length", 2000, "poses kept in the path trail", 1, 1000000, read_only=False),
+    ParamSpec("path_length", PATH_LENGTH, "poses kept in the path trail", 1, 1000000, read_only=False),
 )
 
 

@@ -41,7 +41,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from fleet_core.timing import NS, START_LEAD_PARAM, seconds_to_ns
+from fleet_core.timing import DRAIN_PARAM, NS, START_LEAD_PARAM, STARTUP_TIMEOUT_PARAM, seconds_to_ns
 from fleet_ros.connections import ConnectionReport, parse_report
 from fleet_ros.edges import Edge, EdgeBook
 from fleet_ros.node_main import main_for
@@ -63,12 +63,12 @@ PARAMS = COMMON_PARAMS + (
     ParamSpec("connect_timeout", 20.0, "seconds an edge may stay unmatched after both its nodes reported, before "
               "the start fails naming it", 0.1, 1e6),
     *ParamSpec.of((START_LEAD_PARAM,)),  # start_lead (fleet_core.timing.START_LEAD)
-    ParamSpec("drain", 0.5, "seconds after /fleet/stop before the run is over (last deliveries)", 0.0, 60.0),
+    *ParamSpec.of((DRAIN_PARAM,)),  # drain (fleet_core.timing.DRAIN)
     ParamSpec("clock_sync_hosts", [""], "hosts whose clock offset to this one must be estimated before the start "
               "(every host of the run but this one; fleet_ros.time_sync): this node answers their time-sync requests"),
     ParamSpec("clock_bound", 0.0, "seconds: the start waits until every clock_sync_hosts estimate's uncertainty "
               "(half its best round trip) is within this (0: a quarter of control_period)", 0.0, 60.0),
-    ParamSpec("startup_timeout", 60.0, "seconds for every node to come up and report ready", 0.1, 1e6),
+    *ParamSpec.of((STARTUP_TIMEOUT_PARAM,)),  # startup_timeout (fleet_core.timing.STARTUP_TIMEOUT)
 )
 
 

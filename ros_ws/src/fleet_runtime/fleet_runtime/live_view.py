@@ -51,7 +51,7 @@ from fleet_ros.node_params import ConfigError, ParamSpec, declare
 from fleet_ros.qos import LIVE_QOS
 from fleet_ros.stamps import WORLD_FRAME
 from fleet_ros.topics import LEADER_NS, LIVE_VIEW_HOST, LIVE_VIEW_PORT, follower_topic
-from fleet_ros.visualization import yaw_quaternion
+from fleet_ros.visualization import PATH_LENGTH, yaw_quaternion
 from fleet_ros.wire import layout_wire
 
 PARAMS = (
@@ -59,7 +59,7 @@ PARAMS = (
     ParamSpec("host", LIVE_VIEW_HOST, "address the WebSocket server binds (127.0.0.1: this machine only)"),
     ParamSpec("port", LIVE_VIEW_PORT, "TCP port of the WebSocket server", 1, 65535),
     ParamSpec("period", 0.05, "seconds of wall time between two updates sent to clients", 0.01, 10.0),
-    ParamSpec("path_length", 2000, "poses kept in each path of the scene", 2, 1000000),
+    ParamSpec("path_length", PATH_LENGTH, "poses kept in each path of the scene", 2, 1000000),
 )
 
 #: The foxglove channels (docs/foxglove_layout.json shows them): the fleet's, and each body's.

@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
+from fleet_core.timing import STARTUP_TIMEOUT_PARAM
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.stamped_io import subscribe_stamped
 from fleet_ros.wire import clock_wire
@@ -45,7 +46,7 @@ PARAMS = COMMON_PARAMS + (
               0, 10**6, read_only=False),
     ParamSpec("step_timeout", 30.0, "seconds a step may take (pacing waits excluded) before the run is declared stuck",
               0.1, 1e6, read_only=False),
-    ParamSpec("startup_timeout", 60.0, "seconds for every node to come up and publish its first sample", 0.1, 1e6),
+    *ParamSpec.of((STARTUP_TIMEOUT_PARAM,)),  # startup_timeout (fleet_core.timing.STARTUP_TIMEOUT)
 )
 
 
