@@ -2,7 +2,8 @@
 
 Every ``ros_ws/src/<package>`` directory and ``tests/`` itself go on ``sys.path`` (here, the one place) so
 that ``import fleet_core`` (and the other packages) and ``import ros_harness`` work from a plain checkout,
-without ``colcon build`` or ``pip install``. ROS fixtures live in ros_harness.py.
+without ``colcon build`` or ``pip install``. ROS helpers live in ros_harness.py; the ``ros_domain`` fixture
+hands a test its own ROS_DOMAIN_ID (ros_harness.claim_domain).
 
 The two tiers. Every test that starts a ROS graph (rclpy contexts, nodes, ``run.py`` runs) is marked
 ``ros_graph``, every test that creates network namespaces ``netns``: by :func:`tier_marks`, from what the
@@ -215,6 +216,14 @@ def pytest_make_collect_report(collector: pytest.Collector) -> Generator[None, A
     report = outcome.get_result()
     if report.skipped and skips_are_errors():  # a module-level importorskip: the whole file would go
         _as_error(report, collector.nodeid)
+
+
+@pytest.fixture
+def ros_domain(request: pytest.FixtureRequest) -> int:
+    """This test's own ROS_DOMAIN_ID for the session (ros_harness.claim_domain, owner: the test's node id)."""
+    from ros_harness import claim_domain
+
+    return claim_domain(request.node.nodeid)
 
 
 @pytest.fixture

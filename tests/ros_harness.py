@@ -1,7 +1,9 @@
 """Shared helpers for the tests that start real ROS 2 runs (``scripts/run.py``).
 
-* :func:`claim_domain` -- every test runs on its own ROS_DOMAIN_ID in 160..229
-  (checked: in range and not used twice in one pytest session).
+* :func:`claim_domain` -- every test runs on its own ROS_DOMAIN_ID, handed out
+  here (never written in a test): ``claim_domain(request.node.nodeid)``, or the
+  ``ros_domain`` fixture of conftest.py. A test that needs a second domain claims
+  it with a second owner, ``f"{request.node.nodeid}#2"``. See :data:`TEST_DOMAINS`.
 * :func:`run_cli` -- run the CLI to completion as a subprocess, with a deadline.
 * :class:`LiveRun` -- a run started in the background (e.g. ``--rate 0.5`` and a
   large ``--steps`` so it stays alive while a test inspects it); leaving the
@@ -30,7 +32,9 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import IO, Any, TypeVar
+
+from fleet_bringup.domain_lock import DOMAIN_LOCK_DIR, MAX_DOMAIN, RUN_DOMAINS, try_lock  # pure Python
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 RUN_PY = REPO_ROOT / "scripts" / "run.py"
@@ -38,7 +42,11 @@ SCENARIOS = REPO_ROOT / "scenarios"
 PAPER_SCENARIO = SCENARIOS / "paper_example.yaml"
 CYCLIC_SCENARIO = SCENARIOS / "cyclic_example.yaml"
 
-DOMAIN_RANGE = range(160, 230)
+#: The tests' ROS_DOMAIN_IDs, in the order they are handed out: Fast DDS's valid 0..232 without 0 (ROS's
+#: default), first those outside 120..199 (RUN_DOMAINS: where scripts/run.py picks a free one when --domain is
+#: not given), then those: a domain handed out is locked machine-wide like a run's, so a run or another pytest
+#: session on this machine never shares it either way.
+TEST_DOMAINS = (*range(1, RUN_DOMAINS.start), *range(RUN_DOMAINS.stop, MAX_DOMAIN + 1), *RUN_DOMAINS)
 #: Exit statuses of scripts/run.py.
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM
@@ -49,18 +57,72 @@ STOP_TIMEOUT_S = 60.0
 
 T = TypeVar("T")
 
-_claimed: dict[int, str] = {}
+class DomainsExhausted(RuntimeError):
+    """Every domain of a :class:`DomainPool` is handed out or held by another process."""
 
 
-def claim_domain(domain: int, owner: str) -> int:
-    """Reserve ``domain`` for the test ``owner`` (its node id); one domain per test."""
-    if domain not in DOMAIN_RANGE:
-        raise AssertionError(f"{owner}: ROS_DOMAIN_ID {domain} outside the tests' range "
-                             f"{DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1}")
-    holder = _claimed.setdefault(domain, owner)
-    if holder != owner:
-        raise AssertionError(f"{owner}: ROS_DOMAIN_ID {domain} is already used by {holder}")
-    return domain
+def _ranges(domains: Sequence[int]) -> str:
+    """``1..119, 200..232`` for the domains 1, 2, ..., 119, 200, ..., 232 (in their order)."""
+    runs: list[list[int]] = []
+    for d in domains:
+        if runs and d == runs[-1][1] + 1:
+            runs[-1][1] = d
+        else:
+            runs.append([d, d])
+    return ", ".join(f"{a}..{b}" if a != b else str(a) for a, b in runs)
+
+
+class DomainPool:
+    """Hands each owner (a test's node id) its own ROS_DOMAIN_ID from ``domains``, in their order: the same
+    owner gets the same domain back, two owners never share one. With ``lock_dir``, each domain handed out is
+    locked there (fleet_bringup.domain_lock, the lock scripts/run.py takes) until the process ends, and one
+    another process holds is skipped."""
+
+    def __init__(self, domains: Sequence[int], *, lock_dir: Path | None = None) -> None:
+        bad = [d for d in domains if not 0 <= d <= MAX_DOMAIN]
+        if bad or len(set(domains)) != len(domains) or not domains:
+            raise ValueError(f"a domain pool holds distinct ROS_DOMAIN_IDs in 0..{MAX_DOMAIN}, got {list(domains)}")
+        self.domains = tuple(domains)
+        self.lock_dir = lock_dir
+        self._owners: dict[str, int] = {}
+        self._next = 0  # domains before it are handed out or were held by another process
+        self._busy: list[int] = []
+        self._locks: list[IO[str]] = []
+
+    def claim(self, owner: str) -> int:
+        """``owner``'s domain: the one it got before, else the next free one."""
+        if owner in self._owners:
+            return self._owners[owner]
+        while self._next < len(self.domains):
+            domain = self.domains[self._next]
+            self._next += 1
+            if self._lock(domain):
+                self._owners[owner] = domain
+                return domain
+            self._busy.append(domain)
+        busy = f", {len(self._busy)} held by other processes ({_ranges(self._busy)})" if self._busy else ""
+        raise DomainsExhausted(f"{owner}: no ROS_DOMAIN_ID left in the tests' pool {_ranges(self.domains)}: "
+                               f"{len(self._owners)} handed out in this session{busy}")
+
+    def _lock(self, domain: int) -> bool:
+        if self.lock_dir is None:
+            return True
+        lock = try_lock(domain, self.lock_dir)
+        if lock is None:
+            return False
+        self._locks.append(lock)
+        return True
+
+
+_session_pool: DomainPool | None = None
+
+
+def claim_domain(owner: str) -> int:
+    """The ROS_DOMAIN_ID of the test ``owner`` (its node id) for this pytest session, from :data:`TEST_DOMAINS`."""
+    global _session_pool
+    if _session_pool is None:
+        _session_pool = DomainPool(TEST_DOMAINS, lock_dir=DOMAIN_LOCK_DIR)
+    return _session_pool.claim(owner)
 
 
 def wait_until(predicate: Callable[[], T | None], timeout: float, *, interval: float = 0.05,

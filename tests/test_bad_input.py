@@ -136,7 +136,8 @@ def test_refusals_name_what_does_not_fit(tmp_path: Path) -> None:
 
 
 def cli(script: str, *args: str | Path) -> subprocess.CompletedProcess[str]:
-    env = dict(os.environ, ROS_DOMAIN_ID="229", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    # refused before anything starts; were anything to, run.py would lock a free domain of its own
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     return subprocess.run([sys.executable, str(REPO / "scripts" / script), *map(str, args)], capture_output=True,
                           text=True, timeout=CLI_TIMEOUT_S, cwd=REPO, env=env)
 

@@ -1,6 +1,6 @@
 """scripts/check.py / fleet_analysis.check: figures and invariants of a recorded run (issue 4, items 1, 6).
 
-One bag is recorded per module by ``scripts/run.py`` (ROS_DOMAIN_ID 171,
+One bag is recorded per module by ``scripts/run.py`` (on its own ROS_DOMAIN_ID,
 LOCALHOST discovery, bounded by a timeout); tampered copies are built from it
 with fleet_bag.BagWriter, message by message, so each invariant is shown to
 catch what it is about. Bad input must exit 2 with a message naming the file.
@@ -31,11 +31,10 @@ from fleet_core.quantizers import StateQuantizer
 from fleet_core.scenario import load_scenario
 from ros_harness import PAPER_SCENARIO as SCENARIO
 from ros_harness import REPO_ROOT as REPO
-from ros_harness import record_paper_run
+from ros_harness import claim_domain, record_paper_run
 
 SCRIPTS = REPO / "scripts"
 STEPS = 300
-DOMAIN = 171
 RUN_TIMEOUT_S = 300
 CLI_TIMEOUT_S = 120
 NAMES = ("vessel_1", "vessel_2", "vessel_3")
@@ -49,8 +48,8 @@ def record_run(run_dir: Path, domain: int, steps: int = STEPS, *, extra: Iterabl
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return record_run(tmp_path_factory.mktemp("check") / "run", DOMAIN)
+def run_dir(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
+    return record_run(tmp_path_factory.mktemp("check") / "run", claim_domain(f"{request.node.nodeid}::run_dir"))
 
 
 # ---------------------------------------------------------------- helpers
@@ -659,13 +658,13 @@ def test_a_lockstep_run_that_ended_before_its_steps_is_partial_naming_the_first_
         assert "every invariant holds on the whole run" not in proc.stdout
 
 
-FREE_DOMAIN = 157
 FREE_STEPS = 150  # 1.5 s of free-running
 
 
 @pytest.fixture(scope="module")
-def free_run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return record_run(tmp_path_factory.mktemp("check_free") / "run", FREE_DOMAIN, FREE_STEPS,
+def free_run_dir(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
+    domain = claim_domain(f"{request.node.nodeid}::free_run_dir")
+    return record_run(tmp_path_factory.mktemp("check_free") / "run", domain, FREE_STEPS,
                       extra=("--mode", "free", "--no-report"))
 
 

@@ -105,7 +105,7 @@ def test_clock_faults_are_measured_and_corrected(tmp_path: Path, request: pytest
                                                  netns_tag: str) -> None:
     from fleet_analysis.clocks import clocks_dict
 
-    domain = claim_domain(170, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     code, text, base_dir = _run(tmp_path, "base", domain)
     assert code == EXIT_OK, text
     faults = [a for f in CLOCK_FAULTS for a in ("--fault", f)]
@@ -139,7 +139,7 @@ def test_without_correction_check_shows_the_clock_error(tmp_path: Path, request:
                                                         netns_tag: str) -> None:
     from fleet_analysis.clocks import clocks_dict
 
-    domain = claim_domain(176, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     faults = [a for f in CLOCK_FAULTS for a in ("--fault", f)]
     code, text, run_dir = _run(tmp_path, "uncorrected", domain, "--no-clock-correction", *faults)
     assert code == EXIT_OK, text  # the run itself completes (--no-report: checked below)

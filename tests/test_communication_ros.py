@@ -47,7 +47,7 @@ def check_exit(run_or_bag: Path) -> tuple[int, dict[str, Any]]:
 def test_lockstep_lean_is_the_in_process_run_bit_for_bit_and_checks(tmp_path: Path, request: Any) -> None:
     from fleet_analysis.series import load_run
 
-    domain = claim_domain(163, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     result = run_cli(PAPER_SCENARIO, ["--communication", "lean", "--duration", "6", "--group", "vessel",
                                       "--domain", str(domain), "--run-dir", str(run_dir), "--no-report", "--quiet"],
@@ -84,7 +84,7 @@ def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_f
         tmp_path: Path, request: Any) -> None:
     from fleet_analysis.check import analyse_free_run
 
-    domain = claim_domain(164, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
     duration = 8.0
     result = run_cli(PAPER_SCENARIO, ["--mode", "free", "--communication", "lean", "--duration", str(duration),

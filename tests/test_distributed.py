@@ -9,7 +9,7 @@
   message naming it and its log tail, and leaves no process behind; a bad
   scenario is refused (exit 2) before anything starts.
 
-Every test has its own ROS_DOMAIN_ID (160..229, see ros_harness.claim_domain).
+Every test has its own ROS_DOMAIN_ID (ros_harness.claim_domain).
 Needs the project venv (``scripts/bootstrap.sh && . scripts/env.sh``).
 """
 
@@ -183,10 +183,9 @@ def lockstep_run(scenario: Path, steps: int, domain: int, tmp_path: Path) -> tup
     return run_dir, load_run(run_dir)
 
 
-@pytest.mark.parametrize(("group", "domain"), [("node", 190), ("vessel", 191), ("all", 192)])
-def test_paper_example_distributed_is_bit_identical(group: str, domain: int, tmp_path: Path,
-                                                    request: pytest.FixtureRequest) -> None:
-    claim_domain(domain, request.node.nodeid)
+@pytest.mark.parametrize("group", ["node", "vessel", "all"])
+def test_paper_example_distributed_is_bit_identical(group: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO).with_duration(10)
     steps = scenario.steps
     assert steps == 1000
@@ -210,7 +209,7 @@ def test_a_run_without_the_derived_topics_checks_whole_and_derives_them_bit_for_
     """--no-publish-derived: no e1, e2, thetahat or v is published (nor recorded); the bag holds every other
     per-step topic complete, check covers every step, and the values it derives are the in-process simulator's
     bit for bit (v = J(psi)^T vbar to rounding)."""
-    domain = claim_domain(174, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO).with_publish_derived(False)
     steps = 300
     run_dir, result = finished_run(PAPER_SCENARIO, steps, "all", domain, tmp_path, "--no-publish-derived")
@@ -232,7 +231,7 @@ def test_recording_by_parts_gives_the_same_bag(tmp_path: Path, request: pytest.F
     to the in-process simulator, complete, and holds on every topic the very bytes the subscribing recorder
     records (it lacks only the recorder's own /lockstep/recorded, and holds every best-effort /clock message,
     some of which a subscriber can miss); the parts are gone once merged."""
-    domain = claim_domain(213, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     steps = 300
     bags = {}
@@ -267,7 +266,7 @@ def test_recording_by_parts_gives_the_same_bag(tmp_path: Path, request: pytest.F
 
 
 def test_cyclic_example_distributed_is_bit_identical(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(193, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(CYCLIC_SCENARIO)
     assert not scenario.graph.is_acyclic and scenario.graph.jacobi_sweeps() > 1
     steps = 100
@@ -284,13 +283,13 @@ def test_cyclic_example_distributed_is_bit_identical(tmp_path: Path, request: py
 # --- interrupted and failing runs ----------------------------------------------------------
 
 
-@pytest.mark.parametrize(("sig", "group", "domain"), [
-    (signal.SIGINT, "node", 194),
-    (signal.SIGTERM, "vessel", 195),
+@pytest.mark.parametrize(("sig", "group"), [
+    (signal.SIGINT, "node"),
+    (signal.SIGTERM, "vessel"),
 ], ids=["SIGINT-node", "SIGTERM-vessel"])
-def test_interrupted_run_leaves_a_complete_bag(sig: int, group: str, domain: int, tmp_path: Path,
+def test_interrupted_run_leaves_a_complete_bag(sig: int, group: str, tmp_path: Path,
                                                request: pytest.FixtureRequest) -> None:
-    claim_domain(domain, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     run_dir = tmp_path / "run"
     # paced (2x real time) and far longer than the test: it only ends by the signal
@@ -341,7 +340,7 @@ def _assert_failed_naming(live: LiveRun, status: int, children: list, fqn: str, 
 
 
 def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(196, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--rate", "2", "--group", "node", "--no-report"]
@@ -364,7 +363,7 @@ def test_killed_node_fails_the_run(tmp_path: Path, request: pytest.FixtureReques
 
 
 def test_bad_scenario_is_refused_before_anything_starts(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(197, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     doc = yaml.safe_load(PAPER_SCENARIO.read_text())
     doc["quantizer"]["delta"] = 1.5
     bad = tmp_path / "bad_delta.yaml"
@@ -382,7 +381,7 @@ def test_bad_scenario_is_refused_before_anything_starts(tmp_path: Path, request:
 
 def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """A node that stops making progress (SIGSTOP) ends the run after --step-timeout, naming it."""
-    domain = claim_domain(198, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--group", "node", "--no-report", "--step-timeout", "3"]
@@ -402,7 +401,7 @@ def test_stuck_node_fails_the_run_naming_it(tmp_path: Path, request: pytest.Fixt
 def test_visualize_adds_odometry_derived_exactly_from_the_state(tmp_path: Path,
                                                                  request: pytest.FixtureRequest) -> None:
     """--visualize N: nav_msgs/Odometry per vessel every N steps, pose = eta (yaw quaternion), twist = v."""
-    domain = claim_domain(199, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     result = run_cli(PAPER_SCENARIO, ["--steps", "20", "--visualize", "5", "--group", "all", "--domain",
                                       str(domain), "--run-dir", str(run_dir), "--no-report"],
@@ -430,7 +429,7 @@ def test_visualize_adds_odometry_derived_exactly_from_the_state(tmp_path: Path,
 
 def test_model_error_distributed_is_bit_identical(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """plant_model and thrusters reach vessel_sim through its parameters: the lockstep run equals simulate()."""
-    domain = claim_domain(187, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     doc = yaml.safe_load(PAPER_SCENARIO.read_text(encoding="utf-8"))
     doc["followers"][0]["thrusters"] = {"saturation": [50, 50, 20], "lag": 0.05}
     doc["followers"][1]["plant_model"] = {"M": {"scale": 1.3}, "damping": {"scale": 0.7}}
@@ -461,7 +460,7 @@ def test_every_quantizer_kind_reaches_its_node_and_is_bit_identical(chunk: int, 
     through the quantizer node's derived parameters: the lockstep run equals simulate() bit for bit."""
     from fleet_core.quantizers import QUANTIZER_KINDS
 
-    domain = claim_domain(178 + chunk, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     kinds = _kind_chunks()[chunk]
     doc = yaml.safe_load(PAPER_SCENARIO.read_text(encoding="utf-8"))
     for i, f in enumerate(doc["followers"]):

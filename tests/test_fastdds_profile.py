@@ -48,7 +48,7 @@ def parse_errors(profile: Path, domain: int) -> str:
 
 
 def test_both_profiles_parse_and_a_broken_one_is_caught(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(210, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     for name, text in (("same_host", SAME_HOST_PROFILE), ("lossy", LOSSY_LINK_PROFILE)):
         (tmp_path / name).mkdir()
         assert parse_errors(write_profile(tmp_path / name, text), domain) == "", name

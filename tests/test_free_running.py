@@ -59,7 +59,7 @@ def assert_a_flipped_tau_bit_fails(run: Any, topic: str, column: int) -> None:
 def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, request: Any) -> None:
     from fleet_analysis import free_invariants
 
-    domain = claim_domain(201, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
     duration = 6.0
     result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", str(duration), "--group", "vessel",
@@ -113,7 +113,7 @@ def test_a_free_run_without_the_derived_topics_checks_every_tick(tmp_path: Path,
     """--no-publish-derived in the free-running mode: e1, e2, thetahat, v are neither published nor recorded;
     (d) recomputes tau, alpha and alpha_dot of every tick with thetahat stepped over the ticks' times, and a
     flipped bit of tau fails it."""
-    domain = claim_domain(175, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "3", "--group", "all", "--no-publish-derived",
                                       "--run-dir", str(run_dir), "--domain", str(domain)],
@@ -136,7 +136,7 @@ def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_pa
 
     from fleet_ros.qos import DIAGNOSTICS_QOS
 
-    domain = claim_domain(202, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     max_age = 0.4
     run_dir = tmp_path / "silent"
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain,
@@ -197,7 +197,7 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
 
     from fleet_ros.qos import INPUT_QOS
 
-    domain = claim_domain(204, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "starved"
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain,
                  args=[*FREE_ARGS, "--duration", "10", "--group", "vessel"]) as live, RosProbe(domain) as probe:
@@ -228,9 +228,9 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
                           "paper example's loop diverged after a 5 s outage or tracked outside the 2x bound after "
                           "it; the rejoin, the resume and the check of the down window held (quantizer run: "
                           "(b), (d) pass, the window named)", strict=False)
-@pytest.mark.parametrize(("victim", "domain_id"), [("/vessel_1/controller", 189), ("/vessel_3/quantizer", 190)])
+@pytest.mark.parametrize("victim", ["/vessel_1/controller", "/vessel_3/quantizer"])
 def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, request: Any, netns_tag: str,
-                                                           victim: str, domain_id: int) -> None:
+                                                           victim: str) -> None:
     """A controller or quantizer killed at 5 s (the fleet has converged) and respawned, process per node, one network namespace per
     vessel: the new process acts only once its edges are matched again, resumes from the state recorded
     (the bag says which), the check verifies every tick after it from there and shows the window it was down,
@@ -241,7 +241,7 @@ def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, reque
     respawned law converges again as at the start (the paper example's transient settles in about 4 s), so
     from 4 s after the resume on each follower's error is within 2x the lockstep run's largest error over the
     same window (the start's own bound is 1.5x after 4 s)."""
-    domain = claim_domain(domain_id, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "16", "--group", "node", "--hosts", "per-vessel",
                                       "--fault", f"kill:node={victim},at=5", "--respawn",

@@ -15,7 +15,7 @@ import pytest
 
 pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
 
-from ros_harness import claim_domain, wait_until  # noqa: E402
+from ros_harness import wait_until  # noqa: E402
 
 
 def _ticker(period_s: float) -> tuple[Any, Any, Any, list[int]]:
@@ -48,16 +48,12 @@ def _spin(executor: Any, until: Any, timeout: float, what: str) -> Any:
     return wait_until(poll, timeout, interval=0.0, what=what)
 
 
-def _claim(base: int, request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
-    d = claim_domain(base, request.node.nodeid)
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return d
-
-
 @pytest.fixture
-def domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
-    return _claim(211, request, monkeypatch)
+def domain(ros_domain: int, monkeypatch: pytest.MonkeyPatch) -> int:
+    """The test's own domain, on localhost only, for the rclpy.init() of this process."""
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return ros_domain
 
 
 def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: int) -> None:
@@ -88,15 +84,10 @@ def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: in
         rclpy.try_shutdown()
 
 
-@pytest.fixture
-def clock_domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
-    return _claim(212, request, monkeypatch)
-
-
 GHOST_EDGES = "['/fleet/start /fleet_clock /ghost/leader', '/fleet/stop /fleet_clock /ghost/leader']"
 
 
-def test_the_fleet_clock_does_not_start_before_every_timed_node_can_hear_it(clock_domain: int) -> None:
+def test_the_fleet_clock_does_not_start_before_every_timed_node_can_hear_it(domain: int) -> None:
     """/fleet/start waits for the start and stop subscriptions of every node that counts fleet time, as the
     node reports them (fleet_ros.connections): a node whose reader matched late got fleet time 0 late (a leader
     1.2-1.6 s late on a busy machine). Nobody subscribes: the clock does not start, its timeout names the node
@@ -119,12 +110,7 @@ def test_the_fleet_clock_does_not_start_before_every_timed_node_can_hear_it(cloc
         rclpy.try_shutdown()
 
 
-@pytest.fixture
-def connected_domain(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> int:
-    return _claim(179, request, monkeypatch)
-
-
-def test_the_fleet_clock_starts_once_the_timed_node_reports_it_hears_it(connected_domain: int) -> None:
+def test_the_fleet_clock_starts_once_the_timed_node_reports_it_hears_it(domain: int) -> None:
     """The node it waits for is up (its FleetTime reports what its start and stop readers matched): the clock
     starts, and the node has the same fleet time 0."""
     import rclpy

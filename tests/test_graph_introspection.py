@@ -14,7 +14,7 @@ context in the run's domain checks
   ``describe`` / ``set``): the values of the generated params file, the
   descriptions, and a refused change of a read-only parameter.
 
-Each test starts its own run on its own ROS_DOMAIN_ID (160..229).
+Each test starts its own run on its own ROS_DOMAIN_ID (ros_harness.claim_domain).
 """
 
 from __future__ import annotations
@@ -73,11 +73,12 @@ def controller_outputs(ns: str, cyclic: bool, mode: str = "lockstep") -> set[str
 
 @pytest.fixture
 def live_run(request: pytest.FixtureRequest, tmp_path: Path) -> Any:
-    """Factory: start a live run of a scenario in a grouping on a domain; stopped at teardown."""
+    """Factory: start a live run of a scenario in a grouping on the test's domain (``.domain``); stopped at
+    teardown."""
     runs: list[LiveRun] = []
 
-    def start(scenario: Path, group: str, domain: int) -> LiveRun:
-        claim_domain(domain, request.node.nodeid)
+    def start(scenario: Path, group: str) -> LiveRun:
+        domain = claim_domain(request.node.nodeid)
         live = LiveRun(scenario, tmp_path / f"run_{group}", domain=domain, args=[*LIVE_ARGS, "--group", group])
         runs.append(live.__enter__())
         return live
@@ -91,17 +92,16 @@ def live_run(request: pytest.FixtureRequest, tmp_path: Path) -> Any:
             live.__exit__(None, None, None)
 
 
-@pytest.mark.parametrize(("scenario_path", "group", "domain"), [
-    (PAPER_SCENARIO, "node", 205),
-    (CYCLIC_SCENARIO, "vessel", 206),
+@pytest.mark.parametrize(("scenario_path", "group"), [
+    (PAPER_SCENARIO, "node"),
+    (CYCLIC_SCENARIO, "vessel"),
 ], ids=["paper-node", "cyclic-vessel"])
-def test_controllers_subscribe_exactly_to_their_inputs(scenario_path: Path, group: str, domain: int,
-                                                       live_run: Any) -> None:
+def test_controllers_subscribe_exactly_to_their_inputs(scenario_path: Path, group: str, live_run: Any) -> None:
     scenario = load_scenario(scenario_path)
     topo = topology_of_scenario(scenario)
-    live = live_run(scenario_path, group, domain)
+    live = live_run(scenario_path, group)
     raw_state = {f"/{ns}/{leaf}" for ns in topo.followers for leaf in RAW_STATE_LEAVES}
-    with RosProbe(domain) as probe:
+    with RosProbe(live.domain) as probe:
         probe.wait_for_nodes(expected_node_fqns(scenario) | {"/lockstep"}, DISCOVERY_TIMEOUT_S)
         assert live.running(), live.describe()
         for i, ns in enumerate(topo.followers):
@@ -130,7 +130,7 @@ def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Pa
     topics), the fleet clock's start and stop, no /clock; outputs as the topic table says for that mode."""
     from fleet_ros.topics import CONNECTIONS_TOPIC, START_TOPIC, STOP_TOPIC
 
-    domain = claim_domain(203, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(CYCLIC_SCENARIO)
     g = scenario.graph
     names = [f.name for f in scenario.followers]
@@ -164,12 +164,11 @@ def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Pa
 
 
 def test_topics_and_types_match_the_topic_table(live_run: Any) -> None:
-    domain = 207
     scenario = load_scenario(PAPER_SCENARIO)
     topo = topology_of_scenario(scenario)
-    live = live_run(PAPER_SCENARIO, "vessel", domain)
+    live = live_run(PAPER_SCENARIO, "vessel")
     run_topics = dict(topo.topics())
-    with RosProbe(domain) as probe:
+    with RosProbe(live.domain) as probe:
         probe.wait_for_nodes(expected_node_fqns(scenario) | {"/lockstep"}, DISCOVERY_TIMEOUT_S)
         def unpublished() -> list[str]:
             # a topic shows in the graph as soon as any endpoint of it is discovered (a subscriber
@@ -213,10 +212,9 @@ def test_parameters_through_the_parameter_services(live_run: Any) -> None:
     from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
     from rclpy.parameter import parameter_value_to_python
 
-    domain = 208
     scenario = load_scenario(PAPER_SCENARIO)
-    live = live_run(PAPER_SCENARIO, "all", domain)
-    with RosProbe(domain) as probe:
+    live = live_run(PAPER_SCENARIO, "all")
+    with RosProbe(live.domain) as probe:
         probe.wait_for_nodes(expected_node_fqns(scenario), DISCOVERY_TIMEOUT_S)
         for ns in ("vessel_1", "vessel_2"):
             node = f"/{ns}/controller"

@@ -133,13 +133,11 @@ NEEDS_ROOT = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                 reason="multi-host runs need root and iproute2 (CI runs as root)")
 
 
-@pytest.mark.parametrize("mode, domain", [("lockstep", 166), ("free", 167),
-                                          pytest.param("hosts", 168, marks=NEEDS_ROOT)])
-def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.FixtureRequest, mode: str,
-                                          domain: int) -> None:
+@pytest.mark.parametrize("mode", ["lockstep", "free", pytest.param("hosts", marks=NEEDS_ROOT)])
+def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.FixtureRequest, mode: str) -> None:
     """lockstep, free-running, and lockstep --hosts per-vessel: the client, on the machine, reaches the live
     view, whose ROS side is on the shore host."""
-    claim_domain(domain, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     port = free_port()
     run_dir = tmp_path / "live"
     pace = {"lockstep": RUN_ARGS, "free": ("--duration", "15", "--no-report", "--mode", "free"),

@@ -83,7 +83,7 @@ def assert_bit_identical(run_dir: Path, steps: int) -> None:
 
 def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
         tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
-    domain = claim_domain(227, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     steps = 300
     run_dir = tmp_path / "run"
     result = run_cli(PAPER_SCENARIO, [
@@ -133,7 +133,7 @@ def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
 
 def test_intruder_publishing_tau_is_named_and_fails_the_run(
         tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
-    domain = claim_domain(228, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--rate", "1", "--hosts", "per-vessel", "--group", "vessel", "--no-report"]
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
@@ -179,7 +179,7 @@ def test_free_running_across_lossy_rate_limited_hosts_still_tracks(
     from fleet_analysis.free_report import format_free
     from fleet_analysis.links import measured_links
 
-    domain = claim_domain(229, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [
         "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel", "--unlimited-shore",
@@ -239,7 +239,7 @@ def test_recording_by_parts_crosses_no_link_and_verifies_the_whole_run(
     from fleet_analysis.check import analyse_free_run
     from fleet_analysis.links import measured_links
 
-    domain = claim_domain(214, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
     result = run_cli(PAPER_SCENARIO, [
         "--mode", "free", "--duration", "6", "--hosts", "per-vessel", "--group", "vessel",  # parts: the default
@@ -266,7 +266,7 @@ def test_recording_by_parts_crosses_no_link_and_verifies_the_whole_run(
 
 
 def test_ctrl_c_removes_the_hosts(tmp_path: Path, request: pytest.FixtureRequest, netns_tag: str) -> None:
-    domain = claim_domain(209, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     args = ["--steps", "100000", "--rate", "1", "--hosts", "per-vessel", "--group", "vessel", "--no-report",
             "--fault", "loss:host=all,percent=5"]

@@ -13,7 +13,7 @@
   own rclpy node and RK4 of the model, no fleet_core) tracks as well as the
   built-in plant, and its bag passes the free-running check over the whole run.
 
-Run under ``flock /tmp/fleet_ros_tests.lock`` (the last test starts ROS nodes); ROS_DOMAIN_IDs 186, 188.
+Run under ``flock /tmp/fleet_ros_tests.lock`` (the last test starts ROS nodes); each run on its own ROS_DOMAIN_ID.
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def test_free_run_with_an_outside_plant_that_comes_up_late_waits_for_it_tracks_a
     pytest.importorskip("rclpy")
     from fleet_analysis.check import analyse_free_run
 
-    domain = claim_domain(186, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     cfg = _plant_config(tmp_path, 1, start_delay=3.0)
     scenario = _scenario_with_plant(tmp_path, [sys.executable, PLANT_SCRIPT, str(cfg)])
     run_dir = tmp_path / "free"
@@ -223,7 +223,7 @@ def test_a_plant_that_never_hears_tau_is_refused_after_the_connect_timeout_namin
     fleet clock refuses the start after free_running.connect_timeout (3 s here), naming the edge, exit 1,
     and nothing outlives the run."""
     pytest.importorskip("rclpy")
-    domain = claim_domain(188, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     cfg = _plant_config(tmp_path, 1, tau=False)
     scenario = _scenario_with_plant(tmp_path, [sys.executable, PLANT_SCRIPT, str(cfg)])
     doc = yaml.safe_load(scenario.read_text(encoding="utf-8"))

@@ -11,7 +11,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "python_api.md"
-RUN_DOMAIN = 177
 
 
 def _examples() -> list[str]:
@@ -48,15 +47,12 @@ def test_every_example_without_ros_runs(monkeypatch: pytest.MonkeyPatch) -> None
     assert all(float(r["req_tracking_bounded"]) for r in ns["rows"])
 
 
-def test_every_example_with_ros_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_every_example_with_ros_runs(monkeypatch: pytest.MonkeyPatch, ros_domain: int) -> None:
     """The run example: a free-running run from Python, read back with its ticks and own stamps."""
-    from ros_harness import claim_domain
-
     import fleet_api.api
 
     monkeypatch.chdir(ROOT)
-    monkeypatch.setattr(fleet_api.api, "DEFAULT_RUN_OPTIONS", ["--domain", str(claim_domain(RUN_DOMAIN, __name__)),
-                                                           "--quiet"])
+    monkeypatch.setattr(fleet_api.api, "DEFAULT_RUN_OPTIONS", ["--domain", str(ros_domain), "--quiet"])
     blocks = _examples()
     ns: dict[str, Any] = {}
     exec(compile(blocks[0], str(DOC), "exec"), ns)  # noqa: S102 - sc

@@ -9,18 +9,16 @@ collects every output the controller publishes (a subscriber in this
 process) and compares the decoded float values and stamps with the recorded
 ones using ``==`` (not the CDR bytes: padding bytes differ).
 
-Isolation: every test has its own ROS_DOMAIN_ID (180..189), held with an
-flock on ``/tmp/fleet_domains/<id>.lock`` (the lock ``scripts/run.py`` uses)
-while it runs, so two concurrent runs of this file take turns instead of
-talking to each other's nodes; discovery is LOCALHOST; each process runs in
+Isolation: every test (and the recording) has its own ROS_DOMAIN_ID (the
+``ros_domain`` fixture, ros_harness.claim_domain: locked machine-wide like a
+run's, so a concurrent run of this file takes other domains instead of
+talking to this one's nodes); discovery is LOCALHOST; each process runs in
 its own process group and is killed by its pgid in a ``finally``; every wait
 is bounded (deadlines, ``timeout=``); nothing sleeps to synchronise.
 """
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import importlib
 import importlib.util
 import operator
@@ -40,6 +38,7 @@ import yaml
 rclpy = pytest.importorskip("rclpy", reason="rclpy not importable: run scripts/bootstrap.sh and source scripts/env.sh")
 
 from fleet_bag import open_bag  # noqa: E402
+from ros_harness import claim_domain  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
@@ -48,18 +47,8 @@ FIXTURE = REPO / "tests" / "fixtures" / "paper_example_3s"
 RECORD_STEPS = 250
 REGENERATE = "python tools/make_fixture.py"
 
-#: One domain per test (and one for the recording); nothing else of ours uses them.
-DOMAIN_BAD_INPUT = 180
-DOMAIN_RECORD = 181
-DOMAIN_REPLAY = {("recorded", "vessel_1"): 182, ("recorded", "vessel_2"): 183, ("recorded", "vessel_3"): 184,
-                 ("fixture", "vessel_1"): 185, ("fixture", "vessel_2"): 186, ("fixture", "vessel_3"): 187}
-DOMAIN_REMAP = 188
-DOMAIN_PAUSE = 189
-
 WAIT_S = 120.0  # bound of every wait for a process or for messages
 QUIET_S = 2.0  # window in which a message that should not come would have arrived
-LOCK_WAIT_S = 600.0  # bound of the wait for a domain another run of these tests holds
-DOMAIN_LOCK_DIR = Path(os.environ.get("FLEET_DOMAIN_LOCK_DIR", "/tmp/fleet_domains"))
 
 VECTOR3 = ("geometry_msgs/msg/Vector3Stamped", ("vector.x", "vector.y", "vector.z"))
 TWIST = ("geometry_msgs/msg/TwistStamped", tuple(f"twist.{a}.{c}" for a in ("linear", "angular") for c in "xyz"))
@@ -91,26 +80,6 @@ Row = tuple[Any, ...]  # (stamp_ns, float fields ...)
 
 
 # ------------------------------------------------------------------------------ processes
-@contextlib.contextmanager
-def domain_lock(domain: int) -> Iterator[int]:
-    """Hold the machine-wide lock of ``domain`` (as fleet_bringup.domain_lock.DomainLock does for a run) for a test."""
-    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    with open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w") as f:
-        deadline = time.monotonic() + LOCK_WAIT_S
-        while True:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    pytest.fail(f"ROS_DOMAIN_ID {domain} stayed locked by another process for {LOCK_WAIT_S:g} s")
-                time.sleep(0.2)  # polling interval of a lock held by another run, not synchronisation
-        try:
-            yield domain
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-
-
 def ros_env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
     env.update({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -328,13 +297,13 @@ def assert_replay_equal(collector: Collector, bag: Path, out_ns: str, recorded_n
 
 # ------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="module")
-def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def recorded_run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     """A run of the paper example recorded by run.py (--group all) on its own domain."""
     run_dir = tmp_path_factory.mktemp("replay") / "run"
+    domain = claim_domain(f"{request.node.nodeid}::recorded_run")
     argv = [sys.executable, str(SCRIPTS / "run.py"), str(SCENARIO), "--steps", str(RECORD_STEPS),
-            "--run-dir", str(run_dir), "--domain", str(DOMAIN_RECORD), "--group", "all", "--no-report", "--quiet"]
-    with domain_lock(DOMAIN_RECORD):
-        res = run_bounded(argv, ros_env(DOMAIN_RECORD), timeout=300)
+            "--run-dir", str(run_dir), "--domain", str(domain), "--group", "all", "--no-report", "--quiet"]
+    res = run_bounded(argv, ros_env(domain), timeout=300)
     assert res.returncode == 0, f"run.py failed ({res.returncode}):\n{res.stdout}\n{res.stderr}"
     return run_dir
 
@@ -346,30 +315,9 @@ def _source(request: pytest.FixtureRequest, source: str) -> Path:
     return FIXTURE
 
 
-#: The domain of each test that is not parametrized over DOMAIN_REPLAY.
-TEST_DOMAINS = {
-    "test_replay_with_remap_into_other_namespaces": DOMAIN_REMAP,
-    "test_start_paused_play_next_resume_and_clock": DOMAIN_PAUSE,
-    "test_bad_input": DOMAIN_BAD_INPUT,
-}
-
-
-@pytest.fixture
-def ros_domain(request: pytest.FixtureRequest) -> Iterator[int]:
-    """This test's ROS_DOMAIN_ID, locked machine-wide until its processes are gone."""
-    name = request.node.originalname
-    if name in TEST_DOMAINS:
-        domain = TEST_DOMAINS[name]
-    else:
-        params = request.node.callspec.params
-        domain = DOMAIN_REPLAY[(params["source"], params["vessel"])]
-    with domain_lock(domain):
-        yield domain
-
-
 @pytest.fixture
 def procs(ros_domain: int, tmp_path: Path) -> Iterator[Processes]:
-    """The test's child processes; all stopped (by pgid) before the domain is unlocked."""
+    """The test's child processes on its domain; all stopped (by pgid) at its end."""
     p = Processes(tmp_path)
     try:
         yield p

@@ -1,7 +1,7 @@
 """scripts/report.py / fleet_analysis.report: report.md and the PNGs of Figs. 5-13 (issue 4, items 2, 6).
 
-One bag is recorded per module by ``scripts/run.py`` (ROS_DOMAIN_ID 172);
-the integration test of ``run.py`` writing the report itself uses 173.
+One bag is recorded per module by ``scripts/run.py``, on its own ROS_DOMAIN_ID
+(ros_harness.claim_domain), as is the integration test of ``run.py`` writing the report itself.
 """
 
 from __future__ import annotations
@@ -21,12 +21,10 @@ import pytest
 from fleet_bag import BagWriter, QosSpec, open_bag
 from ros_harness import PAPER_SCENARIO as SCENARIO
 from ros_harness import REPO_ROOT as REPO
-from ros_harness import record_paper_run
+from ros_harness import claim_domain, record_paper_run
 
 SCRIPTS = REPO / "scripts"
 STEPS = 300
-DOMAIN = 172
-DOMAIN_RUN_WITH_REPORT = 173
 RUN_TIMEOUT_S = 300
 CLI_TIMEOUT_S = 180
 NAMES = ("vessel_1", "vessel_2", "vessel_3")
@@ -41,9 +39,9 @@ def record_run(run_dir: Path, domain: int, steps: int, *extra: str) -> subproces
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def run_dir(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     d = tmp_path_factory.mktemp("report") / "run"
-    record_run(d, DOMAIN, STEPS, "--no-report")
+    record_run(d, claim_domain(f"{request.node.nodeid}::run_dir"), STEPS, "--no-report")
     return d
 
 
@@ -170,9 +168,9 @@ def test_report_bad_input(tmp_path: Path) -> None:
     assert "not an MCAP file" in md.read_text(encoding="utf-8")
 
 
-def test_run_py_writes_the_report_after_a_run(tmp_path: Path) -> None:
+def test_run_py_writes_the_report_after_a_run(tmp_path: Path, ros_domain: int) -> None:
     d = tmp_path / "run"
-    proc = record_run(d, DOMAIN_RUN_WITH_REPORT, 120)
+    proc = record_run(d, ros_domain, 120)
     md = d / "report" / "report.md"
     assert f"report: {md}" in proc.stdout + proc.stderr
     assert md.is_file() and len(list(md.parent.glob("fig*.png"))) == 9

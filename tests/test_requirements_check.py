@@ -20,7 +20,6 @@ from ros_harness import PAPER_SCENARIO, claim_domain
 pytest.importorskip("rclpy")
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = 183
 #: |tau| of the paper example stays below this (its peak, at t = 0, is about 1,000 N); the tampered message
 #: carries 20,000 N
 CAP = 5000.0
@@ -46,7 +45,7 @@ def test_a_tampered_tau_violates_the_requirement_and_check_names_it(tmp_path: Pa
     doc = yaml.safe_load(PAPER_SCENARIO.read_text())
     doc["requirements"] = {"tau_cap": f"always(tau < {CAP:g})", "tracks": "always[2:4](err < 0.5)"}
     sc = fleet.scenario_from_dict(doc)
-    domain = claim_domain(DOMAIN, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     old = fleet_api.api.DEFAULT_RUN_OPTIONS
     fleet_api.api.DEFAULT_RUN_OPTIONS = ["--domain", str(domain), "--quiet"]
     try:

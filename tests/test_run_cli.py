@@ -7,7 +7,7 @@
 * Bad input (``--domain`` outside 0..232, ``--steps 0``, ...) exits with
   status 2 before anything is created or started.
 
-Each test has its own ROS_DOMAIN_ID (160..229).
+Each test has its own ROS_DOMAIN_ID (ros_harness.claim_domain).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def _python_value(value: Any) -> Any:
 
 
 def test_prepare_only_writes_loadable_parameter_files(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(215, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     scenario = load_scenario(PAPER_SCENARIO)
     run_dir = tmp_path / "prepared"
     result = run_cli(PAPER_SCENARIO, ["--prepare-only", "--duration", "10", "--run-dir", str(run_dir),
@@ -92,19 +92,19 @@ def test_prepare_only_writes_loadable_parameter_files(tmp_path: Path, request: p
                 assert got[key] == want, f"{fqn} {key}: ROS loaded {got[key]!r}, file says {want!r}"
 
 
-@pytest.mark.parametrize(("args", "domain", "mentions"), [
-    (["--domain", "233"], 216, "--domain"),
-    (["--domain=-1"], 217, "--domain"),
-    (["--steps", "0"], 218, "--steps"),
-    (["--duration", "0"], 219, "duration"),
-    (["--rate", "-1"], 220, "--rate"),
-    (["--communication", "leaner"], 162, "communication.preset: unknown 'leaner'"),
-    (["--communication", "lean", "--respawn", "--mode", "free"], 161, "--respawn: the lean communication policy"),
+@pytest.mark.parametrize(("args", "mentions"), [
+    (["--domain", "233"], "--domain"),
+    (["--domain=-1"], "--domain"),
+    (["--steps", "0"], "--steps"),
+    (["--duration", "0"], "duration"),
+    (["--rate", "-1"], "--rate"),
+    (["--communication", "leaner"], "communication.preset: unknown 'leaner'"),
+    (["--communication", "lean", "--respawn", "--mode", "free"], "--respawn: the lean communication policy"),
 ], ids=["domain-233", "domain-minus-1", "steps-0", "duration-0", "rate-negative", "communication-unknown",
         "respawn-under-lean"])
-def test_bad_input_exits_2_before_anything_starts(args: list[str], domain: int, mentions: str, tmp_path: Path,
+def test_bad_input_exits_2_before_anything_starts(args: list[str], mentions: str, tmp_path: Path,
                                                   request: pytest.FixtureRequest) -> None:
-    claim_domain(domain, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     result = run_cli(PAPER_SCENARIO, [*args, "--run-dir", str(run_dir), "--no-report"], domain=domain,
                      timeout=CLI_TIMEOUT_S, cwd=tmp_path)
@@ -115,7 +115,7 @@ def test_bad_input_exits_2_before_anything_starts(args: list[str], domain: int, 
 
 
 def test_existing_run_directory_is_refused(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(221, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "keep.txt").write_text("mine")
@@ -128,7 +128,7 @@ def test_existing_run_directory_is_refused(tmp_path: Path, request: pytest.Fixtu
 def test_default_run_directory_is_relative_to_the_working_directory(tmp_path: Path,
                                                                     request: pytest.FixtureRequest) -> None:
     """Without --run-dir the run goes to ./runs/<scenario>-<time>; nodes still find their files."""
-    domain = claim_domain(222, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     result = run_cli(PAPER_SCENARIO, ["--steps", "20", "--group", "all", "--no-report", "--quiet"],
                      domain=domain, timeout=180, cwd=tmp_path)
     assert result.returncode == EXIT_OK, result.describe()
@@ -138,14 +138,14 @@ def test_default_run_directory_is_relative_to_the_working_directory(tmp_path: Pa
     assert (runs[0] / "bag" / "metadata.yaml").is_file()
 
 
-@pytest.mark.parametrize("args, mentions, domain", [
-    (["--step-timeout", "0.01"], "--step-timeout", 223),
-    (["--rate", "2e6"], "--rate", 225),
-    (["--visualize", "-1"], "--visualize", 226),
+@pytest.mark.parametrize("args, mentions", [
+    (["--step-timeout", "0.01"], "--step-timeout"),
+    (["--rate", "2e6"], "--rate"),
+    (["--visualize", "-1"], "--visualize"),
 ])
-def test_option_values_out_of_range_exit_2(args: list[str], mentions: str, domain: int, tmp_path: Path,
+def test_option_values_out_of_range_exit_2(args: list[str], mentions: str, tmp_path: Path,
                                            request: pytest.FixtureRequest) -> None:
-    claim_domain(domain, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     result = run_cli(PAPER_SCENARIO, [*args, "--run-dir", str(run_dir)], domain=domain, timeout=60, cwd=tmp_path)
     assert result.returncode == EXIT_BAD_INPUT, result.describe()
@@ -161,7 +161,7 @@ def test_node_with_a_bad_parameter_file_exits_2_naming_the_parameter(tmp_path: P
 
     from ros_harness import cli_env
 
-    domain = claim_domain(224, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     prep = run_cli(PAPER_SCENARIO, ["--prepare-only", "--run-dir", str(run_dir), "--steps", "10"],
                    domain=domain, timeout=60, cwd=tmp_path)

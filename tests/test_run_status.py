@@ -7,7 +7,8 @@
 * An empty or malformed entry of a list option (``--fault``, ``--static-peers``,
   ``--hosts``) is named, exit 2, nothing started, no run directory left.
 
-Domains 165, 169 (the intruder run), none for the bad input (nothing starts).
+Each run on its own domain (ros_harness.claim_domain; the intruder on the run's), none for the bad input
+(nothing starts).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def _check(run_dir: Path) -> int:
 
 
 def test_a_clean_run_exits_with_its_check_s_status(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(165, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     result = run_cli(PAPER_SCENARIO, ["--steps", "20", "--group", "all", "--quiet", "--run-dir", str(run_dir),
                                       "--domain", str(domain)], domain=domain, timeout=180, cwd=tmp_path)
@@ -44,7 +45,7 @@ def test_a_clean_run_exits_with_its_check_s_status(tmp_path: Path, request: pyte
 
 
 def test_a_run_whose_check_fails_exits_1(tmp_path: Path, request: pytest.FixtureRequest) -> None:
-    domain = claim_domain(169, request.node.nodeid)
+    domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "run"
     intruder = subprocess.Popen([sys.executable, str(REPO_ROOT / "tests" / "inject_tau.py"), "/vessel_1/tau"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=cli_env(domain),

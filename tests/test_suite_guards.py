@@ -104,7 +104,7 @@ def test_a_run_of_the_cli():
     run_cli(None, [], domain=1, timeout=1)
 
 def test_a_claimed_domain(request):
-    claim_domain(200, request.node.nodeid)
+    claim_domain(request.node.nodeid)
 
 def test_a_domain_fixture(my_domain):
     pass
@@ -130,6 +130,8 @@ def _tiered_suite(tmp_path: Path) -> None:
     (tmp_path / "fleet_bringup").mkdir()
     (tmp_path / "fleet_bringup" / "__init__.py").write_text("")
     (tmp_path / "fleet_bringup" / "netns.py").write_text("class FleetNetwork:\n    pass\n")
+    shutil.copy(HERE.parent / "ros_ws" / "src" / "fleet_bringup" / "fleet_bringup" / "domain_lock.py",
+                tmp_path / "fleet_bringup" / "domain_lock.py")  # ros_harness's domain allocator locks with it
 
 
 def test_the_tier_marks_follow_what_a_test_uses(tmp_path: Path) -> None:

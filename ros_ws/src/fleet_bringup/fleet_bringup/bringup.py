@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet_bringup.domain_lock import MAX_DOMAIN
 from fleet_ros.topics import LIVE_VIEW_HOST, LIVE_VIEW_PORT  # pure Python, no rclpy
 
 if TYPE_CHECKING:
@@ -148,8 +149,8 @@ def check_options(o: RunOptions) -> list[str]:
         problems.append(f"--steps: must be >= 1, got {o.steps}")
     if not 0 <= o.rate <= 1e6:
         problems.append(f"--rate: must lie in [0, 1e6], got {o.rate}")
-    if o.domain is not None and not 0 <= o.domain <= 232:
-        problems.append(f"--domain: must lie in 0..232 (Fast DDS port range), got {o.domain}")
+    if o.domain is not None and not 0 <= o.domain <= MAX_DOMAIN:
+        problems.append(f"--domain: must lie in 0..{MAX_DOMAIN} (Fast DDS port range), got {o.domain}")
     if o.discovery not in DISCOVERY_RANGES:
         problems.append(f"--discovery: expected one of {', '.join(DISCOVERY_RANGES)}, got {o.discovery!r}")
     if not 0.1 <= o.step_timeout <= 1e6:
