@@ -13,6 +13,7 @@ for, reads the estimates back from the bag (fleet_analysis.clocks) and prints pe
     python benchmarks/bench_clock_sync.py                       # unconstrained, 5 % loss, 5 % loss + 64 kbit/s
     python benchmarks/bench_clock_sync.py --links none --duration 60
     python benchmarks/bench_clock_sync.py --fault clock:host=vessel_1,offset_ms=-50 --links loss5
+    python benchmarks/bench_clock_sync.py --read R          # a finished run (a per-host one, collected), no run
 
 Needs root (network namespaces); run it under the machine's ROS-test lock.
 """
@@ -37,11 +38,6 @@ LINKS = {
 
 
 def one(links: str, args: argparse.Namespace, work: Path) -> None:
-    from fleet_analysis.clocks import host_clocks
-    from fleet_bag import open_bag
-    from fleet_core.clock_sync import ESTIMATE_TOPIC_PREFIX
-    from fleet_ros.time_sync import BURST_PERIOD_S
-
     run_dir = work / links
     cmd = [sys.executable, str(ROOT / "scripts" / "run.py"), str(ROOT / "scenarios" / "paper_example.yaml"),
            "--mode", "free", "--duration", f"{args.duration:g}", "--hosts", "per-vessel", "--group", args.group,
@@ -51,9 +47,19 @@ def one(links: str, args: argparse.Namespace, work: Path) -> None:
     if done.returncode != 0:
         print(f"[{links}] run failed ({done.returncode}):\n{done.stderr[-3000:]}")
         return
+    report(run_dir, f"[{links}] {' '.join(LINKS[links] + args.fault) or 'unconstrained'}, {args.duration:g} s, "
+                    f"--group {args.group}")
+
+
+def report(run_dir: Path, title: str) -> None:
+    """Print the figures of the run recorded in ``run_dir`` (its bag: the estimates as the clients published them)."""
+    from fleet_analysis.clocks import host_clocks
+    from fleet_bag import open_bag
+    from fleet_core.clock_sync import ESTIMATE_TOPIC_PREFIX
+    from fleet_ros.time_sync import BURST_PERIOD_S
+
     bag = open_bag(run_dir / "bag")
-    print(f"\n[{links}] {' '.join(LINKS[links] + args.fault) or 'unconstrained'}, {args.duration:g} s, "
-          f"--group {args.group}")
+    print(f"\n{title}")
     print("  host        |error| max / p50 while running   at the end   uncertainty   drift       exchange traffic"
           " running / burst")
     for rec in host_clocks(bag):
@@ -86,8 +92,15 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=30.0)
     p.add_argument("--group", choices=("node", "vessel"), default="vessel")
     p.add_argument("--fault", action="append", default=[], help="extra faults (e.g. clock:...)")
+    p.add_argument("--read", type=Path, nargs="+", metavar="RUN_DIR",
+                   help="only read these finished runs (e.g. a per-host run collected by check R --parts ...: "
+                        "docs/running.md) instead of running any")
     p.add_argument("extra", nargs="*", help="more run.py options (after --)")
     args = p.parse_args()
+    if args.read:
+        for run_dir in args.read:
+            report(run_dir, str(run_dir))
+        return 0
     with tempfile.TemporaryDirectory(prefix="bench_clock_") as tmp:
         for links in args.links:
             one(links, args, Path(tmp))

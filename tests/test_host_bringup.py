@@ -3,38 +3,89 @@
 * ``run --prepare-only --hosts FILE --mode free`` writes ``hosts.yaml`` (who runs
   what, the domain, discovery and peers) and creates no namespace, as root or
   not; what the per-host bring-up cannot run is refused (exit 2, nothing left).
-* ``run --host`` needs a run directory prepared for hosts and one of its hosts
-  (exit 2 otherwise, nothing started).
+* End to end on emulated hosts: the paper example's hosts file (a shore with
+  the leader and the fleet clock, one host per vessel: four hosts), each host a
+  network namespace this module creates with fleet_bringup.netns, each started
+  by its own ``run --host NAME --run-dir <its own copy>`` inside its namespace
+  (no supervisor), free-running, ``--communication lean``, 5 % loss and
+  64 kbit/s on every vessel host's link (fleet_bringup.link_faults: nftables and
+  tbf, set once the fleet clock has sent /fleet/start, as the supervisor sets
+  them: discovery over 64 kbit/s did not finish within 90 s, see
+  docs/running.md). Every host exits 0 by itself; ``check R --parts DIR...``
+  collects the copies' parts into one bag that check verifies over the whole
+  run; the fleet tracks: RMS |p_i - p0| over the second half within 1.3x of
+  the same run under the supervisor (``run --hosts FILE`` with the same links,
+  one run shared by the module: the fleet's RMS, every vessel's samples); the
+  collection without one host's copy is PARTIAL (exit 3) naming the host.
+* The same with clock faults on two hosts (boat_1 50 ms behind, boat_2 80 ms
+  ahead and 100 ppm fast): every estimate within 1 ms of the injected offset,
+  tracking as above; with ``--no-clock-correction`` check fails naming both hosts.
+* A host that never appears: the fleet clock names it and fails the start after
+  its (shortened) bounded wait; the others give up after theirs.
 
-No ROS graph is started here (fleet_bag's tests collect parts of several hosts).
+Durations: 12 s of fleet time (the second half, 6 s, holds 120 control periods per vessel; the paper
+example's followers have converged to their steady error by 4 s), as tests/test_clock_faults.py.
+Every namespace (and with it every link, qdisc and nft rule) is removed afterwards, also on failure.
+Each run on its own ROS domain (ros_harness.claim_domain; the prepare-only tests start nothing: domain 42 is only
+written into hosts.yaml).
 """
 
 from __future__ import annotations
 
+import itertools
+import json
+import math
+import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
 
-from ros_harness import EXIT_BAD_INPUT, EXIT_OK, PAPER_SCENARIO, REPO_ROOT
+from ros_harness import (EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, PAPER_SCENARIO, REPO_ROOT, claim_domain, cli_env,
+                         run_cli, wait_until)
 
 RUN_PY = REPO_ROOT / "scripts" / "run.py"
-HOSTS = {"boat_a": ["vessel_1"], "boat_b": ["vessel_2"], "boat_c": ["vessel_3"], "shore": ["leader"]}
+CHECK_PY = REPO_ROOT / "scripts" / "check.py"
+#: the paper example on real machines: a shore (leader, fleet clock, monitor) and one computer per vessel
+HOSTS = {"shore": ["leader"], "boat_1": ["vessel_1"], "boat_2": ["vessel_2"], "boat_3": ["vessel_3"]}
+BOATS = ("boat_1", "boat_2", "boat_3")
+#: every vessel link: 5 % loss and 64 kbit/s each way (the shore's own link unconstrained)
+LINK_FAULTS = tuple(f for h in BOATS for f in (f"loss:host={h},percent=5", f"rate:host={h},kbit=64"))
+CLOCK_FAULTS = ("clock:host=boat_1,offset_ms=-50", "clock:host=boat_2,offset_ms=80,drift_ppm=100")
+INJECTED_MS = {"boat_1": -50.0, "boat_2": 80.0, "boat_3": 0.0}
+DURATION_S = 12.0
+RUN_TIMEOUT_S = 240.0
+#: the per-host run's tracking against the supervisor's (the issue's 1.3x)
+TRACKING_MARGIN = 1.3
+_counter = itertools.count()
+
+needs_hosts = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
+                                 reason="emulated hosts need root and iproute2 (CI runs as root)")
 
 
-def _hosts_file(tmp_path: Path) -> Path:
-    path = tmp_path / "hosts.yaml"
+def _hosts_file(where: Path) -> Path:
+    path = where / "hosts_file.yaml"
     path.write_text(yaml.safe_dump({"hosts": HOSTS}), encoding="utf-8")
     return path
 
 
-def _prepare(tmp_path: Path, run_dir: Path, *extra: str, domain: int = 153) -> subprocess.CompletedProcess[str]:
+def _prepare(tmp_path: Path, run_dir: Path, *extra: str, domain: int = 42) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, str(RUN_PY), str(PAPER_SCENARIO), "--mode", "free", "--prepare-only",
                            "--hosts", str(_hosts_file(tmp_path)), "--run-dir", str(run_dir), "--domain", str(domain),
                            *extra], capture_output=True, text=True, timeout=120, cwd=tmp_path, check=False)
+
+
+def _check(run_dir: Path, *parts: Path, json_out: bool = False) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(CHECK_PY), str(run_dir), *(["--parts", *map(str, parts)] if parts else
+                                                                          []), *(["--json"] if json_out else [])],
+                          capture_output=True, text=True, timeout=180, check=False)
 
 
 def test_prepare_for_hosts_writes_hosts_yaml_and_no_namespace(tmp_path: Path) -> None:
@@ -47,19 +98,37 @@ def test_prepare_for_hosts_writes_hosts_yaml_and_no_namespace(tmp_path: Path) ->
     doc = yaml.safe_load((run_dir / "hosts.yaml").read_text(encoding="utf-8"))
     assert set(doc["hosts"]) == set(HOSTS)
     assert doc["clock_host"] == "shore" and "/fleet_clock" in doc["hosts"]["shore"]
-    assert doc["network"] == {"domain": 153, "discovery": "SUBNET", "static_peers": ""}
-    assert "/vessel_2/controller" in doc["hosts"]["boat_b"]
+    assert doc["network"] == {"domain": 42, "discovery": "SUBNET", "static_peers": ""}
+    assert "/vessel_2/controller" in doc["hosts"]["boat_2"]
     assert (run_dir / "clock.yaml").is_file()  # each host's processes' clock roles
     for h in HOSTS:
         assert f"run --host {h} --run-dir {run_dir.resolve()}" in out.stderr
     assert (set(list_namespaces()) if shutil.which("ip") else set()) == before
 
 
+def test_a_clock_fault_goes_into_the_prepared_clock_setup(tmp_path: Path) -> None:
+    from fleet_bringup.clock_setup import load_clock_setup
+
+    run_dir = tmp_path / "run"
+    out = _prepare(tmp_path, run_dir, *(a for f in CLOCK_FAULTS for a in ("--fault", f)))
+    assert out.returncode == EXIT_OK, out.stderr
+    setup = load_clock_setup(run_dir)
+    assert setup is not None and setup.emulated  # one machine: the check compares with the injected offsets
+    assert {h: (s.offset_ns, s.drift_ppm) for h, s in setup.shifts.items()} == {
+        "boat_1": (-50_000_000, 0.0), "boat_2": (80_000_000, 100.0)}
+    plain = _prepare(tmp_path, tmp_path / "plain")
+    assert plain.returncode == EXIT_OK, plain.stderr
+    setup = load_clock_setup(tmp_path / "plain")
+    assert setup is not None and not setup.emulated and not setup.shifts  # real machines: truth unknown
+
+
 @pytest.mark.parametrize(("extra", "named"), [
     (["--mode", "lockstep"], "the per-host bring-up runs free-running only"),
-    (["--fault", "kill:node=/vessel_1/controller,at=2"], "faults and respawns are the supervisor's"),
+    (["--fault", "kill:node=/vessel_1/controller,at=2"], "faults and respawns are the supervisor's, clock faults "
+                                                         "excepted (run without --prepare-only; kill "),
+    (["--fault", "loss:host=boat_1,percent=5"], "loss 5 % on host boat_1"),
     (["--static-peers", "10.0.0.1;"], "--static-peers: entry 2"),
-], ids=["lockstep", "fault", "bad-peer"])
+], ids=["lockstep", "kill", "loss", "bad-peer"])
 def test_what_the_per_host_bring_up_cannot_run_is_refused(extra: list[str], named: str, tmp_path: Path) -> None:
     out = _prepare(tmp_path, tmp_path / "run", *extra)
     assert out.returncode == EXIT_BAD_INPUT, out.stderr
@@ -73,8 +142,248 @@ def test_host_needs_a_prepared_run_and_one_of_its_hosts(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     for argv, named in (([], "give a scenario, or --host NAME --run-dir R"),
                         (["--host", "boat_z", "--run-dir", str(run_dir)], "'boat_z' is no host of"),
-                        (["--host", "boat_a", "--run-dir", str(tmp_path / "empty")], "holds no hosts.yaml")):
+                        (["--host", "boat_1", "--run-dir", str(tmp_path / "empty")], "holds no hosts.yaml")):
         out = subprocess.run([sys.executable, str(RUN_PY), *argv], capture_output=True, text=True, timeout=60,
                              check=False)
         assert out.returncode == EXIT_BAD_INPUT, out.stderr
         assert named in out.stderr
+
+
+def test_the_hosts_that_never_appeared_are_those_with_no_node_heard_of() -> None:
+    from fleet_bringup.host_run import unheard_hosts
+
+    hosts = {"shore": ["/fleet_clock", "/leader/leader"], "boat_1": ["/vessel_1/controller", "/vessel_1/quantizer"],
+             "boat_2": ["/vessel_2/controller"]}
+    # boat_1's quantizer was heard of (up, waiting): boat_1 appeared; nothing of boat_2; the clock's host is up
+    assert unheard_hosts(hosts, "shore", ["/vessel_1/controller", "/vessel_2/controller", "/fleet_clock"]) == [
+        "boat_2"]
+    assert unheard_hosts(hosts, "shore", []) == []
+
+
+# --- end to end on emulated hosts --------------------------------------------------------------------------
+
+
+@contextmanager
+def emulated_hosts() -> Iterator[Any]:
+    """The hosts as network namespaces on a bridge; every namespace, link and rule removed afterwards."""
+    from fleet_bringup.netns import FleetNetwork, list_namespaces
+
+    tag = f"fl{os.getpid()}h{next(_counter)}"
+    net = FleetNetwork(list(HOSTS), tag=tag)
+    net.create()
+    try:
+        yield net
+    finally:
+        problems = net.close()
+        left = [n for n in list_namespaces() if n.startswith(f"fleet-{tag}-")]
+        for name in left:
+            subprocess.run(["ip", "netns", "del", name], check=False, capture_output=True)
+        assert not problems and not left, (problems, left)
+
+
+def _link_faults() -> Any:
+    from fleet_core.faults import parse_cli_fault, parse_faults
+
+    return parse_faults([parse_cli_fault(f) for f in LINK_FAULTS], "--fault")
+
+
+@dataclass
+class HostsRun:
+    """What the per-host commands did: each host's exit status, log and copy of the run directory."""
+
+    status: dict[str, int]
+    logs: dict[str, str]
+    copies: dict[str, Path]
+    #: what the links did (fleet_bringup.link_faults.LinkCounts lines)
+    links: list[str]
+
+
+def run_hosts(net: Any, prepared: Path, where: Path, *, hosts: Sequence[str] = tuple(HOSTS), links: bool = True,
+              extra: Mapping[str, Sequence[str]] | None = None, timeout: float = RUN_TIMEOUT_S) -> HostsRun:
+    """Start ``run --host H --run-dir <H's own copy of prepared>`` in each host's namespace and wait for all.
+
+    ``links``: 5 % loss and 64 kbit/s on every vessel link from the moment the fleet clock has sent
+    /fleet/start (its log says so), as the supervisor sets them in a free-running run."""
+    from fleet_bringup.link_faults import apply_link_faults, measure_links
+
+    setup = apply_link_faults(net, _link_faults()) if links else None
+    env = cli_env(None)
+    env.pop("ROS_DOMAIN_ID", None)  # the run directory holds the domain
+    copies = {h: where / f"copy_{h}" for h in hosts}  # every machine's copy of the run directory
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    logs = {h: where / f"{h}.log" for h in hosts}
+    try:
+        for h in hosts:
+            shutil.copytree(prepared, copies[h])
+            with open(logs[h], "wb") as log:
+                procs[h] = subprocess.Popen([*net.exec_prefix(h), sys.executable, str(RUN_PY), "--host", h,
+                                             "--run-dir", str(copies[h]), *(extra or {}).get(h, ())],
+                                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log, env=env,
+                                            start_new_session=True)
+        if setup is not None:
+            def started() -> bool:
+                return ("every node ready" in logs["shore"].read_text(errors="replace")
+                        or any(p.poll() is not None for p in procs.values()))
+            wait_until(started, timeout, interval=0.02, what="the fleet clock's start")
+            setup.apply()
+        status = {h: p.wait(timeout=timeout) for h, p in procs.items()}
+        lines = [line for c in measure_links(net, setup)[0] for line in c.lines()] if setup is not None else []
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, 9)
+                p.wait(timeout=30)
+    return HostsRun(status, {h: p.read_text(errors="replace") for h, p in logs.items()}, copies, lines)
+
+
+def _second_half_rms(run_dir: Path) -> dict[str, float]:
+    """RMS |p_i - p0| of each vessel over the second half of the run (fleet_analysis's tracking)."""
+    from fleet_analysis.check import analyse_free_run
+
+    rep = analyse_free_run(run_dir, window_start=DURATION_S / 2)
+    assert rep is not None
+    return {ns: float(d["rms"]) for ns, d in rep.tracking.items()}
+
+
+def fleet_rms(rms: Mapping[str, float]) -> float:
+    """The fleet's RMS |p_i - p0| (over every vessel and sample of the window: the vessels' RMS combined)."""
+    return math.sqrt(sum(r * r for r in rms.values()) / len(rms))
+
+
+def _assert_tracks_as_supervised(run_dir: Path, reference: Mapping[str, float]) -> None:
+    """The fleet's RMS within TRACKING_MARGIN of the supervisor's run. (Per vessel, the last of the chain,
+    vessel_2, varies most between two runs of either kind: 0.039..0.078 m on a loaded machine.)"""
+    rms = _second_half_rms(run_dir)
+    assert set(rms) == set(reference)
+    ratio = fleet_rms(rms) / fleet_rms(reference)
+    assert ratio <= TRACKING_MARGIN, (f"the fleet's RMS {fleet_rms(rms):.5f} m per host, {fleet_rms(reference):.5f} m "
+                                      f"under the supervisor (ratio {ratio:.2f}); per vessel {rms} vs {reference}")
+
+
+@pytest.fixture(scope="module")
+def supervised_rms(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
+    """The reference: the same run under the supervisor (``run --hosts FILE``, the same links), second-half RMS."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("emulated hosts need root and iproute2 (CI runs as root)")
+    from fleet_bringup.netns import list_namespaces
+
+    where = tmp_path_factory.mktemp("supervised")
+    domain = claim_domain("tests/test_host_bringup.py::supervised_rms")
+    tag = f"fl{os.getpid()}s{next(_counter)}"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FLEET_NETNS_TAG", tag)
+        try:
+            result = run_cli(PAPER_SCENARIO, [
+                "--mode", "free", "--communication", "lean", "--duration", f"{DURATION_S:g}",
+                "--hosts", str(_hosts_file(where)), "--domain", str(domain), "--run-dir", str(where / "run"),
+                "--no-report", "--quiet", *(a for f in LINK_FAULTS for a in ("--fault", f))],
+                domain=domain, timeout=RUN_TIMEOUT_S, cwd=where)
+        finally:
+            left = [n for n in list_namespaces() if n.startswith(f"fleet-{tag}-")]
+            for name in left:
+                subprocess.run(["ip", "netns", "del", name], check=False, capture_output=True)
+    assert not left, f"network namespaces left behind (now removed): {left}"
+    assert result.returncode == EXIT_OK, result.describe()
+    return _second_half_rms(where / "run")
+
+
+def _clocks(check: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    clocks = json.loads(check.stdout)["clocks"]
+    assert set(clocks) == set(BOATS), clocks  # every host but the shore (the reference) measured
+    return dict(clocks)
+
+
+@needs_hosts
+@pytest.mark.timeout(600)
+def test_every_host_started_by_its_own_command_and_the_parts_collected(
+        tmp_path: Path, request: pytest.FixtureRequest, supervised_rms: dict[str, float]) -> None:
+    domain = claim_domain(request.node.nodeid)
+    prepared = tmp_path / "prepared"
+    out = _prepare(tmp_path, prepared, "--duration", f"{DURATION_S:g}", "--communication", "lean", domain=domain)
+    assert out.returncode == EXIT_OK, out.stderr
+    with emulated_hosts() as net:
+        run = run_hosts(net, prepared, tmp_path)
+    assert run.status == {h: EXIT_OK for h in HOSTS}, run.logs
+    for h, d in run.copies.items():
+        assert (d / "parts" / h / "host.yaml").is_file()
+        assert [p.name for p in (d / "parts").iterdir()] == [h]  # each host recorded only its own part
+    # the shore's copy collects every host's part and checks the whole run
+    shore = run.copies["shore"]
+    check = _check(shore, *run.copies.values(), json_out=True)
+    assert check.returncode == EXIT_OK, check.stdout[-3000:] + check.stderr
+    assert "of 4 of 4 hosts" in check.stderr, check.stderr
+    report = json.loads(check.stdout)
+    assert report["complete"] and not report["unchecked"], report["verdict"]
+    # one machine's clock: every host's true offset is 0; estimated at 5 % loss within 1 ms
+    for h, c in _clocks(check).items():
+        assert c["corrected"] and abs(c["offset_ms"]) <= 1.0, (h, c)
+    _assert_tracks_as_supervised(shore, supervised_rms)
+    # a host missing from the collection: PARTIAL, named
+    lacking = tmp_path / "lacking"
+    shutil.copytree(prepared, lacking)
+    check = _check(lacking, *(d for h, d in run.copies.items() if h != "boat_2"))
+    assert check.returncode == 3, check.stdout[-3000:] + check.stderr
+    assert "host boat_2: missing" in check.stderr, check.stderr
+
+
+@needs_hosts
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("correction", ["on", "off"])
+def test_clock_faults_across_hosts_are_measured_and_corrected_or_reported(
+        correction: str, tmp_path: Path, request: pytest.FixtureRequest,
+        supervised_rms: dict[str, float]) -> None:
+    domain = claim_domain(request.node.nodeid)
+    prepared = tmp_path / "prepared"
+    out = _prepare(tmp_path, prepared, "--duration", f"{DURATION_S:g}", "--communication", "lean",
+                   *(a for f in CLOCK_FAULTS for a in ("--fault", f)),
+                   *(["--no-clock-correction"] if correction == "off" else []), domain=domain)
+    assert out.returncode == EXIT_OK, out.stderr
+    with emulated_hosts() as net:
+        run = run_hosts(net, prepared, tmp_path)
+    assert run.status == {h: EXIT_OK for h in HOSTS}, run.logs
+    shore = run.copies["shore"]
+    check = _check(shore, *run.copies.values(), json_out=True)
+    clocks = _clocks(check)
+    report = json.loads(check.stdout)
+    clock_check = next(r for r in report["invariants"] if r["name"] == "clocks")
+    for h, c in clocks.items():
+        assert c["injected_offset_ms"] == INJECTED_MS[h], (h, c)
+        # every estimate made while the fleet ran, and the last, against the injected offset at its time
+        assert c["error_ms_max_running"] is not None and c["error_ms_max_running"] <= 1.0, (h, c)
+        assert abs(c["error_ms"]) <= 1.0, (h, c)
+        assert c["corrected"] is (correction == "on"), (h, c)
+    assert abs(clocks["boat_2"]["drift_ppm"] - 100.0) < 50.0, clocks["boat_2"]
+    if correction == "on":
+        assert check.returncode == EXIT_OK, check.stdout[-3000:] + check.stderr
+        assert clock_check["passed"], clock_check
+        _assert_tracks_as_supervised(shore, supervised_rms)
+        return
+    # uncorrected: check reports the inconsistency, naming both hosts; everything else still holds
+    assert check.returncode == EXIT_FAILURE, check.stdout[-3000:] + check.stderr
+    assert not clock_check["passed"], clock_check
+    text = "\n".join(clock_check["violations"])
+    assert "host boat_1: its clock is -5" in text and "host boat_2: its clock is +8" in text, text
+    assert "did not correct it" in text and "ms before their stamp" in text, text
+    assert all(r["passed"] for r in report["invariants"] if r["name"] != "clocks"), report["invariants"]
+
+
+@needs_hosts
+@pytest.mark.timeout(300)
+def test_a_host_that_never_appears_is_named_and_every_wait_is_bounded(
+        tmp_path: Path, request: pytest.FixtureRequest) -> None:
+    domain = claim_domain(request.node.nodeid)
+    prepared = tmp_path / "prepared"
+    assert _prepare(tmp_path, prepared, "--duration", "5", domain=domain).returncode == EXIT_OK
+    clock_params = prepared / "params" / "root.fleet_clock.yaml"
+    doc = yaml.safe_load(clock_params.read_text(encoding="utf-8"))
+    doc["/fleet_clock"]["ros__parameters"]["startup_timeout"] = 8.0  # the clock's bounded wait, shortened
+    clock_params.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    started = [h for h in HOSTS if h != "boat_2"]  # boat_2 never appears
+    with emulated_hosts() as net:
+        run = run_hosts(net, prepared, tmp_path, hosts=started, links=False,
+                        extra={h: ("--start-timeout", "15") for h in started}, timeout=120)
+    assert run.status == {h: EXIT_FAILURE for h in started}, run.logs
+    assert "host(s) boat_2 never appeared" in run.logs["shore"], run.logs["shore"]
+    assert "no /fleet/start within 15 s" in run.logs["boat_1"], run.logs["boat_1"]
+    manifest = yaml.safe_load((run.copies["boat_1"] / "parts" / "boat_1" / "host.yaml").read_text(encoding="utf-8"))
+    assert manifest["status"] == EXIT_FAILURE and "no /fleet/start" in manifest["message"]

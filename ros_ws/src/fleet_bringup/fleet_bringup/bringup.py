@@ -287,20 +287,29 @@ def _per_host(o: RunOptions, plan: RunPlan, children: list[Child], setup: HostsA
     """``--prepare-only --hosts``: the run directory for the per-host bring-up (fleet_bringup.host_run)."""
     if o.mode != "free":
         return ["--prepare-only --hosts: the per-host bring-up runs free-running only (--mode free)"]
-    if faults or o.respawn:
-        return ["--prepare-only --hosts: faults and respawns are the supervisor's (run without --prepare-only)"]
+    from fleet_core.clock_sync import CLOCK_SETTINGS
+    from fleet_core.faults import HostSettings
+
+    # a clock fault is emulated by the host's own processes (fleet_ros.time_source), so each host's command
+    # applies it; every other fault (links, kills, a silent leader) needs the supervisor
+    other = [f for f in faults if not (isinstance(f.action, HostSettings) and f.action.group == CLOCK_SETTINGS)]
+    if other or o.respawn:
+        return ["--prepare-only --hosts: faults and respawns are the supervisor's, clock faults excepted (run "
+                "without --prepare-only" + (f"; {', '.join(f.describe() for f in other)})" if other else ")")]
     import os
 
-    from .clock_setup import plan_clocks
+    from .clock_setup import clock_faults, plan_clocks
     from .fastdds import LOSSY_LINK_PROFILE, write_profile
     from .host_run import write_hosts
     from .parts import bag_metadata
 
     assert setup.host_of is not None
     write_profile(plan.run_dir, LOSSY_LINK_PROFILE)  # UDP across machines, the links' settings
-    # real machines: each host's clock is what it is (no emulated shift), measured in-band against the shore's
-    clocks = replace(plan_clocks(plan, setup.host_of, children, (), correct=o.clock_correction,
-                                 bound_s=o.clock_bound / 1e3), emulated=False)
+    # real machines: each host's clock is what it is, measured in-band against the shore's. Emulated clock
+    # faults are a test on one machine (hosts as network namespaces that share its clock): then each host's
+    # true offset is its fault, and the check compares the estimates with it
+    clocks = replace(plan_clocks(plan, setup.host_of, children, faults, correct=o.clock_correction,
+                                 bound_s=o.clock_bound / 1e3), emulated=bool(clock_faults(faults, setup.host_of)))
     clocks.configure(plan)  # the fleet clock's sync hosts, and clock.yaml: each host's processes' roles
     metadata, attachments = bag_metadata(plan)
     metadata.update(clocks.metadata(plan))

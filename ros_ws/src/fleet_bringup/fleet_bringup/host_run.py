@@ -15,7 +15,9 @@ elsewhere:
   nodes never appeared after its bounded wait (exit 1);
 * every other host waits (bounded) for ``/fleet/start``, then for
   ``/fleet/stop``, lets the last messages drain, stops its processes and
-  exits 0 by itself.
+  exits 0 by itself; a stop it never hears (lost on a lossy link while the
+  shore exits) ends its share :data:`STOP_GRACE_S` after the planned end,
+  where its nodes stopped ticking anyway (their horizon), with a warning.
 
 Every process records what it publishes into its part under
 ``R/parts/<host>/`` of the host's own copy; ``R/parts/<host>/host.yaml`` says
@@ -30,14 +32,14 @@ from __future__ import annotations
 import os
 import signal
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
 import yaml
 
-from fleet_core.timing import DRAIN, STARTUP_TIMEOUT
+from fleet_core.timing import DRAIN, START_LEAD, STARTUP_TIMEOUT
 
 from .processes import Child, dead_child, plan_children, start_child, stop_children
 from .rundir import NodeEntry, RunPlan
@@ -50,6 +52,10 @@ MANIFEST = "host.yaml"
 CLOCK_PART = "fleet_clock"
 #: the metadata and attachments of the bag the hosts' parts are collected into (fleet_bag.merge.collect_parts)
 BAG_METADATA_FILE = "bag_metadata.yaml"
+
+
+#: how long past the planned end a host waits for /fleet/stop before it stops by itself
+STOP_GRACE_S = 5.0
 
 
 class HostRunError(ValueError):
@@ -96,6 +102,8 @@ class HostShare:
     duration_s: float
     startup_timeout_s: float
     drain_s: float
+    #: seconds from /fleet/start to fleet time 0
+    start_lead_s: float = float(START_LEAD.default or 0.0)
 
     @property
     def parts_dir(self) -> Path:
@@ -132,7 +140,8 @@ def load_share(run_dir: Path, host: str, environ: Mapping[str, str] | None = Non
     clock_params = yaml.safe_load((run_dir / clock_entry.params_file).read_text(encoding="utf-8"))
     p = clock_params[clock_entry.fqn]["ros__parameters"]
     return HostShare(run_dir, host, tuple(children), clock, env, doc, float(p["duration"]),
-                     float(p.get(STARTUP_TIMEOUT.name, STARTUP_TIMEOUT.default)), float(p.get(DRAIN.name, DRAIN.default)))
+                     float(p.get(STARTUP_TIMEOUT.name, STARTUP_TIMEOUT.default)), float(p.get(DRAIN.name, DRAIN.default)),
+                     float(p.get(START_LEAD.name, START_LEAD.default or 0.0)))
 
 
 def _clock_env(share: HostShare, child: Child) -> dict[str, str]:
@@ -228,10 +237,19 @@ def _watcher() -> Any:
     return Watcher()
 
 
-def _hosts_of(share: HostShare, text: str) -> list[str]:
-    """The hosts whose nodes a fleet clock's 'waiting for ...' names."""
-    named = text.partition("waiting for")[2]
-    return sorted({h for h, fqns in share.doc["hosts"].items() for f in fqns if f and f in named})
+def unheard_hosts(hosts: Mapping[str, Sequence[str]], clock_host: str, unheard: Iterable[str]) -> list[str]:
+    """The hosts (other than the clock's) none of whose nodes the fleet clock has heard of: they never appeared.
+
+    ``unheard``: the nodes with neither a status nor a report on /fleet/connections. A host some of whose
+    nodes did report is up (what it waits for is in the clock's message), not absent."""
+    gone = set(unheard)
+    return [h for h, fqns in hosts.items()
+            if h != clock_host and (mine := [f for f in fqns if f]) and all(f in gone for f in mine)]
+
+
+def _unheard(node: Any) -> list[str]:
+    """The nodes the fleet clock ``node`` has heard nothing from (see :func:`unheard_hosts`)."""
+    return [n for n in node.book.unreported() if not node.status.get(n)]
 
 
 def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], spin_for: Any,
@@ -251,11 +269,11 @@ def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], sp
                 say(f"fleet t = {node.fleet_now() / 1e9:.1f} s" if node.started
                     else f"waiting for the nodes: {node.waiting_for()}")
         if node.failure:
-            hosts = _hosts_of(share, node.failure)
-            return (f"the start failed: host(s) {', '.join(hosts)} never appeared or never got ready; "
-                    if hosts else "") + str(node.failure)
+            hosts = unheard_hosts(share.doc["hosts"], share.doc["clock_host"], _unheard(node))
+            return (f"the start failed: host(s) {', '.join(hosts)} never appeared; " if hosts else
+                    "the start failed: ") + str(node.failure)
         return None
-    stop_deadline: float | None = None
+    planned_end: float | None = None
     seen_stop: float | None = None
     while True:
         spin_for(executor, 0.05)
@@ -270,11 +288,15 @@ def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], sp
                 return f"no /fleet/start within {wait_start:g} s (is the host {share.doc['clock_host']} up?)"
             continue
         if node.stop_ns is None:
-            if stop_deadline is None:
-                stop_deadline = now + share.duration_s + wait_start
-            if now > stop_deadline:
-                return f"no /fleet/stop within {share.duration_s + wait_start:g} s of the start"
-            continue
+            if planned_end is None:
+                # this host's nodes stop ticking at the run's duration by themselves (their horizon): the
+                # stop, sent once over a lossy link by a shore that exits after its drain, may never arrive
+                planned_end = now + share.start_lead_s + share.duration_s
+            if now < planned_end + STOP_GRACE_S:
+                continue
+            say(f"warning: host {share.host}: no /fleet/stop heard {STOP_GRACE_S:g} s after the planned end "
+                f"(fleet time {share.duration_s:g} s): its nodes stopped there, the host stops now")
+            return None
         # the fleet clock's drain (the last messages delivered), counted from when this host heard the stop
         if seen_stop is None:
             seen_stop = now
