@@ -16,6 +16,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+from benchlib import add_domain_argument, hold_domain
 from pathlib import Path
 
 
@@ -28,8 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("path", nargs="?", type=Path, default=Path("/tmp/full"), help="run directory or bag (default /tmp/full)")
     p.add_argument("--repeat", type=int, default=3, help="end-to-end runs (default 3)")
     p.add_argument("--record", action="store_true", help="record the full paper example into PATH first if missing")
-    p.add_argument("--domain", type=int, default=161, help="ROS_DOMAIN_ID for --record (default 161)")
+    add_domain_argument(p)
     args = p.parse_args(argv)
+    domain_lock = hold_domain(args)  # noqa: F841 - held while the benchmark runs
     if not args.path.exists():
         if not args.record:
             print(f"bench_check: {args.path} does not exist; record it with --record or:\n  python scripts/run.py "

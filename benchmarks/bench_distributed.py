@@ -36,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchlib import ProcessMonitor
+from benchlib import ProcessMonitor, add_domain_argument, hold_domain
 
 ECHO = r"""
 import sys, rclpy
@@ -189,9 +189,10 @@ def main() -> int:
     ap.add_argument("--live", nargs="+", default=["off"], choices=("off", "idle", "on"),
                     help="without the live view (run.py --live), with it and no client (idle), or with it and a "
                          "client subscribed to everything (on)")
-    ap.add_argument("--domain", type=int, default=231)
+    add_domain_argument(ap)
     ap.add_argument("--latency-rounds", type=int, default=2000)
     args = ap.parse_args()
+    domain_lock = hold_domain(args)  # noqa: F841 - held while the benchmark runs
 
     from fleet_core.scenario import load_scenario
     from fleet_bringup.parts import merge_parts

@@ -39,7 +39,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from benchlib import ProcessMonitor
+from benchlib import ProcessMonitor, add_domain_argument, hold_domain
 
 #: The issue's targets, per vessel grouping.
 TARGET_P99_AGE_MS = 5.0
@@ -282,7 +282,7 @@ def main() -> int:
                     help="how the bag is recorded (run.py --recording)")
     ap.add_argument("--derived", choices=("on", "off"), default="on",
                     help="publish the derived values e1, e2, thetahat, v (run.py --[no-]publish-derived)")
-    ap.add_argument("--domain", type=int, default=230)
+    add_domain_argument(ap)
     ap.add_argument("--window-start", type=float, default=50.0)
     ap.add_argument("--profile", action="store_true",
                     help="cProfile the last vessel's processes (FLEET_PROFILE, FLEET_PROFILE_ONLY) and print where "
@@ -293,6 +293,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="write the figures of every run to this file")
     ap.add_argument("--worker", type=Path, help=argparse.SUPPRESS)  # one run, figures into this JSON file
     args = ap.parse_args()
+    domain_lock = hold_domain(args)  # noqa: F841 - held while the benchmark runs
 
     if args.worker is not None:
         args.worker.write_text(json.dumps(run_one(args)), encoding="utf-8")

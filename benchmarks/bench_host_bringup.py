@@ -28,6 +28,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "benchmarks")]
 
+from benchlib import add_domain_argument, hold_domain  # noqa: E402
+
 
 def _fleet_rms(run_dir: Path, duration: float) -> dict[str, float]:
     from fleet_analysis.check import analyse_free_run
@@ -94,8 +96,9 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=30.0)
     p.add_argument("--fault", action="append", default=[], help="clock faults (clock:host=boat_1,offset_ms=...)")
     p.add_argument("--reference", action="store_true", help="also the supervisor's run with the lossy links")
-    p.add_argument("--domain", type=int, default=42)
+    add_domain_argument(p)
     args = p.parse_args()
+    domain_lock = hold_domain(args)  # noqa: F841 - held while the benchmark runs
     from test_host_bringup import fleet_rms
 
     with tempfile.TemporaryDirectory(prefix="bench_hosts_") as tmp:

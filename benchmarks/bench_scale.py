@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from benchlib import add_domain_argument, hold_domain
 
 REPO = Path(__file__).resolve().parents[1]
 GROUPS = ("inprocess", "node", "vessel", "all")
@@ -133,12 +134,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="control steps of each in-process run (default: the whole horizon)")
     ap.add_argument("--record", choices=("all", "metrics"), default="all",
                     help="in-process: record every series (default) or only the metrics' ones")
-    ap.add_argument("--domain", type=int, default=232, help="ROS_DOMAIN_ID of the distributed runs")
+    add_domain_argument(ap)
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--plot", type=Path, help="write a PNG of the figures against N here")
     ap.add_argument("--from-json", type=Path, nargs="+", metavar="JSON",
                     help="run nothing: merge the rows of earlier --json files (for --plot / --json)")
     args = ap.parse_args(args_in)
+    domain_lock = hold_domain(args)  # noqa: F841 - held while the benchmark runs
     if args.from_json:
         merged: list[dict[str, Any]] = [r for path in args.from_json
                                         for r in json.loads(path.read_text(encoding="utf-8"))]

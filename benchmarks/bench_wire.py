@@ -24,6 +24,8 @@ import subprocess
 import sys
 import time
 
+from benchlib import add_domain_argument, hold_domain
+
 
 ACK_EVERY = 100
 
@@ -128,8 +130,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--messages", type=int, default=20_000)
     ap.add_argument("--rounds", type=int, default=3_000, help="ping-pong round trips")
-    ap.add_argument("--domain", type=int, default=230)
+    add_domain_argument(ap)
     args = ap.parse_args()
+    domain_lock = hold_domain(args)  # noqa: F841 - held while the benchmark runs
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     print(f"{os.cpu_count()} cores, ROS_DOMAIN_ID {args.domain}, {args.messages} messages, {args.rounds} round trips")
     for encoding in ("objects", "bytes"):

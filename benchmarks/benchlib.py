@@ -6,9 +6,27 @@ its CPU and memory figures from; no benchmark imports another.
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
 from typing import Any
+
+
+def add_domain_argument(parser: argparse.ArgumentParser) -> None:
+    """``--domain``: the ROS_DOMAIN_ID of the benchmark's runs (default: a free one, as run.py picks)."""
+    parser.add_argument("--domain", type=int, default=None,
+                        help="ROS_DOMAIN_ID of the runs (default: a free one in 120..199, locked machine-wide "
+                             "for the benchmark's life, as scripts/run.py picks one)")
+
+
+def hold_domain(args: argparse.Namespace) -> Any:
+    """Lock ``args.domain`` machine-wide (a free one when None; it is set) so no test or run of this machine
+    shares it; keep the returned lock open while the benchmark runs."""
+    from fleet_bringup.domain_lock import DomainLock
+
+    lock = DomainLock(args.domain)
+    args.domain = lock.domain
+    return lock
 
 
 def rss_mb(pid: int) -> float:
