@@ -646,6 +646,35 @@ def test_sigkilled_writer_leaves_readable_bag(tmp_path: Path, chunked: bool) -> 
     assert np.all(t['stamp_ns'] == 10**9)
 
 
+def test_unchunked_records_are_the_mcap_librarys_own(tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """Unchunked (a process's part) the Message records are packed by BagWriter itself; the file is, byte for
+    byte, the one the mcap library's add_message writes (records, summary, statistics), a topic added between
+    messages and a second metadata record included, and it reads back whole."""
+    def write(path: Path, direct: bool) -> bytes:
+        path.parent.mkdir()
+        w = BagWriter(path, metadata=META, chunked=False)
+        w._direct = direct
+        w.open()
+        topics = list(msgs.items())
+        for topic, (msgtype, _) in topics[:-1]:
+            w.add_topic(topic, msgtype, QOS.get(topic, QosSpec()))
+        for i in range(N):
+            if i == N // 2:
+                w.add_topic(topics[-1][0], topics[-1][1][0])
+            for j, (topic, (_, lst)) in enumerate(topics if i >= N // 2 else topics[:-1]):
+                # log times out of order within a step, as parts of several publishers see them
+                w.write(topic, BASE + i * 10_000_000 - j, cdr(lst[i]), publish_time_ns=BASE + i)
+        w.set_metadata({'recording_report': '{}'})
+        w.close()
+        return (path / f'{path.name}_0.mcap').read_bytes()
+
+    # (one bag name: metadata.yaml and the rosbag2 record name the file)
+    assert write(tmp_path / 'direct' / 'part', True) == write(tmp_path / 'library' / 'part', False)
+    bag = open_bag(tmp_path / 'direct' / 'part')
+    assert not bag.truncated
+    assert {t: bag.topics[t].count for t in msgs} == {t: N if t != list(msgs)[-1] else N - N // 2 for t in msgs}
+
+
 def test_sequence_per_channel_and_one_rosbag2_record(bag_dir: Path, msgs: dict[str, tuple[str, list[Any]]]) -> None:
     """As rosbag2 does: each channel counts its messages 1, 2, ...; one ``rosbag2`` record."""
     from mcap.reader import make_reader

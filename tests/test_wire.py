@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from fleet_core.layouts import FOLLOWER_QUANTITIES, LAYOUTS  # noqa: E402
 from fleet_ros.stamps import MessageError, lockstep_step, type_name  # noqa: E402
-from fleet_ros.wire import clock_wire, layout_wire, named_wire  # noqa: E402
+from fleet_ros.wire import StampedWire, StatusWire, clock_wire, layout_wire, named_wire  # noqa: E402
 
 TYPES = (Vector3Stamped, TwistStamped, AccelStamped, WrenchStamped)
 #: values whose bits are easy to lose: signed zero, a subnormal, the extremes
@@ -56,6 +56,7 @@ def test_encode_is_rclpy_serialization_and_decodes_to_the_same_bits(msg_type: ty
     for ns in STAMPS_NS:
         for values in HARD:
             data = wire.encode(ns, values)
+            assert data == StampedWire.encode(wire, ns, values)  # the three-value encoder is the general one
             expected = message(msg_type, ns, values, frame)
             # rclpy's own bytes, but for the padding it leaves uninitialised (ours is zero)
             theirs = bytes(serialize_message(expected))
@@ -176,3 +177,37 @@ def test_lockstep_stamp_guard() -> None:
     assert lockstep_step(6 * T, T, "tick", log.append, current=5, exact=True) is None
     assert log[-1] == "ignored tick for step 6: expected step 5"
     assert lockstep_step(5 * T, T, "tick", log.append, current=5, exact=True) == 5
+
+
+@pytest.mark.parametrize("frame", ["", "world", "ab"])
+def test_status_wire_is_rclpys_diagnostic_array_but_for_zero_padding(frame: str) -> None:
+    """A controller's input_stamps as StatusWire writes it: what rclpy serializes for the same message (every
+    byte equal, but for alignment padding, which StatusWire zeroes and rclpy leaves as it finds it), for
+    strings of every length modulo 4 (empty ones included), and rclpy and rosbags read it back."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from fleet_bag.typesupport import jazzy_typestore
+
+    store = jazzy_typestore()
+    keys = ["/vessel_1/q_eta", "/vessel_1/q_vbar", "/leader/p0", "adapt", "k"]
+    for name, hw in (("/vessel_1/controller", "vessel_1"), ("/c", ""), ("/abc", "xy")):
+        wire = StatusWire(name, hw, keys, frame=frame)
+        for ns, level, text, values in (
+                (0, DiagnosticStatus.OK, "", [b"-1", b"0", b"12", b"1", b""]),
+                (123_456_789_012, DiagnosticStatus.WARN, "stale: /leader/p0", [b"123", b"4567", b"89", b"off", b"x"]),
+                (2**31 * 1_000_000_000 - 1, DiagnosticStatus.ERROR, "abc", [b"1" * n for n in range(5)])):
+            data = wire.encode(ns, level, text, values)
+            msg = DiagnosticArray()
+            msg.header.frame_id = frame
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+            msg.status = [DiagnosticStatus(level=level, name=name, message=text, hardware_id=hw,
+                                           values=[KeyValue(key=k, value=v.decode()) for k, v in zip(keys, values)])]
+            ref = bytes(serialize_message(msg))
+            assert len(data) == len(ref)
+            assert all(a == b or a == 0 for a, b in zip(data, ref)), "a byte other than padding differs"
+            assert deserialize_message(data, DiagnosticArray) == msg
+            back = store.deserialize_cdr(data, "diagnostic_msgs/msg/DiagnosticArray")
+            assert [(kv.key, kv.value) for kv in back.status[0].values] == [(k, v.decode()) for k, v in zip(keys, values)]
+            assert (back.status[0].message, back.header.stamp.sec) == (text, ns // 1_000_000_000)
+    with pytest.raises(ValueError, match="5 values expected"):
+        wire.encode(0, DiagnosticStatus.OK, "", [b"1"])

@@ -13,6 +13,16 @@ rosbags' Jazzy type store), channel message encoding ``cdr``, channel metadata
 message sequence number (1, 2, ... as rosbag2 counts), one ``rosbag2`` Metadata record
 with key ``serialized_metadata`` (on close) and metadata.yaml (PyYAML).
 
+Unchunked (``chunked=False``, a process's part: fleet_ros.recording) every message is its
+own record, handed to the operating system as it is written. There the Message record is
+packed here, in one ``struct.pack``, exactly as ``mcap.records.Message.write`` lays it out
+(opcode, length, channel, sequence, log and publish time, data), and written straight to
+the file: the library builds each record through a dataclass and a dozen Python calls,
+which made recording by parts the largest share of a free-running vessel's CPU (about 20
+of its 45 us per published message, measured in a vessel process); the summary's
+statistics are handed to the library before it finishes the file, so the file is the
+library's own byte for byte (tests/test_fleet_bag.py compares them).
+
 Crash tolerance: the run metadata and attachments are written as soon as the bag opens;
 the mcap writer emits each chunk (``chunk_size`` bytes) as it fills, and the writer's
 file is a buffered file that :meth:`BagWriter.flush` (called on the recorder's timer,
@@ -24,6 +34,7 @@ the process is killed, everything up to the last complete chunk is readable
 from __future__ import annotations
 
 import os
+import struct
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -40,6 +51,11 @@ __all__ = ['BagWriter', 'QosSpec', 'ROSBAG2_METADATA_NAME', 'RUN_METADATA_NAME',
 RUN_METADATA_NAME = 'fleet_bag'
 ROSBAG2_METADATA_NAME = 'rosbag2'
 _VERSION = '0.2.0'
+#: An MCAP Message record's opcode, length (the fields after it: channel 2, sequence 4, log and publish
+#: time 8 + 8, then the data) and fields, as mcap.records.Message.write writes them.
+_MESSAGE = struct.Struct('<BQHIQQ')
+_OP_MESSAGE = 0x05
+_MESSAGE_FIELDS = 22
 _MEDIA_TYPES = {
     '.yaml': 'application/yaml',
     '.yml': 'application/yaml',
@@ -113,6 +129,9 @@ class BagWriter:
         #: False: every message is its own record, handed to the OS as it is written (a killed process
         #: loses none; for short-lived files such as a process's part, merged into a chunked bag later)
         self._chunked = chunked
+        #: unchunked: Message records packed here and written straight to the file (module docstring);
+        #: False sends them through the library's add_message (the tests compare the two files)
+        self._direct = not chunked
         self._ros_distro = ros_distro
         self._file: IO[bytes] | None = None
         self._mcap: Any = None
@@ -176,6 +195,8 @@ class BagWriter:
 
         try:
             with self._io('cannot finalize MCAP file'):
+                if self._direct:
+                    self._hand_over_statistics()
                 self._mcap.add_metadata(ROSBAG2_METADATA_NAME, {
                     'serialized_metadata': yaml.safe_dump(self._bag_metadata(), sort_keys=False)})
                 self._mcap.finish()
@@ -238,6 +259,11 @@ class BagWriter:
                 name, 'cdr', schema_id,
                 {'offered_qos_profiles': qos_yaml_string(profiles), 'topic_type_hash': type_hash},
             )
+            if self._direct:
+                # unchunked, the library keeps the schema and channel records in its record builder until
+                # its next write; the messages written straight to the file must come after them (mcap-python
+                # has no public call for it, hence the name-mangled access)
+                self._mcap._Writer__flush()
         self._topics[name] = _Topic(channel_id, name, msgtype, profiles, type_hash)
         self._by_name[name] = channel_id
         self._counts.append(0)
@@ -256,11 +282,17 @@ class BagWriter:
             raise BagWriteError(self.path, f'invalid timestamp {log_time_ns!r} for topic {topic!r}')
         seq = self._counts[cid] + 1
         self._counts[cid] = seq
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
         try:  # (a try block, not self._io(): this is the recorder's per-message path)
-            self._mcap.add_message(cid, log_time_ns, data,
-                                   log_time_ns if publish_time_ns is None else publish_time_ns, seq)
-            if not self._chunked:
-                self._file.flush()  # type: ignore[union-attr]  # to the OS: it survives the process
+            if self._direct:  # one record, to the OS at once: it survives the process
+                file = self._file
+                file.write(_MESSAGE.pack(_OP_MESSAGE, _MESSAGE_FIELDS + len(data), cid, seq,  # type: ignore[union-attr]
+                                         log_time_ns, publish) + data)
+                file.flush()  # type: ignore[union-attr]
+            else:
+                self._mcap.add_message(cid, log_time_ns, data, publish, seq)
+                if not self._chunked:
+                    self._file.flush()  # type: ignore[union-attr]  # to the OS: it survives the process
         except OSError as exc:
             raise BagWriteError(self.mcap_path, f'write failed: {exc}') from exc
         if self._start is None or log_time_ns < self._start:
@@ -317,6 +349,17 @@ class BagWriter:
         if self._fsync:
             os.fsync(self._file.fileno())
         self._flushed = time.monotonic()
+
+    def _hand_over_statistics(self) -> None:
+        """The counts and times of the messages written straight to the file, into the library's Statistics
+        record (what its add_message would have counted), before it writes the summary."""
+        stats = self._mcap._Writer__statistics
+        stats.message_count = sum(self._counts)
+        for cid, n in enumerate(self._counts):
+            if n:
+                stats.channel_message_counts[cid] = n
+        if self._start is not None:
+            stats.message_start_time, stats.message_end_time = self._start, self._end
 
     def _add_attachment(self, name: str, data: bytes, media_type: str) -> None:
         now = time.time_ns()

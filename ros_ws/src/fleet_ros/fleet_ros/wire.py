@@ -24,6 +24,18 @@ message of the fleet's own nodes; anything else (another frame_id,
 another DDS vendor's padding or byte order, a user's ``ros2 topic pub``) is
 deserialized by rclpy and read through the layout table, so every valid
 message is read right and a malformed one is a :class:`MessageError`.
+
+One message of the fleet goes out every tick with strings in it: a
+controller's ``input_stamps`` (a diagnostic_msgs/DiagnosticArray of one
+status, the stamps as decimal strings). Its strings change length, so no
+template of fixed offsets fits; :class:`StatusWire` writes it by the few
+CDR rules such a message needs (a string is its uint32 length with the
+NUL, the bytes and the NUL, the length 4-aligned; a sequence its uint32
+count; alignment counted from the end of the encapsulation header, padding
+zero), which costs a tenth of building the message object and having rclpy
+convert and serialize it (the largest single cost of a free-running
+controller's tick, measured). The bytes are rclpy's but for the padding,
+which rclpy leaves uninitialised (:mod:`tests.test_wire` compares them).
 """
 
 from __future__ import annotations
@@ -168,6 +180,8 @@ class StampedWire:
         self._unpack = struct.Struct("".join(dfmt)).unpack_from
         self._length = len(blob)
         self._inverse = [self._value_order.index(i) for i in range(n)]
+        if n == 3:  # the fleet's vectors, every tick: one call with the arguments in place (no list built)
+            self.encode = self._encoder3()  # type: ignore[method-assign,assignment]
 
     def encode(self, ns: int, values: Sequence[float]) -> bytes:
         """The CDR of the message stamped ``ns`` nanoseconds carrying ``values``."""
@@ -178,6 +192,18 @@ class StampedWire:
             args += [c[j + 2], values[i]]
         args.append(c[-1])
         return self._pack(*args)
+
+    def _encoder3(self) -> Callable[[int, Sequence[float]], bytes]:
+        """:meth:`encode` of three values, the same bytes."""
+        pack = self._pack
+        c0, c1, c2, c3, c4, c5 = self._consts
+        i0, i1, i2 = self._value_order
+
+        def encode(ns: int, values: Sequence[float]) -> bytes:
+            sec, nsec = divmod(ns, 1_000_000_000)
+            return pack(c0, sec, c1, nsec, c2, values[i0], c3, values[i1], c4, values[i2], c5)
+
+        return encode
 
     def decode(self, data: bytes, what: str) -> tuple[int, tuple[float, ...]]:
         """(stamp [ns], values) of a serialized message; MessageError when it is malformed or non-finite."""
@@ -203,6 +229,58 @@ class StampedWire:
             if not math.isfinite(v):
                 raise MessageError(f"{what}: non-finite value {values}")
         return ns, values
+
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_PADS = (b"", b"\0", b"\0\0", b"\0\0\0")
+#: CDR encapsulation header: plain CDR, little endian (what rclpy's serializer writes)
+_CDR_LE = b"\0\1\0\0"
+
+
+def _cdr_string(parts: list[bytes], pos: int, text: bytes) -> int:
+    """Append the CDR of a string (``text`` without its NUL) at body offset ``pos``; the offset after it."""
+    pad = -pos & 3
+    parts.append(_PADS[pad] + _U32.pack(len(text) + 1) + text + b"\0")
+    return pos + pad + 5 + len(text)
+
+
+class StatusWire:
+    """Serialized CDR of a diagnostic_msgs/DiagnosticArray holding one status whose frame_id, name,
+    hardware_id and keys are fixed (a controller's ``input_stamps``): ``encode(ns, level, message, values)``
+    (module docstring)."""
+
+    def __init__(self, name: str, hardware_id: str, keys: Sequence[str], *, frame: str = "") -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.msg_type = DiagnosticArray
+        self._keys = [k.encode() for k in keys]
+        parts: list[bytes] = []
+        # after the stamp (8 bytes): frame_id, the status count (1), then the status's level byte
+        pos = _cdr_string(parts, 8, frame.encode())
+        parts.append(_PADS[-pos & 3] + _U32.pack(1))
+        self._head = b"".join(parts)
+        self._after_head = pos + (-pos & 3) + 4
+        self._name = name.encode()
+        self._hardware_id = hardware_id.encode()
+
+    def encode(self, ns: int, level: bytes, message: str, values: Sequence[bytes]) -> bytes:
+        """The CDR of the array stamped ``ns``, its status at ``level`` (one byte, DiagnosticStatus.OK ...)
+        with ``message`` and one value per key (bytes, in the order of the keys)."""
+        if len(values) != len(self._keys):
+            raise ValueError(f"{len(self._keys)} values expected, got {len(values)}")
+        parts = [_CDR_LE, _STAMP.pack(*divmod(ns, 1_000_000_000)), self._head, level]
+        pos = self._after_head + 1
+        pos = _cdr_string(parts, pos, self._name)
+        pos = _cdr_string(parts, pos, message.encode())
+        pos = _cdr_string(parts, pos, self._hardware_id)
+        pad = -pos & 3
+        parts.append(_PADS[pad] + _U32.pack(len(values)))
+        pos += pad + 4
+        for key, value in zip(self._keys, values):
+            pos = _cdr_string(parts, pos, key)
+            pos = _cdr_string(parts, pos, value)
+        return b"".join(parts)
 
 
 @functools.lru_cache(maxsize=None)

@@ -68,6 +68,7 @@ from fleet_core.timing import MAX_INPUT_AGE_PARAM, NodeClock, ns_to_seconds, sec
 from fleet_ros.stamps import lockstep_step
 from fleet_ros.free_ticker import FreeTicker, clock_of, horizon_of, is_free, timing_params
 from fleet_ros.stamped_io import GatedOut, NamedOut, StampedOut, Unpublished, subscribe_stamped
+from fleet_ros.wire import StatusWire
 from fleet_ros.node_main import main_for
 from fleet_ros.rejoin import Rejoin
 from fleet_ros.node_params import (COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, build_config, communication_params,
@@ -100,6 +101,8 @@ OWN_STALE = "off"
 
 #: Status levels of diagnostic_msgs/DiagnosticStatus (bytes in rclpy).
 _OK, _WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
+#: A tick at which no input is stale.
+_NONE_STALE: frozenset[int] = frozenset()
 
 
 class _Step:
@@ -249,7 +252,7 @@ class VesselControllerNode(Node):
         self.needed = [i for i, t in enumerate(self.input_topics) if not t.endswith(("/alpha", "/alpha_dot"))]
         self.max_age_ns = seconds_to_ns(float(values["max_input_age"]))
         self.add_on_set_parameters_callback(self._on_set_free)
-        self.stale: set[int] = set()
+        self.stale: frozenset[int] = _NONE_STALE
         self.prev_tick_ns: int | None = None
         self.prev_thetahat_dot = 0.0
         input_qos = event_qos(self.policy.reliability, FREE_QOS)[1]
@@ -261,14 +264,14 @@ class VesselControllerNode(Node):
         # what goes out of alpha, alpha_dot (the tick of fleet time t is t // T)
         self.tx_alpha = GatedOut(self.out_alpha, self.policy.alpha, self.period)
         self.tx_alpha_dot = GatedOut(self.out_alpha_dot, self.policy.alpha_dot, self.period)
-        # one reusable message for the per-tick input stamps
-        self.stamps_msg = DiagnosticArray()
-        self.stamps_status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id=ns.strip("/"))
-        self.stamps_values = [KeyValue(key=t, value="") for t in self.input_topics]
-        self.adapt_value = KeyValue(key="adapt", value="1")  # fleet_analysis.free_load.ADAPT_KEY
-        self.stamps_status.values = [*self.stamps_values, self.adapt_value]
+        # the per-tick input stamps as serialized CDR (no message object: fleet_ros.wire.StatusWire); the last
+        # key says whether the tick adapts (fleet_analysis.free_load.ADAPT_KEY)
+        self.stamps_wire = StatusWire(self.get_fully_qualified_name(), ns.strip("/"), [*self.input_topics, "adapt"])
+        self.adapt = "1"
         self.adapting = True
-        self.stamps_msg.status = [self.stamps_status]
+        # what tau_heard asks the connection report every tick (rclpy calls, looked up once)
+        self.tau_topic = self.out_tau.publisher.topic_name
+        self.own_prefix = ns + "/"
         self._init_sample_driven(values)
         self.rejoin = Rejoin(self, self.ticker.fleet) if values["respawned"] else None
         self.diag_timer = self.create_timer(1.0, self.publish_diagnostics)
@@ -386,44 +389,40 @@ class VesselControllerNode(Node):
         self.out_e2.publish_at(t, out.e2)
         self.out_thetahat.publish_at(t, (self.thetahat, out.thetahat_dot, out.kappa))
         adapting = self.publish_input_stamps(t)
-        self.out_tau.publish_at(t, ZERO3 if self.adapt_value.value == OWN_STALE else out.tau)
+        self.out_tau.publish_at(t, ZERO3 if self.adapt == OWN_STALE else out.tau)
         self.prev_tick_ns = t
         self.prev_thetahat_dot = out.thetahat_dot if adapting else 0.0  # blind: no windup
         self.k += 1
 
     def tau_heard(self) -> bool:
         """Has the tau writer matched a subscription of this follower's namespace (its plant)?"""
-        peers = self.ticker.fleet.connections.peers_of("pub", self.out_tau.publisher.topic_name)
-        prefix = self.get_namespace().rstrip("/") + "/"
+        peers = self.ticker.fleet.connections.peers_of("pub", self.tau_topic)
+        prefix = self.own_prefix
         return any(peer.startswith(prefix) for peer in peers)
 
     def publish_input_stamps(self, t: int) -> bool:
         """The stamps of the inputs this tick used; flags the stale ones. Returns whether this tick adapts
         (no input stale and tau heard), which it records too."""
         limit = t - self.max_age_ns
-        stale = {i for i, s in enumerate(self.held_ns) if s < limit}
-        for kv, stamp in zip(self.stamps_values, self.held_ns):
-            kv.value = str(stamp)
+        held_ns = self.held_ns
+        stale = frozenset(i for i, s in enumerate(held_ns) if s < limit) if min(held_ns) < limit else _NONE_STALE
         heard = self.tau_heard()
         adapting = not stale and heard
         # its own q (slots 0, 1) stale: it does not see its vessel any more; tau 0
-        self.adapt_value.value = "1" if adapting else OWN_STALE if stale & {0, 1} else "0"
+        self.adapt = "1" if adapting else OWN_STALE if stale & {0, 1} else "0"
         if adapting != self.adapting:
             self.adapting = adapting
             self.get_logger().warning(
                 f"thetahat frozen at fleet time {t / 1e9:.3f} s: "
                 + ("inputs stale" if stale else "its tau is not heard (no plant matched)")
                 if not adapting else f"thetahat adapting again at fleet time {t / 1e9:.3f} s")
-        status = self.stamps_status
         if stale:
-            status.level = _WARN
-            status.message = "stale: " + ", ".join(self.input_topics[i] for i in sorted(stale))
+            level, message = _WARN, "stale: " + ", ".join(self.input_topics[i] for i in sorted(stale))
         else:
-            status.level = _OK
-            status.message = ""
-        msg = self.stamps_msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, 1_000_000_000)
-        self.pub_stamps.publish(msg)
+            level, message = _OK, ""
+        values = [b"%d" % s for s in held_ns]
+        values.append(self.adapt.encode())
+        self.pub_stamps.publish(self.stamps_wire.encode(t, level, message, values))
         if stale != self.stale:
             for i in sorted(stale - self.stale):
                 age = "never received" if self.held_ns[i] < 0 else f"{(t - self.held_ns[i]) / 1e9:.3f} s old"
