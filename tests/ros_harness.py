@@ -570,6 +570,20 @@ class RosProbe:
         return self.spin_until(ready, timeout, what=lambda: (
             f"{node_fqn} to show {kind} endpoints {sorted(want)}; has {sorted(self.endpoints(kind, node_fqn) or [])}"))
 
+    def wait_for_exact_endpoints(self, kind: str, node_fqn: str, topics: Iterable[str], timeout: float, *,
+                                 ignore: Iterable[str] = ()) -> dict[str, list[str]]:
+        """Poll until ``node_fqn`` shows exactly ``topics`` (besides ``ignore``): an endpoint a node destroyed
+        after creating it (the on-board chain's replaced subscriptions) leaves the remote graph with a delay."""
+        want, skip = set(topics), set(ignore)
+
+        def ready() -> dict[str, list[str]] | None:
+            got = self.endpoints(kind, node_fqn)
+            return got if got is not None and set(got) - skip == want else None
+
+        return self.spin_until(ready, timeout, what=lambda: (
+            f"{node_fqn} to show exactly the {kind} endpoints {sorted(want)}; "
+            f"has {sorted(set(self.endpoints(kind, node_fqn) or []) - skip)}"))
+
     def topics(self) -> dict[str, list[str]]:
         return {t: list(types) for t, types in self.node.get_topic_names_and_types()}
 

@@ -151,7 +151,10 @@ def test_free_running_controllers_subscribe_exactly_to_their_inputs(tmp_path: Pa
             assert own_q, inputs
             inputs -= own_q
             clock_topics = {START_TOPIC, STOP_TOPIC}
-            subs = probe.wait_for_endpoints("sub", node, inputs | clock_topics, DISCOVERY_TIMEOUT_S)
+            # (the chain destroys the subscriptions it replaces once the nodes exist: the graph shows them gone
+            # a moment later, on a loaded machine seconds later)
+            subs = probe.wait_for_exact_endpoints("sub", node, inputs | clock_topics, DISCOVERY_TIMEOUT_S,
+                                                  ignore={"/parameter_events"})
             assert set(subs) - {"/parameter_events"} == inputs | clock_topics, f"{node} subscribes to {sorted(subs)}"
             outputs = controller_outputs(ns, topo.cyclic, "free")
             assert f"/{ns}/input_stamps" in outputs and not any(t.endswith("_sweep") for t in outputs)
