@@ -160,6 +160,28 @@ def test_the_hosts_that_never_appeared_are_those_with_no_node_heard_of() -> None
     assert unheard_hosts(hosts, "shore", []) == []
 
 
+def test_a_host_names_the_processes_it_had_to_kill(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from fleet_bringup import processes
+    from fleet_bringup.host_run import killed_processes
+    from fleet_bringup.processes import Child, stop_children
+
+    monkeypatch.setattr(processes, "GRACE_S", 1.0)
+    # a process that ignores SIGINT outlives the grace period and is killed; one that stops is not named
+    stubborn = subprocess.Popen([sys.executable, "-c", "import signal, sys, time; signal.signal(signal.SIGINT, "
+                                 "signal.SIG_IGN); print('up', flush=True); time.sleep(120)"],
+                                stdout=subprocess.PIPE, process_group=0)
+    prompt = subprocess.Popen([sys.executable, "-c", "import signal, sys, time; signal.signal(signal.SIGINT, "
+                               "lambda *_: sys.exit(0)); print('up', flush=True); time.sleep(120)"],
+                              stdout=subprocess.PIPE, process_group=0)
+    children = [Child(name, (), [], tmp_path / f"{name}.log", proc=p)
+                for name, p in (("vessel_1.controller", stubborn), ("vessel_1.quantizer", prompt))]
+    for p in (stubborn, prompt):
+        assert p.stdout is not None and p.stdout.readline() == b"up\n"  # its handler is set
+    notes = stop_children(children)
+    assert killed_processes(children) == ["vessel_1.controller"], notes
+    assert notes == ["vessel_1.controller did not stop within 1 s of SIGINT: killed"]
+
+
 # --- end to end on emulated hosts --------------------------------------------------------------------------
 
 

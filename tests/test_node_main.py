@@ -84,3 +84,47 @@ def test_parent_gone_before_the_child_asked(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-c", CHILD, str(out)], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert out.read_text() == "stop"
+
+
+STUCK = r"""
+import sys, time
+from rclpy.node import Node
+from fleet_ros.node_main import run_nodes
+
+class Stuck(Node):
+    def __init__(self):
+        super().__init__("stuck")
+        print("up", flush=True)
+
+    def destroy_node(self):
+        time.sleep(60)  # a teardown that does not end (Fast DDS waiting on a link), killed by the test long before
+
+sys.exit(run_nodes([Stuck], []))
+"""
+
+
+@pytest.mark.ros_graph
+def test_a_process_whose_teardown_hangs_closes_its_part_first_and_exits_bounded(tmp_path: Path,
+                                                                               ros_domain: int) -> None:
+    from fleet_ros.node_main import TEARDOWN_LIMIT_S
+    from fleet_ros.recording import PART_ENV
+
+    part = tmp_path / "part"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               **{PART_ENV: str(part)})
+    proc = subprocess.Popen([sys.executable, "-c", STUCK], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=TEARDOWN_LIMIT_S + 20)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    assert proc.returncode == 1, err  # faulthandler's exit once the limit passed
+    assert took < TEARDOWN_LIMIT_S + 5, took  # well inside the supervisor's 10 s grace period
+    assert (part / "metadata.yaml").is_file(), sorted(p.name for p in part.iterdir())  # closed before the teardown
+    assert "destroy_node" in err, err  # the stacks say where it hung

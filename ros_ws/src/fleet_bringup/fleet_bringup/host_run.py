@@ -12,12 +12,18 @@ elsewhere:
 * the host of ``/fleet_clock`` (the shore) hosts the fleet clock in its own
   process (and its time-sync responder), as the supervisor does; it starts the
   run once every node of every host reports ready, and names the hosts whose
-  nodes never appeared after its bounded wait (exit 1);
+  nodes never appeared after its bounded wait (exit 1); after the drain it
+  stays up until every reader has acknowledged ``/fleet/stop`` (at most
+  :data:`STOP_ACK_S`), so a stop lost on a lossy link is repaired;
 * every other host waits (bounded) for ``/fleet/start``, then for
   ``/fleet/stop``, lets the last messages drain, stops its processes and
-  exits 0 by itself; a stop it never hears (lost on a lossy link while the
-  shore exits) ends its share :data:`STOP_GRACE_S` after the planned end,
-  where its nodes stopped ticking anyway (their horizon), with a warning.
+  exits 0 by itself; a stop it never hears (its link down past the shore's
+  wait) ends its share :data:`STOP_GRACE_S` after the planned end, where its
+  nodes stopped ticking anyway (their horizon), with a warning.
+
+A host whose process had to be killed (it did not stop within
+fleet_bringup.processes.GRACE_S of SIGINT) exits 1 naming it: its part may be
+cut.
 
 Every process records what it publishes into its part under
 ``R/parts/<host>/`` of the host's own copy; ``R/parts/<host>/host.yaml`` says
@@ -41,7 +47,7 @@ import yaml
 
 from fleet_core.timing import DRAIN, START_LEAD, STARTUP_TIMEOUT
 
-from .processes import Child, dead_child, plan_children, start_child, stop_children
+from .processes import GRACE_S, Child, dead_child, plan_children, start_child, stop_children
 from .rundir import NodeEntry, RunPlan
 
 HOSTS_FILE = "hosts.yaml"
@@ -56,6 +62,9 @@ BAG_METADATA_FILE = "bag_metadata.yaml"
 
 #: how long past the planned end a host waits for /fleet/stop before it stops by itself
 STOP_GRACE_S = 5.0
+#: how long the shore stays up after its drain for every reader to acknowledge /fleet/stop (its repairs need the
+#: writer alive); a reader whose process left before its acknowledgement got through is waited for this long too
+STOP_ACK_S = 3.0
 
 
 class HostRunError(ValueError):
@@ -203,6 +212,10 @@ def run_host(share: HostShare, *, say: Callable[[str], None], start_timeout: flo
             signal.signal(s, h)
     for n in notes:
         say(f"warning: {n}")
+    killed = killed_processes(children)
+    if killed and failure is None:  # its part may be cut: the share did not end as it should
+        failure = (f"process(es) {', '.join(killed)} did not stop within {GRACE_S:g} s of SIGINT and had to be "
+                   "killed")
     status = 1 if failure else (128 + stop_signal[0] if stop_signal else 0)
     manifest = {"host": share.host, "status": status, "message": failure or "finished",
                 "parts": sorted(p.name for p in share.parts_dir.iterdir() if p.is_dir())}
@@ -210,6 +223,11 @@ def run_host(share: HostShare, *, say: Callable[[str], None], start_timeout: flo
     say(f"error: host {share.host}: {failure}" if failure else f"host {share.host}: finished; its parts in "
         f"{share.parts_dir}")
     return status
+
+
+def killed_processes(children: Sequence[Child]) -> list[str]:
+    """The processes that ended by SIGKILL (stop_children kills what outlives its grace period)."""
+    return [c.name for c in children if c.proc is not None and c.proc.returncode == -signal.SIGKILL]
 
 
 def _watcher() -> Any:
@@ -252,6 +270,23 @@ def _unheard(node: Any) -> list[str]:
     return [n for n in node.book.unreported() if not node.status.get(n)]
 
 
+def _await_stop_acked(host: str, node: Any, executor: Any, spin_for: Any, say: Callable[[str], None]) -> None:
+    """Stay up (at most :data:`STOP_ACK_S`) until every reader of /fleet/stop has acknowledged it.
+
+    The stop is reliable and latched: a reader on a lossy, saturated link whose copy was lost gets it
+    repaired only while this writer lives; a shore that left right after its drain made a lost stop final
+    (that host then ended :data:`STOP_GRACE_S` after the planned end, with a warning)."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + STOP_ACK_S
+    while not node.pub_stop.wait_for_all_acked(Duration(seconds=0)):
+        if time.monotonic() > deadline:
+            say(f"host {host}: /fleet/stop not acknowledged by every reader {STOP_ACK_S:g} s after the "
+                "drain (a host whose link is down, or readers that left before their acknowledgement got through)")
+            return
+        spin_for(executor, 0.05)
+
+
 def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], spin_for: Any,
            stop_signal: list[int], wait_start: float, say: Callable[[str], None]) -> str | None:
     t0 = time.monotonic()
@@ -272,6 +307,7 @@ def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], sp
             hosts = unheard_hosts(share.doc["hosts"], share.doc["clock_host"], _unheard(node))
             return (f"the start failed: host(s) {', '.join(hosts)} never appeared; " if hosts else
                     "the start failed: ") + str(node.failure)
+        _await_stop_acked(share.host, node, executor, spin_for, say)
         return None
     planned_end: float | None = None
     seen_stop: float | None = None
@@ -290,7 +326,7 @@ def _drive(share: HostShare, node: Any, executor: Any, children: list[Child], sp
         if node.stop_ns is None:
             if planned_end is None:
                 # this host's nodes stop ticking at the run's duration by themselves (their horizon): the
-                # stop, sent once over a lossy link by a shore that exits after its drain, may never arrive
+                # stop may never arrive (the link down for longer than the shore waits for its acknowledgement)
                 planned_end = now + share.start_lead_s + share.duration_s
             if now < planned_end + STOP_GRACE_S:
                 continue

@@ -11,9 +11,11 @@ and exit status 2 before the node joins the run.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol
 
@@ -29,6 +31,13 @@ from .registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV
 from .recording import close_part, open_part
 
 EXIT_CONFIG_ERROR = 2
+#: A process still stopping this long [s] after SIGINT/SIGTERM writes every thread's Python stack into its log
+#: (stderr), and again each period after: a slow stop says where it is.
+STOP_REPORT_S = 4.0
+#: Once its part is closed, what is left of a process's stop (destroying its nodes' DDS entities, the participant:
+#: Fast DDS may wait there on a saturated or lossy link) gets this long [s]; then it writes its stacks and exits
+#: (status 1) with nothing lost, well inside the grace period before fleet_bringup.processes kills it (10 s).
+TEARDOWN_LIMIT_S = 4.0
 #: A future nobody completes: bounds spin_until_future_complete by its timeout.
 _NEVER = Future()
 
@@ -108,8 +117,12 @@ def ros_session(args: list[str] | None) -> Iterator[list[int]]:
     On exit rclpy is shut down and the previous handlers are back.
     """
     stop: list[int] = []
+    stop_at: list[float] = []
 
     def on_signal(signum: int, _frame: object) -> None:
+        if not stop:
+            stop_at.append(time.monotonic())
+            faulthandler.dump_traceback_later(STOP_REPORT_S, repeat=True)
         stop.append(signum)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -119,6 +132,9 @@ def ros_session(args: list[str] | None) -> Iterator[list[int]]:
         yield stop
     finally:
         try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
+        if stop_at and (took := time.monotonic() - stop_at[0]) > 1.0:
+            print(f"stopping took {took:.3f} s", file=sys.stderr, flush=True)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
@@ -148,8 +164,12 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
                 closer = getattr(n, "close", None)
                 if closer is not None:
                     closer()
-                n.destroy_node()
+            # the part is complete before DDS is torn down (a process killed while destroying its writers has
+            # recorded every message all the same), and the teardown after it is bounded
             close_part()
+            faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True)
+            for n in nodes:
+                n.destroy_node()
     return status
 
 
