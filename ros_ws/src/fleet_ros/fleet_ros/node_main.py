@@ -5,7 +5,9 @@ A node process initialises rclpy with its own SIGINT/SIGTERM handlers
 (:func:`die_with_parent`), spins its nodes on the fleet's executor until a
 signal or a node finishes (:func:`run_nodes`) and exits with the nodes'
 status; a :class:`fleet_ros.node_params.ConfigError` becomes a clear message
-and exit status 2 before the node joins the run.
+and exit status 2 before the node joins the run. On the way out it closes its
+part (fleet_ros.recording) before it tears down DDS, and that teardown is
+bounded (:data:`TEARDOWN_LIMIT_S`); a slow stop writes the stacks into the log.
 """
 
 from __future__ import annotations
