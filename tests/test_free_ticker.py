@@ -75,8 +75,13 @@ def test_a_lost_timer_is_armed_again_and_a_healthy_one_is_not_touched(domain: in
         # once in five runs beside a busy core)
         assert lost_at - cancelled_at <= 1, (cancelled_at, lost_at)
         _spin(executor, lambda: len(ticks) >= lost_at + 20, 30, "ticks again after the watchdog armed the ticker")
-        # ticks resumed on the grid: the stamps are fleet times past the quiet interval
-        assert ticks[lost_at] - ticks[lost_at - 1] >= WATCHDOG_QUIET_S * 1e9
+        # ticks resumed on the grid past the quiet interval: one gap of at least WATCHDOG_QUIET_S, right after the
+        # cancel or after the one tick the executor had taken before it (which may also run after the watchdog
+        # noticed: seen in a loaded CI run, 10 ms after the tick before it)
+        stamps = ticks[cancelled_at - 1:lost_at + 20]
+        gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+        long_gaps = [k for k, gap in enumerate(gaps) if gap >= WATCHDOG_QUIET_S * 1e9]
+        assert long_gaps in ([0], [1]), gaps
         assert ticker.lost_timers == 1
     finally:
         executor.remove_node(node)
