@@ -123,7 +123,13 @@ class FreeTicker:
         self._due_ns = 0  # fleet time of the first tick of the last arming
         self._last_tick_ns = 0
         self._last_watch = time.monotonic()
+        self.handed_over = False
         self.watchdog = node.create_timer(WATCHDOG_PERIOD_S, self._watch)
+
+    def hand_over(self) -> None:
+        """Its node ticks itself from now on (a controller on board: its sample arms its deadline): no timer is
+        armed at the start and the watchdog stands down; fleet time, the stop and the horizon stay here."""
+        self.handed_over = True
 
     @property
     def end_ns(self) -> int:
@@ -132,6 +138,8 @@ class FreeTicker:
 
     def _arm(self, _epoch_ns: int | None = None) -> None:
         """A one-shot timer at the next due tick (it then starts the periodic timer)."""
+        if self.handed_over:
+            return
         now = self.fleet.now()
         first = self.clock.due(self.clock.next_tick(now))
         self._due_ns = first
@@ -168,7 +176,9 @@ class FreeTicker:
         mono = time.monotonic()
         stalled = mono - self._last_watch > 2 * WATCHDOG_PERIOD_S
         self._last_watch = mono
-        if not self.fleet.started or stalled:
+        if not self.fleet.started or stalled or self.handed_over:
+            if self.handed_over:
+                self.watchdog.cancel()
             return
         now = self.fleet.now()
         if now > self.end_ns:

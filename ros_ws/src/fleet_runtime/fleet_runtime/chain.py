@@ -11,7 +11,9 @@ missing, else at the arrival of that or at its deadline) and its tau goes to
 the plant, which holds it for its next tick. No DDS hop, no second and third
 timer on the sample's path; every topic is still published as before (same
 names, types, QoS and stamps: the neighbours, the recording and the ros2
-CLI see the same messages), and what each node holds is what the replaced
+CLI see the same messages); the controller's deadline is a one-shot its
+sample arms (no periodic deadline timer waking the process every period),
+and what each node holds is what the replaced
 subscription would have decoded (the same floats, the same stamps), so the
 offline check recomputes every tick as before.
 
@@ -67,7 +69,7 @@ def link(plant: Any, quantizer: Any, controller: Any) -> None:
     missing = [t for t in own_topics if t not in outs]
     if missing:
         raise ValueError(f"on-board chain of {controller.get_namespace()}: the quantizer publishes no {missing}")
-    controller.own_direct = True
+    controller.deadline_on_board()  # its sample comes by direct call: the sample arms its deadline
     for slot, topic in enumerate(own_topics):
         controller.destroy_subscription(controller.subs[slot])
         outs[topic].taps.append(controller._holder(slot))

@@ -290,25 +290,79 @@ class VesselControllerNode(Node):
             waited += [f"/{nb}/{k}" for nb in self.cfg.neighbours for k in every if k.startswith("alpha")]
         self.waits = [i for i, t in enumerate(topics) if t in waited]
         self._waited = set(self.waits)
-        deadline = seconds_to_ns(float(values["timing.deadline"]))
+        self.deadline_ns = deadline = seconds_to_ns(float(values["timing.deadline"]))
         at_deadline = NodeClock(self.clock.period_ns, self.clock.phase_ns + deadline)
         self.ticker = FreeTicker(self, at_deadline, self.on_deadline, horizon_ns=horizon_of(values))
+        #: on board: the one-shot deadline its sample arms (deadline_on_board), and whether it is armed
+        self.deadline_timer: Any = None
+        self._armed = False
+
+    def deadline_on_board(self) -> None:
+        """On board (fleet_runtime.chain): its quantizer hands it every sample by a direct call in the plant's
+        tick, so the sample arms the deadline (a one-shot timer at the period's deadline, armed only while the tick
+        still waits for an input, put back when the tick came) instead of the ticker's periodic timer, which woke
+        the process every period, mostly to find the period ticked already (a wake-up costs a vessel process
+        about as much CPU as a tick's arithmetic)."""
+        self.own_direct = True
+        self.ticker.hand_over()
+        self.deadline_timer = self.create_timer(self.clock.period_ns / 1e9, self._deadline_due, autostart=False)
 
     def own_sample(self, stamp_ns: int) -> None:
-        """Its own sample stamped ``stamp_ns`` is in (its q as it stands after it): tick if the period is due."""
+        """Its own sample stamped ``stamp_ns`` is in (its q as it stands after it): tick if the period is due
+        (on board: else arm the period's deadline)."""
         if stamp_ns > self.sample_ns:
             self.sample_ns = stamp_ns
         self.try_tick()
+        if self.deadline_timer is not None:
+            self._arm_deadline()
 
-    def try_tick(self) -> None:
-        """Tick now if this period has not ticked yet and everything it waits for is stamped in it."""
+    def _arm_deadline(self) -> None:
+        """The one-shot deadline of the current period, unless it ticked already (at once if it is past)."""
+        open_period = self._open_period()
+        if open_period is None:
+            return
+        t, j = open_period
+        wait = self.clock.due(j) + self.deadline_ns - t
+        if wait <= 0:  # the sample came after the deadline (a late plant tick): no reason to wait longer
+            self._deadline_due()
+            return
+        timer = self.deadline_timer
+        timer.timer_period_ns = wait
+        timer.reset()
+        self._armed = True
+
+    def _disarm(self) -> None:
+        # reset, then cancel: rclpy's EventsExecutor plans its next wake-up again when a timer is reset (not when
+        # it is cancelled), and then finds this one cancelled, so the deadline wakes nobody
+        self._armed = False
+        self.deadline_timer.reset()
+        self.deadline_timer.cancel()
+
+    def _deadline_due(self) -> None:
+        """The armed deadline (on board): tick on what it holds, unless the period ticked already."""
+        if self._armed:
+            self._disarm()
+        t = self.ticker.fleet.now()
+        if t <= self.ticker.end_ns:
+            self.on_deadline(t)
+
+    def _open_period(self) -> tuple[int, int] | None:
+        """(fleet time now, its period j) when the fleet runs and period j has not ticked yet, else None."""
         fleet = self.ticker.fleet
         if not fleet.started:
-            return
+            return None
         t = fleet.now()
         j = self.clock.tick_of(t)
         if j <= self.last_period or j < 0:
+            return None
+        return t, j
+
+    def try_tick(self) -> None:
+        """Tick now if this period has not ticked yet and everything it waits for is stamped in it."""
+        open_period = self._open_period()
+        if open_period is None:
             return
+        t, j = open_period
         due = self.clock.due(j)
         if self.sample_ns < due:
             return
@@ -318,6 +372,8 @@ class VesselControllerNode(Node):
                 return
         if t <= self.ticker.end_ns:
             self.last_period = j
+            if self._armed:
+                self._disarm()
             self.on_tick(t)
 
     def on_deadline(self, t: int) -> None:
