@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             busy.wait()
         lock.release()
     tracked = sum(bool(r["tracks"]) for r in results)
-    slowest = [float(r["slowest_s"]) for r in results if r.get("slowest_s") is not None]
+    slowest = [float(s) for r in results if isinstance(s := r.get("slowest_s"), (int, float))]
     print(f"\n{tracked} of {len(results)} runs tracked and passed their check"
           f" ({'busy core beside' if args.busy else 'idle'}; {args.scenario.name}, {args.duration:g} s"
           f"{', faults ' + ' '.join(args.fault) if args.fault else ''}{', respawn' if args.respawn else ''})")
