@@ -30,6 +30,7 @@ from fleet_core.faults import Fault, KillProcess
 from fleet_core.timing import RunMode
 
 from .fault_actions import child_of, handler_of
+from .processes import Child, activate_spare
 from .link_faults import LinkSetup
 from .netns import FleetNetwork, NetworkError
 from .rundir import RunPlan, _write_params
@@ -51,6 +52,7 @@ class _Kill:
     fault: Fault
     step: int
     done: bool = False
+    spare: Child | None = None  # --respawn: the process started ahead that becomes the node (fleet_ros.spare)
 
 
 class FaultDriver:
@@ -99,6 +101,12 @@ class FaultDriver:
 
             self.tracker = ResumeTracker(self.plan, [k.fault.node for k in self.kills])
             executor.add_node(self.tracker)
+            # one spare per kill, started with the run (before the fleet's start: the imports cost the run no
+            # sample): the respawn then costs no interpreter start and no imports (fleet_ros.spare)
+            for k in self.kills:
+                victim = child_of(sup.children, k.fault.node)
+                if victim is not None:
+                    k.spare = sup.start_spare(victim)
         pending = [k for k in self.kills if not k.done]
         if not self.free:
             lockstep.hold_at = pending[0].step if pending else None
@@ -162,7 +170,14 @@ class FaultDriver:
             path = self.plan.run_dir / "params" / "resume" / f"{child.name}.{self.respawns}.yaml"
             path.parent.mkdir(exist_ok=True)
             _write_params(path, k.fault.node, resume)
-            sup.start_child(child, ["--params-file", str(path)])
-            self.note(f"respawned {k.fault.node} (pid {child.proc.pid}) resumed with "
+            args = ["--params-file", str(path)]
+            spare = k.spare
+            how = "its spare"
+            if spare is not None and activate_spare(child, spare, args):
+                sup.spares.remove(spare)
+            else:  # no spare, or it died: a new process
+                how = "a new process"
+                sup.start_child(child, args)
+            self.note(f"respawned {k.fault.node} (pid {child.proc.pid}, {how}) resumed with "
                       + ", ".join(f"{n} = {v}" for n, v in resume.items()))
         return None

@@ -11,6 +11,7 @@ last, so it closes its bag and no process is left behind.
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, node_module
+from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, SPARE_ENV, node_module
 
 from .rundir import NodeEntry, RunPlan
 
@@ -97,16 +98,50 @@ def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[
     if c.log is not None:
         c.log.close()
     c.log = open(c.log_path, "ab" if c.proc is not None else "wb")  # noqa: SIM115 - closed in stop_children
+    c.proc = _popen(c, [*c.argv, *(extra_args or [])], env, cwd, wrap, c.log, spare=False)
+
+
+def _popen(c: Child, argv: list[str], env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None,
+           log: IO[bytes], *, spare: bool) -> subprocess.Popen[bytes]:
     # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
     # a recorder still closes its bag) when this process dies, even by SIGKILL
     # (fleet_ros.node_main.die_with_parent): no preexec_fn in a parent with DDS threads
     child_env = dict(env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
+    if spare:
+        child_env[SPARE_ENV] = "1"
     # multi-host runs: the prefix starts it on its host (ip netns exec execs it: same PID)
     prefix = wrap(c) if wrap is not None else []
-    c.proc = subprocess.Popen(
-        [*prefix, *c.argv, *(extra_args or [])], stdin=subprocess.DEVNULL, stdout=c.log,
+    return subprocess.Popen(
+        [*prefix, *argv], stdin=subprocess.PIPE if spare else subprocess.DEVNULL, stdout=log,
         stderr=subprocess.STDOUT, env=child_env, process_group=0, cwd=cwd,
     )
+
+
+def start_spare(c: Child, *, env: Mapping[str, str], cwd: Path,
+                wrap: Callable[[Child], list[str]] | None = None) -> Child:
+    """A spare of the running child ``c`` (fleet_ros.spare): its command line, host and log (appended to), started
+    now and waiting until :func:`activate_spare` makes it the node."""
+    spare = Child(c.name, c.nodes, c.argv, c.log_path)
+    spare.log = open(c.log_path, "ab")  # noqa: SIM115 - closed in stop_children (by c, once it is the node)
+    spare.proc = _popen(c, c.argv, env, cwd, wrap, spare.log, spare=True)
+    return spare
+
+
+def activate_spare(c: Child, spare: Child, extra_args: list[str]) -> bool:
+    """Make ``spare`` the process of ``c`` (whose process was killed), its argv followed by ``extra_args``.
+    False when the spare is not running (then nothing changed)."""
+    if spare.proc is None or spare.proc.poll() is not None or spare.proc.stdin is None:
+        return False
+    try:
+        spare.proc.stdin.write((shlex.join(extra_args) + "\n").encode())
+        spare.proc.stdin.close()
+    except OSError:  # it died just now
+        return False
+    if c.log is not None:
+        c.log.close()
+    c.proc, c.log = spare.proc, spare.log
+    spare.proc = spare.log = None
+    return True
 
 
 def dead_child(children: Sequence[Child]) -> Child | None:

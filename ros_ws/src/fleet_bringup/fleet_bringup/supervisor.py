@@ -29,7 +29,7 @@ from typing import Any
 
 from .fastdds import PROFILE_ENV, use_profile
 from .parts import SUPERVISOR_PART, part_env
-from .processes import Child, dead_child, plan_children, start_child, stop_children
+from .processes import Child, dead_child, plan_children, start_child, start_spare, stop_children
 from .rundir import RunPlan
 
 #: The variables of the children's environment that this process's own DDS participant (the step
@@ -71,6 +71,9 @@ class Supervisor:
         self.link_report = link_report
         # the processes, as the caller planned them (run_cli: once, for its checks too), or for ``grouping``
         self.children = list(children) if children is not None else plan_children(plan, grouping)
+        #: spares still waiting to become a killed node (fleet_ros.spare; started by the fault driver): not
+        #: watched (one that died only means a respawn starts afresh), stopped with the children
+        self.spares: list[Child] = []
         self.env = dict(env)
         use_profile(self.env, plan.run_dir)  # the run's Fast DDS profile, unless the user named one
         self.progress = progress or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -88,13 +91,22 @@ class Supervisor:
         for c in self.children:
             self.start_child(c)
 
-    def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
-        """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
+    def _how_to_start(self, c: Child) -> dict[str, Any]:
+        """The environment, working directory and host prefix of child ``c``'s process."""
         # an outside plant runs where the run was started (relative paths of its command line mean what they
         # meant there); the fleet's nodes in the run directory
         cwd = Path(c.nodes[0].cwd) if c.nodes[0].cwd else self.plan.run_dir
-        start_child(c, env={**self.env, **part_env(self.plan, c.name)}, cwd=cwd, wrap=self.wrap,
-                    extra_args=extra_args)
+        return {"env": {**self.env, **part_env(self.plan, c.name)}, "cwd": cwd, "wrap": self.wrap}
+
+    def start_child(self, c: Child, extra_args: list[str] | None = None) -> None:
+        """Start (or restart, appending to its log) one child; ``extra_args`` follow its argv."""
+        start_child(c, **self._how_to_start(c), extra_args=extra_args)
+
+    def start_spare(self, c: Child) -> Child:
+        """Start a spare of child ``c`` (same command line, environment and host; fleet_ros.spare)."""
+        spare = start_spare(c, **self._how_to_start(c))
+        self.spares.append(spare)
+        return spare
 
     def pids(self) -> dict[str, int]:
         """PIDs of the running child processes by process name."""
@@ -177,7 +189,8 @@ class Supervisor:
                     spin_for(executor, 0.05)
                 recorded = lockstep.recorded + 1
         finally:
-            notes = stop_children(self.children, before_recorder=lambda: self._publish_links(links_pub))
+            notes = stop_children([*self.children, *self.spares],
+                                  before_recorder=lambda: self._publish_links(links_pub))
             if executor is not None and lockstep is not None:
                 executor.remove_node(lockstep)
                 lockstep.destroy_node()

@@ -16,8 +16,8 @@ get the newest report of every node at once) whenever it changes.
 One status per node (``diagnostic_msgs/DiagnosticStatus``, ``name`` = the
 node's fully qualified name), key/values:
 
-* ``created``: system time [ns] at which this process loaded the module (before any
-  endpoint of the node existed: a peer matched after it matched this instance);
+* ``created``: system time [ns] at which this process loaded the module, or a spare became
+  the node (before any endpoint of the node existed: a peer matched after it matched this instance);
 * ``pub <topic>`` / ``sub <topic>``: ``<matched count>`` then, space separated,
   ``<peer node>=<system time [ns] it was last matched>``.
 
@@ -37,7 +37,8 @@ from .qos import LATCHED_QOS
 from .recording import recorded_publisher
 from .topics import CONNECTIONS_TOPIC, DIAGNOSTICS_TOPIC
 
-#: System time at which this process loaded the module: before any of its nodes' endpoints existed.
+#: System time at which this process loaded the module: before any of its nodes' endpoints existed (a spare,
+#: fleet_ros.spare, marks the instant it becomes the node instead: :func:`mark_process_start`).
 PROCESS_START_NS = time.time_ns()
 #: Seconds between two looks at the endpoints' matched counts before the start, and after it (when a
 #: respawned node has to be seen by its peers again).
@@ -47,6 +48,13 @@ RUNNING_POLL_PERIOD_S = 0.2
 _NOT_EDGES = frozenset({"/parameter_events", "/rosout", CONNECTIONS_TOPIC, DIAGNOSTICS_TOPIC})
 #: What rmw reports as the node of an endpoint whose participant info is not in yet.
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
+
+
+def mark_process_start() -> int:
+    """This process starts now, as far as the connection reports go (a spare becoming its node); returns it."""
+    global PROCESS_START_NS
+    PROCESS_START_NS = time.time_ns()
+    return PROCESS_START_NS
 
 
 def _fqn(namespace: str, name: str) -> str:

@@ -31,6 +31,7 @@ from rclpy.utilities import ok, try_shutdown
 from .node_params import ConfigError
 from .registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV
 from .recording import close_part, open_part
+from .spare import Spare, is_spare, with_arguments
 
 EXIT_CONFIG_ERROR = 2
 #: A process still stopping this long [s] after SIGINT/SIGTERM writes every thread's Python stack into its log
@@ -148,10 +149,18 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     nodes: list[Node] = []
     status = 0
     with ros_session(args) as stop:
+        spare = Spare(args) if is_spare() else None
         try:
+            if spare is not None:  # run.py --respawn: a process started ahead, waiting to become its node
+                extra = spare.wait(stop)
+                if extra is None:
+                    return 0  # dismissed
+                factories = [with_arguments(f, extra) for f in factories]
             open_part()  # run.py --recording parts: this process records what it publishes
             for factory in factories:
                 nodes.append(factory())
+            if spare is not None:
+                spare.close()  # only now: the last node of a context takes its DDS participant with it
             if setup is not None:
                 setup(nodes)
             spin(nodes, should_stop=lambda: bool(stop) or any(getattr(n, "finished", False) for n in nodes))
@@ -162,6 +171,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
+            if spare is not None:
+                spare.close()
             for n in nodes:
                 closer = getattr(n, "close", None)
                 if closer is not None:

@@ -31,3 +31,5 @@ def node_module(kind: str) -> str:
 #: kernel for when its parent dies, and the parent's PID (to catch a parent gone already).
 PARENT_DEATH_SIGNAL_ENV = "FLEET_PARENT_DEATH_SIGNAL"
 PARENT_PID_ENV = "FLEET_PARENT_PID"
+#: Set (to any non-empty value) in a spare's environment: the process waits to become its node (fleet_ros.spare).
+SPARE_ENV = "FLEET_SPARE"

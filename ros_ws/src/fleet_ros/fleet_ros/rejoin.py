@@ -19,7 +19,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from .connections import PROCESS_START_NS
+from . import connections
 from .free_ticker import FleetTime
 from .qos import FREE_QOS, INPUT_QOS
 from .recording import recorded_publisher
@@ -59,7 +59,7 @@ class Rejoin:
             return
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
-            if status.hardware_id == self.name and values.get("created") == str(PROCESS_START_NS):
+            if status.hardware_id == self.name and values.get("created") == str(connections.PROCESS_START_NS):
                 self.cleared_ns = self.fleet.now()
                 self.node.get_logger().info(f"every edge matched again: acting from fleet time "
                                             f"{self.cleared_ns / 1e9:.3f} s")

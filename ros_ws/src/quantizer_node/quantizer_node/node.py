@@ -54,8 +54,11 @@ PARAMS = COMMON_PARAMS + (
 class QuantizerNode(Node):
     """Quantizer of one follower; see the module docstring."""
 
-    def __init__(self, *, node_name: str = "quantizer", namespace: str | None = None) -> None:
-        super().__init__(node_name, namespace=namespace)
+    def __init__(self, *, node_name: str = "quantizer", namespace: str | None = None,
+                 cli_args: list[str] | None = None) -> None:
+        # cli_args: node-local ROS arguments (a spare becoming this node after a kill passes its resume
+        # parameters so: fleet_ros.spare)
+        super().__init__(node_name, namespace=namespace, cli_args=cli_args)
         values = declare(self, PARAMS)
         self.quantizer: StateQuantizer = build_config(self, quantizer_from_parameters, values)
         self.period_ns = round(float(values["control_period"]) * 1e9)

@@ -149,8 +149,11 @@ def _neighbour_stores(j: int) -> tuple[_Store, _Store, _Store, _Store]:
 class VesselControllerNode(Node):
     """Controller of one follower; see the module docstring."""
 
-    def __init__(self, *, node_name: str = "controller", namespace: str | None = None) -> None:
-        super().__init__(node_name, namespace=namespace)
+    def __init__(self, *, node_name: str = "controller", namespace: str | None = None,
+                 cli_args: list[str] | None = None) -> None:
+        # cli_args: node-local ROS arguments (a spare becoming this node after a kill passes its resume
+        # parameters so: fleet_ros.spare)
+        super().__init__(node_name, namespace=namespace, cli_args=cli_args)
         values = declare(self, PARAMS)
         cfg: ControllerConfig = build_config(self, controller_from_parameters, values)
         self.cfg = cfg
