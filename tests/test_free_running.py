@@ -9,8 +9,9 @@
 * a leader that goes silent is reported stale by the controllers that use it
   within max_input_age (plus a tick), and Ctrl-C then leaves a complete bag;
 * a controller and a quantizer killed and respawned (process per node, one
-  namespace per vessel) rejoin once their edges are matched, resume from the
-  recorded state, the check verifies every tick after it, and the fleet tracks.
+  namespace per vessel) from their spares rejoin once their edges are matched,
+  resume from the recorded state, the check verifies every tick after it and
+  names the window they were down with its length, and the fleet tracks.
 
 Every wait is bounded; each test has its own ROS_DOMAIN_ID.
 """
@@ -223,43 +224,61 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
     assert rep.verdict.headline.startswith("PARTIAL") and "NOT checked: t = " in rep.verdict.headline
 
 
-@pytest.mark.xfail(reason="issue 23 item 3 target not met on this machine: a respawned node's edges across the "
-                          "namespaces took 0.7-3.8 s to match again (the controller's outage was 5 s), and the "
-                          "paper example's loop diverged after a 5 s outage or tracked outside the 2x bound after "
-                          "it; the rejoin, the resume and the check of the down window held (quantizer run: "
-                          "(b), (d) pass, the window named)", strict=False)
+@pytest.mark.xfail(reason="issue 23 item 3 target not met on this shared 2-core machine: respawned from its spare, "
+                          "the node was down 0.54-0.93 s and the run passed in 9 of 10 runs at load average 3-7 (the "
+                          "10th: the quantizer's spare built its node 3.4 s after the kill, vessel_3 diverged); "
+                          "beside a busy core (load average 9-13) 1 of 10 passed (check passed in 4): the spare took "
+                          "up to 2.4 s of wall time to build the node (its edges then matched in 0.1 s), down "
+                          "1.36-3.01 s, after which thetahat left the scenario's < 2.5 (3 controller runs), or the "
+                          "fleet diverged before the quantizer was back (3 runs)", strict=False)
 @pytest.mark.parametrize("victim", ["/vessel_1/controller", "/vessel_3/quantizer"])
 def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, request: Any, netns_tag: str,
                                                            victim: str) -> None:
-    """A controller or quantizer killed at 5 s (the fleet has converged) and respawned, process per node, one network namespace per
-    vessel: the new process acts only once its edges are matched again, resumes from the state recorded
-    (the bag says which), the check verifies every tick after it from there and shows the window it was down,
-    and the fleet tracks again after it.
+    """A controller or quantizer killed at 5 s (the fleet has converged) and respawned, process per node, one
+    network namespace per vessel: the new process (the spare started with the run, fleet_ros.spare) acts only
+    once its edges are matched again, resumes from the state recorded (the bag says which), the check verifies
+    every tick after it from there (a resumed thetahat one ulp off fails (d)) and shows the window it was down,
+    named with its length, and the fleet tracks again after it.
 
-    The bound: after the outage (the kill, a new Python process, its discovery across the namespaces, at most
-    about 3 s on a loaded machine) the plant of the victim's vessel coasts under zero tau (tau_timeout), and the
-    respawned law converges again as at the start (the paper example's transient settles in about 4 s), so
-    from 4 s after the resume on each follower's error is within 2x the lockstep run's largest error over the
-    same window (the start's own bound is 1.5x after 4 s)."""
+    The bounds. Down: at most 1.5 s (measured 0.54-0.93 s at load average 3-7, 1.36-3.01 s beside a busy core
+    at 9-13; a fresh process took 3-4 s on a loaded machine): offline (the in-process law with the controller cut, its
+    plant holding the last tau 0.5 s, then zero) the paper example diverged after outages of 1.5-2 s when the
+    last tau before the kill was one of the large ones a loaded free-running run produces, and recovered from
+    1 s ones. Tracking: in the outage the hull coasts (0.36 m off after 1.3 s down, measured) and the law
+    brings it back in about a second (measured: within the lockstep run's error 1 s after the resume), so from
+    2 s after the resume on each follower's error is within 1.5x the lockstep run's largest error over the same
+    window: the bound the start itself meets 4 s after fleet time 0 (test_free_run_tracks_...)."""
+    from fleet_analysis import free_invariants
+
     domain = claim_domain(request.node.nodeid)
     run_dir = tmp_path / "free"
-    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "16", "--group", "node", "--hosts", "per-vessel",
+    result = run_cli(PAPER_SCENARIO, [*FREE_ARGS, "--duration", "12", "--group", "node", "--hosts", "per-vessel",
                                       "--fault", f"kill:node={victim},at=5", "--respawn",
                                       "--run-dir", str(run_dir), "--domain", str(domain)],
                      domain=domain, timeout=300, cwd=tmp_path)
     assert result.returncode == EXIT_OK, result.describe()
-    assert f"respawned {victim}" in result.stderr, result.describe()
+    assert f"respawned {victim}" in result.stderr and "its spare" in result.stderr, result.describe()
     rep = _check(run_dir)
-    assert [r.passed for r in rep.invariants] == [True, True, True], [r.reason for r in rep.invariants]
+    assert all(r.passed for r in rep.invariants), [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK, rep.verdict.headline
     down = [n for n in rep.run.notes if n.startswith(f"{victim} down from ")]
     assert len(down) == 1 and "respawned, resumed from " in down[0], rep.run.notes
     state = "thetahat = " if victim.endswith("controller") else "memory = "
     assert state in down[0], down[0]
     resumed = next(w for ws in rep.run.windows.values() for w in ws if w.node == victim)
-    assert resumed.end_ns is not None and 5e9 < resumed.end_ns < 12e9, resumed
-    assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 4.0, min_samples=50, margin=2.0)
+    assert resumed.end_ns is not None and 5e9 < resumed.end_ns < 9e9, resumed
+    down_s = (resumed.end_ns - resumed.start_ns) / 1e9
+    print(down[0])
+    assert f"({down_s:.3f} s down)" in down[0], down[0]  # named with its length
+    assert down_s < 1.5, down[0]
+    assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 2.0, min_samples=200, margin=1.5)
     if victim.endswith("controller"):  # its plant held the last tau for tau_timeout, then applied zero, until the new one
         plant_log = (run_dir / "logs" / f"vessel_1.{PLANT}.log").read_text(encoding="utf-8")
         assert "(tau_timeout 0.5 s): applying zero" in plant_log and "tau heard again at fleet time" in plant_log, \
             plant_log[-2000:]
+        # (d) starts the chain from the recorded resume: one ulp off there fails it
+        ct = rep.run.controllers["vessel_1"]
+        (first, value), = ct.resumes.items()
+        ct.resumes[first] = float(np.nextafter(value, np.inf))
+        inv_d, _, when = free_invariants.check_controllers(rep.run)
+        assert not inv_d.passed and when == ct.ticks[first], (inv_d.reason, when, ct.ticks[first])

@@ -102,7 +102,8 @@ def test_lossy_hosts_with_partition_and_respawns_stay_bit_identical(
     # every host link drops packets; the kills are cut between steps and resumed
     assert err.count("loss 5 % each direction (nftables numgen)") == 5, err
     assert "killed /vessel_1/controller" in err and "before step 50" in err, err
-    respawned = {m.group(1): m.group(2) for m in re.finditer(r"respawned (\S+) \(pid \d+\) resumed with (.*)", err)}
+    respawned = {m.group(1): m.group(3) for m in re.finditer(r"respawned (\S+) \(pid \d+, (its spare|a new process)\) "
+                                                             r"resumed with (.*)", err)}
     assert "initial.step = 50" in respawned["/vessel_1/controller"], err
     assert "initial.thetahat = " in respawned["/vessel_1/controller"], err
     assert "initial_sample = 201" in respawned["/vessel_3/quantizer"], err

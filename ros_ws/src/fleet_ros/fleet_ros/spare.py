@@ -81,6 +81,8 @@ class Spare:
                 if not line.strip():
                     return None
                 connections.mark_process_start()
+                if self.placeholder is not None:  # when the node's own log starts, in the same log: how long it took
+                    self.placeholder.get_logger().info("resume arguments received: becoming the node")
                 return shlex.split(line)
         return None
 
