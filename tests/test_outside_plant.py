@@ -204,6 +204,10 @@ def test_free_run_with_an_outside_plant_that_comes_up_late_waits_for_it_tracks_a
     up = re.search(r"up after a start delay of 3 s at system time (\d+) ns", plant_log)
     assert up, plant_log
     assert _fleet_start_ns(run_dir) > int(up.group(1)), "the fleet started before its late plant was up"
+    # on board (--group vessel) the adapter hands each sample to the quantizer and the controller by direct calls
+    # (fleet_runtime.chain), as a built-in plant does; tau still reaches the outside plant over DDS
+    assert "on board: plant adapter -> quantizer -> controller in the adapter's sample" in \
+        (run_dir / "logs" / "vessel_2.log").read_text(encoding="utf-8")
 
     rep = analyse_free_run(run_dir)
     assert rep is not None, "the bag was not recognised as free-running"

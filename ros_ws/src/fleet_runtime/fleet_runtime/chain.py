@@ -17,11 +17,24 @@ and what each node holds is what the replaced
 subscription would have decoded (the same floats, the same stamps), so the
 offline check recomputes every tick as before.
 
+A follower whose plant is an outside program (docs/plant_contract.md) has
+its adapter in the container instead: the chain starts at the adapter's
+sample (its odometry, converted and published) and ends at the controller's
+tau, which still goes over DDS to the outside program; the controller keeps
+its periodic deadline (the outside plant samples on its own clock and may
+fall silent). Without the chain its sample took two more executor hops in the
+container (adapter -> quantizer -> controller) than a built-in plant's:
+beside two busy loops its container's ticks paused 121 and 210 ms at 0.27 s
+of fleet time in two of four runs, its own q(vbar) 27-35 ms old at the 90th
+percentile of the controller's ticks (the chained built-in plants': 13-18
+ms), and in one of them the outside plant, holding the transient's tau
+through the pause, was kicked into an oscillation that diverged at 1.07 s.
+
 The subscriptions the direct calls replace (the quantizer's eta and vbar,
 the controller's own q, the plant's tau) are removed before the process
-spins. Not linked: lockstep runs (their step handshake is the topics), an
-outside plant, and a process with an emulated receive delay
-(fleet_ros.delay: it delays on-board messages too).
+spins. Not linked: lockstep runs (their step handshake is the topics) and a
+process with an emulated receive delay (fleet_ros.delay: it delays on-board
+messages too).
 """
 
 from __future__ import annotations
@@ -35,7 +48,8 @@ from fleet_ros.delay import DELAY_ENV
 
 def _kind(node: Any) -> str | None:
     name = type(node).__name__
-    return {"VesselSimNode": "plant", "QuantizerNode": "quantizer", "VesselControllerNode": "controller"}.get(name)
+    return {"VesselSimNode": "plant", "PlantAdapterNode": "plant", "QuantizerNode": "quantizer",
+            "VesselControllerNode": "controller"}.get(name)
 
 
 def link_vessel_chains(nodes: Sequence[Any]) -> list[str]:
@@ -69,20 +83,29 @@ def link(plant: Any, quantizer: Any, controller: Any) -> None:
     missing = [t for t in own_topics if t not in outs]
     if missing:
         raise ValueError(f"on-board chain of {controller.get_namespace()}: the quantizer publishes no {missing}")
-    controller.deadline_on_board()  # its sample comes by direct call: the sample arms its deadline
+    # a built-in plant takes its tau by a direct call too; an outside plant's adapter has no tau (the outside
+    # program subscribes it over DDS)
+    built_in = hasattr(plant, "on_tau_free")
+    if built_in:
+        controller.deadline_on_board()  # its sample comes by direct call every period: the sample arms its deadline
+    else:
+        # an outside plant samples on its own clock and may fall silent: the controller keeps its periodic
+        # deadline (it ticks every period, and publishes tau = 0 once its own q is stale)
+        controller.own_direct = True
     for slot, topic in enumerate(own_topics):
         controller.destroy_subscription(controller.subs[slot])
         outs[topic].taps.append(controller._holder(slot))
     for sub in (quantizer.sub_eta, quantizer.sub_vbar):
         quantizer.destroy_subscription(sub)
-    plant.destroy_subscription(plant.sub_tau)
-    controller.out_tau.taps.append(plant.on_tau_free)
+    if built_in:
+        plant.destroy_subscription(plant.sub_tau)
+        controller.out_tau.taps.append(plant.on_tau_free)
     # these edges are direct calls now: each side reports them matched (fleet_ros.connections), so the start
     # does not wait for subscriptions that no longer exist
     names = {n: n.get_fully_qualified_name() for n in (plant, quantizer, controller)}
     links = [(plant, quantizer, plant.out_eta), (plant, quantizer, plant.out_vbar),
              (quantizer, controller, outs[own_topics[0]]), (quantizer, controller, outs[own_topics[1]]),
-             (controller, plant, controller.out_tau)]
+             *([(controller, plant, controller.out_tau)] if built_in else [])]
     for pub_node, sub_node, out in links:
         topic = out.publisher.topic_name
         _connections(pub_node).link_direct("pub", topic, names[sub_node])
@@ -94,6 +117,11 @@ def link(plant: Any, quantizer: Any, controller: Any) -> None:
             controller.own_sample(stamp_ns)
 
     plant.sample_sink = on_sample
+    if not built_in:
+        controller.get_logger().info("on board: plant adapter -> quantizer -> controller in the adapter's sample "
+                                     "(fleet_runtime.chain; tau to the outside plant over DDS), every topic "
+                                     "still published")
+        return  # the adapter has no sample before the outside plant's first
     controller.get_logger().info("on board: plant -> quantizer -> controller in the plant's tick "
                                  "(fleet_runtime.chain), every topic still published")
     # the initial state, published before the link (stamped 0): what the subscriptions would have delivered

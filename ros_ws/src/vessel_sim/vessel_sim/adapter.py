@@ -25,6 +25,7 @@ lockstep's step handshake.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
@@ -86,6 +87,9 @@ class PlantAdapterNode(Node):
         body = f"{ns}/base_link" if ns else "base_link"
         self.out_v: StampedOut | Unpublished = (StampedOut(self, TwistStamped, "v", FREE_QOS, self.period_ns, body)
                                                 if values["publish_derived"] else Unpublished())
+        self.free = True  # always free-running (refused above otherwise): its container may chain it
+        #: on board (fleet_runtime.chain): each published sample handed to the quantizer by a direct call
+        self.sample_sink: Callable[[int, tuple[float, ...], tuple[float, ...]], None] | None = None
         self.fleet = FleetTime(self)
         self.sub_odom = self.create_subscription(Odometry, str(values["odom_topic"]), self.on_odom, ODOM_QOS)
         self.report = self.create_timer(1.0, self.report_drops)
@@ -131,6 +135,8 @@ class PlantAdapterNode(Node):
         self.out_eta.publish_at(t_ns, eta)
         self.out_vbar.publish_at(t_ns, vbar)
         self.published += 1
+        if self.sample_sink is not None:
+            self.sample_sink(t_ns, eta, vbar)
 
     def report_drops(self) -> None:
         if self.dropped:
