@@ -42,7 +42,7 @@ def one_run(k: int, args: argparse.Namespace, work: Path) -> dict[str, object]:
     run_dir = work / f"run_{k:03d}"
     cmd = [sys.executable, str(RUN_PY), str(args.scenario), "--mode", "free", "--duration", f"{args.duration:g}",
            "--hosts", "per-vessel", "--group", "node", "--run-dir", str(run_dir), "--domain", str(args.domain),
-           "--quiet", "--no-report", *(a for f in args.fault for a in ("--fault", f))]
+           "--quiet", *(a for f in args.fault for a in ("--fault", f))]
     if args.respawn:
         cmd.append("--respawn")
     try:
