@@ -181,8 +181,10 @@ def test_a_host_names_the_processes_it_had_to_kill(tmp_path: Path, monkeypatch: 
     from fleet_bringup.host_run import killed_processes
     from fleet_bringup.processes import Child, stop_children
 
-    monkeypatch.setattr(processes, "GRACE_S", 1.0)
-    # a process that ignores SIGINT outlives the grace period and is killed; one that stops is not named
+    monkeypatch.setattr(processes, "GRACE_S", 3.0)
+    # a process that ignores SIGINT outlives the grace period and is killed; one that stops is not named. The
+    # prompt one is waited for first, with the whole grace period (3 s: a loaded CI machine took over 1 s to
+    # let it run its SIGINT handler once; waited for second, after the stubborn one's 1 s, it had 0.1 s)
     stubborn = subprocess.Popen([sys.executable, "-c", "import signal, sys, time; signal.signal(signal.SIGINT, "
                                  "signal.SIG_IGN); print('up', flush=True); time.sleep(120)"],
                                 stdout=subprocess.PIPE, process_group=0)
@@ -190,12 +192,12 @@ def test_a_host_names_the_processes_it_had_to_kill(tmp_path: Path, monkeypatch: 
                                "lambda *_: sys.exit(0)); print('up', flush=True); time.sleep(120)"],
                               stdout=subprocess.PIPE, process_group=0)
     children = [Child(name, (), [], tmp_path / f"{name}.log", proc=p)
-                for name, p in (("vessel_1.controller", stubborn), ("vessel_1.quantizer", prompt))]
+                for name, p in (("vessel_1.quantizer", prompt), ("vessel_1.controller", stubborn))]
     for p in (stubborn, prompt):
         assert p.stdout is not None and p.stdout.readline() == b"up\n"  # its handler is set
     notes = stop_children(children)
     assert killed_processes(children) == ["vessel_1.controller"], notes
-    assert notes == ["vessel_1.controller did not stop within 1 s of SIGINT: killed"]
+    assert notes == ["vessel_1.controller did not stop within 3 s of SIGINT: killed"]
 
 
 # --- end to end on emulated hosts --------------------------------------------------------------------------
