@@ -42,6 +42,7 @@ REQUIREMENTS=(
     pyyaml
     pytest
     pytest-timeout
+    pytest-xdist
     mypy
     types-PyYAML
     dask

@@ -3,7 +3,9 @@
 #
 #   scripts/test.sh                 # everything (CI: .ci/run)
 #   scripts/test.sh --quick         # the quick tier: every test that starts no ROS graph and no network
-#                                   # namespace (tests/conftest.py marks those ros_graph / netns)
+#                                   # namespace (tests/conftest.py marks those ros_graph / netns), on
+#                                   # every core (pytest-xdist, one test file per worker); the whole
+#                                   # suite runs serially: its ROS tests time real nodes
 #   scripts/test.sh -k quantizer    # pytest options pass through
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -12,7 +14,11 @@ bash "$ROOT/scripts/bootstrap.sh"
 . "$ROOT/scripts/env.sh"
 cd "$ROOT"
 set +e
-python -m pytest "$@"
+workers=()
+for arg in "$@"; do
+    if [ "$arg" = "--quick" ]; then workers=(-n auto --dist loadfile); fi
+done
+python -m pytest "${workers[@]}" "$@"
 status=$?
 set -e
 if [ "$status" -eq 5 ]; then
