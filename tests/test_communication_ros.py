@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fleet_analysis.verdict import EXIT_PARTIAL
 from fleet_core.communication import PRESETS, held_sequence
 from fleet_core.scenario import load_scenario
 from fleet_core.simulator import LEADER_SERIES, SCALAR_SERIES, VECTOR_SERIES, simulate
@@ -113,33 +114,45 @@ def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_f
         sent = len(np.unique(run.streams[f"/leader/{leaf}"].stamps))
         assert 0 < sent < 0.1 * 100 * duration, (leaf, sent)
 
-    # a tampered copy of the bag without one q(vbar) event, then without one alpha event: exit 1, named
+    # a tampered copy of the bag without one q(vbar) event, then without one alpha event: exit 1, named.
+    # When the recorder reported samples lost (it does on a loaded machine), a missing message may be one of
+    # them: check then stops at it and says so (PARTIAL, exit 3), it neither fails nor passes the run. That
+    # second path is also taken on purpose, with a loss report written into a copy's metadata.
     from fleet_bag import BagWriter, QosSpec, open_bag
 
     bag = open_bag(run_dir / "bag")
+    report = json.loads(bag.metadata.get("recording_report", "{}"))
+    with_loss = {**bag.metadata, "recording_report": json.dumps(
+        {**report, "lost": {**report.get("lost", {}), "/vessel_2/e1": 3}})}
     for topic, invariant in (("/vessel_1/q_vbar", "(b)"), ("/vessel_1/alpha", "(d)")):
         stamps = run.streams[topic].stamps
         counts = Counter(stamps.tolist())
         # a message in the middle of the run that is the only one with its stamp (not a start-up re-send)
         drop = next(int(s) for s in stamps[len(stamps) // 2:].tolist() if counts[s] == 1)
-        out = tmp_path / f"tampered-{topic.rsplit('/', 1)[-1]}"
-        dropped = 0
-        with BagWriter(out, metadata=bag.metadata, attachments=bag.attachments) as w:
-            for name, info in bag.topics.items():
-                w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
-                            type_hash=info.type_hash)
-            for name, t, raw in bag.raw_messages():
-                if name == topic and not dropped and _stamp_ns(raw) == drop:
-                    dropped += 1
-                    continue
-                w.write(name, t, raw)
-        assert dropped == 1
-        code, doc = check_exit(out)
-        assert code == 1, doc
-        failed = [r for r in doc["invariants"] if not r["passed"]] if isinstance(doc.get("invariants"), list) \
-            else [r for r in doc["invariants"].values() if not r["passed"]]
-        assert failed and any(invariant in r["name"] and topic in r["reason"] and "is not in the bag" in r["reason"]
-                              for r in failed), failed
+        for lost, metadata in ((bool(rep.run.lost), bag.metadata), (True, with_loss)):
+            out = tmp_path / f"tampered-{topic.rsplit('/', 1)[-1]}{'-lost' if metadata is with_loss else ''}"
+            dropped = 0
+            with BagWriter(out, metadata=metadata, attachments=bag.attachments) as w:
+                for name, info in bag.topics.items():
+                    w.add_topic(name, info.msgtype, info.offered_qos or QosSpec(), msgdef=info.msgdef,
+                                type_hash=info.type_hash)
+                for name, t, raw in bag.raw_messages():
+                    if name == topic and not dropped and _stamp_ns(raw) == drop:
+                        dropped += 1
+                        continue
+                    w.write(name, t, raw)
+            assert dropped == 1
+            code, doc = check_exit(out)
+            if lost:
+                assert code == EXIT_PARTIAL and not doc["complete"], doc
+                assert doc["checked"] == f"t = 0..{drop / 1e9:.3f} s", (doc["checked"], drop)
+                assert "incomplete recording: samples lost" in doc["unchecked"], doc["unchecked"]
+                continue
+            assert code == 1, doc
+            failed = [r for r in doc["invariants"] if not r["passed"]] if isinstance(doc.get("invariants"), list) \
+                else [r for r in doc["invariants"].values() if not r["passed"]]
+            assert failed and any(invariant in r["name"] and topic in r["reason"] and "is not in the bag" in r["reason"]
+                                  for r in failed), failed
 
 
 def _stamp_ns(cdr: bytes) -> int:
