@@ -68,6 +68,13 @@ def qos_v9(profiles: Sequence[Qos]) -> list[Any]:
 
 def qos_yaml_string(profiles: Sequence[Qos]) -> str:
     """``offered_qos_profiles`` as rosbag2 stores it in MCAP channel metadata (a YAML string)."""
+    return _qos_yaml(tuple(profiles))
+
+
+@lru_cache(maxsize=256)
+def _qos_yaml(profiles: tuple[Qos, ...]) -> str:
+    # cached: a process registers many topics with a few profiles (PyYAML's emitter costs ~10 ms a call on a
+    # loaded machine, which a respawned node pays before it can act: fleet_ros.spare)
     import yaml
 
     return str(yaml.safe_dump(qos_v9(profiles), sort_keys=False, default_flow_style=False)).rstrip('\n')

@@ -11,6 +11,7 @@ Stamps are integer nanoseconds ``k * period_ns`` (sim time t_k).
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from typing import Any
 
@@ -68,3 +69,9 @@ def lockstep_step(stamp_ns: int, period_ns: int, what: str, log: Callable[[str],
 def type_name(msg_type: Any) -> str:
     """``pkg/msg/Name`` of a generated message class (e.g. geometry_msgs/msg/Vector3Stamped)."""
     return f"{msg_type.__module__.split('.', 1)[0]}/msg/{msg_type.__name__}"
+
+
+def message_class(msgtype: str) -> Any:
+    """The generated class of ``pkg/msg/Name``: the inverse of :func:`type_name`."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
