@@ -57,6 +57,61 @@ def assert_a_flipped_tau_bit_fails(run: Any, topic: str, column: int) -> None:
     assert not inv_d.passed and topic in inv_d.reason, inv_d.reason
 
 
+def _copy_run(run: Any) -> Any:
+    """A copy of a FreeRun that a restart can be applied to (fleet_analysis.restarts) leaving ``run`` as it is."""
+    return replace(run, streams=dict(run.streams), set_aside=dict(run.set_aside), notes=list(run.notes),
+                   windows={k: list(v) for k, v in run.windows.items()},
+                   controllers={k: replace(c, resumes=dict(c.resumes)) for k, c in run.controllers.items()})
+
+
+def assert_an_input_of_a_down_window_is_named_not_failed(run: Any) -> Any:
+    """A restart of /vessel_1/controller put into ``run`` in memory: killed at a tick whose alpha vessel_2's
+    controller used and whose tau never left (the tick half done), back 0.3 s later. (d) checks vessel_2's tick
+    from the alpha the dead process recorded (set aside); with that alpha gone from the bag too, the tick is
+    named not verifiable (in the down window), and (d) still passes; the same alpha missing with no down window
+    fails. Returns the result of the case named not verifiable, and its run."""
+    from fleet_analysis import free_invariants
+    from fleet_analysis.free_load import Stream
+    from fleet_analysis.restarts import Restart, apply_restart
+
+    ct2 = run.controllers["vessel_2"]
+    col = ct2.topics.index("/vessel_1/alpha")
+    ticks1 = run.controllers["vessel_1"].ticks
+    # a tick of vessel_1 mid-run whose alpha vessel_2 used
+    used = [int(s) for s in ct2.inputs[len(ct2.ticks) // 2:, col].tolist() if s in set(ticks1.tolist())]
+    s = used[0]
+    back = int(ticks1[np.searchsorted(ticks1, s + 300_000_000)])
+    th = run.streams["/vessel_1/thetahat"] if "/vessel_1/thetahat" in run.streams else None
+    state = {"thetahat": repr(float(th.values[th.stamps == back][0, 0]))} if th is not None else {}
+    if th is None:  # thetahat not published: the value (d) recomputes for that tick
+        free_invariants.check_controllers(run)
+        rec = run.recomputed_thetahat["vessel_1"]
+        state = {"thetahat": repr(float(rec.values[rec.stamps == back][0, 0]))}
+    restart = Restart("/vessel_1/controller", killed_ns=s + 1, from_ns=back, state=state)
+
+    def without(r: Any, topic: str, table: str = "streams") -> None:
+        where = getattr(r, table)
+        st = where[topic]
+        where[topic] = Stream(st.stamps[st.stamps != s], st.values[st.stamps != s])
+
+    killed = _copy_run(run)
+    without(killed, "/vessel_1/tau")  # the tick half done: its tau never left
+    apply_restart(killed, restart)
+    assert s in killed.set_aside["/vessel_1/alpha"].stamps
+    inv, checked, _ = free_invariants.check_controllers(killed)
+    assert inv.passed and "not verifiable" not in inv.reason, inv.reason  # checked from the set-aside alpha
+    without(killed, "/vessel_1/alpha", "set_aside")  # the neighbour got it, the bag did not
+    inv_blind, checked_blind, _ = free_invariants.check_controllers(killed)
+    assert inv_blind.passed, inv_blind.reason
+    assert "not verifiable" in inv_blind.reason and "/vessel_2/controller" in inv_blind.reason, inv_blind.reason
+    assert inv_blind.details["unverifiable"] and checked_blind < checked, (checked_blind, checked)
+    lost = _copy_run(run)  # the same alpha missing, no restart: a failure
+    without(lost, "/vessel_1/alpha")
+    inv_lost, _, when = free_invariants.check_controllers(lost)
+    assert not inv_lost.passed and "/vessel_1/alpha" in inv_lost.reason and "is not in the bag" in inv_lost.reason
+    return inv_blind, killed
+
+
 def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, request: Any) -> None:
     from fleet_analysis import free_invariants
 
@@ -108,6 +163,11 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
                                              values=np.delete(q.values, change, axis=0))
     inv_b, _, when = free_invariants.check_quantizers(run)
     assert not inv_b.passed and "is not in the bag" in inv_b.reason and when == q.stamps[change]
+    run.streams["/vessel_1/q_eta"] = q
+    # a tick that used an input of a down window the bag lacks: named, not failed; the chain goes on from the
+    # thetahat_dot it recorded, so the verdict stays complete
+    inv_d, _ = assert_an_input_of_a_down_window_is_named_not_failed(run)
+    assert not inv_d.details["unchecked"], inv_d.details
 
 
 def test_a_free_run_without_the_derived_topics_checks_every_tick(tmp_path: Path, request: Any) -> None:
@@ -128,6 +188,11 @@ def test_a_free_run_without_the_derived_topics_checks_every_tick(tmp_path: Path,
     ticks = sum(len(c.ticks) for c in rep.run.controllers.values())
     assert f"{ticks} controller ticks recomputed" in rep.invariants[1].reason, (ticks, rep.invariants[1].reason)
     assert_a_flipped_tau_bit_fails(rep.run, "/vessel_3/tau", 1)
+    # without thetahat recorded, a tick of a down window not verifiable ends vessel_2's chain: NOT checked, PARTIAL
+    inv_d, killed = assert_an_input_of_a_down_window_is_named_not_failed(rep.run)
+    assert inv_d.details["unchecked"] and "/vessel_2/controller from" in inv_d.details["unchecked"][0], inv_d.details
+    partial = replace(rep, run=killed, invariants=[rep.invariants[0], inv_d, *rep.invariants[2:]])
+    assert not partial.verdict.complete and partial.exit_code == EXIT_PARTIAL, partial.verdict.headline
 
 
 def test_silent_leader_is_reported_stale_and_ctrl_c_leaves_a_complete_bag(tmp_path: Path, request: Any) -> None:

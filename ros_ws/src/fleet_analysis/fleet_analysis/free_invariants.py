@@ -13,7 +13,10 @@
   :mod:`fleet_core.controller` kernels, bit for bit, and the thetahat chain
   (explicit Euler over the real interval between ticks); alpha and alpha_dot
   as (b) does q: the rule replayed over the controller's ticks gives exactly
-  the messages recorded;
+  the messages recorded; a tick that used a message sent inside its sender's
+  down window (a respawn, fleet_analysis.restarts) which the bag lacks is
+  named not verifiable, not failed: its thetahat is checked and the chain
+  goes on from the thetahat_dot it recorded;
 * (p) the leader's messages: every p0, p0_dot is the trajectory at its stamp,
   bit for bit, and none came sooner than its rule's minimum inter-event time
   after the one before (the leader's ticks are not recorded, so a missing
@@ -37,6 +40,7 @@ from fleet_core.timing import NS, ns_to_seconds, seconds_to_ns
 
 from .free_load import ControllerTicks, FreeRun, Stream
 from .invariants import InvariantResult
+from .restarts import in_down_window
 
 #: No violation found.
 NO_VIOLATION = 2**62
@@ -223,7 +227,9 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
     from fleet_core.controller import ZERO3
 
     problems: list[tuple[int, str]] = []
-    checked = 0
+    unverifiable: list[str] = []  # the ticks named as not verifiable (in a down window)
+    unchecked: list[str] = []  # what could not be checked from there on (the verdict's NOT checked)
+    checked = blind_ticks = 0
     policy = run_policy(run)
     for i, ns in enumerate(run.names):
         ct = run.controllers[ns]
@@ -231,18 +237,24 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
         nin = len(ct.topics)
         J = len(ct.ticks)
         held: list[list[tuple[float, float, float]]] = []
+        # ticks that used a message published inside its sender's down window which the bag lacks
+        blind = np.zeros(J, dtype=bool)
         for c, topic in enumerate(ct.topics):
-            stream = run.streams[topic]
             s = ct.inputs[:, c]
-            idx, found = stream.lookup(s)
-            absent = ~found & (s >= 0)
+            vals, absent = _held_values(run, topic, s)
+            down = absent & in_down_window(run, topic, s)
+            if down.any():
+                blind |= down
+                j = int(np.flatnonzero(down)[0])
+                unverifiable.append(f"/{ns}/controller: {int(down.sum())} tick(s) from {ct.ticks[j] / NS:.3f} s used "
+                                    f"{topic} stamped inside its sender's down window ({s[j] / NS:.6f} s), which the "
+                                    "bag lacks")
+            absent &= ~down
             if absent.any():
                 j = int(np.flatnonzero(absent)[0])
                 problems.append((int(ct.ticks[j]), f"/{ns}/controller tick {ct.ticks[j] / NS:.6f} s used {topic} "
                                                    f"stamped {s[j]} ns, which is not in the bag"))
                 J = min(J, j)
-            vals = stream.values[idx] if len(stream.stamps) else np.zeros((len(s), 3))
-            vals[s < 0] = 0.0
             held.append([tuple(r) for r in vals.tolist()])
         # the outputs recorded (without publish_derived: alpha, alpha_dot and tau; e1, e2, thetahat are derived)
         outs = {leaf: run.streams[f"/{ns}/{leaf}"] for leaf in ("e1", "e2", "thetahat", "tau")
@@ -268,6 +280,24 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
                 thetahat, prev_t = ct.resumes[j], None
             if prev_t is not None:
                 thetahat = thetahat + ns_to_seconds(t - prev_t) * prev_dot
+            if blind[j]:
+                # its outputs cannot be recomputed; the thetahat it used still can (from the ticks before), and the
+                # chain goes on from the thetahat_dot it recorded (the next tick's thetahat checks that)
+                if "thetahat" not in rec:
+                    unchecked.append(f"/{ns}/controller from {t / NS:.3f} s: a tick not verifiable, and thetahat is "
+                                     "not published (publish_derived false): the chain after it cannot be recomputed")
+                    break
+                th_rec, dot_rec, kappa_rec = rec["thetahat"][j]
+                if np.float64(th_rec).view(np.uint64) != np.float64(thetahat).view(np.uint64):
+                    problems.append((t, f"/{ns}/thetahat at {t / NS:.6f} s: recorded {rec['thetahat'][j]}, "
+                                        f"recomputed thetahat {thetahat}"))
+                    break
+                # what its own alpha rules saw: the message it sent at the tick, else the last one before
+                sent_alpha.append([*_last_sent(run, f"/{ns}/alpha", t), *_last_sent(run, f"/{ns}/alpha_dot", t)])
+                chain.append((thetahat, dot_rec, kappa_rec))
+                prev_t, prev_dot = t, (dot_rec if ct.adapt is None or ct.adapt[j] else 0.0)
+                blind_ticks += 1
+                continue
             qe, qv = held[0][j], held[1][j]
             nq = [(held[2 + 4 * m][j], held[3 + 4 * m][j]) for m in range(n_nb)]
             nal = [(held[4 + 4 * m][j], held[5 + 4 * m][j]) for m in range(n_nb)]
@@ -314,14 +344,40 @@ def check_controllers(run: FreeRun) -> tuple[InvariantResult, int, int]:
                 problems.append((t, f"{topic} at {t / NS:.6f} s: recorded {pub.values[idx[j]].tolist()}, "
                                     f"recomputed {sent_values[j].tolist()}"))
     problems.sort()
+    blind_note = (f"; {blind_ticks} tick(s) in a down window not verifiable ({'; '.join(unverifiable)}): their "
+                  "thetahat checked, the chain continued from the thetahat_dot they recorded"
+                  if unverifiable else "")
     return InvariantResult(
         "(d) control law from the inputs held (free-running)", not problems,
         f"{checked} controller ticks recomputed bit for bit ("
         + ("tau, e1, e2, thetahat, kappa" if run.scenario.publish_derived else
            "tau; e1, e2, thetahat not published, thetahat stepped over the ticks' times")
-        + f"; alpha, alpha_dot exactly the messages the {policy.preset} policy's rules send)"
+        + f"; alpha, alpha_dot exactly the messages the {policy.preset} policy's rules send)" + blind_note
         if not problems else "; ".join(m for _, m in problems[:6]), violations=[m for _, m in problems[:5]],
+        details={"unverifiable": unverifiable, "unchecked": unchecked} if unverifiable else {},
     ), checked, problems[0][0] if problems else NO_VIOLATION
+
+
+def _held_values(run: FreeRun, topic: str, stamps: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The value of the message stamped each of ``stamps`` on ``topic`` (zero for -1, never received), from the
+    streams or the messages set aside from a killed controller (fleet_analysis.restarts), and which the bag lacks."""
+    stream = run.streams[topic]
+    idx, found = stream.lookup(stamps)
+    vals = stream.values[idx] if len(stream.stamps) else np.zeros((len(stamps), 3))
+    aside = run.set_aside.get(topic)
+    if aside is not None and len(aside.stamps):
+        aidx, afound = aside.lookup(stamps)
+        use = ~found & afound
+        vals[use] = aside.values[aidx[use]]
+        found = found | afound
+    vals[stamps < 0] = 0.0
+    return vals, ~found & (stamps >= 0)
+
+
+def _last_sent(run: FreeRun, topic: str, t: int) -> list[float]:
+    """The value of the newest message on ``topic`` stamped at or before ``t`` (zero before the first)."""
+    value = run.streams[topic].held_at(np.array([t], dtype=np.int64))[0]
+    return [0.0, 0.0, 0.0] if np.isnan(value).any() else [float(v) for v in value]
 
 
 def check_leader(run: FreeRun) -> tuple[InvariantResult, int]:

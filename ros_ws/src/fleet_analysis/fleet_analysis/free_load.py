@@ -105,6 +105,9 @@ class FreeRun(Recording):
     recomputed_thetahat: dict[str, Stream] = field(default_factory=dict, repr=False)
     #: per follower: the windows in which its respawned controller or quantizer was down (fleet_analysis.restarts)
     windows: dict[str, list[Window]] = field(default_factory=dict)
+    #: per topic: the messages a killed controller published after its last complete tick, set aside from
+    #: ``streams`` (its half-done ticks are not checked) but still what its out-neighbours may have used
+    set_aside: dict[str, Stream] = field(default_factory=dict, repr=False)
 
 
 #: The key after the inputs in a tick's input_stamps: "1" when its thetahat_dot is integrated, "0" when the

@@ -73,6 +73,9 @@ class FreeReport:
             unchecked.append(stopped_early(end, planned, why, first_non_finite(
                 (topic, stream.stamps / NS, stream.values) for topic, stream in run.streams.items())))
         unchecked += nodes_stopped_early(run)
+        # what an invariant itself could not check (free_invariants.check_controllers: a tick in a down window
+        # not verifiable, with nothing recorded to go on from)
+        unchecked += [u for inv in self.invariants for u in inv.details.get("unchecked", [])]
         return Verdict.of(self.invariants, checked, unchecked)
 
     @property

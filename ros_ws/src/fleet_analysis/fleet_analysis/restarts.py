@@ -10,7 +10,11 @@ of the node inside it; after it, every tick is verified from the recorded resume
   outputs stamped there are set aside; at the first tick of the new process thetahat is the resumed value and
   the chain restarts there (no interval bridges the gap), its alpha rules start afresh;
 * quantizer: the plant samples after its last recorded q and before the first sample the new process
-  quantized are not replayed; the replay restarts from the resumed memory, its rules afresh.
+  quantized are not replayed; the replay restarts from the resumed memory, its rules afresh;
+* a tick of another controller that used a message the node published inside its down window: checked
+  from it when the bag holds it (a killed controller's outputs set aside above: ``FreeRun.set_aside``); when
+  the bag lacks it (the neighbour received what the recorder never did), the tick is *not verifiable*, named
+  as such in (d) (fleet_analysis.free_invariants.check_controllers), not a failure.
 
 ``/fleet/connected`` (the fleet clock, before the start) gives each edge's connect time; :func:`connect_notes`
 summarises them.
@@ -127,6 +131,23 @@ def windows_dict(run: FreeRun) -> list[dict[str, Any]]:
             for ws in run.windows.values() for w in ws]
 
 
+#: The kind of node that publishes a controller input, by the input topic's leaf (the leader is never respawned).
+_PRODUCER = {"q_eta": "quantizer", "q_vbar": "quantizer", "q_eta_local": "quantizer", "q_vbar_local": "quantizer",
+             "alpha": "controller", "alpha_dot": "controller"}
+
+
+def in_down_window(run: FreeRun, topic: str, stamps: Any) -> Any:
+    """Which of ``stamps`` [ns] of messages on ``topic`` (a controller input) fall inside a window in which the
+    node that publishes it was down (after its last recorded output, before it acted again)."""
+    ns, _, leaf = topic.strip("/").rpartition("/")
+    node = f"/{ns}/{_PRODUCER.get(leaf, '')}"
+    inside = np.zeros(len(stamps), dtype=bool)
+    for w in run.windows.get(ns, []):
+        if w.node == node:
+            inside |= (stamps > w.start_ns) & ((stamps < w.end_ns) if w.end_ns is not None else True)
+    return inside
+
+
 def _last_at_or_before(stamps: Any, t_ns: int) -> int | None:
     i = int(np.searchsorted(stamps, t_ns, side="right"))
     return int(stamps[i - 1]) if i else None
@@ -135,48 +156,53 @@ def _last_at_or_before(stamps: Any, t_ns: int) -> int | None:
 def apply_restarts(run: FreeRun) -> None:
     """Set aside what the dead processes left half done, note the down windows, and tell (b) and (d) where
     each respawned node resumed from (``run.windows``, ControllerTicks.resumes); see the module docstring."""
+    for r in read_restarts(run.bag):
+        if r.ns in run.names and r.kind in ("controller", "quantizer"):
+            apply_restart(run, r)
+    run.notes.extend(connect_notes(run.bag))
+
+
+def apply_restart(run: FreeRun, r: Restart) -> None:
+    """:func:`apply_restarts` for one restart."""
     from .free_load import Stream
 
-    for r in read_restarts(run.bag):
-        if r.ns not in run.names or r.kind not in ("controller", "quantizer"):
-            continue
-        end = r.from_ns
-        if r.kind == "quantizer":
-            lasts = [_last_at_or_before(run.streams[f"/{r.ns}/{leaf}"].stamps, r.killed_ns)
-                     for leaf in ("q_eta", "q_vbar") if f"/{r.ns}/{leaf}" in run.streams]
-            start = max((t for t in lasts if t is not None), default=-1)
-        else:
-            ct = run.controllers[r.ns]
-            outs = [run.streams[f"/{r.ns}/{leaf}"] for leaf in _CONTROLLER_OUTPUTS if f"/{r.ns}/{leaf}" in run.streams]
-            # the last tick of the dead process with every output that goes out each tick recorded
-            per_tick = [s for s, leaf in zip(outs, _CONTROLLER_OUTPUTS) if leaf not in ("alpha", "alpha_dot")]
-            start = -1
-            for t in ct.ticks[ct.ticks <= r.killed_ns][::-1]:
-                if all(np.any(s.stamps == t) for s in per_tick):
-                    start = int(t)
-                    break
-            hi = end if end is not None else run.stop_ns + 1
-            keep = (ct.ticks <= start) | (ct.ticks >= hi)
-            ct.ticks, ct.inputs = ct.ticks[keep], ct.inputs[keep]
-            if ct.adapt is not None:
-                ct.adapt = ct.adapt[keep]
-            if ct.tau_off is not None:
-                ct.tau_off = ct.tau_off[keep]
-            for leaf in _CONTROLLER_OUTPUTS:
-                topic = f"/{r.ns}/{leaf}"
-                if topic in run.streams:
-                    s = run.streams[topic]
-                    k = (s.stamps <= start) | (s.stamps >= hi)
-                    run.streams[topic] = Stream(s.stamps[k], s.values[k])
-            if end is not None and "thetahat" in r.state:
-                first = int(np.searchsorted(ct.ticks, end))
-                if first < len(ct.ticks):
-                    ct.resumes[first] = float(r.state["thetahat"])
-        run.windows.setdefault(r.ns, []).append(Window(r.node, start, end, r.state))
-        state = ", ".join(f"{k} = {v}" for k, v in r.state.items())
-        run.notes.append(
-            f"{r.node} down from {start / NS:.3f} s (its last recorded output; killed at {r.killed_ns / NS:.3f} s) "
-            + (f"to {end / NS:.3f} s ({(end - start) / NS:.3f} s down): respawned, resumed from {state}; every "
-               f"{'tick' if r.kind == 'controller' else 'sample'} after it checked from that"
-               if end is not None else "to the end of the run: not back"))
-    run.notes.extend(connect_notes(run.bag))
+    end = r.from_ns
+    if r.kind == "quantizer":
+        lasts = [_last_at_or_before(run.streams[f"/{r.ns}/{leaf}"].stamps, r.killed_ns)
+                 for leaf in ("q_eta", "q_vbar") if f"/{r.ns}/{leaf}" in run.streams]
+        start = max((t for t in lasts if t is not None), default=-1)
+    else:
+        ct = run.controllers[r.ns]
+        outs = [run.streams[f"/{r.ns}/{leaf}"] for leaf in _CONTROLLER_OUTPUTS if f"/{r.ns}/{leaf}" in run.streams]
+        # the last tick of the dead process with every output that goes out each tick recorded
+        per_tick = [s for s, leaf in zip(outs, _CONTROLLER_OUTPUTS) if leaf not in ("alpha", "alpha_dot")]
+        start = -1
+        for t in ct.ticks[ct.ticks <= r.killed_ns][::-1]:
+            if all(np.any(s.stamps == t) for s in per_tick):
+                start = int(t)
+                break
+        hi = end if end is not None else run.stop_ns + 1
+        keep = (ct.ticks <= start) | (ct.ticks >= hi)
+        ct.ticks, ct.inputs = ct.ticks[keep], ct.inputs[keep]
+        if ct.adapt is not None:
+            ct.adapt = ct.adapt[keep]
+        if ct.tau_off is not None:
+            ct.tau_off = ct.tau_off[keep]
+        for leaf in _CONTROLLER_OUTPUTS:
+            topic = f"/{r.ns}/{leaf}"
+            if topic in run.streams:
+                s = run.streams[topic]
+                k = (s.stamps <= start) | (s.stamps >= hi)
+                run.streams[topic] = Stream(s.stamps[k], s.values[k])
+                run.set_aside[topic] = Stream(s.stamps[~k], s.values[~k])
+        if end is not None and "thetahat" in r.state:
+            first = int(np.searchsorted(ct.ticks, end))
+            if first < len(ct.ticks):
+                ct.resumes[first] = float(r.state["thetahat"])
+    run.windows.setdefault(r.ns, []).append(Window(r.node, start, end, r.state))
+    state = ", ".join(f"{k} = {v}" for k, v in r.state.items())
+    run.notes.append(
+        f"{r.node} down from {start / NS:.3f} s (its last recorded output; killed at {r.killed_ns / NS:.3f} s) "
+        + (f"to {end / NS:.3f} s ({(end - start) / NS:.3f} s down): respawned, resumed from {state}; every "
+           f"{'tick' if r.kind == 'controller' else 'sample'} after it checked from that"
+           if end is not None else "to the end of the run: not back"))
