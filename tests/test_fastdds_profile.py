@@ -18,7 +18,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 from fleet_bringup.fastdds import (  # noqa: E402
-    LOSSY_LINK_PROFILE, PROFILE_ENV, PROFILE_NAME, SAME_HOST_PROFILE, use_profile, user_profile, write_profile,
+    BEST_EFFORT_LINK_PROFILE, LOSSY_LINK_PROFILE, PROFILE_ENV, PROFILE_NAME, SAME_HOST_PROFILE, link_profile,
+    use_profile, user_profile, write_profile,
 )
 
 pytest.importorskip("rclpy", reason="needs the ROS 2 venv: scripts/bootstrap.sh && . scripts/env.sh")
@@ -49,12 +50,26 @@ def parse_errors(profile: Path, domain: int) -> str:
 
 def test_both_profiles_parse_and_a_broken_one_is_caught(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     domain = claim_domain(request.node.nodeid)
-    for name, text in (("same_host", SAME_HOST_PROFILE), ("lossy", LOSSY_LINK_PROFILE)):
+    for name, text in (("same_host", SAME_HOST_PROFILE), ("lossy", LOSSY_LINK_PROFILE),
+                       ("best_effort", BEST_EFFORT_LINK_PROFILE)):
         (tmp_path / name).mkdir()
         assert parse_errors(write_profile(tmp_path / name, text), domain) == "", name
     (tmp_path / "broken").mkdir()
     broken = SAME_HOST_PROFILE.replace("disable_heartbeat_piggyback>", "disable_heartbeat_piggy>")
     assert "disable_heartbeat_piggy" in parse_errors(write_profile(tmp_path / "broken", broken), domain)
+
+
+def test_the_slow_repairs_only_where_the_data_is_best_effort() -> None:
+    """Free-running with best-effort data (lean): heartbeats every 200 ms, announcements every 15 s; reliable
+    data or lockstep: 20 ms and 5 s."""
+    assert link_profile("free", "best_effort") == BEST_EFFORT_LINK_PROFILE
+    assert "<nanosec>200000000</nanosec></heartbeatPeriod>" in BEST_EFFORT_LINK_PROFILE
+    for mode, reliability in (("free", "reliable"), ("lockstep", "best_effort"), ("lockstep", "reliable")):
+        assert link_profile(mode, reliability) == LOSSY_LINK_PROFILE, (mode, reliability)
+    assert "<nanosec>20000000</nanosec></heartbeatPeriod>" in LOSSY_LINK_PROFILE
+    assert "<leaseAnnouncement><sec>15</sec>" in BEST_EFFORT_LINK_PROFILE and "<count>10</count>" in (
+        BEST_EFFORT_LINK_PROFILE)
+    assert "<leaseAnnouncement><sec>5</sec>" in LOSSY_LINK_PROFILE and "initialAnnouncements" not in LOSSY_LINK_PROFILE
 
 
 def test_every_run_gets_the_same_host_profile_unless_the_user_names_one(tmp_path: Path,

@@ -299,12 +299,13 @@ def _per_host(o: RunOptions, plan: RunPlan, children: list[Child], setup: HostsA
     import os
 
     from .clock_setup import clock_faults, plan_clocks
-    from .fastdds import LOSSY_LINK_PROFILE, write_profile
+    from .fastdds import link_profile, write_profile
     from .host_run import write_hosts
     from .parts import bag_metadata
 
     assert setup.host_of is not None
-    write_profile(plan.run_dir, LOSSY_LINK_PROFILE)  # UDP across machines, the links' settings
+    # UDP across machines, the links' settings
+    write_profile(plan.run_dir, link_profile(plan.mode, plan.scenario.communication.reliability))
     # real machines: each host's clock is what it is, measured in-band against the shore's. Emulated clock
     # faults are a test on one machine (hosts as network namespaces that share its clock): then each host's
     # true offset is its fault, and the check compares the estimates with it

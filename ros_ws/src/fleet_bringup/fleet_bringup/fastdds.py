@@ -30,6 +30,31 @@ every 5 s instead of every 3 s, with the default 20 s lease: on a 32 kbit/s
 link the 3 s announcements of five peers took about 7.6 kbit/s (tcpdump in a
 vessel's namespace), a quarter of the link.
 
+Narrow links (free-running with best-effort data, ``--communication lean``:
+:data:`NARROW_LINKS`). What filled a 64 kbit/s vessel link in the per-host
+run of tests/test_host_bringup.py (captured on the wire,
+benchmarks/bench_link_traffic.py) were these two settings, not the fleet's
+data. (1) The 20 ms heartbeat: a reliable writer whose reader has not
+acknowledged sends a HEARTBEAT every period and answers each ACKNACK with
+the missing DATA at once. Once a queue dropped a packet of the 1 Hz
+/diagnostics, its writer on boat_1 and the shore's reader exchanged 19
+HEARTBEATs (26 kbit/s: Fast DDS adds a 60-byte statistics submessage to every
+datagram) and 19 ACKNACKs (26 kbit/s) a second for the rest of the run, half
+of what the link carried each way, and the link ran full in 8 of 12 s. (2)
+The announcements: each of the run's 15 participants sends its 514-byte
+SPDP to every other participant's address and the multicast group: every
+5 s boat_1's four participants sent about 58 of them within one second (48
+of the 76 kbit/s it sent without a rate limit), a burst the 2.4 kB queue of
+the limit mostly drops, with whatever else comes in that second. With best-effort
+data only low-rate state topics are reliable, so their repairs can wait
+200 ms; announcements every 15 s (lease 60 s), with ten initial ones a
+second apart so processes that start up to 10 s apart still find each other
+at once (with announcements every 40 s and Fast DDS's five initial ones in
+0.5 s, two processes of one host had not matched after 20 s and the start
+was refused: a participant that starts after another's initial announcements
+hears of it only at its next one). The link then ran full in
+at most 1 of 12 s and boat_1 sent 31-34 kbit/s instead of 55.
+
 Same-host runs: a profile the user names in FASTRTPS_DEFAULT_PROFILES_FILE
 (the variable Fast DDS 2.x, in the Jazzy wheels, reads) or
 FASTDDS_DEFAULT_PROFILES_FILE (3.x) wins, and the run uses theirs. ``--hosts``
@@ -41,6 +66,7 @@ benchmark) keeps the first run's profile for its own participant.
 from __future__ import annotations
 
 from collections.abc import Mapping, MutableMapping
+from dataclasses import dataclass
 from pathlib import Path
 
 PROFILE_NAME = "fastdds_profile.xml"
@@ -70,13 +96,42 @@ SAME_HOST_PROFILE = _profile("""\
     </data_writer>
 """)
 
-LOSSY_LINK_PROFILE = _profile("""\
+@dataclass(frozen=True)
+class LinkSettings:
+    """How the reliable protocol and the discovery run across hosts (see the module docstring for the figures)."""
+
+    #: the reliable writers' heartbeat period while a reader has not acknowledged everything [ms]
+    heartbeat_ms: int
+    #: every participant announces itself (SPDP) this often [s]; it is forgotten after ``lease_s`` unheard
+    announce_s: int
+    lease_s: int
+    #: announcements right after a participant starts: (count, period [s]); None: Fast DDS's 5 x 0.1 s
+    initial: tuple[int, int] | None = None
+
+
+#: reliable data (lockstep, or free-running with the paper's communication): a lost sample repaired within tens
+#: of milliseconds; the announcements every 5 s
+FAST_REPAIRS = LinkSettings(heartbeat_ms=20, announce_s=5, lease_s=20)
+#: free-running with best-effort data (``--communication lean``, the policy for narrow links): only low-rate
+#: state topics are reliable (/diagnostics, /fleet/clock/<host>, /fleet/start, /fleet/stop, ...), repaired every
+#: 200 ms; the announcements every 15 s (lease 60 s), and for the first 10 s of a participant every second, so
+#: processes that start up to 10 s apart find each other at once (Fast DDS does not answer a new participant's
+#: announcement: a later one hears an earlier one only at its next announcement)
+NARROW_LINKS = LinkSettings(heartbeat_ms=200, announce_s=15, lease_s=60, initial=(10, 1))
+
+
+def lossy_link_profile(s: LinkSettings) -> str:
+    """The profile across hosts with the settings ``s``."""
+    initial = ("" if s.initial is None else
+               f"\n            <initialAnnouncements><count>{s.initial[0]}</count><period><sec>{s.initial[1]}</sec>"
+               "<nanosec>0</nanosec></period></initialAnnouncements>")
+    return _profile(f"""\
     <participant profile_name="fleet_lossy_link_participant" is_default_profile="true">
       <rtps>
         <builtin>
           <discovery_config>
-            <leaseDuration><sec>20</sec><nanosec>0</nanosec></leaseDuration>
-            <leaseAnnouncement><sec>5</sec><nanosec>0</nanosec></leaseAnnouncement>
+            <leaseDuration><sec>{s.lease_s}</sec><nanosec>0</nanosec></leaseDuration>
+            <leaseAnnouncement><sec>{s.announce_s}</sec><nanosec>0</nanosec></leaseAnnouncement>{initial}
           </discovery_config>
         </builtin>
       </rtps>
@@ -84,7 +139,7 @@ LOSSY_LINK_PROFILE = _profile("""\
     <data_writer profile_name="fleet_lossy_link_writer" is_default_profile="true">
       <times>
         <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
-        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+        <heartbeatPeriod><sec>0</sec><nanosec>{s.heartbeat_ms * 1_000_000}</nanosec></heartbeatPeriod>
         <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
       </times>
       <qos>
@@ -99,6 +154,15 @@ LOSSY_LINK_PROFILE = _profile("""\
       </times>
     </data_reader>
 """)
+
+
+LOSSY_LINK_PROFILE = lossy_link_profile(FAST_REPAIRS)
+BEST_EFFORT_LINK_PROFILE = lossy_link_profile(NARROW_LINKS)
+
+
+def link_profile(mode: str, reliability: str) -> str:
+    """The profile of a run across hosts: NARROW_LINKS when it runs free with best-effort data."""
+    return BEST_EFFORT_LINK_PROFILE if mode == "free" and reliability == "best_effort" else LOSSY_LINK_PROFILE
 
 
 def user_profile(env: Mapping[str, str]) -> str | None:

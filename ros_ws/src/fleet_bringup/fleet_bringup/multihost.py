@@ -18,7 +18,7 @@ from fleet_core.faults import Fault
 from fleet_ros.host_namespace import MACHINE_NETNS_ENV, NETNS_ENV
 
 from . import hosts as hosts_mod
-from .fastdds import LOSSY_LINK_PROFILE, PROFILE_ENV, write_profile
+from .fastdds import PROFILE_ENV, link_profile, write_profile
 from .clock_setup import ClockSetup, check_clock_faults, plan_clocks
 from .fault_driver import FaultDriver
 from .fault_plan import check_faults, faults_metadata, record_in_metadata
@@ -107,7 +107,8 @@ class HostsAndFaults:
             exempt = self.host_of[self.plan.clock_node.fqn] if self.unlimited_shore else None
             self.link = apply_link_faults(self.net, self.faults, exempt_host=exempt)
             env.update(DDS_ENV)
-            profile = write_profile(self.plan.run_dir, LOSSY_LINK_PROFILE)
+            profile = write_profile(self.plan.run_dir,
+                                    link_profile(self.plan.mode, self.plan.scenario.communication.reliability))
             for k in PROFILE_ENV:
                 env[k] = str(profile)
         if self.host_of is not None and self.plan.mode == "free":
