@@ -1,7 +1,7 @@
 """The per-host bring-up on emulated hosts: clock estimates, their traffic, and tracking against the supervisor.
 
-The paper example's hosts file of tests/test_host_bringup.py (a shore with the leader and the fleet clock, one
-host per vessel: four network namespaces on this machine), free-running, ``--communication lean``; each host
+The paper example's hosts file of tests/test_host_bringup.py (a shore with the fleet clock and the monitor, a
+coast station with the leader, one host per vessel: five network namespaces on this machine), free-running, ``--communication lean``; each host
 started by its own ``run --host NAME --run-dir <its own copy>`` inside its namespace (the test's helpers), the
 copies collected by ``check R --parts ...``. For each link condition asked for (``none``: unconstrained;
 ``lossy``: 5 % loss and 64 kbit/s on every vessel link, set once /fleet/start is out) it prints every host's

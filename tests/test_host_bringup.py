@@ -4,7 +4,8 @@
   what, the domain, discovery and peers) and creates no namespace, as root or
   not; what the per-host bring-up cannot run is refused (exit 2, nothing left).
 * End to end on emulated hosts: the paper example's hosts file (a shore with
-  the leader and the fleet clock, one host per vessel: four hosts), each host a
+  the fleet clock and the monitor, a coast station with the leader, one host per vessel: the issue's five
+  hosts), each host a
   network namespace this module creates with fleet_bringup.netns, each started
   by its own ``run --host NAME --run-dir <its own copy>`` inside its namespace
   (no supervisor), free-running, ``--communication lean``, 5 % loss and
@@ -13,11 +14,9 @@
   them: discovery over 64 kbit/s did not finish within 90 s, see
   docs/running.md). Every host exits 0 by itself; ``check R --parts DIR...``
   collects the copies' parts into one bag that check verifies over the whole
-  run; the fleet tracks: RMS |p_i - p0| over the second half within 4x of
+  run; the fleet tracks: RMS |p_i - p0| over the second half within the issue's 1.3x of
   the same run under the supervisor (``run --hosts FILE`` with the same links,
-  one run shared by the module: the fleet's RMS, every vessel's samples), and
-  XFAIL, naming the ratio, above the issue's 1.3x (tighter than two supervisor
-  runs differ, see TRACKING_MARGIN); the
+  one run shared by the module: the fleet's RMS, every vessel's samples; see TRACKING_MARGIN); the
   collection without one host's copy is PARTIAL (exit 3) naming the host.
 * The same with clock faults on two hosts (boat_1 50 ms behind, boat_2 80 ms
   ahead and 100 ppm fast): every estimate within 1 ms of the injected offset,
@@ -55,47 +54,44 @@ from ros_harness import (EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, PAPER_SCENARIO, 
 
 RUN_PY = REPO_ROOT / "scripts" / "run.py"
 CHECK_PY = REPO_ROOT / "scripts" / "check.py"
-#: the paper example on real machines: a shore (leader, fleet clock, monitor) and one computer per vessel
-HOSTS = {"shore": ["leader"], "boat_1": ["vessel_1"], "boat_2": ["vessel_2"], "boat_3": ["vessel_3"]}
+#: the paper example on real machines, the issue's five hosts: a shore station (fleet clock, monitor), a coast
+#: station with the leader, one computer per vessel
+HOSTS = {"shore": ["/fleet_clock", "/monitor"], "coast": ["leader"], "boat_1": ["vessel_1"], "boat_2": ["vessel_2"],
+         "boat_3": ["vessel_3"]}
 BOATS = ("boat_1", "boat_2", "boat_3")
+#: every host whose clock is measured against the shore's (the reference)
+MEASURED = ("coast", *BOATS)
 #: every vessel link: 5 % loss and 64 kbit/s each way (the shore's own link unconstrained)
 LINK_FAULTS = tuple(f for h in BOATS for f in (f"loss:host={h},percent=5", f"rate:host={h},kbit=64"))
 CLOCK_FAULTS = ("clock:host=boat_1,offset_ms=-50", "clock:host=boat_2,offset_ms=80,drift_ppm=100")
-INJECTED_MS = {"boat_1": -50.0, "boat_2": 80.0, "boat_3": 0.0}
+INJECTED_MS = {"coast": 0.0, "boat_1": -50.0, "boat_2": 80.0, "boat_3": 0.0}
 DURATION_S = 12.0
 RUN_TIMEOUT_S = 240.0
-#: the per-host run's fleet RMS against the supervisor's reference run, one run of each. The issue asks for 1.3x,
-#: tighter than runs of the SAME command differ: eleven under the supervisor alone gave 0.0303..0.0437 m (1.44x).
-#: The spread is vessel_2's (the only follower without the leader: its reference is vessel_1's q and alpha, sent
-#: on events over two 5 %-loss links, a lost event repaired by the next or the 1 s heartbeat; vessel_1's q(vbar)
-#: was up to 1.3 s old at vessel_2 in one run, at most 0.27 s in another): 0.031..0.079 m per run, vessel_1 and
-#: vessel_3 0.020..0.028 m. Per-host / supervisor ratios of 14 pairs measured here, every run tracking and passing
-#: check: 0.71..1.46 (1.24, 1.28, 1.303 and 1.46 beside one busy core), and 1.79 in a CI run at load 12-14
-#: (vessel_2 0.077 vs 0.034 m, vessels 1 and 3 alike; its clock estimates within 1 ms). 2.0 is above all of them;
-#: 2.0 was above all of those, and still failed 1 of 5 idle runs after (2.52: vessel_2 0.139 m against a fleet
-#: RMS of 0.033 m under the supervisor; vessel_1's q reached vessel_2 4.7 s old at the median: the rate-limited
-#: links carried nothing from vessel_1 for seconds, about 1,600 queue drops per boat link in 7 s, seen in a
-#: supervisor run too). So the issue's 1.3x is the target, reported: above it the test is XFAIL with the
-#: ratio (issue 24's tracking target not met in that run); above NOT_TRACKING it FAILS: the fleet does not track
-#: (a diverged vessel is orders of magnitude off; the worst tracking pair measured here was 2.52x).
+#: the per-host run's fleet RMS against the supervisor's reference run, one run of each: the issue's 1.3x, asserted.
+#: Before the narrow-link Fast DDS profile (fleet_bringup.fastdds.NARROW_LINKS) the ratio was 0.71..2.52 over 16
+#: pairs on four hosts (1.79 in a CI run at load 12-14, 2.52 once idle: the 64 kbit/s links full for seconds with
+#: the participants' announcements and 20 ms repair rounds; docs/running.md, "What crosses a narrow link"), so
+#: the test only reported it. With the profile, on these five hosts: 0.78..1.14 in 10 pairs (bench_host_bringup.py
+#: and this module), and a busy core's run tracked at 0.0287 m (its supervised reference there did not: 0.325 m).
 TRACKING_MARGIN = 1.3
-NOT_TRACKING = 4.0
 _counter = itertools.count()
 
 needs_hosts = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                  reason="emulated hosts need root and iproute2 (CI runs as root)")
 
 
-def _hosts_file(where: Path) -> Path:
+def _hosts_file(where: Path, hosts: Mapping[str, Sequence[str]] = HOSTS) -> Path:
     path = where / "hosts_file.yaml"
-    path.write_text(yaml.safe_dump({"hosts": HOSTS}), encoding="utf-8")
+    path.write_text(yaml.safe_dump({"hosts": {h: list(nodes) for h, nodes in hosts.items()}}), encoding="utf-8")
     return path
 
 
-def _prepare(tmp_path: Path, run_dir: Path, *extra: str, domain: int = 42) -> subprocess.CompletedProcess[str]:
+def _prepare(tmp_path: Path, run_dir: Path, *extra: str, domain: int = 42,
+             hosts: Mapping[str, Sequence[str]] = HOSTS) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, str(RUN_PY), str(PAPER_SCENARIO), "--mode", "free", "--prepare-only",
-                           "--hosts", str(_hosts_file(tmp_path)), "--run-dir", str(run_dir), "--domain", str(domain),
-                           *extra], capture_output=True, text=True, timeout=120, cwd=tmp_path, check=False)
+                           "--hosts", str(_hosts_file(tmp_path, hosts)), "--run-dir", str(run_dir), "--domain",
+                           str(domain), *extra], capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          check=False)
 
 
 def _check(run_dir: Path, *parts: Path, json_out: bool = False) -> subprocess.CompletedProcess[str]:
@@ -115,7 +111,7 @@ def test_prepare_for_hosts_writes_hosts_yaml_and_no_namespace(tmp_path: Path) ->
     assert set(doc["hosts"]) == set(HOSTS)
     assert doc["clock_host"] == "shore" and "/fleet_clock" in doc["hosts"]["shore"]
     assert doc["network"] == {"domain": 42, "discovery": "SUBNET", "static_peers": ""}
-    assert "/vessel_2/controller" in doc["hosts"]["boat_2"]
+    assert "/vessel_2/controller" in doc["hosts"]["boat_2"] and doc["hosts"]["coast"] == ["/leader/leader"]
     assert (run_dir / "clock.yaml").is_file()  # each host's processes' clock roles
     for h in HOSTS:
         assert f"run --host {h} --run-dir {run_dir.resolve()}" in out.stderr
@@ -146,7 +142,9 @@ def test_a_clock_fault_goes_into_the_prepared_clock_setup(tmp_path: Path) -> Non
     (["--static-peers", "10.0.0.1;"], "--static-peers: entry 2"),
 ], ids=["lockstep", "kill", "loss", "bad-peer"])
 def test_what_the_per_host_bring_up_cannot_run_is_refused(extra: list[str], named: str, tmp_path: Path) -> None:
-    out = _prepare(tmp_path, tmp_path / "run", *extra)
+    # lockstep has no /fleet_clock to place (the hosts file would be refused for that first): it goes to the shore
+    hosts = {**HOSTS, "shore": ["/monitor"]} if "lockstep" in extra else HOSTS
+    out = _prepare(tmp_path, tmp_path / "run", *extra, hosts=hosts)
     assert out.returncode == EXIT_BAD_INPUT, out.stderr
     assert named in out.stderr
     assert not (tmp_path / "run").exists()
@@ -291,17 +289,14 @@ def fleet_rms(rms: Mapping[str, float]) -> float:
 
 
 def _assert_tracks_as_supervised(run_dir: Path, reference: Mapping[str, float]) -> None:
-    """The fleet's RMS within TRACKING_MARGIN (the issue's 1.3x) of the supervisor's run, else XFAIL with the
-    ratio; a FAIL above NOT_TRACKING (see there: per vessel, the last of the chain, vessel_2, varies most
-    between two runs of either kind, 0.034..0.139 m). Called after every other assertion of its test."""
+    """The fleet's RMS within TRACKING_MARGIN (the issue's 1.3x) of the supervisor's run (the fleet's: per vessel,
+    the last of the chain, vessel_2, varies most between two runs of either kind)."""
     rms = _second_half_rms(run_dir)
     assert set(rms) == set(reference)
     ratio = fleet_rms(rms) / fleet_rms(reference)
     what = (f"the fleet's RMS {fleet_rms(rms):.5f} m per host, {fleet_rms(reference):.5f} m under the supervisor "
             f"(ratio {ratio:.2f}); per vessel {rms} vs {reference}")
-    assert ratio <= NOT_TRACKING, what
-    if ratio > TRACKING_MARGIN:
-        pytest.xfail(f"issue 24 tracking target (1.3x the supervisor's run) not met in this run: {what}")
+    assert ratio <= TRACKING_MARGIN, what
 
 
 @pytest.fixture(scope="module")
@@ -333,7 +328,7 @@ def supervised_rms(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]
 
 def _clocks(check: subprocess.CompletedProcess[str]) -> dict[str, Any]:
     clocks = json.loads(check.stdout)["clocks"]
-    assert set(clocks) == set(BOATS), clocks  # every host but the shore (the reference) measured
+    assert set(clocks) == set(MEASURED), clocks  # every host but the shore (the reference) measured
     return dict(clocks)
 
 
@@ -355,7 +350,7 @@ def test_every_host_started_by_its_own_command_and_the_parts_collected(
     shore = run.copies["shore"]
     check = _check(shore, *run.copies.values(), json_out=True)
     assert check.returncode == EXIT_OK, check.stdout[-3000:] + check.stderr
-    assert "of 4 of 4 hosts" in check.stderr, check.stderr
+    assert f"of {len(HOSTS)} of {len(HOSTS)} hosts" in check.stderr, check.stderr
     report = json.loads(check.stdout)
     assert report["complete"] and not report["unchecked"], report["verdict"]
     # one machine's clock: every host's true offset is 0; estimated at 5 % loss within 1 ms

@@ -45,9 +45,10 @@ The announcements: each of the run's 15 participants sends its 514-byte
 SPDP to every other participant's address and the multicast group: every
 5 s boat_1's four participants sent about 58 of them within one second (48
 of the 76 kbit/s it sent without a rate limit), a burst the 2.4 kB queue of
-the limit mostly drops, with whatever else comes in that second. With best-effort
-data only low-rate state topics are reliable, so their repairs can wait
-200 ms; announcements every 15 s (lease 60 s), with ten initial ones a
+the limit mostly drops, with whatever else comes in that second. With
+best-effort data only low-rate state crosses a link reliably (the reliable
+every-tick streams, state, local q and tau, stay on board), so repairs can
+wait 200 ms; announcements every 15 s (lease 60 s), with ten initial ones a
 second apart so processes that start up to 10 s apart still find each other
 at once (with announcements every 40 s and Fast DDS's five initial ones in
 0.5 s, two processes of one host had not matched after 20 s and the start
@@ -113,7 +114,8 @@ class LinkSettings:
 #: of milliseconds; the announcements every 5 s
 FAST_REPAIRS = LinkSettings(heartbeat_ms=20, announce_s=5, lease_s=20)
 #: free-running with best-effort data (``--communication lean``, the policy for narrow links): only low-rate
-#: state topics are reliable (/diagnostics, /fleet/clock/<host>, /fleet/start, /fleet/stop, ...), repaired every
+#: state crosses a link reliably (/diagnostics, /fleet/clock/<host>, /fleet/start, /fleet/stop, ...; state and
+#: tau, reliable every tick, stay on board, where only an overflowing receive buffer loses one), repaired every
 #: 200 ms; the announcements every 15 s (lease 60 s), and for the first 10 s of a participant every second, so
 #: processes that start up to 10 s apart find each other at once (Fast DDS does not answer a new participant's
 #: announcement: a later one hears an earlier one only at its next announcement)
