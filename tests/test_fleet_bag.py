@@ -802,3 +802,35 @@ def test_collect_parts_of_several_hosts_names_a_missing_and_a_cut_host(tmp_path:
     shutil.copy(run / 'bag_metadata.yaml', tmp_path / 'other')
     with pytest.raises(BagError, match='was not collected'):
         collect_parts(tmp_path / 'other', [copies['a']])
+
+
+def test_unchunked_held_records_reach_the_os_together_at_release(tmp_path: Path,
+                                                                 msgs: dict[str, tuple[str, list[Any]]]) -> None:
+    """hold() keeps an unchunked writer's records in the file buffer (one write call at release or write_held,
+    nested holds at the outermost release); unheld, each record is on disk as it is written."""
+    w = BagWriter(tmp_path / 'held', chunked=False)
+    w.open()
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    mcap = tmp_path / 'held' / 'held_0.mcap'
+    data = cdr(msgs['/clock'][1][0])
+    size = mcap.stat().st_size
+    w.write('/clock', BASE, data)
+    assert mcap.stat().st_size > size  # unheld: to the OS at once
+    size = mcap.stat().st_size
+    w.hold()
+    w.hold()
+    w.write('/clock', BASE + 1, data)
+    w.write('/clock', BASE + 2, data)
+    assert mcap.stat().st_size == size  # held: nothing written yet
+    w.release()
+    assert mcap.stat().st_size == size  # an inner release writes nothing
+    w.write_held()  # (before a recorded message leaves the process)
+    assert mcap.stat().st_size > size
+    size = mcap.stat().st_size
+    w.write('/clock', BASE + 3, data)
+    assert mcap.stat().st_size == size
+    w.release()
+    assert mcap.stat().st_size > size
+    w.close()
+    bag = open_bag(tmp_path / 'held')
+    np.testing.assert_array_equal(bag.read_arrays('/clock', ['log_time_ns'])['log_time_ns'], BASE + np.arange(4))

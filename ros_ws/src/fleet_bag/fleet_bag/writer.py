@@ -144,6 +144,8 @@ class BagWriter:
         self._start: int | None = None
         self._end = 0
         self._flushed = time.monotonic()
+        #: unchunked: hold() depth; while held, records wait in the file buffer for release() (one write call)
+        self._held = 0
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> BagWriter:
@@ -288,7 +290,8 @@ class BagWriter:
                 file = self._file
                 file.write(_MESSAGE.pack(_OP_MESSAGE, _MESSAGE_FIELDS + len(data), cid, seq,  # type: ignore[union-attr]
                                          log_time_ns, publish) + data)
-                file.flush()  # type: ignore[union-attr]
+                if not self._held:
+                    file.flush()  # type: ignore[union-attr]
             else:
                 self._mcap.add_message(cid, log_time_ns, data, publish, seq)
                 if not self._chunked:
@@ -299,6 +302,26 @@ class BagWriter:
             self._start = log_time_ns
         if log_time_ns > self._end:
             self._end = log_time_ns
+
+    def hold(self) -> None:
+        """Unchunked: keep the records written from now on in the file buffer until the matching
+        :meth:`release` (or :meth:`write_held`) hands them to the OS in one write call instead of one per
+        record (a process writing several records in one callback; nestable)."""
+        self._held += 1
+
+    def release(self) -> None:
+        """End one :meth:`hold`; the last one writes the held records to the OS."""
+        self._held -= 1
+        if not self._held:
+            self.write_held()
+
+    def write_held(self) -> None:
+        """Hand the records held so far to the OS now (before a message they record leaves the process)."""
+        if self._file is not None and not self._closed:
+            try:
+                self._file.flush()
+            except OSError as exc:
+                raise BagWriteError(self.mcap_path, f'write failed: {exc}') from exc
 
     def add_attachment(self, name: str, data: bytes, media_type: str | None = None) -> None:
         """Add an attachment now."""

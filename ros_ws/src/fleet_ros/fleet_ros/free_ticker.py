@@ -40,6 +40,7 @@ from rosgraph_msgs.msg import Clock
 from fleet_core.timing import NodeClock
 from .connections import ConnectionReport
 from .qos import LATCHED_QOS
+from .recording import hold_records, release_records
 from .stamps import time_ns_of
 from .time_source import host_clock
 from .time_sync import attach_time_sync
@@ -160,7 +161,11 @@ class FreeTicker:
             return
         self.ticks += 1
         self._last_tick_ns = t
-        self.on_tick(t)
+        part = hold_records()  # the tick's records in one write call (fleet_ros.recording)
+        try:
+            self.on_tick(t)
+        finally:
+            release_records(part)
         late = t - self.clock.due(self.clock.tick_of(t))
         self._late_run = self._late_run + 1 if late > REANCHOR_FRACTION * self.clock.period_ns else 0
         if self._late_run >= REANCHOR_WINDOW and self.timer is not None:

@@ -21,7 +21,7 @@ from fleet_core._validate import Vec3
 from .stamps import WORLD_FRAME, MessageError
 from .delay import subscribe
 from .wire import StampedWire, layout_wire, named_wire
-from .recording import recorded_publisher
+from .recording import hold_records, recorded_publisher, release_records
 
 class StampedOut:
     """Publishes (stamp, values) on one topic through a :class:`StampedWire`."""
@@ -29,7 +29,8 @@ class StampedOut:
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, period_ns: int,
                  frame: str = WORLD_FRAME, *, wire: StampedWire | None = None) -> None:
         self.wire = wire or layout_wire(msg_type, frame)
-        self.publisher = recorded_publisher(node, self.wire.msg_type, topic, qos)
+        # quiet until a reader matches (recording.RecordedPublisher): most per-tick outputs have none
+        self.publisher = recorded_publisher(node, self.wire.msg_type, topic, qos, quiet_unmatched=True)
         self._publish = self.publisher.publish
         self._encode = self.wire.encode
         self.period_ns = period_ns
@@ -106,7 +107,11 @@ def subscribe_stamped(node: Node, msg_type: Any, topic: str, qos: QoSProfile,
         except MessageError as exc:
             on_error(str(exc))
             return
-        callback(ns, values)
+        part = hold_records()  # what the delivery makes the node publish (a tick), in one write call
+        try:
+            callback(ns, values)
+        finally:
+            release_records(part)
 
     if delayed:
         return subscribe(node, wire.msg_type, topic, on_message, qos, raw=True)

@@ -75,7 +75,7 @@ from fleet_ros.node_params import (COMMON_PARAMS, PUBLISH_DERIVED, ParamSpec, bu
                                    declare)
 from fleet_ros.qos import DIAGNOSTICS_QOS, FREE_QOS, INPUT_QOS, STEP_QOS, SWEEP_QOS, event_qos
 from fleet_ros.topics import DIAGNOSTICS_TOPIC
-from fleet_ros.recording import recorded_publisher
+from fleet_ros.recording import hold_records, recorded_publisher, release_records
 
 Vec3 = tuple[float, float, float]
 
@@ -236,7 +236,7 @@ class VesselControllerNode(Node):
         pns = self.period_ns
         self.out_tau = StampedOut(self, WrenchStamped, "tau", qos, pns, self.body_frame)
         self._derived_outputs(bool(values["publish_derived"]), qos)
-        self.pub_stamps = recorded_publisher(self, DiagnosticArray, "input_stamps", qos)
+        self.pub_stamps = recorded_publisher(self, DiagnosticArray, "input_stamps", qos, quiet_unmatched=True)
         self.pub_diag = recorded_publisher(self, DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         ns = self.get_namespace().rstrip("/")
         # input slots, in the order the kernels take them (README, input_stamps)
@@ -347,7 +347,11 @@ class VesselControllerNode(Node):
             self._disarm()
         t = self.ticker.fleet.now()
         if t <= self.ticker.end_ns:
-            self.on_deadline(t)
+            part = hold_records()  # the tick's records in one write call (fleet_ros.recording)
+            try:
+                self.on_deadline(t)
+            finally:
+                release_records(part)
 
     def _open_period(self) -> tuple[int, int] | None:
         """(fleet time now, its period j) when the fleet runs and period j has not ticked yet, else None."""
