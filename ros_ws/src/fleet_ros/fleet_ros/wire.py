@@ -245,6 +245,13 @@ def _cdr_string(parts: list[bytes], pos: int, text: bytes) -> int:
     return pos + pad + 5 + len(text)
 
 
+def _cdr_string_bytes(text: bytes, phase: int) -> bytes:
+    """The CDR of a string (``text`` without its NUL) starting at a body offset that is ``phase`` mod 4."""
+    parts: list[bytes] = []
+    _cdr_string(parts, phase, text)
+    return parts[0]
+
+
 class StatusWire:
     """Serialized CDR of a diagnostic_msgs/DiagnosticArray holding one status whose frame_id, name,
     hardware_id and keys are fixed (a controller's ``input_stamps``): ``encode(ns, level, message, values)``
@@ -263,6 +270,9 @@ class StatusWire:
         self._after_head = pos + (-pos & 3) + 4
         self._name = name.encode()
         self._hardware_id = hardware_id.encode()
+        # each key's CDR at each of the four body offsets mod 4 a string can start at (the keys are fixed, the
+        # values before them are not): one lookup per key in encode instead of building it every tick
+        self._key_cdr = [[_cdr_string_bytes(k, phase) for phase in range(4)] for k in self._keys]
 
     def encode(self, ns: int, level: bytes, message: str, values: Sequence[bytes]) -> bytes:
         """The CDR of the array stamped ``ns``, its status at ``level`` (one byte, DiagnosticStatus.OK ...)
@@ -277,9 +287,14 @@ class StatusWire:
         pad = -pos & 3
         parts.append(_PADS[pad] + _U32.pack(len(values)))
         pos += pad + 4
-        for key, value in zip(self._keys, values):
-            pos = _cdr_string(parts, pos, key)
-            pos = _cdr_string(parts, pos, value)
+        append, pack = parts.append, _U32.pack
+        for key, value in zip(self._key_cdr, values):
+            cdr = key[pos & 3]
+            append(cdr)
+            pos += len(cdr)
+            cdr = _PADS[-pos & 3] + pack(len(value) + 1) + value + b"\0"  # _cdr_string, inlined
+            append(cdr)
+            pos += len(cdr)
         return b"".join(parts)
 
 

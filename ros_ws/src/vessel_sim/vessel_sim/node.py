@@ -77,6 +77,7 @@ class VesselSimNode(Node):
         self.applied = (0.0, 0.0, 0.0)  # thrusters (model error): the tau they apply, from rest
         self.finished = False  # set on divergence: the process then exits with exit_status
         self.exit_status = 0
+        self.fqn = self.get_fully_qualified_name()  # once: an rclpy call, asked every tick otherwise
         ns = self.get_namespace().strip("/")
         self.body_frame = f"{ns}/base_link" if ns else "base_link"
         pns = self.period_ns
@@ -105,7 +106,7 @@ class VesselSimNode(Node):
         t = sample_time(k, self.period)
         self.integrate(tau, t, self.period)
         try:
-            require_finite_state(self.state, self.get_fully_qualified_name(), k, t)  # type: ignore[arg-type]
+            require_finite_state(self.state, self.fqn, k, t)  # type: ignore[arg-type]
         except DivergenceError as exc:
             self.get_logger().fatal(str(exc))
             self.exit_status = 1
@@ -133,7 +134,7 @@ class VesselSimNode(Node):
         for j in range(pieces):
             self.integrate(tau, t0 + j * h, h)
         try:
-            require_finite_state(self.state, self.get_fully_qualified_name(), self.k, t0)  # type: ignore[arg-type]
+            require_finite_state(self.state, self.fqn, self.k, t0)  # type: ignore[arg-type]
         except DivergenceError as exc:
             self.get_logger().fatal(str(exc))
             self.exit_status = 1
