@@ -289,13 +289,13 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
     assert rep.verdict.headline.startswith("PARTIAL") and "NOT checked: t = " in rep.verdict.headline
 
 
-@pytest.mark.xfail(reason="issue 23 item 3 target not met on this shared 2-core machine: respawned from its spare, "
-                          "the node was down 0.54-0.93 s and the run passed in 9 of 10 runs at load average 3-7 (the "
-                          "10th: the quantizer's spare built its node 3.4 s after the kill, vessel_3 diverged); "
-                          "beside a busy core (load average 9-13) 1 of 10 passed (check passed in 4): the spare took "
-                          "up to 2.4 s of wall time to build the node (its edges then matched in 0.1 s), down "
-                          "1.36-3.01 s, after which thetahat left the scenario's < 2.5 (3 controller runs), or the "
-                          "fleet diverged before the quantizer was back (3 runs)", strict=False)
+@pytest.mark.xfail(reason="issue 23 item 3 target not met on this shared 2-core machine (docs/free_running.md, "
+                          "Restarts from a spare): the spare now builds everything but rclpy's part ahead (build 1.4 s "
+                          "-> 0.25-0.29 s beside a busy core), yet beside a busy core at load average 8-13 the test "
+                          "passed 2 of 5 (controller) and 1 of 5 (quantizer): 5 of the 10 runs diverged at 0.4-1.4 s, "
+                          "before the kill (the start, slowest edge 8.5-10.8 s), and 2 quantizers were back only "
+                          "2.1-2.4 s after the kill (a 0.1 s build took 1.3 s of wall time) and vessel_3 diverged",
+                   strict=False)
 @pytest.mark.parametrize("victim", ["/vessel_1/controller", "/vessel_3/quantizer"])
 def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, request: Any, netns_tag: str,
                                                            victim: str) -> None:
@@ -305,8 +305,8 @@ def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, reque
     every tick after it from there (a resumed thetahat one ulp off fails (d)) and shows the window it was down,
     named with its length, and the fleet tracks again after it.
 
-    The bounds. Down: at most 1.5 s (measured 0.54-0.93 s at load average 3-7, 1.36-3.01 s beside a busy core
-    at 9-13; a fresh process took 3-4 s on a loaded machine): offline (the in-process law with the controller cut, its
+    The bounds. Down: at most 1.5 s (measured beside a busy core, bench_starts.py: 0.43-1.47 s for a controller,
+    0.57-2.24 s for a quantizer; a fresh process took 3-4 s on a loaded machine): offline (the in-process law with the controller cut, its
     plant holding the last tau 0.5 s, then zero) the paper example diverged after outages of 1.5-2 s when the
     last tau before the kill was one of the large ones a loaded free-running run produces, and recovered from
     1 s ones. Tracking: in the outage the hull coasts (0.36 m off after 1.3 s down, measured) and the law
@@ -339,8 +339,11 @@ def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, reque
     assert_free_run_tracks(rep, settle_s=resumed.end_ns / 1e9 + 2.0, min_samples=200, margin=1.5)
     if victim.endswith("controller"):  # its plant held the last tau for tau_timeout, then applied zero, until the new one
         plant_log = (run_dir / "logs" / f"vessel_1.{PLANT}.log").read_text(encoding="utf-8")
-        assert "(tau_timeout 0.5 s): applying zero" in plant_log and "tau heard again at fleet time" in plant_log, \
-            plant_log[-2000:]
+        zero = "(tau_timeout 0.5 s): applying zero" in plant_log
+        # down well past tau_timeout: zero applied; down less (a respawn of 0.36 s was seen): the plant may have
+        # held the last tau throughout; zero applied either way means the new tau was heard again
+        assert zero or down_s < 0.5 + 0.1, plant_log[-2000:]
+        assert not zero or "tau heard again at fleet time" in plant_log, plant_log[-2000:]
         # (d) starts the chain from the recorded resume: one ulp off there fails it
         ct = rep.run.controllers["vessel_1"]
         (first, value), = ct.resumes.items()
