@@ -21,6 +21,7 @@ def domain(ros_domain: int, monkeypatch: pytest.MonkeyPatch) -> int:
     """The test's own domain, on localhost only, for the rclpy.init() of this process."""
     monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("FLEET_QUIET_UNMATCHED", "1")  # opt-in (fleet_ros.recording.QUIET_UNMATCHED_ENV)
     return ros_domain
 
 
@@ -77,6 +78,8 @@ def test_an_unmatched_output_is_recorded_sent_to_nobody_and_its_history_reaches_
         close_part()
         stamps = [t for topic, t, _ in open_bag(tmp_path / "part").raw_messages() if topic == "/probe"]
         assert stamps == [k * 10_000_000 for k in range(151)]  # recorded whether sent or not, once each
+        monkeypatch.delenv("FLEET_QUIET_UNMATCHED")  # the default: every message written to DDS
+        assert not StampedOut(node, TwistStamped, "probe_default", FREE_QOS, 10_000_000).publisher.unmatched
         node.destroy_node()
     finally:
         close_part()

@@ -47,7 +47,7 @@ from .stamps import type_name
 
 #: The directory of this process's part (set per process by the supervisor).
 PART_ENV = "FLEET_RECORD_PART"
-#: "0" turns off the quiet_unmatched gate of RecordedPublisher (every message written to DDS).
+#: "1" turns on the quiet_unmatched gate of RecordedPublisher (off by default: see its docstring).
 QUIET_UNMATCHED_ENV = "FLEET_QUIET_UNMATCHED"
 #: fsync period of a part [s]: what a crash of the machine (not of the process) could lose.
 FLUSH_S = 0.5
@@ -175,13 +175,17 @@ class RecordedPublisher:
     topic the on-board chain hands over by direct calls) have no reader, and
     each write cost the vessel's process about 15 us of CPU. Only for
     transient-local keep-last writers (a volatile writer's reader that matched
-    a moment before the event would lose messages); ``FLEET_QUIET_UNMATCHED=0``
-    turns it off.
+    a moment before the event would lose messages). Off unless
+    ``FLEET_QUIET_UNMATCHED=1``: with it on, the live view (fleet_runtime.live_view,
+    volatile subscriptions made when a client connects) received nothing in a
+    network namespace with only a loopback link (the CI machine's setting;
+    tests/test_live_view.py timed out, lockstep and free-running), while it did on
+    this machine's own network; the cause is not found yet.
     """
 
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, *,
                  quiet_unmatched: bool = False) -> None:
-        quiet = (quiet_unmatched and os.environ.get(QUIET_UNMATCHED_ENV, "1") != "0"
+        quiet = (quiet_unmatched and os.environ.get(QUIET_UNMATCHED_ENV, "0") == "1"
                  and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.history == HistoryPolicy.KEEP_LAST)
         events = PublisherEventCallbacks(matched=self._on_matched) if quiet else None
         self.publisher = node.create_publisher(msg_type, topic, qos, event_callbacks=events)
