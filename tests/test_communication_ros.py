@@ -123,13 +123,14 @@ def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_f
     bag = open_bag(run_dir / "bag")
     report = json.loads(bag.metadata.get("recording_report", "{}"))
     with_loss = {**bag.metadata, "recording_report": json.dumps(
-        {**report, "lost": {**report.get("lost", {}), "/vessel_2/e1": 3}})}
+        {**report, "lost": {**report.get("lost", {}), "/vessel_2/tau": 3}})}
     for topic, invariant in (("/vessel_1/q_vbar", "(b)"), ("/vessel_1/alpha", "(d)")):
         stamps = run.streams[topic].stamps
         counts = Counter(stamps.tolist())
         # a message in the middle of the run that is the only one with its stamp (not a start-up re-send)
         drop = next(int(s) for s in stamps[len(stamps) // 2:].tolist() if counts[s] == 1)
-        for lost, metadata in ((bool(rep.run.lost), bag.metadata), (True, with_loss)):
+        read_lost = any(t in rep.run.read_topics for t in rep.run.lost)  # losses elsewhere explain nothing
+        for lost, metadata in ((read_lost, bag.metadata), (True, with_loss)):
             out = tmp_path / f"tampered-{topic.rsplit('/', 1)[-1]}{'-lost' if metadata is with_loss else ''}"
             dropped = 0
             with BagWriter(out, metadata=metadata, attachments=bag.attachments) as w:

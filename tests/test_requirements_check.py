@@ -15,6 +15,8 @@ from typing import Any
 import pytest
 import yaml
 
+from fleet_analysis.verdict import EXIT_PARTIAL
+from fleet_bag import open_bag
 from ros_harness import PAPER_SCENARIO, claim_domain
 
 pytest.importorskip("rclpy")
@@ -40,6 +42,7 @@ def _requirement(doc: dict[str, Any], name: str) -> dict[str, Any]:
 def test_a_tampered_tau_violates_the_requirement_and_check_names_it(tmp_path: Path, request: Any) -> None:
     import fleet_api as fleet
     import fleet_api.api
+    from fleet_analysis.check import analyse_free_run
     from test_check import rewrite_bag, set_field
 
     doc = yaml.safe_load(PAPER_SCENARIO.read_text())
@@ -62,9 +65,34 @@ def test_a_tampered_tau_violates_the_requirement_and_check_names_it(tmp_path: Pa
     assert _requirement(report, "tau_cap")["passed"]
 
     bag = out.run_dir / "bag"
-    tampered = rewrite_bag(bag, tmp_path / "tampered", set_field(bag, "/vessel_2/tau", 150, "wrench.force.y", 2e4))
-    code, report = _check(tampered)
-    assert code == 1
+    # When the recorder reported samples lost on a topic the invariants read (it may, on a loaded machine), the
+    # tampered message may be one of them: check stops there, PARTIAL (exit 3). A loss on a topic they do not
+    # read (a node's /fleet/connections report: CI, stop 29) explains nothing: the violation fails (exit 1).
+    # Both paths are taken on purpose too, with a loss report written into a copy's metadata.
+    metadata = open_bag(bag).metadata
+    recorded_report = json.loads(metadata.get("recording_report", "{}"))
+    run_lost = any(t in analyse_free_run(out.run_dir).run.read_topics
+                   for t in recorded_report.get("lost", {}))
+
+    def with_loss(topic: str) -> dict[str, str]:
+        lost = {**recorded_report.get("lost", {}), topic: 2}
+        return {"recording_report": json.dumps({**recorded_report, "lost": lost})}
+
+    reports = {}
+    for name, extra, partial in (("loss-unread", with_loss("/fleet/connections"), run_lost),
+                                 ("loss-read", with_loss("/vessel_1/q_vbar"), True)):
+        copy = rewrite_bag(bag, tmp_path / name, set_field(bag, "/vessel_2/tau", 150, "wrench.force.y", 2e4),
+                           metadata=extra)
+        code, report = reports[name] = _check(copy)
+        if partial:
+            assert code == EXIT_PARTIAL and not report["complete"], report.get("verdict")
+            assert "incomplete recording: samples lost" in report["unchecked"], report["unchecked"]
+        else:
+            assert code == 1, report.get("verdict")
+    if run_lost:
+        return  # the tampered message is in the unchecked part of every copy: nothing more to see
+    tampered = tmp_path / "loss-unread"
+    report = reports["loss-unread"][1]
     res = _requirement(report, "tau_cap")
     assert not res["passed"] and "VIOLATED" in res["reason"] and "vessel_2" in res["reason"], res
     assert "requirement tau_cap" in json.dumps(report.get("verdict")), report.get("verdict")

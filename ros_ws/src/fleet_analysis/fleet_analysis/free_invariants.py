@@ -455,7 +455,8 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     recorder writes the counts into the bag. Then a discrepancy can be a
     recording gap as well as a fault, so the invariants are evaluated on the
     part of the run before the first one, and the report says where it ends.
-    Without reported losses every discrepancy fails.
+    Only losses on a topic the invariants read count (``FreeRun.read_topics``);
+    without them every discrepancy fails.
     """
     checked = run
     if run.truncated:
@@ -469,10 +470,15 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     inv_d, _, td = check_controllers(checked)
     inv_p, tp = check_leader(checked)
     first = min(tb, td, tp)
-    if not run.lost or first == NO_VIOLATION:
+    # a sample lost on a topic no invariant reads (e.g. a node's /fleet/connections report) explains nothing
+    read_lost = {t: n for t, n in run.lost.items() if t in run.read_topics}
+    if run.lost and not read_lost:
+        run.notes.append("the recorder reports samples lost only on topics the invariants do not read ("
+                         + ", ".join(f"{t} {n}" for t, n in sorted(run.lost.items())) + "): every discrepancy fails")
+    if not read_lost or first == NO_VIOLATION:
         return [inv_b, inv_d, inv_p], counts, run
-    worst = sorted(run.lost.items(), key=lambda kv: -kv[1])
-    lost = (f"{sum(run.lost.values())} on {len(run.lost)} topic(s), most on "
+    worst = sorted(read_lost.items(), key=lambda kv: -kv[1])
+    lost = (f"{sum(read_lost.values())} on {len(read_lost)} topic(s) the invariants read, most on "
             + ", ".join(f"{t} {n}" for t, n in worst[:3]))
     cut = truncated_at(checked, first)
     inv_b2, _, tb2 = check_quantizers(cut)

@@ -24,7 +24,7 @@ from fleet_core.scenario import Scenario
 from fleet_core.timing import NS
 
 from .recording import Recording
-from .restarts import Window, apply_restarts
+from .restarts import RESTARTS_TOPIC, Window, apply_restarts
 
 #: The streams a free-running check reads, and the fields of their three values (fleet_core.layouts); a run
 #: with publish_derived false has none of DERIVED_LEAVES.
@@ -94,6 +94,8 @@ class FreeRun(Recording):
     controllers: dict[str, ControllerTicks] = field(repr=False)
     #: samples the recorder's DDS readers reported lost, per topic (recording_report)
     lost: dict[str, int] = field(default_factory=dict)
+    #: the topics the invariants (b), (d), (p) read: only a sample lost on one of them can explain a discrepancy
+    read_topics: frozenset[str] = frozenset()
     #: fleet time [ns] the invariants were checked up to, when a recording gap or the cut end of the bag cut
     #: them short (None: all of it), and why
     checked_until_ns: int | None = None
@@ -186,6 +188,7 @@ def load_free(rec: Recording) -> FreeRun:
     except (ValueError, AttributeError, TypeError):
         lost = {}
     run = FreeRun(**{**rec.recording_fields(), "notes": list(rec.notes)}, stop_ns=stop_ns, streams=streams,
-                  controllers=controllers, lost=lost, stopped=len(stop) > 0)
+                  controllers=controllers, lost=lost, stopped=len(stop) > 0,
+                  read_topics=frozenset([*topics, *stamp_topics, STOP_TOPIC, RESTARTS_TOPIC]))
     apply_restarts(run)  # respawned nodes: their down windows and resume states (fleet_analysis.restarts)
     return run
