@@ -37,13 +37,15 @@ def test_every_layout_field_is_a_float64_leaf() -> None:
             assert leaf_type(name, path) == "float64", (name, path)
 
 
-def test_topic_table_types_are_the_layouts() -> None:
+def test_topic_table_types_and_publishers_are_the_layouts() -> None:
     by_leaf = {info.name.rsplit("/", 1)[-1]: info for info in TOPIC_TABLE if info.name.startswith("/{ns}/")}
     for leaf, q in FOLLOWER_QUANTITIES.items():
         assert by_leaf[leaf].type == q.msgtype, leaf
         assert by_leaf[leaf].per_step == q.per_step, leaf
+        assert by_leaf[leaf].publisher == q.node, leaf  # the node a check says was down publishes it
     for leaf, q in LEADER_QUANTITIES.items():
         assert {i.name: i.type for i in TOPIC_TABLE}[f"/leader/{leaf}"] == q.msgtype
+        assert {i.name: i.publisher for i in TOPIC_TABLE}[f"/leader/{leaf}"] == q.node
     assert SAMPLE_LEAVES == ("eta", "vbar", "v", "q_eta", "q_vbar")
 
 

@@ -171,7 +171,7 @@ def _without_down_windows(run: FreeRun, ns: str, eta: Stream, vbar: Stream
         return eta, vbar, {}
     keep = np.ones(len(eta.stamps), dtype=bool)
     for w in windows:
-        keep &= ~((eta.stamps > w.start_ns) & ((eta.stamps < w.end_ns) if w.end_ns is not None else True))
+        keep &= ~w.covers(eta.stamps)
     eta_k, vbar_k = Stream(eta.stamps[keep], eta.values[keep]), Stream(vbar.stamps[keep], vbar.values[keep])
     restore_at = {}
     for w in windows:

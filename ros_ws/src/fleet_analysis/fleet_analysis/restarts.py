@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fleet_core.layouts import FOLLOWER_QUANTITIES
 from fleet_core.timing import NS
 
 if TYPE_CHECKING:
@@ -63,6 +64,10 @@ class Window:
     start_ns: int
     end_ns: int | None  # None: to the end of the run
     state: dict[str, str]
+
+    def covers(self, stamps: Any) -> Any:
+        """Which of ``stamps`` [ns] lie inside the window (after its start, before its end)."""
+        return (stamps > self.start_ns) & ((stamps < self.end_ns) if self.end_ns is not None else True)
 
 
 def read_restarts(bag: Any) -> list[Restart]:
@@ -132,19 +137,17 @@ def windows_dict(run: FreeRun) -> list[dict[str, Any]]:
 
 
 #: The kind of node that publishes a controller input, by the input topic's leaf (the leader is never respawned).
-_PRODUCER = {"q_eta": "quantizer", "q_vbar": "quantizer", "q_eta_local": "quantizer", "q_vbar_local": "quantizer",
-             "alpha": "controller", "alpha_dot": "controller"}
-
-
 def in_down_window(run: FreeRun, topic: str, stamps: Any) -> Any:
     """Which of ``stamps`` [ns] of messages on ``topic`` (a controller input) fall inside a window in which the
     node that publishes it was down (after its last recorded output, before it acted again)."""
     ns, _, leaf = topic.strip("/").rpartition("/")
-    node = f"/{ns}/{_PRODUCER.get(leaf, '')}"
+    # q_eta_local / q_vbar_local: the on-board copies of q_eta / q_vbar, from the same quantizer
+    quantity = FOLLOWER_QUANTITIES.get(leaf.removesuffix("_local"))
+    node = f"/{ns}/{quantity.node}" if quantity else ""
     inside = np.zeros(len(stamps), dtype=bool)
     for w in run.windows.get(ns, []):
         if w.node == node:
-            inside |= (stamps > w.start_ns) & ((stamps < w.end_ns) if w.end_ns is not None else True)
+            inside |= w.covers(stamps)
     return inside
 
 

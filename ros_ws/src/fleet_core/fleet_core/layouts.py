@@ -63,6 +63,8 @@ class Quantity:
     frame: str
     #: what the quantity is (the paper's name and equation)
     meaning: str
+    #: the node that publishes it (``/<ns>/<node>``; the leader's: ``/leader/leader``)
+    node: str
     #: True for the samples t_0 .. t_K (K + 1 messages in a run of K steps)
     sample: bool = False
     #: False for the neighbour-iteration topics (S - 1 messages a step on cyclic graphs only)
@@ -91,32 +93,38 @@ EARTH_ACC, ACC_UNITS = ("x_ddot", "y_ddot", "r_dot"), ("m/s^2", "m/s^2", "rad/s^
 #: The follower quantities, in the order of the topic table.
 FOLLOWER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
     Quantity("eta", VECTOR3, POSE3, POSE_UNITS, WORLD,
-             "pose eta (1): position in the world plane, heading psi about z (unwrapped)", sample=True),
-    Quantity("vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
-             "Earth-frame velocity vbar = J(psi) v (world axes)", sample=True),
-    Quantity("v", TWIST, ("surge", "sway", "yaw rate"), VEL_UNITS, BODY,
-             "body velocity v (1): surge, sway along the hull axes, yaw rate", sample=True, derived=True),
-    Quantity("q_eta", VECTOR3, POSE3, POSE_UNITS, WORLD, "quantized pose q(eta) (44)", sample=True),
-    Quantity("q_vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "quantized Earth-frame velocity q(vbar) (44)",
+             "pose eta (1): position in the world plane, heading psi about z (unwrapped)", node="vessel_sim",
              sample=True),
-    Quantity("alpha", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "stabilising function alpha (24), world axes"),
-    Quantity("alpha_dot", ACCEL, EARTH_ACC, ACC_UNITS, WORLD, "alpha_dot (26), world axes"),
-    Quantity("alpha_sweep", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
-             "neighbour-iteration iterates of alpha (cyclic graphs)", per_step=False),
-    Quantity("alpha_dot_sweep", ACCEL, EARTH_ACC, ACC_UNITS, WORLD,
-             "neighbour-iteration iterates of alpha_dot (cyclic graphs)", per_step=False),
-    Quantity("tau", WRENCH, ("surge force", "sway force", "yaw moment"), ("N", "N", "N m"), BODY,
-             "control input tau (20), in the BODY frame (hull axes), held over [t_k, t_k+T)"),
-    Quantity("e1", VECTOR3, POSE3, POSE_UNITS, WORLD, "tracking error e1 (22), world axes", derived=True),
-    Quantity("e2", VECTOR3, EARTH_VEL, VEL_UNITS, WORLD, "velocity error e2 = q(vbar) - alpha (23), world axes",
+    Quantity("vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
+             "Earth-frame velocity vbar = J(psi) v (world axes)", node="vessel_sim", sample=True),
+    Quantity("v", TWIST, ("surge", "sway", "yaw rate"), VEL_UNITS, BODY,
+             "body velocity v (1): surge, sway along the hull axes, yaw rate", node="vessel_sim", sample=True,
              derived=True),
+    Quantity("q_eta", VECTOR3, POSE3, POSE_UNITS, WORLD, "quantized pose q(eta) (44)", node="quantizer", sample=True),
+    Quantity("q_vbar", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "quantized Earth-frame velocity q(vbar) (44)",
+             node="quantizer", sample=True),
+    Quantity("alpha", TWIST, EARTH_VEL, VEL_UNITS, WORLD, "stabilising function alpha (24), world axes",
+             node="controller"),
+    Quantity("alpha_dot", ACCEL, EARTH_ACC, ACC_UNITS, WORLD, "alpha_dot (26), world axes", node="controller"),
+    Quantity("alpha_sweep", TWIST, EARTH_VEL, VEL_UNITS, WORLD,
+             "neighbour-iteration iterates of alpha (cyclic graphs)", node="controller", per_step=False),
+    Quantity("alpha_dot_sweep", ACCEL, EARTH_ACC, ACC_UNITS, WORLD,
+             "neighbour-iteration iterates of alpha_dot (cyclic graphs)", node="controller", per_step=False),
+    Quantity("tau", WRENCH, ("surge force", "sway force", "yaw moment"), ("N", "N", "N m"), BODY,
+             "control input tau (20), in the BODY frame (hull axes), held over [t_k, t_k+T)", node="controller"),
+    Quantity("e1", VECTOR3, POSE3, POSE_UNITS, WORLD, "tracking error e1 (22), world axes", node="controller",
+             derived=True),
+    Quantity("e2", VECTOR3, EARTH_VEL, VEL_UNITS, WORLD, "velocity error e2 = q(vbar) - alpha (23), world axes",
+             node="controller", derived=True),
     Quantity("thetahat", JOINT_STATE, ("thetahat", "thetahat_dot", "kappa"), ("1", "1/s", "1/s per unit of gamma"), "",
-             "adaptive estimate thetahat used at t_k, thetahat_dot (21), kappa (25): scalars, no frame", derived=True),
+             "adaptive estimate thetahat used at t_k, thetahat_dot (21), kappa (25): scalars, no frame",
+             node="controller", derived=True),
 )}
 #: The leader's quantities (topics /leader/<leaf>).
 LEADER_QUANTITIES: dict[str, Quantity] = {q.leaf: q for q in (
-    Quantity("p0", VECTOR3, POSE3, POSE_UNITS, WORLD, "leader output p0(t_k)"),
-    Quantity("p0_dot", TWIST, ("x_dot", "y_dot", "psi_dot"), VEL_UNITS, WORLD, "leader velocity p0_dot(t_k)"),
+    Quantity("p0", VECTOR3, POSE3, POSE_UNITS, WORLD, "leader output p0(t_k)", node="leader"),
+    Quantity("p0_dot", TWIST, ("x_dot", "y_dot", "psi_dot"), VEL_UNITS, WORLD, "leader velocity p0_dot(t_k)",
+             node="leader"),
 )}
 
 #: Follower leaves carrying t_0 .. t_K.
