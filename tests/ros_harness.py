@@ -685,7 +685,7 @@ def record_paper_run(run_dir: Path, domain: int, steps: int, *extra: str,
 # --- checks shared by the free-running tests -----------------------------------------------
 
 
-def assert_free_run_tracks(rep: Any, *, settle_s: float = 4.0, min_samples: int = 180, margin: float = 1.5) -> None:
+def assert_free_run_tracks(rep: Any, *, settle_s: float = 4.0, min_samples: int = 100, margin: float = 1.5) -> None:
     """Every follower of a free-running check report (fleet_analysis.check.analyse_free_run) tracks.
 
     After ``settle_s`` each follower has at least ``min_samples`` plant samples and a tracking error below

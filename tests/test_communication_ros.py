@@ -96,7 +96,9 @@ def test_free_running_lean_sends_events_only_tracks_checks_and_a_missing_event_f
     assert rep is not None
     assert [r.passed for r in rep.invariants[:3]] == [True, True, True], [r.reason for r in rep.invariants]
     assert rep.verdict.complete and rep.exit_code == EXIT_OK
-    assert_free_run_tracks(rep, settle_s=4.0, min_samples=180, margin=1.5)
+    # at least half of the last 2 s's 200 plant samples: a plant starved of CPU misses ticks (126 of 200 in a
+    # fresh-clone CI run at load average 20), one that stalls delivers none
+    assert_free_run_tracks(rep, settle_s=4.0, min_samples=100, margin=1.5)
     # the own controllers read their q on board; the report counts what crossed to the neighbours
     assert all(f"/{ns}/q_vbar_local" in rep.run.streams for ns in rep.run.names)
     from fleet_analysis.free_report import to_dict_free
