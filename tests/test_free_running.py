@@ -291,12 +291,11 @@ def test_a_starved_recorder_is_reported_and_the_check_stops_at_the_gap(tmp_path:
     assert rep.verdict.headline.startswith("PARTIAL") and "NOT checked: t = " in rep.verdict.headline
 
 
-@pytest.mark.xfail(reason="issue 23 item 3 target not met on this shared 2-core machine (docs/free_running.md, "
-                          "Restarts from a spare): the spare now builds everything but rclpy's part ahead (build 1.4 s "
-                          "-> 0.25-0.29 s beside a busy core), yet beside a busy core at load average 8-13 the test "
-                          "passed 2 of 5 (controller) and 1 of 5 (quantizer): 5 of the 10 runs diverged at 0.4-1.4 s, "
-                          "before the kill (the start, slowest edge 8.5-10.8 s), and 2 quantizers were back only "
-                          "2.1-2.4 s after the kill (a 0.1 s build took 1.3 s of wall time) and vessel_3 diverged",
+@pytest.mark.xfail(reason="issue 23 item 3 target (20 of 20 beside a busy core) not counted yet with the loop's "
+                          "priority (free_running.nice; docs/free_running.md, The loop's priority beside a loaded "
+                          "machine: 10 of 10 restarts of the issue's command tracked there, at load average 8-21); "
+                          "at normal priority 4 of 10 had, the others diverged at the start (the loop delay past "
+                          "the law's 40 ms) or after a restart 1.5-2.2 s long",
                    strict=False)
 @pytest.mark.parametrize("victim", ["/vessel_1/controller", "/vessel_3/quantizer"])
 def test_a_free_running_respawn_rejoins_resumes_and_checks(tmp_path: Path, request: Any, netns_tag: str,

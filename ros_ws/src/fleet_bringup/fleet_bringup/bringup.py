@@ -78,6 +78,8 @@ class RunOptions:
     publish: str | None = None
     heartbeat: float | None = None
     max_input_age: float | None = None
+    #: free mode: the nice value of the loop's processes (None: the scenario's free_running.nice)
+    nice: int | None = None
     communication: str | None = None
     publish_derived: bool | None = None
     visualize: int = 0
@@ -159,7 +161,7 @@ def check_options(o: RunOptions) -> list[str]:
         problems.append(f"--visualize: must lie in 0..1000000, got {o.visualize}")
     if o.mode != "free":
         for flag, value in (("--publish", o.publish), ("--heartbeat", o.heartbeat),
-                            ("--max-input-age", o.max_input_age)):
+                            ("--max-input-age", o.max_input_age), ("--nice", o.nice)):
             if value is not None:
                 problems.append(f"{flag}: only with --mode free")
     elif o.rate:
@@ -201,7 +203,7 @@ def scenario_of(o: RunOptions) -> tuple[Scenario, int]:
     steps = o.steps if o.steps is not None else steps_for(scenario.duration, scenario.control_period)
     if o.mode == "free":
         fr = scenario.free_running.with_overrides(
-            publish=o.publish, heartbeat_period=o.heartbeat, max_input_age=o.max_input_age)
+            publish=o.publish, heartbeat_period=o.heartbeat, max_input_age=o.max_input_age, nice=o.nice)
         scenario = scenario.with_free_running(fr)
     return scenario, steps
 
@@ -261,14 +263,15 @@ def prepare(o: RunOptions) -> Prepared:
     if run_dir.exists():
         raise BringupError([f"run directory {run_dir} exists already"])
     from .multihost import HostsAndFaults
-    from .processes import plan_children
+    from .processes import plan_children, wants_loop_sessions
     from .rundir import prepare_run
 
     plan = prepare_run(scenario, run_dir, steps=steps, rate=o.rate, record=o.record,
                        visualization_period=o.visualize, step_timeout=o.step_timeout, mode=o.mode,
                        recording=o.recording or ("parts" if o.hosts else "subscriber"),
                        plant_commands=commands, guards=_guards(o))
-    children = plan_children(plan, o.group)  # the processes, planned once: checked here, started by the caller
+    # the processes, planned once: checked here, started by the caller
+    children = plan_children(plan, o.group, loop_sessions=wants_loop_sessions(plan))
     setup = HostsAndFaults(plan, children=children, grouping=o.group, hosts_spec=o.hosts, faults=faults,
                            respawn=o.respawn, unlimited_shore=o.unlimited_shore,
                            clock_correction=o.clock_correction, clock_bound=o.clock_bound / 1e3,

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from fleet_ros.registry import PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, SPARE_ENV, node_module
+from fleet_ros.registry import LOOP_KINDS, PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, SPARE_ENV, node_module
 
 from .rundir import NodeEntry, RunPlan
 
@@ -42,6 +42,9 @@ class Child:
     log_path: Path
     proc: subprocess.Popen[bytes] | None = None
     log: IO[bytes] | None = None
+    #: a session of its own (not only a process group): a free-running loop process, whose scheduling group
+    #: (autogrouping) is then its own to raise (fleet_ros.priority)
+    own_session: bool = False
 
     def tail(self, lines: int = 20) -> str:
         try:
@@ -51,8 +54,14 @@ class Child:
         return "\n".join(text.splitlines()[-lines:]) or "(empty log)"
 
 
-def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
-    """The processes of a run for a grouping mode."""
+def wants_loop_sessions(plan: RunPlan) -> bool:
+    """Do the run's loop processes get sessions of their own (free-running with a nice value: fleet_ros.priority)?"""
+    return plan.mode == "free" and plan.scenario.free_running.nice != 0
+
+
+def plan_children(plan: RunPlan, grouping: str, *, loop_sessions: bool = False) -> list[Child]:
+    """The processes of a run for a grouping mode; ``loop_sessions``: the loop's processes (leader, plants,
+    quantizers, controllers) each in a session of its own (:func:`wants_loop_sessions` of the plan)."""
     if grouping not in GROUPINGS:
         raise ValueError(f"grouping: expected one of {GROUPINGS}, got {grouping!r}")
     py = sys.executable
@@ -83,13 +92,18 @@ def plan_children(plan: RunPlan, grouping: str) -> list[Child]:
     alone = [single(n) for n, own in zip(nodes, by_itself) if own]
     nodes = [n for n, own in zip(nodes, by_itself) if not own]
     if grouping == "node":
-        return [single(n) for n in nodes] + alone
-    if grouping == "all":
-        return [container("all", nodes)] + alone
-    groups: dict[str, list[NodeEntry]] = {}
-    for n in nodes:
-        groups.setdefault(n.group, []).append(n)
-    return [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + alone
+        children = [single(n) for n in nodes] + alone
+    elif grouping == "all":
+        children = [container("all", nodes)] + alone
+    else:
+        groups: dict[str, list[NodeEntry]] = {}
+        for n in nodes:
+            groups.setdefault(n.group, []).append(n)
+        children = [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + alone
+    if loop_sessions:
+        for c in children:
+            c.own_session = any(n.executable in LOOP_KINDS for n in c.nodes if n.command is None)
+    return children
 
 
 def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None = None,
@@ -103,7 +117,7 @@ def start_child(c: Child, *, env: Mapping[str, str], cwd: Path, wrap: Callable[[
 
 def _popen(c: Child, argv: list[str], env: Mapping[str, str], cwd: Path, wrap: Callable[[Child], list[str]] | None,
            log: IO[bytes], *, spare: bool) -> subprocess.Popen[bytes]:
-    # own process group (killpg); the child itself asks for SIGINT (not SIGKILL, so
+    # own process group (killpg; a loop process its own session: Child.own_session); the child itself asks for SIGINT (not SIGKILL, so
     # a recorder still closes its bag) when this process dies, even by SIGKILL
     # (fleet_ros.node_main.die_with_parent): no preexec_fn in a parent with DDS threads
     child_env = dict(env, **{PARENT_DEATH_SIGNAL_ENV: "SIGINT", PARENT_PID_ENV: str(os.getpid())})
@@ -113,7 +127,8 @@ def _popen(c: Child, argv: list[str], env: Mapping[str, str], cwd: Path, wrap: C
     prefix = wrap(c) if wrap is not None else []
     return subprocess.Popen(
         [*prefix, *argv], stdin=subprocess.PIPE if spare else subprocess.DEVNULL, stdout=log,
-        stderr=subprocess.STDOUT, env=child_env, process_group=0, cwd=cwd,
+        stderr=subprocess.STDOUT, env=child_env, cwd=cwd,
+        start_new_session=c.own_session, process_group=None if c.own_session else 0,
     )
 
 
@@ -121,7 +136,7 @@ def start_spare(c: Child, *, env: Mapping[str, str], cwd: Path,
                 wrap: Callable[[Child], list[str]] | None = None) -> Child:
     """A spare of the running child ``c`` (fleet_ros.spare): its command line, host and log (appended to), started
     now and waiting until :func:`activate_spare` makes it the node."""
-    spare = Child(c.name, c.nodes, c.argv, c.log_path)
+    spare = Child(c.name, c.nodes, c.argv, c.log_path, own_session=c.own_session)
     spare.log = open(c.log_path, "ab")  # noqa: SIM115 - closed in stop_children (by c, once it is the node)
     spare.proc = _popen(c, c.argv, env, cwd, wrap, spare.log, spare=True)
     return spare

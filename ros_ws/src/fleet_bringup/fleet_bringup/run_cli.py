@@ -49,6 +49,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "(free_running.heartbeat_period; default: the communication policy's)")
     p.add_argument("--max-input-age", type=float, metavar="S",
                    help="free mode: inputs older than this at use are reported stale (free_running.max_input_age)")
+    p.add_argument("--nice", type=int, metavar="N",
+                   help="free mode: the nice value of the control loop's processes (leader, plants, quantizers, "
+                        "controllers; free_running.nice, default -10: ahead of the machine's ordinary work; 0: "
+                        "left as it is)")
     p.add_argument("--duration", type=float, help="override the scenario duration [s]")
     p.add_argument("--steps", type=int, help="override the number of control steps")
     p.add_argument("--rate", type=float, default=0.0,
@@ -132,7 +136,7 @@ def options_of(args: argparse.Namespace) -> RunOptions:
     return RunOptions(
         scenario=args.scenario, run_dir=args.run_dir, mode=args.mode, group=args.group, duration=args.duration,
         steps=args.steps, rate=args.rate, publish=args.publish, heartbeat=args.heartbeat,
-        max_input_age=args.max_input_age, communication=args.communication, publish_derived=args.publish_derived,
+        max_input_age=args.max_input_age, nice=args.nice, communication=args.communication, publish_derived=args.publish_derived,
         visualize=args.visualize, step_timeout=args.step_timeout, record=not args.no_record,
         recording=args.recording, monitor=not args.no_monitor, live=args.live, live_host=args.live_host,
         live_port=args.live_port, faults=tuple(args.fault), hosts=args.hosts, respawn=args.respawn,

@@ -210,7 +210,7 @@ def prepare_run(
         """The timing.* parameters of a node (node: its clock's name in free_running.clocks)."""
         if not free:
             return {}
-        out: dict[str, Any] = {"timing.mode": "free", "timing.duration": K * T}
+        out: dict[str, Any] = {"timing.mode": "free", "timing.duration": K * T, "timing.nice": fr.nice}
         if node is not None:
             clock = fr.clock_of(node, T, level)
             out.update({"timing.period": clock.period_ns / 1e9, "timing.phase": clock.phase_ns / 1e9})
@@ -301,7 +301,7 @@ def prepare_run(
         _write_params(run_dir / entry.params_file, entry.fqn, params)
         nodes.append(entry)
     doc = {"run": {"scenario": scenario.name, "steps": K, "software_version": version, "mode": mode,
-                   "recording": recording if record else "none"},
+                   "recording": recording if record else "none", **({"nice": fr.nice} if free else {})},
            "nodes": [asdict(n) for n in nodes], "lockstep": asdict(clock_node)}
     (run_dir / "nodes.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return RunPlan(run_dir, scenario, K, topo, tuple(nodes), clock_node, bag_dir, sweeps, mode, recording)

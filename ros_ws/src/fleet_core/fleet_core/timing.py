@@ -113,6 +113,13 @@ LEVEL_OFFSET = Field("level_offset", "extra deadline per topological level of th
                      0.05, low=0.0, high=1.0, high_open=True)
 START_LEAD = Field("start_lead", "seconds between publishing /fleet/start and fleet time 0", 0.5, low=0.0, high=60.0,
                    low_open=True, unit="s", ros_range=(1e-3, 60.0))
+#: The scheduling priority of the control loop's processes (leader, plants, quantizers, controllers): the
+#: paper example's law diverges once its loop delay reaches about 40 ms (docs/free_running.md, "Priority of the
+#: loop"), and a loaded machine gave it more than that at normal priority.
+NICE = Field("nice", "the nice value of the control loop's processes (lower: a larger share of the CPU and shorter "
+             "wake-up delays than the machine's ordinary work at 0; below the process's own it needs root or "
+             "CAP_SYS_NICE, else a warning and the priority is left as it is; 0: left as it is)",
+             -10, low=-20, high=19, integer=True)
 #: The run clocks' own (lockstep and fleet clock): the wait for every node, and the free-running drain after the stop.
 #: Declared here, not in the nodes, because the bring-up writes them and a per-host run reads them back.
 STARTUP_TIMEOUT = Field("startup_timeout", "seconds for every node to come up and report ready", 60.0, low=0.1,
@@ -151,6 +158,8 @@ class FreeRunning:
             (docs/plant_contract.md).
         clocks: per-node overrides ``{"leader" | "<follower>/vessel_sim" |
             "<follower>/controller": {"period": s, "phase": s}}``.
+        nice: the nice value the control loop's processes run at (:data:`NICE`; every thread of the
+            process, fleet_ros.priority).
     """
 
     publish: str = "on_change"
@@ -162,13 +171,14 @@ class FreeRunning:
     connect_timeout: float = 20.0
     tau_timeout: float = 0.5
     clocks: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    nice: int = int(NICE.default or 0)
 
     def to_document(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
             "publish": self.publish, "max_input_age": self.max_input_age,
             "controller_offset": self.controller_offset, "level_offset": self.level_offset,
             "start_lead": self.start_lead, "connect_timeout": self.connect_timeout,
-            "tau_timeout": self.tau_timeout,
+            "tau_timeout": self.tau_timeout, "nice": self.nice,
         }
         if self.heartbeat_period is not None:
             doc["heartbeat_period"] = self.heartbeat_period
@@ -215,7 +225,7 @@ class FreeRunning:
 MAX_DEADLINE = 0.45
 
 _FREE_KEYS = ("publish", "heartbeat_period", "max_input_age", "controller_offset", "level_offset",
-              "start_lead", "connect_timeout", "tau_timeout", "clocks")
+              "start_lead", "connect_timeout", "tau_timeout", "clocks", "nice")
 
 
 #: The controller's ``max_input_age`` (changeable while it runs) and the fleet clock's ``start_lead``.
@@ -236,6 +246,10 @@ def timing_decls(*, clocked: bool = True, deadline: bool = False) -> tuple[Param
                   "(own clock, stamps in fleet time since /fleet/start)"),
         ParamDecl("timing.duration", 0.0, "free mode: fleet time [s] after which the node stops ticking (0: none)",
                   0.0, 1e9),
+        ParamDecl.of_field("timing.nice", NICE, default=0, description="free mode: the nice value this node's "
+                           "process runs at, every thread of it (lower: a larger share of the CPU and shorter wake-up "
+                           "delays than the machine's ordinary work at 0; below the process's own it needs root or "
+                           "CAP_SYS_NICE, else a warning; 0: left as it is; fleet_ros.priority)"),
     ]
     if clocked:
         rows += [
@@ -267,6 +281,8 @@ def validate_free_running(fr: FreeRunning, followers: Sequence[str] | None = Non
     for f in (HEARTBEAT_PERIOD, MAX_INPUT_AGE, START_LEAD, CONTROLLER_OFFSET, LEVEL_OFFSET):
         if getattr(fr, f.name) is not None:  # heartbeat_period: None is the policy's own
             check(f"{p}.{f.name}", getattr(fr, f.name), f)
+    if isinstance(fr.nice, bool) or not isinstance(fr.nice, int) or NICE.problem(fr.nice) is not None:
+        out.append((f"{p}.nice", f"must be a whole number in [-20, 19], got {fr.nice!r}"))
     for name in ("connect_timeout", "tau_timeout"):
         value = getattr(fr, name)
         if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

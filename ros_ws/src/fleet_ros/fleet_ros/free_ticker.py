@@ -39,6 +39,7 @@ from rosgraph_msgs.msg import Clock
 
 from fleet_core.timing import NodeClock
 from .connections import ConnectionReport
+from .priority import apply_nice
 from .qos import LATCHED_QOS
 from .recording import hold_records, release_records
 from .stamps import time_ns_of
@@ -73,6 +74,11 @@ class FleetTime:
         self._on_start = on_start
         self._on_stop = on_stop
         self.clock = host_clock()
+        # the loop's processes run ahead of the machine's ordinary work (timing.nice; fleet_ros.priority)
+        if node.has_parameter("timing.nice"):
+            why = apply_nice(int(node.get_parameter("timing.nice").value))
+            if why is not None:
+                node.get_logger().warning(why)
         attach_time_sync(node)  # once per process: the host's offset to the shore's, measured or followed
         self.sub_start = node.create_subscription(Clock, START_TOPIC, self._start, LATCHED_QOS)
         self.sub_stop = node.create_subscription(Clock, STOP_TOPIC, self._stop, LATCHED_QOS)

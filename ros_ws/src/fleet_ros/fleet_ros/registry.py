@@ -22,6 +22,11 @@ NODE_KINDS = {
 }
 
 
+#: The node kinds of the control loop (free-running: their processes run at ``free_running.nice``, each in a
+#: session of its own: fleet_ros.priority).
+LOOP_KINDS = frozenset({"vessel_sim", "plant_adapter", "quantizer_node", "vessel_controller", "leader_node"})
+
+
 def node_module(kind: str) -> str:
     """The module that runs a node of ``kind`` as a process (``python -m``)."""
     return NODE_KINDS[kind].partition(":")[0]

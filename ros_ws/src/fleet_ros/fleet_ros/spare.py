@@ -55,6 +55,7 @@ import os
 import select
 import shlex
 import sys
+import time
 from collections.abc import Callable
 
 from rclpy.node import Node
@@ -117,6 +118,9 @@ class Spare:
         self.placeholder: Node | None = Node(f"{name}_spare", namespace=namespace, use_global_arguments=False,
                                              start_parameter_services=False, enable_rosout=False)
         warm_up(namespace)
+        # when it is ready, in the node's log: a spare still warming up at the fleet's start competes with it
+        self.placeholder.get_logger().info(
+            f"spare ready: {(time.time_ns() - connections.PROCESS_START_NS) / 1e9:.3f} s after its process started")
 
     def wait(self, stop: list[int]) -> list[str] | None:
         """Block until the supervisor sends the line of arguments (returned, split) or dismisses the spare
