@@ -101,12 +101,12 @@ def test_free_running_nice_is_a_whole_number_in_the_kernels_range(value: object,
 
 def test_the_loop_processes_run_in_sessions_of_their_own_only_when_free_running_and_niced(
         paper_scenario: Any, tmp_path: Path) -> None:
-    """processes.plan_children: leader, plants, quantizers, controllers get Child.own_session (their scheduling group
+    """processes.plan_children: leader, plants, quantizers, controllers get Child.nice and own_session (their scheduling group
     is then theirs to raise); the recorder and the monitor stay in the run's session; lockstep runs, and nice 0,
     change nothing."""
     import yaml
 
-    from fleet_bringup.processes import plan_children, wants_loop_sessions
+    from fleet_bringup.processes import loop_nice, plan_children
     from fleet_bringup.rundir import prepare_run
     from fleet_ros.registry import LOOP_KINDS
 
@@ -120,7 +120,7 @@ def test_the_loop_processes_run_in_sessions_of_their_own_only_when_free_running_
         # what a per-host run reads back (fleet_bringup.host_run): the run's nice value in nodes.yaml
         written = yaml.safe_load((run_dir / "nodes.yaml").read_text(encoding="utf-8"))["run"]
         assert written.get("nice", 0) == (0 if mode != "free" else -10 if nice is None else nice)
-        return plan_children(run, grouping, loop_sessions=wants_loop_sessions(run))
+        return plan_children(run, grouping, nice=loop_nice(run))
 
     children = plan("free", None, "node")  # the default: -10
     assert {c.name for c in children if c.own_session} == {
@@ -179,3 +179,33 @@ def test_a_per_host_share_starts_its_loop_processes_in_sessions_of_their_own(tmp
     assert sorted(c.name for c in boat if c.own_session) == ["vessel_1.controller", "vessel_1.quantizer",
                                                               "vessel_1.vessel_sim"]
     assert [c.own_session for c in load_share(run_dir, "shore").children] == [False]
+
+
+def test_an_outside_plant_is_part_of_the_loop_and_a_child_runs_at_its_nice_value_from_its_start(
+        tmp_path: Path) -> None:
+    """An outside plant's process (the user's program: it sets no priority itself) is planned at the loop's nice
+    value too, and the supervisor sets a child's nice value and its session's group as it starts it
+    (processes.start_child -> fleet_ros.priority.set_process_nice): a plain child reports both."""
+    from types import SimpleNamespace
+
+    from fleet_bringup.processes import Child, plan_children, start_child
+    from fleet_bringup.rundir import NodeEntry
+
+    outside = NodeEntry("my_sim", "my_sim", "/vessel_1", "plant", params_file="", group="vessel_1",
+                        command=["my_sim"])
+    monitor = NodeEntry("fleet_runtime", "monitor", "/", "monitor", params_file="params/root.monitor.yaml",
+                        group="monitor")
+    plan = SimpleNamespace(run_dir=tmp_path, nodes=(outside, monitor), recorder_runs=False)
+    children = plan_children(plan, "node", nice=-10)  # type: ignore[arg-type]
+    assert sorted((c.nodes[0].name, c.nice) for c in children) == [("monitor", 0), ("plant", -10)]
+    target = min(os.getpriority(os.PRIO_PROCESS, 0) + 3, 19)  # a lower priority: no privilege needed
+    report = ("import os\ntry:\n    g = open('/proc/self/autogroup').read().strip()\nexcept OSError:\n    g = 'none'\n"
+              "print(os.getpriority(os.PRIO_PROCESS, 0), os.getsid(0) == os.getpid(), g)")
+    child = Child("probe", (outside,), [sys.executable, "-c", report], tmp_path / "probe.log", nice=target)
+    start_child(child, env=dict(os.environ), cwd=tmp_path)
+    assert child.proc is not None and child.proc.wait(timeout=CHILD_TIMEOUT_S) == 0
+    assert child.log is not None
+    child.log.close()
+    nice, leader, group = (tmp_path / "probe.log").read_text(encoding="utf-8").split(maxsplit=2)
+    assert int(nice) == target and leader == "True"
+    assert group.strip() == "none" or group.strip().endswith(f"nice {target}"), group

@@ -263,7 +263,7 @@ def prepare(o: RunOptions) -> Prepared:
     if run_dir.exists():
         raise BringupError([f"run directory {run_dir} exists already"])
     from .multihost import HostsAndFaults
-    from .processes import plan_children, wants_loop_sessions
+    from .processes import loop_nice, plan_children
     from .rundir import prepare_run
 
     plan = prepare_run(scenario, run_dir, steps=steps, rate=o.rate, record=o.record,
@@ -271,7 +271,7 @@ def prepare(o: RunOptions) -> Prepared:
                        recording=o.recording or ("parts" if o.hosts else "subscriber"),
                        plant_commands=commands, guards=_guards(o))
     # the processes, planned once: checked here, started by the caller
-    children = plan_children(plan, o.group, loop_sessions=wants_loop_sessions(plan))
+    children = plan_children(plan, o.group, nice=loop_nice(plan))
     setup = HostsAndFaults(plan, children=children, grouping=o.group, hosts_spec=o.hosts, faults=faults,
                            respawn=o.respawn, unlimited_shore=o.unlimited_shore,
                            clock_correction=o.clock_correction, clock_bound=o.clock_bound / 1e3,

@@ -141,9 +141,9 @@ def load_share(run_dir: Path, host: str, environ: Mapping[str, str] | None = Non
                   if e["namespace"].rstrip("/") + "/" + e["name"] in mine and e["executable"] != "recorder")
     clock_entry = NodeEntry(**nodes_doc["lockstep"])
     clock = clock_entry if clock_entry.fqn in mine else None
-    run = nodes_doc["run"]  # free-running with a nice value: the loop's processes in sessions of their own
+    run = nodes_doc["run"]  # free-running: the loop's processes at the run's nice value (processes.loop_nice)
     children = plan_children(cast(RunPlan, _Nodes(run_dir, nodes)), doc["group"],
-                             loop_sessions=run.get("mode") == "free" and bool(run.get("nice", 0)))
+                             nice=int(run.get("nice", 0)) if run.get("mode") == "free" else 0)
     net = doc["network"]
     env = run_environment(os.environ if environ is None else environ, {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"},
                           domain=net["domain"], discovery=net["discovery"], static_peers=net["static_peers"])

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from fleet_ros.priority import set_process_nice
 from fleet_ros.registry import LOOP_KINDS, PARENT_DEATH_SIGNAL_ENV, PARENT_PID_ENV, SPARE_ENV, node_module
 
 from .rundir import NodeEntry, RunPlan
@@ -42,9 +43,14 @@ class Child:
     log_path: Path
     proc: subprocess.Popen[bytes] | None = None
     log: IO[bytes] | None = None
-    #: a session of its own (not only a process group): a free-running loop process, whose scheduling group
-    #: (autogrouping) is then its own to raise (fleet_ros.priority)
-    own_session: bool = False
+    #: free-running, a loop process (an outside plant included): the nice value it runs at, in a session of its
+    #: own (not only a process group), whose scheduling group (autogrouping) is then its own to raise
+    #: (fleet_ros.priority); 0: neither
+    nice: int = 0
+
+    @property
+    def own_session(self) -> bool:
+        return self.nice != 0
 
     def tail(self, lines: int = 20) -> str:
         try:
@@ -54,14 +60,14 @@ class Child:
         return "\n".join(text.splitlines()[-lines:]) or "(empty log)"
 
 
-def wants_loop_sessions(plan: RunPlan) -> bool:
-    """Do the run's loop processes get sessions of their own (free-running with a nice value: fleet_ros.priority)?"""
-    return plan.mode == "free" and plan.scenario.free_running.nice != 0
+def loop_nice(plan: RunPlan) -> int:
+    """The nice value of the run's loop processes (free-running: free_running.nice; else 0, left alone)."""
+    return plan.scenario.free_running.nice if plan.mode == "free" else 0
 
 
-def plan_children(plan: RunPlan, grouping: str, *, loop_sessions: bool = False) -> list[Child]:
-    """The processes of a run for a grouping mode; ``loop_sessions``: the loop's processes (leader, plants,
-    quantizers, controllers) each in a session of its own (:func:`wants_loop_sessions` of the plan)."""
+def plan_children(plan: RunPlan, grouping: str, *, nice: int = 0) -> list[Child]:
+    """The processes of a run for a grouping mode; ``nice``: the loop's processes (leader, plants, quantizers,
+    controllers, an outside plant) run at it, each in a session of its own (:func:`loop_nice` of the plan)."""
     if grouping not in GROUPINGS:
         raise ValueError(f"grouping: expected one of {GROUPINGS}, got {grouping!r}")
     py = sys.executable
@@ -100,9 +106,9 @@ def plan_children(plan: RunPlan, grouping: str, *, loop_sessions: bool = False) 
         for n in nodes:
             groups.setdefault(n.group, []).append(n)
         children = [container(g, ns) if len(ns) > 1 else single(ns[0]) for g, ns in groups.items()] + alone
-    if loop_sessions:
-        for c in children:
-            c.own_session = any(n.executable in LOOP_KINDS for n in c.nodes if n.command is None)
+    for c in children:
+        if any(n.executable in LOOP_KINDS or n.command is not None for n in c.nodes):
+            c.nice = nice
     return children
 
 
@@ -125,18 +131,22 @@ def _popen(c: Child, argv: list[str], env: Mapping[str, str], cwd: Path, wrap: C
         child_env[SPARE_ENV] = "1"
     # multi-host runs: the prefix starts it on its host (ip netns exec execs it: same PID)
     prefix = wrap(c) if wrap is not None else []
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [*prefix, *argv], stdin=subprocess.PIPE if spare else subprocess.DEVNULL, stdout=log,
         stderr=subprocess.STDOUT, env=child_env, cwd=cwd,
         start_new_session=c.own_session, process_group=None if c.own_session else 0,
     )
+    if c.nice:  # from its first instant (its imports, its discovery), an outside plant's too; a fleet node sets
+        # every thread of its own again once it runs (fleet_ros.priority); without the privilege the node says so
+        set_process_nice(proc.pid, c.nice)
+    return proc
 
 
 def start_spare(c: Child, *, env: Mapping[str, str], cwd: Path,
                 wrap: Callable[[Child], list[str]] | None = None) -> Child:
     """A spare of the running child ``c`` (fleet_ros.spare): its command line, host and log (appended to), started
     now and waiting until :func:`activate_spare` makes it the node."""
-    spare = Child(c.name, c.nodes, c.argv, c.log_path, own_session=c.own_session)
+    spare = Child(c.name, c.nodes, c.argv, c.log_path, nice=c.nice)
     spare.log = open(c.log_path, "ab")  # noqa: SIM115 - closed in stop_children (by c, once it is the node)
     spare.proc = _popen(c, c.argv, env, cwd, wrap, spare.log, spare=True)
     return spare

@@ -29,8 +29,7 @@ from typing import Any
 
 from .fastdds import PROFILE_ENV, use_profile
 from .parts import SUPERVISOR_PART, part_env
-from .processes import (Child, dead_child, plan_children, start_child, start_spare, stop_children,
-                        wants_loop_sessions)
+from .processes import Child, dead_child, loop_nice, plan_children, start_child, start_spare, stop_children
 from .rundir import RunPlan
 
 #: The variables of the children's environment that this process's own DDS participant (the step
@@ -72,7 +71,7 @@ class Supervisor:
         self.link_report = link_report
         # the processes, as the caller planned them (run_cli: once, for its checks too), or for ``grouping``
         self.children = list(children) if children is not None else plan_children(
-            plan, grouping, loop_sessions=wants_loop_sessions(plan))
+            plan, grouping, nice=loop_nice(plan))
         #: spares still waiting to become a killed node (fleet_ros.spare; started by the fault driver): not
         #: watched (one that died only means a respawn starts afresh), stopped with the children
         self.spares: list[Child] = []

@@ -45,6 +45,21 @@ def thread_ids() -> list[int]:
         return [0]
 
 
+def set_process_nice(pid: int, nice: int) -> bool:
+    """Run process ``pid`` (a child just started, before it made threads: those take its value) at ``nice``, and
+    its session's scheduling group too when it leads its session; False when not permitted (or it is gone)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+        if os.getsid(pid) == pid:
+            with open(f"/proc/{pid}/autogroup", "w", encoding="ascii") as f:
+                f.write(str(nice))
+    except PermissionError:
+        return False
+    except (ProcessLookupError, FileNotFoundError):  # it exited already; no autogrouping in this kernel
+        pass
+    return True
+
+
 def apply_nice(nice: int) -> str | None:
     """Run every thread of this process at ``nice`` (0: leave the priority as it is). Returns None when it is
     done (or nothing was asked), else why it could not be (the priority is then unchanged)."""
