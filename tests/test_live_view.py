@@ -1,13 +1,16 @@
 """run.py --live: the running fleet served over the Foxglove WebSocket protocol (fleet_runtime.live_view).
 
-* A short paced run with ``--live`` on a free port: a plain WebSocket client
+* A paced run with ``--live`` on a free port, far longer than the test: a plain WebSocket client
   (``websockets``, subprotocol ``foxglove.sdk.v1``, the Foxglove WebSocket protocol as foxglove-sdk 0.30 names it) reads the server's
   ``serverInfo`` and ``advertise`` messages, subscribes to the leader's and
   vessel_1's pose channels and decodes the binary message data frames with
-  the protobuf schema the server advertised (foxglove.PoseInFrame). The
+  the protobuf schema the server advertised (foxglove.PoseInFrame); once it has
+  its poses (lockstep: and the run has completed their steps) the test stops the
+  run with SIGINT (exit 130, the bag holds every completed step). The
   leader's pose equals p0 of the scenario at its timestamp, and vessel_1's
   pose equals the eta the bag holds at its timestamp; in lockstep, in the
   free-running mode, and across emulated hosts (``--hosts per-vessel``, root only).
+  Every wait is bounded and ends early, naming the run's state, when the run ends.
 * Every topic the repository's Foxglove layout (docs/foxglove_layout.json)
   shows is a channel the live view serves for the paper example.
 * Bad ``--live-port`` / ``--live-host`` values exit with status 2 before
@@ -22,6 +25,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import socket
 import struct
 from pathlib import Path
@@ -35,19 +39,32 @@ from fleet_bag import open_bag
 from fleet_core.scenario import load_scenario
 from fleet_runtime.live_view import channel_topics
 
-from ros_harness import EXIT_BAD_INPUT, EXIT_OK, PAPER_SCENARIO, LiveRun, claim_domain, run_cli
+from ros_harness import EXIT_BAD_INPUT, EXIT_SIGINT, PAPER_SCENARIO, LiveRun, claim_domain, run_cli
 
 pytestmark = pytest.mark.timeout(300)
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 #: Opcode of a binary "message data" frame: opcode (1 byte), subscription id (u32), log time (u64), payload.
 MESSAGE_DATA = 0x01
+#: Bounds of the client's waits [s]: the server up, and the poses (they come once the run has started, which
+#: may take the run's own start-up bound, 60 s, on a loaded machine). Both end early when the run ends; with
+#: the progress (PROGRESS_TIMEOUT_S) and the stop (ros_harness.STOP_TIMEOUT_S) inside the test's 300 s.
 CONNECT_TIMEOUT_S = 60.0
-RECEIVE_TIMEOUT_S = 30.0
-#: The paced run: 8 s of sim time at real time (800 steps), long enough to connect and receive.
-# long enough that a client that connects and subscribes while a loaded machine starts the run still sees
-# poses before the run, and with it the live view, ends (8 s of free-running was not, once in CI)
-RUN_ARGS = ("--duration", "15", "--rate", "1", "--no-report")
+RECEIVE_TIMEOUT_S = 120.0
+PROGRESS_TIMEOUT_S = 30.0
+#: How often a waiting client looks whether the run still runs [s] (a bounded wait's polling interval).
+POLL_S = 0.5
+#: The paced runs: far longer than the test (1000 s); the test stops them by SIGINT once it has its poses, so
+#: a loaded machine's slow start-up cannot end the run, and the live view with it, before the client has them
+#: (with a fixed 15 s run it did in CI: ConnectionClosedOK while waiting for the poses, lockstep and free).
+RUN_ARGS = ("--duration", "1000", "--rate", "1", "--no-report")
+#: free-running recorded by parts: each process records a message before it sends it, so the bag holds the eta of
+#: every pose the live view showed (a subscribing recorder may lose samples on a loaded machine, the bag then
+#: noting the loss: it lost the eta of a pose once beside a busy core)
+FREE_ARGS = ("--duration", "1000", "--no-report", "--mode", "free", "--recording", "parts")
+#: Steps past the newest pose's that the run must have completed before the SIGINT, so that the bag (which
+#: holds every completed step of an interrupted run) holds the eta of every pose received.
+STEP_MARGIN = 2
 POSE_TOPICS = ("/leader/pose", "/vessel_1/pose")
 
 
@@ -68,7 +85,11 @@ def message_class(channel: dict[str, Any]) -> Any:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
 
 
-async def _connect(port: int) -> Any:
+def _ended(run: LiveRun, what: str) -> AssertionError:
+    return AssertionError(f"the run ended before {what}\n{run.describe()}")
+
+
+async def _connect(port: int, run: LiveRun) -> Any:
     """Connect, retrying (bounded) while the run is still starting its live view."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + CONNECT_TIMEOUT_S
@@ -76,20 +97,42 @@ async def _connect(port: int) -> Any:
         try:
             return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
         except OSError:
+            if not run.running():
+                raise _ended(run, "its live view accepted a connection") from None
             if loop.time() >= deadline:
                 raise
             await asyncio.sleep(0.2)  # polling interval of a bounded wait
 
 
-async def receive_poses(port: int, topics: tuple[str, ...]) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+async def _next_frame(ws: Any, run: LiveRun, deadline: float, what: str) -> Any:
+    """The next frame from the server; fails naming the run's state if the run ends (and with it the live
+    view) or ``deadline`` (loop time) passes first."""
+    loop = asyncio.get_running_loop()
+    while True:
+        try:
+            return await asyncio.wait_for(ws.recv(), POLL_S)
+        except TimeoutError:  # no frame within POLL_S: is the run still there? (recv is cancel-safe)
+            if not run.running():
+                raise _ended(run, what) from None
+            if loop.time() >= deadline:
+                raise AssertionError(f"timed out after {RECEIVE_TIMEOUT_S:g} s waiting for {what}\n"
+                                     f"{run.describe()}") from None
+        except websockets.ConnectionClosed as exc:
+            raise AssertionError(f"the live view closed the connection ({exc}) before {what}\n"
+                                 f"{run.describe()}") from exc
+
+
+async def receive_poses(port: int, topics: tuple[str, ...], run: LiveRun
+                        ) -> tuple[dict[str, Any], dict[str, list[Any]]]:
     """serverInfo, and for each topic a few decoded messages (with the frame's log time)."""
-    ws = await _connect(port)
+    ws = await _connect(port, run)
+    deadline = asyncio.get_running_loop().time() + RECEIVE_TIMEOUT_S
     try:
         assert ws.subprotocol == SUBPROTOCOL
         info: dict[str, Any] = {}
         channels: dict[str, dict[str, Any]] = {}
         while not info or not all(t in channels for t in topics):
-            text = await asyncio.wait_for(ws.recv(), RECEIVE_TIMEOUT_S)
+            text = await _next_frame(ws, run, deadline, f"the channels {topics}")
             assert isinstance(text, str), "binary frame before any subscription"
             msg = json.loads(text)
             if msg["op"] == "serverInfo":
@@ -102,7 +145,8 @@ async def receive_poses(port: int, topics: tuple[str, ...]) -> tuple[dict[str, A
         classes = {t: message_class(channels[t]) for t in topics}
         got: dict[str, list[Any]] = {t: [] for t in topics}
         while min(len(v) for v in got.values()) < 3:
-            frame = await asyncio.wait_for(ws.recv(), RECEIVE_TIMEOUT_S)
+            frame = await _next_frame(ws, run, deadline, f"3 poses of each of {topics} (got "
+                                      f"{ {t: len(v) for t, v in got.items()} })")
             if isinstance(frame, str):  # channels advertised one by one as the node creates them
                 msg = json.loads(frame)
                 if msg["op"] == "advertise":
@@ -116,6 +160,10 @@ async def receive_poses(port: int, topics: tuple[str, ...]) -> tuple[dict[str, A
         return {"info": info, "channels": channels}, got
     finally:
         await ws.close()
+
+
+def _stamp_ns(pose: Any) -> int:
+    return int(pose.timestamp.seconds) * 1_000_000_000 + int(pose.timestamp.nanos)
 
 
 def _xy_yaw(pose: Any) -> tuple[float, float, float]:
@@ -140,18 +188,20 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
     domain = claim_domain(request.node.nodeid)
     port = free_port()
     run_dir = tmp_path / "live"
-    pace = {"lockstep": RUN_ARGS, "free": ("--duration", "15", "--no-report", "--mode", "free"),
-            "hosts": (*RUN_ARGS, "--hosts", "per-vessel")}[mode]
+    pace = {"lockstep": RUN_ARGS, "free": FREE_ARGS, "hosts": (*RUN_ARGS, "--hosts", "per-vessel")}[mode]
+    scenario = load_scenario(PAPER_SCENARIO)
+    period_ns = round(scenario.control_period * 1e9)
     with LiveRun(PAPER_SCENARIO, run_dir, domain=domain, args=[*pace, "--live", "--live-port", str(port)]) as run:
-        server, poses = asyncio.run(receive_poses(port, POSE_TOPICS))
-        assert run.wait(timeout=240) == EXIT_OK, run.describe()
+        server, poses = asyncio.run(receive_poses(port, POSE_TOPICS, run))
+        if mode != "free":  # the steps of the poses completed, so the interrupted run's bag holds their eta
+            newest = max(_stamp_ns(m) for msgs in poses.values() for m in msgs)
+            run.wait_for_progress(newest // period_ns + STEP_MARGIN, timeout=PROGRESS_TIMEOUT_S)
+        assert run.stop(signal.SIGINT) == EXIT_SIGINT, run.describe()
     assert server["info"]["name"] == "fleet"
     assert set(server["channels"]) == set(channel_topics(["vessel_1", "vessel_2", "vessel_3"]))
     assert server["channels"]["/fleet/scene"]["schemaName"] == "foxglove.SceneUpdate"
     assert server["channels"]["/vessel_1/tracking_error"]["encoding"] == "json"
 
-    scenario = load_scenario(PAPER_SCENARIO)
-    period_ns = round(scenario.control_period * 1e9)
     # vessel_1's eta by stamp, as the bag holds it (lockstep: sim time t_k; free-running: fleet time of a tick)
     bag = open_bag(run_dir / "bag")
     eta = {stamp: (m.vector.x, m.vector.y, m.vector.z) for _, stamp, m in bag.messages(["/vessel_1/eta"])}
@@ -159,7 +209,7 @@ def test_live_view_serves_decodable_poses(tmp_path: Path, request: pytest.Fixtur
     for topic, msgs in poses.items():
         for m in msgs:
             assert m.frame_id == "world"
-            stamp_ns = m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos
+            stamp_ns = _stamp_ns(m)
             if mode != "free":
                 assert stamp_ns % period_ns == 0, stamp_ns  # a sample's stamp: t_k = k T
             x, y, yaw = _xy_yaw(m)

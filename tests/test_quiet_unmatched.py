@@ -1,4 +1,4 @@
-"""A per-tick output with no reader writes nothing to DDS, records everything, and gives a late reader its history.
+"""A per-tick output with no reader writes nothing to DDS, records everything, and gives late readers its history.
 
 fleet_ros.recording.RecordedPublisher(quiet_unmatched=True): in-process, one
 node, a part in ``tmp_path``; every wait bounded.
@@ -35,7 +35,7 @@ def _spin(executor: Any, until: Any, what: str, timeout: float = 20.0) -> Any:
     return wait_until(poll, timeout, interval=0.0, what=what)
 
 
-@pytest.mark.parametrize("reader", ["transient_local", "volatile"])
+@pytest.mark.parametrize("reader", ["transient_local", "volatile", "volatile_then_transient_local"])
 def test_an_unmatched_output_is_recorded_sent_to_nobody_and_its_history_reaches_a_late_reader(
         reader: str, domain: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import rclpy
@@ -63,18 +63,26 @@ def test_an_unmatched_output_is_recorded_sent_to_nobody_and_its_history_reaches_
         assert out.publisher.unmatched and len(out.publisher.unsent) == FREE_QOS.depth
         wire = layout_wire(TwistStamped)
         got: list[int] = []
-        qos = INPUT_QOS if reader == "transient_local" else QoSProfile(depth=10, durability=DurabilityPolicy.VOLATILE)
+        qos = INPUT_QOS if reader == "transient_local" else QoSProfile(depth=100, durability=DurabilityPolicy.VOLATILE)
         assert (qos.durability == DurabilityPolicy.TRANSIENT_LOCAL) == (reader == "transient_local")
         node.create_subscription(TwistStamped, "probe", lambda data: got.append(wire.decode(data, "probe")[0]),
                                  qos, raw=True)
         _spin(executor, lambda: not out.publisher.unmatched, "the writer's matched event")
+        assert not out.publisher.unsent
+        late: list[int] = []
+        if reader == "volatile_then_transient_local":
+            # the live view's case: its volatile reader matched first, the fleet's transient-local one after it
+            node.create_subscription(TwistStamped, "probe", lambda data: late.append(wire.decode(data, "probe")[0]),
+                                     INPUT_QOS, raw=True)
+            _spin(executor, lambda: out.publisher.get_subscription_count() == 2, "the second reader's match")
         out.publish_at(150 * 10_000_000, (150.0, -150.0, 0.5))
         _spin(executor, lambda: got and got[-1] == 150 * 10_000_000, "the message published after the match")
-        if reader == "transient_local":  # what the writer's history would have resent: the last 100, in order
-            assert got == [k * 10_000_000 for k in range(50, 151)]
-        else:  # a volatile reader gets no history from DDS either
-            assert got == [150 * 10_000_000]
-        assert not out.publisher.unsent
+        # the first reader, whatever its durability, gets the last 100 the writer kept (what its history would hold)
+        assert got == [k * 10_000_000 for k in range(50, 151)]
+        if reader == "volatile_then_transient_local":  # and a transient-local one that matched later, from it
+            _spin(executor, lambda: late and late[-1] == 150 * 10_000_000, "the late reader's messages")
+            # the writer's history of 100 before or after the newest message, whichever reached it first
+            assert late in ([k * 10_000_000 for k in range(50, 151)], [k * 10_000_000 for k in range(51, 151)])
         close_part()
         stamps = [t for topic, t, _ in open_bag(tmp_path / "part").raw_messages() if topic == "/probe"]
         assert stamps == [k * 10_000_000 for k in range(151)]  # recorded whether sent or not, once each

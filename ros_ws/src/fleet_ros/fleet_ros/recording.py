@@ -167,20 +167,22 @@ class RecordedPublisher:
     until the writer matches its first reader it writes nothing to DDS, since
     nobody would receive it; it records as always and keeps the last ``depth``
     messages it did not send. At the first match (the DDS matched event) it
-    sends those, oldest first, when a matched reader is transient-local (what
-    DDS would have resent from the writer's history; the fleet's readers, the
-    ros2 CLI and rosbag2 all are), and from then on it publishes every message.
-    Why: recorded by parts, most of a vessel's outputs (e1, e2, thetahat, v,
-    input_stamps, the q and alpha of a vessel without out-neighbours, every
-    topic the on-board chain hands over by direct calls) have no reader, and
-    each write cost the vessel's process about 15 us of CPU. Only for
-    transient-local keep-last writers (a volatile writer's reader that matched
-    a moment before the event would lose messages). Off unless
-    ``FLEET_QUIET_UNMATCHED=1``: with it on, the live view (fleet_runtime.live_view,
-    volatile subscriptions made when a client connects) received nothing in a
-    network namespace with only a loopback link (the CI machine's setting;
-    tests/test_live_view.py timed out, lockstep and free-running), while it did on
-    this machine's own network; the cause is not found yet.
+    writes those, oldest first, and from then on it publishes every message: so
+    the writer's DDS history holds what it would have held without the gate, and
+    a transient-local reader (the fleet's readers, the ros2 CLI and rosbag2 all
+    are) gets it, also one that matches after the first reader. That first
+    reader may be volatile: the live view (fleet_runtime.live_view) subscribes
+    when a client connects, often before the fleet's own readers have matched,
+    and a transient-local reader that matches after it must still get them (a
+    lockstep quantizer waits for its vessel's step-0 eta, sent before any
+    reader matched). A volatile reader that matches first receives those (at
+    most ``depth``) older messages too. Why: recorded by parts, most
+    of a vessel's outputs (e1, e2, thetahat, v, input_stamps, the q and alpha of
+    a vessel without out-neighbours, every topic the on-board chain hands over
+    by direct calls) have no reader, and each write cost the vessel's process
+    about 15 us of CPU. Only for transient-local keep-last writers (a volatile
+    writer's reader that matched a moment before the event would lose
+    messages). Off unless ``FLEET_QUIET_UNMATCHED=1``.
     """
 
     def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, *,
@@ -191,7 +193,6 @@ class RecordedPublisher:
         self.publisher = node.create_publisher(msg_type, topic, qos, event_callbacks=events)
         self.topic = self.publisher.topic_name
         self._part = _part
-        self._node = node
         #: quiet_unmatched: no reader matched yet; the messages not sent (the last ``depth``)
         self.unmatched = quiet
         self.unsent: deque[bytes] = deque(maxlen=max(int(qos.depth), 1))
@@ -227,15 +228,13 @@ class RecordedPublisher:
         return recorded_publish
 
     def _on_matched(self, info: Any) -> None:
-        """The writer's matched event: at its first reader, send what it kept (to a transient-local reader)."""
+        """The writer's matched event: at its first reader, write what it kept (whatever that reader's
+        durability: a transient-local reader may match after a volatile one, and gets it from the history)."""
         if not self.unmatched or info.current_count <= 0:
             return
         self.unmatched = False
-        readers = self._node.get_subscriptions_info_by_topic(self.topic)
-        # a volatile reader gets nothing of the history from DDS either; none listed yet: the graph lags the match
-        if not readers or any(r.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for r in readers):
-            for data in self.unsent:
-                self._send(data)
+        for data in self.unsent:
+            self._send(data)
         self.unsent.clear()
 
     def __getattr__(self, name: str) -> Any:
