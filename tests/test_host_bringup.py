@@ -86,12 +86,17 @@ def _hosts_file(where: Path, hosts: Mapping[str, Sequence[str]] = HOSTS) -> Path
     return path
 
 
+#: The namespace tag a prepare-only run is given (fleet_bringup.netns.FleetNetwork: FLEET_NETNS_TAG): had it made
+#: namespaces, their names would carry it, whatever other runs on the machine make meanwhile
+PREPARE_TAG = f"fl{os.getpid()}prep"
+
+
 def _prepare(tmp_path: Path, run_dir: Path, *extra: str, domain: int = 42,
              hosts: Mapping[str, Sequence[str]] = HOSTS) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, str(RUN_PY), str(PAPER_SCENARIO), "--mode", "free", "--prepare-only",
                            "--hosts", str(_hosts_file(tmp_path, hosts)), "--run-dir", str(run_dir), "--domain",
                            str(domain), *extra], capture_output=True, text=True, timeout=120, cwd=tmp_path,
-                          check=False)
+                          check=False, env={**os.environ, "FLEET_NETNS_TAG": PREPARE_TAG})
 
 
 def _check(run_dir: Path, *parts: Path, json_out: bool = False) -> subprocess.CompletedProcess[str]:
@@ -103,7 +108,6 @@ def _check(run_dir: Path, *parts: Path, json_out: bool = False) -> subprocess.Co
 def test_prepare_for_hosts_writes_hosts_yaml_and_no_namespace(tmp_path: Path) -> None:
     from fleet_bringup.netns import list_namespaces
 
-    before = set(list_namespaces()) if shutil.which("ip") else set()
     run_dir = tmp_path / "run"
     out = _prepare(tmp_path, run_dir, "--duration", "5")
     assert out.returncode == EXIT_OK, out.stderr
@@ -115,7 +119,9 @@ def test_prepare_for_hosts_writes_hosts_yaml_and_no_namespace(tmp_path: Path) ->
     assert (run_dir / "clock.yaml").is_file()  # each host's processes' clock roles
     for h in HOSTS:
         assert f"run --host {h} --run-dir {run_dir.resolve()}" in out.stderr
-    assert (set(list_namespaces()) if shutil.which("ip") else set()) == before
+    # none of its own (a global before/after comparison would see other runs' namespaces come and go)
+    made = [n for n in (list_namespaces() if shutil.which("ip") else []) if PREPARE_TAG in n]
+    assert not made, made
 
 
 def test_a_clock_fault_goes_into_the_prepared_clock_setup(tmp_path: Path) -> None:
