@@ -166,6 +166,24 @@ def test_free_run_tracks_sends_q_on_change_and_its_bag_checks(tmp_path: Path, re
     inv_b, _, when = free_invariants.check_quantizers(run)
     assert not inv_b.passed and "is not in the bag" in inv_b.reason and when == q.stamps[change]
     run.streams["/vessel_1/q_eta"] = q
+    # a recorder that says it lost samples, a vessel_1 vbar sample lost late in the run and, earlier, a q_eta
+    # message its rule does not send: (b) stops at vessel_1's unpaired samples (it cannot replay them) and never
+    # sees the early one; the part before the unpaired sample is checked again and cut again at it (CI, stop
+    # 29: (b) FAILED "not in the bag" on the part the check had kept as clean); the verdict PARTIAL up to it
+    lossy = _copy_run(run)
+    lossy.lost = {"/vessel_1/vbar": 1}
+    vbar, eta_stamps = run.streams["/vessel_1/vbar"], run.streams["/vessel_1/eta"].stamps
+    late = len(vbar.stamps) * 3 // 4
+    lossy.streams["/vessel_1/vbar"] = replace(vbar, stamps=np.delete(vbar.stamps, late),
+                                              values=np.delete(vbar.values, late, axis=0))
+    odd = int(eta_stamps[(eta_stamps > q.stamps[len(q.stamps) // 4]) & ~np.isin(eta_stamps, q.stamps)][0])
+    k = int(np.searchsorted(q.stamps, odd))
+    lossy.streams["/vessel_1/q_eta"] = replace(q, stamps=np.insert(q.stamps, k, odd),
+                                               values=np.insert(q.values, k, q.values[k - 1], axis=0))
+    assert odd < vbar.stamps[late]
+    results, _, checked = free_invariants.check_invariants(lossy)
+    assert all(r.passed for r in results), [r.reason for r in results]
+    assert checked.checked_until_ns == odd, (checked.checked_until_ns, odd, int(vbar.stamps[late]))
     # a tick that used an input of a down window the bag lacks: named, not failed; the chain goes on from the
     # thetahat_dot it recorded, so the verdict stays complete
     inv_d, _ = assert_an_input_of_a_down_window_is_named_not_failed(run)

@@ -480,10 +480,19 @@ def check_invariants(run: FreeRun) -> tuple[list[InvariantResult], dict[str, dic
     worst = sorted(read_lost.items(), key=lambda kv: -kv[1])
     lost = (f"{sum(read_lost.values())} on {len(read_lost)} topic(s) the invariants read, most on "
             + ", ".join(f"{t} {n}" for t, n in worst[:3]))
-    cut = truncated_at(checked, first)
-    inv_b2, _, tb2 = check_quantizers(cut)
-    inv_d2, _, td2 = check_controllers(cut)
-    inv_p2, _ = check_leader(cut)
+    # A discrepancy the whole run's check did not reach can lie before the first one it found (e.g. (b) stops
+    # at a follower whose eta and vbar samples no longer pair up, so a lost q message before that goes unseen):
+    # the part before the cut is checked again, and cut again at its own first discrepancy, until it has none.
+    # Each pass cuts strictly earlier (the part holds only what is stamped before its cut), so this ends.
+    while True:
+        cut = truncated_at(checked, first)
+        inv_b2, _, tb2 = check_quantizers(cut)
+        inv_d2, _, td2 = check_controllers(cut)
+        inv_p2, tp2 = check_leader(cut)
+        earlier = min(tb2, td2, tp2)
+        if earlier >= first:
+            break
+        first = earlier
     note = (f"incomplete recording: the recorder reports samples lost ({lost}); the first discrepancy, at "
             f"{first / NS:.6f} s, may be one of them, so the invariants are checked up to it")
     for res in (inv_b2, inv_d2, inv_p2):
