@@ -7,11 +7,12 @@ anything starts (exit 2).
 
 Free-running paper example over emulated hosts (``--hosts per-vessel``, network namespaces, the supervisor),
 with the ``clock`` fault on two hosts: vessel_1's clock 50 ms behind the shore's, vessel_2's 80 ms ahead and
-running 100 ppm fast (emulated by shifting every reading of the clock in the hosts' processes:
-fleet_ros.time_source).
+running fast (emulated by shifting every reading of the clock in the hosts' processes:
+fleet_ros.time_source), 100 ppm as in the issue, 1000 ppm in the corrected run (CORRECTED_DRIFT_PPM).
 
 * corrected (the default): every host's estimate, recorded in the bag, is within 1 ms of the injected offset
-  over the whole run; check passes; the fleet tracks within 1.3x of the same run without the faults;
+  at the time it holds over the whole run, its drift within the estimator's resolution; check passes; the
+  fleet tracks within 1.3x of the same run without the faults;
 * ``--no-clock-correction``: the offsets are still measured and recorded, and check fails naming the hosts
   (the (clocks) check: uncorrected offsets beyond the bound, and inputs used before their stamp).
 
@@ -40,6 +41,13 @@ pytestmark = [pytest.mark.timeout(600)]
 RUN_TIMEOUT_S = 240.0
 DURATION_S = 12.0
 CLOCK_FAULTS = ("clock:host=vessel_1,offset_ms=-50", "clock:host=vessel_2,offset_ms=80,drift_ppm=100")
+#: vessel_2's drift in the corrected run. The estimator resolves a drift only to about 4 x uncertainty / span
+#: (a line through intervals of +- the uncertainty): the estimates of a 12 s run span 12-13 s, their uncertainty
+#: is 0.3-0.5 ms here at load 7, so 100-160 ppm, and more on a slower machine. Against 100 ppm a drift estimated
+#: as 0 would pass; against 1000 ppm it cannot (the bound below is at most half of it: an estimator patched to
+#: report drift 0 failed it, |0 - 1000| > 109 ppm).
+CORRECTED_DRIFT_PPM = 1000.0
+CORRECTED_FAULTS = (CLOCK_FAULTS[0], f"clock:host=vessel_2,offset_ms=80,drift_ppm={CORRECTED_DRIFT_PPM:g}")
 
 
 def test_the_clock_kind_parses_describes_itself_and_sets_its_hosts_clock() -> None:
@@ -108,23 +116,29 @@ def test_clock_faults_are_measured_and_corrected(tmp_path: Path, request: pytest
     domain = claim_domain(request.node.nodeid)
     code, text, base_dir = _run(tmp_path, "base", domain)
     assert code == EXIT_OK, text
-    faults = [a for f in CLOCK_FAULTS for a in ("--fault", f)]
+    faults = [a for f in CORRECTED_FAULTS for a in ("--fault", f)]
     code, text, run_dir = _run(tmp_path, "faulty", domain, *faults)
     assert code == EXIT_OK, text
     base, rep = _check(base_dir), _check(run_dir)
     assert rep.exit_code == EXIT_OK, [(r.name, r.reason, r.violations) for r in rep.invariants]
     clocks = clocks_dict(rep.clocks)
     assert set(clocks) == {"leader", "vessel_1", "vessel_2", "vessel_3"}, clocks
-    expected = {"vessel_1": -50.0, "vessel_2": 80.0, "vessel_3": 0.0, "leader": 0.0}
+    injected = {"vessel_1": (-50.0, 0.0), "vessel_2": (80.0, CORRECTED_DRIFT_PPM), "vessel_3": (0.0, 0.0),
+                "leader": (0.0, 0.0)}
+    spans = {r.host: (r.t_ref[-1] - r.t_ref[0]) / 1e9 for r in rep.clocks}
     for host, c in clocks.items():
         assert c["corrected"] is True
-        assert c["injected_offset_ms"] == expected[host]
-        # every estimate made while the fleet ran, against the injected offset at the time it holds
+        assert (c["injected_offset_ms"], c["injected_drift_ppm"]) == injected[host], (host, c)
+        # every estimate made while the fleet ran, and the last, against the injected offset at the time it holds
+        # (the emulated drift runs from when the run was planned: vessel_2's offset grows through the set-up too)
         assert c["error_ms_max_running"] is not None and c["error_ms_max_running"] <= 1.0, (host, c)
-        assert abs(c["offset_ms"] - expected[host]) < 1.0 + (2.0 if host == "vessel_2" else 0.0), (host, c)
-    # 100 ppm over the run: the slope of vessel_2's estimates (the drift fit needs a few bins of samples)
-    assert abs(clocks["vessel_2"]["drift_ppm"] - 100.0) < 50.0, clocks["vessel_2"]
-    assert abs(clocks["vessel_1"]["drift_ppm"]) < 50.0, clocks["vessel_1"]
+        assert abs(c["error_ms"]) <= 1.0, (host, c)
+        # the drift, within what the estimator resolves over the span of the estimates' own times (the
+        # exchanges it fits span at least that), and never more than half the injected drift
+        assert spans[host] > 0.0, (host, c)
+        resolution_ppm = 4.0 * c["uncertainty_ms"] / spans[host] * 1e3
+        bound_ppm = min(resolution_ppm, CORRECTED_DRIFT_PPM / 2.0)
+        assert abs(c["drift_ppm"] - injected[host][1]) <= bound_ppm, (host, bound_ppm, spans[host], c)
     clock_check = next(r for r in rep.invariants if r.name == "clocks")
     assert clock_check.passed, clock_check.violations
     # the fleet tracks as without the faults: RMS |p_i - p0| over the second half within 1.3x
@@ -146,9 +160,13 @@ def test_without_correction_check_shows_the_clock_error(tmp_path: Path, request:
     rep = _check(run_dir)
     assert rep.exit_code == EXIT_FAILURE
     clocks = clocks_dict(rep.clocks)
-    assert clocks["vessel_1"]["corrected"] is False
-    assert abs(clocks["vessel_1"]["offset_ms"] + 50.0) < 1.0, clocks["vessel_1"]
-    assert abs(clocks["vessel_2"]["offset_ms"] - 80.0) < 3.0, clocks["vessel_2"]
+    for host, offset_ms in (("vessel_1", -50.0), ("vessel_2", 80.0)):
+        c = clocks[host]
+        assert c["corrected"] is False
+        assert c["injected_offset_ms"] == offset_ms, (host, c)
+        # measured all the same: within 1 ms of the injected offset at the time the estimate holds (vessel_2's
+        # 100 ppm run from when the run was planned: its offset is 80 ms plus 0.1 ms per second since)
+        assert abs(c["error_ms"]) <= 1.0, (host, c)
     clock_check = next(r for r in rep.invariants if r.name == "clocks")
     assert not clock_check.passed
     text = "\n".join(clock_check.violations)

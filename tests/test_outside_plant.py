@@ -32,6 +32,8 @@ from ros_harness import (EXIT_BAD_INPUT, EXIT_OK, PAPER_SCENARIO, REPO_ROOT, ass
                          processes_mentioning, run_cli)
 
 PLANT_SCRIPT = "tests/outside_plant.py"  # relative: the outside plant runs where run.py was started
+#: free_running.connect_timeout of the run whose tau edge never connects (see its test)
+CONNECT_TIMEOUT_S = 10.0
 
 
 def _scenario_with_plant(tmp_path: Path, plant: Any, follower: int = 1) -> Path:
@@ -224,22 +226,26 @@ def test_free_run_with_an_outside_plant_that_comes_up_late_waits_for_it_tracks_a
 def test_a_plant_that_never_hears_tau_is_refused_after_the_connect_timeout_naming_the_edge(
         tmp_path: Path, request: Any) -> None:
     """An outside plant without a tau subscription: every other edge connects, the tau edge never does; the
-    fleet clock refuses the start after free_running.connect_timeout (3 s here), naming the edge, exit 1,
-    and nothing outlives the run."""
+    fleet clock refuses the start after free_running.connect_timeout (10 s here), naming the edge, exit 1,
+    and nothing outlives the run.
+
+    The timeout runs for each edge from the moment both its nodes reported: 10 s, not less, so that every edge
+    that does connect has matched by then also beside a busy core (at 3 s, a second edge was named once too)."""
     pytest.importorskip("rclpy")
     domain = claim_domain(request.node.nodeid)
     cfg = _plant_config(tmp_path, 1, tau=False)
     scenario = _scenario_with_plant(tmp_path, [sys.executable, PLANT_SCRIPT, str(cfg)])
     doc = yaml.safe_load(scenario.read_text(encoding="utf-8"))
-    doc.setdefault("free_running", {})["connect_timeout"] = 3.0
+    doc.setdefault("free_running", {})["connect_timeout"] = CONNECT_TIMEOUT_S
     scenario.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     run_dir = tmp_path / "free"
     result = run_cli(scenario, ["--mode", "free", "--no-report", "--quiet", "--duration", "4", "--group", "vessel",
                                 "--run-dir", str(run_dir), "--domain", str(domain)],
                      domain=domain, timeout=240, cwd=REPO_ROOT)
     assert result.returncode == 1, result.describe()
-    assert ("/vessel_2/tau: /vessel_2/controller -> /vessel_2/* (the outside plant) not matched after 3 s "
-            "(the publisher has not matched the subscription)") in result.stderr, result.describe()
+    named = ("/vessel_2/tau: /vessel_2/controller -> /vessel_2/* (the outside plant) not matched after "
+             f"{CONNECT_TIMEOUT_S:g} s (the publisher has not matched the subscription)")
+    assert named in result.stderr, result.describe()
     refusal = next(line for line in result.stderr.splitlines() if "the run did not start: " in line)
     assert refusal.count("not matched after") == 1, refusal  # only the edge that never connected
     assert not processes_mentioning(str(cfg)), "the outside plant outlived the run"
