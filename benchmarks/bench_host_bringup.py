@@ -1,6 +1,6 @@
 """The per-host bring-up on emulated hosts: clock estimates, their traffic, and tracking against the supervisor.
 
-The paper example's hosts file of tests/test_host_bringup.py (a shore with the fleet clock and the monitor, a
+The paper example (without its requirements: test_host_bringup.tracking_scenario) on the hosts file of tests/test_host_bringup.py (a shore with the fleet clock and the monitor, a
 coast station with the leader, one host per vessel: five network namespaces on this machine), free-running, ``--communication lean``; each host
 started by its own ``run --host NAME --run-dir <its own copy>`` inside its namespace (the test's helpers), the
 copies collected by ``check R --parts ...``. For each link condition asked for (``none``: unconstrained;
@@ -46,13 +46,14 @@ def _line(name: str, rms: dict[str, float]) -> str:
 
 def per_host(links: str, args: argparse.Namespace, work: Path) -> dict[str, float] | None:
     from bench_clock_sync import report
-    from test_host_bringup import CHECK_PY, _prepare, emulated_hosts, run_hosts
+    from test_host_bringup import CHECK_PY, _prepare, emulated_hosts, run_hosts, tracking_scenario
 
     where = work / f"per_host_{links}"
     where.mkdir()
     prepared = where / "prepared"
     out = _prepare(where, prepared, "--duration", f"{args.duration:g}", "--communication", "lean",
-                   *(a for f in args.fault for a in ("--fault", f)), domain=args.domain)
+                   *(a for f in args.fault for a in ("--fault", f)), domain=args.domain,
+                   scenario=tracking_scenario(where))
     if out.returncode != 0:
         print(f"[{links}] prepare failed:\n{out.stderr}")
         return None
@@ -73,11 +74,11 @@ def per_host(links: str, args: argparse.Namespace, work: Path) -> dict[str, floa
 
 
 def supervised(args: argparse.Namespace, work: Path) -> dict[str, float] | None:
-    from test_host_bringup import LINK_FAULTS, RUN_PY, _hosts_file
+    from test_host_bringup import LINK_FAULTS, RUN_PY, _hosts_file, tracking_scenario
 
     where = work / "supervised"
     where.mkdir()
-    done = subprocess.run([sys.executable, str(RUN_PY), str(ROOT / "scenarios" / "paper_example.yaml"), "--mode",
+    done = subprocess.run([sys.executable, str(RUN_PY), str(tracking_scenario(where)), "--mode",
                            "free", "--communication", "lean", "--duration", f"{args.duration:g}", "--hosts",
                            str(_hosts_file(where)), "--domain", str(args.domain), "--run-dir", str(where / "run"),
                            "--no-report", "--quiet", *(a for f in (*LINK_FAULTS, *args.fault) for a in ("--fault", f))],

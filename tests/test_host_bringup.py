@@ -24,8 +24,8 @@
 * A host that never appears: the fleet clock names it and fails the start after
   its (shortened) bounded wait; the others give up after theirs.
 
-Durations: 12 s of fleet time (the second half, 6 s, holds 120 control periods per vessel; the paper
-example's followers have converged to their steady error by 4 s), as tests/test_clock_faults.py.
+Durations: 36 s of fleet time (the paper example's followers have converged to their steady error by 4 s; the
+second half, 18 s, is long enough that one episode of losses does not decide the ratio: see TRACKING_MARGIN).
 Every namespace (and with it every link, qdisc and nft rule) is removed afterwards, also on failure.
 Each run on its own ROS domain (ros_harness.claim_domain; the prepare-only tests start nothing: domain 42 is only
 written into hosts.yaml).
@@ -65,14 +65,17 @@ MEASURED = ("coast", *BOATS)
 LINK_FAULTS = tuple(f for h in BOATS for f in (f"loss:host={h},percent=5", f"rate:host={h},kbit=64"))
 CLOCK_FAULTS = ("clock:host=boat_1,offset_ms=-50", "clock:host=boat_2,offset_ms=80,drift_ppm=100")
 INJECTED_MS = {"coast": 0.0, "boat_1": -50.0, "boat_2": 80.0, "boat_3": 0.0}
-DURATION_S = 12.0
+DURATION_S = 36.0
 RUN_TIMEOUT_S = 240.0
 #: the per-host run's fleet RMS against the supervisor's reference run, one run of each: the issue's 1.3x, asserted.
 #: Before the narrow-link Fast DDS profile (fleet_bringup.fastdds.NARROW_LINKS) the ratio was 0.71..2.52 over 16
 #: pairs on four hosts (1.79 in a CI run at load 12-14, 2.52 once idle: the 64 kbit/s links full for seconds with
 #: the participants' announcements and 20 ms repair rounds; docs/running.md, "What crosses a narrow link"), so
-#: the test only reported it. With the profile, on these five hosts: 0.78..1.14 in 10 pairs (bench_host_bringup.py
-#: and this module), and a busy core's run tracked at 0.0287 m (its supervised reference there did not: 0.325 m).
+#: the test only reported it. With the profile, on these five hosts, 12 s runs: 0.78..1.29 in 16 pairs here, and
+#: 1.35 in a CI run (per-host 0.0398 m, vessel_2 0.0587 m, against 0.0294 m): over a 6 s second half one episode
+#: of losses or a stall decides the ratio (a fleet RMS of 0.0276..0.0362 m between runs of the same kind). 24 s
+#: runs: 0.89..1.10 in 4 pairs (0.0293..0.0337 m), and an episode's share of the mean square falls with the
+#: window's length, so the runs last 36 s (`bench_host_bringup.py --links lossy --reference --duration 36`).
 TRACKING_MARGIN = 1.3
 _counter = itertools.count()
 
@@ -91,9 +94,22 @@ def _hosts_file(where: Path, hosts: Mapping[str, Sequence[str]] = HOSTS) -> Path
 PREPARE_TAG = f"fl{os.getpid()}prep"
 
 
+def tracking_scenario(where: Path) -> Path:
+    """The paper example without its requirements, written into ``where``: the scenario of the runs that compare
+    tracking. Its requirements are bounds with the margins of the lockstep run (max |p_i - p0| after 20 s 0.0538 m
+    against 0.06); at 5 % loss and 64 kbit/s a free-running run passes them by chance or not (a 36 s per-host run's
+    vessel_2 was 0.12 m off at 20.05 s), and what these runs compare is the two bring-ups, by their RMS."""
+    doc = yaml.safe_load(PAPER_SCENARIO.read_text(encoding="utf-8"))
+    del doc["requirements"]
+    path = where / "paper_example_no_requirements.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return path
+
+
 def _prepare(tmp_path: Path, run_dir: Path, *extra: str, domain: int = 42,
-             hosts: Mapping[str, Sequence[str]] = HOSTS) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, str(RUN_PY), str(PAPER_SCENARIO), "--mode", "free", "--prepare-only",
+             hosts: Mapping[str, Sequence[str]] = HOSTS,
+             scenario: Path = PAPER_SCENARIO) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(RUN_PY), str(scenario), "--mode", "free", "--prepare-only",
                            "--hosts", str(_hosts_file(tmp_path, hosts)), "--run-dir", str(run_dir), "--domain",
                            str(domain), *extra], capture_output=True, text=True, timeout=120, cwd=tmp_path,
                           check=False, env={**os.environ, "FLEET_NETNS_TAG": PREPARE_TAG})
@@ -302,6 +318,7 @@ def _assert_tracks_as_supervised(run_dir: Path, reference: Mapping[str, float]) 
     ratio = fleet_rms(rms) / fleet_rms(reference)
     what = (f"the fleet's RMS {fleet_rms(rms):.5f} m per host, {fleet_rms(reference):.5f} m under the supervisor "
             f"(ratio {ratio:.2f}); per vessel {rms} vs {reference}")
+    print(what)  # the figure, for `pytest -rP` (benchmarks/bench_host_bringup.py prints the same pairs)
     assert ratio <= TRACKING_MARGIN, what
 
 
@@ -318,7 +335,7 @@ def supervised_rms(tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("FLEET_NETNS_TAG", tag)
         try:
-            result = run_cli(PAPER_SCENARIO, [
+            result = run_cli(tracking_scenario(where), [
                 "--mode", "free", "--communication", "lean", "--duration", f"{DURATION_S:g}",
                 "--hosts", str(_hosts_file(where)), "--domain", str(domain), "--run-dir", str(where / "run"),
                 "--no-report", "--quiet", *(a for f in LINK_FAULTS for a in ("--fault", f))],
@@ -344,7 +361,8 @@ def test_every_host_started_by_its_own_command_and_the_parts_collected(
         tmp_path: Path, request: pytest.FixtureRequest, supervised_rms: dict[str, float]) -> None:
     domain = claim_domain(request.node.nodeid)
     prepared = tmp_path / "prepared"
-    out = _prepare(tmp_path, prepared, "--duration", f"{DURATION_S:g}", "--communication", "lean", domain=domain)
+    out = _prepare(tmp_path, prepared, "--duration", f"{DURATION_S:g}", "--communication", "lean", domain=domain,
+                   scenario=tracking_scenario(tmp_path))
     assert out.returncode == EXIT_OK, out.stderr
     with emulated_hosts() as net:
         run = run_hosts(net, prepared, tmp_path)
@@ -381,7 +399,8 @@ def test_clock_faults_across_hosts_are_measured_and_corrected_or_reported(
     prepared = tmp_path / "prepared"
     out = _prepare(tmp_path, prepared, "--duration", f"{DURATION_S:g}", "--communication", "lean",
                    *(a for f in CLOCK_FAULTS for a in ("--fault", f)),
-                   *(["--no-clock-correction"] if correction == "off" else []), domain=domain)
+                   *(["--no-clock-correction"] if correction == "off" else []), domain=domain,
+                   scenario=tracking_scenario(tmp_path))
     assert out.returncode == EXIT_OK, out.stderr
     with emulated_hosts() as net:
         run = run_hosts(net, prepared, tmp_path)
@@ -398,7 +417,8 @@ def test_clock_faults_across_hosts_are_measured_and_corrected_or_reported(
         assert abs(c["error_ms"]) <= 1.0, (h, c)
         assert c["corrected"] is (correction == "on"), (h, c)
     # the drift is the slope through intervals of +- the uncertainty over a span of at least the run: it resolves
-    # to about 4 x uncertainty / span (a 12 s run at 0.3-0.5 ms: 100-170 ppm; errors of 21 and 65 ppm were seen)
+    # to about 4 x uncertainty / span (a 12 s run at 0.3-0.5 ms: 100-170 ppm, errors of 21 and 65 ppm were seen;
+    # a 36 s run: 33-56 ppm)
     resolution_ppm = 4.0 * clocks["boat_2"]["uncertainty_ms"] / DURATION_S * 1e3
     assert abs(clocks["boat_2"]["drift_ppm"] - 100.0) <= resolution_ppm, (resolution_ppm, clocks["boat_2"])
     if correction == "on":
@@ -424,7 +444,10 @@ def test_a_host_that_never_appears_is_named_and_every_wait_is_bounded(
     assert _prepare(tmp_path, prepared, "--duration", "5", domain=domain).returncode == EXIT_OK
     clock_params = prepared / "params" / "root.fleet_clock.yaml"
     doc = yaml.safe_load(clock_params.read_text(encoding="utf-8"))
-    doc["/fleet_clock"]["ros__parameters"]["startup_timeout"] = 8.0  # the clock's bounded wait, shortened
+    # the clock's bounded wait, shortened, but past the time every present host's nodes take to report on a slow
+    # machine: every host none of whose nodes has reported by then is named as never appeared (at 8 s, on a busy
+    # 2-core machine, two controllers had not yet reported at 2 s); the boats give up first, at their own 15 s
+    doc["/fleet_clock"]["ros__parameters"]["startup_timeout"] = 20.0
     clock_params.write_text(yaml.safe_dump(doc), encoding="utf-8")
     started = [h for h in HOSTS if h != "boat_2"]  # boat_2 never appears
     with emulated_hosts() as net:
