@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -185,13 +187,20 @@ def test_host_clock_shift_and_correction():
         HostClock.from_env({OFFSET_ENV: "fifty"})
     import time
 
-    t = time.time_ns()
-    assert abs(clock.system_ns() - (t - 50 * MS)) < 20 * MS
+    def read_between(read: Callable[[], int], shift_ns: int) -> None:
+        """``read()`` is the true time plus ``shift_ns``: between two readings of the true time taken around it,
+        exactly (no tolerance: a preempted reading only widens the bracket)."""
+        before = time.time_ns()
+        got = read()
+        after = time.time_ns()
+        assert before + shift_ns <= got <= after + shift_ns, (before, got, after, shift_ns)
+
+    read_between(clock.system_ns, -50 * MS)
     clock.estimate = ClockEstimate(-50 * MS, 100_000, 0.0, 0, 8, 200_000)
-    assert abs(clock.shore_ns() - t) < 20 * MS  # corrected back onto the shore's clock
+    read_between(clock.shore_ns, 0)  # corrected back onto the shore's clock
     off = HostClock.from_env({**env, CORRECTION_ENV: "off"})
     off.estimate = clock.estimate
-    assert abs(off.shore_ns() - (t - 50 * MS)) < 20 * MS  # measured, not applied
+    read_between(off.shore_ns, -50 * MS)  # measured, not applied
     with pytest.raises(ValueError, match="expected on or off"):
         HostClock.from_env({CORRECTION_ENV: "maybe"})
     with pytest.raises(ValueError, match="FLEET_TIME_SYNC"):
