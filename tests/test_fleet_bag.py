@@ -15,6 +15,7 @@ from fleet_bag import (
     BagError,
     BagCorruptError,
     BagNotFoundError,
+    BagWriteError,
     BagWriter,
     QosSpec,
     open_bag,
@@ -834,3 +835,69 @@ def test_unchunked_held_records_reach_the_os_together_at_release(tmp_path: Path,
     w.close()
     bag = open_bag(tmp_path / 'held')
     np.testing.assert_array_equal(bag.read_arrays('/clock', ['log_time_ns'])['log_time_ns'], BASE + np.arange(4))
+
+
+def test_background_sync_never_makes_the_writer_wait_for_the_disk(
+        tmp_path: Path, msgs: dict[str, tuple[str, list[Any]]], monkeypatch: pytest.MonkeyPatch) -> None:
+    """With background_sync a flush hands the bytes to the OS and returns while the fsync is still under way
+    (here held until the test lets it go: no timing involved); close syncs in the caller; a failed background
+    fsync is raised by the next flush and by close, with the file still finished."""
+    import os
+    import threading
+
+    import fleet_bag.writer as writer_module
+
+    entered, proceed = threading.Event(), threading.Event()
+    synced: list[int] = []
+    real_fsync = os.fsync
+
+    def slow_fsync(fd: int) -> None:  # a disk busy with another process's writes
+        if threading.current_thread() is not threading.main_thread():
+            entered.set()
+            assert proceed.wait(60), 'the test never released the background fsync'
+        synced.append(fd)
+        real_fsync(fd)
+
+    monkeypatch.setattr(writer_module.os, 'fsync', slow_fsync)
+    w = BagWriter(tmp_path / 'bg', metadata=META, flush_interval_s=None, chunked=False, background_sync=True)
+    w.open()
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    for i in range(5):
+        w.write('/clock', BASE + i, cdr(msgs['/clock'][1][i]))
+    w.flush()  # returns although the fsync it asked for is blocked
+    assert entered.wait(60), 'no background fsync was started'
+    assert open_bag(tmp_path / 'bg').topics['/clock'].count == 5  # with the OS already: readable
+    w.write('/clock', BASE + 5, cdr(msgs['/clock'][1][5]))
+    w.flush()  # while the first is still blocked: served by one more fsync later
+    proceed.set()
+    w.close()
+    assert len(synced) >= 2  # the background one(s) and close's own, in this thread
+    bag = open_bag(tmp_path / 'bg')
+    assert not bag.truncated and bag.topics['/clock'].count == 6
+
+    failed = threading.Event()
+
+    def failing_fsync(fd: int) -> None:
+        failed.set()
+        raise OSError(5, 'Input/output error')
+
+    monkeypatch.setattr(writer_module.os, 'fsync', failing_fsync)
+    w = BagWriter(tmp_path / 'eio', flush_interval_s=None, chunked=False, background_sync=True, fsync=True)
+    with pytest.raises(BagWriteError, match='Input/output error'):
+        w.open()  # open's own first sync runs in the caller
+    monkeypatch.setattr(writer_module.os, 'fsync', real_fsync)
+    w = BagWriter(tmp_path / 'eio2', flush_interval_s=None, chunked=False, background_sync=True)
+    w.open()
+    monkeypatch.setattr(writer_module.os, 'fsync', failing_fsync)
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    w.write('/clock', BASE, cdr(msgs['/clock'][1][0]))
+    w.flush()  # the failure happens in the thread ...
+    assert w._syncer is not None and failed.wait(60)
+    w._syncer._thread.join(60)  # a failed background fsync ends its thread, the error kept
+    assert w._syncer.error is not None
+    with pytest.raises(BagWriteError, match='fsync failed'):
+        w.flush()  # ... and is raised here
+    monkeypatch.setattr(writer_module.os, 'fsync', real_fsync)
+    with pytest.raises(BagWriteError, match='fsync failed'):
+        w.close()
+    assert open_bag(tmp_path / 'eio2').topics['/clock'].count == 1  # finished all the same

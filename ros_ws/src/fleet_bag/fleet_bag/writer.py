@@ -23,6 +23,13 @@ of its 45 us per published message, measured in a vessel process); the summary's
 statistics are handed to the library before it finishes the file, so the file is the
 library's own byte for byte (tests/test_fleet_bag.py compares them).
 
+With ``background_sync=True`` the fsync of a flush runs in a thread of the writer's own (:class:`_Syncer`):
+the caller hands the bytes to the operating system and goes on, and the disk's latency never reaches its
+thread. A process that writes from its control loop (a part of fleet_ros.recording, a recorder sharing a
+container with the loop) needs it: beside another process's heavy writes an fsync of a small file took
+1.1-1.2 s here (ext4, data=ordered: it waits for the journal's commit of other files' data), and in a
+plant's tick it stalled the free-running loop past what the control law tolerates (docs/free_running.md).
+
 Crash tolerance: the run metadata and attachments are written as soon as the bag opens;
 the mcap writer emits each chunk (``chunk_size`` bytes) as it fills, and the writer's
 file is a buffered file that :meth:`BagWriter.flush` (called on the recorder's timer,
@@ -35,6 +42,7 @@ from __future__ import annotations
 
 import os
 import struct
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -77,6 +85,49 @@ class _Topic:
         self.type_hash = type_hash
 
 
+class _Syncer:
+    """fsyncs one file descriptor in a thread of its own, once per :meth:`request` (requests made while it
+    syncs are served by one more fsync): the requesting thread never waits for the disk."""
+
+    def __init__(self, fd: int, name: str) -> None:
+        self._fd = fd
+        self._wake = threading.Event()
+        self._stopping = False
+        #: the first failure of a background fsync (raised by the writer's next flush or its close)
+        self.error: OSError | None = None
+        #: fsyncs done (for the tests)
+        self.done = 0
+        self._thread = threading.Thread(target=self._run, name=f'fsync {name}', daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        self._wake.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._stopping:
+                return
+            try:
+                os.fsync(self._fd)
+            except OSError as exc:
+                self.error = exc
+                return
+            self.done += 1
+
+    def stop(self, timeout_s: float) -> bool:
+        """End the thread (after the fsync under way, if any, at most ``timeout_s``); True if it ended."""
+        self._stopping = True
+        self._wake.set()
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+
+#: how long close() waits for a background fsync under way before it syncs the file itself
+_SYNCER_STOP_S = 30.0
+
+
 def _media_type(name: str) -> str:
     return _MEDIA_TYPES.get(Path(name).suffix.lower(), 'application/octet-stream')
 
@@ -98,6 +149,8 @@ class BagWriter:
         ros_distro: ``ros_distro`` written to metadata.yaml.
         chunked: False: no chunks; every message goes to the operating system as it is written,
             so a killed process loses none (a part of fleet_ros.recording: read once, by the merge).
+        background_sync: the fsync of :meth:`flush` in a thread of the writer's own (module
+            docstring); a failure is raised by the next flush or close. close() syncs in the caller.
 
     """
 
@@ -112,6 +165,7 @@ class BagWriter:
         fsync: bool = True,
         ros_distro: str = 'jazzy',
         chunked: bool = True,
+        background_sync: bool = False,
     ) -> None:
         self.path = Path(path)
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
@@ -129,6 +183,8 @@ class BagWriter:
         #: False: every message is its own record, handed to the OS as it is written (a killed process
         #: loses none; for short-lived files such as a process's part, merged into a chunked bag later)
         self._chunked = chunked
+        self._background_sync = background_sync and fsync
+        self._syncer: _Syncer | None = None
         #: unchunked: Message records packed here and written straight to the file (module docstring);
         #: False sends them through the library's add_message (the tests compare the two files)
         self._direct = not chunked
@@ -185,6 +241,8 @@ class BagWriter:
             for name, data in self._attachments.items():
                 self._add_attachment(name, data, _media_type(name))
             self._flush_file()
+        if self._background_sync:
+            self._syncer = _Syncer(self._file.fileno(), self.path.name)
 
     def close(self) -> None:
         """Finalize the MCAP file (summary + footer) and write metadata.yaml. Idempotent."""
@@ -195,6 +253,11 @@ class BagWriter:
         self._by_name = {}
         import yaml
 
+        # from here on the file is synced here, in the caller; a background fsync that failed is raised once
+        # the file is finished (what it holds is still valid data)
+        syncer, self._syncer = self._syncer, None
+        if syncer is not None:
+            syncer.stop(_SYNCER_STOP_S)
         try:
             with self._io('cannot finalize MCAP file'):
                 if self._direct:
@@ -216,6 +279,8 @@ class BagWriter:
             tmp.replace(self.metadata_path)
         except OSError as exc:
             raise BagWriteError(self.metadata_path, f'cannot write metadata.yaml: {exc}') from exc
+        if syncer is not None and syncer.error is not None:
+            raise BagWriteError(self.mcap_path, f'fsync failed: {syncer.error}')
 
     # ------------------------------------------------------------------ API
     def add_topic(
@@ -369,7 +434,11 @@ class BagWriter:
     def _flush_file(self) -> None:
         assert self._file is not None
         self._file.flush()
-        if self._fsync:
+        if self._syncer is not None:
+            if self._syncer.error is not None:
+                raise OSError(self._syncer.error.errno, f'fsync failed: {self._syncer.error.strerror}')
+            self._syncer.request()
+        elif self._fsync:
             os.fsync(self._file.fileno())
         self._flushed = time.monotonic()
 

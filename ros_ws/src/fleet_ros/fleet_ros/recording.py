@@ -19,7 +19,8 @@ records go to the OS together, in one write call, at the end of the callback
 or before the first of them leaves the process, whichever is first (a write
 call cost a vessel's process about 15 us, and its tick records about ten
 messages); elsewhere each record is its own write call. The file is fsynced
-every FLUSH_S, which bounds what a crash of the machine itself could lose. The
+every FLUSH_S, in a thread of the writer's own (the loop never waits for the disk), which bounds what
+a crash of the machine itself could lose. The
 merge reads the parts once and writes the run's chunked, indexed bag.
 node_main opens the part
 when the environment names it (PART_ENV) and closes it at exit; a process
@@ -73,7 +74,9 @@ class Part:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.writer = BagWriter(path, flush_interval_s=FLUSH_S, chunked=False)
+        # fsynced in the writer's own thread: a disk busy with another process's writes once took 1.1-1.2 s for
+        # it, in the tick of the loop that published (fleet_bag.writer, background_sync)
+        self.writer = BagWriter(path, flush_interval_s=FLUSH_S, chunked=False, background_sync=True)
         self.writer.open()
         self._write = self.writer.write
         self._due = self.writer.flush_if_due

@@ -93,7 +93,9 @@ class RecorderNode(Node):
             classes = {topic: get_message(t) for topic, t in self.types.items()}
         except (ValueError, ImportError, AttributeError) as exc:
             raise ConfigError(f"{self.get_fully_qualified_name()}: unknown message type in types: {exc}") from exc
-        self.writer = BagWriter(Path(output), metadata=metadata, attachments=attachments)
+        # fsynced in the writer's own thread: under `--group all` the recorder shares its executor with the loop,
+        # and a busy disk once took 1.1-1.2 s for an fsync (fleet_bag.writer, background_sync)
+        self.writer = BagWriter(Path(output), metadata=metadata, attachments=attachments, background_sync=True)
         self.writer.open()
         self.added: set[str] = set()
         per_step = [t for t in values["per_step_topics"] if t]
