@@ -60,8 +60,12 @@ POLL_S = 0.5
 RUN_ARGS = ("--duration", "1000", "--rate", "1", "--no-report")
 #: free-running recorded by parts: each process records a message before it sends it, so the bag holds the eta of
 #: every pose the live view showed (a subscribing recorder may lose samples on a loaded machine, the bag then
-#: noting the loss: it lost the eta of a pose once beside a busy core)
-FREE_ARGS = ("--duration", "1000", "--no-report", "--mode", "free", "--recording", "parts")
+#: noting the loss: it lost the eta of a pose once beside a busy core); each vessel's chain in one process
+#: (`--group vessel`): with one process per node (the default) a client that starts watching at the fleet's start
+#: diverged the paper example at 0.33-0.86 s, in CI twice and here 2 of 3 on an idle machine, every plant tick on
+#: time (the same run without a client, or with --live and no client, tracked: 3 of 3, 2 of 2); with the
+#: vessel's chain in one process 7 of 7 (3 beside a busy core). docs/running.md, "The live view".
+FREE_ARGS = ("--duration", "1000", "--no-report", "--mode", "free", "--recording", "parts", "--group", "vessel")
 #: Steps past the newest pose's that the run must have completed before the SIGINT, so that the bag (which
 #: holds every completed step of an interrupted run) holds the eta of every pose received.
 STEP_MARGIN = 2
